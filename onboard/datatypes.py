@@ -1,0 +1,122 @@
+"""Small value types shared by the onboard core: poses, laser scans and IMU samples.
+
+Frames and units (DESIGN §5): world frame x forward at start, y left, z up; yaw
+counter-clockwise positive, radians. Times are seconds on the service's clock (the event
+loop's clock, simulated or real), never wall-clock time.
+
+The laser frame is the LiDAR's own: x along the head's axis (forward), y to the left, beam
+angles counter-clockwise positive. The driver converts the RPLIDAR's clockwise angles into it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def wrap_angle(angle_rad: float) -> float:
+    """Wrap an angle into [-pi, pi)."""
+    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class Pose2D:
+    """A planar pose: position in metres, yaw in radians (counter-clockwise from world x)."""
+
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+    def compose(self, other: Pose2D) -> Pose2D:
+        """This pose followed by ``other`` expressed in this pose's frame."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return Pose2D(
+            self.x_m + c * other.x_m - s * other.y_m,
+            self.y_m + s * other.x_m + c * other.y_m,
+            wrap_angle(self.yaw_rad + other.yaw_rad),
+        )
+
+    def inverse(self) -> Pose2D:
+        """The pose that composes with this one to the identity."""
+        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        return Pose2D(
+            -c * self.x_m - s * self.y_m,
+            s * self.x_m - c * self.y_m,
+            wrap_angle(-self.yaw_rad),
+        )
+
+    def distance_to(self, other: Pose2D) -> float:
+        """Euclidean distance between the two positions, metres."""
+        return math.hypot(other.x_m - self.x_m, other.y_m - self.y_m)
+
+
+@dataclass(frozen=True, slots=True)
+class LaserScan:
+    """One LiDAR revolution in the laser frame.
+
+    ``angles_rad`` counter-clockwise from the laser's x axis; ``ranges_m`` the measured
+    distances (``nan`` or ``inf`` where the beam returned nothing); ``quality`` the device's
+    quality value per beam (0 = no return), optional; ``point_times_s`` the service-clock time
+    at which each beam was measured, optional (used to undo motion distortion);
+    ``stamp_s`` the time of the revolution's last beam. ``range_max_m`` is the device's range.
+    """
+
+    stamp_s: float
+    angles_rad: FloatArray
+    ranges_m: FloatArray
+    range_min_m: float = 0.2
+    range_max_m: float = 25.0
+    quality: npt.NDArray[np.uint8] | None = None
+    point_times_s: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        if self.angles_rad.shape != self.ranges_m.shape or self.angles_rad.ndim != 1:
+            raise ValueError("angles_rad and ranges_m must be 1-D arrays of the same length")
+        if self.point_times_s is not None and self.point_times_s.shape != self.ranges_m.shape:
+            raise ValueError("point_times_s must have one entry per beam")
+        if self.quality is not None and self.quality.shape != self.ranges_m.shape:
+            raise ValueError("quality must have one entry per beam")
+
+    @property
+    def beam_count(self) -> int:
+        return int(self.ranges_m.shape[0])
+
+    def valid_mask(self) -> npt.NDArray[np.bool_]:
+        """Beams with a finite range inside [range_min_m, range_max_m)."""
+        r = self.ranges_m
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(r) & (r >= self.range_min_m) & (r < self.range_max_m)
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """One IMU reading of the head.
+
+    Orientation as roll, pitch, yaw in radians (ZYX Euler angles of the head link in the
+    world frame; yaw counter-clockwise positive), angular rate in rad/s and acceleration in
+    m/s² in the IMU's body frame (x forward, y left, z up).
+    """
+
+    stamp_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rate_radps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    accel_mps2: tuple[float, float, float] = (0.0, 0.0, 9.80665)
+
+
+@dataclass(frozen=True, slots=True)
+class JointReading:
+    """Joint angles measured by the FPGA, radians, joint 1 (the neck) first."""
+
+    stamp_s: float
+    angles_rad: tuple[float, ...]
+    status: int = 0
+    faults: int = 0
+    battery_v: float = math.nan
+    extra: dict[str, float] = field(default_factory=dict)

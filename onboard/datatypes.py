@@ -120,3 +120,61 @@ class JointReading:
     faults: int = 0
     battery_v: float = math.nan
     extra: dict[str, float] = field(default_factory=dict)
+
+
+# Cell values of an occupancy view, as in ROS's nav_msgs/OccupancyGrid.
+CELL_UNKNOWN = -1
+CELL_FREE = 0
+CELL_OCCUPIED = 100
+
+
+@dataclass(frozen=True, slots=True)
+class OccupancyView:
+    """A read-only snapshot of the map for the planner and the uplink.
+
+    ``cells`` is an int8 array indexed ``[iy, ix]`` holding ``CELL_UNKNOWN``, ``CELL_FREE`` or
+    ``CELL_OCCUPIED``; cell ``[0, 0]`` has its lower-left corner at world
+    ``(origin_x_m, origin_y_m)``; rows go up in world y, columns in world x (so a PGM image is
+    this array flipped upside down). ``version`` increases whenever the map changes.
+    """
+
+    cells: npt.NDArray[np.int8]
+    resolution_m: float
+    origin_x_m: float = 0.0
+    origin_y_m: float = 0.0
+    version: int = 0
+
+    def __post_init__(self) -> None:
+        if self.cells.ndim != 2:
+            raise ValueError("cells must be a 2-D array")
+        if not self.resolution_m > 0.0:
+            raise ValueError("resolution_m must be positive")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns) = (cells along y, cells along x)."""
+        return (int(self.cells.shape[0]), int(self.cells.shape[1]))
+
+    def world_to_cell(self, x_m: float, y_m: float) -> tuple[int, int]:
+        """The (ix, iy) cell holding a world point; may lie outside the grid."""
+        ix = math.floor((x_m - self.origin_x_m) / self.resolution_m)
+        iy = math.floor((y_m - self.origin_y_m) / self.resolution_m)
+        return ix, iy
+
+    def cell_center(self, ix: int, iy: int) -> tuple[float, float]:
+        """World coordinates of a cell's centre, metres."""
+        return (
+            self.origin_x_m + (ix + 0.5) * self.resolution_m,
+            self.origin_y_m + (iy + 0.5) * self.resolution_m,
+        )
+
+    def contains(self, x_m: float, y_m: float) -> bool:
+        ix, iy = self.world_to_cell(x_m, y_m)
+        rows, cols = self.shape
+        return 0 <= ix < cols and 0 <= iy < rows
+
+    def occupied(self) -> npt.NDArray[np.bool_]:
+        return np.asarray(self.cells == CELL_OCCUPIED)
+
+    def unknown(self) -> npt.NDArray[np.bool_]:
+        return np.asarray(self.cells == CELL_UNKNOWN)

@@ -178,3 +178,42 @@ class OccupancyView:
 
     def unknown(self) -> npt.NDArray[np.bool_]:
         return np.asarray(self.cells == CELL_UNKNOWN)
+
+
+@dataclass(frozen=True, slots=True)
+class Path:
+    """A planned path in the world frame.
+
+    ``waypoints`` (N × 2, metres) are the planner's corners from start to goal; ``curve``
+    (M × 2, metres) is the smooth curve the tracker follows, sampled densely (spacing of a few
+    centimetres) from the start to the goal; ``curvature_per_m`` (M,) its signed curvature at
+    each sample (positive = turning left), or ``None`` for a plain polyline.
+    """
+
+    waypoints: FloatArray
+    curve: FloatArray
+    curvature_per_m: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("waypoints", "curve"):
+            arr = getattr(self, name)
+            if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 2:
+                raise ValueError(f"{name} must be an (N, 2) array with N >= 2")
+        if self.curvature_per_m is not None and self.curvature_per_m.shape != (
+            self.curve.shape[0],
+        ):
+            raise ValueError("curvature_per_m must have one entry per curve sample")
+
+    @property
+    def goal(self) -> tuple[float, float]:
+        return float(self.curve[-1, 0]), float(self.curve[-1, 1])
+
+    def length_m(self) -> float:
+        """Length of the smooth curve, metres."""
+        return float(np.sum(np.hypot(*np.diff(self.curve, axis=0).T)))
+
+    @staticmethod
+    def polyline(points: FloatArray) -> Path:
+        """A path whose curve is the waypoint polyline itself (no smoothing)."""
+        pts = np.asarray(points, dtype=np.float64)
+        return Path(waypoints=pts, curve=pts)

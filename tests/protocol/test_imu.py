@@ -1,0 +1,203 @@
+"""Tests of the WIT-motion IMU frame codec (protocol/imu.py)."""
+
+from __future__ import annotations
+
+import math
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from protocol import imu
+from protocol.imu import (
+    Acceleration,
+    Angles,
+    AngularRate,
+    FrameDecoder,
+    ImuFrame,
+    Quaternion,
+    encode,
+)
+
+G = imu.STANDARD_GRAVITY_MPS2
+ACCEL_LSB = 16.0 * G / 32768.0
+RATE_LSB = math.radians(2000.0) / 32768.0
+ANGLE_LSB = math.pi / 32768.0
+
+
+def _raw(lsb: float) -> st.SearchStrategy[float]:
+    """Values that are exact multiples of one wire step, so they survive a round trip."""
+    return st.integers(-32768, 32767).map(lambda w: w * lsb)
+
+
+frames_st: st.SearchStrategy[ImuFrame] = st.one_of(
+    st.builds(Acceleration, _raw(ACCEL_LSB), _raw(ACCEL_LSB), _raw(ACCEL_LSB), _raw(0.01)),
+    st.builds(AngularRate, _raw(RATE_LSB), _raw(RATE_LSB), _raw(RATE_LSB), _raw(0.01)),
+    st.builds(Angles, _raw(ANGLE_LSB), _raw(ANGLE_LSB), _raw(ANGLE_LSB), _raw(0.01)),
+    st.builds(Quaternion, *[_raw(1.0 / 32768.0)] * 4),
+)
+
+
+def _values(frame: ImuFrame) -> tuple[float, ...]:
+    if isinstance(frame, Acceleration):
+        return (frame.ax_mps2, frame.ay_mps2, frame.az_mps2, frame.temperature_c)
+    if isinstance(frame, AngularRate):
+        return (frame.wx_radps, frame.wy_radps, frame.wz_radps, frame.temperature_c)
+    if isinstance(frame, Angles):
+        return (frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.temperature_c)
+    return (frame.w, frame.x, frame.y, frame.z)
+
+
+def _same(a: ImuFrame, b: ImuFrame) -> bool:
+    return type(a) is type(b) and all(
+        math.isclose(x, y, rel_tol=1e-9, abs_tol=1e-12)
+        for x, y in zip(_values(a), _values(b), strict=True)
+    )
+
+
+def _decode_all(data: bytes) -> list[ImuFrame]:
+    return FrameDecoder().feed(data)
+
+
+def test_known_frame_bytes() -> None:
+    # az = 1 g = 2048 LSB = 0x0800, temperature 25.00 °C = 2500 = 0x09C4.
+    body = bytes([0x55, 0x51, 0x00, 0x00, 0x00, 0x00, 0x00, 0x08, 0xC4, 0x09])
+    frame = body + bytes([sum(body) & 0xFF])
+    assert encode(Acceleration(0.0, 0.0, G, 25.0)) == frame
+    (decoded,) = _decode_all(frame)
+    assert isinstance(decoded, Acceleration)
+    assert decoded.az_mps2 == G
+    assert math.isclose(decoded.temperature_c, 25.0)
+
+
+def test_scales_of_each_type() -> None:
+    rate = _decode_all(encode(AngularRate(math.radians(1000.0), 0.0, 0.0, 0.0)))[0]
+    assert isinstance(rate, AngularRate)
+    assert math.isclose(rate.wx_radps, math.radians(1000.0), rel_tol=1e-4)
+    angles = _decode_all(encode(Angles(math.radians(90.0), math.radians(-45.0), 0.0, 0.0)))[0]
+    assert isinstance(angles, Angles)
+    assert math.isclose(angles.roll_rad, math.pi / 2)
+    assert math.isclose(angles.pitch_rad, -math.pi / 4)
+    quat = _decode_all(encode(Quaternion(0.5, -0.5, 0.25, 0.0)))[0]
+    assert quat == Quaternion(0.5, -0.5, 0.25, 0.0)
+
+
+def test_encode_clamps_and_never_raises() -> None:
+    frame = encode(Acceleration(1e9, -1e9, math.nan, math.inf))
+    (decoded,) = _decode_all(frame)
+    assert isinstance(decoded, Acceleration)
+    assert math.isclose(decoded.ax_mps2, 32767 * ACCEL_LSB)
+    assert math.isclose(decoded.ay_mps2, -32768 * ACCEL_LSB)
+    assert decoded.az_mps2 == 0.0
+    assert math.isclose(decoded.temperature_c, 327.67)
+
+
+@settings(max_examples=200, deadline=None)
+@given(frames_st)
+def test_round_trip_every_type(frame: ImuFrame) -> None:
+    wire = encode(frame)
+    assert len(wire) == imu.FRAME_LENGTH
+    (decoded,) = _decode_all(wire)
+    assert _same(decoded, frame)
+    assert encode(decoded) == wire
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.floats(-150.0, 150.0),
+    st.floats(-40.0, 40.0),
+    st.floats(-3.14, 3.14),
+)
+def test_quantisation_error_is_half_a_step(accel: float, rate: float, angle: float) -> None:
+    a = _decode_all(encode(Acceleration(accel, 0.0, 0.0, 20.0)))[0]
+    r = _decode_all(encode(AngularRate(rate, 0.0, 0.0, 20.0)))[0]
+    g = _decode_all(encode(Angles(angle, 0.0, 0.0, 20.0)))[0]
+    assert isinstance(a, Acceleration) and isinstance(r, AngularRate) and isinstance(g, Angles)
+    assert abs(a.ax_mps2 - accel) <= ACCEL_LSB / 2 + 1e-12
+    assert abs(r.wx_radps - rate) <= RATE_LSB / 2 + 1e-12
+    assert abs(g.roll_rad - angle) <= ANGLE_LSB / 2 + 1e-12
+
+
+def test_split_at_every_byte_boundary() -> None:
+    frames: list[ImuFrame] = [
+        Acceleration(0.1, -0.2, 9.8, 25.0),
+        AngularRate(0.01, 0.02, -0.03, 25.0),
+        Angles(0.1, -0.1, 3.0, 25.0),
+        Quaternion(1.0 - 1 / 32768, 0.0, 0.0, 0.0),
+    ]
+    stream = b"".join(encode(f) for f in frames)
+    whole = _decode_all(stream)
+    assert len(whole) == len(frames)
+    for cut in range(len(stream) + 1):
+        decoder = FrameDecoder()
+        parts = decoder.feed(stream[:cut]) + decoder.feed(stream[cut:])
+        assert parts == whole
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(frames_st, min_size=1, max_size=20), st.data())
+def test_random_chunking(frames: list[ImuFrame], data: st.DataObject) -> None:
+    stream = b"".join(encode(f) for f in frames)
+    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=30)))
+    decoder = FrameDecoder()
+    out: list[ImuFrame] = []
+    previous = 0
+    for cut in [*cuts, len(stream)]:
+        out += decoder.feed(stream[previous:cut])
+        previous = cut
+    assert len(out) == len(frames)
+    assert all(_same(a, b) for a, b in zip(out, frames, strict=True))
+    assert decoder.dropped_bytes == 0 and decoder.bad_checksums == 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=400))
+def test_random_bytes_never_raise_and_are_accounted(data: bytes) -> None:
+    decoder = FrameDecoder()
+    decoder.feed(data[: len(data) // 2])
+    decoder.feed(data[len(data) // 2 :])
+    consumed = decoder.dropped_bytes + imu.FRAME_LENGTH * (decoder.frames + decoder.unknown_types)
+    assert 0 <= len(data) - consumed < imu.FRAME_LENGTH
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(frames_st, min_size=8, max_size=16),
+    st.data(),
+    st.sampled_from(["flip", "drop", "insert"]),
+)
+def test_damaged_stream_recovers(frames: list[ImuFrame], data: st.DataObject, kind: str) -> None:
+    wires = [encode(f) for f in frames]
+    damaged_index = data.draw(st.integers(0, len(frames) - 5))
+    offset = data.draw(st.integers(0, imu.FRAME_LENGTH - 1))
+    damaged = bytearray(wires[damaged_index])
+    if kind == "flip":
+        damaged[offset] ^= data.draw(st.integers(1, 255))
+    elif kind == "drop":
+        del damaged[offset]
+    else:
+        damaged[offset:offset] = data.draw(st.binary(min_size=1, max_size=12))
+    stream = b"".join(wires[:damaged_index]) + bytes(damaged) + b"".join(wires[damaged_index + 1 :])
+    out = _decode_all(stream)
+    assert all(_same(a, b) for a, b in zip(out, frames[:damaged_index], strict=False))
+    # A checksum is one byte, so a false frame may swallow the start of the next frame or two;
+    # everything after that must come back.
+    tail = frames[damaged_index + 3 :]
+    assert len(out) >= len(tail)
+    assert all(_same(a, b) for a, b in zip(out[-len(tail) :], tail, strict=True))
+
+
+def test_counters() -> None:
+    good = encode(Angles(0.0, 0.0, 1.0, 20.0))
+    bad = bytearray(good)
+    bad[10] ^= 0xFF
+    magnetometer = bytes([0x55, 0x54, 1, 0, 2, 0, 3, 0, 0, 0])
+    magnetometer += bytes([sum(magnetometer) & 0xFF])
+    garbage = bytes([0x00, 0x13, 0xAA])
+    decoder = FrameDecoder()
+    out = decoder.feed(garbage + bytes(bad) + magnetometer + good)
+    assert len(out) == 1 and isinstance(out[0], Angles)
+    assert decoder.bad_checksums >= 1
+    assert decoder.unknown_types == 1
+    assert decoder.frames == 1
+    # The garbage and the whole bad frame are dropped (the bad frame holds no other 0x55).
+    assert decoder.dropped_bytes == len(garbage) + imu.FRAME_LENGTH

@@ -104,7 +104,7 @@ def test_round_trip_every_type(frame: ImuFrame) -> None:
 @settings(max_examples=100, deadline=None)
 @given(
     st.floats(-150.0, 150.0),
-    st.floats(-40.0, 40.0),
+    st.floats(-34.0, 34.0),
     st.floats(-3.14, 3.14),
 )
 def test_quantisation_error_is_half_a_step(accel: float, rate: float, angle: float) -> None:

@@ -1,0 +1,371 @@
+"""The simulated world: a scene built in pybullet with the snake, and its ground truth.
+
+One :class:`SimWorld` owns one pybullet client in DIRECT mode (no GUI, no global pybullet
+state), so several worlds in a process do not interfere. The physics steps at 240 Hz
+(``BodyParams.time_step_s``) and is deterministic: two worlds built from the same scene, body
+and seed and driven by the same joint targets produce identical trajectories. Nothing in the
+physics is random; ``seed`` feeds :attr:`SimWorld.rng`, the generator that simulated devices
+draw their noise from.
+
+Frames: world x/y/z in metres (z up, the floor at z = 0); the head frame x forward along the
+head, y left, z up; the LiDAR frame is the head frame moved ``lidar_height_m`` up (and
+``lidar_forward_m`` forward). Angles in radians; roll, pitch, yaw are ZYX Euler angles of the
+head in the world frame (a positive pitch is nose-down, the right-hand rotation about y-left).
+
+Sources: DESIGN §7 (the pybullet facts), the body in :mod:`simbackend.body`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from types import TracebackType
+
+import numpy as np
+import numpy.typing as npt
+import pybullet as pb
+
+from onboard.datatypes import Pose2D
+from simbackend.body import ROBOT_COLLISION_GROUP, BodyParams, SnakeBody
+from simbackend.scenes import BoxObstacle, Scene, SceneError, layout_problems
+
+FloatArray = npt.NDArray[np.float64]
+
+GRAVITY_MPS2 = 9.81
+_RAY_MASK = ~ROBOT_COLLISION_GROUP  # rays see every collision group but the robot's
+_RAY_BATCH_MAX = 16384  # pybullet's MAX_RAY_INTERSECTION_BATCH_SIZE
+
+
+@dataclass(frozen=True, slots=True)
+class HeadState:
+    """Ground truth of the head link at one instant.
+
+    ``position_m`` (3,) head centre, world; ``rpy_rad`` (3,) roll, pitch, yaw (ZYX);
+    ``quaternion_xyzw`` (4,) head-to-world rotation; ``linear_velocity_mps`` (3,) world;
+    ``angular_velocity_body_radps`` (3,) in the head frame (what a gyro reads);
+    ``specific_force_body_mps2`` (3,) in the head frame, a - g from finite differences of the
+    head velocity over the last physics step (what an accelerometer reads; about (0, 0, +9.81)
+    at rest).
+    """
+
+    position_m: FloatArray
+    rpy_rad: FloatArray
+    quaternion_xyzw: FloatArray
+    linear_velocity_mps: FloatArray
+    angular_velocity_body_radps: FloatArray
+    specific_force_body_mps2: FloatArray
+
+
+def rotation_to_rpy(rot: FloatArray) -> FloatArray:
+    """ZYX Euler angles (roll, pitch, yaw), rad, of a 3x3 body-to-world rotation."""
+    pitch = math.asin(max(-1.0, min(1.0, -float(rot[2, 0]))))
+    roll = math.atan2(float(rot[2, 1]), float(rot[2, 2]))
+    yaw = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
+    return np.array([roll, pitch, yaw], dtype=np.float64)
+
+
+class SimWorld:
+    """A scene in pybullet with the snake in it; see the module docstring for frames."""
+
+    def __init__(self, scene: Scene, *, body: BodyParams | None = None, seed: int = 0) -> None:
+        params = body if body is not None else scene.body
+        if body is not None:
+            problems = layout_problems(scene.model_copy(update={"body": params}))
+            if problems:
+                raise SceneError(f"{scene.name}: " + f"\n{scene.name}: ".join(problems))
+        self.scene = scene
+        self.body_params = params
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        self.dt_s = params.time_step_s
+        self._steps = 0
+        self._closed = False
+        c = pb.connect(pb.DIRECT)
+        if c < 0:
+            raise RuntimeError("pybullet could not start a DIRECT physics client")
+        self._client = int(c)
+        pb.setGravity(0.0, 0.0, -GRAVITY_MPS2, physicsClientId=c)
+        pb.setTimeStep(self.dt_s, physicsClientId=c)
+        pb.setPhysicsEngineParameter(
+            numSolverIterations=params.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
+        self._floor_id = self._build_floor()
+        self._obstacle_ids = frozenset(self._build_walls() + self._build_obstacles())
+        self._target_id = self._build_target()
+        self._body = SnakeBody(
+            c, params, (scene.start.x, scene.start.y), math.radians(scene.start.yaw_deg)
+        )
+        self.robot_id = self._body.body_id
+        lin, _ = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
+        self._vel = np.array(lin, dtype=np.float64)
+        self._vel_prev = self._vel.copy()
+        self._pairs: set[tuple[int, int, int]] = set()
+        self._contact_events = 0
+        self._target_contact_events = 0
+
+    # -- construction -------------------------------------------------------------------
+
+    def _static_box(
+        self, center: Sequence[float], half: Sequence[float], yaw_rad: float, friction: float
+    ) -> int:
+        c = self._client
+        shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=list(half), physicsClientId=c)
+        body = pb.createMultiBody(
+            0.0,
+            shape,
+            basePosition=list(center),
+            baseOrientation=pb.getQuaternionFromEuler([0.0, 0.0, yaw_rad]),
+            physicsClientId=c,
+        )
+        pb.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=c)
+        return int(body)
+
+    def _build_floor(self) -> int:
+        c = self._client
+        shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        floor = pb.createMultiBody(0.0, shape, physicsClientId=c)
+        pb.changeDynamics(floor, -1, lateralFriction=self.scene.arena.friction, physicsClientId=c)
+        return int(floor)
+
+    def _build_walls(self) -> list[int]:
+        arena = self.scene.arena
+        if not arena.walls:
+            return []
+        sx, sy = arena.size_m
+        t, h = arena.wall_thickness_m, arena.wall_height_m
+        f = arena.obstacle_friction
+        specs = [
+            ((-t / 2.0, sy / 2.0, h / 2.0), (t / 2.0, sy / 2.0 + t, h / 2.0)),
+            ((sx + t / 2.0, sy / 2.0, h / 2.0), (t / 2.0, sy / 2.0 + t, h / 2.0)),
+            ((sx / 2.0, -t / 2.0, h / 2.0), (sx / 2.0, t / 2.0, h / 2.0)),
+            ((sx / 2.0, sy + t / 2.0, h / 2.0), (sx / 2.0, t / 2.0, h / 2.0)),
+        ]
+        return [self._static_box(center, half, 0.0, f) for center, half in specs]
+
+    def _build_obstacles(self) -> list[int]:
+        c = self._client
+        f = self.scene.arena.obstacle_friction
+        ids: list[int] = []
+        for obs in self.scene.obstacles:
+            if isinstance(obs, BoxObstacle):
+                sx, sy, sz = obs.size
+                center = (obs.center[0], obs.center[1], sz / 2.0)
+                half = (sx / 2.0, sy / 2.0, sz / 2.0)
+                ids.append(self._static_box(center, half, math.radians(obs.yaw_deg), f))
+                continue
+            shape = pb.createCollisionShape(
+                pb.GEOM_CYLINDER, radius=obs.radius, height=obs.height, physicsClientId=c
+            )
+            body = pb.createMultiBody(
+                0.0,
+                shape,
+                basePosition=[obs.center[0], obs.center[1], obs.height / 2.0],
+                physicsClientId=c,
+            )
+            pb.changeDynamics(body, -1, lateralFriction=f, physicsClientId=c)
+            ids.append(int(body))
+        return ids
+
+    def _build_target(self) -> int | None:
+        spec = self.scene.target
+        if spec is None:
+            return None
+        c = self._client
+        shape = pb.createCollisionShape(
+            pb.GEOM_CYLINDER, radius=spec.radius, height=spec.height, physicsClientId=c
+        )
+        x, y = spec.position_at(0.0)
+        body = pb.createMultiBody(
+            0.0, shape, basePosition=[x, y, spec.height / 2.0], physicsClientId=c
+        )
+        pb.changeDynamics(
+            body, -1, lateralFriction=self.scene.arena.obstacle_friction, physicsClientId=c
+        )
+        return int(body)
+
+    # -- stepping -----------------------------------------------------------------------
+
+    @property
+    def time_s(self) -> float:
+        """Simulated seconds since the world was built."""
+        return self._steps * self.dt_s
+
+    @property
+    def step_count(self) -> int:
+        """Physics steps taken so far."""
+        return self._steps
+
+    @property
+    def client_id(self) -> int:
+        """The pybullet physics client id of this world."""
+        return self._client
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("SimWorld is closed")
+
+    def step(self) -> None:
+        """Advance the physics by one step of ``dt_s`` (the target moves first)."""
+        self._check_open()
+        c = self._client
+        spec = self.scene.target
+        if spec is not None and self._target_id is not None:
+            x, y = spec.position_at((self._steps + 1) * self.dt_s)
+            pb.resetBasePositionAndOrientation(
+                self._target_id, [x, y, spec.height / 2.0], [0.0, 0.0, 0.0, 1.0], physicsClientId=c
+            )
+        pb.stepSimulation(physicsClientId=c)
+        self._steps += 1
+        lin, _ = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
+        self._vel_prev = self._vel
+        self._vel = np.array(lin, dtype=np.float64)
+        self._count_contacts()
+
+    def _count_contacts(self) -> None:
+        points = pb.getContactPoints(bodyA=self.robot_id, physicsClientId=self._client)
+        pairs = {
+            (int(pt[3]), int(pt[2]), int(pt[4]))
+            for pt in points
+            if pt[2] != self._floor_id and pt[2] != self.robot_id
+        }
+        for _, other, _ in pairs - self._pairs:
+            if other == self._target_id:
+                self._target_contact_events += 1
+            elif other in self._obstacle_ids:
+                self._contact_events += 1
+        self._pairs = pairs
+
+    # -- joints -------------------------------------------------------------------------
+
+    def set_joint_targets(self, angles_rad: Sequence[float]) -> None:
+        """Set the 16 joint position targets, rad, joint 1 = the neck (pitch), then yaw, ...
+
+        Clamped to ``BodyParams.joint_limit_rad``; a wrong count or a non-finite value raises
+        ``ValueError`` and leaves the previous targets in force.
+        """
+        self._check_open()
+        self._body.set_joint_targets(angles_rad)
+
+    def joint_angles(self) -> FloatArray:
+        """The 16 actual joint angles, rad, joint 1 first."""
+        self._check_open()
+        return self._body.joint_angles()
+
+    def joint_torques(self) -> FloatArray:
+        """The 16 joint motor torques of the last step, N·m."""
+        self._check_open()
+        return self._body.joint_torques()
+
+    def link_positions(self) -> FloatArray:
+        """Centres of mass of head, 16 modules and tail, (18, 3) world, metres."""
+        self._check_open()
+        return self._body.link_positions()
+
+    # -- ground truth -------------------------------------------------------------------
+
+    def _head_pose(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        pos, quat = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=self._client)
+        rot = np.array(pb.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
+        return np.array(pos, dtype=np.float64), np.array(quat, dtype=np.float64), rot
+
+    def head_state(self) -> HeadState:
+        """Ground truth of the head link (see :class:`HeadState` for frames and units)."""
+        self._check_open()
+        pos, quat, rot = self._head_pose()
+        _, ang = pb.getBaseVelocity(self.robot_id, physicsClientId=self._client)
+        accel = (self._vel - self._vel_prev) / self.dt_s
+        specific_world = accel + np.array([0.0, 0.0, GRAVITY_MPS2])
+        return HeadState(
+            position_m=pos,
+            rpy_rad=rotation_to_rpy(rot),
+            quaternion_xyzw=quat,
+            linear_velocity_mps=self._vel.copy(),
+            angular_velocity_body_radps=rot.T @ np.array(ang, dtype=np.float64),
+            specific_force_body_mps2=rot.T @ specific_world,
+        )
+
+    def lidar_pose(self) -> tuple[FloatArray, FloatArray]:
+        """The LiDAR optical centre (3,) world, metres, and its 3x3 LiDAR-to-world rotation."""
+        self._check_open()
+        pos, _, rot = self._head_pose()
+        p = self.body_params
+        offset = np.array([p.lidar_forward_m, 0.0, p.lidar_height_m])
+        return pos + rot @ offset, rot
+
+    def head_pose_2d(self) -> Pose2D:
+        """The LiDAR origin projected on the floor and the head's heading (rad, CCW from x)."""
+        origin, rot = self.lidar_pose()
+        yaw = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
+        return Pose2D(float(origin[0]), float(origin[1]), yaw)
+
+    def cast_lidar(self, angles_rad: npt.ArrayLike, max_range_m: float = 25.0) -> FloatArray:
+        """True ranges (m) from the current LiDAR pose for beams at ``angles_rad``.
+
+        Angles are counter-clockwise in the LiDAR's own x-y plane (a tilted head tilts the
+        beams, which may then hit the floor); ``inf`` where nothing lies within
+        ``max_range_m``. Rays never hit the robot's own body (collision-group mask).
+        Raises ``ValueError`` for non-finite angles or a non-positive range.
+        """
+        self._check_open()
+        angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
+        if not (math.isfinite(max_range_m) and max_range_m > 0.0):
+            raise ValueError("max_range_m must be a positive finite number")
+        if not np.all(np.isfinite(angles)):
+            raise ValueError("angles_rad must be finite")
+        ranges = np.full(angles.shape, np.inf)
+        if angles.size == 0:
+            return ranges
+        origin, rot = self.lidar_pose()
+        local = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+        ends = origin + max_range_m * (local @ rot.T)
+        start = origin.tolist()
+        for lo in range(0, angles.size, _RAY_BATCH_MAX):
+            chunk = ends[lo : lo + _RAY_BATCH_MAX]
+            hits = pb.rayTestBatch(
+                [start] * len(chunk),
+                chunk.tolist(),
+                numThreads=1,
+                collisionFilterMask=_RAY_MASK,
+                physicsClientId=self._client,
+            )
+            for i, hit in enumerate(hits):
+                if hit[0] >= 0:
+                    ranges[lo + i] = hit[2] * max_range_m
+        return ranges
+
+    def contact_count(self) -> int:
+        """Cumulative robot-obstacle contact events (new link-obstacle pairs), walls included."""
+        return self._contact_events
+
+    def target_contact_count(self) -> int:
+        """Cumulative robot-target contact events (new link-target pairs)."""
+        return self._target_contact_events
+
+    def target_position(self) -> tuple[float, float] | None:
+        """The moving target's centre (m, world) now, or ``None`` if the scene has none."""
+        spec = self.scene.target
+        if spec is None:
+            return None
+        return spec.position_at(self.time_s)
+
+    # -- lifetime -----------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Disconnect the pybullet client; further calls raise ``RuntimeError``. Idempotent."""
+        if not self._closed:
+            self._closed = True
+            pb.disconnect(physicsClientId=self._client)
+
+    def __enter__(self) -> SimWorld:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()

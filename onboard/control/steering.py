@@ -1,0 +1,143 @@
+"""PD steering: the heading error to the steering value u of the creeping gait.
+
+Paper eq. 7-8 (Bao, Sun & Xie, Robotica 42, 2024)::
+
+    du      = -k_p phi - k_d phi_dot
+    u_{k+1} = clamp(u_k + du, -u_lim, u_lim)
+
+where the paper's phi is psi_head - psi_LOS. This module takes the heading error the other way
+round, ``e = psi_LOS - psi_head = -phi`` (positive when the goal is to the left, as
+:class:`~onboard.control.los.LosOutput` reports it), so the same law reads
+``du = k_p e + k_d e_dot``. ``u > 0`` turns left. The law is updated at ``rate_hz`` (the
+paper's 10 Hz by default: its gains are per update); :meth:`PdSteering.step` may be called
+more often and then holds u between updates. ``e_dot`` is the first-order low-pass filtered
+finite difference of e (time constant ``derivative_tau_s``).
+
+Improvements, each switchable (0 disables it, which gives the paper's law):
+
+* ``proportional_gain``: a direct term ``k_e * e`` added outside the accumulator (the paper's
+  incremental law is a PI on the heading with a weak proportional part k_d / T);
+* ``curvature_ff_m``: feed-forward ``u_ff = c * kappa`` from the path curvature at the head's
+  projection (the gait turns at a yaw rate of about 0.155 u [1/s] at 2.9 cm/s, DESIGN §7, so
+  holding a curvature kappa needs u = v kappa / 0.155 ~ 0.19 m * kappa);
+* ``cross_track_integral_gain``: integral LOS, the heading error becomes
+  ``e - k_i * integral(cross_track dt)`` against a steady drift.
+
+Units: radians, seconds, metres; u in radians.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from onboard.datatypes import wrap_angle
+
+
+class SteeringParams(BaseModel):
+    """Steering law parameters (the paper's eq. 7-8 gains are per update at ``rate_hz``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    k_p: float = Field(
+        0.05, ge=0.0, description="incremental gain on the heading error, per update"
+    )
+    k_d_s: float = Field(0.02, ge=0.0, description="incremental gain on its rate, seconds")
+    u_lim_deg: float = Field(15.0, gt=0.0, le=60.0, description="|u| limit, degrees")
+    rate_hz: float = Field(10.0, gt=0.0, le=1000.0, description="update rate of the law")
+    derivative_tau_s: float = Field(
+        0.2, ge=0.0, description="time constant of the derivative's low-pass filter"
+    )
+    proportional_gain: float = Field(
+        0.0, ge=0.0, description="direct term u += k_e * e outside the accumulator, rad/rad"
+    )
+    curvature_ff_m: float = Field(
+        0.0, ge=0.0, description="feed-forward u_ff = c * path curvature, rad per (1/m)"
+    )
+    cross_track_integral_gain: float = Field(
+        0.0, ge=0.0, description="integral LOS: e -= k_i * int(cross-track dt), rad/(m s)"
+    )
+    cross_track_integral_limit_ms: float = Field(
+        0.5, gt=0.0, description="|int(cross-track dt)| limit, m s"
+    )
+
+
+class PdSteering:
+    """The incremental PD steering law of paper eq. 7-8, with switchable extensions."""
+
+    def __init__(self, params: SteeringParams | None = None) -> None:
+        self.params = params if params is not None else SteeringParams()
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to u = 0 with no derivative or integral history."""
+        self._acc_rad = 0.0
+        self._u_rad = 0.0
+        self._last_t_s: float | None = None
+        self._last_error_rad: float | None = None
+        self._rate_radps = 0.0
+        self._xt_integral_ms = 0.0
+
+    def set_params(self, params: SteeringParams) -> None:
+        """New parameters; u and the filter state are kept (u is re-clamped on the next step)."""
+        self.params = params
+
+    @property
+    def u_rad(self) -> float:
+        """The current steering value, radians."""
+        return self._u_rad
+
+    def step(
+        self,
+        t_s: float,
+        heading_error_rad: float,
+        *,
+        curvature_per_m: float = 0.0,
+        cross_track_m: float = 0.0,
+    ) -> float:
+        """The steering value u (rad, > 0 turns left) at ``t_s`` for heading error e (rad).
+
+        ``curvature_per_m`` (path curvature, > 0 turning left) feeds the feed-forward,
+        ``cross_track_m`` (> 0 = left of the path) the integral LOS term. Non-finite inputs or
+        time going backwards hold the previous u.
+        """
+        p = self.params
+        if not (
+            math.isfinite(t_s)
+            and math.isfinite(heading_error_rad)
+            and math.isfinite(curvature_per_m)
+            and math.isfinite(cross_track_m)
+        ):
+            return self._u_rad
+        period = 1.0 / p.rate_hz
+        if self._last_t_s is not None:
+            dt = t_s - self._last_t_s
+            if dt < period * (1.0 - 1e-6):
+                return self._u_rad
+        else:
+            dt = period
+        self._last_t_s = t_s
+
+        if p.cross_track_integral_gain > 0.0:
+            lim = p.cross_track_integral_limit_ms
+            self._xt_integral_ms = min(max(self._xt_integral_ms + cross_track_m * dt, -lim), lim)
+        error = wrap_angle(heading_error_rad - p.cross_track_integral_gain * self._xt_integral_ms)
+
+        if self._last_error_rad is None:
+            raw_rate = 0.0
+        else:
+            raw_rate = wrap_angle(error - self._last_error_rad) / dt
+        alpha = dt / (p.derivative_tau_s + dt)
+        self._rate_radps += alpha * (raw_rate - self._rate_radps)
+        self._last_error_rad = error
+
+        u_lim = math.radians(p.u_lim_deg)
+        du = p.k_p * error + p.k_d_s * self._rate_radps
+        self._acc_rad = min(max(self._acc_rad + du, -u_lim), u_lim)
+        extra = p.proportional_gain * error + p.curvature_ff_m * curvature_per_m
+        self._u_rad = min(max(self._acc_rad + extra, -u_lim), u_lim)
+        if self._u_rad != self._acc_rad + extra:
+            # anti-windup by back-calculation: the accumulator holds what the limit leaves
+            self._acc_rad = min(max(self._u_rad - extra, -u_lim), u_lim)
+        return self._u_rad

@@ -1,0 +1,54 @@
+"""Tests of onboard.control.tracker (LOS + PD)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.control.los import LosParams
+from onboard.control.steering import SteeringParams
+from onboard.control.tracker import PathTracker
+from onboard.datatypes import Path, Pose2D
+
+
+def _unicycle(tracker: PathTracker, pose: Pose2D, seconds: float) -> Pose2D:
+    """A kinematic robot: 3 cm/s, yaw rate 0.18 * u (the body's gain), 50 Hz."""
+    dt = 0.02
+    x, y, yaw = pose.x_m, pose.y_m, pose.yaw_rad
+    for k in range(int(seconds / dt)):
+        u, out = tracker.step(k * dt, Pose2D(x, y, yaw))
+        if out.arrived:
+            break
+        yaw += 0.18 * u * dt
+        x += 0.03 * math.cos(yaw) * dt
+        y += 0.03 * math.sin(yaw) * dt
+    return Pose2D(x, y, yaw)
+
+
+def test_tracker_converges_to_a_line_from_an_offset() -> None:
+    tracker = PathTracker(LosParams(), SteeringParams())
+    tracker.set_path(Path.polyline(np.array([[0.0, 0.3], [4.0, 0.3]])))
+    end = _unicycle(tracker, Pose2D(0.0, 0.0, 0.0), 150.0)
+    assert end.y_m == pytest.approx(0.3, abs=0.03)
+    assert tracker.progress_index == 0
+    assert tracker.progress_m > 3.0
+
+
+def test_arrival_gives_zero_steering() -> None:
+    tracker = PathTracker(LosParams(goal_tolerance_m=0.1), SteeringParams())
+    tracker.set_path(Path.polyline(np.array([[0.0, 0.0], [1.0, 0.0]])))
+    u, out = tracker.step(0.0, Pose2D(0.95, 0.0, 0.0))
+    assert out.arrived and u == 0.0
+    assert tracker.has_path
+
+
+def test_set_params_keeps_the_path() -> None:
+    tracker = PathTracker()
+    tracker.set_path(Path.polyline(np.array([[0.0, 0.0], [3.0, 0.0]])))
+    tracker.step(0.0, Pose2D(1.0, 0.0, 0.0))
+    tracker.set_params(LosParams(lookahead_m=0.8), SteeringParams(k_p=0.1))
+    assert tracker.los_params.lookahead_m == 0.8
+    assert tracker.steering_params.k_p == 0.1
+    assert tracker.progress_m == pytest.approx(1.0)

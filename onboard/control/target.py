@@ -1,0 +1,275 @@
+"""Target following: find a round target in a LiDAR scan and steer toward it at a stand-off.
+
+Paper eq. 6 (Bao, Sun & Xie, Robotica 42, 2024): v_t is the unit vector from the LiDAR origin to
+the fitted circle's centre, v_h the head axis, and the heading error is
+``phi = atan2(det[v_h; v_t], v_h . v_t)``. In our laser frame (x along the head, y left,
+DESIGN §5) v_h = (1, 0), so phi is the target's bearing, counter-clockwise positive: phi > 0
+means the target is to the left and the PD law (:mod:`onboard.control.steering`) turns left.
+
+Detection: the scan's valid beams are split into clusters wherever two neighbouring points are
+farther apart than ``cluster_gap_m`` (plus a margin growing with range), each cluster with
+enough points gets an algebraic (Kasa) circle fit refined by Gauss-Newton on the geometric
+distances, and it is accepted when the radius is in range, the RMS residual small, and the arc
+faces the LiDAR (the centre lies beyond the points). Of several candidates the one nearest the
+previous detection wins, else the nearest.
+
+Following: ``speed`` is CREEP while the centre distance exceeds ``standoff_m +
+standoff_band_m`` and STOP once it is within ``standoff_m`` (hysteresis in between); ``hold``
+tells the caller to pause the gait. Without a detection for ``lost_timeout_s`` the follower
+reports ``lost`` and STOP.
+
+Units: metres, radians, seconds; positions in the laser frame of the scan.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from onboard.control.steering import PdSteering, SteeringParams
+from onboard.datatypes import FloatArray, LaserScan
+
+
+class TargetParams(BaseModel):
+    """Target detector and follower parameters (metres, seconds)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    min_radius_m: float = Field(0.03, gt=0.0, description="smallest accepted target radius")
+    max_radius_m: float = Field(0.3, gt=0.0, description="largest accepted target radius")
+    max_residual_m: float = Field(0.01, gt=0.0, description="largest RMS circle-fit residual")
+    min_points: int = Field(5, ge=3, description="fewest points in a cluster to fit")
+    cluster_gap_m: float = Field(0.05, gt=0.0, description="neighbour gap that splits clusters")
+    max_range_m: float = Field(4.0, gt=0.0, description="ignore points beyond this range")
+    standoff_m: float = Field(0.6, gt=0.0, description="LiDAR-to-target-centre distance to keep")
+    standoff_band_m: float = Field(
+        0.05, ge=0.0, description="creep again once farther than standoff + band"
+    )
+    lost_timeout_s: float = Field(1.0, gt=0.0, description="no detection this long = lost")
+    association_gate_m: float = Field(
+        0.5, gt=0.0, description="a candidate this near the previous detection is preferred"
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TargetParams:
+        if self.min_radius_m >= self.max_radius_m:
+            raise ValueError("min_radius_m must be smaller than max_radius_m")
+        return self
+
+
+@dataclass(frozen=True, slots=True)
+class TargetDetection:
+    """A round target in the laser frame: centre (m), radius (m), RMS fit residual (m)."""
+
+    stamp_s: float
+    x_m: float
+    y_m: float
+    radius_m: float
+    residual_m: float
+    point_count: int
+
+    @property
+    def distance_m(self) -> float:
+        """LiDAR origin to the target's centre, metres."""
+        return math.hypot(self.x_m, self.y_m)
+
+    @property
+    def bearing_rad(self) -> float:
+        """Paper eq. 6 with v_h = (1, 0): atan2(det[v_h; v_t], v_h . v_t), counter-clockwise."""
+        return heading_error(1.0, 0.0, self.x_m, self.y_m)
+
+
+def heading_error(vh_x: float, vh_y: float, vt_x: float, vt_y: float) -> float:
+    """Paper eq. 6: the signed angle from v_h to v_t, phi = atan2(det[v_h; v_t], v_h . v_t)."""
+    return math.atan2(vh_x * vt_y - vh_y * vt_x, vh_x * vt_x + vh_y * vt_y)
+
+
+def fit_circle(points: FloatArray) -> tuple[float, float, float, float] | None:
+    """Least-squares circle (cx, cy, r, rms residual) through N x 2 points, or None."""
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[0] < 3 or pts.shape[1] != 2:
+        return None
+    mean = pts.mean(axis=0)
+    q = pts - mean  # centred for conditioning
+    # Kasa: x^2 + y^2 + D x + E y + F = 0, linear least squares
+    a = np.column_stack([q, np.ones(q.shape[0])])
+    b = -(q**2).sum(axis=1)
+    sol, _, rank, _ = np.linalg.lstsq(a, b, rcond=None)
+    if rank < 3:
+        return None  # collinear points: no circle
+    cx, cy = -sol[0] / 2.0, -sol[1] / 2.0
+    r2 = cx * cx + cy * cy - sol[2]
+    if not (np.isfinite(r2) and r2 > 0.0):
+        return None
+    c = np.array([cx, cy])
+    r = math.sqrt(r2)
+    for _ in range(10):  # Gauss-Newton on the geometric distances |p - c| - r
+        diff = q - c
+        dist = np.hypot(*diff.T)
+        if np.any(dist < 1e-12):
+            break
+        res = dist - r
+        jac = np.column_stack([-diff / dist[:, None], -np.ones(q.shape[0])])
+        delta, *_ = np.linalg.lstsq(jac, -res, rcond=None)
+        c = c + delta[:2]
+        r = r + float(delta[2])
+        if float(np.abs(delta).max()) < 1e-9:
+            break
+    if not (math.isfinite(r) and r > 0.0 and np.all(np.isfinite(c))):
+        return None
+    rms = float(np.sqrt(np.mean((np.hypot(*(q - c).T) - r) ** 2)))
+    return float(c[0] + mean[0]), float(c[1] + mean[1]), r, rms
+
+
+def _clusters(
+    xy: FloatArray, ranges: FloatArray, gap_m: float, step_rad: float
+) -> list[FloatArray]:
+    """Split consecutive points where neighbours are farther apart than the gap."""
+    if xy.shape[0] == 0:
+        return []
+    jump = np.hypot(*np.diff(xy, axis=0).T)
+    allowed = gap_m + 2.0 * ranges[1:] * step_rad  # a beam spacing's worth of margin
+    cuts = np.flatnonzero(jump > allowed) + 1
+    groups = np.split(xy, cuts)
+    # the scan wraps around: join the last and first groups if they touch
+    if len(groups) > 1 and float(np.hypot(*(xy[0] - xy[-1]))) <= gap_m + 2.0 * ranges[0] * step_rad:
+        groups[0] = np.vstack([groups[-1], groups[0]])
+        groups.pop()
+    return groups
+
+
+def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetection]:
+    """Every round target candidate in ``scan`` that passes the radius and residual tests."""
+    valid = scan.valid_mask() & (np.nan_to_num(scan.ranges_m, nan=np.inf) <= params.max_range_m)
+    if np.count_nonzero(valid) < params.min_points:
+        return []
+    order = np.argsort(np.mod(scan.angles_rad[valid], 2.0 * math.pi))
+    ang = scan.angles_rad[valid][order]
+    rng = scan.ranges_m[valid][order]
+    xy = np.column_stack([rng * np.cos(ang), rng * np.sin(ang)])
+    steps = np.diff(np.mod(ang, 2.0 * math.pi))
+    step_rad = float(np.median(steps)) if steps.size else 0.0
+    found: list[TargetDetection] = []
+    for group in _clusters(xy, rng, params.cluster_gap_m, step_rad):
+        if group.shape[0] < params.min_points:
+            continue
+        fit = fit_circle(group)
+        if fit is None:
+            continue
+        cx, cy, r, rms = fit
+        if not (params.min_radius_m <= r <= params.max_radius_m) or rms > params.max_residual_m:
+            continue
+        # the visible arc faces the LiDAR: the centre is farther than the points
+        if math.hypot(cx, cy) <= float(np.hypot(*group.T).mean()):
+            continue
+        found.append(TargetDetection(scan.stamp_s, cx, cy, r, rms, int(group.shape[0])))
+    return found
+
+
+def detect_target(
+    scan: LaserScan, params: TargetParams, previous: TargetDetection | None = None
+) -> TargetDetection | None:
+    """The round target in ``scan``: nearest ``previous`` if within the gate, else nearest."""
+    found = detect_targets(scan, params)
+    if not found:
+        return None
+    if previous is not None:
+        near = [
+            d
+            for d in found
+            if math.hypot(d.x_m - previous.x_m, d.y_m - previous.y_m) <= params.association_gate_m
+        ]
+        if near:
+            return min(near, key=lambda d: math.hypot(d.x_m - previous.x_m, d.y_m - previous.y_m))
+    return min(found, key=lambda d: d.distance_m)
+
+
+class Speed(Enum):
+    """What the follower asks of the gait."""
+
+    STOP = "stop"
+    CREEP = "creep"
+
+
+@dataclass(frozen=True, slots=True)
+class FollowOutput:
+    """One follower step: heading error ``phi_rad`` (eq. 6, > 0 = target left), the
+    steering value ``steering_rad`` (> 0 turns left), ``distance_m`` to the target's centre
+    (nan if never seen), the ``speed`` command (``hold`` = pause the gait), ``lost`` and why."""
+
+    phi_rad: float
+    steering_rad: float
+    distance_m: float
+    speed: Speed
+    lost: bool
+    reason: str
+    detection: TargetDetection | None
+
+    @property
+    def hold(self) -> bool:
+        return self.speed is Speed.STOP
+
+
+class TargetFollower:
+    """Follows a round target with the PD law at a stand-off distance; time passed in (s)."""
+
+    def __init__(self, params: TargetParams, steering: SteeringParams | None = None) -> None:
+        self.params = params
+        self._pd = PdSteering(steering)
+        self.reset(0.0)
+
+    def reset(self, t_s: float) -> None:
+        """Start a new follow at ``t_s``: no target yet (lost after the timeout)."""
+        self._pd.reset()
+        self._start_t_s = t_s
+        self._last: TargetDetection | None = None
+        self._last_seen_t_s: float | None = None
+        self._speed = Speed.STOP
+
+    def set_steering(self, steering: SteeringParams) -> None:
+        self._pd.set_params(steering)
+
+    def set_params(self, params: TargetParams) -> None:
+        self.params = params
+
+    @property
+    def last_detection(self) -> TargetDetection | None:
+        return self._last
+
+    def observe(self, t_s: float, scan: LaserScan) -> TargetDetection | None:
+        """Feed one scan (its laser frame is the head's); returns the detection, if any."""
+        det = detect_target(scan, self.params, self._last)
+        if det is not None:
+            self._last = det
+            self._last_seen_t_s = t_s
+        return det
+
+    def step(self, t_s: float, scan: LaserScan | None = None) -> FollowOutput:
+        """One control tick; ``scan`` (optional) is observed first."""
+        if scan is not None:
+            self.observe(t_s, scan)
+        p = self.params
+        seen = self._last_seen_t_s
+        if seen is None or t_s - seen > p.lost_timeout_s:
+            if seen is not None or t_s - self._start_t_s > p.lost_timeout_s:
+                self._speed = Speed.STOP
+                self._pd.reset()
+                why = "target not seen" if seen is None else "target lost"
+                reason = f"{why} for more than {p.lost_timeout_s:.1f} s"
+                return FollowOutput(0.0, 0.0, math.nan, Speed.STOP, True, reason, None)
+            return FollowOutput(0.0, 0.0, math.nan, Speed.STOP, False, "searching", None)
+        det = self._last
+        assert det is not None  # seen implies a detection
+        distance = det.distance_m
+        if distance <= p.standoff_m:
+            self._speed = Speed.STOP
+        elif distance > p.standoff_m + p.standoff_band_m:
+            self._speed = Speed.CREEP
+        phi = det.bearing_rad
+        # no integration while the body stands still: it cannot turn then
+        u = self._pd.step(t_s, phi) if self._speed is Speed.CREEP else self._pd.u_rad
+        return FollowOutput(phi, u, distance, self._speed, False, "following", det)

@@ -1,0 +1,114 @@
+"""Tests of onboard.control.target (paper eq. 6)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.control.steering import SteeringParams
+from onboard.control.target import (
+    Speed,
+    TargetFollower,
+    TargetParams,
+    detect_target,
+    fit_circle,
+    heading_error,
+)
+from onboard.datatypes import LaserScan
+
+BEAMS = np.linspace(-math.pi, math.pi, 1600, endpoint=False)
+
+
+def _cast(circles: list[tuple[float, float, float]], walls_x: float | None = None) -> np.ndarray:
+    """Exact ranges from the origin to circles (cx, cy, r) and an optional wall x = walls_x."""
+    r = np.full(BEAMS.shape, np.inf)
+    d = np.column_stack([np.cos(BEAMS), np.sin(BEAMS)])
+    for cx, cy, rad in circles:
+        b = d @ np.array([cx, cy])
+        disc = b**2 - (cx**2 + cy**2 - rad**2)
+        hit = (disc >= 0) & (b - np.sqrt(np.maximum(disc, 0)) > 0)
+        r = np.where(hit, np.minimum(r, b - np.sqrt(np.maximum(disc, 0))), r)
+    if walls_x is not None:
+        with np.errstate(divide="ignore"):
+            t = walls_x / d[:, 0]
+        r = np.where((t > 0) & (t < r), t, r)
+    return r
+
+
+def _scan(t: float, ranges: np.ndarray) -> LaserScan:
+    return LaserScan(stamp_s=t, angles_rad=BEAMS.copy(), ranges_m=ranges)
+
+
+def test_eq6_sign_and_values() -> None:
+    assert heading_error(1.0, 0.0, 1.0, 1.0) == pytest.approx(math.pi / 4)
+    assert heading_error(1.0, 0.0, 1.0, -1.0) == pytest.approx(-math.pi / 4)
+    assert heading_error(0.0, 1.0, 1.0, 0.0) == pytest.approx(-math.pi / 2)
+
+
+def test_fit_circle_recovers_a_noisy_arc() -> None:
+    rng = np.random.default_rng(1)
+    th = np.linspace(2.0, 4.0, 40)
+    pts = np.column_stack([2.0 + 0.1 * np.cos(th), 0.5 + 0.1 * np.sin(th)])
+    fit = fit_circle(pts + rng.normal(0, 0.001, pts.shape))
+    assert fit is not None
+    cx, cy, r, rms = fit
+    assert (cx, cy, r) == pytest.approx((2.0, 0.5, 0.1), abs=0.005)
+    assert rms < 0.002
+    assert fit_circle(np.zeros((2, 2))) is None
+    assert fit_circle(np.column_stack([np.arange(5.0), np.zeros(5)])) is None
+
+
+def test_detects_the_round_target_and_rejects_a_wall() -> None:
+    params = TargetParams()
+    scan = _scan(0.0, _cast([(1.0, 0.3, 0.1)], walls_x=3.0))
+    det = detect_target(scan, params)
+    assert det is not None
+    assert (det.x_m, det.y_m, det.radius_m) == pytest.approx((1.0, 0.3, 0.1), abs=0.01)
+    assert det.bearing_rad == pytest.approx(math.atan2(0.3, 1.0), abs=0.01)
+    assert detect_target(_scan(0.0, _cast([], walls_x=1.0)), params) is None
+    big = _scan(0.0, _cast([(2.0, 0.0, 0.6)]))
+    assert detect_target(big, params) is None  # radius out of range
+
+
+def test_prefers_the_candidate_near_the_previous_detection() -> None:
+    params = TargetParams()
+    scan = _scan(0.0, _cast([(1.0, 0.0, 0.1), (0.0, 2.0, 0.1)]))
+    nearest = detect_target(scan, params)
+    assert nearest is not None and nearest.x_m == pytest.approx(1.0, abs=0.01)
+    prev = detect_target(_scan(0.0, _cast([(0.1, 2.0, 0.1)])), params)
+    tracked = detect_target(scan, params, prev)
+    assert tracked is not None and tracked.y_m == pytest.approx(2.0, abs=0.01)
+
+
+def test_bad_scans_are_safe() -> None:
+    params = TargetParams()
+    nan = _scan(0.0, np.full(BEAMS.shape, np.nan))
+    assert detect_target(nan, params) is None
+    tiny = LaserScan(0.0, np.array([0.0, 0.1]), np.array([1.0, 1.0]))
+    assert detect_target(tiny, params) is None
+
+
+def test_follower_creeps_stops_at_standoff_and_reports_loss() -> None:
+    params = TargetParams(standoff_m=0.6, standoff_band_m=0.05, lost_timeout_s=1.0)
+    follower = TargetFollower(params, SteeringParams())
+    far = follower.step(0.0, _scan(0.0, _cast([(1.5, 0.3, 0.1)])))
+    assert far.speed is Speed.CREEP and not far.hold and not far.lost
+    assert far.phi_rad > 0.0 and far.steering_rad > 0.0  # target left: turn left
+    near = follower.step(0.1, _scan(0.1, _cast([(0.55, 0.0, 0.1)])))
+    assert near.speed is Speed.STOP and near.hold
+    band = follower.step(0.2, _scan(0.2, _cast([(0.63, 0.0, 0.1)])))
+    assert band.speed is Speed.STOP  # hysteresis
+    gone = follower.step(0.7, _scan(0.7, _cast([])))
+    assert not gone.lost  # not yet past the timeout
+    lost = follower.step(1.3, None)
+    assert lost.lost and lost.speed is Speed.STOP and "lost" in lost.reason
+
+
+def test_follower_never_seeing_a_target_reports_it() -> None:
+    follower = TargetFollower(TargetParams(lost_timeout_s=0.5))
+    follower.reset(10.0)
+    assert not follower.step(10.2).lost
+    out = follower.step(10.6)
+    assert out.lost and "not seen" in out.reason

@@ -1,0 +1,157 @@
+"""Gauss-Newton scan matching on the multi-resolution occupancy map (Bao et al. 2024, eq. 1-2).
+
+The pose ξ = (x, y, θ) of the laser in the world minimises Σ_i [1 − M(S_i(ξ))]², where S_i(ξ) is
+scan end point i moved into the world by ξ and M the map's occupancy probability, bilinearly
+interpolated between cell centres together with its gradient ∇M (Kohlbrecher et al., "A flexible
+and scalable SLAM system with full 3D motion estimation", SSRR 2011, eq. 4-13). Linearising
+M(S_i(ξ + Δξ)) ≈ M(S_i(ξ)) + ∇M · ∂S_i/∂ξ · Δξ gives the step
+
+    Δξ = H⁻¹ Σ_i [∇M ∂S_i/∂ξ]ᵀ [1 − M(S_i(ξ))],   H = Σ_i [∇M ∂S_i/∂ξ]ᵀ [∇M ∂S_i/∂ξ],
+
+    ∂S_i/∂ξ = [[1, 0, −sin θ·p_x − cos θ·p_y], [0, 1, cos θ·p_x − sin θ·p_y]].
+
+Matching runs coarse to fine, each level starting from the previous level's result; as in
+hector_slam one step is taken before the loop, the rotation step is clamped, and there is no
+damping. Unlike hector the loop stops early once the step is negligible (it saves time only).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from onboard.slam.grid import FloatArray, LogOddsGrid
+
+
+@dataclass(frozen=True, slots=True)
+class LevelResult:
+    """Gauss-Newton state after the last step on one level."""
+
+    pose: FloatArray
+    hessian: FloatArray
+    residual_sq_sum: float
+    points_inside: int
+
+
+def _linearise(
+    grid: LogOddsGrid, points: FloatArray, pose: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, int]:
+    """H (3x3), the gradient-weighted residual sum g (3,), the residuals and the inside count.
+
+    ``points`` (n, 2) in the laser frame, metres; ``pose`` (x_m, y_m, yaw_rad) in the world.
+    """
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    px, py = points[:, 0], points[:, 1]
+    inv_res = 1.0 / grid.resolution_m
+    # Map coordinates with cell centres at integers.
+    u = (c * px - s * py + (pose[0] - grid.origin_x_m)) * inv_res - 0.5
+    v = (s * px + c * py + (pose[1] - grid.origin_y_m)) * inv_res - 0.5
+    w, h = grid.width, grid.height
+    inside = (u >= 0.0) & (u < w - 1) & (v >= 0.0) & (v < h - 1)
+    u0 = np.floor(u)
+    v0 = np.floor(v)
+    fu = u - u0
+    fv = v - v0
+    lin = np.where(inside, v0 * w + u0, 0.0).astype(np.intp)
+    flat = grid.prob.reshape(-1)
+    m00 = flat.take(lin)
+    m10 = flat.take(lin + 1)
+    m01 = flat.take(lin + w)
+    m11 = flat.take(lin + (w + 1))
+    a = m10 - m00
+    b = m11 - m01
+    val = m00 + fu * a + fv * (m01 - m00 + fu * (b - a))
+    gu = a + fv * (b - a)
+    gv = (m01 - m00) + fu * (m11 - m10 - m01 + m00)
+    gu = np.where(inside, gu, 0.0) * inv_res
+    gv = np.where(inside, gv, 0.0) * inv_res
+    resid = np.where(inside, 1.0 - val, 0.0)
+    jac = np.empty((points.shape[0], 3), dtype=np.float64)
+    jac[:, 0] = gu
+    jac[:, 1] = gv
+    jac[:, 2] = gu * (-s * px - c * py) + gv * (c * px - s * py)
+    hess = jac.T @ jac
+    grad = jac.T @ resid
+    return hess, grad, resid, int(np.count_nonzero(inside))
+
+
+def match_level(
+    grid: LogOddsGrid,
+    points: FloatArray,
+    start: FloatArray,
+    *,
+    iterations: int,
+    max_rotation_step_rad: float,
+    converge_m: float,
+    converge_rad: float,
+) -> LevelResult:
+    """Gauss-Newton on one level: one step, then up to ``iterations`` more."""
+    pose = np.array(start, dtype=np.float64)
+    hess = np.zeros((3, 3))
+    rss = 0.0
+    inside = 0
+    for _ in range(iterations + 1):
+        hess, grad, resid, inside = _linearise(grid, points, pose)
+        rss = float(resid @ resid)
+        if inside < 3:
+            break
+        try:
+            step = np.linalg.solve(hess, grad)
+        except np.linalg.LinAlgError:
+            break
+        if not np.all(np.isfinite(step)):
+            break
+        step[2] = min(max(step[2], -max_rotation_step_rad), max_rotation_step_rad)
+        pose += step
+        if math.hypot(step[0], step[1]) < converge_m and abs(step[2]) < converge_rad:
+            break
+    pose[2] = math.remainder(pose[2], 2.0 * math.pi)
+    return LevelResult(pose=pose, hessian=hess, residual_sq_sum=rss, points_inside=inside)
+
+
+def match_scan(
+    levels: list[LogOddsGrid],
+    points_by_level: list[FloatArray],
+    start: FloatArray,
+    *,
+    iterations_fine: int,
+    iterations_coarse: int,
+    max_rotation_step_rad: float,
+    converge_m: float,
+    converge_rad: float,
+) -> LevelResult:
+    """Match coarse to fine; ``points_by_level[k]`` are the laser-frame points used on level k."""
+    pose = np.array(start, dtype=np.float64)
+    result: LevelResult | None = None
+    for k in range(len(levels) - 1, -1, -1):
+        result = match_level(
+            levels[k],
+            points_by_level[k],
+            pose,
+            iterations=iterations_fine if k == 0 else iterations_coarse,
+            max_rotation_step_rad=max_rotation_step_rad,
+            converge_m=converge_m,
+            converge_rad=converge_rad,
+        )
+        pose = result.pose
+    if result is None:
+        raise ValueError("at least one map level is needed")
+    return result
+
+
+def occupancy_at(grid: LogOddsGrid, xy_m: FloatArray) -> FloatArray:
+    """Bilinearly interpolated occupancy probability at world points (n, 2); 0.5 outside."""
+    u = (xy_m[:, 0] - grid.origin_x_m) / grid.resolution_m - 0.5
+    v = (xy_m[:, 1] - grid.origin_y_m) / grid.resolution_m - 0.5
+    w, h = grid.width, grid.height
+    inside = (u >= 0.0) & (u < w - 1) & (v >= 0.0) & (v < h - 1)
+    u0, v0 = np.floor(u), np.floor(v)
+    fu, fv = u - u0, v - v0
+    lin = np.where(inside, v0 * w + u0, 0.0).astype(np.intp)
+    flat = grid.prob.reshape(-1)
+    m00, m10 = flat.take(lin), flat.take(lin + 1)
+    m01, m11 = flat.take(lin + w), flat.take(lin + (w + 1))
+    val = (1 - fv) * ((1 - fu) * m00 + fu * m10) + fv * ((1 - fu) * m01 + fu * m11)
+    return np.where(inside, val, 0.5)

@@ -1,0 +1,95 @@
+"""Parameters of the grid SLAM, gathered in one frozen model.
+
+Defaults follow the reference implementation (hector_slam's hector_mapping, DESIGN §6): 0.05 m
+cells (its launch file), three resolution levels, 5 Gauss-Newton iterations on the finest level
+and 3 on coarser ones plus one before the loop, rotation steps clamped to ±0.2 rad, log-odds
+updates of p=0.4 (free) and p=0.9 (occupied), map updates after 0.4 m or 0.06 rad of motion,
+points nearer than 0.4 m dropped. The IMU limit of 1.5° is the LiDAR's tolerance to tilt.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class SlamParams(BaseModel):
+    """Everything the SLAM front-end can be tuned with; units are in the field names."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # The map.
+    map_resolution_m: float = Field(0.05, gt=0.0, le=1.0)
+    map_size_m: tuple[float, float] = (50.0, 50.0)
+    map_grows: bool = True
+    map_max_size_m: float = Field(400.0, gt=0.0)
+    map_growth_step_m: float = Field(10.0, gt=0.0)
+    levels: int = Field(3, ge=1, le=6)
+
+    # Occupancy updates (probabilities of the inverse sensor model).
+    free_probability: float = Field(0.4, gt=0.0, lt=0.5)
+    occupied_probability: float = Field(0.9, gt=0.5, lt=1.0)
+    log_odds_limit: float = Field(8.0, gt=0.0)
+    update_distance_m: float = Field(0.4, ge=0.0)
+    update_angle_rad: float = Field(0.06, ge=0.0)
+
+    # Scan points.
+    min_range_m: float = Field(0.4, ge=0.0)
+    min_points: int = Field(20, ge=3)
+
+    # Gauss-Newton scan matching.
+    iterations_fine: int = Field(5, ge=0, le=50)
+    iterations_coarse: int = Field(3, ge=0, le=50)
+    max_rotation_step_rad: float = Field(0.2, gt=0.0)
+    convergence_translation_m: float = Field(1e-4, ge=0.0)
+    convergence_rotation_rad: float = Field(1e-4, ge=0.0)
+
+    # Match acceptance: a match is rejected when it moves the pose further than these from the
+    # prediction, or when too few end points that land on known cells land near walls.
+    max_correction_m: float = Field(0.5, gt=0.0)
+    max_correction_rad: float = Field(0.5, gt=0.0)
+    min_inlier_share: float = Field(0.3, ge=0.0, le=1.0)
+    min_known_share: float = Field(0.3, ge=0.0, le=1.0)
+
+    # Motion prediction between scans.
+    predict_velocity: bool = True
+    max_speed_mps: float = Field(2.0, gt=0.0)
+    max_yaw_rate_radps: float = Field(3.0, gt=0.0)
+
+    # IMU fusion.
+    tilt_limit_deg: float = Field(1.5, gt=0.0, le=90.0)
+    imu_max_gap_s: float = Field(0.5, gt=0.0)
+    imu_history_s: float = Field(3.0, gt=0.0)
+
+    # Uncertainty: the pose covariance is sigma² · H⁻¹ with sigma the residual spread, floored.
+    covariance_floor_m2: float = Field(1e-6, gt=0.0)
+    covariance_floor_rad2: float = Field(1e-6, gt=0.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> SlamParams:
+        w, h = self.map_size_m
+        if not (w > 0.0 and h > 0.0 and math.isfinite(w) and math.isfinite(h)):
+            raise ValueError("map_size_m must be two positive finite lengths")
+        if max(w, h) > self.map_max_size_m:
+            raise ValueError("map_size_m exceeds map_max_size_m")
+        cells = (w / self.map_resolution_m) * (h / self.map_resolution_m)
+        if cells > 4.0e8:
+            raise ValueError("map_size_m / map_resolution_m gives an unreasonably large grid")
+        return self
+
+    @property
+    def log_odds_free(self) -> float:
+        """Log-odds added to a cell a beam passed through (negative)."""
+        p = self.free_probability
+        return math.log(p / (1.0 - p))
+
+    @property
+    def log_odds_occupied(self) -> float:
+        """Log-odds added to the cell a beam ended in (positive)."""
+        p = self.occupied_probability
+        return math.log(p / (1.0 - p))
+
+    @property
+    def tilt_limit_rad(self) -> float:
+        return math.radians(self.tilt_limit_deg)

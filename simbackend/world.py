@@ -249,6 +249,10 @@ class SimWorld:
         self._check_open()
         self._body.set_joint_targets(angles_rad)
 
+    def joint_targets(self) -> tuple[float, ...]:
+        """The 16 position targets in force, rad (after clamping)."""
+        return self._body.joint_targets
+
     def joint_angles(self) -> FloatArray:
         """The 16 actual joint angles, rad, joint 1 first."""
         self._check_open()

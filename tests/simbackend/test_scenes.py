@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from simbackend.scenes import (
     TargetSpec,
     list_scenes,
     load_scene,
+    parse_scene,
 )
 
 REQUIRED = {"open", "corridor", "rooms", "cluttered", "target", "unreachable"}
@@ -194,3 +196,11 @@ def test_ground_truth_view_marks_walls_and_obstacles() -> None:
     assert np.count_nonzero(view.unknown()) == 0
     with pytest.raises(ValueError, match="resolution_m"):
         occupancy_view(scene, 0.0)
+
+
+def test_the_documented_example_is_a_valid_scene() -> None:
+    doc = Path(__file__).parents[2] / "docs" / "scenes.md"
+    example = doc.read_text().split("```toml", 1)[1].split("```", 1)[0]
+    scene = parse_scene(tomllib.loads(example), source=str(doc))
+    assert scene.target is not None
+    assert {o.shape for o in scene.obstacles} == {"box", "cylinder"}

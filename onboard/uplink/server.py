@@ -287,7 +287,6 @@ class UplinkServer:
         self._connections += 1
         client = await self._handshake(ws)
         if client is None:
-            self._handshake_failures += 1
             return
         sender = asyncio.get_running_loop().create_task(self._sender(client))
         try:
@@ -303,6 +302,7 @@ class UplinkServer:
         try:
             raw = await asyncio.wait_for(ws.recv(), p.hello_timeout_s)
         except TimeoutError:
+            self._handshake_failures += 1
             await ws.close(CloseCode.HELLO_TIMEOUT, f"no hello within {p.hello_timeout_s:g} s")
             return None
         except ConnectionClosed:
@@ -357,6 +357,7 @@ class UplinkServer:
         close: CloseCode,
         field_name: str | None = None,
     ) -> None:
+        self._handshake_failures += 1
         log.info("uplink handshake refused (%s): %s", code.value, message)
         with contextlib.suppress(ConnectionClosed):
             await ws.send(

@@ -1,0 +1,367 @@
+"""Planner benchmark: our RRT-Connect / RRT beside OMPL's RRTConnect / RRT.
+
+Three 400 x 400 maps at 0.05 m (20 m x 20 m), already inflated: random boxes, a maze with a
+few loops, rooms with doors. The same start/goal pairs go to every planner. For each we print
+the success rate, the median and p90 planning time (solve plus simplification, wall clock) and
+the median ratio of path length to the optimal any-angle length. The optimal reference is a
+visibility graph over the convex corners of the blocked cells, computed here with its own
+segment test (a segment is valid when its open part meets no blocked cell's interior), which
+also checks every returned path.
+
+OMPL gets the same grid: state validity = the cell lookup, motion validity = the same exact
+grid traversal our planner uses (so both pay the same per-check cost; the difference is the
+algorithm and the simplifier); it runs with its defaults (range = 0.2 x extent) and
+``simplifySolution()``.
+
+    .venv/bin/python bench/planning.py [--queries 60] [--seed 1] [--no-ompl] [--maps boxes,maze]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
+import numpy.typing as npt
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from onboard.planning import plan_on_grid
+from onboard.planning.collision import GridChecker
+from onboard.planning.route import find_route
+
+N = 400
+RES = 0.05
+Grid = npt.NDArray[np.bool_]
+Point = tuple[float, float]
+
+
+# ----------------------------------------------------------------------------- maps
+def _rect(g: Grid, x0_m: float, y0_m: float, x1_m: float, y1_m: float) -> None:
+    a, b = max(0, round(x0_m / RES)), min(N, round(x1_m / RES))
+    c, d = max(0, round(y0_m / RES)), min(N, round(y1_m / RES))
+    g[c:d, a:b] = True
+
+
+def boxes_map(rng: np.random.Generator) -> Grid:
+    g = np.zeros((N, N), dtype=bool)
+    for _ in range(45):
+        w, h = rng.uniform(0.6, 3.0, 2)
+        x, y = rng.uniform(0.0, 20.0 - w), rng.uniform(0.0, 20.0 - h)
+        _rect(g, x, y, x + w, y + h)
+    return g
+
+
+def maze_map(rng: np.random.Generator) -> Grid:
+    """An 8 x 8 maze of 2.5 m cells, walls 0.5 m thick (inflated), ~10 extra openings."""
+    n, cell, wall = 8, 2.5, 0.5
+    g = np.zeros((N, N), dtype=bool)
+    right = np.ones((n, n), dtype=bool)  # wall east of cell (i, j)
+    up = np.ones((n, n), dtype=bool)  # wall north of cell (i, j)
+    seen = np.zeros((n, n), dtype=bool)
+    stack = [(0, 0)]
+    seen[0, 0] = True
+    while stack:
+        i, j = stack[-1]
+        nbrs = [
+            (i + di, j + dj)
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= i + di < n and 0 <= j + dj < n and not seen[i + di, j + dj]
+        ]
+        if not nbrs:
+            stack.pop()
+            continue
+        a, b = nbrs[int(rng.integers(len(nbrs)))]
+        if a != i:
+            right[min(i, a), j] = False
+        else:
+            up[i, min(j, b)] = False
+        seen[a, b] = True
+        stack.append((a, b))
+    for _ in range(10):
+        i, j = rng.integers(0, n - 1, 2)
+        if rng.random() < 0.5:
+            right[i, j] = False
+        else:
+            up[i, j] = False
+    for i in range(n):
+        for j in range(n):
+            x, y = i * cell, j * cell
+            if right[i, j] and i < n - 1:
+                _rect(
+                    g, x + cell - wall / 2, y - wall / 2, x + cell + wall / 2, y + cell + wall / 2
+                )
+            if up[i, j] and j < n - 1:
+                _rect(
+                    g, x - wall / 2, y + cell - wall / 2, x + cell + wall / 2, y + cell + wall / 2
+                )
+    return g
+
+
+def rooms_map(rng: np.random.Generator) -> Grid:
+    """4 x 4 rooms of 5 m, walls 0.5 m thick, doors 0.6 m wide (inflated) at random places."""
+    n, room, wall, door = 4, 5.0, 0.5, 0.6
+    g = np.zeros((N, N), dtype=bool)
+    for k in range(1, n):
+        c = k * room
+        _rect(g, c - wall / 2, 0.0, c + wall / 2, 20.0)
+        _rect(g, 0.0, c - wall / 2, 20.0, c + wall / 2)
+    for k in range(1, n):
+        c = k * room
+        for r in range(n):
+            for vertical in (True, False):
+                if rng.random() < 0.2:
+                    continue  # some walls have no door
+                s = r * room + rng.uniform(wall / 2 + 0.3, room - wall / 2 - door - 0.3)
+                if vertical:
+                    g[
+                        round(s / RES) : round((s + door) / RES),
+                        round((c - wall / 2) / RES) : round((c + wall / 2) / RES),
+                    ] = False
+                else:
+                    g[
+                        round((c - wall / 2) / RES) : round((c + wall / 2) / RES),
+                        round(s / RES) : round((s + door) / RES),
+                    ] = False
+    return g
+
+
+# ------------------------------------------------------------ independent reference
+def visible(g: Grid, p: Point, q: Point) -> bool:
+    """True when the open segment p-q (cell units) meets no blocked cell's interior."""
+    h, w = g.shape
+    (x0, y0), (x1, y1) = p, q
+    dx, dy = x1 - x0, y1 - y0
+    ts = [np.array([0.0, 1.0])]
+    if dx != 0.0:
+        lo, hi = sorted((x0, x1))
+        ks = np.arange(math.ceil(lo), math.floor(hi) + 1)
+        ts.append((ks - x0) / dx)
+    if dy != 0.0:
+        lo, hi = sorted((y0, y1))
+        ks = np.arange(math.ceil(lo), math.floor(hi) + 1)
+        ts.append((ks - y0) / dy)
+    t = np.unique(np.clip(np.concatenate(ts), 0.0, 1.0))
+    mid = 0.5 * (t[:-1] + t[1:])
+    mid = mid[np.diff(t) > 1e-12]
+    if mid.size == 0:
+        return True
+    mx, my = x0 + dx * mid, y0 + dy * mid
+
+    def blocked_at(cx: npt.NDArray[np.int64], cy: npt.NDArray[np.int64]) -> npt.NDArray[np.bool_]:
+        inside = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+        out = ~inside
+        out[inside] = g[cy[inside], cx[inside]]
+        return out
+
+    cx, cy = np.floor(mx).astype(np.int64), np.floor(my).astype(np.int64)
+    on_x = (dx == 0.0) and float(x0).is_integer()
+    on_y = (dy == 0.0) and float(y0).is_integer()
+    if on_x:  # along a vertical grid line: blocked only where both sides are
+        return not bool(np.any(blocked_at(cx - 1, cy) & blocked_at(cx, cy)))
+    if on_y:
+        return not bool(np.any(blocked_at(cx, cy - 1) & blocked_at(cx, cy)))
+    return not bool(np.any(blocked_at(cx, cy)))
+
+
+def path_valid(g: Grid, pts_m: list[Point]) -> bool:
+    c = [(x / RES, y / RES) for x, y in pts_m]
+    return all(visible(g, c[i], c[i + 1]) for i in range(len(c) - 1))
+
+
+class Reference:
+    """Shortest any-angle paths by a visibility graph over the blocked cells' convex corners."""
+
+    def __init__(self, g: Grid) -> None:
+        self.g = g
+        pad = np.ones((N + 2, N + 2), dtype=bool)
+        pad[1:-1, 1:-1] = g
+        # vertex (i, j) touches cells [j-1..j] x [i-1..i] -> pad indices [j..j+1] x [i..i+1]
+        count = (
+            pad[:-1, :-1].astype(int) + pad[:-1, 1:] + pad[1:, :-1] + pad[1:, 1:]
+        )  # shape (N+1, N+1), indexed [vy, vx]
+        vy, vx = np.nonzero(count == 1)
+        self.verts = [(float(x), float(y)) for x, y in zip(vx, vy, strict=True)]
+        n = len(self.verts)
+        rows, cols, vals = [], [], []
+        for i in range(n):
+            for j in range(i + 1, n):
+                if visible(g, self.verts[i], self.verts[j]):
+                    d = math.dist(self.verts[i], self.verts[j])
+                    rows += [i, j]
+                    cols += [j, i]
+                    vals += [d, d]
+        self._edges = (rows, cols, vals)
+
+    def length_m(self, s: Point, t: Point) -> float:
+        """Optimal length (m) between two world points; inf when they are not connected."""
+        a, b = (s[0] / RES, s[1] / RES), (t[0] / RES, t[1] / RES)
+        if visible(self.g, a, b):
+            return math.dist(a, b) * RES
+        n = len(self.verts)
+        rows, cols, vals = (list(x) for x in self._edges)
+        for k, p in ((n, a), (n + 1, b)):
+            for i, v in enumerate(self.verts):
+                if visible(self.g, p, v):
+                    d = math.dist(p, v)
+                    rows += [k, i]
+                    cols += [i, k]
+                    vals += [d, d]
+        m = csr_matrix((vals, (rows, cols)), shape=(n + 2, n + 2))
+        dist = dijkstra(m, directed=False, indices=n)
+        return float(dist[n + 1]) * RES
+
+
+Query = tuple[Point, Point, float]
+
+
+def queries(
+    g: Grid, ref: Reference, count: int, rng: np.random.Generator
+) -> list[tuple[Point, Point, float]]:
+    """Start/goal pairs at free cell centres, at least 5 m apart, connected; with optimal length."""
+    free = np.argwhere(~g)
+    out: list[Query] = []
+    while len(out) < count:
+        (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+        s = ((sx + 0.5) * RES, (sy + 0.5) * RES)
+        t = ((gx + 0.5) * RES, (gy + 0.5) * RES)
+        if math.dist(s, t) < 5.0:
+            continue
+        opt = ref.length_m(s, t)
+        if math.isfinite(opt):
+            out.append((s, t, opt))
+    return out
+
+
+# ----------------------------------------------------------------------------- planners
+Planner = Callable[[Grid, Point, Point, int], list[Point] | None]
+
+
+def ours_rrt_connect(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
+    return plan_on_grid(g, RES, s, t, time_budget_s=1.0, seed=seed)
+
+
+def ours_rrt(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
+    checker = GridChecker(g)
+    out = find_route(
+        checker,
+        (s[0] / RES, s[1] / RES),
+        (t[0] / RES, t[1] / RES),
+        algorithm="rrt",
+        step_cells=3.0 / RES,
+        max_iterations=50000,
+        goal_bias=0.05,
+        random_shortcuts_n=40,
+        pull_passes=6,
+        rng=np.random.default_rng(seed),
+        deadline=time.perf_counter() + 1.0,
+    )
+    return None if out.points is None else [(u * RES, v * RES) for u, v in out.points]
+
+
+def ompl_planner(name: str) -> Planner | None:
+    try:
+        from ompl import base as ob
+        from ompl import geometric as og
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        print(f"OMPL unavailable ({e}); printing our figures only", file=sys.stderr)
+        return None
+
+    def run(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
+        checker = GridChecker(g)
+        space = ob.RealVectorStateSpace(2)
+        bounds = ob.RealVectorBounds(2)
+        bounds.setLow(0.0)
+        bounds.setHigh(N * RES - 1e-9)
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+        si = ss.getSpaceInformation()
+        ss.setStateValidityChecker(lambda st: checker.point_free(st[0] / RES, st[1] / RES))
+
+        class ExactMotion(ob.MotionValidator):  # type: ignore[misc]
+            def checkMotion(self, a: object, b: object) -> bool:
+                return checker.segment_free(a[0] / RES, a[1] / RES, b[0] / RES, b[1] / RES)  # type: ignore[index]
+
+        si.setMotionValidator(ExactMotion(si))
+        st, gl = space.allocState(), space.allocState()
+        st[0], st[1], gl[0], gl[1] = s[0], s[1], t[0], t[1]
+        ss.setStartAndGoalStates(st, gl)
+        ss.setPlanner(og.RRTConnect(si) if name == "RRTConnect" else og.RRT(si))
+        ss.solve(1.0)
+        if not ss.haveExactSolutionPath():
+            return None
+        ss.simplifySolution()
+        p = ss.getSolutionPath()
+        return [(p.getState(i)[0], p.getState(i)[1]) for i in range(p.getStateCount())]
+
+    return run
+
+
+def _length(pts: list[Point]) -> float:
+    return sum(math.dist(pts[i], pts[i + 1]) for i in range(len(pts) - 1))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--queries", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--maps", default="boxes,maze,rooms")
+    ap.add_argument("--no-ompl", action="store_true")
+    args = ap.parse_args(argv)
+    if not args.no_ompl:
+        try:  # OMPL logs every solve at INFO level
+            from ompl import util as ou
+
+            ou.setLogLevel(ou.LogLevel.LOG_WARN)
+        except Exception as e:  # pragma: no cover
+            print(f"OMPL log level not set: {e}", file=sys.stderr)
+    planners: dict[str, Planner] = {"ours RRT-Connect": ours_rrt_connect, "ours RRT": ours_rrt}
+    if not args.no_ompl:
+        for name in ("RRTConnect", "RRT"):
+            p = ompl_planner(name)
+            if p is not None:
+                planners[f"OMPL {name}"] = p
+    makers = {"boxes": boxes_map, "maze": maze_map, "rooms": rooms_map}
+    print(
+        f"{'map':6} {'planner':18} {'success':>8} {'med ms':>8} {'p90 ms':>8} "
+        f"{'med len/opt':>11} {'p90 len/opt':>11} {'invalid':>7}"
+    )
+    for mname in args.maps.split(","):
+        rng = np.random.default_rng(args.seed)
+        g = makers[mname](rng)
+        ref = Reference(g)
+        qs = queries(g, ref, args.queries, rng)
+        for pname, plan in planners.items():
+            times, ratios, ok, invalid = [], [], 0, 0
+            for k, (s, t, opt) in enumerate(qs):
+                t0 = time.perf_counter()
+                pts = plan(g, s, t, k)
+                times.append(time.perf_counter() - t0)
+                if pts is None:
+                    continue
+                if (
+                    not path_valid(g, pts)
+                    or math.dist(pts[0], s) > 1e-6
+                    or math.dist(pts[-1], t) > 1e-6
+                ):
+                    invalid += 1
+                    continue
+                ok += 1
+                ratios.append(_length(pts) / opt)
+            q = np.quantile
+            med_r = statistics.median(ratios) if ratios else math.nan
+            p90_r = float(q(ratios, 0.9)) if ratios else math.nan
+            print(
+                f"{mname:6} {pname:18} {ok / len(qs):8.0%} {statistics.median(times) * 1e3:8.1f} "
+                f"{q(times, 0.9) * 1e3:8.1f} {med_r:11.3f} {p90_r:11.3f} {invalid:7d}",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

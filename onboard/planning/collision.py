@@ -1,0 +1,144 @@
+"""Exact segment-versus-grid collision checks.
+
+Coordinates here are *cell units*: the grid's lower-left corner is (0, 0) and cell ``(ix, iy)``
+is the closed square ``[ix, ix + 1] × [iy, iy + 1]``. A segment collides when it touches any
+blocked cell or leaves the grid. The traversal is Amanatides & Woo's DDA ("A fast voxel
+traversal algorithm", Eurographics 1987) made a supercover: where the segment crosses a cell
+corner exactly, both side cells are tested too, so a segment can never slip between two
+diagonal blocked cells. Nothing is point-sampled.
+
+Speed-up without losing exactness: every cell stores its distance to the nearest blocked cell
+(chessboard distance transform, a lower bound of the Euclidean one that is five times faster to
+compute; whole cells, capped at 255; 0 = blocked). From a point in a cell whose value is ``c``,
+every point closer than ``c - sqrt(2)`` is free, so the traversal jumps over that stretch
+("sphere tracing") and resumes the DDA beyond it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+_INF = math.inf
+_EPS = 1e-10
+_JUMP_MIN = 3  # jump only when it skips at least ~1.6 cells
+_SQRT2 = math.sqrt(2.0) + 1e-9
+
+
+def clearance_cells(blocked: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
+    """Chessboard distance (cells, centre to centre) from every cell to the nearest blocked one.
+
+    It never exceeds the Euclidean distance, so a disc of that radius holds no blocked centre.
+
+    The grid's outside counts as blocked (a one-cell frame is added before the transform), so
+    a free disc never reaches past the border. Blocked cells get 0.
+    """
+    padded = np.ones((blocked.shape[0] + 2, blocked.shape[1] + 2), dtype=bool)
+    padded[1:-1, 1:-1] = ~blocked
+    dist = ndimage.distance_transform_cdt(padded, metric="chessboard")
+    return np.asarray(dist[1:-1, 1:-1], dtype=np.float64)
+
+
+class GridChecker:
+    """Collision queries on one blocked-cell grid (indexed ``[iy, ix]``), in cell units."""
+
+    def __init__(self, blocked: npt.NDArray[np.bool_]) -> None:
+        if blocked.ndim != 2 or blocked.shape[0] < 1 or blocked.shape[1] < 1:
+            raise ValueError("blocked must be a non-empty 2-D array")
+        self.blocked = np.asarray(blocked, dtype=bool)
+        self.height, self.width = (int(s) for s in self.blocked.shape)
+        clear = np.minimum(clearance_cells(self.blocked), 255.0)
+        self.clearance = clear
+        self._q = clear.astype(np.uint8).tobytes()
+
+    def point_free(self, x: float, y: float) -> bool:
+        """Whether the cell holding (x, y) is free (points on a boundary: the upper cell)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return False
+        ix, iy = math.floor(x), math.floor(y)
+        if not (0 <= ix < self.width and 0 <= iy < self.height):
+            return False
+        return self._q[iy * self.width + ix] != 0
+
+    def free_radius(self, x: float, y: float) -> float:
+        """A radius (cells) around (x, y) that is certainly free; 0 when unknown or blocked."""
+        ix, iy = math.floor(x), math.floor(y)
+        if not (0 <= ix < self.width and 0 <= iy < self.height):
+            return 0.0
+        return max(0.0, self._q[iy * self.width + ix] - _SQRT2)
+
+    def segment_free(self, x0: float, y0: float, x1: float, y1: float) -> bool:
+        """Whether the closed segment touches no blocked cell and stays inside the grid."""
+        return self.first_hit(x0, y0, x1, y1) == _INF
+
+    def first_hit(self, x0: float, y0: float, x1: float, y1: float) -> float:
+        """Parameter t in [0, 1] where the segment first touches a blocked cell, else ``inf``.
+
+        Everything on the segment before ``t`` is free, so the point at ``t`` minus a little
+        is a safe place to stop.
+        """
+        w, h, q = self.width, self.height, self._q
+        if not (
+            math.isfinite(x0) and math.isfinite(y0) and math.isfinite(x1) and math.isfinite(y1)
+        ):
+            return 0.0
+        dx, dy = x1 - x0, y1 - y0
+        length = math.hypot(dx, dy)
+        if length == 0.0:
+            return _INF if self.point_free(x0, y0) else 0.0
+        t = 0.0
+        while True:
+            px, py = x0 + dx * t, y0 + dy * t
+            ix, iy = math.floor(px), math.floor(py)
+            if dx > 0.0:
+                sx, tdx, tmx = 1, 1.0 / dx, t + (ix + 1 - px) / dx
+            elif dx < 0.0:
+                sx, tdx, tmx = -1, -1.0 / dx, t + (ix - px) / dx
+            else:
+                sx, tdx, tmx = 0, _INF, _INF
+            if dy > 0.0:
+                sy, tdy, tmy = 1, 1.0 / dy, t + (iy + 1 - py) / dy
+            elif dy < 0.0:
+                sy, tdy, tmy = -1, -1.0 / dy, t + (iy - py) / dy
+            else:
+                sy, tdy, tmy = 0, _INF, _INF
+            t_entry = t
+            while True:
+                if not (0 <= ix < w and 0 <= iy < h):
+                    return t_entry
+                c = q[iy * w + ix]
+                if c == 0:
+                    return t_entry
+                if c >= _JUMP_MIN:
+                    # The disc of radius c - sqrt(2) around the entry point is free.
+                    t = t_entry + (c - _SQRT2) / length
+                    if t >= 1.0:
+                        return _INF
+                    break
+                if tmx < tmy - _EPS:
+                    if tmx > 1.0:
+                        return _INF
+                    t_entry = tmx
+                    ix += sx
+                    tmx += tdx
+                elif tmy < tmx - _EPS:
+                    if tmy > 1.0:
+                        return _INF
+                    t_entry = tmy
+                    iy += sy
+                    tmy += tdy
+                else:
+                    # Through a cell corner: the two side cells are touched as well.
+                    if tmx > 1.0:
+                        return _INF
+                    t_entry = tmx
+                    for cx, cy in ((ix + sx, iy), (ix, iy + sy)):
+                        if not (0 <= cx < w and 0 <= cy < h) or q[cy * w + cx] == 0:
+                            return t_entry
+                    ix += sx
+                    iy += sy
+                    tmx += tdx
+                    tmy += tdy

@@ -1,0 +1,62 @@
+"""``plan_on_grid``: the planner on a plain, already inflated boolean grid (for benchmarks)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import numpy.typing as npt
+
+from onboard.planning.collision import GridChecker
+from onboard.planning.route import find_route
+
+_MAX_ITERATIONS = 50000
+_STEP_M = 3.0
+
+
+def plan_on_grid(
+    occupied: npt.NDArray[np.bool_],
+    resolution_m: float,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    *,
+    time_budget_s: float = 0.5,
+    seed: int = 0,
+) -> list[tuple[float, float]] | None:
+    """RRT-Connect plus shortcutting and string pulling on ``occupied``.
+
+    ``occupied`` is indexed ``[iy, ix]``, already inflated; world (0, 0) is the lower-left
+    corner of cell (0, 0) and cells are ``resolution_m`` wide. ``start`` and ``goal`` are world
+    points in metres. Returns the waypoints [(x, y), ...] in metres from start to goal, every
+    segment clear of every occupied cell (touching one counts as a collision), or ``None``
+    when start or goal is blocked or outside the grid or no path is found within
+    ``time_budget_s`` (the result is fixed by ``seed`` unless that budget cuts the search).
+    """
+    grid = np.asarray(occupied, dtype=bool)
+    if grid.ndim != 2 or grid.size == 0 or not resolution_m > 0.0:
+        return None
+    checker = GridChecker(grid)
+    s = (start[0] / resolution_m, start[1] / resolution_m)
+    g = (goal[0] / resolution_m, goal[1] / resolution_m)
+    if not (checker.point_free(*s) and checker.point_free(*g)):
+        return None
+    deadline = time.perf_counter() + time_budget_s
+    out = find_route(
+        checker,
+        s,
+        g,
+        algorithm="rrt_connect",
+        step_cells=_STEP_M / resolution_m,
+        max_iterations=_MAX_ITERATIONS,
+        goal_bias=0.05,
+        random_shortcuts_n=40,
+        pull_passes=6,
+        rng=np.random.default_rng(seed),
+        deadline=deadline,
+    )
+    if out.points is None:
+        return None
+    pts = [(u * resolution_m, v * resolution_m) for u, v in out.points]
+    pts[0], pts[-1] = (float(start[0]), float(start[1])), (float(goal[0]), float(goal[1]))
+    return pts if all(math.isfinite(c) for p in pts for c in p) else None

@@ -1,0 +1,71 @@
+"""Planner parameters (DESIGN §6 "Planning", issue 5).
+
+Lengths in metres, angles in radians, times in seconds. Defaults: the body half-width of the
+16-module snake (0.065 m modules, half-width ~0.045 m) plus a margin gives ~0.2 m of inflation;
+the creeping gait turns with a ~1 m radius at u = 10° and ~0.33 m at u = 20° (DESIGN §7), so the
+curve aims for 1 m and never goes below the floor.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class PlannerParams(BaseModel):
+    """Everything the planner decides; frozen, unknown keys rejected."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    algorithm: Literal["rrt_connect", "rrt"] = Field(
+        "rrt_connect", description="bidirectional RRT-Connect, or the paper's single-tree RRT"
+    )
+    body_half_width_m: float = Field(0.045, gt=0.0, description="half the body's width")
+    margin_m: float = Field(0.155, ge=0.0, description="clearance beyond the body half-width")
+    goal_clearance_m: float = Field(
+        0.1, gt=0.0, description="a goal closer than this to a mapped obstacle is refused"
+    )
+    unknown_is_free: bool = Field(
+        True, description="plan through unmapped cells (optimistic) or treat them as obstacles"
+    )
+    smoothing_margin_m: float = Field(
+        0.15,
+        ge=0.0,
+        description="extra clearance first asked of the corner path so the arcs have room; "
+        "halved, then dropped, when no route or no smooth curve exists with it",
+    )
+    min_turning_radius_m: float = Field(1.0, gt=0.0, description="the radius the curve aims for")
+    min_turning_radius_floor_m: float = Field(
+        0.35, gt=0.0, description="the tightest radius accepted where 1 m does not fit"
+    )
+    time_budget_s: float = Field(0.5, gt=0.0, description="safety net on the whole plan() call")
+    max_iterations: int = Field(
+        20000, gt=0, description="RRT iteration budget per search (keeps results seed-determined)"
+    )
+    goal_bias: float = Field(0.05, ge=0.0, le=1.0, description="fraction of samples at the goal")
+    step_m: float = Field(1.0, gt=0.0, description="RRT extension step")
+    seed: int = Field(0, description="default random seed")
+    random_shortcuts: int = Field(40, ge=0, description="random shortcut attempts after the greedy")
+    pull_passes: int = Field(6, ge=0, description="string-pulling passes over the corners")
+    curve_spacing_m: float = Field(0.02, gt=0.0, description="spacing of the curve's samples")
+    heading_lead_in: bool = Field(
+        True, description="leave the start along the robot's heading with a turning arc"
+    )
+    replan_deviation_m: float = Field(
+        0.5, gt=0.0, description="replan when the robot is farther than this from the path"
+    )
+    new_goal_tolerance_m: float = Field(
+        0.05, gt=0.0, description="a goal farther than this from the path's end is a new goal"
+    )
+
+    @model_validator(mode="after")
+    def _check_radii(self) -> PlannerParams:
+        if self.min_turning_radius_floor_m > self.min_turning_radius_m:
+            raise ValueError("min_turning_radius_floor_m must not exceed min_turning_radius_m")
+        return self
+
+    @property
+    def inflation_m(self) -> float:
+        """Distance from a mapped obstacle that the body's centre line must keep, metres."""
+        return self.body_half_width_m + self.margin_m

@@ -1,0 +1,236 @@
+"""The planner the navigator calls: costmap, route search, smoothing, path checks.
+
+Pure and synchronous; run it in a worker (DESIGN §4: CPU time there costs no simulated time).
+``plan`` tries clearance tiers: first the route is asked to keep ``smoothing_margin_m`` of
+extra clearance (room for the arcs), then half of it, then none; the first tier whose route
+smooths into a collision-free curve wins. The result is fixed by the seed and the iteration
+budget; ``time_budget_s`` (measured with ``time.perf_counter``) only cuts a search short as a
+safety net, and then ``stats.timed_out`` says so.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+
+import numpy as np
+
+from onboard.datatypes import OccupancyView, Path, Pose2D
+from onboard.planning.costmap import Carve, Costmap
+from onboard.planning.params import PlannerParams
+from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
+from onboard.planning.route import find_route
+from onboard.planning.simplify import polyline_length
+from onboard.planning.smoothing import smooth
+
+
+class Planner:
+    """Plans on occupancy views; keeps the costmap of the last view it saw."""
+
+    def __init__(self, params: PlannerParams) -> None:
+        self.params = params
+        self._view: OccupancyView | None = None
+        self._costmap: Costmap | None = None
+
+    def costmap(self, view: OccupancyView) -> Costmap:
+        """The costmap of ``view`` (rebuilt when the view object or its version changes)."""
+        if (
+            self._costmap is None
+            or self._view is not view
+            or self._costmap.view.version != view.version
+        ):
+            self._costmap = Costmap(view, unknown_is_free=self.params.unknown_is_free)
+            self._view = view
+        return self._costmap
+
+    # ------------------------------------------------------------------ plan
+    def plan(
+        self,
+        view: OccupancyView,
+        start: Pose2D,
+        goal: tuple[float, float],
+        *,
+        seed: int | None = None,
+    ) -> PlanResult:
+        """A path from ``start`` (world frame, m, rad) to ``goal`` (world, m), or why not."""
+        t0 = time.perf_counter()
+        p = self.params
+        deadline = t0 + p.time_budget_s
+
+        def fail(status: PlanStatus, message: str, **stats: object) -> PlanResult:
+            s = PlanStats(planning_time_s=time.perf_counter() - t0, **stats)  # type: ignore[arg-type]
+            return PlanResult(status, None, s, message)
+
+        gx, gy = float(goal[0]), float(goal[1])
+        if not all(math.isfinite(v) for v in (start.x_m, start.y_m, start.yaw_rad, gx, gy)):
+            return fail(PlanStatus.INVALID_INPUT, "start and goal must be finite")
+        cm = self.costmap(view)
+        if not cm.contains(start.x_m, start.y_m):
+            return fail(PlanStatus.START_OUTSIDE_MAP, f"start {_xy(start.x_m, start.y_m)}")
+        if not cm.contains(gx, gy):
+            return fail(PlanStatus.GOAL_OUTSIDE_MAP, f"goal {_xy(gx, gy)} is outside the map")
+        if cm.clearance_at(start.x_m, start.y_m) < p.body_half_width_m:
+            return fail(
+                PlanStatus.START_IN_OBSTACLE,
+                f"start {_xy(start.x_m, start.y_m)} is within {p.body_half_width_m} m of an "
+                "obstacle",
+            )
+        if cm.clearance_at(gx, gy) < p.goal_clearance_m:
+            return fail(
+                PlanStatus.GOAL_IN_OBSTACLE,
+                f"goal {_xy(gx, gy)} is within {p.goal_clearance_m} m of an obstacle",
+            )
+        res = cm.resolution_m
+        base = cm.checker(p.inflation_m, self._carves(cm, (start.x_m, start.y_m), (gx, gy), 0.0))
+        s_cell, g_cell = cm.to_cell(start.x_m, start.y_m), cm.to_cell(gx, gy)
+        seed = p.seed if seed is None else seed
+        iterations = nodes = attempts = 0
+        timed_out = routed = False
+        for k, margin in enumerate(self._tiers()):
+            attempts += 1
+            chk = base
+            if margin > 0.0:
+                carves = self._carves(cm, (start.x_m, start.y_m), (gx, gy), margin)
+                chk = cm.checker(p.inflation_m + margin, carves)
+            route = find_route(
+                chk,
+                s_cell,
+                g_cell,
+                algorithm=p.algorithm,
+                step_cells=p.step_m / res,
+                max_iterations=p.max_iterations,
+                goal_bias=p.goal_bias,
+                random_shortcuts_n=p.random_shortcuts,
+                pull_passes=p.pull_passes,
+                rng=np.random.default_rng([seed, k]),
+                deadline=deadline,
+            )
+            iterations += route.iterations
+            nodes += route.nodes
+            timed_out = timed_out or route.timed_out
+            if route.points is None:
+                if route.timed_out:
+                    break
+                continue
+            routed = True
+            curve = smooth(
+                base,
+                route.points,
+                start.yaw_rad if p.heading_lead_in else None,
+                radius=p.min_turning_radius_m / res,
+                floor=p.min_turning_radius_floor_m / res,
+                spacing=p.curve_spacing_m / res,
+            )
+            if curve is None:
+                continue
+            to_w = np.array([cm.origin_x_m, cm.origin_y_m])
+            path = Path(
+                waypoints=np.asarray(curve.corners) * res + to_w,
+                curve=np.asarray(curve.points) * res + to_w,
+                curvature_per_m=np.asarray(curve.curvature) / res,
+            )
+            stats = PlanStats(
+                planning_time_s=time.perf_counter() - t0,
+                iterations=iterations,
+                tree_nodes=nodes,
+                attempts=attempts,
+                timed_out=timed_out,
+                clearance_margin_m=margin,
+                min_radius_m=curve.min_radius * res,
+                heading_aligned=curve.heading_aligned,
+                route_length_m=polyline_length(route.points) * res,
+            )
+            return PlanResult(PlanStatus.OK, path, stats)
+        counts: dict[str, object] = {
+            "iterations": iterations,
+            "tree_nodes": nodes,
+            "attempts": attempts,
+            "timed_out": timed_out,
+        }
+        if routed:
+            return fail(
+                PlanStatus.CANNOT_SMOOTH,
+                "every route has a corner with no collision-free arc of radius "
+                f">= {p.min_turning_radius_floor_m} m",
+                **counts,
+            )
+        why = (
+            f"time budget {p.time_budget_s} s ran out"
+            if timed_out
+            else (f"none within {p.max_iterations} iterations")
+        )
+        return fail(PlanStatus.NO_ROUTE, f"no route to {_xy(gx, gy)}: {why}", **counts)
+
+    # ----------------------------------------------------------- path checks
+    def check_path(
+        self,
+        view: OccupancyView,
+        path: Path,
+        robot_xy: tuple[float, float],
+        progress_index: int,
+        *,
+        goal: tuple[float, float] | None = None,
+    ) -> ReplanReason | None:
+        """Whether the remaining path (curve samples from ``progress_index`` on) needs a replan.
+
+        BLOCKED when a segment of it now touches a blocked cell (same inflation and start
+        carve as ``plan``) or leaves the map, DEVIATED when ``robot_xy`` (world, m) is farther
+        than ``replan_deviation_m`` from it, NEW_GOAL when ``goal`` is given and the path does
+        not end there; else None.
+        """
+        p = self.params
+        cm = self.costmap(view)
+        curve = path.curve
+        i0 = min(max(0, int(progress_index)), curve.shape[0] - 1)
+        start = (float(curve[0, 0]), float(curve[0, 1]))
+        chk = cm.checker(p.inflation_m, [self._carve(cm, start, 0.0, p.body_half_width_m)])
+        cells = (curve[i0:] - np.array([cm.origin_x_m, cm.origin_y_m])) / cm.resolution_m
+        pts = [(float(u), float(v)) for u, v in cells]
+        if len(pts) == 1 and not chk.point_free(*pts[0]):
+            return ReplanReason.BLOCKED
+        for a, b in itertools.pairwise(pts):
+            if not chk.segment_free(a[0], a[1], b[0], b[1]):
+                return ReplanReason.BLOCKED
+        if _distance_to_polyline(curve[i0:], robot_xy) > p.replan_deviation_m:
+            return ReplanReason.DEVIATED
+        if goal is not None and math.dist(goal, path.goal) > p.new_goal_tolerance_m:
+            return ReplanReason.NEW_GOAL
+        return None
+
+    # --------------------------------------------------------------- helpers
+    def _tiers(self) -> list[float]:
+        m = self.params.smoothing_margin_m
+        return [m, m / 2.0, 0.0] if m > 0.0 else [0.0]
+
+    def _carve(
+        self, cm: Costmap, xy: tuple[float, float], margin: float, min_clearance_m: float
+    ) -> Carve:
+        radius = self.params.inflation_m + margin + 2.0 * cm.resolution_m
+        return Carve(xy[0], xy[1], radius, min_clearance_m)
+
+    def _carves(
+        self, cm: Costmap, start: tuple[float, float], goal: tuple[float, float], margin: float
+    ) -> list[Carve]:
+        p = self.params
+        return [
+            self._carve(cm, start, margin, p.body_half_width_m),
+            self._carve(cm, goal, margin, p.goal_clearance_m),
+        ]
+
+
+def _distance_to_polyline(pts: np.ndarray, xy: tuple[float, float]) -> float:
+    """Distance (m) from a point to a polyline of (N, 2) points."""
+    q = np.asarray(xy, dtype=np.float64)
+    if pts.shape[0] == 1:
+        return float(np.hypot(*(pts[0] - q)))
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    den = np.einsum("ij,ij->i", ab, ab)
+    s = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.where(den > 0.0, den, 1.0), 0.0, 1.0)
+    nearest = a + ab * s[:, None]
+    return float(np.min(np.hypot(*(nearest - q).T)))
+
+
+def _xy(x: float, y: float) -> str:
+    return f"({x:.2f}, {y:.2f})"

@@ -1,0 +1,299 @@
+"""Smoothing a corner path into a curve of bounded curvature, in cell units.
+
+The curve is lines and circular arcs (a G1 "fillet" path, as in Dubins's CS / CSC words):
+
+1. Lead-in: where the robot's heading does not point along the first edge, an arc of the
+   largest radius that fits (turning toward the first corner) leaves the start along the
+   heading and joins the tangent line to that corner (Dubins's CS path to a point).
+2. Corners: each corner of deflection θ gets an arc of radius R tangent to both edges, whose
+   tangent points lie R·tan(θ/2) from the corner. Radii shrink where two tangent lengths do
+   not fit on one edge, and again where the arc would touch a blocked cell, down to the floor;
+   runs of short same-direction corners are first merged into one (the intersection of the
+   outer edges) when that is free.
+
+Every arc is checked chord by chord with the exact grid traversal (chords at the sampling
+spacing, so the sampled curve the tracker follows is itself checked). The result's curvature is
+0 on lines and ±1/R on arcs (positive = turning left), never above 1/floor; ``None`` means a
+corner has no collision-free arc of at least the floor radius.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from onboard.datatypes import wrap_angle
+from onboard.planning.collision import GridChecker
+
+Point = tuple[float, float]
+
+_SHRINK = 0.75
+_MIN_DEFLECTION_RAD = math.radians(0.5)
+_MAX_DEFLECTION_RAD = math.radians(179.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Arc:
+    """Circle centre, radius (cells), start angle and signed sweep (rad, + = counter-clockwise)."""
+
+    cx: float
+    cy: float
+    radius: float
+    a0: float
+    sweep: float
+
+    @property
+    def length(self) -> float:
+        return abs(self.sweep) * self.radius
+
+    def at(self, s: float) -> Point:
+        a = self.a0 + math.copysign(s / self.radius, self.sweep)
+        return self.cx + self.radius * math.cos(a), self.cy + self.radius * math.sin(a)
+
+    @property
+    def curvature(self) -> float:
+        return math.copysign(1.0 / self.radius, self.sweep)
+
+
+@dataclass(frozen=True, slots=True)
+class Line:
+    a: Point
+    b: Point
+
+    @property
+    def length(self) -> float:
+        return math.dist(self.a, self.b)
+
+    def at(self, s: float) -> Point:
+        d = self.length
+        f = 0.0 if d == 0.0 else s / d
+        return self.a[0] + (self.b[0] - self.a[0]) * f, self.a[1] + (self.b[1] - self.a[1]) * f
+
+    @property
+    def curvature(self) -> float:
+        return 0.0
+
+
+Piece = Arc | Line
+
+
+@dataclass(frozen=True, slots=True)
+class Curve:
+    """Samples (cells) from start to goal, signed curvature per sample (1/cells), radii used."""
+
+    points: list[Point]
+    curvature: list[float]
+    corners: list[Point]
+    min_radius: float
+    heading_aligned: bool
+
+
+def _arc_free(checker: GridChecker, arc: Arc, spacing: float) -> bool:
+    n = max(2, math.ceil(arc.length / spacing) + 1)
+    prev = arc.at(0.0)
+    for k in range(1, n):
+        p = arc.at(arc.length * k / (n - 1))
+        if not checker.segment_free(prev[0], prev[1], p[0], p[1]):
+            return False
+        prev = p
+    return True
+
+
+def lead_in(
+    checker: GridChecker,
+    p0: Point,
+    heading: float,
+    target: Point,
+    *,
+    radius: float,
+    floor: float,
+    spacing: float,
+) -> tuple[Arc | None, Point] | None:
+    """The start arc along ``heading`` toward ``target`` and its end point, or None if none fits.
+
+    ``(None, p0)`` when the heading already points at the target.
+    """
+    alpha = wrap_angle(math.atan2(target[1] - p0[1], target[0] - p0[0]) - heading)
+    if abs(alpha) < _MIN_DEFLECTION_RAD:
+        return None, p0
+    side = 1.0 if alpha > 0.0 else -1.0
+    r = radius
+    while r >= floor:
+        cx = p0[0] - side * r * math.sin(heading)
+        cy = p0[1] + side * r * math.cos(heading)
+        d = math.hypot(target[0] - cx, target[1] - cy)
+        if d > r * (1.0 + 1e-9):
+            beta = math.atan2(target[1] - cy, target[0] - cx)
+            gamma = math.acos(r / d)
+            phi0 = math.atan2(p0[1] - cy, p0[0] - cx)
+            phit = beta - side * gamma
+            sweep = side * ((side * (phit - phi0)) % (2.0 * math.pi))
+            arc = Arc(cx, cy, r, phi0, sweep)
+            end = arc.at(arc.length)
+            if _arc_free(checker, arc, spacing) and checker.segment_free(
+                end[0], end[1], target[0], target[1]
+            ):
+                return arc, end
+        r *= _SHRINK
+    return None
+
+
+def _deflection(a: Point, v: Point, b: Point) -> float:
+    ux, uy = v[0] - a[0], v[1] - a[1]
+    wx, wy = b[0] - v[0], b[1] - v[1]
+    return math.atan2(ux * wy - uy * wx, ux * wx + uy * wy)
+
+
+def _intersect(p: Point, u: Point, q: Point, w: Point) -> Point | None:
+    """Intersection of lines p + s·u and q + t·w, or None when parallel."""
+    den = u[0] * w[1] - u[1] * w[0]
+    if abs(den) < 1e-12:
+        return None
+    s = ((q[0] - p[0]) * w[1] - (q[1] - p[1]) * w[0]) / den
+    return p[0] + s * u[0], p[1] + s * u[1]
+
+
+def _tidy(checker: GridChecker, pts: list[Point], radius: float) -> list[Point]:
+    """Drop nearly straight corners; merge close same-direction corners where free."""
+    changed = True
+    while changed and len(pts) > 2:
+        changed = False
+        for i in range(1, len(pts) - 1):
+            th = _deflection(pts[i - 1], pts[i], pts[i + 1])
+            if abs(th) < _MIN_DEFLECTION_RAD and checker.segment_free(*pts[i - 1], *pts[i + 1]):
+                del pts[i]
+                changed = True
+                break
+        if changed:
+            continue
+        for i in range(1, len(pts) - 2):
+            a, v, w, b = pts[i - 1], pts[i], pts[i + 1], pts[i + 2]
+            t1, t2 = _deflection(a, v, w), _deflection(v, w, b)
+            need = radius * (math.tan(abs(t1) / 2.0) + math.tan(abs(t2) / 2.0))
+            if t1 * t2 <= 0.0 or abs(t1) + abs(t2) >= _MAX_DEFLECTION_RAD:
+                continue
+            if math.dist(v, w) >= need:
+                continue
+            x = _intersect(v, (v[0] - a[0], v[1] - a[1]), w, (w[0] - b[0], w[1] - b[1]))
+            if x is None:
+                continue
+            if checker.segment_free(*a, *x) and checker.segment_free(*x, *b):
+                pts[i : i + 2] = [x]
+                changed = True
+                break
+    return pts
+
+
+def _fillets(
+    checker: GridChecker, pts: list[Point], radius: float, floor: float, spacing: float
+) -> list[Piece] | None:
+    n = len(pts)
+    th = [0.0] + [_deflection(pts[i - 1], pts[i], pts[i + 1]) for i in range(1, n - 1)] + [0.0]
+    if any(abs(t) > _MAX_DEFLECTION_RAD for t in th):
+        return None
+    r = [radius if abs(t) > 0.0 else 0.0 for t in th]
+    seg = [math.dist(pts[j], pts[j + 1]) for j in range(n - 1)]
+
+    def tangent(i: int) -> float:
+        return r[i] * math.tan(abs(th[i]) / 2.0)
+
+    for _ in range(8):
+        ok = True
+        for j in range(n - 1):
+            need = tangent(j) + tangent(j + 1)
+            if need > seg[j] * (1.0 + 1e-12):
+                f = seg[j] / need * (1.0 - 1e-9)
+                r[j] *= f
+                r[j + 1] *= f
+                ok = False
+        if ok:
+            break
+    pieces: list[Piece] = []
+    cursor = pts[0]
+    for i in range(1, n - 1):
+        if th[i] == 0.0:
+            continue
+        arc = None
+        while r[i] >= floor:
+            arc = _corner_arc(pts[i - 1], pts[i], pts[i + 1], th[i], r[i])
+            if _arc_free(checker, arc, spacing):
+                break
+            arc = None
+            r[i] *= _SHRINK
+        if arc is None:
+            return None
+        start = arc.at(0.0)
+        pieces.append(Line(cursor, start))
+        pieces.append(arc)
+        cursor = arc.at(arc.length)
+    pieces.append(Line(cursor, pts[-1]))
+    return pieces
+
+
+def _corner_arc(a: Point, v: Point, b: Point, theta: float, r: float) -> Arc:
+    d = r * math.tan(abs(theta) / 2.0)
+    lin = math.dist(a, v)
+    ux, uy = (v[0] - a[0]) / lin, (v[1] - a[1]) / lin
+    t1 = (v[0] - ux * d, v[1] - uy * d)
+    side = 1.0 if theta > 0.0 else -1.0
+    cx, cy = t1[0] - side * r * uy, t1[1] + side * r * ux
+    a0 = math.atan2(t1[1] - cy, t1[0] - cx)
+    return Arc(cx, cy, r, a0, theta)
+
+
+def sample(pieces: list[Piece], spacing: float) -> tuple[list[Point], list[float]]:
+    """Points every ``spacing`` along the pieces (the last point exactly at the end)."""
+    pieces = [p for p in pieces if p.length > 1e-9]
+    total = sum(p.length for p in pieces)
+    n = max(2, math.ceil(total / spacing) + 1)
+    pts: list[Point] = []
+    curv: list[float] = []
+    k, acc = 0, 0.0
+    for i in range(n):
+        s = total * i / (n - 1)
+        while k < len(pieces) - 1 and s > acc + pieces[k].length:
+            acc += pieces[k].length
+            k += 1
+        piece = pieces[k]
+        pts.append(piece.at(min(piece.length, max(0.0, s - acc))))
+        curv.append(piece.curvature)
+    return pts, curv
+
+
+def smooth(
+    checker: GridChecker,
+    corners: list[Point],
+    heading: float | None,
+    *,
+    radius: float,
+    floor: float,
+    spacing: float,
+) -> Curve | None:
+    """The curvature-bounded curve through ``corners`` (cells); ``heading`` None: no lead-in."""
+    pts = [corners[0]]
+    for p in corners[1:]:
+        if math.dist(p, pts[-1]) > 1e-9:
+            pts.append(p)
+    if len(pts) < 2:
+        return None
+    prefix: list[Piece] = []
+    aligned = heading is None
+    if heading is not None:
+        got = lead_in(checker, pts[0], heading, pts[1], radius=radius, floor=floor, spacing=spacing)
+        if got is not None:
+            arc, end = got
+            aligned = True
+            if arc is not None:
+                prefix.append(arc)
+                pts[0] = end
+    pts = _tidy(checker, pts, radius)
+    body = _fillets(checker, pts, radius, floor, spacing)
+    if body is None:
+        return None
+    pieces = prefix + body
+    points, curv = sample(pieces, spacing)
+    for i in range(len(points) - 1):
+        if not checker.segment_free(*points[i], *points[i + 1]):
+            return None
+    radii = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
+    return Curve(points, curv, [corners[0], *pts[1:]], min(radii, default=math.inf), aligned)

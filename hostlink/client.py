@@ -27,7 +27,7 @@ import contextlib
 import itertools
 import logging
 import ssl
-from collections.abc import AsyncIterator, Iterable
+from collections.abc import Iterable
 from types import TracebackType
 from typing import Any, Self
 
@@ -347,23 +347,12 @@ class RobotClient:
                 queue.get_nowait()
             queue.put_nowait(None)
 
-    async def telemetry(
-        self, kinds: Iterable[TelemetryKind | str] | None = None
-    ) -> AsyncIterator[BaseModel]:
-        """Telemetry messages as they arrive (``kinds`` to filter); ends when the client
-        closes. A slow consumer loses the oldest messages beyond ``queue_depth``."""
+    def telemetry(self, kinds: Iterable[TelemetryKind | str] | None = None) -> Subscription:
+        """Telemetry messages as they arrive (``kinds`` to filter), from the moment of this
+        call; iterate with ``async for``; ends when the client closes. A slow consumer loses
+        the oldest messages beyond ``queue_depth``."""
         wanted = None if kinds is None else frozenset(TelemetryKind(k) for k in kinds)
-        queue: asyncio.Queue[Any] = asyncio.Queue(self._queue_depth)
-        entry = (wanted, queue)
-        self._subscribers.append(entry)
-        try:
-            while True:
-                msg = await queue.get()
-                if msg is None:
-                    return
-                yield msg
-        finally:
-            self._subscribers.remove(entry)
+        return Subscription(self, wanted, self._queue_depth)
 
     def map_snapshot(self) -> MapSnapshot | None:
         return self.map.snapshot()
@@ -455,6 +444,36 @@ class RobotClient:
         t0 = loop.time()
         await self.send_command(Ping(id=0))
         return loop.time() - t0
+
+
+class Subscription:
+    """An async iterator over telemetry; registered with the client when created."""
+
+    def __init__(
+        self, client: RobotClient, kinds: frozenset[TelemetryKind] | None, depth: int
+    ) -> None:
+        self._client = client
+        self._queue: asyncio.Queue[Any] = asyncio.Queue(depth)
+        self._entry = (kinds, self._queue)
+        client._subscribers.append(self._entry)
+        if client._closed:
+            self._queue.put_nowait(None)
+
+    def __aiter__(self) -> Self:
+        return self
+
+    async def __anext__(self) -> BaseModel:
+        msg = await self._queue.get()
+        if msg is None:
+            self.close()
+            raise StopAsyncIteration
+        assert isinstance(msg, BaseModel)
+        return msg
+
+    def close(self) -> None:
+        """Stop receiving (also done when the iteration ends)."""
+        with contextlib.suppress(ValueError):
+            self._client._subscribers.remove(self._entry)
 
 
 def _describe(exc: Exception | None) -> str:

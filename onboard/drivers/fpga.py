@@ -1,0 +1,565 @@
+"""The FPGA joint-controller driver over pyusb (protocol: docs/protocol-fpga.md, protocol/fpga.py).
+
+Public API::
+
+    FpgaParams(vendor_id=0x1209, product_id=0x0001, joint_count=16, kp_nm_per_rad=..., ...)
+    FpgaDriver(params, *, backend=None)        backend: a pyusb IBackend (default: libusb from
+                                               the libusb-package wheel)
+        .run()                                 long-running task: find, configure, exchange,
+                                               reconnect with backoff; cancel to stop
+        .send_targets(angles_rad, interpolation_s) -> JointReading | None
+        .estop() / .clear_fault() -> JointReading | None
+        .set_gains(kp, kd, torque_limit_nm) -> JointReading | None
+        .ping() -> protocol.fpga.Info | None
+        .latest: JointReading | None           the newest measured joint state
+        .info: protocol.fpga.Info | None       what the FPGA reported at connect
+        .health() -> DeviceHealth              counters: exchanges, lost_frames, crc_errors, ...
+
+Threading: every USB call runs on ONE dedicated thread through
+``loop.run_in_executor(self._executor, ...)`` (a single-thread ``ThreadPoolExecutor``), so a
+simulated-time loop sees every exchange and freezes its clock while it runs. One exchange =
+write one host frame, then read (pyusb timeouts) until the answer with the same sequence
+arrives or ``max_reads_per_exchange`` reads came back empty.
+
+Scheduling: commands wait in the driver, not in the executor. E-stop goes first, then the
+other commands (clear fault, gains, ping) in order, then joint targets, of which only the
+newest waits (a superseded ``send_targets`` returns ``None``). So an e-stop is sent as soon as
+the exchange in flight ends, even when targets are queued, and the queued targets are dropped.
+
+Connect sequence (docs/protocol-fpga.md §4): Ping -> Info (refuse a protocol version or joint
+count other than expected: DEVICE_ERROR, retried with backoff); SetGains -> JointState (the
+measured angles); then EStop if an e-stop was requested while the device was away, else
+ClearFault when the only latched fault is WATCHDOG (our own absence caused it) and finally
+JointTargets with the measured angles: the first command after every (re)connect holds the
+current posture, so no joint jumps. Other latched faults are left for the operator.
+
+Failures: USBError errno 19 (ENODEV) or a vanished device -> UNPLUGGED, ``find`` again with
+backoff; ``max_missed_replies`` exchanges in a row without an answer -> STALLED, reconnect;
+a halted endpoint (EPIPE) is cleared and the exchange counted as lost. Cancellation sends the
+stop frame (hold posture by default, or EStop) before releasing the device, then re-raises.
+Angles in radians, joint 1 (the neck) first; times in seconds on the loop clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import errno
+import math
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import usb.core
+import usb.util
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from onboard.datatypes import JointReading
+from onboard.drivers.health import Backoff, DeviceHealth, DeviceState, HealthTracker
+from protocol import fpga as link
+
+_READ_SIZE_BYTES = 512  # one high-speed bulk packet: every v1 frame fits
+_MAX_ANGLE_RAD = math.radians(327.0)  # the wire's int16 of 0.01 degrees
+_MAX_GAIN = 1.0e6  # the wire's u32 of 0.001 units
+# Health counters of the driver itself (the decoder's are added to them).
+_COUNTERS = (
+    "exchanges",
+    "lost_frames",
+    "stale_replies",
+    "rejected_commands",
+    "superseded_targets",
+    "faults_reported",
+    "usb_errors",
+    "halts_cleared",
+    "bad_joint_counts",
+)
+
+
+class FpgaParams(BaseModel):
+    """Parameters of the FPGA driver. Gains are sent at every connect."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    vendor_id: int = Field(default=link.USB_VENDOR_ID, ge=0, le=0xFFFF)
+    product_id: int = Field(default=link.USB_PRODUCT_ID, ge=0, le=0xFFFF)
+    interface: int = Field(default=0, ge=0)
+    joint_count: int = Field(default=16, ge=1, le=255)
+    kp_nm_per_rad: float = Field(default=20.0, ge=0.0)
+    kd_nms_per_rad: float = Field(default=0.5, ge=0.0)
+    torque_limit_nm: float = Field(default=14.0, ge=0.0)
+    write_timeout_ms: int = Field(default=20, ge=1)
+    read_timeout_ms: int = Field(default=20, ge=1)
+    max_reads_per_exchange: int = Field(default=4, ge=1)
+    exchange_timeout_s: float = Field(default=1.0, gt=0.0)
+    max_missed_replies: int = Field(default=5, ge=1)
+    idle_ping_s: float = Field(default=1.0, gt=0.0)
+    stop_action: Literal["hold", "estop"] = "hold"
+    backoff_initial_s: float = Field(default=0.1, gt=0.0)
+    backoff_max_s: float = Field(default=5.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _check(self) -> FpgaParams:
+        if self.backoff_max_s < self.backoff_initial_s:
+            raise ValueError("backoff_max_s must be >= backoff_initial_s")
+        return self
+
+
+class _Unplugged(Exception):
+    pass
+
+
+class _Stalled(Exception):
+    pass
+
+
+class _Refused(Exception):
+    """The device answers but must not be driven (version or joint count mismatch)."""
+
+
+_Answer = JointReading | link.Info | None
+
+
+@dataclass(slots=True)
+class _Command:
+    build: Callable[[int], link.Frame]
+    future: asyncio.Future[_Answer] | None = None
+
+
+def _reading(answer: _Answer) -> JointReading | None:
+    return answer if isinstance(answer, JointReading) else None
+
+
+@dataclass(slots=True)
+class _Exchange:
+    """What one USB exchange (run on the USB thread) brought back."""
+
+    reply: link.Frame | None = None
+    others: list[link.Frame] = field(default_factory=list)
+    halted: bool = False
+
+
+def _is_enodev(exc: BaseException) -> bool:
+    return isinstance(exc, usb.core.USBError) and getattr(exc, "errno", None) == errno.ENODEV
+
+
+class FpgaDriver:
+    """Drives the joints through the FPGA; see the module docstring."""
+
+    def __init__(self, params: FpgaParams | None = None, *, backend: Any | None = None) -> None:
+        self.params = params if params is not None else FpgaParams()
+        self._backend = backend
+        self._decoder = link.FrameDecoder()
+        self._health = HealthTracker("fpga")
+        self._backoff = Backoff(self.params.backoff_initial_s, self.params.backoff_max_s)
+        self._executor: ThreadPoolExecutor | None = None
+        self._device: Any | None = None
+        self._connected = False
+        self._sequence = 0
+        self._urgent: collections.deque[_Command] = collections.deque()
+        self._targets: _Command | None = None
+        self._wakeup = asyncio.Event()
+        self._estop_wanted = False
+        self._gains = (
+            self.params.kp_nm_per_rad,
+            self.params.kd_nms_per_rad,
+            self.params.torque_limit_nm,
+        )
+        self.latest: JointReading | None = None
+        self.info: link.Info | None = None
+        self._counts = collections.Counter[str](dict.fromkeys(_COUNTERS, 0))
+        self._missed_in_row = 0
+
+    # -- public API ------------------------------------------------------------------------
+
+    @property
+    def connected(self) -> bool:
+        return self._connected
+
+    def health(self) -> DeviceHealth:
+        d = self._decoder
+        counters = dict(self._counts)
+        counters.update(
+            crc_errors=d.crc_errors,
+            dropped_bytes=d.dropped_bytes,
+            unknown_versions=d.unknown_versions,
+            unknown_types=d.unknown_types,
+            bad_payloads=d.bad_payloads,
+        )
+        return self._health.snapshot(counters)
+
+    async def send_targets(
+        self, angles_rad: Sequence[float], interpolation_s: float
+    ) -> JointReading | None:
+        """Command joint angles (rad) reached over ``interpolation_s`` seconds.
+
+        Returns the measured state the FPGA answered with, or ``None`` when the device is
+        away or this command was superseded by a newer one before it was sent. Raises
+        ``ValueError`` for a wrong joint count or a non-finite value.
+        """
+        angles = tuple(float(a) for a in angles_rad)
+        if len(angles) != self.params.joint_count:
+            raise ValueError(f"{len(angles)} angles given, the robot has {self.params.joint_count}")
+        if not all(math.isfinite(a) and abs(a) <= _MAX_ANGLE_RAD for a in angles):
+            raise ValueError("joint angles must be finite and within ±327 degrees")
+        if not (math.isfinite(interpolation_s) and 0.0 <= interpolation_s <= 65.0):
+            raise ValueError(f"interpolation_s = {interpolation_s} must lie in [0, 65] s")
+        if not self._connected:
+            return None
+        cmd = self._command(lambda seq: link.JointTargets(seq, angles, interpolation_s))
+        if self._targets is not None:
+            self._resolve(self._targets, None)
+            self._counts["superseded_targets"] += 1
+        self._targets = cmd
+        self._wakeup.set()
+        return _reading(await self._await(cmd))
+
+    async def estop(self) -> JointReading | None:
+        """Latch the e-stop now (ahead of queued targets, which are dropped).
+
+        If the device is away, the e-stop is sent first thing when it comes back.
+        """
+        self._estop_wanted = True
+        if self._targets is not None:
+            self._resolve(self._targets, None)
+            self._targets = None
+        if not self._connected:
+            return None
+        cmd = self._command(link.EStop)
+        self._urgent.appendleft(cmd)
+        self._wakeup.set()
+        return _reading(await self._await(cmd))
+
+    async def clear_fault(self) -> JointReading | None:
+        """Clear the e-stop and the latched faults whose cause is gone."""
+        self._estop_wanted = False
+        return _reading(await self._queue_urgent(link.ClearFault))
+
+    async def set_gains(self, kp: float, kd: float, torque_limit_nm: float) -> JointReading | None:
+        """Set every joint's PD gains (N·m/rad, N·m·s/rad) and torque limit (N·m)."""
+        for name, value in (("kp", kp), ("kd", kd), ("torque_limit_nm", torque_limit_nm)):
+            if not (math.isfinite(value) and 0.0 <= value <= _MAX_GAIN):
+                raise ValueError(f"{name} = {value} must be finite and in [0, {_MAX_GAIN:g}]")
+        self._gains = (kp, kd, torque_limit_nm)
+        answer = await self._queue_urgent(lambda seq: link.SetGains(seq, kp, kd, torque_limit_nm))
+        return _reading(answer)
+
+    async def ping(self) -> link.Info | None:
+        """Ask the FPGA for its Info (firmware version, joint count)."""
+        reply = await self._queue_urgent(link.Ping)
+        return reply if isinstance(reply, link.Info) else None
+
+    # -- the long-running task -------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Connect, serve commands, reconnect on failure; runs until cancelled."""
+        loop = asyncio.get_running_loop()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fpga-usb")
+        first = True
+        try:
+            while True:
+                if not first:
+                    self._health.restarts += 1
+                first = False
+                self._health.set_state(DeviceState.STARTING, loop.time())
+                try:
+                    await self._session(loop)
+                except _Unplugged as exc:
+                    self._health.set_state(DeviceState.UNPLUGGED, loop.time(), str(exc))
+                except _Stalled as exc:
+                    self._health.set_state(DeviceState.STALLED, loop.time(), str(exc))
+                except _Refused as exc:
+                    self._health.set_state(DeviceState.DEVICE_ERROR, loop.time(), str(exc))
+                except usb.core.USBError as exc:
+                    self._health.set_state(
+                        DeviceState.DEVICE_ERROR, loop.time(), f"USB error: {exc}"
+                    )
+                await asyncio.sleep(self._backoff.next_delay_s())
+        finally:
+            self._fail_pending()
+            self._executor.shutdown(wait=False)
+            self._health.set_state(DeviceState.STOPPED, loop.time())
+
+    async def _session(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._device = await self._usb(loop, self._open_sync)
+        try:
+            await self._handshake(loop)
+            self._connected = True
+            self._health.set_state(DeviceState.RUNNING, loop.time())
+            self._backoff.reset()
+            await self._serve(loop)
+        except asyncio.CancelledError:
+            await self._stop_safely(loop)
+            raise
+        finally:
+            self._connected = False
+            self._fail_pending()
+            device, self._device = self._device, None
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(
+                    loop.run_in_executor(self._executor, self._release_sync, device),
+                    self.params.exchange_timeout_s,
+                )
+
+    async def _handshake(self, loop: asyncio.AbstractEventLoop) -> None:
+        p = self.params
+        info = await self._exchange(loop, link.Ping)
+        if not isinstance(info, link.Info):
+            raise _Stalled("no Info answer to Ping")
+        self.info = info
+        if info.protocol_version != link.PROTOCOL_VERSION:
+            raise _Refused(
+                f"FPGA speaks protocol version {info.protocol_version}, "
+                f"this driver version {link.PROTOCOL_VERSION}"
+            )
+        if info.joint_count != p.joint_count:
+            raise _Refused(
+                f"FPGA reports {info.joint_count} joints, the robot has {p.joint_count}: "
+                "refusing to drive it"
+            )
+        kp, kd, limit = self._gains
+        state = await self._exchange(loop, lambda seq: link.SetGains(seq, kp, kd, limit))
+        if not isinstance(state, link.JointState):
+            raise _Stalled("no JointState answer to SetGains")
+        if self._estop_wanted:
+            await self._exchange(loop, link.EStop)
+            return
+        if state.faults == link.FaultFlags.WATCHDOG:
+            state = await self._exchange(loop, link.ClearFault)
+            if not isinstance(state, link.JointState):
+                raise _Stalled("no JointState answer to ClearFault")
+        if state.faults or state.status & link.StatusFlags.ESTOP:
+            self._health.last_error = (
+                f"FPGA has latched faults {state.faults!r} / status {state.status!r}: "
+                "holding until clear_fault()"
+            )
+            return
+        hold = state.angles_rad
+        await self._exchange(loop, lambda seq: link.JointTargets(seq, hold, 0.0))
+
+    async def _serve(self, loop: asyncio.AbstractEventLoop) -> None:
+        while True:
+            cmd = self._take()
+            if cmd is None:
+                self._wakeup.clear()
+                try:
+                    async with asyncio.timeout(self.params.idle_ping_s):
+                        await self._wakeup.wait()
+                    continue
+                except TimeoutError:
+                    cmd = _Command(link.Ping)  # idle: make sure the device is still there
+            reply = await self._exchange(loop, cmd.build)
+            if isinstance(reply, link.JointState):
+                self._resolve(cmd, self.latest)
+            else:
+                self._resolve(cmd, reply if isinstance(reply, link.Info) else None)
+
+    async def _stop_safely(self, loop: asyncio.AbstractEventLoop) -> None:
+        """On cancellation: leave the joints holding (or e-stopped). Never raises."""
+        if self._device is None:
+            return
+        build: Callable[[int], link.Frame]
+        if self.params.stop_action == "estop" or self.latest is None:
+            build = link.EStop
+        else:
+            hold = self.latest.angles_rad
+            build = lambda seq: link.JointTargets(seq, hold, 0.0)  # noqa: E731
+        with contextlib.suppress(Exception):
+            await self._exchange(loop, build)
+
+    # -- exchanges -------------------------------------------------------------------------
+
+    async def _exchange(
+        self, loop: asyncio.AbstractEventLoop, build: Callable[[int], link.Frame]
+    ) -> link.Frame | None:
+        """Send one host frame and return its answer (``None`` if none came)."""
+        self._sequence = (self._sequence + 1) & 0xFFFF
+        frame = build(self._sequence)
+        data = link.encode(frame)
+        expect_info = isinstance(frame, link.Ping)
+        try:
+            result = await asyncio.wait_for(
+                loop.run_in_executor(
+                    self._executor, self._exchange_sync, data, frame.sequence, expect_info
+                ),
+                self.params.exchange_timeout_s,
+            )
+        except TimeoutError:
+            result = _Exchange()
+        except usb.core.USBError as exc:
+            if _is_enodev(exc):
+                raise _Unplugged(f"USB device gone: {exc}") from exc
+            self._counts["usb_errors"] += 1
+            self._health.last_error = f"USB error: {exc}"
+            result = _Exchange()
+        self._counts["exchanges"] += 1
+        now = loop.time()
+        for other in result.others:
+            self._note_other(other, now)
+        if result.halted:
+            self._counts["halts_cleared"] += 1
+        reply = result.reply
+        if reply is None:
+            self._counts["lost_frames"] += 1
+            self._missed_in_row += 1
+            if self._missed_in_row >= self.params.max_missed_replies:
+                raise _Stalled(f"{self._missed_in_row} exchanges in a row without an answer")
+            return None
+        self._missed_in_row = 0
+        if isinstance(reply, link.JointState):
+            self._take_state(reply, now)
+        return reply
+
+    def _take_state(self, state: link.JointState, now_s: float) -> None:
+        if len(state.angles_rad) != self.params.joint_count:
+            self._counts["bad_joint_counts"] += 1
+            return
+        if state.status & link.StatusFlags.COMMAND_REJECTED:
+            self._counts["rejected_commands"] += 1
+        self.latest = JointReading(
+            stamp_s=now_s,
+            angles_rad=state.angles_rad,
+            status=int(state.status),
+            faults=int(state.faults),
+            battery_v=state.battery_v,
+        )
+        self._health.data(now_s)
+
+    def _note_other(self, frame: link.Frame, now_s: float) -> None:
+        if isinstance(frame, link.Fault):
+            self._counts["faults_reported"] += 1
+            self._health.last_error = (
+                f"FPGA fault {frame.code!r} (detail {frame.detail}) at t={now_s:.3f} s"
+            )
+        elif isinstance(frame, link.JointState | link.Info):
+            self._counts["stale_replies"] += 1  # the answer to an exchange that timed out
+
+    # -- on the USB thread -----------------------------------------------------------------
+
+    def _open_sync(self) -> Any:
+        p = self.params
+        backend = self._backend
+        if backend is None:
+            import libusb_package
+
+            backend = libusb_package.get_libusb1_backend()
+            if backend is None:
+                raise _Refused("no libusb backend available (libusb-package)")
+            self._backend = backend
+        dev = usb.core.find(idVendor=p.vendor_id, idProduct=p.product_id, backend=backend)
+        if dev is None:
+            raise _Unplugged(f"no USB device {p.vendor_id:04x}:{p.product_id:04x}")
+        try:
+            with contextlib.suppress(NotImplementedError, usb.core.USBError):
+                if dev.is_kernel_driver_active(p.interface):
+                    dev.detach_kernel_driver(p.interface)
+            dev.set_configuration()
+            usb.util.claim_interface(dev, p.interface)
+        except usb.core.USBError as exc:
+            with contextlib.suppress(Exception):
+                usb.util.dispose_resources(dev)
+            if _is_enodev(exc):
+                raise _Unplugged(f"USB device gone while configuring: {exc}") from exc
+            raise
+        return dev
+
+    def _release_sync(self, dev: Any) -> None:
+        if dev is None:
+            return
+        with contextlib.suppress(Exception):
+            usb.util.release_interface(dev, self.params.interface)
+        with contextlib.suppress(Exception):
+            usb.util.dispose_resources(dev)
+
+    def _exchange_sync(self, data: bytes, sequence: int, expect_info: bool) -> _Exchange:
+        dev = self._device
+        p = self.params
+        result = _Exchange()
+        if dev is None:
+            return result
+        try:
+            dev.write(link.ENDPOINT_OUT, data, timeout=p.write_timeout_ms)
+        except usb.core.USBTimeoutError:
+            return result
+        except usb.core.USBError as exc:
+            if exc.errno != errno.EPIPE:
+                raise
+            self._clear_halt_sync(dev, link.ENDPOINT_OUT)
+            result.halted = True
+            return result
+        empty_reads = 0
+        while result.reply is None and empty_reads < p.max_reads_per_exchange:
+            try:
+                chunk = dev.read(link.ENDPOINT_IN, _READ_SIZE_BYTES, timeout=p.read_timeout_ms)
+            except usb.core.USBTimeoutError:
+                empty_reads += 1
+                continue
+            except usb.core.USBError as exc:
+                if exc.errno != errno.EPIPE:
+                    raise
+                self._clear_halt_sync(dev, link.ENDPOINT_IN)
+                result.halted = True
+                empty_reads += 1
+                continue
+            for frame in self._decoder.feed(bytes(chunk)):
+                if result.reply is None and self._answers(frame, sequence, expect_info):
+                    result.reply = frame
+                else:
+                    result.others.append(frame)
+        return result
+
+    @staticmethod
+    def _answers(frame: link.Frame, sequence: int, expect_info: bool) -> bool:
+        kind = link.Info if expect_info else link.JointState
+        return isinstance(frame, kind) and frame.sequence == sequence
+
+    @staticmethod
+    def _clear_halt_sync(dev: Any, endpoint: int) -> None:
+        with contextlib.suppress(usb.core.USBError):
+            dev.clear_halt(endpoint)
+
+    def _usb(self, loop: asyncio.AbstractEventLoop, func: Callable[[], Any]) -> Any:
+        return asyncio.wait_for(
+            loop.run_in_executor(self._executor, func), self.params.exchange_timeout_s
+        )
+
+    # -- command queue ---------------------------------------------------------------------
+
+    def _command(self, build: Callable[[int], link.Frame]) -> _Command:
+        return _Command(build, asyncio.get_running_loop().create_future())
+
+    async def _queue_urgent(self, build: Callable[[int], link.Frame]) -> _Answer:
+        if not self._connected:
+            return None
+        cmd = self._command(build)
+        self._urgent.append(cmd)
+        self._wakeup.set()
+        return await self._await(cmd)
+
+    async def _await(self, cmd: _Command) -> _Answer:
+        assert cmd.future is not None
+        # The serving task always resolves the future; the bound is a second line of defence.
+        bound_s = self.params.exchange_timeout_s * (2 + len(self._urgent))
+        try:
+            return await asyncio.wait_for(asyncio.shield(cmd.future), bound_s)
+        except TimeoutError:
+            return None
+
+    def _take(self) -> _Command | None:
+        if self._urgent:
+            return self._urgent.popleft()
+        cmd, self._targets = self._targets, None
+        return cmd
+
+    @staticmethod
+    def _resolve(cmd: _Command, value: _Answer) -> None:
+        if cmd.future is not None and not cmd.future.done():
+            cmd.future.set_result(value)
+
+    def _fail_pending(self) -> None:
+        while self._urgent:
+            self._resolve(self._urgent.popleft(), None)
+        if self._targets is not None:
+            self._resolve(self._targets, None)
+            self._targets = None

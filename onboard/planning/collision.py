@@ -36,7 +36,7 @@ def clearance_cells(blocked: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
     The grid's outside counts as blocked (a one-cell frame is added before the transform), so
     a free disc never reaches past the border. Blocked cells get 0.
     """
-    padded = np.ones((blocked.shape[0] + 2, blocked.shape[1] + 2), dtype=bool)
+    padded = np.zeros((blocked.shape[0] + 2, blocked.shape[1] + 2), dtype=bool)
     padded[1:-1, 1:-1] = ~blocked
     dist = ndimage.distance_transform_cdt(padded, metric="chessboard")
     return np.asarray(dist[1:-1, 1:-1], dtype=np.float64)

@@ -2,9 +2,11 @@
 
 Pure and synchronous; run it in a worker (DESIGN §4: CPU time there costs no simulated time).
 ``plan`` tries clearance tiers: first the route is asked to keep ``smoothing_margin_m`` of
-extra clearance (room for the arcs), then half of it, then none; the first tier whose route
-smooths into a collision-free curve wins. The result is fixed by the seed and the iteration
-budget; ``time_budget_s`` (measured with ``time.perf_counter``) only cuts a search short as a
+extra clearance (room for the arcs), then half of it, then none; last, where a squeeze
+leaves no room for any arc, the curve of that route may use half of ``margin_m`` (the body
+half-width is never given up). The first tier whose route smooths into a collision-free
+curve wins; ``stats.clearance_margin_m`` says which (negative: margin given up).
+The result is fixed by the seed and the iteration budget; ``time_budget_s`` (measured with ``time.perf_counter``) only cuts a search short as a
 safety net, and then ``stats.timed_out`` says so.
 """
 
@@ -17,10 +19,11 @@ import time
 import numpy as np
 
 from onboard.datatypes import OccupancyView, Path, Pose2D
+from onboard.planning.collision import GridChecker
 from onboard.planning.costmap import Carve, Costmap
 from onboard.planning.params import PlannerParams
 from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
-from onboard.planning.route import find_route
+from onboard.planning.route import RouteOutcome, find_route
 from onboard.planning.simplify import polyline_length
 from onboard.planning.smoothing import smooth
 
@@ -87,35 +90,36 @@ class Planner:
         seed = p.seed if seed is None else seed
         iterations = nodes = attempts = 0
         timed_out = routed = False
-        for k, margin in enumerate(self._tiers()):
+        routes: dict[float, RouteOutcome] = {}
+        for k, (margin, smooth_margin) in enumerate(self._tiers()):
             attempts += 1
-            chk = base
-            if margin > 0.0:
-                carves = self._carves(cm, (start.x_m, start.y_m), (gx, gy), margin)
-                chk = cm.checker(p.inflation_m + margin, carves)
-            route = find_route(
-                chk,
-                s_cell,
-                g_cell,
-                algorithm=p.algorithm,
-                step_cells=p.step_m / res,
-                max_iterations=p.max_iterations,
-                goal_bias=p.goal_bias,
-                random_shortcuts_n=p.random_shortcuts,
-                pull_passes=p.pull_passes,
-                rng=np.random.default_rng([seed, k]),
-                deadline=deadline,
-            )
-            iterations += route.iterations
-            nodes += route.nodes
-            timed_out = timed_out or route.timed_out
+            route = routes.get(margin)
+            if route is None:
+                route = self._route(
+                    cm,
+                    base,
+                    s_cell,
+                    g_cell,
+                    (start.x_m, start.y_m),
+                    (gx, gy),
+                    margin,
+                    np.random.default_rng([seed, k]),
+                    deadline,
+                )
+                routes[margin] = route
+                iterations += route.iterations
+                nodes += route.nodes
             if route.points is None:
-                if route.timed_out:
-                    break
+                if route.timed_out and margin == 0.0:
+                    timed_out = True
                 continue
             routed = True
+            smooth_chk = base
+            if smooth_margin < 0.0:
+                carves = self._carves(cm, (start.x_m, start.y_m), (gx, gy), smooth_margin)
+                smooth_chk = cm.checker(p.inflation_m + smooth_margin, carves)
             curve = smooth(
-                base,
+                smooth_chk,
                 route.points,
                 start.yaw_rad if p.heading_lead_in else None,
                 radius=p.min_turning_radius_m / res,
@@ -136,7 +140,7 @@ class Planner:
                 tree_nodes=nodes,
                 attempts=attempts,
                 timed_out=timed_out,
-                clearance_margin_m=margin,
+                clearance_margin_m=margin if smooth_margin >= 0.0 else smooth_margin,
                 min_radius_m=curve.min_radius * res,
                 heading_aligned=curve.heading_aligned,
                 route_length_m=polyline_length(route.points) * res,
@@ -199,9 +203,46 @@ class Planner:
         return None
 
     # --------------------------------------------------------------- helpers
-    def _tiers(self) -> list[float]:
+    def _tiers(self) -> list[tuple[float, float]]:
+        """(route's extra clearance, curve's extra clearance) per attempt, in order."""
         m = self.params.smoothing_margin_m
-        return [m, m / 2.0, 0.0] if m > 0.0 else [0.0]
+        tiers = [(m, 0.0), (m / 2.0, 0.0), (0.0, 0.0)] if m > 0.0 else [(0.0, 0.0)]
+        if self.params.margin_m > 0.0:
+            tiers.append((0.0, -self.params.margin_m / 2.0))
+        return tiers
+
+    def _route(
+        self,
+        cm: Costmap,
+        base: GridChecker,
+        s_cell: tuple[float, float],
+        g_cell: tuple[float, float],
+        start: tuple[float, float],
+        goal: tuple[float, float],
+        margin: float,
+        rng: np.random.Generator,
+        deadline: float,
+    ) -> RouteOutcome:
+        p = self.params
+        chk, budget = base, p.max_iterations
+        if margin != 0.0:
+            # The margin tiers are a nicety: a quarter of the budgets each.
+            budget = max(1, p.max_iterations // 4)
+            deadline = min(deadline, time.perf_counter() + p.time_budget_s / 4.0)
+            chk = cm.checker(p.inflation_m + margin, self._carves(cm, start, goal, margin))
+        return find_route(
+            chk,
+            s_cell,
+            g_cell,
+            algorithm=p.algorithm,
+            step_cells=p.step_m / cm.resolution_m,
+            max_iterations=budget,
+            goal_bias=p.goal_bias,
+            random_shortcuts_n=p.random_shortcuts,
+            pull_passes=p.pull_passes,
+            rng=rng,
+            deadline=deadline,
+        )
 
     def _carve(
         self, cm: Costmap, xy: tuple[float, float], margin: float, min_clearance_m: float

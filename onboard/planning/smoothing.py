@@ -187,6 +187,20 @@ def _tidy(checker: GridChecker, pts: list[Point], radius: float) -> list[Point]:
 def _fillets(
     checker: GridChecker, pts: list[Point], radius: float, floor: float, spacing: float
 ) -> list[Piece] | None:
+    """Arcs at every corner; a corner whose arc collides is pushed outward and all redone."""
+    for _ in range(3 * len(pts)):
+        got = _try_fillets(checker, pts, radius, floor, spacing)
+        if not isinstance(got, int):
+            return got
+        if not _push_corner(checker, pts, got, radius, floor, spacing):
+            return None
+    return None
+
+
+def _try_fillets(
+    checker: GridChecker, pts: list[Point], radius: float, floor: float, spacing: float
+) -> list[Piece] | int | None:
+    """The pieces; or the index of a corner with no free arc >= floor; None if hopeless."""
     n = len(pts)
     th = [0.0] + [_deflection(pts[i - 1], pts[i], pts[i + 1]) for i in range(1, n - 1)] + [0.0]
     if any(abs(t) > _MAX_DEFLECTION_RAD for t in th):
@@ -221,13 +235,49 @@ def _fillets(
             arc = None
             r[i] *= _SHRINK
         if arc is None:
-            return None
-        start = arc.at(0.0)
-        pieces.append(Line(cursor, start))
+            return i
+        pieces.append(Line(cursor, arc.at(0.0)))
         pieces.append(arc)
         cursor = arc.at(arc.length)
     pieces.append(Line(cursor, pts[-1]))
     return pieces
+
+
+def _push_corner(
+    checker: GridChecker, pts: list[Point], i: int, radius: float, floor: float, spacing: float
+) -> bool:
+    """Move corner ``i`` outward along its bisector until an arc >= floor fits there.
+
+    A corner pulled taut touches the obstacle it wraps, so no arc fits at it; moved outward by
+    R·(sec(θ/2) - 1) plus a little, the arc of radius R passes outside the old corner.
+    """
+    a, v, b = pts[i - 1], pts[i], pts[i + 1]
+    la, lb = math.dist(a, v), math.dist(v, b)
+    ux, uy = (v[0] - a[0]) / la, (v[1] - a[1]) / la
+    wx, wy = (b[0] - v[0]) / lb, (b[1] - v[1]) / lb
+    ox, oy = ux - wx, uy - wy  # away from the inside of the turn
+    norm = math.hypot(ox, oy)
+    if norm < 1e-9:
+        return False
+    ox, oy = ox / norm, oy / norm
+    theta = _deflection(a, v, b)
+    r = radius
+    while r >= floor:
+        bulge = r * (1.0 / math.cos(abs(theta) / 2.0) - 1.0)
+        for extra in (0.05, 0.2, 0.5, 1.5, 3.0):
+            e = bulge + extra
+            p = (v[0] + ox * e, v[1] + oy * e)
+            th2 = _deflection(a, p, b)
+            d = r * math.tan(abs(th2) / 2.0)
+            if d > 0.5 * min(math.dist(a, p), math.dist(p, b)) or abs(th2) > _MAX_DEFLECTION_RAD:
+                continue
+            if not (checker.segment_free(*a, *p) and checker.segment_free(*p, *b)):
+                continue
+            if _arc_free(checker, _corner_arc(a, p, b, th2, r), spacing):
+                pts[i] = p
+                return True
+        r *= _SHRINK
+    return False
 
 
 def _corner_arc(a: Point, v: Point, b: Point, theta: float, r: float) -> Arc:

@@ -1,0 +1,178 @@
+import math
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from onboard.datatypes import CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView, Path, Pose2D
+from onboard.planning import Planner, PlannerParams, PlanStatus, ReplanReason
+from tests.onboard.planning.exact import polyline_hits
+from tests.onboard.planning.maps import boxes, enclosed_goal, two_walls
+
+
+def _cells(view: OccupancyView, pts: np.ndarray) -> list[tuple[float, float]]:
+    c = (pts - np.array([view.origin_x_m, view.origin_y_m])) / view.resolution_m
+    return [(float(u), float(v)) for u, v in c]
+
+
+def _min_clearance_m(view: OccupancyView, pts: np.ndarray) -> float:
+    """Exact distance from the curve samples to the nearest occupied cell square (brute force)."""
+    iy, ix = np.nonzero(view.cells == CELL_OCCUPIED)
+    lo = np.stack([ix, iy], axis=1) * view.resolution_m + [view.origin_x_m, view.origin_y_m]
+    hi = lo + view.resolution_m
+    best = math.inf
+    for p in pts[::3]:
+        d = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+        best = min(best, float(np.min(np.hypot(d[:, 0], d[:, 1]))))
+    return best
+
+
+def _inflated(view: OccupancyView, inflation_m: float) -> np.ndarray:
+    dist = ndimage.distance_transform_edt(view.cells != CELL_OCCUPIED) * view.resolution_m
+    return dist < inflation_m
+
+
+@pytest.mark.parametrize("algorithm", ["rrt_connect", "rrt"])
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, -2.5])
+def test_paths_are_free_smooth_and_keep_clearance(algorithm, yaw):
+    params = PlannerParams(algorithm=algorithm)
+    view = two_walls()
+    start, goal = Pose2D(-1.0, 2.0, yaw), (12.0, 10.0)
+    r = Planner(params).plan(view, start, goal)
+    assert r.ok, r.describe()
+    path = r.path
+    assert path is not None and path.curvature_per_m is not None
+    np.testing.assert_allclose(path.curve[0], [start.x_m, start.y_m], atol=1e-9)
+    np.testing.assert_allclose(path.curve[-1], goal, atol=1e-9)
+    # independent checks: against the inflated grid, the curvature bound, the clearance
+    assert not polyline_hits(_inflated(view, params.inflation_m), _cells(view, path.curve))
+    assert np.max(np.abs(path.curvature_per_m)) <= 1.0 / params.min_turning_radius_floor_m + 1e-9
+    steps = np.hypot(*np.diff(path.curve, axis=0).T)
+    assert np.max(steps) <= params.curve_spacing_m + 1e-9
+    turn = np.abs(np.diff(np.unwrap(np.arctan2(*np.diff(path.curve, axis=0).T[::-1]))))
+    assert np.max(turn / steps[1:]) <= 1.0 / params.min_turning_radius_floor_m * 1.05
+    assert _min_clearance_m(view, path.curve) >= params.inflation_m - 0.06
+    # it leaves the start along the heading
+    d = path.curve[1] - path.curve[0]
+    assert abs(math.remainder(math.atan2(d[1], d[0]) - yaw, math.tau)) < 0.05
+    assert r.stats.heading_aligned
+
+
+def test_the_same_seed_gives_the_same_path_and_seeds_differ():
+    view = boxes(3)
+    planner = Planner(PlannerParams())
+    a = planner.plan(view, Pose2D(0.2, 0.2, 0.0), (7.8, 7.8), seed=5)
+    b = Planner(PlannerParams()).plan(view, Pose2D(0.2, 0.2, 0.0), (7.8, 7.8), seed=5)
+    assert a.ok and b.ok and a.path is not None and b.path is not None
+    np.testing.assert_array_equal(a.path.curve, b.path.curve)
+    assert a.stats.iterations == b.stats.iterations
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_boxes_paths_are_collision_free(seed):
+    view = boxes(seed)
+    params = PlannerParams()
+    r = Planner(params).plan(view, Pose2D(0.3, 0.3, 0.7), (7.7, 7.7), seed=seed)
+    assert r.ok, r.describe()
+    assert r.path is not None
+    inflation = params.inflation_m + min(0.0, r.stats.clearance_margin_m)
+    assert inflation >= params.body_half_width_m + params.margin_m / 2.0 - 1e-9
+    assert not polyline_hits(_inflated(view, inflation), _cells(view, r.path.curve))
+
+
+def test_failure_cases_are_typed():
+    planner = Planner(PlannerParams())
+    view = two_walls()
+    on_wall = (-2.0 + 101 * 0.05, 3.0)
+    cases = {
+        PlanStatus.START_OUTSIDE_MAP: (Pose2D(-5.0, 2.0, 0.0), (12.0, 10.0)),
+        PlanStatus.GOAL_OUTSIDE_MAP: (Pose2D(-1.0, 2.0, 0.0), (12.0, 30.0)),
+        PlanStatus.START_IN_OBSTACLE: (Pose2D(*on_wall, 0.0), (12.0, 10.0)),
+        PlanStatus.GOAL_IN_OBSTACLE: (Pose2D(-1.0, 2.0, 0.0), on_wall),
+        PlanStatus.INVALID_INPUT: (Pose2D(math.nan, 2.0, 0.0), (12.0, 10.0)),
+    }
+    for status, (start, goal) in cases.items():
+        r = planner.plan(view, start, goal)
+        assert r.status is status, (status, r.describe())
+        assert r.path is None and not r.ok and status.value in r.describe()
+
+
+def test_no_route_when_the_goal_is_walled_in():
+    params = PlannerParams(max_iterations=300)
+    r = Planner(params).plan(enclosed_goal(), Pose2D(0.5, 0.5, 0.0), (3.75, 3.75))
+    assert r.status is PlanStatus.NO_ROUTE
+    assert r.stats.iterations >= 300 and not r.stats.timed_out
+
+
+def test_time_budget_is_a_safety_net():
+    params = PlannerParams(max_iterations=10_000_000, time_budget_s=0.05)
+    r = Planner(params).plan(enclosed_goal(), Pose2D(0.5, 0.5, 0.0), (3.75, 3.75))
+    assert r.status is PlanStatus.NO_ROUTE and r.stats.timed_out
+
+
+def test_cannot_smooth_when_no_arc_fits():
+    # A 0.5 m wide corridor with a right-angle bend; the floor radius asked for is 3 m.
+    cells = np.full((120, 120), CELL_OCCUPIED, dtype=np.int8)
+    cells[10:20, 10:110] = 0
+    cells[10:110, 100:110] = 0
+    view = OccupancyView(cells, 0.05)
+    params = PlannerParams(
+        body_half_width_m=0.02,
+        margin_m=0.0,
+        min_turning_radius_m=3.0,
+        min_turning_radius_floor_m=3.0,
+        smoothing_margin_m=0.0,
+    )
+    r = Planner(params).plan(view, Pose2D(0.75, 0.75, 0.0), (5.25, 5.0))
+    assert r.status is PlanStatus.CANNOT_SMOOTH, r.describe()
+    ok = Planner(params.model_copy(update={"min_turning_radius_floor_m": 0.1})).plan(
+        view, Pose2D(0.75, 0.75, 0.0), (5.25, 5.0)
+    )
+    assert ok.ok, ok.describe()
+
+
+def test_unknown_space_is_free_or_not_by_configuration():
+    cells = np.zeros((80, 160), dtype=np.int8)
+    cells[:, 70:90] = CELL_UNKNOWN
+    view = OccupancyView(cells, 0.05)
+    start, goal = Pose2D(1.0, 2.0, 0.0), (7.0, 2.0)
+    assert Planner(PlannerParams()).plan(view, start, goal).ok
+    r = Planner(PlannerParams(unknown_is_free=False, max_iterations=200)).plan(view, start, goal)
+    assert r.status is PlanStatus.NO_ROUTE
+
+
+def test_check_path_blocked_deviated_new_goal():
+    view = two_walls()
+    planner = Planner(PlannerParams())
+    r = planner.plan(view, Pose2D(-1.0, 2.0, 0.0), (12.0, 10.0))
+    assert r.path is not None
+    path: Path = r.path
+    i = path.curve.shape[0] // 2
+    here = (float(path.curve[i, 0]), float(path.curve[i, 1]))
+    assert planner.check_path(view, path, here, i) is None
+    assert planner.check_path(view, path, (here[0] + 2.0, here[1]), i) is ReplanReason.DEVIATED
+    assert planner.check_path(view, path, here, i, goal=(3.0, 3.0)) is ReplanReason.NEW_GOAL
+    # an obstacle appears on the remaining path
+    j = (i + path.curve.shape[0]) // 2
+    ix, iy = view.world_to_cell(*path.curve[j])
+    cells = view.cells.copy()
+    cells[iy - 1 : iy + 2, ix - 1 : ix + 2] = CELL_OCCUPIED
+    new = OccupancyView(cells, view.resolution_m, view.origin_x_m, view.origin_y_m, version=1)
+    assert planner.check_path(new, path, here, i) is ReplanReason.BLOCKED
+    # ... but not once the robot is past it
+    assert planner.check_path(new, path, tuple(path.curve[-5]), path.curve.shape[0] - 5) is None
+    # and the replan goes round it
+    again = planner.plan(new, Pose2D(*here, 0.0), path.goal)
+    assert again.ok and again.path is not None
+    assert planner.check_path(new, again.path, here, 0) is None
+
+
+def test_start_inside_the_inflation_band_can_leave_it():
+    cells = np.zeros((100, 100), dtype=np.int8)
+    cells[:, 40:42] = CELL_OCCUPIED
+    cells[0:60, 40:42] = CELL_OCCUPIED
+    cells[60:, 40:42] = 0
+    view = OccupancyView(cells, 0.05)
+    start = Pose2D(40 * 0.05 - 0.08, 1.0, math.pi)  # 8 cm from the wall, inflation is 20 cm
+    r = Planner(PlannerParams()).plan(view, start, (0.5, 1.0))
+    assert r.ok, r.describe()

@@ -1,0 +1,265 @@
+"""An emulated RPLIDAR (A3 class) on a pty, speaking the standard protocol (DESIGN §8).
+
+The host opens :attr:`LidarEmulator.port` with pyserial (any baud rate; 256000 on the robot)
+and talks ``protocol.rplidar``: GET_INFO, GET_HEALTH, GET_SAMPLERATE, SCAN, FORCE_SCAN, STOP,
+RESET and SET_MOTOR_PWM are answered as the device does; EXPRESS_SCAN and GET_LIDAR_CONF are
+not supported (ignored and counted in ``unsupported_requests``). GET_* requests during a scan
+are ignored, as the device does not answer them while streaming; STOP ends a scan.
+
+Measurement model (defaults: A3 datasheet, DESIGN §8):
+
+* the rotor turns at ``rotation_hz`` while the motor runs (PWM > 0) and measures
+  ``beams_per_revolution`` beams per turn at fixed device angles ``k · 360°/N``, **clockwise**
+  from the device's forward mark (the head's x axis), beam ``k`` at ``t0 + k / (N · f)``;
+* each physics step, the beams measured since the last one are cast from the LiDAR's pose
+  *at that step* (``world.cast_lidar`` at counter-clockwise angles ``-a``), so head motion
+  distorts a revolution as on the robot, and their nodes are written at once;
+* a true range below ``blind_zone_m``, beyond ``range_max_m`` or without a hit gives no return
+  (distance 0, quality 0); others get Gaussian noise of ``range_noise_std_m`` and a quality
+  falling from ``quality_max`` (at the blind zone) to ``quality_min`` (at ``range_max_m``);
+  ``dropout_probability`` loses returns at random. The standard node format cannot carry more
+  than 16.38 m, so farther returns reach the host as "no return" (protocol.rplidar);
+* SCAN starts at the current rotor angle: the first revolution is partial, and the start
+  flag is set on the node at 0°;
+* the motor starts at ``motor_pwm_default`` on power-up; SET_MOTOR_PWM 0 stops it (no scan
+  data until it runs again); RESET stops the scan, ignores requests for ``reset_time_s`` and
+  then prints the device's text banner (the host must discard it); a health ERROR
+  (``set_health``) stops a scan and refuses new ones, as the device's protection stop does.
+
+Unplug (``faults.unplug()``) removes the port and powers the device off; replug boots it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from protocol import rplidar
+from simbackend.devices.faults import FaultInjector
+from simbackend.devices.serialpty import SerialPty
+
+__all__ = ["LidarEmuParams", "LidarEmulator", "LidarWorld"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class LidarWorld(Protocol):
+    """What the LiDAR needs from the world (``SimWorld`` provides it)."""
+
+    def cast_lidar(self, angles_rad: FloatArray, max_range_m: float = 25.0) -> FloatArray: ...
+
+
+class LidarEmuParams(BaseModel):
+    """Parameters of the emulated LiDAR (units in the names; angles of the device clockwise)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    beams_per_revolution: int = Field(default=1600, ge=8, le=16384)
+    rotation_hz: float = Field(default=10.0, ge=5.0, le=15.0)
+    blind_zone_m: float = Field(default=0.2, ge=0.0, le=5.0)
+    range_max_m: float = Field(default=25.0, gt=0.0, le=100.0)
+    range_noise_std_m: float = Field(default=0.01, ge=0.0, le=1.0)
+    dropout_probability: float = Field(default=0.0, ge=0.0, le=1.0)
+    quality_max: int = Field(default=47, ge=1, le=63)
+    quality_min: int = Field(default=10, ge=1, le=63)
+    motor_pwm_default: int = Field(default=660, ge=0, le=1023)
+    reset_time_s: float = Field(default=0.2, ge=0.0, le=5.0)
+    model: int = Field(default=0x31, ge=0, le=255)  # major 3 (A3), sub 1
+    firmware_major: int = Field(default=1, ge=0, le=255)
+    firmware_minor: int = Field(default=29, ge=0, le=255)
+    hardware: int = Field(default=6, ge=0, le=255)
+    serial_number: bytes = Field(default=b"SNAKE-SIM-LIDAR\x00", min_length=16, max_length=16)
+
+
+def _banner(params: LidarEmuParams) -> bytes:
+    return (
+        f"RP LIDAR System.\r\nFirmware Ver {params.firmware_major}.{params.firmware_minor:02d}"
+        f" - rc, HW Ver {params.hardware}\r\nModel: {params.model:02X}\r\n"
+    ).encode("ascii")
+
+
+class LidarEmulator:
+    """The emulated LiDAR; the rig calls :meth:`on_step` after every physics step.
+
+    ``rng`` draws the range noise, dropouts and byte faults; ``link_dir`` is where the port's
+    symlink lives (``name`` its file name); see :class:`simbackend.devices.serialpty.SerialPty`.
+    """
+
+    def __init__(
+        self,
+        world: LidarWorld,
+        params: LidarEmuParams | None = None,
+        *,
+        rng: np.random.Generator,
+        link_dir: str | os.PathLike[str] | None = None,
+        name: str = "lidar",
+    ) -> None:
+        self.params = params if params is not None else LidarEmuParams()
+        self._world = world
+        self._rng = rng
+        self._pty = SerialPty(name, link_dir)
+        self.faults = FaultInjector(rng, self._unplug, self._replug)
+        n = self.params.beams_per_revolution
+        self._beam_rate_hz = n * self.params.rotation_hz
+        self._beam_angles_rad = np.arange(n, dtype=np.float64) * (2.0 * math.pi / n)
+        self.unsupported_requests = 0
+        self.revolutions_started = 0
+        self.beams_sent = 0
+        self._now_s = 0.0
+        self._power_up(0.0)
+
+    # -- public state ------------------------------------------------------------------------
+
+    @property
+    def port(self) -> str:
+        """The serial port path the host opens."""
+        return self._pty.port
+
+    @property
+    def lost_bytes(self) -> int:
+        """Bytes written while no host had the port open, or that overran its buffer."""
+        return self._pty.lost_bytes
+
+    @property
+    def scanning(self) -> bool:
+        return self._scanning
+
+    @property
+    def motor_pwm(self) -> int:
+        return self._motor_pwm
+
+    def set_health(self, status: rplidar.HealthStatus, error_code: int = 0) -> None:
+        """What GET_HEALTH reports from now on; ERROR stops the scan and refuses SCAN."""
+        self._health = rplidar.DeviceHealth(int(status), int(error_code) & 0xFFFF)
+        if status == rplidar.HealthStatus.ERROR:
+            self._scanning = False
+
+    # -- power and plug ----------------------------------------------------------------------
+
+    def _power_up(self, now_s: float) -> None:
+        self._decoder = rplidar.RequestDecoder()
+        self._scanning = False
+        self._busy_until_s = -math.inf
+        self._banner_due = False
+        self._health = rplidar.DeviceHealth(int(rplidar.HealthStatus.GOOD), 0)
+        self._motor_pwm = 0
+        self._set_motor(self.params.motor_pwm_default, now_s)
+
+    def _set_motor(self, pwm: int, now_s: float) -> None:
+        was_on = self._motor_pwm > 0
+        self._motor_pwm = max(0, min(1023, pwm))
+        if self._motor_pwm > 0 and not was_on:
+            # The rotor (re)starts at the 0° mark; beam k is measured at origin + k / rate.
+            self._origin_s = now_s
+            self._next_beam = 0
+
+    def _unplug(self) -> None:
+        self._pty.unplug()
+        self._scanning = False
+
+    def _replug(self) -> None:
+        self._pty.replug()
+        self._power_up(self._now_s)
+
+    # -- the step ----------------------------------------------------------------------------
+
+    def on_step(self, now_s: float) -> None:
+        """Serve requests and write the beams measured up to ``now_s`` (simulated s)."""
+        self._now_s = now_s
+        if not self.faults.plugged:
+            return
+        out = bytearray()
+        for request in self._decoder.feed(self._pty.read()):
+            self._handle(request, now_s, out)
+        if self._banner_due and now_s >= self._busy_until_s:
+            self._banner_due = False
+            out += _banner(self.params)
+        if self._motor_pwm > 0:
+            out += self._measure(now_s)
+        self._pty.write(self.faults.process(bytes(out), now_s))
+
+    def _handle(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        cmd = request.command
+        if now_s < self._busy_until_s:
+            return  # still rebooting after RESET
+        if cmd == rplidar.Command.SET_MOTOR_PWM:
+            if len(request.payload) == 2:
+                self._set_motor(int.from_bytes(request.payload, "little"), now_s)
+            return
+        if cmd == rplidar.Command.STOP:
+            self._scanning = False
+            return
+        if cmd == rplidar.Command.RESET:
+            self._scanning = False
+            self._busy_until_s = now_s + self.params.reset_time_s
+            self._banner_due = True
+            return
+        if cmd in (rplidar.Command.SCAN, rplidar.Command.FORCE_SCAN):
+            if self._health.status == rplidar.HealthStatus.ERROR:
+                return
+            out += rplidar.encode_descriptor(rplidar.SCAN_DESCRIPTOR)
+            self._scanning = True
+            return
+        if self._scanning:
+            return  # the device does not answer queries while it streams
+        p = self.params
+        if cmd == rplidar.Command.GET_INFO:
+            out += rplidar.encode_response(
+                rplidar.DeviceInfo(
+                    p.model, p.firmware_major, p.firmware_minor, p.hardware, p.serial_number
+                )
+            )
+        elif cmd == rplidar.Command.GET_HEALTH:
+            out += rplidar.encode_response(self._health)
+        elif cmd == rplidar.Command.GET_SAMPLERATE:
+            sample_us = round(1e6 / self._beam_rate_hz)
+            out += rplidar.encode_response(rplidar.SampleRate(sample_us, sample_us))
+        else:
+            self.unsupported_requests += 1
+
+    def _measure(self, now_s: float) -> bytes:
+        """Nodes of the beams measured in (last step, now_s]; empty unless scanning."""
+        n = self.params.beams_per_revolution
+        end = math.floor((now_s - self._origin_s) * self._beam_rate_hz + 1e-9) + 1
+        start = max(self._next_beam, end - n)  # never more than one turn per step
+        self._next_beam = max(self._next_beam, end)
+        if end <= start or not self._scanning:
+            return b""
+        index = np.arange(start, end) % n
+        angles = self._beam_angles_rad[index]
+        ranges, quality = self._ranges(angles)
+        out = bytearray()
+        # Split at the 0° mark so the start flag lands on its node.
+        cuts = [0, *np.flatnonzero(index == 0).tolist(), index.size]
+        for lo, hi in itertools.pairwise(cuts):
+            if hi > lo:
+                first_is_start = bool(index[lo] == 0)
+                self.revolutions_started += int(first_is_start)
+                out += rplidar.encode_scan_nodes(
+                    angles[lo:hi], ranges[lo:hi], quality[lo:hi], first_is_start=first_is_start
+                )
+        self.beams_sent += index.size
+        return bytes(out)
+
+    def _ranges(self, angles_cw_rad: FloatArray) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
+        p = self.params
+        true_m = np.asarray(self._world.cast_lidar(-angles_cw_rad, p.range_max_m), np.float64)
+        noisy = true_m + self._rng.normal(0.0, p.range_noise_std_m, size=true_m.shape)
+        valid = np.isfinite(true_m) & (true_m >= p.blind_zone_m) & (noisy < p.range_max_m)
+        if p.dropout_probability > 0.0:
+            valid &= self._rng.random(true_m.shape) >= p.dropout_probability
+        span = max(p.range_max_m - p.blind_zone_m, 1e-9)
+        frac = np.clip((np.where(valid, noisy, 0.0) - p.blind_zone_m) / span, 0.0, 1.0)
+        quality = np.rint(p.quality_max + frac * (p.quality_min - p.quality_max))
+        ranges = np.where(valid, np.maximum(noisy, 0.0), np.nan)
+        return ranges, np.where(valid, quality, 0).astype(np.uint8)
+
+    def close(self) -> None:
+        """Remove the port for good. Idempotent."""
+        self._pty.close()

@@ -1,0 +1,307 @@
+"""The emulated RPLIDAR on its pty, read with serial_asyncio_fast and protocol.rplidar."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import serial
+import serial_asyncio_fast
+
+from protocol import rplidar
+from simbackend import simloop
+from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
+from tests.simbackend.test_devices_support import FakeLidarWorld, FloatArray, Stepper
+
+SCAN = rplidar.encode_request(rplidar.Command.SCAN)
+STOP = rplidar.encode_request(rplidar.Command.STOP)
+
+
+def ramp(ccw: FloatArray, time_s: float) -> FloatArray:
+    """1 m at 0° rising to 2 m just before 360° counter-clockwise."""
+    del time_s
+    return 1.0 + ccw / (2.0 * math.pi)
+
+
+class Host:
+    """The driver side: a pyserial asyncio connection and a response decoder."""
+
+    def __init__(self, port: str) -> None:
+        self.port = port
+        self.decoder = rplidar.ResponseDecoder()
+        self.events: list[tuple[float, rplidar.ResponseEvent]] = []
+
+    async def __aenter__(self) -> Host:
+        self.reader, self.writer = await serial_asyncio_fast.open_serial_connection(
+            url=self.port, baudrate=256000
+        )
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.writer.close()
+
+    def send(self, data: bytes) -> None:
+        self.writer.write(data)
+
+    async def collect(self, duration_s: float) -> list[rplidar.ResponseEvent]:
+        """Decode everything that arrives within ``duration_s`` simulated seconds."""
+        loop = asyncio.get_running_loop()
+        end = loop.time() + duration_s
+        new: list[rplidar.ResponseEvent] = []
+        while (left := end - loop.time()) > 0:
+            try:
+                data = await asyncio.wait_for(self.reader.read(65536), timeout=left)
+            except TimeoutError:
+                break
+            for event in self.decoder.feed(data):
+                self.events.append((loop.time(), event))
+                new.append(event)
+        return new
+
+
+def revolutions(events: list[rplidar.ResponseEvent]) -> list[rplidar.Revolution]:
+    return [e for e in events if isinstance(e, rplidar.Revolution)]
+
+
+@pytest.fixture
+def lidar() -> Iterator[LidarEmulator]:
+    emu = LidarEmulator(FakeLidarWorld(ramp), rng=np.random.default_rng(1))
+    try:
+        yield emu
+    finally:
+        emu.close()
+
+
+def test_queries_are_answered(lidar: LidarEmulator) -> None:
+    async def main() -> list[rplidar.ResponseEvent]:
+        async with Host(lidar.port) as host:
+            for cmd in (
+                rplidar.Command.GET_INFO,
+                rplidar.Command.GET_HEALTH,
+                rplidar.Command.GET_SAMPLERATE,
+            ):
+                host.send(rplidar.encode_request(cmd))
+            return await host.collect(0.05)
+
+    events = simloop.run(main(), source=Stepper(lidar))
+    answers = [e for e in events if not isinstance(e, rplidar.Descriptor)]
+    p = lidar.params
+    info = rplidar.DeviceInfo(
+        p.model, p.firmware_major, p.firmware_minor, p.hardware, p.serial_number
+    )
+    assert answers == [
+        info,
+        rplidar.DeviceHealth(int(rplidar.HealthStatus.GOOD), 0),
+        rplidar.SampleRate(62, 62),  # 1 / 16 kHz, rounded to whole µs
+    ]
+
+
+def test_scan_is_clockwise_full_revolutions_at_the_rotation_rate(lidar: LidarEmulator) -> None:
+    async def main() -> list[tuple[float, rplidar.ResponseEvent]]:
+        async with Host(lidar.port) as host:
+            host.send(SCAN)
+            await host.collect(0.35)
+            return host.events
+
+    events = simloop.run(main(), source=Stepper(lidar))
+    assert events[0][1] == rplidar.SCAN_DESCRIPTOR
+    revs = [(t, e) for t, e in events if isinstance(e, rplidar.Revolution)]
+    assert len(revs) >= 2
+    step_deg = 360.0 / 1600
+    for _, rev in revs:
+        assert rev.angles_rad.shape == (1600,)
+        # 0.225° steps, quantised to the wire's 1/64°
+        np.testing.assert_allclose(
+            np.degrees(rev.angles_rad), np.arange(1600) * step_deg, atol=1 / 128 + 1e-9
+        )
+        # device angle a clockwise = -a counter-clockwise: the ramp seen backwards
+        expected = ramp(np.mod(-rev.angles_rad, 2 * math.pi), 0.0)
+        assert np.nanmax(np.abs(rev.distances_m - expected)) < 6 * 0.01
+        assert np.all(rev.qualities > 0)
+    # one revolution every 0.1 s of simulated time (to within a physics step)
+    gaps = np.diff([t for t, _ in revs])
+    np.testing.assert_allclose(gaps, 0.1, atol=1.0 / 240 + 1e-9)
+
+
+def test_measurement_model_noise_blind_zone_and_range() -> None:
+    def scene(ccw: FloatArray, time_s: float) -> FloatArray:
+        del time_s
+        out = np.full(ccw.shape, 3.0)
+        out[ccw < math.pi / 2] = 0.1  # inside the blind zone
+        out[(ccw >= math.pi / 2) & (ccw < math.pi)] = np.inf  # nothing there
+        return out
+
+    emu = LidarEmulator(
+        FakeLidarWorld(scene),
+        LidarEmuParams(range_noise_std_m=0.02),
+        rng=np.random.default_rng(5),
+    )
+
+    async def main() -> list[rplidar.ResponseEvent]:
+        async with Host(emu.port) as host:
+            host.send(SCAN)
+            return await host.collect(0.65)
+
+    try:
+        revs = revolutions(simloop.run(main(), source=Stepper(emu)))
+    finally:
+        emu.close()
+    assert len(revs) >= 5
+    ccw = np.mod(-np.concatenate([r.angles_rad for r in revs]), 2 * math.pi)
+    dist = np.concatenate([r.distances_m for r in revs])
+    quality = np.concatenate([r.qualities for r in revs])
+    near = ccw < math.pi / 2 - 1e-6
+    empty = (ccw >= math.pi / 2 + 1e-6) & (ccw < math.pi - 1e-6)
+    wall = ccw >= math.pi + 1e-6
+    assert np.all(np.isnan(dist[near | empty])) and np.all(quality[near | empty] == 0)
+    assert np.all(quality[wall] > 0)
+    residual = dist[wall] - 3.0
+    assert abs(np.mean(residual)) < 0.002
+    assert 0.018 < np.std(residual) < 0.022  # the configured 2 cm, quantised to 0.25 mm
+
+
+def test_beams_are_cast_at_their_own_step_so_motion_distorts_a_revolution() -> None:
+    world = FakeLidarWorld(lambda ccw, t: np.full(ccw.shape, 2.0 + t))
+    emu = LidarEmulator(world, LidarEmuParams(range_noise_std_m=0.0), rng=np.random.default_rng(0))
+    stepper = Stepper(emu)
+
+    class Clocked:
+        def on_step(self, now_s: float) -> None:
+            world.time_s = now_s
+
+    stepper.devices.insert(0, Clocked())
+
+    async def main() -> list[rplidar.ResponseEvent]:
+        async with Host(emu.port) as host:
+            host.send(SCAN)
+            return await host.collect(0.25)
+
+    try:
+        rev = revolutions(simloop.run(main(), source=stepper))[0]
+    finally:
+        emu.close()
+    # ranges grow with the time each beam was measured: 0.1 m over the 0.1 s revolution
+    assert np.all(np.diff(rev.distances_m) >= 0.0)
+    assert rev.distances_m[-1] - rev.distances_m[0] == pytest.approx(0.1, abs=2.0 / 240)
+    # about 1600 / 24 beams were cast per physics step, from that step's pose
+    sizes = {c.size for c in world.calls}
+    assert sizes <= {66, 67, 68}
+
+
+def test_motor_pwm_stop_reset_and_health(lidar: LidarEmulator) -> None:
+    async def main() -> dict[str, list[rplidar.ResponseEvent]]:
+        out: dict[str, list[rplidar.ResponseEvent]] = {}
+        async with Host(lidar.port) as host:
+            host.send(rplidar.encode_set_motor_pwm(0))
+            host.send(SCAN)
+            out["motor_off"] = await host.collect(0.25)
+            host.send(rplidar.encode_set_motor_pwm(660))
+            out["motor_on"] = await host.collect(0.25)
+            host.send(rplidar.encode_request(rplidar.Command.GET_HEALTH))  # ignored: scanning
+            host.send(STOP)
+            await host.collect(0.01)
+            host.decoder.reset()
+            out["stopped"] = await host.collect(0.2)
+            host.send(rplidar.encode_request(rplidar.Command.RESET))
+            out["reset"] = [rplidar.RawResponse(0, await host.reader.read(1000))]
+            lidar.set_health(rplidar.HealthStatus.ERROR, 0x8001)
+            host.send(rplidar.encode_request(rplidar.Command.GET_HEALTH))
+            host.send(SCAN)
+            out["error"] = await host.collect(0.2)
+        return out
+
+    out = simloop.run(main(), source=Stepper(lidar))
+    assert out["motor_off"] == [rplidar.SCAN_DESCRIPTOR]
+    assert len(revolutions(out["motor_on"])) >= 1
+    assert not any(isinstance(e, rplidar.DeviceHealth) for e in out["motor_on"])
+    assert out["stopped"] == []
+    banner = out["reset"][0]
+    assert isinstance(banner, rplidar.RawResponse) and banner.payload.startswith(b"RP LIDAR")
+    assert out["error"] == [
+        rplidar.Descriptor(3, rplidar.SendMode.SINGLE, rplidar.DataType.HEALTH),
+        rplidar.DeviceHealth(int(rplidar.HealthStatus.ERROR), 0x8001),
+    ]
+    assert lidar.unsupported_requests == 0
+
+
+def test_byte_faults_are_seen_by_the_decoder(lidar: LidarEmulator) -> None:
+    async def main() -> dict[str, object]:
+        out: dict[str, object] = {}
+        async with Host(lidar.port) as host:
+            host.send(SCAN)
+            await host.collect(0.25)
+            bad_before = host.decoder.bad_nodes
+            lidar.faults.corrupt_bytes(probability=0.01)
+            await host.collect(0.3)
+            out["bad_nodes"] = host.decoder.bad_nodes - bad_before
+            lidar.faults.clear()
+            lidar.faults.drop_bytes(count=3)
+            await host.collect(0.2)
+            out["dropped"] = lidar.faults.dropped_bytes
+            out["clean_revs"] = len(revolutions(await host.collect(0.25)))
+            lidar.faults.delay_bytes(0.5)
+            out["while_delayed"] = await host.collect(0.45)
+            lidar.faults.delay_bytes(0.0)
+            out["after_delay"] = len(revolutions(await host.collect(0.2)))
+            lidar.faults.stall()
+            await host.collect(0.05)
+            out["stalled"] = await host.collect(0.3)
+            lidar.faults.resume()
+            out["resumed"] = len(revolutions(await host.collect(0.25)))
+        return out
+
+    out = simloop.run(main(), source=Stepper(lidar))
+    assert isinstance(out["bad_nodes"], int) and out["bad_nodes"] > 0
+    assert out["dropped"] == 3
+    assert isinstance(out["clean_revs"], int) and out["clean_revs"] >= 2
+    assert out["while_delayed"] == []
+    assert isinstance(out["after_delay"], int) and out["after_delay"] >= 1
+    assert out["stalled"] == []
+    assert isinstance(out["resumed"], int) and out["resumed"] >= 1
+
+
+def test_unplug_raises_serial_exception_and_replug_reopens_the_same_path(
+    lidar: LidarEmulator,
+) -> None:
+    async def main() -> tuple[BaseException | None, list[rplidar.ResponseEvent]]:
+        error: BaseException | None = None
+        async with Host(lidar.port) as host:
+            host.send(SCAN)
+            await host.collect(0.15)
+            lidar.faults.unplug()
+            try:
+                await asyncio.wait_for(host.reader.read(65536), timeout=0.5)
+                await asyncio.wait_for(host.reader.read(65536), timeout=0.5)
+            except serial.SerialException as exc:
+                error = exc
+        with pytest.raises(serial.SerialException):
+            serial.Serial(lidar.port, 256000)
+        lidar.faults.replug()
+        async with Host(lidar.port) as host:
+            host.send(rplidar.encode_request(rplidar.Command.GET_HEALTH))
+            return error, await host.collect(0.05)
+
+    error, events = simloop.run(main(), source=Stepper(lidar))
+    assert isinstance(error, serial.SerialException)
+    assert rplidar.DeviceHealth(int(rplidar.HealthStatus.GOOD), 0) in events
+
+
+def test_bytes_sent_while_the_port_is_closed_are_lost(lidar: LidarEmulator) -> None:
+    async def main() -> tuple[int, bytes]:
+        async with Host(lidar.port) as host:
+            host.send(SCAN)
+            await host.collect(0.05)
+        lost_before = lidar.lost_bytes
+        await asyncio.sleep(0.2)  # the device keeps scanning into a closed port
+        lost = lidar.lost_bytes - lost_before
+        async with Host(lidar.port) as host:
+            first = await host.reader.read(65536)
+        return lost, first
+
+    lost, first = simloop.run(main(), source=Stepper(lidar))
+    assert lost >= 0.19 * 16000 * 5  # 0.2 s of 5-byte nodes at 16 kHz, give or take a step
+    # nothing stale on reopening: the first bytes are nodes measured after the open
+    assert 0 < len(first) <= 2 * 68 * 5

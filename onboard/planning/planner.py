@@ -6,8 +6,9 @@ extra clearance (room for the arcs), then half of it, then none; last, where a s
 leaves no room for any arc, the curve of that route may use half of ``margin_m`` (the body
 half-width is never given up). The first tier whose route smooths into a collision-free
 curve wins; ``stats.clearance_margin_m`` says which (negative: margin given up).
-The result is fixed by the seed and the iteration budget; ``time_budget_s`` (measured with ``time.perf_counter``) only cuts a search short as a
-safety net, and then ``stats.timed_out`` says so.
+The result is fixed by the seed and the iteration budget; ``time_budget_s`` (measured with
+``time.perf_counter``) only cuts a search short as a safety net, and then ``stats.timed_out``
+says so.
 """
 
 from __future__ import annotations

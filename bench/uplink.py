@@ -127,7 +127,7 @@ async def main(pings: int, seconds: float) -> None:
         print(f"telemetry throughput, events published flat out for {seconds:g} s (msg/s received)")
         print(f"  {'plain websockets':<22}{plain_rate:10.0f}")
         print(f"  {'hostlink.RobotClient':<22}{ours_rate:10.0f}")
-        print(f"  server counters: {server.counters}")
+        print(f"  server counters: {server.counters()}")
         serving.cancel()
         await asyncio.gather(serving, return_exceptions=True)
 

@@ -175,8 +175,8 @@ class UplinkServer:
 
     # ------------------------------------------------------------------ public API
 
-    @property
     def counters(self) -> UplinkCounters:
+        """A snapshot of the counters."""
         return UplinkCounters(
             connections=self._connections,
             handshake_failures=self._handshake_failures,

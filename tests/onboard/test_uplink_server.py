@@ -102,7 +102,7 @@ async def test_bad_handshakes_are_refused_with_documented_codes(
         assert reply["type"] == "error"
         assert reply["code"] == code.value
         assert await _close_code(ws) == close
-        assert run.server.counters.handshake_failures == 1
+        assert run.server.counters().handshake_failures == 1
         assert run.robot.operator_changes == []
 
 
@@ -400,7 +400,7 @@ async def test_eight_observers_and_an_operator_at_full_rates(token_file: Path) -
             for c in consumers:
                 c.cancel()
             assert all(0.6 * 20 * window_s <= n <= 20 * window_s + 2 for n in counts), counts
-            assert run.server.counters.clients == 9
+            assert run.server.counters().clients == 9
         finally:
             for c in clients:
                 await c.close()
@@ -415,7 +415,7 @@ async def test_slow_client_drops_oldest_telemetry(token_file: Path) -> None:
             run.server.publish(u.Event(stamp_s=float(i), kind=u.EventKind.INFO, message=str(i)))
         received = [await _recv_json(ws) for _ in range(8)]
         assert [m["message"] for m in received] == [str(i) for i in range(492, 500)]
-        assert run.server.counters.telemetry_dropped == 492
+        assert run.server.counters().telemetry_dropped == 492
 
 
 async def test_refuses_to_start_with_a_readable_token_file(tmp_path: Path) -> None:

@@ -55,6 +55,7 @@ def test_connect_checks_info_and_holds_posture() -> None:
         kinds = [type(f) for f in fpga.received]
         assert kinds[:3] == [link.Ping, link.SetGains, link.JointTargets]
         hold = fpga.host_frames(link.JointTargets)[0]
+        assert isinstance(hold, link.JointTargets)
         assert hold.angles_rad == pytest.approx(start, abs=2e-4)
         assert driver.info is not None and driver.info.joint_count == 16
         assert driver.latest is not None
@@ -200,7 +201,7 @@ def test_silent_device_stalls_then_recovers() -> None:
     async def body(driver: FpgaDriver, fpga: KinematicFpga, _: SimUsbBackend) -> None:
         await wait_until(lambda: driver.connected)
         fpga.silent = True
-        for _ in range(3):
+        for _attempt in range(3):
             assert await driver.send_targets(TARGETS, 0.02) is None
         await wait_until(lambda: driver.health().state is DeviceState.STALLED)
         assert driver.health().counters["lost_frames"] >= 3

@@ -82,6 +82,8 @@ class HectorSlam:
         self._cov = np.diag([params.covariance_floor_m2] * 2 + [params.covariance_floor_rad2])
         self._imu = ImuTrack(params.imu_history_s, params.imu_max_gap_s)
         self._stamp: float | None = None
+        self._matched_stamp: float | None = None
+        self._rejections = 0
         self._velocity = (0.0, 0.0)
         self._yaw_rate = 0.0
         self._last_update_pose: Pose2D | None = None
@@ -232,9 +234,10 @@ class HectorSlam:
         dyaw: float | None = None
         if self._stamp is not None:
             dyaw = self._imu.yaw_change(self._stamp, stamp)
+        extrapolate = p.predict_velocity and self._velocity_fresh(stamp)
         if dyaw is None:
-            dyaw = self._yaw_rate * dt if p.predict_velocity else 0.0
-        vx, vy = self._velocity if p.predict_velocity else (0.0, 0.0)
+            dyaw = self._yaw_rate * dt if extrapolate else 0.0
+        vx, vy = self._velocity if extrapolate else (0.0, 0.0)
         return Pose2D(last.x_m + vx * dt, last.y_m + vy * dt, wrap_angle(last.yaw_rad + dyaw))
 
     def _scan_points(self, scan: LaserScan) -> tuple[FloatArray, FloatArray | None]:
@@ -268,12 +271,22 @@ class HectorSlam:
     ) -> FloatArray:
         dt = times - stamp
         offsets = self._imu.yaw_offsets(times, stamp)
+        extrapolate = self.params.predict_velocity and self._velocity_fresh(stamp)
         if offsets is None:
-            offsets = self._yaw_rate * dt if self.params.predict_velocity else np.zeros_like(dt)
-        vx, vy = self._velocity if self.params.predict_velocity else (0.0, 0.0)
+            offsets = self._yaw_rate * dt if extrapolate else np.zeros_like(dt)
+        vx, vy = self._velocity if extrapolate else (0.0, 0.0)
         c, s = math.cos(predicted.yaw_rad), math.sin(predicted.yaw_rad)
         v_laser = (c * vx + s * vy, -s * vx + c * vy)
         return deskew_points(points, dt, offsets, v_laser)
+
+    def _velocity_fresh(self, stamp: float) -> bool:
+        p = self.params
+        if self._stamp is None or self._matched_stamp is None:
+            return False
+        return (
+            stamp - self._stamp <= p.max_prediction_gap_s
+            and stamp - self._matched_stamp <= p.max_dead_reckoning_s
+        )
 
     @staticmethod
     def _to_world(points: FloatArray, pose: Pose2D) -> FloatArray:
@@ -307,7 +320,9 @@ class HectorSlam:
         if jump > p.max_correction_m or turn > p.max_correction_rad:
             return f"scan match moved {jump:.2f} m / {math.degrees(turn):.0f} deg from prediction"
         known, inlier = self._inliers(points, pose)
-        if known >= p.min_known_share and inlier < p.min_inlier_share:
+        relaxed = self._rejections >= p.max_consecutive_rejections
+        needed = p.relaxed_inlier_share if relaxed else p.min_inlier_share
+        if known >= p.min_known_share and inlier < needed:
             return f"scan does not fit the map ({100 * inlier:.0f}% of known end points on walls)"
         return pose, self._covariance(result, points.shape[0]), inlier
 
@@ -369,15 +384,16 @@ class HectorSlam:
         self._pose = pose
         self._cov = cov
         self._stamp = stamp
+        self._matched_stamp = stamp
+        self._rejections = 0
 
     def _dead_reckon(
         self, stamp: float, predicted: Pose2D, reason: str, points: int = 0, gated: bool = False
     ) -> SlamUpdate:
-        """Take the prediction without a match; stop extrapolating the velocity."""
+        """Take the prediction without a match (the velocity is kept for a short while)."""
         self._pose = predicted
         self._stamp = stamp
-        self._velocity = (0.0, 0.0)
-        self._yaw_rate = 0.0
+        self._rejections += 1
         grown = self._cov + np.diag([1e-4, 1e-4, 1e-4])
         self._cov = grown
         return SlamUpdate(

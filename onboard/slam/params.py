@@ -49,13 +49,21 @@ class SlamParams(BaseModel):
     # prediction, or when too few end points that land on known cells land near walls.
     max_correction_m: float = Field(0.5, gt=0.0)
     max_correction_rad: float = Field(0.5, gt=0.0)
-    min_inlier_share: float = Field(0.3, ge=0.0, le=1.0)
+    min_inlier_share: float = Field(0.5, ge=0.0, le=1.0)
     min_known_share: float = Field(0.3, ge=0.0, le=1.0)
+    # After this many rejections in a row the inlier test relaxes to ``relaxed_inlier_share``,
+    # so that a scene that changed (people, doors) cannot lock the SLAM out for good.
+    max_consecutive_rejections: int = Field(6, ge=0)
+    relaxed_inlier_share: float = Field(0.0, ge=0.0, le=1.0)
 
     # Motion prediction between scans.
     predict_velocity: bool = True
     max_speed_mps: float = Field(2.0, gt=0.0)
     max_yaw_rate_radps: float = Field(3.0, gt=0.0)
+    # The last velocity is extrapolated only over gaps up to this long, and for at most this
+    # long after the last accepted match (bad scans in between are dead-reckoned).
+    max_prediction_gap_s: float = Field(0.5, gt=0.0)
+    max_dead_reckoning_s: float = Field(1.0, ge=0.0)
 
     # IMU fusion.
     tilt_limit_deg: float = Field(1.5, gt=0.0, le=90.0)

@@ -1,0 +1,250 @@
+"""The emulated FPGA through real pyusb calls (usb.core.find with the simulated backend)."""
+
+from __future__ import annotations
+
+import errno
+import math
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import usb.core
+import usb.util
+
+from protocol import fpga as proto
+from simbackend.devices.fpga import FpgaEmulator, FpgaEmuParams, lipo_ocv_per_cell_v
+from tests.simbackend.test_devices_support import DT_S, FakeJointWorld
+
+J = 16
+
+
+class Link:
+    """The host side: pyusb on the emulator's backend, plus a stepping clock."""
+
+    def __init__(self, fpga: FpgaEmulator, world: FakeJointWorld) -> None:
+        self.fpga = fpga
+        self.world = world
+        self.steps = 0
+        self.decoder = proto.FrameDecoder()
+        self.seq = 0
+        self.dev = self.find()
+
+    def find(self) -> usb.core.Device:
+        vid, pid = self.fpga.usb_ids
+        dev = usb.core.find(idVendor=vid, idProduct=pid, backend=self.fpga.usb_backend)
+        assert dev is not None
+        dev.set_configuration()
+        usb.util.claim_interface(dev, 0)
+        return dev
+
+    @property
+    def now(self) -> float:
+        return self.steps * DT_S
+
+    def step(self, count: int = 1) -> None:
+        for _ in range(count):
+            self.steps += 1
+            self.fpga.before_step(self.now)
+            self.world.follow()
+            self.fpga.after_step(self.now)
+
+    def send(self, frame: proto.Frame) -> None:
+        self.dev.write(proto.ENDPOINT_OUT, proto.encode(frame), timeout=100)
+
+    def read_all(self) -> list[proto.Frame]:
+        out: list[proto.Frame] = []
+        while True:
+            try:
+                data = self.dev.read(proto.ENDPOINT_IN, 64, timeout=100)
+            except usb.core.USBTimeoutError:
+                return out
+            out.extend(self.decoder.feed(bytes(data)))
+
+    def exchange(self, make: type[proto.EStop | proto.ClearFault | proto.Ping]) -> proto.Frame:
+        self.seq += 1
+        self.send(make(self.seq))
+        (answer,) = self.read_all()
+        return answer
+
+    def targets(self, angles: list[float], interpolation_s: float) -> proto.JointState:
+        self.seq += 1
+        self.send(proto.JointTargets(self.seq, tuple(angles), interpolation_s))
+        (answer,) = self.read_all()
+        assert isinstance(answer, proto.JointState) and answer.sequence == self.seq
+        return answer
+
+
+@pytest.fixture
+def link() -> Iterator[Link]:
+    world = FakeJointWorld()
+    yield Link(FpgaEmulator(world, rng=np.random.default_rng(0)), world)
+
+
+def test_descriptors_and_strings_through_pyusb(link: Link) -> None:
+    dev = link.dev
+    assert (dev.idVendor, dev.idProduct) == (0x1209, 0x0001)
+    assert dev.serial_number == "SIM-0001"
+    intf = dev.get_active_configuration()[(0, 0)]
+    eps = [(e.bEndpointAddress, usb.util.endpoint_type(e.bmAttributes)) for e in intf]
+    assert eps == [(0x01, usb.util.ENDPOINT_TYPE_BULK), (0x81, usb.util.ENDPOINT_TYPE_BULK)]
+    assert not dev.is_kernel_driver_active(0)
+
+
+def test_ping_answers_info_and_empty_read_times_out_at_once(link: Link) -> None:
+    info = link.exchange(proto.Ping)
+    assert info == proto.Info(1, 0, J, proto.PROTOCOL_VERSION, sequence=1)
+    with pytest.raises(usb.core.USBTimeoutError) as exc:
+        link.dev.read(proto.ENDPOINT_IN, 64, timeout=5000)
+    assert exc.value.errno == errno.ETIMEDOUT == 110
+
+
+def test_joint_targets_interpolate_and_the_state_reports_them(link: Link) -> None:
+    link.step()
+    cleared = link.exchange(proto.ClearFault)
+    assert isinstance(cleared, proto.JointState) and cleared.status & proto.StatusFlags.HOLDING
+    target = [math.radians(10.0)] * J
+    state = link.targets(target, 0.1)
+    assert state.status & proto.StatusFlags.INTERPOLATING
+    assert not state.status & proto.StatusFlags.HOLDING
+    link.step(12)  # halfway: the setpoint moved linearly
+    np.testing.assert_allclose(link.world.targets, math.radians(5.0), atol=1e-3)
+    for _ in range(3):  # keep the watchdog fed while the joints get there
+        link.exchange(proto.Ping)
+        link.step(20)
+    np.testing.assert_allclose(link.world.targets, target, atol=1e-3)
+    state = link.targets(target, 0.0)
+    np.testing.assert_allclose(state.angles_rad, link.world.angles, atol=math.radians(0.01))
+    assert state.status == proto.StatusFlags(0)
+    assert math.isfinite(state.battery_v) and 7.0 < state.battery_v < 8.4
+    # beyond the mechanical range: clamped; a new command starts from the current setpoint
+    link.targets([math.radians(120.0)] * J, 0.0)
+    link.step()
+    np.testing.assert_allclose(link.world.targets, math.pi / 2)
+
+
+def test_rejections_and_estop(link: Link) -> None:
+    link.targets([0.1] * J, 0.0)
+    link.step(10)
+    assert link.targets([0.1] * 15, 0.0).status & proto.StatusFlags.COMMAND_REJECTED
+    held = link.world.angles.copy()
+    state = link.exchange(proto.EStop)
+    assert isinstance(state, proto.JointState)
+    assert state.status & proto.StatusFlags.ESTOP and state.status & proto.StatusFlags.HOLDING
+    rejected = link.targets([0.3] * J, 0.0)
+    assert rejected.status & proto.StatusFlags.COMMAND_REJECTED
+    link.step(20)
+    np.testing.assert_allclose(link.world.targets, held)  # holds the angles measured at e-stop
+    state = link.exchange(proto.ClearFault)
+    assert isinstance(state, proto.JointState)
+    assert state.status == proto.StatusFlags.HOLDING
+    link.step(5)
+    np.testing.assert_allclose(link.world.targets, held)  # still holding until new targets
+    assert not link.targets([0.3] * J, 0.0).status & proto.StatusFlags.COMMAND_REJECTED
+
+
+def test_watchdog_latches_after_200_ms_of_silence_and_clears(link: Link) -> None:
+    link.step(100)  # not armed before the first valid frame
+    assert link.read_all() == []
+    link.targets([0.2] * J, 0.5)
+    link.step(12)
+    link.exchange(proto.Ping)  # any valid frame feeds it
+    link.step(48)  # exactly 200 ms since the ping: not yet
+    assert link.read_all() == []
+    link.step(1)
+    (fault,) = link.read_all()
+    assert fault == proto.Fault(link.seq, proto.FaultFlags.WATCHDOG, 0)
+    held = link.world.angles.copy()  # measured when it latched
+    link.step(30)
+    np.testing.assert_allclose(link.world.targets, held)  # held, interpolation stopped
+    assert link.targets([0.2] * J, 0.0).status & proto.StatusFlags.COMMAND_REJECTED
+    state = link.exchange(proto.ClearFault)
+    assert isinstance(state, proto.JointState) and state.faults == proto.FaultFlags(0)
+    assert not link.targets([0.2] * J, 0.0).status & proto.StatusFlags.COMMAND_REJECTED
+
+
+def test_invalid_frames_are_not_answered_and_do_not_feed_the_watchdog(link: Link) -> None:
+    link.exchange(proto.Ping)
+    bad = bytearray(proto.encode(proto.Ping(9)))
+    bad[-1] ^= 0xFF
+    for _ in range(30):
+        link.dev.write(proto.ENDPOINT_OUT, bytes(bad))
+        link.step(2)
+    faults = [f for f in link.read_all() if isinstance(f, proto.Fault)]
+    assert [f.code for f in faults] == [proto.FaultFlags.WATCHDOG]
+
+
+def test_battery_discharges_with_effort_and_latches_undervoltage() -> None:
+    params = FpgaEmuParams(battery_capacity_ah=0.01, battery_noise_std_v=0.0)
+    world = FakeJointWorld(torque_nm=2.0)
+    link = Link(FpgaEmulator(world, params, rng=np.random.default_rng(0)), world)
+    link.step()
+    v0 = link.fpga.battery_v
+    current = params.idle_current_a + params.current_per_torque_a_per_nm * 2.0 * J
+    assert v0 == pytest.approx(
+        2 * lipo_ocv_per_cell_v(1.0) - current * params.battery_internal_resistance_ohm, abs=2e-3
+    )
+    link.step(240 * 5 - 1)
+    soc = 1.0 - current * 5.0 / (0.01 * 3600)
+    assert link.fpga.state_of_charge == pytest.approx(soc, rel=1e-6)
+    assert link.fpga.battery_v < v0
+    frames: list[proto.Frame] = []
+    while not link.fpga.latched_faults & proto.FaultFlags.UNDERVOLTAGE:
+        link.send(proto.Ping(1))  # keep the watchdog fed
+        frames += link.read_all()
+        link.step(24)
+        assert link.steps < 240 * 60
+    faults = [f for f in frames + link.read_all() if isinstance(f, proto.Fault)]
+    assert [f.code for f in faults] == [proto.FaultFlags.UNDERVOLTAGE]
+    assert faults[0].detail < 2 * 3300
+    state = link.exchange(proto.ClearFault)  # the cause lasts: stays latched
+    assert isinstance(state, proto.JointState)
+    assert state.faults & proto.FaultFlags.UNDERVOLTAGE
+
+
+def test_unplug_gives_enodev_and_replug_enumerates_again(link: Link) -> None:
+    link.fpga.faults.unplug()
+    with pytest.raises(usb.core.USBError) as exc:
+        link.send(proto.Ping(1))
+    assert exc.value.errno == errno.ENODEV == 19
+    with pytest.raises(usb.core.USBError) as exc:
+        link.dev.read(proto.ENDPOINT_IN, 64)
+    assert exc.value.errno == errno.ENODEV
+    vid, pid = link.fpga.usb_ids
+    assert usb.core.find(idVendor=vid, idProduct=pid, backend=link.fpga.usb_backend) is None
+    link.fpga.faults.replug()
+    with pytest.raises(usb.core.USBError) as exc:  # old handles stay dead
+        link.send(proto.Ping(1))
+    assert exc.value.errno == errno.ENODEV
+    link.dev = link.find()
+    assert isinstance(link.exchange(proto.Ping), proto.Info)
+
+
+def test_byte_faults_on_the_in_endpoint(link: Link) -> None:
+    link.fpga.faults.corrupt_bytes(count=1)
+    link.send(proto.Ping(1))
+    assert link.read_all() == []  # the damaged frame is lost
+    assert link.decoder.dropped_bytes + link.decoder.crc_errors > 0
+    link.fpga.faults.delay_bytes(0.05)
+    link.send(proto.Ping(2))
+    assert link.read_all() == []
+    link.step(12)
+    assert link.read_all() == [proto.Info(1, 0, J, 1, sequence=2)]
+    link.fpga.faults.clear()
+    link.fpga.faults.stall()
+    link.send(proto.Ping(3))
+    with pytest.raises(usb.core.USBTimeoutError):
+        link.dev.read(proto.ENDPOINT_IN, 64)
+
+
+def test_halted_endpoint_and_overflow(link: Link) -> None:
+    link.fpga.usb_backend.halt_endpoint(proto.ENDPOINT_IN)
+    link.send(proto.Ping(1))
+    with pytest.raises(usb.core.USBError) as exc:
+        link.dev.read(proto.ENDPOINT_IN, 64)
+    assert exc.value.errno == errno.EPIPE
+    link.dev.clear_halt(proto.ENDPOINT_IN)
+    with pytest.raises(usb.core.USBError) as exc:
+        link.dev.read(proto.ENDPOINT_IN, 8)  # a 14-byte Info does not fit
+    assert exc.value.errno == errno.EOVERFLOW
+    link.send(proto.Ping(2))
+    assert link.read_all() == [proto.Info(1, 0, J, 1, sequence=2)]

@@ -13,6 +13,8 @@ from onboard.planning.route import find_route
 
 _MAX_ITERATIONS = 50000
 _STEP_M = 3.0
+_EXTRA = 0.5  # RRT-Connect goes on this fraction of its first solution's iterations
+_CANDIDATES = 4  # connections shortcut and compared
 
 
 def plan_on_grid(
@@ -52,6 +54,8 @@ def plan_on_grid(
         goal_bias=0.05,
         random_shortcuts_n=40,
         pull_passes=6,
+        extra_fraction=_EXTRA,
+        candidates=_CANDIDATES,
         rng=np.random.default_rng(seed),
         deadline=deadline,
     )

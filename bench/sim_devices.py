@@ -1,0 +1,158 @@
+"""Benchmark of the simulation with its emulated devices: real-time factor, device-inclusive.
+
+Runs the snake under an open-loop creeping gait (A = 30°, ω_t = 2 rad/s, ω_n = π/4, DESIGN
+eq. 5) in a shipped scene and prints, side by side, in the same run:
+
+- the peer: ``SimWorld.step`` plus the same LiDAR ray casts in per-step slices, called in a
+  plain Python loop (no devices, no event loop, no bytes);
+- ``SimRig`` on a ``SimEventLoop`` with host-side readers as the drivers have them: the LiDAR
+  scanning (1600 beams, 10 Hz) read through serial_asyncio_fast and decoded with
+  ``protocol.rplidar``, the IMU's 200 Hz frames decoded with ``protocol.imu``, and the gait
+  sent to the FPGA at 50 Hz through pyusb on a single-thread executor (each JointTargets
+  answered by a JointState);
+
+with the bytes and messages the host received, so the device rates are printed beside the
+figure. Usage: ``.venv/bin/python bench/sim_devices.py [--scene open] [--seconds 10]``.
+Absolute figures drift on shared machines; compare the columns of one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import concurrent.futures
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import serial_asyncio_fast
+import usb.core
+
+# Run as a script, this file's folder comes first on sys.path and bench/protocol.py would
+# shadow the ``protocol`` package; drop that entry before importing it.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+
+from protocol import fpga as proto  # noqa: E402
+from protocol import imu as wit  # noqa: E402
+from protocol import rplidar  # noqa: E402
+from simbackend.body import JOINT_COUNT, is_yaw_joint  # noqa: E402
+from simbackend.rig import SimRig  # noqa: E402
+from simbackend.scenes import load_scene  # noqa: E402
+from simbackend.world import SimWorld  # noqa: E402
+
+BEAMS = 1600
+ROTATION_HZ = 10.0
+
+
+def _gait(t_s: float) -> tuple[float, ...]:
+    ramp = min(1.0, t_s / 2.0)
+    a = math.radians(30.0)
+    return tuple(
+        0.0 if is_yaw_joint(i) else ramp * a * math.sin(2.0 * t_s + math.pi / 4.0 * (i + 1))
+        for i in range(JOINT_COUNT)
+    )
+
+
+def _peer(scene: str, seconds: float) -> float:
+    """Simulated seconds per wall second of world.step + LiDAR slices, no devices."""
+    world = SimWorld(load_scene(scene))
+    steps = round(seconds / world.dt_s)
+    angles = -np.arange(BEAMS) * (2.0 * math.pi / BEAMS)
+    rate = BEAMS * ROTATION_HZ
+    try:
+        start = time.perf_counter()
+        for k in range(steps):
+            world.set_joint_targets(_gait(k * world.dt_s))
+            world.step()
+            lo = math.floor(k * rate * world.dt_s)
+            hi = math.floor((k + 1) * rate * world.dt_s)
+            world.cast_lidar(angles[np.arange(lo, hi) % BEAMS])
+        return seconds / (time.perf_counter() - start)
+    finally:
+        world.close()
+
+
+def _rig(scene: str, seconds: float) -> tuple[float, dict[str, int]]:
+    """Simulated seconds per wall second of the rig with host readers; what they received."""
+    counts = {"lidar_bytes": 0, "revolutions": 0, "imu_frames": 0, "joint_states": 0}
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+    with SimRig(scene, seed=1) as rig:
+
+        async def lidar_reader() -> None:
+            reader, writer = await serial_asyncio_fast.open_serial_connection(
+                url=rig.lidar_port, baudrate=256000
+            )
+            decoder = rplidar.ResponseDecoder()
+            writer.write(rplidar.encode_request(rplidar.Command.SCAN))
+            while True:
+                data = await reader.read(65536)
+                counts["lidar_bytes"] += len(data)
+                counts["revolutions"] += sum(
+                    isinstance(e, rplidar.Revolution) for e in decoder.feed(data)
+                )
+
+        async def imu_reader() -> None:
+            reader, _ = await serial_asyncio_fast.open_serial_connection(
+                url=rig.imu_port, baudrate=115200
+            )
+            decoder = wit.FrameDecoder()
+            while True:
+                counts["imu_frames"] += len(decoder.feed(await reader.read(4096)))
+
+        def exchange(dev: usb.core.Device, frame: proto.Frame) -> int:
+            dev.write(proto.ENDPOINT_OUT, proto.encode(frame), timeout=100)
+            states = 0
+            while True:
+                try:
+                    dev.read(proto.ENDPOINT_IN, 64, timeout=100)
+                    states += 1
+                except usb.core.USBTimeoutError:
+                    return states
+
+        async def main() -> float:
+            loop = asyncio.get_running_loop()
+            vid, pid = rig.usb_ids
+            dev = usb.core.find(idVendor=vid, idProduct=pid, backend=rig.usb_backend)
+            dev.set_configuration()
+            await loop.run_in_executor(pool, exchange, dev, proto.ClearFault(1))
+            tasks = [asyncio.create_task(lidar_reader()), asyncio.create_task(imu_reader())]
+            start = time.perf_counter()
+            for k in range(1, round(seconds * 50) + 1):
+                await asyncio.sleep(k * 0.02 - loop.time())
+                frame = proto.JointTargets(k + 1, _gait(loop.time()), 0.02)
+                counts["joint_states"] += await loop.run_in_executor(pool, exchange, dev, frame)
+            wall = time.perf_counter() - start
+            for task in tasks:
+                task.cancel()
+            return seconds / wall
+
+        try:
+            return rig.run(main()), counts
+        finally:
+            pool.shutdown()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scene", default="open")
+    parser.add_argument("--seconds", type=float, default=10.0)
+    args = parser.parse_args()
+    peer = _peer(args.scene, args.seconds)
+    ours, counts = _rig(args.scene, args.seconds)
+    s = args.seconds
+    print(f"scene {args.scene}, {s:g} simulated s, real-time factor (simulated s per wall s)")
+    print(f"  peer: world.step + LiDAR slices, no devices     {peer:6.1f}x")
+    print(f"  SimRig + devices + host readers on SimEventLoop  {ours:6.1f}x")
+    print(
+        f"  host received: LiDAR {counts['lidar_bytes'] / s / 1000:.1f} kB/s "
+        f"({counts['revolutions'] / s:.1f} rev/s; device: {BEAMS * ROTATION_HZ * 5 / 1000:.0f} "
+        f"kB/s, {ROTATION_HZ:g} rev/s), IMU {counts['imu_frames'] / s:.0f} frames/s "
+        f"(device: 600), FPGA {counts['joint_states'] / s:.0f} JointState/s (sent: 50)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -46,17 +46,18 @@ Use::
 
     result = simloop.run(main(), source=rig)              # like asyncio.run
 
-    with asyncio.Runner(loop_factory=simloop.SimEventLoop) as runner:
-        simloop.current_sim_loop()  # inside coroutines: the running SimEventLoop
-        ...
+    with asyncio.Runner(loop_factory=lambda: simloop.SimEventLoop(rig)) as runner:
+        runner.run(main())
+
+    simloop.current_sim_loop()        # inside a coroutine: the running SimEventLoop (or error)
 
 With pytest (pytest-asyncio 1.x, ``asyncio_mode = "auto"``), three ways work:
 
 * plain test functions calling ``simloop.run(coro())`` (what tests/simbackend uses: no plugin
   machinery, nothing deprecated);
-* pytest-asyncio >= 1.3: a ``pytest_asyncio_loop_factories(config, item)`` hook in a
-  ``conftest.py`` returning ``{"sim": SimEventLoop}`` for the items that want it (the hook is
-  ``firstresult`` and must return a non-empty mapping for *every* async item, e.g.
+* pytest-asyncio 1.5 (installed here): a ``pytest_asyncio_loop_factories(config, item)`` hook
+  in a ``conftest.py`` returning ``{"sim": SimEventLoop}`` for the items that want it (the
+  hook is ``firstresult`` and must return a non-empty mapping for *every* async item, e.g.
   ``{"asyncio": asyncio.new_event_loop}`` for the others); a test can also choose with
   ``@pytest.mark.asyncio(loop_factories=["sim"])``; attach the rig inside the test with
   ``simloop.current_sim_loop().attach(rig)``;

@@ -40,13 +40,18 @@ class HeadParams(BaseModel):
         0.0, ge=0.0, description="predict the pitch this far ahead with the gyro, seconds"
     )
     integral_rate_per_s: float = Field(
-        25.0, gt=0.0, description="without the neck's measured angle: integral gain, 1/s"
+        100.0, gt=0.0, description="without the neck's measured angle: integral gain, 1/s"
     )
     max_correction_deg: float = Field(
         45.0, gt=0.0, description="largest |neck - gait neck| the stabiliser may command"
     )
     joint_limit_deg: float = Field(80.0, gt=0.0, description="|neck target| limit")
     max_step_deg: float = Field(3.0, gt=0.0, description="largest neck change between calls")
+    roll_fade_deg: tuple[float, float] = Field(
+        (20.0, 35.0),
+        description="the correction fades out between these |roll| values (the neck's pitch "
+        "axis is tilted then and would twist the head further)",
+    )
     stale_after_s: float = Field(
         0.1, gt=0.0, description="an IMU sample older than this is not used, seconds"
     )
@@ -109,6 +114,9 @@ class HeadStabiliser:
             else:
                 prev = self._last_cmd_rad if self._last_cmd_rad is not None else base_fallback
                 wanted = prev + p.neck_sign * min(1.0, p.integral_rate_per_s * dt) * pitch
+            lo, hi = (math.radians(v) for v in p.roll_fade_deg)
+            fade = min(max((hi - abs(imu.roll_rad)) / max(hi - lo, 1e-9), 0.0), 1.0)
+            wanted = base_fallback + fade * (wanted - base_fallback)
             corr = math.radians(p.max_correction_deg)
             wanted = min(max(wanted, base_fallback - corr), base_fallback + corr)
         limit = math.radians(p.joint_limit_deg)

@@ -22,6 +22,11 @@ paper leaves out, handled here:
 * **A path replaced mid-run**: :meth:`LosGuidance.set_path` restarts the search at the segment
   nearest the head on its next step.
 * **Adaptive look-ahead** (switchable): R = clamp(R_LOS + k |d|, R_LOS, R_max).
+* **Tangent guidance** (``guidance="tangent"``, our default): psi_LOS = psi_path(s) -
+  atan(d / R) with psi_path the path tangent at the head's projection (the along-track LOS of
+  Breivik & Fossen). The paper's circle point on a curve lies on a chord, which points
+  asin(kappa R / 2) inside the tangent, so a robot that holds it settles inside an arc (about
+  R^2 / (2 rho) for a circle of radius rho); the tangent form has no such bias.
 
 Frames and units: world frame (DESIGN §5), metres, radians; yaw counter-clockwise. The
 cross-track error is positive when the head is to the LEFT of the path direction.
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -45,7 +51,12 @@ class LosParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    lookahead_m: float = Field(0.4, gt=0.0, description="R_LOS, the LOS circle radius")
+    guidance: Literal["circle", "tangent"] = Field(
+        "tangent",
+        description="circle: the paper's circle intersection; tangent: path tangent at the "
+        "projection minus atan(cross-track / look-ahead)",
+    )
+    lookahead_m: float = Field(0.3, gt=0.0, description="R_LOS, the LOS circle radius")
     lookahead_gain: float = Field(
         0.0, ge=0.0, description="adaptive look-ahead: R grows by this many metres per metre of |d|"
     )
@@ -245,6 +256,8 @@ class LosGuidance:
             )
             self._arrived = near_goal or beyond
 
+        if prm.guidance == "tangent":
+            los_point = q_best + radius * tan
         vec = los_point - p
         if float(np.hypot(*vec)) < 1e-9:
             psi = float(math.atan2(tan[1], tan[0]))

@@ -13,13 +13,17 @@ paper's 10 Hz by default: its gains are per update); :meth:`PdSteering.step` may
 more often and then holds u between updates. ``e_dot`` is the first-order low-pass filtered
 finite difference of e (time constant ``derivative_tau_s``).
 
-Improvements, each switchable (0 disables it, which gives the paper's law):
+Improvements, each switchable (0 / None disables it; the defaults are our best configuration
+from ``bench/tracking.py``: k_p 0.1, slew limit 2 deg/s, integral LOS 0.6; the paper's own
+values are k_p 0.05, k_d 0.02 s, 15 deg, 10 Hz with every extension off):
 
 * ``proportional_gain``: a direct term ``k_e * e`` added outside the accumulator (the paper's
   incremental law is a PI on the heading with a weak proportional part k_d / T);
 * ``curvature_ff_m``: feed-forward ``u_ff = c * kappa`` from the path curvature at the head's
   projection (the gait turns at a yaw rate of about 0.155 u [1/s] at 2.9 cm/s, DESIGN §7, so
   holding a curvature kappa needs u = v kappa / 0.155 ~ 0.19 m * kappa);
+* ``u_rate_limit_dps``: a slew limit on u (a step of u swings the head by about 3.6 times the
+  step at once in our pybullet body, and fast swings roll the head over);
 * ``cross_track_integral_gain``: integral LOS, the heading error becomes
   ``e - k_i * integral(cross_track dt)`` against a steady drift.
 
@@ -46,6 +50,9 @@ class SteeringParams(BaseModel):
     k_d_s: float = Field(0.02, ge=0.0, description="incremental gain on its rate, seconds")
     u_lim_deg: float = Field(15.0, gt=0.0, le=60.0, description="|u| limit, degrees")
     rate_hz: float = Field(10.0, gt=0.0, le=1000.0, description="update rate of the law")
+    u_rate_limit_dps: float | None = Field(
+        2.0, gt=0.0, description="|du/dt| limit, deg/s (None = the paper's, unlimited)"
+    )
     derivative_tau_s: float = Field(
         0.2, ge=0.0, description="time constant of the derivative's low-pass filter"
     )
@@ -56,10 +63,13 @@ class SteeringParams(BaseModel):
         0.0, ge=0.0, description="feed-forward u_ff = c * path curvature, rad per (1/m)"
     )
     cross_track_integral_gain: float = Field(
-        0.0, ge=0.0, description="integral LOS: e -= k_i * int(cross-track dt), rad/(m s)"
+        0.6, ge=0.0, description="integral LOS: e -= k_i * int(cross-track dt), rad/(m s)"
     )
     cross_track_integral_limit_ms: float = Field(
-        0.5, gt=0.0, description="|int(cross-track dt)| limit, m s"
+        1.0, gt=0.0, description="|int(cross-track dt)| limit, m s"
+    )
+    cross_track_integral_zone_m: float = Field(
+        0.05, gt=0.0, description="integrate only while |cross-track| is below this (approach)"
     )
 
 
@@ -119,7 +129,7 @@ class PdSteering:
             dt = period
         self._last_t_s = t_s
 
-        if p.cross_track_integral_gain > 0.0:
+        if p.cross_track_integral_gain > 0.0 and abs(cross_track_m) < p.cross_track_integral_zone_m:
             lim = p.cross_track_integral_limit_ms
             self._xt_integral_ms = min(max(self._xt_integral_ms + cross_track_m * dt, -lim), lim)
         error = wrap_angle(heading_error_rad - p.cross_track_integral_gain * self._xt_integral_ms)
@@ -136,7 +146,12 @@ class PdSteering:
         du = p.k_p * error + p.k_d_s * self._rate_radps
         self._acc_rad = min(max(self._acc_rad + du, -u_lim), u_lim)
         extra = p.proportional_gain * error + p.curvature_ff_m * curvature_per_m
-        self._u_rad = min(max(self._acc_rad + extra, -u_lim), u_lim)
+        wanted = min(max(self._acc_rad + extra, -u_lim), u_lim)
+        if p.u_rate_limit_dps is not None:
+            # a fast change of u reshapes the whole body at once: the head swings and rolls
+            max_du = math.radians(p.u_rate_limit_dps) * dt
+            wanted = min(max(wanted, self._u_rad - max_du), self._u_rad + max_du)
+        self._u_rad = wanted
         if self._u_rad != self._acc_rad + extra:
             # anti-windup by back-calculation: the accumulator holds what the limit leaves
             self._acc_rad = min(max(self._u_rad - extra, -u_lim), u_lim)

@@ -24,7 +24,7 @@ def _arc(radius: float, angle: float, n: int = 200) -> Path:
 
 
 def test_los_point_is_circle_intersection_on_the_segment() -> None:
-    los = LosGuidance(LosParams(lookahead_m=1.0))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=1.0))
     los.set_path(_line([(0.0, 0.0), (10.0, 0.0)]))
     out = los.step((2.0, 0.6), 0.0)
     # circle of radius 1 around (2, 0.6) meets y = 0 at x = 2 + 0.8
@@ -40,7 +40,7 @@ def test_los_point_is_circle_intersection_on_the_segment() -> None:
 
 
 def test_far_from_the_path_steers_back_at_45_degrees() -> None:
-    los = LosGuidance(LosParams(lookahead_m=0.5))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=0.5))
     los.set_path(_line([(0.0, 0.0), (10.0, 0.0)]))
     out = los.step((3.0, 2.0), 0.0)
     assert out.lookahead_m == pytest.approx(math.hypot(2.0, 0.5))
@@ -49,7 +49,7 @@ def test_far_from_the_path_steers_back_at_45_degrees() -> None:
 
 
 def test_segment_switch_inside_acceptance_radius_on_a_coarse_polyline() -> None:
-    los = LosGuidance(LosParams(lookahead_m=1.0, acceptance_radius_m=0.3))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=1.0, acceptance_radius_m=0.3))
     los.set_path(_line([(0.0, 0.0), (5.0, 0.0), (5.0, 5.0)]))
     out = los.step((3.0, 0.0), 0.0)
     assert out.segment_index == 0
@@ -62,7 +62,7 @@ def test_segment_switch_inside_acceptance_radius_on_a_coarse_polyline() -> None:
 
 
 def test_dense_curve_and_its_curvature() -> None:
-    los = LosGuidance(LosParams(lookahead_m=0.5))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=0.5))
     path = _arc(1.5, math.pi / 2)
     los.set_path(path)
     th = 0.4
@@ -74,7 +74,7 @@ def test_dense_curve_and_its_curvature() -> None:
     assert math.dist(out.los_point, pos) == pytest.approx(0.5, abs=1e-6)
     assert out.heading_error_rad > 0.0  # the arc turns left
     # without the given curvature, the estimate from the points agrees
-    los2 = LosGuidance(LosParams(lookahead_m=0.5))
+    los2 = LosGuidance(LosParams(guidance="circle", lookahead_m=0.5))
     los2.set_path(Path.polyline(path.curve))
     assert los2.step(pos, th).curvature_per_m == pytest.approx(1 / 1.5, rel=1e-3)
     inside = los.step((pos[0] * 0.9, pos[1] + 0.05), th)
@@ -82,7 +82,7 @@ def test_dense_curve_and_its_curvature() -> None:
 
 
 def test_last_segment_goal_and_arrival() -> None:
-    los = LosGuidance(LosParams(lookahead_m=1.0, goal_tolerance_m=0.1))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=1.0, goal_tolerance_m=0.1))
     los.set_path(_line([(0.0, 0.0), (3.0, 0.0)]))
     out = los.step((2.5, 0.2), 0.0)
     assert out.los_point == pytest.approx((3.0, 0.0))  # goal inside the circle
@@ -98,7 +98,9 @@ def test_last_segment_goal_and_arrival() -> None:
 
 def test_progress_never_goes_backwards_and_self_approach_is_not_shortcut() -> None:
     # a hairpin: out along y = 0, back along y = 0.3
-    los = LosGuidance(LosParams(lookahead_m=0.2, acceptance_radius_m=0.1, search_window_m=0.5))
+    los = LosGuidance(
+        LosParams(guidance="circle", lookahead_m=0.2, acceptance_radius_m=0.1, search_window_m=0.5)
+    )
     los.set_path(_line([(0.0, 0.0), (3.0, 0.0), (3.0, 0.3), (0.0, 0.3)]))
     out = los.step((0.5, 0.14), 0.0)
     assert out.segment_index == 0
@@ -109,7 +111,7 @@ def test_progress_never_goes_backwards_and_self_approach_is_not_shortcut() -> No
 
 
 def test_path_replaced_mid_run() -> None:
-    los = LosGuidance(LosParams(lookahead_m=0.5))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=0.5))
     los.set_path(_line([(0.0, 0.0), (10.0, 0.0)]))
     los.step((5.0, 0.0), 0.0)
     los.set_path(_line([(5.0, 0.0), (5.0, 5.0)]))
@@ -120,7 +122,7 @@ def test_path_replaced_mid_run() -> None:
 
 
 def test_new_path_that_returns_to_its_start_is_entered_at_the_start() -> None:
-    los = LosGuidance(LosParams(lookahead_m=0.5))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=0.5))
     los.set_path(_line([(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0), (0.0, 0.02)]))
     out = los.step((0.0, 0.0), 0.0)
     assert out.segment_index == 0
@@ -128,7 +130,7 @@ def test_new_path_that_returns_to_its_start_is_entered_at_the_start() -> None:
 
 
 def test_degenerate_inputs() -> None:
-    los = LosGuidance()
+    los = LosGuidance(LosParams(guidance="circle"))
     with pytest.raises(RuntimeError):
         los.step((0.0, 0.0), 0.0)
     los.set_path(_line([(1.0, 1.0), (1.0, 1.0)]))
@@ -138,13 +140,15 @@ def test_degenerate_inputs() -> None:
     with pytest.raises(ValueError):
         los.step((math.nan, 0.0), 0.0)
     with pytest.raises(ValueError):
-        LosParams(lookahead_m=0.2, acceptance_radius_m=0.3)
+        LosParams(guidance="circle", lookahead_m=0.2, acceptance_radius_m=0.3)
     with pytest.raises(ValueError):
         LosGuidance().set_path(_line([(0.0, 0.0), (math.inf, 0.0)]))
 
 
 def test_adaptive_lookahead_grows_with_cross_track() -> None:
-    los = LosGuidance(LosParams(lookahead_m=0.3, lookahead_gain=2.0, lookahead_max_m=1.0))
+    los = LosGuidance(
+        LosParams(guidance="circle", lookahead_m=0.3, lookahead_gain=2.0, lookahead_max_m=1.0)
+    )
     los.set_path(_line([(0.0, 0.0), (10.0, 0.0)]))
     assert los.step((1.0, 0.1), 0.0).lookahead_m == pytest.approx(0.5)
     assert los.step((1.0, 0.9), 0.0).lookahead_m == pytest.approx(1.0)
@@ -158,7 +162,7 @@ def test_adaptive_lookahead_grows_with_cross_track() -> None:
 def test_any_path_and_pose_give_finite_output_and_monotone_progress(
     pts: list[tuple[float, float]], moves: list[tuple[float, float, float]]
 ) -> None:
-    los = LosGuidance(LosParams(lookahead_m=0.5))
+    los = LosGuidance(LosParams(guidance="circle", lookahead_m=0.5))
     los.set_path(_line(pts))
     last = -1.0
     for x, y, yaw in moves:
@@ -167,3 +171,16 @@ def test_any_path_and_pose_give_finite_output_and_monotone_progress(
         assert math.isfinite(out.cross_track_m) and math.isfinite(out.curvature_per_m)
         assert out.progress_m >= last
         last = out.progress_m
+
+
+def test_tangent_guidance_aims_along_the_path_tangent() -> None:
+    los = LosGuidance(LosParams(guidance="tangent", lookahead_m=0.3))
+    los.set_path(_arc(1.5, math.pi / 2))
+    th = 0.5
+    on = los.step((1.5 * math.sin(th), 1.5 * (1 - math.cos(th))), th)
+    assert on.psi_los_rad == pytest.approx(th, abs=2e-3)  # no chord bias on the arc
+    off = los.step(
+        (1.5 * math.sin(th) + 0.1 * math.sin(th), 1.5 * (1 - math.cos(th)) - 0.1 * math.cos(th)), th
+    )
+    assert off.cross_track_m == pytest.approx(-0.1, abs=2e-3)
+    assert off.psi_los_rad == pytest.approx(th + math.atan2(0.1, 0.3), abs=5e-3)

@@ -10,7 +10,15 @@ from hypothesis import strategies as st
 
 from onboard.control.steering import PdSteering, SteeringParams
 
-PAPER = SteeringParams(k_p=0.05, k_d_s=0.02, u_lim_deg=15.0, rate_hz=10.0, derivative_tau_s=0.0)
+PAPER = SteeringParams(
+    k_p=0.05,
+    k_d_s=0.02,
+    u_lim_deg=15.0,
+    rate_hz=10.0,
+    derivative_tau_s=0.0,
+    u_rate_limit_dps=None,
+    cross_track_integral_gain=0.0,
+)
 
 
 def test_incremental_law_matches_eq7_8() -> None:
@@ -64,7 +72,7 @@ def test_cross_track_integral_turns_against_a_steady_offset() -> None:
     pd = PdSteering(p)
     u = 0.0
     for k in range(30):
-        u = pd.step(0.1 * k, 0.0, cross_track_m=0.05)  # left of the path
+        u = pd.step(0.1 * k, 0.0, cross_track_m=0.03)  # left of the path
     assert u < 0.0  # steers right
 
 
@@ -88,3 +96,10 @@ def test_u_always_within_the_limit(errors: list[float], lim: float) -> None:
     for k, e in enumerate(errors):
         u = pd.step(0.1 * k, e, curvature_per_m=e if math.isfinite(e) else 0.0)
         assert math.isfinite(u) and abs(u) <= math.radians(lim) + 1e-12
+
+
+def test_slew_limit_bounds_the_change_of_u() -> None:
+    pd = PdSteering(PAPER.model_copy(update={"u_rate_limit_dps": 2.0, "k_p": 1.0}))
+    u0 = pd.step(0.0, 0.0)
+    u1 = pd.step(0.1, 1.0)
+    assert u1 - u0 == pytest.approx(math.radians(0.2))

@@ -14,26 +14,30 @@ from onboard.datatypes import Path, Pose2D
 
 
 def _unicycle(tracker: PathTracker, pose: Pose2D, seconds: float) -> Pose2D:
-    """A kinematic robot: 3 cm/s, yaw rate 0.18 * u (the body's gain), 50 Hz."""
+    """A kinematic stand-in for the pybullet body at 50 Hz: 2 cm/s, heading = 3.6 u + 0.11 int(u)
+    (the body swings the head at once when u changes, then turns slowly)."""
     dt = 0.02
-    x, y, yaw = pose.x_m, pose.y_m, pose.yaw_rad
+    x, y, base = pose.x_m, pose.y_m, pose.yaw_rad
+    u = 0.0
+    yaw = base
     for k in range(int(seconds / dt)):
         u, out = tracker.step(k * dt, Pose2D(x, y, yaw))
         if out.arrived:
             break
-        yaw += 0.18 * u * dt
-        x += 0.03 * math.cos(yaw) * dt
-        y += 0.03 * math.sin(yaw) * dt
+        base += 0.11 * u * dt
+        yaw = base + 3.6 * u
+        x += 0.02 * math.cos(yaw) * dt
+        y += 0.02 * math.sin(yaw) * dt
     return Pose2D(x, y, yaw)
 
 
 def test_tracker_converges_to_a_line_from_an_offset() -> None:
     tracker = PathTracker(LosParams(), SteeringParams())
     tracker.set_path(Path.polyline(np.array([[0.0, 0.3], [4.0, 0.3]])))
-    end = _unicycle(tracker, Pose2D(0.0, 0.0, 0.0), 150.0)
+    end = _unicycle(tracker, Pose2D(0.0, 0.0, 0.0), 180.0)
     assert end.y_m == pytest.approx(0.3, abs=0.03)
     assert tracker.progress_index == 0
-    assert tracker.progress_m > 3.0
+    assert tracker.progress_m > 3.0 * 0.9
 
 
 def test_arrival_gives_zero_steering() -> None:

@@ -1,0 +1,447 @@
+"""Closed-loop harness: our guidance and control laws driving a :class:`SimWorld` directly.
+
+No service and no devices: every control tick (``control_rate_hz``, 50 Hz by default) reads the
+ground-truth head pose (standing in for the SLAM), runs LOS + PD (:mod:`onboard.control.tracker`)
+or the target follower, turns u into joint targets with the creeping gait, replaces the neck
+target with the head stabiliser's (fed an IMU sample made from :meth:`SimWorld.head_state` plus
+seeded Gaussian noise) and steps the physics (240 Hz) up to the next tick.
+
+Courses are defined in the robot's start frame (head at the origin, facing +x) and placed in
+the world at the head's start pose. The cross-track error is the distance from the head's true
+centre to the path curve, counted from the moment it first comes within ``converge_m`` (5 cm)
+of the path until arrival (:class:`simbackend.metrics.TrackingRecorder`).
+
+Units: metres, radians, seconds (degrees only in parameter names that say so).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from onboard.control.gait import CreepingGait, GaitParams
+from onboard.control.head import HeadParams, HeadStabiliser
+from onboard.control.los import LosOutput, LosParams
+from onboard.control.steering import SteeringParams
+from onboard.control.target import FollowOutput, Speed, TargetFollower, TargetParams
+from onboard.control.tracker import PathTracker
+from onboard.datatypes import FloatArray, ImuSample, LaserScan, Path, Pose2D
+from simbackend.metrics import Summary, TrackingRecorder
+from simbackend.scenes import Scene, TargetSpec, load_scene
+from simbackend.world import SimWorld
+
+
+class HarnessParams(BaseModel):
+    """How the harness runs the loop and what the simulated sensors add."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    control_rate_hz: float = Field(50.0, gt=0.0, le=240.0)
+    head_rate_hz: float = Field(50.0, gt=0.0, le=240.0, description="head stabiliser rate")
+    imu_tilt_noise_deg: float = Field(0.1, ge=0.0, description="sigma on roll and pitch")
+    imu_rate_noise_dps: float = Field(0.1, ge=0.0, description="sigma on the gyro, deg/s")
+    pass_neck_angle: bool = Field(
+        False, description="give the stabiliser the measured neck angle (q1 + pitch law)"
+    )
+    lidar_rate_hz: float = Field(10.0, gt=0.0)
+    lidar_beams: int = Field(720, ge=8)
+    lidar_max_range_m: float = Field(6.0, gt=0.0)
+    converge_m: float = Field(0.05, gt=0.0)
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Course:
+    """A path in the robot's start frame (m) and how long it may take (s)."""
+
+    name: str
+    curve: FloatArray
+    curvature_per_m: FloatArray
+    time_limit_s: float
+
+    def in_world(self, start: Pose2D) -> Path:
+        """The course placed at the head's start pose."""
+        c, s = math.cos(start.yaw_rad), math.sin(start.yaw_rad)
+        rot = np.array([[c, -s], [s, c]])
+        pts = self.curve @ rot.T + np.array([start.x_m, start.y_m])
+        return Path(waypoints=pts[[0, -1]], curve=pts, curvature_per_m=self.curvature_per_m)
+
+
+def _arcs(
+    pieces: list[tuple[float, float]], spacing_m: float = 0.02
+) -> tuple[FloatArray, FloatArray]:
+    """Concatenate pieces (length m, curvature 1/m) from the origin heading +x."""
+    x, y, th = 0.0, 0.0, 0.0
+    pts = [(x, y)]
+    kap = [pieces[0][1]]
+    for length, k in pieces:
+        n = max(math.ceil(length / spacing_m), 1)
+        ds = length / n
+        for _ in range(n):
+            if abs(k) < 1e-12:
+                x += ds * math.cos(th)
+                y += ds * math.sin(th)
+            else:
+                nth = th + k * ds
+                x += (math.sin(nth) - math.sin(th)) / k
+                y -= (math.cos(nth) - math.cos(th)) / k
+                th = nth
+            pts.append((x, y))
+            kap.append(k)
+    return np.array(pts, dtype=np.float64), np.array(kap, dtype=np.float64)
+
+
+def straight_course(offset_m: float = 0.3, length_m: float = 2.0, time_s: float = 100.0) -> Course:
+    """A straight line parallel to the start heading, ``offset_m`` to the right of the head."""
+    curve, kap = _arcs([(length_m, 0.0)])
+    curve = curve + np.array([0.0, -offset_m])
+    return Course("straight", curve, kap, time_s)
+
+
+def arc_course(radius_m: float = 1.5, angle_deg: float = 60.0, time_s: float = 100.0) -> Course:
+    """A short lead-in, then a left arc of ``radius_m`` (starts on the path)."""
+    curve, kap = _arcs([(0.2, 0.0), (radius_m * math.radians(angle_deg), 1.0 / radius_m)])
+    return Course("arc", curve, kap, time_s)
+
+
+def s_curve_course(radius_m: float = 1.5, angle_deg: float = 35.0, time_s: float = 110.0) -> Course:
+    """A lead-in, a left arc and a right arc of ``radius_m`` (starts on the path)."""
+    arc = radius_m * math.radians(angle_deg)
+    curve, kap = _arcs([(0.2, 0.0), (arc, 1.0 / radius_m), (arc, -1.0 / radius_m)])
+    return Course("s-curve", curve, kap, time_s)
+
+
+def standard_courses() -> list[Course]:
+    return [straight_course(), arc_course(), s_curve_course()]
+
+
+@dataclass(slots=True)
+class CourseResult:
+    """What one closed-loop run measured (metres, degrees, seconds)."""
+
+    name: str
+    cross_track: Summary
+    arrived: bool
+    time_s: float
+    head_pitch_abs_deg: Summary
+    head_xy: list[tuple[float, float]] = field(default_factory=list)
+    yaw_rate_dps: float = math.nan
+    contacts: int = 0
+
+
+class _Sensors:
+    """The harness's simulated IMU: ground truth plus seeded Gaussian noise."""
+
+    def __init__(self, world: SimWorld, params: HarnessParams) -> None:
+        self._world = world
+        self._rng = np.random.default_rng(params.seed)
+        self._tilt = math.radians(params.imu_tilt_noise_deg)
+        self._rate = math.radians(params.imu_rate_noise_dps)
+
+    def imu(self, t_s: float) -> ImuSample:
+        hs = self._world.head_state()
+        roll, pitch, yaw = (float(v) for v in hs.rpy_rad)
+        n = self._rng.normal(size=5)
+        gyro = hs.angular_velocity_body_radps + self._rate * n[2:5]
+        acc = hs.specific_force_body_mps2
+        return ImuSample(
+            stamp_s=t_s,
+            roll_rad=roll + self._tilt * float(n[0]),
+            pitch_rad=pitch + self._tilt * float(n[1]),
+            yaw_rad=yaw,
+            rate_radps=(float(gyro[0]), float(gyro[1]), float(gyro[2])),
+            accel_mps2=(float(acc[0]), float(acc[1]), float(acc[2])),
+        )
+
+
+StepFn = Callable[[float, Pose2D], tuple[float, bool]]
+"""Per control tick: (t_s, head pose) -> (steering u, done)."""
+
+
+class ClosedLoop:
+    """Gait, head stabiliser and a steering source around one :class:`SimWorld`."""
+
+    def __init__(
+        self,
+        world: SimWorld,
+        *,
+        gait: GaitParams | None = None,
+        head: HeadParams | None = None,
+        harness: HarnessParams | None = None,
+    ) -> None:
+        self.world = world
+        self.params = harness if harness is not None else HarnessParams()
+        self.gait = CreepingGait(gait if gait is not None else GaitParams())
+        self.head = HeadStabiliser(head if head is not None else HeadParams())
+        self.sensors = _Sensors(world, self.params)
+        self.pitch_deg: list[float] = []
+        self._next_head_s = 0.0
+        self._neck = 0.0
+
+    def run(self, step: StepFn, duration_s: float) -> float:
+        """Run ticks until ``step`` says done or ``duration_s`` passes; returns the end time."""
+        w = self.world
+        period = 1.0 / self.params.control_rate_hz
+        head_period = 1.0 / self.params.head_rate_hz
+        t0 = w.time_s
+        self.gait.start(t0)
+        k = 0
+        while True:
+            t = t0 + k * period
+            if t - t0 > duration_s:
+                return t
+            u, done = step(t, head_pose(w))
+            if done:
+                return t
+            targets = self.gait.targets(t, u)
+            t_next = t0 + (k + 1) * period
+            fresh = True
+            # the head stabiliser may run faster than the gait: sub-ticks inside the period
+            while w.time_s < t_next - 1e-9:
+                if w.time_s >= self._next_head_s - 1e-9:
+                    self._next_head_s = w.time_s + head_period
+                    imu = self.sensors.imu(w.time_s)
+                    q1 = float(w.joint_angles()[0]) if self.params.pass_neck_angle else None
+                    self._neck = self.head.neck_target(
+                        w.time_s, float(targets[0]), imu, neck_angle_rad=q1
+                    )
+                    fresh = True
+                if fresh:
+                    out = targets.copy()
+                    out[0] = self._neck
+                    w.set_joint_targets(out.tolist())
+                    fresh = False
+                w.step()
+                self.pitch_deg.append(math.degrees(float(w.head_state().rpy_rad[1])))
+            k += 1
+
+
+def head_pose(world: SimWorld) -> Pose2D:
+    """The ground-truth stand-in for the SLAM pose: the head centre on the floor, its yaw.
+
+    The head centre rather than the LiDAR origin: the LiDAR sits 0.12 m above it, so the head's
+    roll in turns (8-16 degrees, DESIGN §7) would swing the origin sideways by 2-3 cm.
+    """
+    p = world.head_state().position_m
+    return Pose2D(float(p[0]), float(p[1]), world.head_pose_2d().yaw_rad)
+
+
+def _scene() -> Scene:
+    return load_scene("open")
+
+
+def run_course(
+    course: Course,
+    *,
+    gait: GaitParams | None = None,
+    los: LosParams | None = None,
+    steering: SteeringParams | None = None,
+    head: HeadParams | None = None,
+    harness: HarnessParams | None = None,
+    scene: Scene | None = None,
+) -> CourseResult:
+    """Track ``course`` in closed loop and measure the cross-track error of the head."""
+    hp = harness if harness is not None else HarnessParams()
+    with SimWorld(scene if scene is not None else _scene(), seed=hp.seed) as world:
+        loop = ClosedLoop(world, gait=gait, head=head, harness=hp)
+        path = course.in_world(head_pose(world))
+        tracker = PathTracker(los, steering)
+        tracker.set_path(path)
+        rec = TrackingRecorder(converge_m=hp.converge_m)
+        xy: list[tuple[float, float]] = []
+        last: list[LosOutput] = []
+        yaw0 = world.head_pose_2d().yaw_rad
+
+        def step(t: float, pose: Pose2D) -> tuple[float, bool]:
+            u, out = tracker.step(t, pose)
+            last[:] = [out]
+            p = world.head_state().position_m
+            xy.append((float(p[0]), float(p[1])))
+            if out.arrived:
+                return 0.0, True
+            rec.add(t, 0, (float(p[0]), float(p[1])), path.curve)
+            return u, False
+
+        t_end = loop.run(step, course.time_limit_s)
+        arrived = bool(last and last[0].arrived)
+        yaw_rate = math.degrees(
+            (world.head_pose_2d().yaw_rad - yaw0) / max(t_end - world.dt_s, 1e-9)
+        )
+        return CourseResult(
+            name=course.name,
+            cross_track=rec.summary(),
+            arrived=arrived,
+            time_s=t_end,
+            head_pitch_abs_deg=Summary.of(
+                np.abs(np.asarray(loop.pitch_deg[len(loop.pitch_deg) // 5 :]))
+            ),
+            head_xy=xy,
+            yaw_rate_dps=yaw_rate,
+            contacts=world.contact_count(),
+        )
+
+
+def run_open_loop(
+    steering_rad: float,
+    duration_s: float,
+    *,
+    gait: GaitParams | None = None,
+    head: HeadParams | None = None,
+    harness: HarnessParams | None = None,
+) -> CourseResult:
+    """Creep with a constant steering value; reports the head pitch and the mean yaw rate."""
+    hp = harness if harness is not None else HarnessParams()
+    with SimWorld(_scene(), seed=hp.seed) as world:
+        loop = ClosedLoop(world, gait=gait, head=head, harness=hp)
+        start = world.head_pose_2d()
+        xy: list[tuple[float, float]] = []
+
+        def step(t: float, pose: Pose2D) -> tuple[float, bool]:
+            xy.append((pose.x_m, pose.y_m))
+            return steering_rad, False
+
+        t_end = loop.run(step, duration_s)
+        yaw = _unwrapped_yaw_change(world, start)
+        pitch = np.abs(np.asarray(loop.pitch_deg))
+        settle = int(len(pitch) * 0.2)  # skip the start-up ramp
+        return CourseResult(
+            name=f"open-loop u={math.degrees(steering_rad):.1f} deg",
+            cross_track=Summary.of(np.zeros(0)),
+            arrived=False,
+            time_s=t_end,
+            head_pitch_abs_deg=Summary.of(pitch[settle:]),
+            head_xy=xy,
+            yaw_rate_dps=math.degrees(yaw) / max(t_end, 1e-9),
+            contacts=world.contact_count(),
+        )
+
+
+def _unwrapped_yaw_change(world: SimWorld, start: Pose2D) -> float:
+    end = world.head_pose_2d()
+    return math.atan2(math.sin(end.yaw_rad - start.yaw_rad), math.cos(end.yaw_rad - start.yaw_rad))
+
+
+def follow_scene(
+    lead_m: float = 0.9,
+    straight_m: float = 0.5,
+    bend_deg: float = 60.0,
+    bend_radius_m: float = 1.0,
+    speed_mps: float = 0.02,
+    start_delay_s: float = 3.0,
+) -> Scene:
+    """The open arena with a round target ``lead_m`` ahead of the head that moves at
+    ``speed_mps`` straight on for ``straight_m``, then along a left bend."""
+    base = _scene()
+    x0, y0, yaw = base.start.x, base.start.y, base.start.yaw_rad
+    curve, _ = _arcs(
+        [
+            (lead_m, 0.0),
+            (straight_m, 0.0),
+            (bend_radius_m * math.radians(bend_deg), 1.0 / bend_radius_m),
+        ],
+        spacing_m=0.05,
+    )
+    c, s = math.cos(yaw), math.sin(yaw)
+    pts = [(x0 + c * x - s * y, y0 + s * x + c * y) for x, y in curve[round(lead_m / 0.05) :]]
+    target = TargetSpec(
+        radius=0.12, height=0.5, speed_mps=speed_mps, waypoints=pts, start_delay_s=start_delay_s
+    )
+    return Scene.model_validate(
+        {**base.model_dump(), "name": "follow", "target": target.model_dump(), "goals": []}
+    )
+
+
+@dataclass(slots=True)
+class FollowResult:
+    """A target-following run: distances (m) to the target centre, contacts, loss report."""
+
+    distances_m: list[float]
+    times_s: list[float]
+    target_contacts: int
+    lost_reported_at_s: float | None
+    moved_after_loss_m: float
+    outputs: list[FollowOutput]
+
+
+def run_follow(
+    scene: Scene,
+    duration_s: float,
+    *,
+    hide_target_after_s: float | None = None,
+    gait: GaitParams | None = None,
+    target: TargetParams | None = None,
+    steering: SteeringParams | None = None,
+    head: HeadParams | None = None,
+    harness: HarnessParams | None = None,
+) -> FollowResult:
+    """Follow the scene's moving target with scans cast at the LiDAR pose.
+
+    After ``hide_target_after_s`` the beams that hit the target are blanked (the target has
+    vanished for the LiDAR); the run then continues so the stop can be measured.
+    """
+    hp = harness if harness is not None else HarnessParams()
+    tp = target if target is not None else TargetParams()
+    with SimWorld(scene, seed=hp.seed) as world:
+        loop = ClosedLoop(world, gait=gait, head=head, harness=hp)
+        follower = TargetFollower(tp, steering)
+        follower.reset(world.time_s)
+        beams = np.linspace(-math.pi, math.pi, hp.lidar_beams, endpoint=False)
+        scan_period = 1.0 / hp.lidar_rate_hz
+        next_scan = [0.0]
+        res = FollowResult([], [], 0, None, 0.0, [])
+        lost_xy: list[tuple[float, float]] = []
+        paused = [False]
+
+        def step(t: float, pose: Pose2D) -> tuple[float, bool]:
+            scan = None
+            if t >= next_scan[0] - 1e-9:
+                next_scan[0] = t + scan_period
+                ranges = world.cast_lidar(beams, hp.lidar_max_range_m)
+                if hide_target_after_s is not None and t >= hide_target_after_s:
+                    ranges = _blank_target(world, beams, ranges)
+                scan = LaserScan(stamp_s=t, angles_rad=beams.copy(), ranges_m=ranges)
+            out = follower.step(t, scan)
+            res.outputs.append(out)
+            tgt = world.target_position()
+            if tgt is not None:
+                res.distances_m.append(math.dist((pose.x_m, pose.y_m), tgt))
+                res.times_s.append(t)
+            if out.lost:
+                if res.lost_reported_at_s is None:
+                    res.lost_reported_at_s = t
+                    loop.gait.stop(t)
+                lost_xy.append((pose.x_m, pose.y_m))
+                return 0.0, False
+            hold = out.speed is Speed.STOP
+            if hold and not paused[0]:
+                loop.gait.pause(t)
+            elif not hold and paused[0]:
+                loop.gait.unpause(t)
+            paused[0] = hold
+            return out.steering_rad, False
+
+        loop.run(step, duration_s)
+        res.target_contacts = world.target_contact_count()
+        if len(lost_xy) > 1:
+            res.moved_after_loss_m = math.dist(lost_xy[0], lost_xy[-1])
+        return res
+
+
+def _blank_target(world: SimWorld, beams: FloatArray, ranges: FloatArray) -> FloatArray:
+    """Ranges with the beams that end on the target set to inf."""
+    tgt = world.target_position()
+    spec = world.scene.target
+    if tgt is None or spec is None:
+        return ranges
+    origin, rot = world.lidar_pose()
+    local = np.column_stack([np.cos(beams), np.sin(beams), np.zeros_like(beams)])
+    with np.errstate(invalid="ignore"):
+        hits = origin + (np.where(np.isfinite(ranges), ranges, 0.0)[:, None] * local) @ rot.T
+    d = np.hypot(hits[:, 0] - tgt[0], hits[:, 1] - tgt[1])
+    out = ranges.copy()
+    out[np.isfinite(ranges) & (d <= spec.radius + 0.05)] = np.inf
+    return out

@@ -1,0 +1,79 @@
+"""Closed-loop pybullet runs of the guidance and control laws (simbackend.tracking).
+
+Simulated time only: the assertions are on tracking errors, pitch and distances, never on
+wall-clock time. About 40 s of wall time in all.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.control.gait import GaitParams
+from onboard.control.head import HeadParams
+from simbackend.tracking import (
+    arc_course,
+    follow_scene,
+    run_course,
+    run_follow,
+    run_open_loop,
+    s_curve_course,
+    straight_course,
+)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_positive_steering_turns_left(sign: float) -> None:
+    # pins the gait's sign mapping against the body: u > 0 => yaw increases
+    r = run_open_loop(sign * math.radians(8.0), 15.0)
+    assert sign * r.yaw_rate_dps > 0.5
+
+
+def test_head_stabilisation_keeps_the_lidar_level_while_creeping_straight() -> None:
+    on = run_open_loop(0.0, 20.0)
+    off = run_open_loop(0.0, 20.0, head=HeadParams(enabled=False))
+    assert on.head_pitch_abs_deg.p95 <= 1.5
+    assert off.head_pitch_abs_deg.p95 > 5.0
+
+
+@pytest.mark.parametrize(
+    ("course", "mean_m", "max_m"),
+    [
+        # the straight course's max is the 5 cm convergence threshold itself
+        (straight_course(), 0.015, 0.055),
+        (arc_course(), 0.015, 0.045),
+        (s_curve_course(), 0.015, 0.05),
+    ],
+    ids=["straight", "arc", "s-curve"],
+)
+def test_default_controller_tracks_the_courses(course: object, mean_m: float, max_m: float) -> None:
+    from simbackend.tracking import Course
+
+    assert isinstance(course, Course)
+    r = run_course(course)
+    assert r.arrived
+    assert r.cross_track.n > 100
+    assert r.cross_track.mean <= mean_m
+    assert r.cross_track.max <= max_m
+
+
+def test_target_is_followed_at_the_standoff_without_contact() -> None:
+    r = run_follow(follow_scene(), 50.0, gait=GaitParams(temporal_freq_radps=4.0))
+    d = np.asarray(r.distances_m)
+    reached = int(np.argmax(d <= 0.6 + 0.1))
+    assert d[reached] <= 0.7
+    assert np.all(np.abs(d[reached:] - 0.6) <= 0.1)
+    assert r.target_contacts == 0
+    assert r.lost_reported_at_s is None
+
+
+def test_a_vanished_target_stops_the_robot_and_is_reported() -> None:
+    r = run_follow(
+        follow_scene(), 25.0, hide_target_after_s=12.0, gait=GaitParams(temporal_freq_radps=4.0)
+    )
+    assert r.lost_reported_at_s is not None
+    assert 12.0 < r.lost_reported_at_s <= 12.0 + 1.0 + 0.2
+    assert r.outputs[-1].lost and "lost" in r.outputs[-1].reason
+    assert r.moved_after_loss_m < 0.1

@@ -150,6 +150,9 @@ class ImuEmulator:
         self._now_s = now_s
         if not self.faults.plugged:
             return
+        due = self._t0_s + self._next_index * self._period_s <= now_s + 1e-12
+        if not due and not self.faults.active:
+            return  # nothing to send this step: spare the pty
         self.ignored_command_bytes += len(self._pty.read())
         out = bytearray()
         while self._t0_s + self._next_index * self._period_s <= now_s + 1e-12:

@@ -55,6 +55,7 @@ class SerialPty:
         self._link = self._dir / name
         self._master: int | None = None
         self._poll = select.poll()
+        self._known_connected: bool | None = None
         self.lost_bytes = 0
         self._open()
 
@@ -75,6 +76,12 @@ class SerialPty:
             return False
         events = self._poll.poll(0)
         return not any(ev & select.POLLHUP for _, ev in events)
+
+    def _connected_for_write(self) -> bool:
+        # read() just polled in this same instant (the host cannot open or close the port
+        # in between: same thread, no await), so its answer saves a second poll.
+        known, self._known_connected = self._known_connected, None
+        return self.connected if known is None else known
 
     def _open(self) -> None:
         master, slave = os.openpty()
@@ -98,8 +105,9 @@ class SerialPty:
     def write(self, data: bytes) -> int:
         """Write without blocking; returns the bytes the host will get (the rest is lost)."""
         if not data:
+            self._known_connected = None
             return 0
-        if not self.connected:
+        if not self._connected_for_write():
             self.lost_bytes += len(data)
             return 0
         assert self._master is not None
@@ -116,11 +124,14 @@ class SerialPty:
 
     def read(self) -> bytes:
         """Everything the host has written so far (b"" if nothing, closed or unplugged)."""
+        self._known_connected = None
         if self._master is None:
             return b""
         out = bytearray()
         while True:
             events = self._poll.poll(0)
+            if not out:
+                self._known_connected = not any(ev & select.POLLHUP for _, ev in events)
             if not any(ev & select.POLLIN for _, ev in events):
                 break
             try:
@@ -138,6 +149,7 @@ class SerialPty:
 
     def unplug(self) -> None:
         """Close the master and remove the path (the host's port fails). Idempotent."""
+        self._known_connected = None
         if self._master is None:
             return
         master, self._master = self._master, None

@@ -38,6 +38,8 @@ PAPER_STEERING = SteeringParams(
 def _row(r: CourseResult) -> str:
     c = r.cross_track
     flag = "" if r.arrived else " (not arrived)"
+    if c.n == 0:
+        return f"{'never within 5 cm':20s}{flag:15s}"
     return f"{c.mean * 100:6.2f} {c.p95 * 100:6.2f} {c.max * 100:6.2f}{flag:15s}"
 
 

@@ -8,9 +8,13 @@ are ignored, as the device does not answer them while streaming; STOP ends a sca
 
 Measurement model (defaults: A3 datasheet, DESIGN §8):
 
-* the rotor turns at ``rotation_hz`` while the motor runs (PWM > 0) and measures
-  ``beams_per_revolution`` beams per turn at fixed device angles ``k · 360°/N``, **clockwise**
-  from the device's forward mark (the head's x axis), beam ``k`` at ``t0 + k / (N · f)``;
+* the device samples at a fixed rate ``N · f`` (``beams_per_revolution`` × ``rotation_hz``),
+  beam ``k`` at ``t0 + k / (N · f)``, while the motor runs (PWM > 0); its rotor speed varies
+  from revolution to revolution by ``rotation_jitter_fraction`` (Gaussian, 1 sigma, clipped
+  at 3 sigma), so a revolution holds about N beams (1600 ± 8 at the default 0.5 %) at angles
+  ``a0 + i · 360°/N · speed``, **clockwise** from the device's forward mark (the head's x
+  axis), ``a0`` the overshoot past 0° of the previous revolution; with a jitter of 0 the
+  angles are exactly ``i · 360°/N``;
 * each physics step, the beams measured since the last one are cast from the LiDAR's pose
   *at that step* (``world.cast_lidar`` at counter-clockwise angles ``-a``), so head motion
   distorts a revolution as on the robot, and their nodes are written at once;
@@ -31,7 +35,6 @@ Unplug (``faults.unplug()``) removes the port and powers the device off; replug 
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
 from typing import Protocol
@@ -66,6 +69,7 @@ class LidarEmuParams(BaseModel):
     range_max_m: float = Field(default=25.0, gt=0.0, le=100.0)
     range_noise_std_m: float = Field(default=0.01, ge=0.0, le=1.0)
     dropout_probability: float = Field(default=0.0, ge=0.0, le=1.0)
+    rotation_jitter_fraction: float = Field(default=0.005, ge=0.0, le=0.05)
     quality_max: int = Field(default=47, ge=1, le=63)
     quality_min: int = Field(default=10, ge=1, le=63)
     motor_pwm_default: int = Field(default=660, ge=0, le=1023)
@@ -107,7 +111,6 @@ class LidarEmulator:
         self.faults = FaultInjector(rng, self._unplug, self._replug)
         n = self.params.beams_per_revolution
         self._beam_rate_hz = n * self.params.rotation_hz
-        self._beam_angles_rad = np.arange(n, dtype=np.float64) * (2.0 * math.pi / n)
         self.unsupported_requests = 0
         self.revolutions_started = 0
         self.beams_sent = 0
@@ -158,6 +161,9 @@ class LidarEmulator:
             # The rotor (re)starts at the 0° mark; beam k is measured at origin + k / rate.
             self._origin_s = now_s
             self._next_beam = 0
+            self._rev_first_beam = 0
+            self._rev_offset_rad = 0.0
+            self._rev_step_rad = self._draw_step()
 
     def _unplug(self) -> None:
         self._pty.unplug()
@@ -229,23 +235,57 @@ class LidarEmulator:
         end = math.floor((now_s - self._origin_s) * self._beam_rate_hz + 1e-9) + 1
         start = max(self._next_beam, end - n)  # never more than one turn per step
         self._next_beam = max(self._next_beam, end)
-        if end <= start or not self._scanning:
+        segments: list[tuple[FloatArray, bool]] = []
+        k = start
+        while k < end:
+            in_rev = self._beams_in_revolution()
+            rev_end = self._rev_first_beam + in_rev
+            if k >= rev_end:
+                self._next_revolution(in_rev)
+                continue
+            stop = min(end, rev_end)
+            i = np.arange(k - self._rev_first_beam, stop - self._rev_first_beam, dtype=np.float64)
+            angles_rad: FloatArray = self._rev_offset_rad + i * self._rev_step_rad
+            segments.append((angles_rad, k == self._rev_first_beam))
+            if stop == rev_end:
+                self._next_revolution(in_rev)
+            k = stop
+        if not segments or not self._scanning:
             return b""
-        index = np.arange(start, end) % n
-        angles = self._beam_angles_rad[index]
+        angles = np.concatenate([seg for seg, _ in segments])
         ranges, quality = self._ranges(angles)
         out = bytearray()
-        # Split at the 0° mark so the start flag lands on its node.
-        cuts = [0, *np.flatnonzero(index == 0).tolist(), index.size]
-        for lo, hi in itertools.pairwise(cuts):
-            if hi > lo:
-                first_is_start = bool(index[lo] == 0)
-                self.revolutions_started += int(first_is_start)
-                out += rplidar.encode_scan_nodes(
-                    angles[lo:hi], ranges[lo:hi], quality[lo:hi], first_is_start=first_is_start
-                )
-        self.beams_sent += index.size
+        lo = 0
+        for seg, first_is_start in segments:
+            hi = lo + seg.size
+            self.revolutions_started += int(first_is_start)
+            out += rplidar.encode_scan_nodes(
+                angles[lo:hi], ranges[lo:hi], quality[lo:hi], first_is_start=first_is_start
+            )
+            lo = hi
+        self.beams_sent += angles.size
         return bytes(out)
+
+    def _beams_in_revolution(self) -> int:
+        """Beams of the current revolution: those whose angle stays below 360°."""
+        left = (2.0 * math.pi - self._rev_offset_rad) / self._rev_step_rad
+        return max(1, math.floor(left - 1e-9) + 1)
+
+    def _next_revolution(self, beams_in_rev: int) -> None:
+        """The rotor passes 0°: the next revolution starts, at a (possibly) new speed."""
+        overshoot = self._rev_offset_rad + beams_in_rev * self._rev_step_rad - 2.0 * math.pi
+        self._rev_first_beam += beams_in_rev
+        # Rounding residue (with no jitter N steps make 360° exactly) is snapped to 0°.
+        self._rev_offset_rad = overshoot if 1e-9 < overshoot < self._rev_step_rad else 0.0
+        self._rev_step_rad = self._draw_step()
+
+    def _draw_step(self) -> float:
+        """Angle between beams (rad) for one revolution: 360°/N at the nominal speed."""
+        jitter = self.params.rotation_jitter_fraction
+        speed = 1.0
+        if jitter > 0.0:
+            speed += float(np.clip(self._rng.normal(0.0, jitter), -3 * jitter, 3 * jitter))
+        return 2.0 * math.pi / self.params.beams_per_revolution * speed
 
     def _ranges(self, angles_cw_rad: FloatArray) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
         p = self.params

@@ -68,7 +68,11 @@ def revolutions(events: list[rplidar.ResponseEvent]) -> list[rplidar.Revolution]
 
 @pytest.fixture
 def lidar() -> Iterator[LidarEmulator]:
-    emu = LidarEmulator(FakeLidarWorld(ramp), rng=np.random.default_rng(1))
+    emu = LidarEmulator(
+        FakeLidarWorld(ramp),
+        LidarEmuParams(rotation_jitter_fraction=0.0),
+        rng=np.random.default_rng(1),
+    )
     try:
         yield emu
     finally:
@@ -124,6 +128,35 @@ def test_scan_is_clockwise_full_revolutions_at_the_rotation_rate(lidar: LidarEmu
     # one revolution every 0.1 s of simulated time (to within a physics step)
     gaps = np.diff([t for t, _ in revs])
     np.testing.assert_allclose(gaps, 0.1, atol=1.0 / 240 + 1e-9)
+
+
+def test_rotation_jitter_varies_the_beams_per_revolution() -> None:
+    emu = LidarEmulator(
+        FakeLidarWorld(ramp),
+        LidarEmuParams(rotation_jitter_fraction=0.004, range_noise_std_m=0.0),
+        rng=np.random.default_rng(9),
+    )
+
+    async def main() -> list[rplidar.ResponseEvent]:
+        async with Host(emu.port) as host:
+            host.send(SCAN)
+            return await host.collect(1.05)
+
+    try:
+        revs = revolutions(simloop.run(main(), source=Stepper(emu)))
+    finally:
+        emu.close()
+    counts = [r.angles_rad.size for r in revs]
+    assert len(counts) >= 9 and len(set(counts)) > 1
+    assert all(abs(c - 1600) <= 3 * 0.004 * 1600 + 1 for c in counts)
+    assert sum(counts) == pytest.approx(len(counts) * 1600, rel=0.004)
+    for rev in revs:
+        step = 2 * math.pi / rev.angles_rad.size
+        assert 0.0 <= rev.angles_rad[0] < 1.1 * step
+        assert np.all(np.diff(rev.angles_rad) > 0) and rev.angles_rad[-1] < 2 * math.pi
+        # still the scene: ranges follow the angle each node reports
+        expected = ramp(np.mod(-rev.angles_rad, 2 * math.pi), 0.0)
+        assert np.nanmax(np.abs(rev.distances_m - expected)) < 1e-3
 
 
 def test_measurement_model_noise_blind_zone_and_range() -> None:

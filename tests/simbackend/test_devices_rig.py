@@ -69,7 +69,7 @@ def test_scan_read_through_pyserial_matches_the_walls(rig: SimRig) -> None:
     rev = revs[-1]
     origin, rot = rig.world.lidar_pose()  # the snake lies still: one pose for the scan
     expected = wall_ranges(origin, rot, rev.angles_rad)
-    assert rev.angles_rad.size == 1600
+    assert abs(rev.angles_rad.size - 1600) <= 24  # the rotor speed jitters by 0.5 %
     valid = ~np.isnan(rev.distances_m)
     assert valid.mean() > 0.99  # every beam hits a wall within 16 m
     err = rev.distances_m[valid] - expected[valid]

@@ -33,6 +33,7 @@ from onboard.slam.imu import ImuTrack
 from onboard.slam.matcher import LevelResult, match_scan
 from onboard.slam.multimap import MapTile, MultiLevelMap
 from onboard.slam.params import SlamParams
+from onboard.slam.tilt import level_points
 
 ORIGIN = Pose2D(0.0, 0.0, 0.0)
 """The default initial pose: the map frame is the world frame."""
@@ -170,6 +171,18 @@ class HectorSlam:
         predicted = self._predict(stamp, dt, motion_prior)
 
         points, times = self._scan_points(scan)
+        if p.tilt_compensation and points.shape[0]:
+            beam_times = times if times is not None else np.full(points.shape[0], stamp)
+            attitude = self._imu.attitude_at(beam_times)
+            if attitude is not None:
+                points, keep = level_points(
+                    points,
+                    *attitude,
+                    lidar_height_m=p.lidar_height_m,
+                    floor_margin_m=p.floor_margin_m,
+                )
+                if times is not None:
+                    times = times[keep]
         if points.shape[0] < p.min_points:
             return self._dead_reckon(stamp, predicted, f"too few points ({points.shape[0]})")
         if times is not None:

@@ -27,6 +27,8 @@ class ImuTrack:
         self._t: deque[float] = deque()
         self._yaw: deque[float] = deque()
         self._tilt: deque[float] = deque()
+        self._roll: deque[float] = deque()
+        self._pitch: deque[float] = deque()
         self._yaw_int = 0.0
         self._last_rate = 0.0
 
@@ -53,6 +55,8 @@ class ImuTrack:
                 self._t.clear()
                 self._yaw.clear()
                 self._tilt.clear()
+                self._roll.clear()
+                self._pitch.clear()
             else:
                 # Trapezoidal integration of the yaw rate.
                 self._yaw_int += 0.5 * (rate + self._last_rate) * dt
@@ -60,10 +64,14 @@ class ImuTrack:
         self._t.append(t)
         self._yaw.append(self._yaw_int)
         self._tilt.append(max(abs(roll), abs(pitch)))
+        self._roll.append(roll)
+        self._pitch.append(pitch)
         while self._t and self._t[0] < t - self._history_s:
             self._t.popleft()
             self._yaw.popleft()
             self._tilt.popleft()
+            self._roll.popleft()
+            self._pitch.popleft()
         return True
 
     def covers(self, t0: float, t1: float) -> bool:
@@ -92,6 +100,16 @@ class ImuTrack:
         ys = np.fromiter(self._yaw, dtype=np.float64, count=len(self._yaw))
         ref = float(np.interp(reference_s, ts, ys))
         return np.interp(times_s, ts, ys) - ref
+
+    def attitude_at(self, times_s: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """(roll, pitch) in rad at each time, interpolated; None if the track does not cover
+        the times."""
+        if times_s.size == 0 or not self.covers(float(times_s.min()), float(times_s.max())):
+            return None
+        ts = np.fromiter(self._t, dtype=np.float64, count=len(self._t))
+        roll = np.fromiter(self._roll, dtype=np.float64, count=len(self._roll))
+        pitch = np.fromiter(self._pitch, dtype=np.float64, count=len(self._pitch))
+        return np.interp(times_s, ts, roll), np.interp(times_s, ts, pitch)
 
     def max_tilt(self, t0: float, t1: float) -> float | None:
         """Largest |roll| or |pitch| (rad) seen in [t0, t1], or the nearest sample's within the

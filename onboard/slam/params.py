@@ -67,6 +67,11 @@ class SlamParams(BaseModel):
 
     # IMU fusion.
     tilt_limit_deg: float = Field(1.5, gt=0.0, le=90.0)
+    # Level each beam with the IMU's roll and pitch before matching, dropping floor hits
+    # (onboard.slam.tilt); the LiDAR's optical centre is lidar_height_m above the floor.
+    tilt_compensation: bool = True
+    lidar_height_m: float = Field(0.15, gt=0.0, le=5.0)
+    floor_margin_m: float = Field(0.04, ge=0.0)
     imu_max_gap_s: float = Field(0.5, gt=0.0)
     imu_history_s: float = Field(3.0, gt=0.0)
 

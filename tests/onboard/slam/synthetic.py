@@ -104,3 +104,38 @@ def make_scan(
     ranges = ranges + rng.normal(0.0, noise_m, beams)
     ranges[~np.isfinite(ranges)] = np.nan
     return LaserScan(stamp_s=stamp_s, angles_rad=angles, ranges_m=ranges, range_max_m=range_max_m)
+
+
+def make_tilted_scan(
+    world: World,
+    pose: Pose2D,
+    stamp_s: float,
+    rng: np.random.Generator,
+    *,
+    roll_rad: float,
+    pitch_rad: float,
+    lidar_height_m: float = 0.15,
+    beams: int = 1600,
+    noise_m: float = 0.01,
+    range_max_m: float = 25.0,
+) -> LaserScan:
+    """What a LiDAR tilted by (roll, pitch) measures among vertical walls over a flat floor:
+    each beam leaves along Ry(pitch)·Rx(roll)·(cos a, sin a, 0) and ends on a wall or, when it
+    points down, on the floor ``lidar_height_m`` below, whichever comes first."""
+    a = np.linspace(-math.pi, math.pi, beams, endpoint=False)
+    cr, sr, cp, sp = (
+        math.cos(roll_rad),
+        math.sin(roll_rad),
+        math.cos(pitch_rad),
+        math.sin(pitch_rad),
+    )
+    vx = cp * np.cos(a) + sp * sr * np.sin(a)
+    vy = cr * np.sin(a)
+    vz = -sp * np.cos(a) + cp * sr * np.sin(a)
+    vh = np.hypot(vx, vy)
+    wall = world.cast(pose.x_m, pose.y_m, np.arctan2(vy, vx) + pose.yaw_rad, range_max_m) / vh
+    with np.errstate(divide="ignore"):
+        floor = np.where(vz < 0.0, lidar_height_m / np.maximum(-vz, 1e-12), np.inf)
+    ranges = np.minimum(wall, floor) + rng.normal(0.0, noise_m, beams)
+    ranges[~np.isfinite(ranges) | (ranges >= range_max_m)] = np.nan
+    return LaserScan(stamp_s=stamp_s, angles_rad=a, ranges_m=ranges, range_max_m=range_max_m)

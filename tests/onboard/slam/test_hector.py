@@ -12,7 +12,13 @@ import pytest
 from onboard.datatypes import CELL_OCCUPIED, ImuSample, LaserScan, Pose2D, wrap_angle
 from onboard.mapstore import load_map, save_map
 from onboard.slam import HectorSlam, SlamParams
-from tests.onboard.slam.synthetic import World, loop_path, make_scan, office_world
+from tests.onboard.slam.synthetic import (
+    World,
+    loop_path,
+    make_scan,
+    make_tilted_scan,
+    office_world,
+)
 
 
 def _off_grid(world: World, dx: float = 0.013, dy: float = 0.031) -> World:
@@ -192,7 +198,8 @@ def test_tilted_head_scans_are_matched_but_not_mapped() -> None:
         pitch = math.radians(10.0) if k > 0 else 0.0
         slam.add_imu(ImuSample(t - 0.001, 0.0, pitch, 0.0))
         version = slam.map_version
-        update = slam.process_scan(make_scan(world, truth, t, rng))
+        scan = make_tilted_scan(world, truth, t, rng, roll_rad=0.0, pitch_rad=pitch)
+        update = slam.process_scan(scan)
         if k > 0:
             assert update.gated and not update.map_updated
             assert slam.map_version == version

@@ -123,6 +123,7 @@ class RobotClient:
         open_timeout_s: float = 5.0,
         command_timeout_s: float = 10.0,
         ping_interval_s: float | None = None,
+        heartbeat_s: float | None = 2.0,
         ssl_context: ssl.SSLContext | None = None,
         max_message_bytes: int = MAX_SERVER_MESSAGE_BYTES,
         queue_depth: int = 256,
@@ -138,6 +139,8 @@ class RobotClient:
         self._open_timeout_s = open_timeout_s
         self._command_timeout_s = command_timeout_s
         self._ping_interval_s = ping_interval_s
+        self._heartbeat_s = heartbeat_s
+        self._heartbeat: asyncio.Task[None] | None = None
         self._ssl = ssl_context
         self._max_bytes = max_message_bytes
         self._queue_depth = queue_depth
@@ -173,10 +176,28 @@ class RobotClient:
         """Connect and shake hands (with retries); raises RobotUnreachable / HandshakeRefused."""
         self._closed = False
         await self._open_with_retries()
-        self._reader = asyncio.get_running_loop().create_task(self._read_loop())
+        loop = asyncio.get_running_loop()
+        self._reader = loop.create_task(self._read_loop())
+        if self._heartbeat_s is not None:
+            self._heartbeat = loop.create_task(self._heartbeat_loop(self._heartbeat_s))
+
+    async def _heartbeat_loop(self, period_s: float) -> None:
+        """While this client holds the operator role, ping every ``period_s``: the robot
+        stops when its operator falls silent (``service.link_loss_timeout_s``)."""
+        while True:
+            await asyncio.sleep(period_s)
+            if self.role is not Role.OPERATOR or not self.connected:
+                continue
+            with contextlib.suppress(HostlinkError, TimeoutError):
+                await self.ping()
 
     async def close(self) -> None:
         self._closed = True
+        if self._heartbeat is not None:
+            self._heartbeat.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._heartbeat
+            self._heartbeat = None
         if self._reader is not None:
             self._reader.cancel()
             with contextlib.suppress(asyncio.CancelledError):

@@ -1,0 +1,464 @@
+"""The navigator: the mission state machine wired to the core (SLAM pose, planner, LOS/PD, gait,
+head stabiliser, target follower).
+
+Pure and synchronous: the service calls it with the current time and the latest inputs and
+gets joint targets back each control tick. It does no I/O and starts no threads; the heavy
+work (scan matching, planning) runs in the service's workers, and the navigator only asks for
+it (``take_plan_request``) and takes the answer (``on_plan_result``).
+
+Commands (``set_goal``, ``stop``, ``estop``, ...) are the interface the uplink calls through
+the service; they raise :mod:`onboard.errors` exceptions the uplink maps to wire codes.
+The mode table and its invariants are in :mod:`onboard.navigator.modes`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Flag, auto
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+
+from onboard.control.gait import CreepingGait, GaitParams
+from onboard.control.head import HeadParams, HeadStabiliser
+from onboard.control.los import LosOutput, LosParams
+from onboard.control.steering import SteeringParams
+from onboard.control.target import TargetFollower, TargetParams
+from onboard.control.tracker import PathTracker
+from onboard.datatypes import (
+    CELL_OCCUPIED,
+    ImuSample,
+    LaserScan,
+    OccupancyView,
+    Path,
+    Pose2D,
+    wrap_angle,
+)
+from onboard.errors import GoalRejected, InvalidParameter, InvalidState
+from onboard.navigator.modes import GAIT_MODES, HOLD_MODES, Mode, Trigger, next_mode
+from onboard.planning import PlannerParams, PlanResult
+
+
+class Fault(Flag):
+    """Conditions that stop the robot (FAULT mode) until they clear and the operator resumes."""
+
+    NONE = 0
+    LIDAR_STALE = auto()
+    IMU_STALE = auto()
+    FPGA_LINK = auto()
+    FPGA_FAULT = auto()
+    BATTERY_CUTOFF = auto()
+
+
+class NavigatorParams(BaseModel):
+    """What the navigator itself decides (the components have their own parameter sections)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    goal_tolerance_m: float = Field(0.1, gt=0.0, description="arrival radius around the goal")
+    max_goal_distance_m: float = Field(100.0, gt=0.0)
+    replan_min_interval_s: float = Field(1.0, ge=0.0, description="at most one replan per this")
+    yaw_prediction: bool = Field(
+        True, description="propagate the SLAM yaw between scans with the IMU's yaw"
+    )
+    goal_clearance_m: float = Field(
+        0.15, ge=0.0, description="a goal this close to a mapped obstacle is refused at once"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class PlanRequest:
+    """A planning job for the service's worker: plan from ``start`` to ``goal`` on ``view``."""
+
+    request_id: int
+    start: Pose2D
+    goal: tuple[float, float]
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class NavEvent:
+    """Something the operator should hear about (goal reached, planning failed, fault, ...).
+
+    ``kind`` is one of the uplink's event kinds (``protocol.uplink.EventKind`` values):
+    goal_accepted, goal_reached, goal_cancelled, path_planned, planning_failed, target_lost,
+    mode_changed, stopped, estop, estop_released, fault_raised, fault_cleared, info.
+    """
+
+    stamp_s: float
+    kind: str
+    message: str
+
+
+@dataclass(slots=True)
+class TickOutput:
+    """What one control tick produces: 16 joint targets (rad) and whether to e-stop the FPGA."""
+
+    joint_targets_rad: npt.NDArray[np.float64]
+    estop: bool
+    steering_rad: float
+    los: LosOutput | None = None
+
+
+@dataclass(slots=True)
+class _Goal:
+    x_m: float
+    y_m: float
+    yaw_rad: float | None
+
+
+@dataclass(slots=True)
+class _State:
+    pose: Pose2D
+    pose_stamp_s: float = -math.inf
+    imu_yaw_at_pose: float | None = None
+    latest_imu: ImuSample | None = None
+    view: OccupancyView | None = None
+    goal: _Goal | None = None
+    path: Path | None = None
+    next_request_id: int = 1
+    pending_request: PlanRequest | None = None
+    in_flight: int | None = None
+    last_replan_s: float = -math.inf
+    replans: int = 0
+    faults: Fault = Fault.NONE
+    events: list[NavEvent] = field(default_factory=list)
+    last_targets: npt.NDArray[np.float64] | None = None
+    steering_rad: float = 0.0
+    last_los: LosOutput | None = None
+
+
+class Navigator:
+    """The mission state machine and the per-tick control pipeline."""
+
+    def __init__(
+        self,
+        *,
+        params: NavigatorParams,
+        gait: GaitParams,
+        los: LosParams,
+        steering: SteeringParams,
+        head: HeadParams,
+        target: TargetParams,
+        planner: PlannerParams,
+        start_pose: Pose2D,
+    ) -> None:
+        self.params = params
+        self.planner_params = planner
+        self._gait = CreepingGait(gait)
+        self._tracker = PathTracker(los, steering)
+        self._head = HeadStabiliser(head)
+        self._follower = TargetFollower(target, steering)
+        self._mode = Mode.IDLE
+        self._s = _State(pose=start_pose)
+
+    # ------------------------------------------------------------------ state
+    @property
+    def mode(self) -> Mode:
+        return self._mode
+
+    @property
+    def pose(self) -> Pose2D:
+        """The best current pose estimate of the head (laser) in the map frame."""
+        s = self._s
+        if not self.params.yaw_prediction or s.latest_imu is None or s.imu_yaw_at_pose is None:
+            return s.pose
+        dyaw = wrap_angle(s.latest_imu.yaw_rad - s.imu_yaw_at_pose)
+        return Pose2D(s.pose.x_m, s.pose.y_m, wrap_angle(s.pose.yaw_rad + dyaw))
+
+    @property
+    def path(self) -> Path | None:
+        return self._s.path
+
+    @property
+    def goal(self) -> tuple[float, float] | None:
+        g = self._s.goal
+        return None if g is None else (g.x_m, g.y_m)
+
+    @property
+    def faults(self) -> Fault:
+        return self._s.faults
+
+    @property
+    def replans(self) -> int:
+        return self._s.replans
+
+    @property
+    def last_los(self) -> LosOutput | None:
+        return self._s.last_los
+
+    @property
+    def gait_params(self) -> GaitParams:
+        return self._gait.params
+
+    @property
+    def los_params(self) -> LosParams:
+        return self._tracker.los_params
+
+    @property
+    def steering_params(self) -> SteeringParams:
+        return self._tracker.steering_params
+
+    def drain_events(self) -> list[NavEvent]:
+        events, self._s.events = self._s.events, []
+        return events
+
+    def _event(self, t_s: float, kind: str, message: str) -> None:
+        self._s.events.append(NavEvent(t_s, kind, message))
+
+    def _fire(self, trigger: Trigger, t_s: float) -> Mode:
+        new = next_mode(self._mode, trigger)
+        if new is None:
+            raise InvalidState(f"{trigger.value} is not allowed in mode {self._mode.value}")
+        if new is not self._mode:
+            old = self._mode
+            self._mode = new
+            self._event(t_s, "mode_changed", f"{old.value} -> {new.value} ({trigger.value})")
+            if new in GAIT_MODES and old not in GAIT_MODES:
+                self._gait.start(t_s)
+            elif new not in GAIT_MODES and old in GAIT_MODES:
+                self._gait.stop(t_s)
+        return new
+
+    # ----------------------------------------------------------------- inputs
+    def on_imu(self, sample: ImuSample) -> None:
+        """Every IMU sample: the head stabiliser's input and the yaw prediction."""
+        self._s.latest_imu = sample
+
+    def head_level(self) -> bool:
+        """True while the head (LiDAR) is within its tilt limit; for the SLAM's gating."""
+        imu = self._s.latest_imu
+        return imu is not None and self._head.head_level(imu)
+
+    def on_pose(self, pose: Pose2D, stamp_s: float, imu_yaw_rad: float | None = None) -> None:
+        """A new SLAM pose for the time ``stamp_s``; ``imu_yaw_rad`` the IMU's yaw then."""
+        s = self._s
+        s.pose = pose
+        s.pose_stamp_s = stamp_s
+        s.imu_yaw_at_pose = (
+            imu_yaw_rad
+            if imu_yaw_rad is not None
+            else (s.latest_imu.yaw_rad if s.latest_imu is not None else None)
+        )
+
+    def on_map(self, view: OccupancyView, t_s: float, check: object | None = None) -> None:
+        """A new map snapshot; while tracking, ask for a replan when it blocks the path.
+
+        ``check`` is the planner's verdict on the remaining path (a replan reason or None),
+        computed by the service's worker with ``Planner.check_path``.
+        """
+        self._s.view = view
+        if check is not None and self._mode is Mode.TRACKING:
+            self._request_replan(t_s, f"path check: {check}")
+
+    def on_scan(self, scan: LaserScan, t_s: float) -> None:
+        """Every LiDAR scan: the target follower's input while following."""
+        if self._mode is Mode.FOLLOWING:
+            self._follower.observe(t_s, scan)
+
+    def set_faults(self, faults: Fault, t_s: float) -> None:
+        """The service's verdict on device and battery health; a new fault stops the robot."""
+        s = self._s
+        new = faults & ~s.faults
+        cleared = s.faults & ~faults
+        s.faults = faults
+        for f in Fault:
+            if f is Fault.NONE or f.name is None:
+                continue
+            if f in new:
+                self._event(t_s, "fault_raised", f"fault raised: {f.name.lower()}")
+            if f in cleared:
+                self._event(t_s, "fault_cleared", f"fault cleared: {f.name.lower()}")
+        if new and self._mode is not Mode.ESTOP:
+            self._fire(Trigger.FAULT, t_s)
+
+    # --------------------------------------------------------------- commands
+    def set_goal(self, x_m: float, y_m: float, yaw_rad: float | None, t_s: float) -> None:
+        """Accept a goal: refused at once when it is plainly unusable, else planned."""
+        if not (math.isfinite(x_m) and math.isfinite(y_m)):
+            raise InvalidParameter("goal coordinates must be finite")
+        if self._mode in HOLD_MODES:
+            raise InvalidState(f"no goals in mode {self._mode.value}: release or resume first")
+        here = self.pose
+        if math.hypot(x_m - here.x_m, y_m - here.y_m) > self.params.max_goal_distance_m:
+            raise GoalRejected(
+                f"goal is {math.hypot(x_m - here.x_m, y_m - here.y_m):.1f} m away, "
+                f"more than max_goal_distance_m={self.params.max_goal_distance_m}"
+            )
+        view = self._s.view
+        if view is not None:
+            self._check_goal_cell(view, x_m, y_m)
+        self._s.goal = _Goal(x_m, y_m, yaw_rad)
+        self._s.path = None
+        self._fire(Trigger.GOAL, t_s)
+        self._event(t_s, "goal_accepted", f"goal ({x_m:.2f}, {y_m:.2f}) accepted")
+        self._queue_plan(t_s, "new goal")
+
+    def _check_goal_cell(self, view: OccupancyView, x_m: float, y_m: float) -> None:
+        if not view.contains(x_m, y_m):
+            return  # the map may grow; the planner decides about space beyond it
+        r = max(1, math.ceil(self.params.goal_clearance_m / view.resolution_m))
+        ix, iy = view.world_to_cell(x_m, y_m)
+        rows, cols = view.shape
+        win = view.cells[
+            max(0, iy - r) : min(rows, iy + r + 1), max(0, ix - r) : min(cols, ix + r + 1)
+        ]
+        if np.any(win == CELL_OCCUPIED):
+            raise GoalRejected(
+                f"goal ({x_m:.2f}, {y_m:.2f}) is inside or within "
+                f"{self.params.goal_clearance_m} m of a mapped obstacle"
+            )
+
+    def cancel(self, t_s: float) -> None:
+        self._s.goal = None
+        self._s.path = None
+        self._s.pending_request = None
+        self._fire(Trigger.CANCEL, t_s)
+        self._event(t_s, "goal_cancelled", "goal cancelled")
+
+    def stop(self, t_s: float, reason: str = "operator stop") -> None:
+        """Stop moving (the gait ramps down); the goal is kept for a later resume."""
+        if self._mode in HOLD_MODES:
+            return  # already holding still
+        self._s.pending_request = None
+        self._fire(Trigger.STOP, t_s)
+        self._event(t_s, "stopped", reason)
+
+    def idle(self, t_s: float) -> None:
+        self._s.goal = None
+        self._s.path = None
+        self._s.pending_request = None
+        self._fire(Trigger.IDLE, t_s)
+
+    def estop(self, t_s: float, reason: str = "operator e-stop") -> None:
+        """E-stop: the FPGA's e-stop goes out on this tick and the posture is frozen."""
+        self._s.pending_request = None
+        if self._mode is not Mode.ESTOP:
+            self._fire(Trigger.ESTOP, t_s)
+            self._event(t_s, "estop", reason)
+
+    def release_estop(self, t_s: float) -> None:
+        self._fire(Trigger.RELEASE_ESTOP, t_s)
+        self._event(t_s, "estop_released", "e-stop released; the robot stays stopped")
+
+    def resume(self, t_s: float) -> None:
+        """Leave FAULT once every fault has cleared; an active goal is planned afresh."""
+        if self._mode is not Mode.FAULT:
+            raise InvalidState(f"nothing to resume in mode {self._mode.value}")
+        if self._s.faults:
+            raise InvalidState(f"faults still active: {self._s.faults}")
+        self._fire(Trigger.RESUME, t_s)
+        if self._s.goal is not None:
+            self._fire(Trigger.GOAL, t_s)
+            self._queue_plan(t_s, "resume")
+
+    def follow(self, t_s: float) -> None:
+        if self._mode in HOLD_MODES:
+            raise InvalidState(f"cannot follow in mode {self._mode.value}")
+        self._follower.reset(t_s)
+        self._s.goal = None
+        self._s.path = None
+        self._fire(Trigger.FOLLOW, t_s)
+
+    def set_gait(self, params: GaitParams, t_s: float) -> None:
+        self._gait.set_params(params, t_s)
+
+    def set_steering(self, los: LosParams, steering: SteeringParams) -> None:
+        self._tracker.set_params(los, steering)
+        self._follower.set_steering(steering)
+
+    # --------------------------------------------------------------- planning
+    def _queue_plan(self, t_s: float, reason: str) -> None:
+        g = self._s.goal
+        if g is None:
+            return
+        rid = self._s.next_request_id
+        self._s.next_request_id += 1
+        self._s.pending_request = PlanRequest(rid, self.pose, (g.x_m, g.y_m), reason)
+
+    def _request_replan(self, t_s: float, reason: str) -> None:
+        s = self._s
+        if s.in_flight is not None or s.pending_request is not None:
+            return
+        if t_s - s.last_replan_s < self.params.replan_min_interval_s:
+            return
+        s.last_replan_s = t_s
+        s.replans += 1
+        self._event(t_s, "info", f"replanning: {reason}")
+        self._queue_plan(t_s, reason)
+
+    def take_plan_request(self) -> PlanRequest | None:
+        """The planning job to run now, if any (at most one is in flight)."""
+        s = self._s
+        if s.in_flight is not None or s.pending_request is None:
+            return None
+        req, s.pending_request = s.pending_request, None
+        s.in_flight = req.request_id
+        return req
+
+    def on_plan_result(self, request_id: int, result: PlanResult, t_s: float) -> None:
+        """The worker's answer; stale answers (superseded requests) are dropped."""
+        s = self._s
+        if s.in_flight == request_id:
+            s.in_flight = None
+        else:
+            return
+        if s.goal is None or self._mode not in (Mode.PLANNING, Mode.TRACKING):
+            return
+        if result.path is not None:
+            s.path = result.path
+            self._tracker.set_path(result.path)
+            self._event(t_s, "path_planned", result.describe())
+            self._fire(Trigger.PLAN_OK, t_s)
+        else:
+            self._event(t_s, "planning_failed", result.describe())
+            if self._mode is Mode.TRACKING and s.path is not None:
+                return  # keep the old path; the next check asks again
+            self._fire(Trigger.PLAN_FAILED, t_s)
+
+    def needs_path_check(self) -> tuple[Path, tuple[float, float], int] | None:
+        """What the service's worker should check against the next map (path, robot, progress)."""
+        if self._mode is not Mode.TRACKING or self._s.path is None:
+            return None
+        p = self.pose
+        return self._s.path, (p.x_m, p.y_m), self._tracker.progress_index
+
+    # ------------------------------------------------------------------- tick
+    def tick(self, t_s: float) -> TickOutput:
+        """One control tick: the 16 joint targets (rad) for the FPGA."""
+        s = self._s
+        u = 0.0
+        los: LosOutput | None = None
+        if self._mode is Mode.TRACKING and s.path is not None:
+            pose = self.pose
+            u, los = self._tracker.step(t_s, pose)
+            s.last_los = los
+            if los.arrived:
+                self._fire(Trigger.ARRIVE, t_s)
+                self._event(t_s, "goal_reached", f"goal ({pose.x_m:.2f}, {pose.y_m:.2f}) reached")
+                s.goal = None
+                u = 0.0
+        elif self._mode is Mode.FOLLOWING:
+            out = self._follower.step(t_s)
+            if out.lost:
+                self._fire(Trigger.TARGET_LOST, t_s)
+                self._event(t_s, "target_lost", out.reason)
+            else:
+                u = out.steering_rad
+                if out.hold:
+                    self._gait.pause(t_s)
+                else:
+                    self._gait.unpause(t_s)
+        s.steering_rad = u
+
+        if self._mode in HOLD_MODES and s.last_targets is not None:
+            targets = s.last_targets.copy()
+        else:
+            targets = self._gait.targets(t_s, u)
+            imu = s.latest_imu
+            if imu is not None:
+                targets[0] = self._head.neck_target(t_s, float(targets[0]), imu)
+        s.last_targets = targets
+        return TickOutput(targets, self._mode is Mode.ESTOP, u, los)

@@ -1,0 +1,220 @@
+"""The service's side of the uplink: commands into the navigator, telemetry out.
+
+:class:`RobotAdapter` implements :class:`onboard.uplink.RobotPort`. Commands become navigator
+calls (whose :mod:`onboard.errors` exceptions the uplink turns into wire codes); the service
+calls the ``publish_*`` methods from its loops, and the uplink throttles each stream to its
+configured rate per client, so publishing is cheap and never waits.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Awaitable
+from typing import TYPE_CHECKING, TypeVar
+
+from pydantic import BaseModel, ValidationError
+
+from onboard.datatypes import LaserScan, OccupancyView, Path, Pose2D
+from onboard.errors import InvalidParameter, InvalidState
+from onboard.navigator import Fault, Mode
+from onboard.uplink import ClientInfo, joints_message, path_message, pose_message, scan_message
+from onboard.uplink.server import CommandResult
+from protocol.uplink import (
+    Cancel,
+    Command,
+    CommandMode,
+    Estop,
+    Event,
+    EventKind,
+    ReleaseEstop,
+    Resume,
+    RobotMode,
+    SaveMap,
+    SetGait,
+    SetGoal,
+    SetMode,
+    SetSteering,
+    Status,
+    Stop,
+)
+
+if TYPE_CHECKING:
+    from onboard.service import OnboardService
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _updated(model: M, changes: dict[str, object]) -> M:
+    """A copy of ``model`` with ``changes``, validated (a bad value -> InvalidParameter)."""
+    data = model.model_dump()
+    data.update({k: v for k, v in changes.items() if v is not None})
+    try:
+        return type(model).model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise InvalidParameter(f"{where}: {first['msg']}") from None
+
+
+class RobotAdapter:
+    """Implements the uplink's ``RobotPort`` over the service's navigator."""
+
+    def __init__(self, service: OnboardService) -> None:
+        self._svc = service
+        self._last_path: Path | None = None
+        self._poses: deque[tuple[float, float, float]] = deque(maxlen=64)
+        self._started_s: float | None = None
+
+    # ----------------------------------------------------------- RobotPort
+    def handle_command(
+        self, command: Command, *, client: ClientInfo
+    ) -> CommandResult | Awaitable[CommandResult]:
+        svc = self._svc
+        nav = svc.navigator
+        t = svc.now()
+        match command:
+            case SetGoal():
+                yaw = None if command.yaw_deg is None else math.radians(command.yaw_deg)
+                nav.set_goal(command.x_m, command.y_m, yaw, t)
+                svc.wake_planner()
+                return {"goal": [command.x_m, command.y_m]}
+            case Cancel():
+                nav.cancel(t)
+            case Stop():
+                nav.stop(t, f"stop from {client.name or client.remote}")
+            case Estop():
+                nav.estop(t, f"e-stop from {client.name or client.remote}")
+            case ReleaseEstop():
+                nav.release_estop(t)
+            case Resume():
+                nav.resume(t)
+                svc.wake_planner()
+            case SetMode():
+                self._set_mode(command.mode, t)
+            case SetGait():
+                params = _updated(
+                    nav.gait_params,
+                    {
+                        "amplitude_deg": command.amplitude_deg,
+                        "temporal_freq_radps": command.temporal_freq_radps,
+                        "spatial_freq_rad": command.spatial_freq_rad,
+                    },
+                )
+                nav.set_gait(params, t)
+                return {"gait": params.model_dump(mode="json")}
+            case SetSteering():
+                los = _updated(
+                    nav.los_params,
+                    {"lookahead_m": command.r_los_m, "acceptance_radius_m": command.r_ac_m},
+                )
+                steering = _updated(
+                    nav.steering_params,
+                    {"k_p": command.k_p, "k_d_s": command.k_d_s, "u_lim_deg": command.u_lim_deg},
+                )
+                nav.set_steering(los, steering)
+                return {
+                    "los": los.model_dump(mode="json"),
+                    "steering": steering.model_dump(mode="json"),
+                }
+            case SaveMap():
+                return self._save_map(command.name)
+            case _:
+                raise InvalidState(f"{command.type} is not handled by the robot")
+        return None
+
+    async def _save_map(self, name: str | None) -> CommandResult:
+        path = await self._svc.save_map(name)
+        self.event(self._svc.now(), "map_saved", f"map saved to {path}")
+        return {"path": str(path)}
+
+    def _set_mode(self, mode: CommandMode, t: float) -> None:
+        nav = self._svc.navigator
+        if mode is CommandMode.IDLE:
+            nav.idle(t)
+        elif mode is CommandMode.FOLLOW:
+            nav.follow(t)
+        else:
+            goal = nav.goal
+            if goal is None:
+                raise InvalidState("navigate needs a goal: send set_goal")
+            nav.set_goal(goal[0], goal[1], None, t)
+            self._svc.wake_planner()
+
+    def on_operator_change(self, present: bool) -> None:
+        t = self._svc.now()
+        self.event(t, "operator_changed", "operator connected" if present else "operator left")
+
+    # ------------------------------------------------------------ telemetry
+    def event(self, t_s: float, kind: str, message: str) -> None:
+        try:
+            k = EventKind(kind)
+        except ValueError:
+            k = EventKind.INFO
+        self._svc.uplink.publish(Event(stamp_s=max(0.0, t_s), kind=k, message=message[:1000]))
+
+    def publish_tick(self, t_s: float, targets_rad: list[float]) -> None:
+        """Each control tick: pose and joints (the uplink gates them to their rates)."""
+        svc = self._svc
+        if self._started_s is None:
+            self._started_s = t_s
+        pose = svc.navigator.pose
+        self._poses.append((t_s, pose.x_m, pose.y_m))
+        svc.uplink.publish(pose_message(pose, t_s, svc.pose_covariance))
+        reading = svc.fpga.latest
+        actual = list(reading.angles_rad) if reading is not None else []
+        svc.uplink.publish(joints_message(t_s, targets_rad, actual))
+        path = svc.navigator.path
+        if path is not self._last_path:
+            self._last_path = path
+            svc.uplink.publish(path_message(path, t_s))
+
+    def on_scan(self, scan: LaserScan, pose: Pose2D) -> None:
+        svc = self._svc
+        svc.uplink.publish(scan_message(scan, pose, svc.config.uplink.scan_max_beams))
+
+    def on_map(self, view: OccupancyView) -> None:
+        self._svc.uplink.publish_map(view)
+
+    def speed_mps(self) -> float | None:
+        if len(self._poses) < 2:
+            return None
+        t0, x0, y0 = self._poses[0]
+        t1, x1, y1 = self._poses[-1]
+        if t1 - t0 <= 0.0:
+            return None
+        return min(100.0, math.hypot(x1 - x0, y1 - y0) / (t1 - t0))
+
+    def publish_status(self, t_s: float) -> None:
+        svc = self._svc
+        nav = svc.navigator
+        reading = svc.fpga.latest
+        battery = None
+        if reading is not None and math.isfinite(reading.battery_v):
+            battery = min(1000.0, max(0.0, reading.battery_v))
+        faults = [
+            f.name.lower() for f in Fault if f.name and f is not Fault.NONE and f in nav.faults
+        ]
+        los = nav.last_los
+        goal = nav.goal
+        status = Status(
+            stamp_s=max(0.0, t_s),
+            mode=RobotMode(nav.mode.value),
+            estopped=nav.mode is Mode.ESTOP,
+            battery_v=battery,
+            faults=faults,
+            loop_lateness_p99_ms=svc.stats.p99_lateness_ms(),
+            loop_lag_ms=svc.stats.p99_lag_ms(),
+            operator_present=svc.uplink.counters().operator_present,
+            uptime_s=max(0.0, t_s - (self._started_s if self._started_s is not None else t_s)),
+            speed_mps=self.speed_mps(),
+            cross_track_m=(
+                los.cross_track_m
+                if los is not None
+                and nav.mode is Mode.TRACKING
+                and math.isfinite(los.cross_track_m)
+                else None
+            ),
+            goal=goal,
+        )
+        svc.uplink.publish(status)

@@ -1,0 +1,429 @@
+"""The onboard service: the asyncio runtime that wires the devices, the core and the uplink.
+
+One ``asyncio.TaskGroup`` owns every long-running loop (STYLE §3):
+
+- the three device drivers (LiDAR, IMU, FPGA), each reporting health and retrying on its own;
+- the control loop at ``control_rate_hz`` (50 Hz), scheduled as t0 + k·period so it never
+  drifts (DESIGN §4), sending joint targets to the FPGA each tick;
+- the IMU consumer: every sample goes to the navigator (head stabilisation, yaw prediction)
+  and is buffered for the SLAM;
+- the SLAM worker: each scan is matched in a worker thread (``run_in_executor``) with the IMU
+  samples that arrived since the last one, so the control loop never waits for it;
+- the planner worker: planning jobs the navigator asks for, in a worker thread;
+- telemetry to the uplink's subscribers; a health supervisor (staleness, battery, link
+  loss); the systemd notifier (READY, WATCHDOG while the loop keeps its deadline, STOPPING);
+  an event-loop lag monitor.
+
+Time comes only from the event loop (``loop.time()``, ``asyncio.sleep``), so the same service
+runs in simulated time against the simulation backend. Safety rules, each with its reason:
+
+- a stale LiDAR (``lidar_stale_s``) or IMU (``imu_stale_s``) stops the gait and holds the
+  posture (FAULT): without them the robot is blind or its head is no longer levelled;
+- battery below ``battery_warn_v`` is reported; below ``battery_cutoff_v`` the robot stops
+  (FAULT): a LiPo run flat is damaged and the joints lose torque mid-stride;
+- e-stop sends the FPGA's e-stop on the same control tick;
+- losing the operator's link for ``link_loss_timeout_s`` stops the robot (or lets it finish,
+  by configuration): nobody would be watching it;
+- SIGTERM stops the gait, saves the map atomically and closes the devices;
+- a failing device never crashes the service: the drivers retry, the navigator holds.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from onboard.config import OnboardConfig
+from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
+from onboard.drivers import FpgaDriver, RplidarDriver, WitImuDriver
+from onboard.mapstore import load_map
+from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
+from onboard.planning import Planner
+from onboard.robotport import RobotAdapter
+from onboard.sdnotify import Notifier, watchdog_interval_s
+from onboard.slam import HectorSlam
+from onboard.uplink import UplinkServer
+
+log = logging.getLogger("onboard.service")
+
+
+@dataclass(slots=True)
+class LoopStats:
+    """Control-loop and event-loop timing, seconds, over a sliding window."""
+
+    lateness_s: deque[float]
+    lag_s: deque[float]
+    overruns: int = 0
+    ticks: int = 0
+
+    @staticmethod
+    def new(window: int = 500) -> LoopStats:
+        return LoopStats(deque(maxlen=window), deque(maxlen=window))
+
+    def p99_lateness_ms(self) -> float:
+        return _percentile_ms(self.lateness_s, 99.0)
+
+    def p50_lateness_ms(self) -> float:
+        return _percentile_ms(self.lateness_s, 50.0)
+
+    def p99_lag_ms(self) -> float:
+        return _percentile_ms(self.lag_s, 99.0)
+
+
+def _percentile_ms(values: deque[float], q: float) -> float:
+    if not values:
+        return 0.0
+    return float(np.percentile(np.fromiter(values, dtype=np.float64), q) * 1e3)
+
+
+class OnboardService:
+    """The program on the robot. ``await service.run()`` until ``request_shutdown()``.
+
+    ``usb_backend`` is the pyusb backend for the FPGA (None: libusb from the libusb-package
+    wheel); the simulation passes its emulated FPGA here, nothing else differs.
+    """
+
+    def __init__(
+        self,
+        config: OnboardConfig,
+        *,
+        usb_backend: Any = None,
+        notifier: Notifier | None = None,
+        on_started: Callable[[int], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.notifier = notifier if notifier is not None else Notifier()
+        self._on_started = on_started
+        start = Pose2D(
+            config.navigator.start_x_m,
+            config.navigator.start_y_m,
+            math.radians(config.navigator.start_yaw_deg),
+        )
+        if config.slam_map_file is not None:
+            # localisation only: match against a saved map, never update it
+            self.slam = HectorSlam.from_map(load_map(config.slam_map_file), config.slam, start)
+        else:
+            self.slam = HectorSlam(config.slam, initial_pose=start)
+        self.planner = Planner(config.planner)
+        self.navigator = Navigator(
+            params=config.navigator.mission,
+            gait=config.gait,
+            los=config.los,
+            steering=config.steering,
+            head=config.head,
+            target=config.target,
+            planner=config.planner,
+            start_pose=start,
+        )
+        self.lidar = RplidarDriver(config.devices.lidar)
+        self.imu = WitImuDriver(config.devices.imu)
+        self.fpga = FpgaDriver(config.devices.fpga, backend=usb_backend)
+        self.robot = RobotAdapter(self)
+        self.uplink = UplinkServer(config.uplink, self.robot)
+        self.stats = LoopStats.new()
+        self.view: OccupancyView | None = None
+        self.bound_port: int | None = None
+        self._shutdown = asyncio.Event()
+        self._plan_wakeup = asyncio.Event()
+        self._imu_for_slam: list[ImuSample] = []
+        self._slam_pool = ThreadPoolExecutor(1, thread_name_prefix="slam")
+        self._plan_pool = ThreadPoolExecutor(1, thread_name_prefix="plan")
+        self._estop_sent = False
+        self._want_estop = False
+        self._battery_warned = False
+        self._last_targets_rad: list[float] = []
+        self._imu_yaw_history: deque[tuple[float, float]] = deque(maxlen=400)
+        self.map_saved_to: FsPath | None = None
+        self.slam_updates = 0
+        self.planning_times_s: list[float] = []
+        # (scan stamp, SLAM pose) of recent updates, for evaluation against ground truth
+        self.slam_history: deque[tuple[float, Pose2D]] = deque(maxlen=200_000)
+        self.pose_covariance: list[float] = [0.0] * 9
+        self._targets_ready = asyncio.Event()
+        self._pending_targets: tuple[np.ndarray, float] | None = None
+
+    # ------------------------------------------------------------------ control
+    def set_on_started(self, callback: Callable[[int], None]) -> None:
+        """Call ``callback(port)`` once the uplink is bound (port 0 picks a free one)."""
+        self._on_started = callback
+
+    def request_shutdown(self) -> None:
+        self._shutdown.set()
+
+    def now(self) -> float:
+        return asyncio.get_running_loop().time()
+
+    async def run(self) -> None:
+        """Run until ``request_shutdown()`` (or SIGTERM when ``install_signals`` was called)."""
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self.lidar.run(), name="lidar")
+                tg.create_task(self.imu.run(), name="imu")
+                tg.create_task(self.fpga.run(), name="fpga")
+                tg.create_task(self.uplink.serve(self._uplink_started), name="uplink")
+                tg.create_task(self._control_loop(), name="control")
+                tg.create_task(self._fpga_sender(), name="fpga-sender")
+                tg.create_task(self._imu_loop(), name="imu-consumer")
+                tg.create_task(self._slam_loop(), name="slam")
+                tg.create_task(self._plan_loop(), name="planner")
+                tg.create_task(self._supervisor(), name="supervisor")
+                tg.create_task(self._lag_monitor(), name="lag")
+                await self._shutdown.wait()
+                await self._shutdown_sequence()
+                raise _Shutdown
+        except* _Shutdown:
+            pass
+        finally:
+            self._slam_pool.shutdown(wait=True)
+            self._plan_pool.shutdown(wait=True)
+
+    def install_signals(self) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, self.request_shutdown)
+
+    async def _shutdown_sequence(self) -> None:
+        """SIGTERM: stop the gait, save the map atomically, leave the joints held."""
+        self.notifier.stopping()
+        t = self.now()
+        self.navigator.stop(t, "shutting down")
+        if self.config.service.save_map_on_exit:
+            try:
+                self.map_saved_to = await asyncio.wait_for(self.save_map("shutdown"), 1.5)
+            except Exception as exc:  # the map save must never block the shutdown
+                log.error("map save at shutdown failed: %s", exc)
+        # hold the posture we had: the last targets once more, then the loops stop
+        if self._last_targets_rad:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self.fpga.send_targets(self._last_targets_rad, 0.1), 0.3)
+
+    def _uplink_started(self, port: int) -> None:
+        self.bound_port = port
+        if self._on_started is not None:
+            self._on_started(port)
+
+    # -------------------------------------------------------------- the loops
+    async def _control_loop(self) -> None:
+        """The 50 Hz tick: navigator -> joint targets -> FPGA; lateness measured per tick."""
+        loop = asyncio.get_running_loop()
+        period = 1.0 / self.config.service.control_rate_hz
+        t0 = loop.time()
+        k = 0
+        ready_sent = False
+        while True:
+            k += 1
+            due = t0 + k * period
+            await asyncio.sleep(max(0.0, due - loop.time()))
+            now = loop.time()
+            late = now - due
+            if late > period:
+                # fell behind by a whole tick: skip the missed ticks rather than bursting
+                self.stats.overruns += 1
+                k = math.floor((now - t0) / period)
+            self.stats.lateness_s.append(max(0.0, late))
+            self.stats.ticks += 1
+            out = self.navigator.tick(now)
+            self._want_estop = out.estop
+            self._pending_targets = (out.joint_targets_rad, period)
+            self._targets_ready.set()
+            self._last_targets_rad = [float(a) for a in out.joint_targets_rad]
+            self.robot.publish_tick(now, self._last_targets_rad)
+            if not ready_sent and self.bound_port is not None:
+                self.notifier.ready(self._device_status())
+                ready_sent = True
+
+    async def _fpga_sender(self) -> None:
+        """Hands the newest joint targets to the FPGA driver; e-stop goes first, at once.
+
+        A separate task so that a slow USB exchange never delays the control tick; only the
+        newest targets matter, older ones are superseded (the FPGA interpolates anyway).
+        While e-stopped the e-stop frame is repeated each tick: it is idempotent and keeps
+        the FPGA's watchdog fed. Leaving e-stop or a fault sends ClearFault first, since the
+        FPGA latches both.
+        """
+        was_holding = False
+        while True:
+            await self._targets_ready.wait()
+            self._targets_ready.clear()
+            if self._want_estop:
+                await self.fpga.estop()
+                self._estop_sent = True
+                was_holding = True
+                continue
+            holding = self.navigator.mode in HOLD_MODES
+            if was_holding and not holding:
+                await self.fpga.clear_fault()
+                self._estop_sent = False
+            was_holding = holding
+            pending, self._pending_targets = self._pending_targets, None
+            if pending is not None:
+                await self.fpga.send_targets([float(a) for a in pending[0]], pending[1])
+
+    def _imu_yaw_at(self, stamp_s: float) -> float | None:
+        """The IMU's yaw nearest to ``stamp_s`` (for propagating the SLAM yaw to now)."""
+        best: float | None = None
+        best_dt = math.inf
+        for t, yaw in reversed(self._imu_yaw_history):
+            dt = abs(t - stamp_s)
+            if dt < best_dt:
+                best, best_dt = yaw, dt
+            elif t < stamp_s:
+                break
+        return best if best_dt < 0.05 else None
+
+    async def _imu_loop(self) -> None:
+        while True:
+            sample = await self.imu.samples.get()
+            self.navigator.on_imu(sample)
+            self._imu_yaw_history.append((sample.stamp_s, sample.yaw_rad))
+            self._imu_for_slam.append(sample)
+            if len(self._imu_for_slam) > 2000:
+                del self._imu_for_slam[:1000]
+
+    async def _slam_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            scan = await self.lidar.scans.get()
+            imu, self._imu_for_slam = self._imu_for_slam, []
+            update = await loop.run_in_executor(self._slam_pool, self._slam_job, scan, imu)
+            self.slam_updates += 1
+            self.slam_history.append((update.stamp_s, update.pose))
+            self.pose_covariance = [float(c) for c in np.asarray(update.covariance).ravel()]
+            self.navigator.on_pose(update.pose, update.stamp_s, self._imu_yaw_at(update.stamp_s))
+            self.navigator.on_scan(scan, loop.time())
+            self.robot.on_scan(scan, update.pose)
+            if update.map_updated or self.view is None:
+                check = self.navigator.needs_path_check()
+                view, verdict = await loop.run_in_executor(self._slam_pool, self._map_job, check)
+                self.view = view
+                self.navigator.on_map(view, loop.time(), verdict)
+                self.robot.on_map(view)
+            self._plan_wakeup.set()
+
+    def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
+        for sample in imu:
+            self.slam.add_imu(sample)
+        return self.slam.process_scan(scan)
+
+    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None]:
+        view = self.slam.occupancy_view()
+        verdict = None
+        if check is not None:
+            path, robot_xy, progress = check
+            verdict = self.planner.check_path(view, path, robot_xy, progress)
+        return view, verdict
+
+    async def _plan_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            await self._plan_wakeup.wait()
+            self._plan_wakeup.clear()
+            req = self.navigator.take_plan_request()
+            if req is None:
+                continue
+            view = self.view
+            if view is None:
+                view = await loop.run_in_executor(self._slam_pool, self.slam.occupancy_view)
+                self.view = view
+            result = await loop.run_in_executor(
+                self._plan_pool, self.planner.plan, view, req.start, req.goal
+            )
+            self.planning_times_s.append(result.planning_time_s)
+            self.navigator.on_plan_result(req.request_id, result, loop.time())
+            self._plan_wakeup.set()
+
+    def wake_planner(self) -> None:
+        self._plan_wakeup.set()
+
+    async def _supervisor(self) -> None:
+        """Device staleness, battery and link loss -> navigator faults and stops (10 Hz)."""
+        cfg = self.config.service
+        loop = asyncio.get_running_loop()
+        started = loop.time()
+        wd = watchdog_interval_s()
+        last_wd = -math.inf
+        while True:
+            await asyncio.sleep(0.1)
+            now = loop.time()
+            grace = now - started < cfg.startup_grace_s
+            faults = Fault.NONE
+            lidar_last = self.lidar.health().last_data_s
+            imu_last = self.imu.health().last_data_s
+            if not grace and not (now - _or_inf(lidar_last) <= cfg.lidar_stale_s):
+                faults |= Fault.LIDAR_STALE
+            if not grace and not (now - _or_inf(imu_last) <= cfg.imu_stale_s):
+                faults |= Fault.IMU_STALE
+            reading = self.fpga.latest
+            if not grace and not self.fpga.health().ok:
+                faults |= Fault.FPGA_LINK
+            if reading is not None and reading.faults:
+                faults |= Fault.FPGA_FAULT
+            if reading is not None and math.isfinite(reading.battery_v):
+                if reading.battery_v < cfg.battery_cutoff_v:
+                    faults |= Fault.BATTERY_CUTOFF
+                elif reading.battery_v < cfg.battery_warn_v and not self._battery_warned:
+                    self._battery_warned = True
+                    self.robot.event(now, "battery_low", f"battery at {reading.battery_v:.2f} V")
+            self.navigator.set_faults(faults, now)
+            self._check_link(now)
+            for ev in self.navigator.drain_events():
+                self.robot.event(ev.stamp_s, ev.kind, ev.message)
+            healthy = self.stats.p99_lateness_ms() < cfg.watchdog_max_lateness_ms
+            if wd is not None and healthy and now - last_wd >= wd:
+                self.notifier.watchdog()
+                last_wd = now
+            self.robot.publish_status(now)
+
+    def _check_link(self, now: float) -> None:
+        cfg = self.config.service
+        last = self.uplink.operator_last_seen_s
+        if last is None or cfg.link_loss_action == "continue":
+            return
+        moving = self.navigator.mode in (Mode.TRACKING, Mode.FOLLOWING, Mode.PLANNING)
+        if moving and now - last > cfg.link_loss_timeout_s:
+            self.navigator.stop(now, f"operator link lost for {now - last:.1f} s")
+
+    async def _lag_monitor(self) -> None:
+        loop = asyncio.get_running_loop()
+        period = 0.05
+        while True:
+            t = loop.time()
+            await asyncio.sleep(period)
+            self.stats.lag_s.append(max(0.0, loop.time() - t - period))
+
+    # -------------------------------------------------------------- services
+    async def save_map(self, name: str | None = None) -> FsPath:
+        """Save the current map (PGM + YAML, atomically) under the state directory."""
+        from onboard.mapstore import save_map
+
+        loop = asyncio.get_running_loop()
+        view = await loop.run_in_executor(self._slam_pool, self.slam.occupancy_view)
+        directory = self.config.service.state_directory / "maps"
+        directory.mkdir(parents=True, exist_ok=True)
+        stem = name or "map"
+        return await loop.run_in_executor(None, save_map, view, directory / f"{stem}.yaml")
+
+    def _device_status(self) -> str:
+        parts = []
+        for h in (self.lidar.health(), self.imu.health(), self.fpga.health()):
+            parts.append(f"{h.device} {h.state.value}")
+        return ", ".join(parts)
+
+
+def _or_inf(t: float) -> float:
+    return t if math.isfinite(t) else -math.inf
+
+
+class _Shutdown(Exception):
+    """Raised inside the TaskGroup to cancel every loop once the shutdown sequence is done."""

@@ -1,0 +1,249 @@
+"""``snake-sim``: the whole mission in simulation.
+
+::
+
+    snake-sim run [SCENE] [--seed N] [--realtime] [--port P] [--token-file F]
+                  [--time-limit S] [--report REPORT.json] [--plot PREFIX]
+    snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR]
+    snake-sim scenes
+
+``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
+``run`` without one runs the default scene. The report format is in docs/report.md.
+Errors are one line on stderr and exit status 2 (bad input) or 1 (the mission failed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+DEFAULT_SCENE = "open"
+
+
+def _load(scene_arg: str) -> Any:
+    from simbackend.scenes import load_scene
+
+    return load_scene(scene_arg)
+
+
+def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
+    import numpy as np
+
+    from simbackend.plots import plot_map, plot_tracking_error
+
+    rec = result.recording
+    base = Path(prefix)
+    paths = []
+    curves = [p.curve for p in rec.planned]
+    goals = [(g.x, g.y) for g in scene.goals]
+    true_xy = np.array(rec.true_xy) if rec.true_xy else np.zeros((0, 2))
+    slam_xy = np.array(rec.slam_est) if rec.slam_est else None
+    rep = result.report
+    te = rep["tracking_error_m"]
+    title = (
+        f"{scene.name}: {rep['reached_goals']}/{rep['goals']} goals, "
+        f"tracking mean {100 * (te['mean'] or 0):.2f} cm"
+    )
+    paths.append(
+        plot_map(
+            Path(f"{base}_map.png"),
+            rec.final_view,
+            planned=curves,
+            true_xy=true_xy,
+            slam_xy=slam_xy,
+            goals=goals,
+            title=title,
+        )
+    )
+    tr = rec.tracking
+    paths.append(
+        plot_tracking_error(
+            Path(f"{base}_tracking.png"),
+            np.array(tr.times_s),
+            np.array(tr.errors_m),
+            title=f"{scene.name}: cross-track error (true head vs the tracked path)",
+        )
+    )
+    return paths
+
+
+def summary_lines(rep: dict[str, Any]) -> list[str]:
+    te = rep["tracking_error_m"]
+    ate = rep["slam_ate_m"]
+
+    def cm(v: float | None) -> str:
+        return "n/a" if v is None else f"{100 * v:.2f} cm"
+
+    lines = [
+        f"scene {rep['scene']} seed {rep['seed']}: "
+        + ("SUCCESS" if rep["success"] else "FAILED")
+        + f", {rep['reached_goals']}/{rep['goals']} goals, {rep['collisions']} collisions",
+        f"  tracking error  mean {cm(te['mean'])}  p95 {cm(te['p95'])}  max {cm(te['max'])}",
+        f"  SLAM ATE        rmse {cm(ate['rmse'])}  max {cm(ate['max'])}",
+        f"  head pitch p95  {rep['head_pitch_deg']['p95']:.2f} deg",
+        f"  path {rep['path_length_m'] or 0:.2f} m planned, {rep['travelled_m'] or 0:.2f} m "
+        f"travelled, {rep['replans']} replans, planning median "
+        f"{1e3 * rep['planning_time_s']['median']:.1f} ms",
+        f"  sim {rep['sim_time_s']:.1f} s in {rep['wall_time_s']:.1f} s wall "
+        f"({rep['realtime_factor']}x real time)",
+    ]
+    if rep.get("reason"):
+        lines.append(f"  reason: {rep['reason']}")
+    return lines
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from simbackend.mission import MissionOptions, run_mission
+    from simbackend.scenes import SceneError
+
+    try:
+        scene = _load(args.scene)
+    except (SceneError, OSError) as exc:
+        print(f"snake-sim: {exc}", file=sys.stderr)
+        return 2
+
+    def progress(msg: str) -> None:
+        print(msg, flush=True)
+
+    opts = MissionOptions(
+        seed=args.seed,
+        realtime=args.realtime,
+        port=args.port,
+        token_file=args.token_file,
+        time_limit_s=args.time_limit,
+        progress=progress,
+    )
+    print(f"snake-sim: scene {scene.name}, seed {args.seed}, {len(scene.goals)} goal(s)")
+    result = run_mission(scene, opts)
+    for line in summary_lines(result.report):
+        print(line)
+    if args.report:
+        out = Path(args.report)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result.report, indent=2) + "\n", encoding="utf-8")
+        print(f"  report: {out}")
+    if args.plot:
+        for p in _write_plots(args.plot, result, scene):
+            print(f"  plot: {p}")
+    return 0 if result.report["success"] else 1
+
+
+def _suite_job(scene_arg: str, seed: int, out_dir: str) -> dict[str, Any]:
+    from simbackend.mission import MissionOptions, run_mission
+
+    scene = _load(scene_arg)
+    result = run_mission(scene, MissionOptions(seed=seed))
+    rep = result.report
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{scene.name}.json").write_text(json.dumps(rep, indent=2) + "\n", encoding="utf-8")
+    _write_plots(str(out / scene.name), result, scene)
+    return rep
+
+
+def _fmt(v: float | None, scale: float = 100.0, digits: int = 2) -> str:
+    return "   n/a" if v is None else f"{v * scale:6.{digits}f}"
+
+
+def suite_table(reports: Sequence[dict[str, Any]]) -> list[str]:
+    head = (
+        f"{'scene':<12} {'ok':<4} {'goals':>5} {'coll':>4} {'te mean':>7} {'te p95':>7} "
+        f"{'te max':>7} {'ate rms':>7} {'pitch95':>7} {'sim s':>7} {'rtf':>5}"
+    )
+    lines = [head, "-" * len(head)]
+    for r in reports:
+        te, ate = r["tracking_error_m"], r["slam_ate_m"]
+        lines.append(
+            f"{r['scene']:<12} {'yes' if r['success'] else 'NO':<4} "
+            f"{r['reached_goals']:>2}/{r['goals']:<2} {r['collisions']:>4} "
+            f"{_fmt(te['mean']):>7} {_fmt(te['p95']):>7} {_fmt(te['max']):>7} "
+            f"{_fmt(ate['rmse']):>7} {r['head_pitch_deg']['p95']:7.2f} "
+            f"{r['sim_time_s']:7.1f} {r['realtime_factor'] or 0:5.1f}"
+        )
+    lines.append("(te = cross-track error, ate = SLAM ATE: cm; pitch95: deg; rtf: x real time)")
+    return lines
+
+
+def _cmd_suite(args: argparse.Namespace) -> int:
+    from simbackend.scenes import SceneError, list_scenes
+
+    scenes = list(args.scenes) or [s for s in list_scenes() if s != "unreachable"]
+    for s in scenes:
+        try:
+            _load(s)
+        except (SceneError, OSError) as exc:
+            print(f"snake-sim: {exc}", file=sys.stderr)
+            return 2
+    jobs = max(1, args.jobs or (os.cpu_count() or 1))
+    t0 = time.perf_counter()
+    print(f"snake-sim suite: {len(scenes)} scenes on {jobs} process(es)", flush=True)
+    reports: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(_suite_job, s, args.seed, args.out) for s in scenes]
+        for s, fut in zip(scenes, futures, strict=True):
+            try:
+                rep = fut.result()
+            except Exception as exc:  # one scene's crash is reported, the suite goes on
+                print(f"{s}: crashed: {exc}", file=sys.stderr)
+                continue
+            reports.append(rep)
+            print(f"  {rep['scene']}: {'ok' if rep['success'] else 'FAILED'}", flush=True)
+    for line in suite_table(reports):
+        print(line)
+    print(f"wall time {time.perf_counter() - t0:.0f} s; reports and plots in {args.out}")
+    ok = len(reports) == len(scenes) and all(r["success"] for r in reports)
+    return 0 if ok else 1
+
+
+def _cmd_scenes(_: argparse.Namespace) -> int:
+    from simbackend.scenes import list_scenes, load_scene
+
+    for name in list_scenes():
+        sc = load_scene(name)
+        w, h = sc.arena.size_m
+        print(f"{name:<12} {len(sc.goals)} goal(s), arena {w} x {h} m")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="snake-sim", description="the mission in simulation")
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run one scene")
+    run.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
+    run.add_argument("--seed", type=int, default=1)
+    run.add_argument("--realtime", action="store_true", help="pace to the wall clock")
+    run.add_argument("--port", type=int, default=0, help="uplink port (0: any free one)")
+    run.add_argument("--token-file", type=Path, default=None)
+    run.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
+    run.add_argument("--report", default=None, help="write the JSON report here")
+    run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
+    run.set_defaults(func=_cmd_run)
+    suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
+    suite.add_argument("scenes", nargs="*")
+    suite.add_argument("--jobs", type=int, default=None)
+    suite.add_argument("--seed", type=int, default=1)
+    suite.add_argument("--out", default="out/suite")
+    suite.set_defaults(func=_cmd_suite)
+    scenes = sub.add_parser("scenes", help="list the shipped scenes")
+    scenes.set_defaults(func=_cmd_scenes)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        result: int = args.func(args)
+    except KeyboardInterrupt:
+        return 130
+    return result
+
+
+if __name__ == "__main__":
+    sys.exit(main())

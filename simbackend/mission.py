@@ -1,0 +1,353 @@
+"""A whole mission in simulation: the real onboard service against the emulated devices,
+commanded over the uplink by the host's client, measured from ground truth.
+
+``run_mission`` builds the pybullet world and the emulated LiDAR, IMU and FPGA (``SimRig``),
+starts :class:`onboard.service.OnboardService` on them exactly as on the robot (the devices are
+found through their pty paths and the pyusb backend, nothing else differs), connects a
+:class:`hostlink.client.RobotClient` as the operator, sends the scene's goals in order and waits
+for each arrival or failure. A recorder samples the ground truth beside the service's own
+state; :mod:`simbackend.metrics` turns the samples into the report.
+
+In the default mode everything runs on a :class:`simbackend.simloop.SimEventLoop` in simulated
+time (faster than real time, bit-identical for a seed); with ``realtime=True`` the clock is
+paced to the wall clock so that ``snake-host`` can connect from another terminal.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import secrets
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+
+from hostlink.client import CommandError, RobotClient
+from onboard.config import OnboardConfig, config_from_mapping
+from onboard.datatypes import OccupancyView, Path
+from onboard.navigator import Mode
+from onboard.service import OnboardService
+from protocol.uplink import Event, EventKind, Role, TelemetryKind
+from simbackend.metrics import Summary, TrackingRecorder, ate, path_length
+from simbackend.rig import SimRig
+from simbackend.scenes import Scene
+
+
+@dataclass(slots=True)
+class MissionOptions:
+    """How to run a mission (everything but the scene)."""
+
+    seed: int = 0
+    realtime: bool = False
+    port: int = 0
+    token_file: FsPath | None = None
+    time_limit_s: float | None = None  # simulated seconds; None: the scene's or a default
+    progress: Callable[[str], None] | None = None
+    config_overrides: dict[str, Any] = field(default_factory=dict)
+    startup_s: float = 2.0  # simulated seconds for the devices to start and the first map
+
+
+@dataclass(slots=True)
+class Recording:
+    """What the recorder sampled (control rate) and what the service reported."""
+
+    t_s: list[float] = field(default_factory=list)
+    true_xy: list[tuple[float, float]] = field(default_factory=list)
+    pitch_deg: list[float] = field(default_factory=list)
+    roll_deg: list[float] = field(default_factory=list)
+    moving: list[bool] = field(default_factory=list)
+    tracking: TrackingRecorder = field(default_factory=TrackingRecorder)
+    planned: list[Path] = field(default_factory=list)
+    leg_paths: dict[int, Path] = field(default_factory=dict)  # the last path of each goal
+    slam_est: list[tuple[float, float]] = field(default_factory=list)
+    slam_true: list[tuple[float, float]] = field(default_factory=list)
+    final_view: OccupancyView | None = None
+
+
+@dataclass(slots=True)
+class MissionResult:
+    """The report's figures (see docs/report.md) plus the recording for the plots."""
+
+    report: dict[str, Any]
+    recording: Recording
+
+
+def default_time_limit_s(scene: Scene) -> float:
+    """Room for the snake at ~3 cm/s over 3× the straight-line legs, plus start-up."""
+    legs = 0.0
+    x, y = scene.start.x, scene.start.y
+    for g in scene.goals:
+        legs += math.hypot(g.x - x, g.y - y)
+        x, y = g.x, g.y
+    return 60.0 + 3.0 * legs / 0.03
+
+
+def _make_token_file(path: FsPath | None, directory: FsPath) -> tuple[FsPath, str]:
+    if path is not None and path.exists():
+        return path, path.read_text(encoding="utf-8").strip()
+    token = secrets.token_urlsafe(24)
+    target = path if path is not None else directory / "token"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(target, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(token + "\n")
+    os.chmod(target, 0o600)
+    return target, token
+
+
+def build_config(
+    scene: Scene, rig: SimRig, opts: MissionOptions, state_dir: FsPath, token_file: FsPath
+) -> OnboardConfig:
+    """The onboard configuration for this rig: device paths, start pose, uplink on loopback."""
+    vid, pid = rig.usb_ids
+    data: dict[str, Any] = {
+        "robot_name": f"sim-{scene.name}",
+        "devices": {
+            "lidar": {"port": str(rig.lidar_port)},
+            "imu": {"port": str(rig.imu_port)},
+            "fpga": {"vendor_id": vid, "product_id": pid},
+        },
+        "service": {"state_directory": str(state_dir)},
+        "navigator": {
+            "start_x_m": scene.start.x,
+            "start_y_m": scene.start.y,
+            "start_yaw_deg": scene.start.yaw_deg,
+        },
+        "uplink": {
+            "host": "127.0.0.1",
+            "port": opts.port,
+            "token_file": str(token_file),
+            "ping_interval_s": None,
+            "open_timeout_s": 60.0,
+            "close_timeout_s": 10.0,
+        },
+    }
+    for key, value in opts.config_overrides.items():
+        node = data
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = value
+    return config_from_mapping(data, source=f"simulation of {scene.name}", env={})
+
+
+async def _record(
+    service: OnboardService, rig: SimRig, rec: Recording, leg: list[int], period_s: float
+) -> None:
+    """Sample ground truth beside the service's state at the control rate."""
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    k = 0
+    world = rig.world
+    last_path: Path | None = None
+    while True:
+        k += 1
+        await asyncio.sleep(max(0.0, t0 + k * period_s - loop.time()))
+        t = loop.time()
+        truth = world.head_pose_2d()
+        head = world.head_state()
+        nav = service.navigator
+        rec.t_s.append(t)
+        rec.true_xy.append((truth.x_m, truth.y_m))
+        rec.roll_deg.append(math.degrees(float(head.rpy_rad[0])))
+        rec.pitch_deg.append(math.degrees(float(head.rpy_rad[1])))
+        rec.moving.append(nav.mode in (Mode.TRACKING, Mode.FOLLOWING))
+        path = nav.path
+        if path is not None and path is not last_path:
+            rec.planned.append(path)
+            rec.leg_paths[leg[0]] = path
+            last_path = path
+        if nav.mode is Mode.TRACKING and path is not None:
+            rec.tracking.add(t, leg[0], (truth.x_m, truth.y_m), path.curve)
+
+
+def _slam_against_truth(service: OnboardService, rig: SimRig, rec: Recording) -> None:
+    """Pair each SLAM pose with the true LiDAR position at its scan's stamp (interpolated)."""
+    gt = rig.ground_truth()
+    if gt.time_s.size < 2:
+        return
+    for stamp, est in service.slam_history:
+        if not gt.time_s[0] <= stamp <= gt.time_s[-1]:
+            continue
+        rec.slam_est.append((est.x_m, est.y_m))
+        rec.slam_true.append(
+            (float(np.interp(stamp, gt.time_s, gt.x_m)), float(np.interp(stamp, gt.time_s, gt.y_m)))
+        )
+
+
+async def _drive(
+    client: RobotClient,
+    scene: Scene,
+    leg: list[int],
+    deadline_s: float,
+    say: Callable[[str], None],
+    service: OnboardService,
+) -> tuple[int, str]:
+    """Send the goals in order; wait for each arrival. Returns (goals reached, failure reason)."""
+    loop = asyncio.get_running_loop()
+    reached = 0
+    events = client.telemetry(kinds={TelemetryKind.EVENT})
+    for i, goal in enumerate(scene.goals):
+        leg[0] = i
+        try:
+            await client.set_goal(goal.x, goal.y, getattr(goal, "yaw_deg", None))
+        except CommandError as exc:
+            return reached, f"goal {i + 1} ({goal.x}, {goal.y}) refused: {exc.message}"
+        say(f"goal {i + 1}/{len(scene.goals)} ({goal.x:.2f}, {goal.y:.2f}) sent")
+        while True:
+            remaining = deadline_s - loop.time()
+            if remaining <= 1e-3:
+                return reached, (
+                    f"time limit reached on goal {i + 1} in mode {service.navigator.mode.value}"
+                )
+            try:
+                msg = await asyncio.wait_for(anext(events), timeout=min(remaining, 5.0))
+            except TimeoutError:
+                pose = service.navigator.pose
+                say(
+                    f"t={loop.time():7.1f}s goal {i + 1}/{len(scene.goals)} "
+                    f"mode={service.navigator.mode.value} pose=({pose.x_m:.2f}, {pose.y_m:.2f})"
+                )
+                continue
+            if not isinstance(msg, Event):
+                continue
+            kind = msg.kind
+            if kind not in (EventKind.MODE_CHANGED, EventKind.OPERATOR_CHANGED):
+                say(f"t={loop.time():7.1f}s event {kind.value}: {msg.message}")
+            if kind is EventKind.GOAL_REACHED:
+                reached += 1
+                say(f"t={loop.time():7.1f}s goal {i + 1} reached")
+                break
+            if kind is EventKind.PLANNING_FAILED and service.navigator.mode is Mode.STOPPED:
+                return reached, f"goal {i + 1}: planning failed: {msg.message}"
+            if kind is EventKind.FAULT_RAISED:
+                return reached, f"goal {i + 1}: fault: {msg.message}"
+            if kind is EventKind.ESTOP:
+                return reached, f"goal {i + 1}: e-stopped: {msg.message}"
+    return reached, ""
+
+
+async def _mission(
+    scene: Scene, rig: SimRig, opts: MissionOptions, workdir: FsPath
+) -> MissionResult:
+    say = opts.progress or (lambda _m: None)
+    token_file, token = _make_token_file(opts.token_file, workdir)
+    config = build_config(scene, rig, opts, workdir / "state", token_file)
+    service = OnboardService(config, usb_backend=rig.usb_backend)
+    port_ready = asyncio.get_running_loop().create_future()
+
+    def started(port: int) -> None:
+        if not port_ready.done():
+            port_ready.set_result(port)
+
+    service.set_on_started(started)
+    rec = Recording()
+    leg = [0]
+    time_limit = (
+        opts.time_limit_s or getattr(scene, "time_limit_s", None) or (default_time_limit_s(scene))
+    )
+    loop = asyncio.get_running_loop()
+    wall0 = time.perf_counter()
+    sim0 = loop.time()
+    reached = 0
+    reason = ""
+    async with asyncio.TaskGroup() as tg:
+        svc_task = tg.create_task(service.run(), name="service")
+        port = await port_ready
+        url = f"ws://127.0.0.1:{port}/"
+        if opts.realtime:
+            say(f"uplink {url}  token file {token_file}")
+        rec_task = tg.create_task(
+            _record(service, rig, rec, leg, 1.0 / config.service.control_rate_hz)
+        )
+        await asyncio.sleep(opts.startup_s)
+        async with RobotClient(
+            url, token, Role.OPERATOR, name="snake-sim", ping_interval_s=None, open_timeout_s=60.0
+        ) as client:
+            reached, reason = await _drive(client, scene, leg, sim0 + time_limit, say, service)
+            await asyncio.sleep(0.5)
+        rec.final_view = service.view
+        rec_task.cancel()
+        service.request_shutdown()
+        await svc_task
+    _slam_against_truth(service, rig, rec)
+    sim_time = loop.time() - sim0
+    wall = time.perf_counter() - wall0
+    report = _report(scene, opts, rig, service, rec, reached, reason, sim_time, wall)
+    return MissionResult(report, rec)
+
+
+def _report(
+    scene: Scene,
+    opts: MissionOptions,
+    rig: SimRig,
+    service: OnboardService,
+    rec: Recording,
+    reached: int,
+    reason: str,
+    sim_time: float,
+    wall: float,
+) -> dict[str, Any]:
+    tracking = rec.tracking.summary()
+    if rec.slam_est:
+        rmse, mx = ate(np.array(rec.slam_est), np.array(rec.slam_true))
+    else:
+        rmse, mx = math.nan, math.nan
+    moving = np.array(rec.moving, dtype=bool)
+    pitch = np.abs(np.array(rec.pitch_deg))[moving] if moving.any() else np.array([])
+    roll = np.abs(np.array(rec.roll_deg))[moving] if moving.any() else np.array([])
+    collisions = rig.world.contact_count()
+    success = reached == len(scene.goals) and collisions == 0 and not reason
+    if not reason and collisions:
+        reason = f"{collisions} collision(s) with obstacles"
+    times = service.planning_times_s
+    return {
+        "scene": scene.name,
+        "seed": opts.seed,
+        "reached_goals": reached,
+        "goals": len(scene.goals),
+        "success": success,
+        "reason": reason,
+        "collisions": collisions,
+        "sim_time_s": round(sim_time, 3),
+        "wall_time_s": round(wall, 3),
+        "realtime_factor": round(sim_time / wall, 2) if wall > 0 else None,
+        "tracking_error_m": _rounded(tracking),
+        "tracking_samples": tracking.n,
+        "slam_ate_m": {"rmse": _r(rmse), "max": _r(mx)},
+        "slam_updates": len(rec.slam_est),
+        "head_pitch_deg": {"p95": _r(float(np.percentile(pitch, 95)) if pitch.size else 0.0)},
+        "head_roll_deg": {"p95": _r(float(np.percentile(roll, 95)) if roll.size else 0.0)},
+        "path_length_m": _r(sum(p.length_m() for p in rec.leg_paths.values())),
+        "travelled_m": _r(path_length(np.array(rec.true_xy))),
+        "replans": service.navigator.replans,
+        "plans": len(times),
+        "planning_time_s": {"median": _r(float(np.median(times)) if times else 0.0)},
+        "control_lateness_ms": {
+            "p50": _r(service.stats.p50_lateness_ms()),
+            "p99": _r(service.stats.p99_lateness_ms()),
+        },
+    }
+
+
+def _r(v: float) -> float | None:
+    return None if not math.isfinite(v) else round(v, 4)
+
+
+def _rounded(s: Summary) -> dict[str, float | None]:
+    return {k: _r(v) for k, v in s.as_dict().items()}
+
+
+def run_mission(scene: Scene, opts: MissionOptions) -> MissionResult:
+    """Run one mission to its end (arrival, failure or the time limit)."""
+    with (
+        tempfile.TemporaryDirectory(prefix="snake-sim-") as tmp,
+        SimRig(scene, seed=opts.seed, realtime=opts.realtime) as rig,
+    ):
+        return rig.run(_mission(scene, rig, opts, FsPath(tmp)))

@@ -52,7 +52,7 @@ from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.planning import Planner
 from onboard.robotport import RobotAdapter
 from onboard.sdnotify import Notifier, watchdog_interval_s
-from onboard.slam import HectorSlam
+from onboard.slam import HectorSlam, SlamUpdate
 from onboard.uplink import UplinkServer
 
 log = logging.getLogger("onboard.service")
@@ -150,6 +150,7 @@ class OnboardService:
         # (scan stamp, SLAM pose) of recent updates, for evaluation against ground truth
         self.slam_history: deque[tuple[float, Pose2D]] = deque(maxlen=200_000)
         self.pose_covariance: list[float] = [0.0] * 9
+        self.last_slam_update: SlamUpdate | None = None
         self._targets_ready = asyncio.Event()
         self._pending_targets: tuple[np.ndarray, float] | None = None
 
@@ -299,6 +300,7 @@ class OnboardService:
             update = await loop.run_in_executor(self._slam_pool, self._slam_job, scan, imu)
             self.slam_updates += 1
             self.slam_history.append((update.stamp_s, update.pose))
+            self.last_slam_update = update
             self.pose_covariance = [float(c) for c in np.asarray(update.covariance).ravel()]
             self.navigator.on_pose(update.pose, update.stamp_s, self._imu_yaw_at(update.stamp_s))
             self.navigator.on_scan(scan, loop.time())

@@ -63,9 +63,6 @@ class NavigatorParams(BaseModel):
     yaw_prediction: bool = Field(
         True, description="propagate the SLAM yaw between scans with the IMU's yaw"
     )
-    goal_clearance_m: float = Field(
-        0.15, ge=0.0, description="a goal this close to a mapped obstacle is refused at once"
-    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,7 +117,7 @@ class _State:
     path: Path | None = None
     next_request_id: int = 1
     pending_request: PlanRequest | None = None
-    in_flight: int | None = None
+    in_flight: PlanRequest | None = None
     last_replan_s: float = -math.inf
     replans: int = 0
     faults: Fault = Fault.NONE
@@ -299,16 +296,26 @@ class Navigator:
     def _check_goal_cell(self, view: OccupancyView, x_m: float, y_m: float) -> None:
         if not view.contains(x_m, y_m):
             return  # the map may grow; the planner decides about space beyond it
-        r = max(1, math.ceil(self.params.goal_clearance_m / view.resolution_m))
+        clearance = self.planner_params.goal_clearance_m
+        r = max(1, math.ceil(clearance / view.resolution_m))
         ix, iy = view.world_to_cell(x_m, y_m)
         rows, cols = view.shape
-        win = view.cells[
-            max(0, iy - r) : min(rows, iy + r + 1), max(0, ix - r) : min(cols, ix + r + 1)
-        ]
-        if np.any(win == CELL_OCCUPIED):
+        y0, y1, x0, x1 = (
+            max(0, iy - r),
+            min(rows, iy + r + 1),
+            max(0, ix - r),
+            min(cols, ix + r + 1),
+        )
+        occupied = view.cells[y0:y1, x0:x1] == CELL_OCCUPIED
+        cy, cx = np.nonzero(occupied)
+        # distance from the goal to the centre of each occupied cell in the window
+        dx = view.origin_x_m + (cx + x0 + 0.5) * view.resolution_m - x_m
+        dy = view.origin_y_m + (cy + y0 + 0.5) * view.resolution_m - y_m
+        win_hit = bool(np.any(np.hypot(dx, dy) <= clearance + 0.5 * view.resolution_m))
+        if win_hit:
             raise GoalRejected(
                 f"goal ({x_m:.2f}, {y_m:.2f}) is inside or within "
-                f"{self.params.goal_clearance_m} m of a mapped obstacle"
+                f"{clearance} m of a mapped obstacle"
             )
 
     def cancel(self, t_s: float) -> None:
@@ -395,27 +402,31 @@ class Navigator:
         if s.in_flight is not None or s.pending_request is None:
             return None
         req, s.pending_request = s.pending_request, None
-        s.in_flight = req.request_id
+        s.in_flight = req
         return req
 
     def on_plan_result(self, request_id: int, result: PlanResult, t_s: float) -> None:
         """The worker's answer; stale answers (superseded requests) are dropped."""
         s = self._s
-        if s.in_flight == request_id:
-            s.in_flight = None
-        else:
+        if s.in_flight is None or s.in_flight.request_id != request_id:
             return
+        req, s.in_flight = s.in_flight, None
         if s.goal is None or self._mode not in (Mode.PLANNING, Mode.TRACKING):
             return
+        if req.goal != (s.goal.x_m, s.goal.y_m) or s.pending_request is not None:
+            return  # superseded: a newer goal or replan is queued
         if result.path is not None:
             s.path = result.path
             self._tracker.set_path(result.path)
             self._event(t_s, "path_planned", result.describe())
             self._fire(Trigger.PLAN_OK, t_s)
         else:
+            # Also while tracking: the replan was asked for because the path is blocked or
+            # the robot left it, so carrying on along it is not safe. The planner is
+            # deterministic for a map, so retrying at once would only repeat the answer;
+            # the operator decides (a new goal, or the same one once the map changed).
             self._event(t_s, "planning_failed", result.describe())
-            if self._mode is Mode.TRACKING and s.path is not None:
-                return  # keep the old path; the next check asks again
+            s.path = None
             self._fire(Trigger.PLAN_FAILED, t_s)
 
     def needs_path_check(self) -> tuple[Path, tuple[float, float], int] | None:

@@ -1,0 +1,188 @@
+"""The navigator on its own: commands, planning hand-off, safety modes, joint targets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.control.gait import GaitParams
+from onboard.control.head import HeadParams
+from onboard.control.los import LosParams
+from onboard.control.steering import SteeringParams
+from onboard.control.target import TargetParams
+from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, ImuSample, OccupancyView, Path, Pose2D
+from onboard.errors import GoalRejected, InvalidParameter, InvalidState
+from onboard.navigator import Fault, Mode, Navigator, NavigatorParams
+from onboard.planning import PlannerParams, PlanResult, PlanStatus
+
+DT = 0.02
+
+
+def make_nav() -> Navigator:
+    return Navigator(
+        params=NavigatorParams(),
+        gait=GaitParams(),
+        los=LosParams(),
+        steering=SteeringParams(),
+        head=HeadParams(),
+        target=TargetParams(),
+        planner=PlannerParams(),
+        start_pose=Pose2D(0.0, 0.0, 0.0),
+    )
+
+
+def free_view() -> OccupancyView:
+    cells = np.full((100, 100), CELL_FREE, dtype=np.int8)
+    cells[50, 80] = CELL_OCCUPIED  # a post at (4.0x, 2.5y) with 0.05 m cells
+    return OccupancyView(cells, 0.05, origin_x_m=0.0, origin_y_m=0.0)
+
+
+def straight_path() -> Path:
+    pts = np.array([[0.0, 0.0], [2.0, 0.0]])
+    return Path(waypoints=pts, curve=np.column_stack([np.linspace(0, 2, 101), np.zeros(101)]))
+
+
+def plan_ok(path: Path) -> PlanResult:
+    return PlanResult(PlanStatus.OK, path=path)
+
+
+def run_ticks(nav: Navigator, t0: float, n: int) -> tuple[float, list[np.ndarray]]:
+    out = []
+    t = t0
+    for _ in range(n):
+        t += DT
+        nav.on_imu(ImuSample(t, 0.0, 0.0, 0.0))
+        out.append(nav.tick(t).joint_targets_rad)
+    return t, out
+
+
+def to_tracking(nav: Navigator) -> float:
+    nav.set_goal(2.0, 0.0, None, 0.0)
+    req = nav.take_plan_request()
+    assert req is not None and req.goal == (2.0, 0.0)
+    nav.on_plan_result(req.request_id, plan_ok(straight_path()), 0.1)
+    assert nav.mode is Mode.TRACKING
+    return 0.1
+
+
+def test_a_goal_is_planned_then_tracked_with_the_gait_running() -> None:
+    nav = make_nav()
+    t = to_tracking(nav)
+    t, targets = run_ticks(nav, t, 200)
+    pitch_motion = np.ptp(np.array(targets)[:, 2::2], axis=0)
+    assert pitch_motion.max() > math.radians(10.0)  # the pitch wave is running
+    kinds = [e.kind for e in nav.drain_events()]
+    assert "goal_accepted" in kinds and "path_planned" in kinds
+
+
+def test_only_one_plan_request_is_in_flight_and_stale_answers_are_dropped() -> None:
+    nav = make_nav()
+    nav.set_goal(2.0, 0.0, None, 0.0)
+    first = nav.take_plan_request()
+    assert first is not None
+    assert nav.take_plan_request() is None
+    nav.set_goal(1.0, 1.0, None, 0.05)  # a newer goal while the first is being planned
+    nav.on_plan_result(first.request_id, plan_ok(straight_path()), 0.1)
+    assert nav.mode is Mode.PLANNING and nav.path is None  # the answer was for the old goal
+    second = nav.take_plan_request()
+    assert second is not None and second.goal == (1.0, 1.0)
+    nav.on_plan_result(first.request_id, plan_ok(straight_path()), 0.2)  # a duplicate: ignored
+    assert nav.path is None
+    nav.on_plan_result(second.request_id, plan_ok(straight_path()), 0.3)
+    assert nav.mode is Mode.TRACKING and nav.path is not None
+
+
+def test_planning_failure_stops_and_says_why() -> None:
+    nav = make_nav()
+    nav.set_goal(2.0, 0.0, None, 0.0)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, PlanResult(PlanStatus.NO_ROUTE, message="walled in"), 0.1)
+    assert nav.mode is Mode.STOPPED
+    events = nav.drain_events()
+    assert any(e.kind == "planning_failed" and "walled in" in e.message for e in events)
+
+
+def test_a_goal_on_a_mapped_obstacle_is_refused_at_once() -> None:
+    nav = make_nav()
+    nav.on_map(free_view(), 0.0)
+    with pytest.raises(GoalRejected):
+        nav.set_goal(4.02, 2.52, None, 0.0)
+    assert nav.mode is Mode.IDLE
+    nav.set_goal(4.5, 2.52, None, 0.0)  # 0.5 m away: fine
+    assert nav.mode is Mode.PLANNING
+
+
+def test_bad_goals_and_commands_in_the_wrong_mode_are_refused() -> None:
+    nav = make_nav()
+    with pytest.raises(InvalidParameter):
+        nav.set_goal(math.nan, 0.0, None, 0.0)
+    with pytest.raises(GoalRejected):
+        nav.set_goal(1e4, 0.0, None, 0.0)
+    with pytest.raises(InvalidState):
+        nav.release_estop(0.0)
+    with pytest.raises(InvalidState):
+        nav.resume(0.0)
+
+
+def test_estop_freezes_the_targets_and_asks_for_the_fpga_estop() -> None:
+    nav = make_nav()
+    t = to_tracking(nav)
+    t, targets = run_ticks(nav, t, 100)
+    nav.estop(t)
+    out = nav.tick(t + DT)
+    assert out.estop
+    assert np.array_equal(out.joint_targets_rad, targets[-1])
+    t, held = run_ticks(nav, t + DT, 20)
+    assert all(np.array_equal(h, targets[-1]) for h in held)
+    with pytest.raises(InvalidState):
+        nav.set_goal(1.0, 0.0, None, t)
+    nav.release_estop(t)
+    assert nav.mode is Mode.STOPPED and not nav.tick(t + DT).estop
+
+
+def test_a_fault_holds_the_posture_until_it_clears_and_the_operator_resumes() -> None:
+    nav = make_nav()
+    t = to_tracking(nav)
+    t, targets = run_ticks(nav, t, 50)
+    nav.set_faults(Fault.LIDAR_STALE, t)
+    assert nav.mode is Mode.FAULT
+    t, held = run_ticks(nav, t, 10)
+    assert all(np.array_equal(h, targets[-1]) for h in held)
+    with pytest.raises(InvalidState):
+        nav.resume(t)  # still stale
+    nav.set_faults(Fault.NONE, t)
+    assert nav.mode is Mode.FAULT  # clearing alone does not move the robot
+    nav.resume(t)
+    assert nav.mode is Mode.PLANNING  # the goal is planned afresh from here
+    kinds = [e.kind for e in nav.drain_events()]
+    assert "fault_raised" in kinds and "fault_cleared" in kinds
+
+
+def test_joint_targets_never_jump_across_mode_changes() -> None:
+    nav = make_nav()
+    t = to_tracking(nav)
+    t, a = run_ticks(nav, t, 150)
+    nav.stop(t)
+    t, b = run_ticks(nav, t, 150)
+    nav.set_goal(2.0, 0.5, None, t)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, plan_ok(straight_path()), t)
+    t, c = run_ticks(nav, t, 150)
+    seq = np.array(a + b + c)
+    step = np.abs(np.diff(seq, axis=0)).max()
+    limit = math.radians(GaitParams().max_step_deg) + math.radians(HeadParams().max_step_deg)
+    assert step <= limit + 1e-9
+
+
+def test_arrival_stops_the_gait_and_reports() -> None:
+    nav = make_nav()
+    t = to_tracking(nav)
+    nav.on_pose(Pose2D(1.98, 0.0, 0.0), t)
+    nav.tick(t + DT)
+    assert nav.mode is Mode.ARRIVED
+    assert any(e.kind == "goal_reached" for e in nav.drain_events())
+    assert nav.goal is None

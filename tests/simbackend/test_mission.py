@@ -1,0 +1,84 @@
+"""A whole mission on a tiny scene: the real service, drivers, uplink and client, simulated."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from simbackend.cli import main as sim_main
+from simbackend.mission import MissionOptions, run_mission
+from simbackend.scenes import load_scene
+
+TINY = """
+name = "tiny"
+time_limit_s = 90.0
+[arena]
+size_m = [5.0, 3.0]
+friction = 1.0
+walls = true
+[start]
+x = 2.0
+y = 1.5
+yaw_deg = 0.0
+[[goals]]
+x = 2.7
+y = 1.5
+[[obstacles]]
+shape = "box"
+center = [4.2, 1.5]
+size = [0.2, 1.0, 0.4]
+yaw_deg = 0.0
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("scenes") / "tiny.toml"
+    path.write_text(TINY, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def first_run(tiny: Path) -> dict[str, object]:
+    return run_mission(load_scene(tiny), MissionOptions(seed=3)).report
+
+
+def test_the_tiny_mission_arrives_without_collision(first_run: dict[str, object]) -> None:
+    rep = first_run
+    assert rep["success"], rep
+    assert rep["reached_goals"] == 1 and rep["collisions"] == 0
+    te = rep["tracking_error_m"]
+    assert isinstance(te, dict) and te["max"] is not None and te["max"] < 0.06
+    ate = rep["slam_ate_m"]
+    assert isinstance(ate, dict) and ate["rmse"] is not None and ate["rmse"] < 0.03
+    for key in ("sim_time_s", "wall_time_s", "realtime_factor", "head_pitch_deg", "replans"):
+        assert key in rep
+
+
+def test_the_same_seed_gives_the_same_report(tiny: Path, first_run: dict[str, object]) -> None:
+    again = run_mission(load_scene(tiny), MissionOptions(seed=3)).report
+    drop = {"wall_time_s", "realtime_factor", "planning_time_s"}  # wall-clock figures
+    assert {k: v for k, v in again.items() if k not in drop} == {
+        k: v for k, v in first_run.items() if k not in drop
+    }
+
+
+def test_a_goal_on_an_obstacle_is_refused_at_once(tiny: Path, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    # the goal sits on the box's near face, in plain view of the LiDAR from the start
+    bad.write_text(TINY.replace("x = 2.7\ny = 1.5", "x = 4.1\ny = 1.5"), encoding="utf-8")
+    report = tmp_path / "r.json"
+    code = sim_main(["run", str(bad), "--seed", "1", "--report", str(report)])
+    assert code == 1
+    text = report.read_text(encoding="utf-8")
+    assert '"success": false' in text and "refused" in text
+    assert '"sim_time_s": 2.' in text  # ended right after the start-up wait, not at the limit
+
+
+def test_a_bad_scene_is_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "broken.toml"
+    bad.write_text(TINY.replace("radius", "").replace("size_m = [5.0, 3.0]", "size_m = -1"))
+    assert sim_main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "broken.toml" in err[0] and "size_m" in err[0]

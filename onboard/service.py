@@ -46,7 +46,7 @@ import numpy as np
 
 from onboard.config import OnboardConfig
 from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
-from onboard.drivers import FpgaDriver, RplidarDriver, WitImuDriver
+from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.planning import Planner
@@ -153,6 +153,8 @@ class OnboardService:
         self.last_slam_update: SlamUpdate | None = None
         self._targets_ready = asyncio.Event()
         self._pending_targets: tuple[np.ndarray, float] | None = None
+        self._last_tick_s = -math.inf
+        self._announced_status: str | None = None  # the STATUS= systemd last heard
 
     # ------------------------------------------------------------------ control
     def set_on_started(self, callback: Callable[[int], None]) -> None:
@@ -240,8 +242,10 @@ class OnboardService:
             self._targets_ready.set()
             self._last_targets_rad = [float(a) for a in out.joint_targets_rad]
             self.robot.publish_tick(now, self._last_targets_rad)
-            if not ready_sent and self.bound_port is not None:
-                self.notifier.ready(self._device_status())
+            self._last_tick_s = now
+            if not ready_sent and self._ready_to_announce(now - t0):
+                self._announced_status = self._device_status()
+                self.notifier.ready(self._announced_status)
                 ready_sent = True
 
     async def _fpga_sender(self) -> None:
@@ -381,11 +385,24 @@ class OnboardService:
             self._check_link(now)
             for ev in self.navigator.drain_events():
                 self.robot.event(ev.stamp_s, ev.kind, ev.message)
-            healthy = self.stats.p99_lateness_ms() < cfg.watchdog_max_lateness_ms
-            if wd is not None and healthy and now - last_wd >= wd:
+            if wd is not None and self._control_healthy(now) and now - last_wd >= wd:
                 self.notifier.watchdog()
                 last_wd = now
+            if self._announced_status is not None:
+                status = self._device_status()
+                if status != self._announced_status:
+                    self._announced_status = status
+                    self.notifier.status(status)
             self.robot.publish_status(now)
+
+    def _control_healthy(self, now: float) -> bool:
+        """True while the control loop keeps its deadline: p99 lateness below
+        ``watchdog_max_lateness_ms`` and a tick no older than one period plus that margin
+        (a loop that stopped ticking has no late ticks to count, so its silence counts)."""
+        cfg = self.config.service
+        margin_s = cfg.watchdog_max_lateness_ms / 1e3
+        fresh = now - self._last_tick_s <= 1.0 / cfg.control_rate_hz + margin_s
+        return fresh and self.stats.p99_lateness_ms() < cfg.watchdog_max_lateness_ms
 
     def _check_link(self, now: float) -> None:
         cfg = self.config.service
@@ -394,7 +411,9 @@ class OnboardService:
             return
         moving = self.navigator.mode in (Mode.TRACKING, Mode.FOLLOWING, Mode.PLANNING)
         if moving and now - last > cfg.link_loss_timeout_s:
-            self.navigator.stop(now, f"operator link lost for {now - last:.1f} s")
+            message = f"operator link lost for {now - last:.1f} s"
+            self.robot.event(now, "link_lost", message)
+            self.navigator.stop(now, message)
 
     async def _lag_monitor(self) -> None:
         loop = asyncio.get_running_loop()
@@ -415,6 +434,19 @@ class OnboardService:
         directory.mkdir(parents=True, exist_ok=True)
         stem = name or "map"
         return await loop.run_in_executor(None, save_map, view, directory / f"{stem}.yaml")
+
+    def _ready_to_announce(self, running_s: float) -> bool:
+        """READY=1 once the uplink is bound and every device is open or known missing.
+
+        A device still STARTING (opening, resetting, handshaking) is neither; after
+        ``startup_grace_s`` READY goes out anyway and STATUS says which is still starting.
+        """
+        if self.bound_port is None:
+            return False
+        if running_s >= self.config.service.startup_grace_s:
+            return True
+        states = (h.state for h in (self.lidar.health(), self.imu.health(), self.fpga.health()))
+        return all(state is not DeviceState.STARTING for state in states)
 
     def _device_status(self) -> str:
         parts = []

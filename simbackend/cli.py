@@ -94,6 +94,13 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
         f"  sim {rep['sim_time_s']:.1f} s in {rep['wall_time_s']:.1f} s wall "
         f"({rep['realtime_factor']}x real time)",
     ]
+    follow = rep.get("follow")
+    if follow:
+        err = follow["standoff_error_m"]
+        lines.append(
+            f"  following       stand-off {follow['standoff_m']:.2f} m, error mean "
+            f"{cm(err['mean'])} max {cm(err['max'])}, {follow['target_contacts']} target contacts"
+        )
     if rep.get("reason"):
         lines.append(f"  reason: {rep['reason']}")
     return lines

@@ -16,6 +16,7 @@ paced to the wall clock so that ``snake-host`` can connect from another terminal
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 import os
 import secrets
@@ -65,6 +66,7 @@ class Recording:
     tracking: TrackingRecorder = field(default_factory=TrackingRecorder)
     planned: list[Path] = field(default_factory=list)
     leg_paths: dict[int, Path] = field(default_factory=dict)  # the last path of each goal
+    follow_distance_m: list[float] = field(default_factory=list)  # LiDAR to target, following
     slam_est: list[tuple[float, float]] = field(default_factory=list)
     slam_true: list[tuple[float, float]] = field(default_factory=list)
     final_view: OccupancyView | None = None
@@ -165,6 +167,9 @@ async def _record(
             last_path = path
         if nav.mode is Mode.TRACKING and path is not None:
             rec.tracking.add(t, leg[0], (truth.x_m, truth.y_m), path.curve)
+        target = world.target_position()
+        if nav.mode is Mode.FOLLOWING and target is not None:
+            rec.follow_distance_m.append(math.hypot(target[0] - truth.x_m, target[1] - truth.y_m))
 
 
 def _slam_against_truth(service: OnboardService, rig: SimRig, rec: Recording) -> None:
@@ -233,6 +238,50 @@ async def _drive(
     return reached, ""
 
 
+def follow_duration_s(scene: Scene) -> float:
+    """How long to follow: the target's whole motion plus 20 s of holding at the end."""
+    tgt = scene.target
+    if tgt is None:
+        return 0.0
+    pts = [tuple(p) for p in tgt.waypoints]
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
+    speed = max(tgt.speed_mps, 1e-3)
+    return tgt.start_delay_s + length / speed + 20.0
+
+
+async def _follow(
+    client: RobotClient,
+    scene: Scene,
+    deadline_s: float,
+    say: Callable[[str], None],
+    service: OnboardService,
+) -> str:
+    """Follow the scene's target for its whole motion; returns a failure reason or ''."""
+    loop = asyncio.get_running_loop()
+    events = client.telemetry(kinds={TelemetryKind.EVENT})
+    try:
+        await client.set_mode("follow")
+    except CommandError as exc:
+        return f"follow refused: {exc.message}"
+    say("following the target")
+    end = min(deadline_s, loop.time() + follow_duration_s(scene))
+    while True:
+        remaining = end - loop.time()
+        if remaining <= 1e-3:
+            return ""
+        try:
+            msg = await asyncio.wait_for(anext(events), timeout=min(remaining, 5.0))
+        except TimeoutError:
+            say(f"t={loop.time():7.1f}s following, mode={service.navigator.mode.value}")
+            continue
+        if isinstance(msg, Event) and msg.kind in (
+            EventKind.TARGET_LOST,
+            EventKind.FAULT_RAISED,
+            EventKind.ESTOP,
+        ):
+            return f"{msg.kind.value}: {msg.message}"
+
+
 async def _mission(
     scene: Scene, rig: SimRig, opts: MissionOptions, workdir: FsPath
 ) -> MissionResult:
@@ -270,7 +319,10 @@ async def _mission(
         async with RobotClient(
             url, token, Role.OPERATOR, name="snake-sim", ping_interval_s=None, open_timeout_s=60.0
         ) as client:
-            reached, reason = await _drive(client, scene, leg, sim0 + time_limit, say, service)
+            if scene.goals:
+                reached, reason = await _drive(client, scene, leg, sim0 + time_limit, say, service)
+            else:
+                reason = await _follow(client, scene, sim0 + time_limit, say, service)
             await asyncio.sleep(0.5)
         rec.final_view = service.view
         rec_task.cancel()
@@ -303,9 +355,34 @@ def _report(
     pitch = np.abs(np.array(rec.pitch_deg))[moving] if moving.any() else np.array([])
     roll = np.abs(np.array(rec.roll_deg))[moving] if moving.any() else np.array([])
     collisions = rig.world.contact_count()
-    success = reached == len(scene.goals) and collisions == 0 and not reason
-    if not reason and collisions:
-        reason = f"{collisions} collision(s) with obstacles"
+    target_contacts = rig.world.target_contact_count()
+    follow: dict[str, Any] | None = None
+    standoff_ok = True
+    if not scene.goals:
+        d = np.array(rec.follow_distance_m)
+        standoff = service.config.target.standoff_m
+        # judged once the robot has closed in: from its first time within the band
+        inside = np.nonzero(np.abs(d - standoff) <= 0.1)[0]
+        held = d[inside[0] :] if inside.size else np.zeros(0)
+        err = Summary.of(np.abs(held - standoff))
+        standoff_ok = inside.size > 0 and err.max <= 0.1
+        follow = {
+            "standoff_m": standoff,
+            "standoff_error_m": _rounded(err),
+            "samples": err.n,
+            "target_contacts": target_contacts,
+        }
+        if not reason and not standoff_ok:
+            reason = "stand-off not held within 0.1 m"
+    success = (
+        reached == len(scene.goals)
+        and collisions == 0
+        and target_contacts == 0
+        and standoff_ok
+        and not reason
+    )
+    if not reason and (collisions or target_contacts):
+        reason = f"{collisions} collision(s) with obstacles, {target_contacts} with the target"
     times = service.planning_times_s
     return {
         "scene": scene.name,
@@ -329,6 +406,7 @@ def _report(
         "replans": service.navigator.replans,
         "plans": len(times),
         "planning_time_s": {"median": _r(float(np.median(times)) if times else 0.0)},
+        "follow": follow,
         "control_lateness_ms": {
             "p50": _r(service.stats.p50_lateness_ms()),
             "p99": _r(service.stats.p99_lateness_ms()),

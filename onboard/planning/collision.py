@@ -7,11 +7,13 @@ traversal algorithm", Eurographics 1987) made a supercover: where the segment cr
 corner exactly, both side cells are tested too, so a segment can never slip between two
 diagonal blocked cells. Nothing is point-sampled.
 
-Speed-up without losing exactness: every cell stores its distance to the nearest blocked cell
-(chessboard distance transform, a lower bound of the Euclidean one that is five times faster to
-compute; whole cells, capped at 255; 0 = blocked). From a point in a cell whose value is ``c``,
-every point closer than ``c - sqrt(2)`` is free, so the traversal jumps over that stretch
-("sphere tracing") and resumes the DDA beyond it.
+Speed-up without losing exactness: every cell stores a lower bound ``c`` of the Euclidean
+distance from its centre to the nearest blocked cell's centre (the grid's outside counts as
+blocked; whole cells, capped at 255; 0 = blocked, 1 = free with no bound). From a point in a
+cell whose value is ``c``, every point closer than ``c - sqrt(2)`` is free, so the traversal
+jumps over that stretch ("sphere tracing") and resumes the DDA beyond it. A bare grid gets the
+bound from a chessboard distance transform; the planner's costmap passes a tighter one derived
+from its obstacle distance transform (``Costmap``), so it never runs a transform per checker.
 """
 
 from __future__ import annotations
@@ -42,17 +44,50 @@ def clearance_cells(blocked: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
     return np.asarray(dist[1:-1, 1:-1], dtype=np.float64)
 
 
-class GridChecker:
-    """Collision queries on one blocked-cell grid (indexed ``[iy, ix]``), in cell units."""
+def border_cells(height: int, width: int) -> npt.NDArray[np.float64]:
+    """Distance (cells, centre to centre) from every cell to the nearest cell outside the grid."""
+    iy = np.arange(height, dtype=np.float64)[:, None]
+    ix = np.arange(width, dtype=np.float64)[None, :]
+    return np.minimum(np.minimum(iy + 1.0, height - iy), np.minimum(ix + 1.0, width - ix))
 
-    def __init__(self, blocked: npt.NDArray[np.bool_]) -> None:
+
+class GridChecker:
+    """Collision queries on one blocked-cell grid (indexed ``[iy, ix]``), in cell units.
+
+    ``clearance`` (optional, same shape, cells) must be a lower bound of the Euclidean distance
+    from each cell's centre to the nearest blocked or outside cell's centre; without it one is
+    computed (``clearance_cells``). Only free cells' values are used.
+    """
+
+    def __init__(
+        self,
+        blocked: npt.NDArray[np.bool_],
+        clearance: npt.NDArray[np.float64] | None = None,
+    ) -> None:
         if blocked.ndim != 2 or blocked.shape[0] < 1 or blocked.shape[1] < 1:
             raise ValueError("blocked must be a non-empty 2-D array")
         self.blocked = np.asarray(blocked, dtype=bool)
         self.height, self.width = (int(s) for s in self.blocked.shape)
-        clear = np.minimum(clearance_cells(self.blocked), 255.0)
-        self.clearance = clear
-        self._q = clear.astype(np.uint8).tobytes()
+        if clearance is None:
+            clearance = clearance_cells(self.blocked)
+        elif clearance.shape != self.blocked.shape:
+            raise ValueError("clearance must have the shape of blocked")
+        # Free cells hold at least 1 (free, no jump), blocked cells 0; NaN counts as no bound.
+        clear = np.clip(np.nan_to_num(clearance, nan=1.0, posinf=255.0), 1.0, 255.0)
+        q = clear.astype(np.uint8)
+        q[self.blocked] = 0
+        self._q = q.tobytes()
+
+    def freed(self, cells: npt.NDArray[np.bool_]) -> GridChecker:
+        """A copy with the ``cells`` mask made free (their bound 1; all other bounds stay valid,
+        since freeing cells only moves every blocked cell farther away)."""
+        out = object.__new__(GridChecker)
+        out.blocked = self.blocked & ~cells
+        out.height, out.width = self.height, self.width
+        q = np.frombuffer(self._q, dtype=np.uint8).reshape(self.blocked.shape).copy()
+        q[cells & self.blocked] = 1
+        out._q = q.tobytes()
+        return out
 
     def point_free(self, x: float, y: float) -> bool:
         """Whether the cell holding (x, y) is free (points on a boundary: the upper cell)."""

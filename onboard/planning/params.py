@@ -3,7 +3,9 @@
 Lengths in metres, angles in radians, times in seconds. Defaults: the body half-width of the
 16-module snake (0.065 m modules, half-width ~0.045 m) plus a margin gives ~0.2 m of inflation;
 the creeping gait turns with a ~1 m radius at u = 10° and ~0.33 m at u = 20° (DESIGN §7), so the
-curve aims for 1 m and never goes below the floor.
+curve aims for 1 m and never goes below the floor. The costmap window's pad (3 m) leaves room
+round the known map for the inflation (0.2 m), the widest clearance tier (0.15 m) and the arcs
+(a 1 m lead-in circle spans 2 m).
 """
 
 from __future__ import annotations
@@ -39,6 +41,12 @@ class PlannerParams(BaseModel):
     min_turning_radius_floor_m: float = Field(
         0.35, gt=0.0, description="the tightest radius accepted where 1 m does not fit"
     )
+    window_pad_m: float | None = Field(
+        3.0,
+        ge=0.0,
+        description="the costmap covers the known cells and the query's points grown by this "
+        "much (outside them lies only unknown space); None: the whole view",
+    )
     time_budget_s: float = Field(0.5, gt=0.0, description="safety net on the whole plan() call")
     max_iterations: int = Field(
         20000, gt=0, description="RRT iteration budget per search (keeps results seed-determined)"
@@ -63,6 +71,12 @@ class PlannerParams(BaseModel):
     def _check_radii(self) -> PlannerParams:
         if self.min_turning_radius_floor_m > self.min_turning_radius_m:
             raise ValueError("min_turning_radius_floor_m must not exceed min_turning_radius_m")
+        if self.window_pad_m is not None and self.window_pad_m < (
+            self.inflation_m + self.smoothing_margin_m
+        ):
+            raise ValueError(
+                "window_pad_m must be at least body_half_width_m + margin_m + smoothing_margin_m"
+            )
         return self
 
     @property

@@ -16,12 +16,13 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections.abc import Sequence
 
 import numpy as np
 
 from onboard.datatypes import OccupancyView, Path, Pose2D
 from onboard.planning.collision import GridChecker
-from onboard.planning.costmap import Carve, Costmap
+from onboard.planning.costmap import Carve, Costmap, Window, covers, known_box, union, window_for
 from onboard.planning.params import PlannerParams
 from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
 from onboard.planning.route import RouteOutcome, find_route
@@ -30,23 +31,39 @@ from onboard.planning.smoothing import smooth
 
 
 class Planner:
-    """Plans on occupancy views; keeps the costmap of the last view it saw."""
+    """Plans on occupancy views; keeps the costmap of the last view it saw.
+
+    The cache is one tuple swapped in a single assignment, so the service may call
+    ``check_path`` (map worker) and ``plan`` (planning worker) from two threads.
+    """
 
     def __init__(self, params: PlannerParams) -> None:
         self.params = params
-        self._view: OccupancyView | None = None
-        self._costmap: Costmap | None = None
+        self._cache: tuple[OccupancyView, Window | None, Costmap] | None = None
 
-    def costmap(self, view: OccupancyView) -> Costmap:
-        """The costmap of ``view`` (rebuilt when the view object or its version changes)."""
-        if (
-            self._costmap is None
-            or self._view is not view
-            or self._costmap.view.version != view.version
-        ):
-            self._costmap = Costmap(view, unknown_is_free=self.params.unknown_is_free)
-            self._view = view
-        return self._costmap
+    def costmap(self, view: OccupancyView, points_m: Sequence[tuple[float, float]] = ()) -> Costmap:
+        """The costmap of ``view`` whose window holds ``points_m`` (world, m).
+
+        Reused while the view object and its version stay the same and its window covers the
+        points; otherwise rebuilt (on the same view, over the union of the old and new window).
+        """
+        cache = self._cache
+        same = cache is not None and cache[0] is view and cache[2].view.version == view.version
+        pad = self.params.window_pad_m
+        h, w = view.shape
+        if pad is None:
+            known: Window | None = None
+            need: Window = (0, h, 0, w)
+        else:
+            known = cache[1] if same and cache is not None else known_box(view)
+            need = window_for(view, known, points_m, pad)
+        if same and cache is not None:
+            if covers(cache[2].window, need):
+                return cache[2]
+            need = union(need, cache[2].window)
+        cm = Costmap(view, unknown_is_free=self.params.unknown_is_free, window=need)
+        self._cache = (view, known, cm)
+        return cm
 
     # ------------------------------------------------------------------ plan
     def plan(
@@ -69,11 +86,11 @@ class Planner:
         gx, gy = float(goal[0]), float(goal[1])
         if not all(math.isfinite(v) for v in (start.x_m, start.y_m, start.yaw_rad, gx, gy)):
             return fail(PlanStatus.INVALID_INPUT, "start and goal must be finite")
-        cm = self.costmap(view)
-        if not cm.contains(start.x_m, start.y_m):
+        if not view.contains(start.x_m, start.y_m):
             return fail(PlanStatus.START_OUTSIDE_MAP, f"start {_xy(start.x_m, start.y_m)}")
-        if not cm.contains(gx, gy):
+        if not view.contains(gx, gy):
             return fail(PlanStatus.GOAL_OUTSIDE_MAP, f"goal {_xy(gx, gy)} is outside the map")
+        cm = self.costmap(view, [(start.x_m, start.y_m), (gx, gy)])
         if cm.clearance_at(start.x_m, start.y_m) < p.body_half_width_m:
             return fail(
                 PlanStatus.START_IN_OBSTACLE,
@@ -185,9 +202,11 @@ class Planner:
         not end there; else None.
         """
         p = self.params
-        cm = self.costmap(view)
         curve = path.curve
         i0 = min(max(0, int(progress_index)), curve.shape[0] - 1)
+        rest = curve[i0:]
+        lo, hi = np.min(rest, axis=0), np.max(rest, axis=0)
+        cm = self.costmap(view, [(float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))])
         start = (float(curve[0, 0]), float(curve[0, 1]))
         chk = cm.checker(p.inflation_m, [self._carve(cm, start, 0.0, p.body_half_width_m)])
         cells = (curve[i0:] - np.array([cm.origin_x_m, cm.origin_y_m])) / cm.resolution_m

@@ -36,7 +36,7 @@ import logging
 import math
 import signal
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path as FsPath
@@ -154,6 +154,7 @@ class OnboardService:
         self._targets_ready = asyncio.Event()
         self._pending_targets: tuple[np.ndarray, float] | None = None
         self._last_tick_s = -math.inf
+        self._fpga_was_connected = False
         self._announced_status: str | None = None  # the STATUS= systemd last heard
 
     # ------------------------------------------------------------------ control
@@ -236,6 +237,7 @@ class OnboardService:
                 k = math.floor((now - t0) / period)
             self.stats.lateness_s.append(max(0.0, late))
             self.stats.ticks += 1
+            self._rebase_after_reconnect(now)
             out = self.navigator.tick(now)
             self._want_estop = out.estop
             self._pending_targets = (out.joint_targets_rad, period)
@@ -247,6 +249,23 @@ class OnboardService:
                 self._announced_status = self._device_status()
                 self.notifier.ready(self._announced_status)
                 ready_sent = True
+
+    def _rebase_after_reconnect(self, now: float) -> None:
+        """After the FPGA (re)connects, hold the posture it reports (the driver's first
+        command holds the measured angles): the posture frozen before the outage may differ
+        by the gait's motion until the fault was seen, and sending it would jerk the joints."""
+        connected = self.fpga.connected
+        reading = self.fpga.latest
+        if connected and not self._fpga_was_connected and reading is not None:
+            self.navigator.hold_posture(np.asarray(reading.angles_rad, dtype=np.float64), now)
+        self._fpga_was_connected = connected
+
+    async def _to_fpga(self, command: Awaitable[object]) -> None:
+        """Await one FPGA command for at most two control periods. A command lost with a
+        vanishing device must not hold back the next ticks' (which supersede it anyway), or
+        the FPGA's watchdog starves after a reconnect."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(command, 2.0 / self.config.service.control_rate_hz)
 
     async def _fpga_sender(self) -> None:
         """Hands the newest joint targets to the FPGA driver; e-stop goes first, at once.
@@ -262,18 +281,19 @@ class OnboardService:
             await self._targets_ready.wait()
             self._targets_ready.clear()
             if self._want_estop:
-                await self.fpga.estop()
+                await self._to_fpga(self.fpga.estop())
                 self._estop_sent = True
                 was_holding = True
                 continue
             holding = self.navigator.mode in HOLD_MODES
             if was_holding and not holding:
-                await self.fpga.clear_fault()
+                await self._to_fpga(self.fpga.clear_fault())
                 self._estop_sent = False
             was_holding = holding
             pending, self._pending_targets = self._pending_targets, None
             if pending is not None:
-                await self.fpga.send_targets([float(a) for a in pending[0]], pending[1])
+                targets = [float(a) for a in pending[0]]
+                await self._to_fpga(self.fpga.send_targets(targets, pending[1]))
 
     def _imu_yaw_at(self, stamp_s: float) -> float | None:
         """The IMU's yaw nearest to ``stamp_s`` (for propagating the SLAM yaw to now)."""
@@ -364,14 +384,19 @@ class OnboardService:
             now = loop.time()
             grace = now - started < cfg.startup_grace_s
             faults = Fault.NONE
+            # the grace covers devices still starting; one that has delivered is judged at once
             lidar_last = self.lidar.health().last_data_s
             imu_last = self.imu.health().last_data_s
-            if not grace and not (now - _or_inf(lidar_last) <= cfg.lidar_stale_s):
-                faults |= Fault.LIDAR_STALE
-            if not grace and not (now - _or_inf(imu_last) <= cfg.imu_stale_s):
-                faults |= Fault.IMU_STALE
             reading = self.fpga.latest
-            if not grace and not self.fpga.health().ok:
+            if (not grace or math.isfinite(lidar_last)) and not (
+                now - _or_inf(lidar_last) <= cfg.lidar_stale_s
+            ):
+                faults |= Fault.LIDAR_STALE
+            if (not grace or math.isfinite(imu_last)) and not (
+                now - _or_inf(imu_last) <= cfg.imu_stale_s
+            ):
+                faults |= Fault.IMU_STALE
+            if (not grace or reading is not None) and not self.fpga.health().ok:
                 faults |= Fault.FPGA_LINK
             if reading is not None and reading.faults:
                 faults |= Fault.FPGA_FAULT
@@ -425,15 +450,19 @@ class OnboardService:
 
     # -------------------------------------------------------------- services
     async def save_map(self, name: str | None = None) -> FsPath:
-        """Save the current map (PGM + YAML, atomically) under the state directory."""
+        """Save the current map (PGM + YAML, atomically) under the state directory.
+
+        Returns the YAML's path: what ``load_map`` and ``slam_map_file`` take.
+        """
         from onboard.mapstore import save_map
 
         loop = asyncio.get_running_loop()
         view = await loop.run_in_executor(self._slam_pool, self.slam.occupancy_view)
         directory = self.config.service.state_directory / "maps"
         directory.mkdir(parents=True, exist_ok=True)
-        stem = name or "map"
-        return await loop.run_in_executor(None, save_map, view, directory / f"{stem}.yaml")
+        yaml_path = directory / f"{name or 'map'}.yaml"
+        await loop.run_in_executor(None, save_map, view, yaml_path)
+        return yaml_path
 
     def _ready_to_announce(self, running_s: float) -> bool:
         """READY=1 once the uplink is bound and every device is open or known missing.

@@ -346,6 +346,21 @@ class Navigator:
             self._fire(Trigger.ESTOP, t_s)
             self._event(t_s, "estop", reason)
 
+    def hold_posture(self, angles_rad: npt.NDArray[np.float64], t_s: float) -> None:
+        """The joints were found at ``angles_rad`` (rad, neck first), e.g. by an FPGA that came
+        back holding them after a reconnect: in ESTOP/FAULT hold exactly these from now on, and
+        let the gait continue from them (step-limited) once the operator resumes, so no joint
+        jumps to the posture held before the outage. Ignored outside ESTOP/FAULT and for angles
+        of the wrong shape or non-finite values.
+        """
+        angles = np.asarray(angles_rad, dtype=np.float64)
+        if self._mode not in HOLD_MODES or angles.shape != (self._gait.params.joint_count,):
+            return
+        if not np.all(np.isfinite(angles)):
+            return
+        self._s.last_targets = angles.copy()
+        self._gait.reset(t_s, angles)
+
     def release_estop(self, t_s: float) -> None:
         self._fire(Trigger.RELEASE_ESTOP, t_s)
         self._event(t_s, "estop_released", "e-stop released; the robot stays stopped")

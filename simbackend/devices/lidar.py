@@ -17,7 +17,16 @@ Measurement model (defaults: A3 datasheet, DESIGN §8):
   angles are exactly ``i · 360°/N``;
 * each physics step, the beams measured since the last one are cast from the LiDAR's pose
   *at that step* (``world.cast_lidar`` at counter-clockwise angles ``-a``), so head motion
-  distorts a revolution as on the robot, and their nodes are written at once;
+  distorts a revolution as on the robot;
+* their nodes reach the host in chunks, as through a USB-serial adapter: the held nodes are
+  written the step before a revolution's start node and again at the step that measures it
+  (so the host reads a revolution complete at the same instant, and in the same loop
+  iteration, as with per-step writes: a revolution ends when the next start node is read),
+  at the latest ``max_write_hold_s`` after the oldest held beam, before any answer to a
+  request, and at every step while a byte fault is active (faults see bytes at their
+  production time) or no host holds the port open (the bytes are lost, as unheld ones
+  would be); ``max_write_hold_s = 0`` writes every step. Chunking saves pty writes (each
+  costs a kernel flush and a host read), not accuracy: the bytes are the same;
 * a true range below ``blind_zone_m``, beyond ``range_max_m`` or without a hit gives no return
   (distance 0, quality 0); others get Gaussian noise of ``range_noise_std_m`` and a quality
   falling from ``quality_max`` (at the blind zone) to ``quality_min`` (at ``range_max_m``);
@@ -74,6 +83,7 @@ class LidarEmuParams(BaseModel):
     quality_min: int = Field(default=10, ge=1, le=63)
     motor_pwm_default: int = Field(default=660, ge=0, le=1023)
     reset_time_s: float = Field(default=0.2, ge=0.0, le=5.0)
+    max_write_hold_s: float = Field(default=0.05, ge=0.0, le=0.5)
     model: int = Field(default=0x31, ge=0, le=255)  # major 3 (A3), sub 1
     firmware_major: int = Field(default=1, ge=0, le=255)
     firmware_minor: int = Field(default=29, ge=0, le=255)
@@ -115,6 +125,7 @@ class LidarEmulator:
         self.revolutions_started = 0
         self.beams_sent = 0
         self._now_s = 0.0
+        self._step_s = 0.0  # the last interval between on_step calls, s
         self._power_up(0.0)
 
     # -- public state ------------------------------------------------------------------------
@@ -123,6 +134,11 @@ class LidarEmulator:
     def port(self) -> str:
         """The serial port path the host opens."""
         return self._pty.port
+
+    @property
+    def writes(self) -> int:
+        """Chunks written to the pty so far."""
+        return self._pty.writes
 
     @property
     def lost_bytes(self) -> int:
@@ -147,6 +163,12 @@ class LidarEmulator:
 
     def _power_up(self, now_s: float) -> None:
         self._decoder = rplidar.RequestDecoder()
+        # Beams measured but not yet written: (cw angles, true m, noisy m, kept, start flag).
+        self._pending: list[
+            tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_] | None, bool]
+        ] = []
+        self._pending_has_start = False
+        self._pending_since_s = now_s
         self._scanning = False
         self._busy_until_s = -math.inf
         self._banner_due = False
@@ -168,6 +190,8 @@ class LidarEmulator:
     def _unplug(self) -> None:
         self._pty.unplug()
         self._scanning = False
+        self._pending = []  # the adapter's buffer dies with the power
+        self._pending_has_start = False
 
     def _replug(self) -> None:
         self._pty.replug()
@@ -176,19 +200,33 @@ class LidarEmulator:
     # -- the step ----------------------------------------------------------------------------
 
     def on_step(self, now_s: float) -> None:
-        """Serve requests and write the beams measured up to ``now_s`` (simulated s)."""
+        """Serve requests and measure the beams up to ``now_s`` (simulated s); write the nodes
+        when a chunk is due (see the module docstring)."""
+        if now_s > self._now_s:
+            self._step_s = now_s - self._now_s
         self._now_s = now_s
         if not self.faults.plugged:
             return
-        out = bytearray()
-        for request in self._decoder.feed(self._pty.read()):
+        requests = self._decoder.feed(self._pty.read())
+        # Nodes measured before a request were on the wire before the device answered it.
+        out = bytearray(self._take_pending() if requests else b"")
+        for request in requests:
             self._handle(request, now_s, out)
         if self._banner_due and now_s >= self._busy_until_s:
             self._banner_due = False
             out += _banner(self.params)
         if self._motor_pwm > 0:
-            out += self._measure(now_s)
-        self._pty.write(self.faults.process(bytes(out), now_s))
+            self._measure(now_s)
+        if self._pending and (
+            self._pending_has_start
+            or now_s >= self._pending_since_s + self.params.max_write_hold_s - 1e-9
+            or self.faults.active
+            or self._start_next_step(now_s)
+            or not self._pty.host_open()  # lost now, as unheld bytes would be
+        ):
+            out += self._take_pending()
+        if out or self.faults.active:
+            self._pty.write(self.faults.process(bytes(out), now_s))
 
     def _handle(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
         cmd = request.command
@@ -229,8 +267,9 @@ class LidarEmulator:
         else:
             self.unsupported_requests += 1
 
-    def _measure(self, now_s: float) -> bytes:
-        """Nodes of the beams measured in (last step, now_s]; empty unless scanning."""
+    def _measure(self, now_s: float) -> None:
+        """Cast the beams measured in (last step, now_s] and hold them for the next chunk;
+        nothing is held unless scanning (the rotor turns on regardless)."""
         n = self.params.beams_per_revolution
         end = math.floor((now_s - self._origin_s) * self._beam_rate_hz + 1e-9) + 1
         start = max(self._next_beam, end - n)  # never more than one turn per step
@@ -251,18 +290,56 @@ class LidarEmulator:
                 self._next_revolution(in_rev)
             k = stop
         if not segments or not self._scanning:
-            return b""
-        angles = np.concatenate([seg for seg, _ in segments])
-        ranges, quality = self._ranges(angles)
-        out = bytearray()
+            return
+        angles = segments[0][0] if len(segments) == 1 else np.concatenate([a for a, _ in segments])
+        true_m, noisy_m, kept = self._sample_ranges(angles)
+        if not self._pending:
+            self._pending_since_s = now_s
         lo = 0
         for seg, first_is_start in segments:
             hi = lo + seg.size
+            keep = None if kept is None else kept[lo:hi]
+            self._pending.append((seg, true_m[lo:hi], noisy_m[lo:hi], keep, first_is_start))
+            self._pending_has_start |= first_is_start
+            lo = hi
+
+    def _start_next_step(self, now_s: float) -> bool:
+        """Whether the next step (one step interval on) will measure a revolution's start.
+
+        Writing the held nodes one step early keeps the chunk that holds the start node small,
+        so the host reads it in one go, in the same loop iteration as with per-step writes.
+        """
+        if self._step_s <= 0.0:
+            return False
+        end = math.floor((now_s + self._step_s - self._origin_s) * self._beam_rate_hz + 1e-9) + 1
+        next_start = self._rev_first_beam
+        if self._next_beam > next_start:
+            next_start += self._beams_in_revolution()
+        return end > next_start
+
+    def _take_pending(self) -> bytes:
+        """The held beams as standard scan nodes, in measurement order; empties the hold."""
+        pending, self._pending = self._pending, []
+        self._pending_has_start = False
+        if not pending:
+            return b""
+        angles = np.concatenate([seg[0] for seg in pending])
+        true_m = np.concatenate([seg[1] for seg in pending])
+        noisy_m = np.concatenate([seg[2] for seg in pending])
+        kept = None if pending[0][3] is None else np.concatenate([seg[3] for seg in pending])
+        ranges, quality = self._finish_ranges(true_m, noisy_m, kept)
+        # One encode per run that starts with a start node (at most two per chunk normally).
+        bounds = [i for i, seg in enumerate(pending) if seg[4] and i > 0]
+        out = bytearray()
+        lo_seg, lo = 0, 0
+        for hi_seg in [*bounds, len(pending)]:
+            hi = lo + sum(seg[0].size for seg in pending[lo_seg:hi_seg])
+            first_is_start = pending[lo_seg][4]
             self.revolutions_started += int(first_is_start)
             out += rplidar.encode_scan_nodes(
                 angles[lo:hi], ranges[lo:hi], quality[lo:hi], first_is_start=first_is_start
             )
-            lo = hi
+            lo_seg, lo = hi_seg, hi
         self.beams_sent += angles.size
         return bytes(out)
 
@@ -287,13 +364,27 @@ class LidarEmulator:
             speed += float(np.clip(self._rng.normal(0.0, jitter), -3 * jitter, 3 * jitter))
         return 2.0 * math.pi / self.params.beams_per_revolution * speed
 
-    def _ranges(self, angles_cw_rad: FloatArray) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
+    def _sample_ranges(
+        self, angles_cw_rad: FloatArray
+    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_] | None]:
+        """True ranges (m, inf without a hit) cast now, noisy ranges (m) and, with dropouts
+        on, which returns survive them; the generator draws happen here, at the beam's step."""
         p = self.params
         true_m = np.asarray(self._world.cast_lidar(-angles_cw_rad, p.range_max_m), np.float64)
         noisy = true_m + self._rng.normal(0.0, p.range_noise_std_m, size=true_m.shape)
-        valid = np.isfinite(true_m) & (true_m >= p.blind_zone_m) & (noisy < p.range_max_m)
+        kept = None
         if p.dropout_probability > 0.0:
-            valid &= self._rng.random(true_m.shape) >= p.dropout_probability
+            kept = self._rng.random(true_m.shape) >= p.dropout_probability
+        return true_m, noisy, kept
+
+    def _finish_ranges(
+        self, true_m: FloatArray, noisy: FloatArray, kept: npt.NDArray[np.bool_] | None
+    ) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
+        """Reported ranges (m, nan for no return) and qualities of sampled beams."""
+        p = self.params
+        valid = np.isfinite(true_m) & (true_m >= p.blind_zone_m) & (noisy < p.range_max_m)
+        if kept is not None:
+            valid &= kept
         span = max(p.range_max_m - p.blind_zone_m, 1e-9)
         frac = np.clip((np.where(valid, noisy, 0.0) - p.blind_zone_m) / span, 0.0, 1.0)
         quality = np.rint(p.quality_max + frac * (p.quality_min - p.quality_max))

@@ -57,6 +57,7 @@ class SerialPty:
         self._poll = select.poll()
         self._known_connected: bool | None = None
         self.lost_bytes = 0
+        self.writes = 0  # write calls that put bytes on the pty
         self._open()
 
     @property
@@ -76,6 +77,12 @@ class SerialPty:
             return False
         events = self._poll.poll(0)
         return not any(ev & select.POLLHUP for _, ev in events)
+
+    def host_open(self) -> bool:
+        """Like :attr:`connected`, but reuses the answer of a :meth:`read` in this same step
+        (no second poll)."""
+        known = self._known_connected
+        return self.connected if known is None else known
 
     def _connected_for_write(self) -> bool:
         # read() just polled in this same instant (the host cannot open or close the port
@@ -120,6 +127,7 @@ class SerialPty:
                 raise
             written = 0
         self.lost_bytes += len(data) - written
+        self.writes += int(written > 0)
         return written
 
     def read(self) -> bytes:

@@ -14,7 +14,7 @@ import serial_asyncio_fast
 from protocol import rplidar
 from simbackend import simloop
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
-from tests.simbackend.test_devices_support import FakeLidarWorld, FloatArray, Stepper
+from tests.simbackend.test_devices_support import DT_S, FakeLidarWorld, FloatArray, Stepper
 
 SCAN = rplidar.encode_request(rplidar.Command.SCAN)
 STOP = rplidar.encode_request(rplidar.Command.STOP)
@@ -128,6 +128,51 @@ def test_scan_is_clockwise_full_revolutions_at_the_rotation_rate(lidar: LidarEmu
     # one revolution every 0.1 s of simulated time (to within a physics step)
     gaps = np.diff([t for t, _ in revs])
     np.testing.assert_allclose(gaps, 0.1, atol=1.0 / 240 + 1e-9)
+
+
+def test_chunked_writes_deliver_the_same_bytes_and_revolution_times() -> None:
+    """Holding nodes for a chunk changes how often the pty is written, not what the host
+    reads nor when it reads a revolution complete."""
+
+    def run(hold_s: float) -> tuple[bytes, list[float], int]:
+        emu = LidarEmulator(
+            FakeLidarWorld(ramp),
+            LidarEmuParams(max_write_hold_s=hold_s),
+            rng=np.random.default_rng(3),
+        )
+
+        async def main() -> tuple[bytes, list[float]]:
+            loop = asyncio.get_running_loop()
+            data = bytearray()
+            times: list[float] = []
+            async with Host(emu.port) as host:
+                host.send(SCAN)
+                end = loop.time() + 0.45
+                while (left := end - loop.time()) > 0:
+                    try:
+                        chunk = await asyncio.wait_for(host.reader.read(65536), timeout=left)
+                    except TimeoutError:
+                        break
+                    data += chunk
+                    for event in host.decoder.feed(chunk):
+                        if isinstance(event, rplidar.Revolution):
+                            times.append(loop.time())
+            return bytes(data), times
+
+        try:
+            data, times = simloop.run(main(), source=Stepper(emu))
+            return data, times, emu.writes
+        finally:
+            emu.close()
+
+    per_step, chunked = run(0.0), run(0.05)
+    assert len(per_step[1]) >= 3
+    # the same bytes, but for the nodes still held at the end (at most 0.05 s + a step)
+    assert per_step[0].startswith(chunked[0])
+    assert len(per_step[0]) - len(chunked[0]) <= (0.05 + DT_S) * 16000 * 5
+    assert chunked[1] == per_step[1]
+    assert per_step[2] >= 0.4 * 240  # a write per step
+    assert chunked[2] <= per_step[2] / 4
 
 
 def test_rotation_jitter_varies_the_beams_per_revolution() -> None:
@@ -323,18 +368,28 @@ def test_unplug_raises_serial_exception_and_replug_reopens_the_same_path(
 
 
 def test_bytes_sent_while_the_port_is_closed_are_lost(lidar: LidarEmulator) -> None:
-    async def main() -> tuple[int, bytes]:
+    async def main() -> tuple[int, list[tuple[float, int]]]:
+        loop = asyncio.get_running_loop()
         async with Host(lidar.port) as host:
             host.send(SCAN)
             await host.collect(0.05)
         lost_before = lidar.lost_bytes
         await asyncio.sleep(0.2)  # the device keeps scanning into a closed port
         lost = lidar.lost_bytes - lost_before
+        reads: list[tuple[float, int]] = []
         async with Host(lidar.port) as host:
-            first = await host.reader.read(65536)
-        return lost, first
+            opened_s = loop.time()
+            while loop.time() < opened_s + 0.2:
+                data = await host.reader.read(65536)
+                reads.append((loop.time() - opened_s, len(data)))
+        return lost, reads
 
-    lost, first = simloop.run(main(), source=Stepper(lidar))
+    lost, reads = simloop.run(main(), source=Stepper(lidar))
     assert lost >= 0.19 * 16000 * 5  # 0.2 s of 5-byte nodes at 16 kHz, give or take a step
-    # nothing stale on reopening: the first bytes are nodes measured after the open
-    assert 0 < len(first) <= 2 * 68 * 5
+    # nothing stale on reopening: by any instant the host has at most the nodes measured
+    # since it opened the port (16 kHz x 5 bytes, plus one step)
+    total = 0
+    for since_open_s, size in reads:
+        total += size
+        assert total <= (since_open_s + DT_S) * 16000 * 5
+    assert total >= 0.15 * 16000 * 5

@@ -173,7 +173,10 @@ def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetectio
 def detect_target(
     scan: LaserScan, params: TargetParams, previous: TargetDetection | None = None
 ) -> TargetDetection | None:
-    """The round target in ``scan``: nearest ``previous`` if within the gate, else nearest."""
+    """The round target in ``scan``: with a ``previous`` detection, the candidate nearest it
+    within the association gate, or None (the track is kept, never handed to another round
+    object such as a pillar: the follower reports the target lost after its timeout); without
+    one, the nearest candidate."""
     found = detect_targets(scan, params)
     if not found:
         return None
@@ -183,8 +186,9 @@ def detect_target(
             for d in found
             if math.hypot(d.x_m - previous.x_m, d.y_m - previous.y_m) <= params.association_gate_m
         ]
-        if near:
-            return min(near, key=lambda d: math.hypot(d.x_m - previous.x_m, d.y_m - previous.y_m))
+        if not near:
+            return None
+        return min(near, key=lambda d: math.hypot(d.x_m - previous.x_m, d.y_m - previous.y_m))
     return min(found, key=lambda d: d.distance_m)
 
 

@@ -96,6 +96,8 @@ def test_follower_creeps_stops_at_standoff_and_reports_loss() -> None:
     far = follower.step(0.0, _scan(0.0, _cast([(1.5, 0.3, 0.1)])))
     assert far.speed is Speed.CREEP and not far.hold and not far.lost
     assert far.phi_rad > 0.0 and far.steering_rad > 0.0  # target left: turn left
+    follower.step(0.05, _scan(0.05, _cast([(1.1, 0.15, 0.1)])))  # closing in, within the gate
+    follower.step(0.08, _scan(0.08, _cast([(0.75, 0.05, 0.1)])))
     near = follower.step(0.1, _scan(0.1, _cast([(0.55, 0.0, 0.1)])))
     assert near.speed is Speed.STOP and near.hold
     band = follower.step(0.2, _scan(0.2, _cast([(0.63, 0.0, 0.1)])))
@@ -112,3 +114,15 @@ def test_follower_never_seeing_a_target_reports_it() -> None:
     assert not follower.step(10.2).lost
     out = follower.step(10.6)
     assert out.lost and "not seen" in out.reason
+
+
+def test_the_track_is_not_handed_to_another_round_object() -> None:
+    """A pillar in view while the target is hidden for a scan: the follower keeps its target."""
+    params = TargetParams(lost_timeout_s=1.0)
+    follower = TargetFollower(params, SteeringParams())
+    first = follower.step(0.0, _scan(0.0, _cast([(1.2, 0.0, 0.1)])))
+    assert first.detection is not None
+    pillar_only = follower.step(0.1, _scan(0.1, _cast([(1.5, 1.5, 0.15)])))
+    assert pillar_only.detection is not None and pillar_only.detection.x_m == first.detection.x_m
+    back = follower.step(0.2, _scan(0.2, _cast([(1.15, 0.02, 0.1), (1.5, 1.5, 0.15)])))
+    assert back.detection is not None and abs(back.detection.y_m) < 0.1

@@ -410,7 +410,8 @@ class OnboardService:
             self._check_link(now)
             for ev in self.navigator.drain_events():
                 self.robot.event(ev.stamp_s, ev.kind, ev.message)
-            if wd is not None and self._control_healthy(now) and now - last_wd >= wd:
+            ready = self._announced_status is not None
+            if wd is not None and ready and self._control_healthy(now) and now - last_wd >= wd:
                 self.notifier.watchdog()
                 last_wd = now
             if self._announced_status is not None:

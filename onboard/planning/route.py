@@ -65,6 +65,7 @@ def find_route(
             rng=rng,
             deadline=deadline,
             extra_fraction=extra_fraction,
+            keep=candidates,
         )
     else:
         found = rrt(
@@ -79,7 +80,7 @@ def find_route(
         )
     if found.points is None:
         return RouteOutcome(None, found.iterations, found.nodes, found.timed_out)
-    raw = sorted(found.candidates or [found.points], key=polyline_length)[: max(1, candidates)]
+    raw = found.candidates or [found.points]
     pts = min((greedy_shortcut(checker, c) for c in raw), key=polyline_length)
     pts = random_shortcuts(checker, pts, random_shortcuts_n, rng)
     pts = pull_taut(checker, pts, pull_passes)

@@ -34,38 +34,50 @@ class SearchOutcome:
 
 
 class _Tree:
-    """Nodes in growable arrays, so the nearest-node query is one vectorised pass."""
+    """Nodes in Python lists (cheap scalar access) mirrored in a growable complex array, so the
+    nearest-node query is one vectorised pass; ``cost`` is each node's path length to the root.
+    """
 
     def __init__(self, root: Point, capacity: int = 1024) -> None:
-        self.xs = np.empty(capacity)
-        self.ys = np.empty(capacity)
+        self.z = np.empty(capacity, dtype=np.complex128)
+        self.xs: list[float] = []
+        self.ys: list[float] = []
         self.parent: list[int] = []
+        self.cost: list[float] = []
         self.n = 0
         self.add(root, -1)
 
     def add(self, p: Point, parent: int) -> int:
-        if self.n == self.xs.shape[0]:
-            self.xs = np.concatenate([self.xs, np.empty(self.n)])
-            self.ys = np.concatenate([self.ys, np.empty(self.n)])
-        self.xs[self.n], self.ys[self.n] = p
+        n = self.n
+        if n == self.z.shape[0]:
+            self.z = np.concatenate([self.z, np.empty(n, dtype=np.complex128)])
+        x, y = float(p[0]), float(p[1])
+        self.z[n] = complex(x, y)
+        self.xs.append(x)
+        self.ys.append(y)
         self.parent.append(parent)
-        self.n += 1
-        return self.n - 1
+        self.cost.append(
+            0.0
+            if parent < 0
+            else self.cost[parent] + math.hypot(x - self.xs[parent], y - self.ys[parent])
+        )
+        self.n = n + 1
+        return n
 
     def point(self, i: int) -> Point:
-        return float(self.xs[i]), float(self.ys[i])
+        return self.xs[i], self.ys[i]
 
-    def nearest(self, p: Point) -> int:
-        n = self.n
-        d = (self.xs[:n] - p[0]) ** 2 + (self.ys[:n] - p[1]) ** 2
-        return int(np.argmin(d))
+    def nearest(self, x: float, y: float) -> int:
+        d = self.z[: self.n] - complex(x, y)
+        return int((d.real * d.real + d.imag * d.imag).argmin())
 
     def branch(self, i: int) -> list[Point]:
         """Points from node ``i`` back to the root."""
         out: list[Point] = []
+        xs, ys, parent = self.xs, self.ys, self.parent
         while i >= 0:
-            out.append(self.point(i))
-            i = self.parent[i]
+            out.append((xs[i], ys[i]))
+            i = parent[i]
         return out
 
 
@@ -74,20 +86,18 @@ class _Sampler:
 
     def __init__(self, rng: np.random.Generator, width: int, height: int) -> None:
         self._rng = rng
-        self._scale = np.array([width, height], dtype=np.float64)
-        self._block = np.empty((0, 3))
+        self._scale = np.array([width, height, 1.0], dtype=np.float64)
+        self._block: list[list[float]] = []
         self._i = 0
 
-    def next(self) -> tuple[float, float, float]:
-        """(x, y, u): a uniform point and a uniform number in [0, 1) for the goal bias."""
-        if self._i >= self._block.shape[0]:
-            raw = self._rng.random((512, 3))
-            raw[:, :2] *= self._scale
-            self._block = raw
+    def next(self) -> list[float]:
+        """[x, y, u]: a uniform point and a uniform number in [0, 1) for the goal bias."""
+        if self._i >= len(self._block):
+            self._block = (self._rng.random((512, 3)) * self._scale).tolist()
             self._i = 0
         row = self._block[self._i]
         self._i += 1
-        return float(row[0]), float(row[1]), float(row[2])
+        return row
 
 
 def _steer(a: Point, b: Point, step: float) -> Point:
@@ -100,7 +110,7 @@ def _steer(a: Point, b: Point, step: float) -> Point:
 
 def _extend(tree: _Tree, checker: GridChecker, target: Point, step: float) -> int | None:
     """One RRT step from the nearest node toward ``target``: the new node, or None if blocked."""
-    near = tree.nearest(target)
+    near = tree.nearest(target[0], target[1])
     a = tree.point(near)
     b = _steer(a, target, step)
     if b == a or not checker.segment_free(a[0], a[1], b[0], b[1]):
@@ -113,7 +123,7 @@ def _connect(tree: _Tree, checker: GridChecker, target: Point, step: float) -> t
 
     Returns (last node, reached). One exact traversal finds how far the straight line is free.
     """
-    near = tree.nearest(target)
+    near = tree.nearest(target[0], target[1])
     a = tree.point(near)
     dx, dy = target[0] - a[0], target[1] - a[1]
     d = math.hypot(dx, dy)
@@ -144,17 +154,19 @@ def rrt_connect(
     rng: np.random.Generator,
     deadline: float = math.inf,
     extra_fraction: float = 0.0,
+    keep: int = 1,
 ) -> SearchOutcome:
     """Bidirectional RRT-Connect: extend one tree toward a sample, connect the other to it.
 
     With ``extra_fraction`` > 0 the search goes on for that fraction of the iterations the
-    first connection took (at least 32) and returns every connection found, so the caller can
-    pick the shortest route class (through another door, round the other side of a box).
+    first connection took (at least 32) and records every connection (by its length through
+    the trees, no path built), so the caller can pick the shortest route class (through another
+    door, round the other side of a box); the ``keep`` shortest come back as ``candidates``.
     """
-    ta, tb = _Tree(start), _Tree(goal)
-    a_is_start = True
+    t_start, t_goal = _Tree(start), _Tree(goal)
+    ta, tb = t_start, t_goal
     sampler = _Sampler(rng, checker.width, checker.height)
-    found: list[list[Point]] = []
+    found: list[tuple[float, int, int]] = []  # (length, start-tree node, goal-tree node)
     stop_at = max_iterations
     it = 0
     for it in range(1, max_iterations + 1):
@@ -170,19 +182,23 @@ def rrt_connect(
         if new is not None:
             last, reached = _connect(tb, checker, ta.point(new), step)
             if reached:
-                from_a = ta.branch(new)[::-1]
-                from_b = tb.branch(last)[1:]  # the meeting point is already in from_a
-                pts = from_a + from_b
-                found.append(pts if a_is_start else pts[::-1])
+                length = ta.cost[new] + tb.cost[last]
+                found.append((length, new, last) if ta is t_start else (length, last, new))
                 if len(found) == 1:
                     stop_at = min(max_iterations, it + max(32, math.ceil(it * extra_fraction)))
                     if extra_fraction <= 0.0:
                         break
         ta, tb = tb, ta
-        a_is_start = not a_is_start
     if not found:
         return SearchOutcome(None, it, ta.n + tb.n, False)
-    return SearchOutcome(found[0], it, ta.n + tb.n, False, found)
+
+    def route(i_start: int, i_goal: int) -> list[Point]:
+        # The meeting point is in both trees; keep it once.
+        return t_start.branch(i_start)[::-1] + t_goal.branch(i_goal)[1:]
+
+    first = route(found[0][1], found[0][2])
+    best = sorted(found)[: max(1, keep)]
+    return SearchOutcome(first, it, ta.n + tb.n, False, [route(i, j) for _, i, j in best])
 
 
 def rrt(

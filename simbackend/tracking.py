@@ -95,7 +95,7 @@ def _arcs(
     return np.array(pts, dtype=np.float64), np.array(kap, dtype=np.float64)
 
 
-def straight_course(offset_m: float = 0.3, length_m: float = 2.0, time_s: float = 100.0) -> Course:
+def straight_course(offset_m: float = 0.3, length_m: float = 2.0, time_s: float = 130.0) -> Course:
     """A straight line parallel to the start heading, ``offset_m`` to the right of the head."""
     curve, kap = _arcs([(length_m, 0.0)])
     curve = curve + np.array([0.0, -offset_m])
@@ -115,6 +115,23 @@ def s_curve_course(radius_m: float = 1.5, angle_deg: float = 35.0, time_s: float
     return Course("s-curve", curve, kap, time_s)
 
 
+def turn_course(
+    radius_m: float = 1.0,
+    angle_deg: float = 90.0,
+    lead_m: float = 0.6,
+    exit_m: float = 0.4,
+    *,
+    left: bool = True,
+    time_s: float = 160.0,
+) -> Course:
+    """A straight ``lead_m``, then an arc of ``radius_m`` turning left (or right) by
+    ``angle_deg``, then a straight ``exit_m`` (starts on the path): the planner's
+    straight-to-arc and arc-to-straight transitions (DESIGN §6)."""
+    k = (1.0 if left else -1.0) / radius_m
+    curve, kap = _arcs([(lead_m, 0.0), (radius_m * math.radians(angle_deg), k), (exit_m, 0.0)])
+    return Course(f"turn-{'left' if left else 'right'}-r{radius_m:g}", curve, kap, time_s)
+
+
 def standard_courses() -> list[Course]:
     return [straight_course(), arc_course(), s_curve_course()]
 
@@ -128,6 +145,7 @@ class CourseResult:
     arrived: bool
     time_s: float
     head_pitch_abs_deg: Summary
+    head_roll_abs_deg: Summary = field(default_factory=lambda: Summary.of(np.zeros(0)))
     head_xy: list[tuple[float, float]] = field(default_factory=list)
     yaw_rate_dps: float = math.nan
     contacts: int = 0
@@ -179,6 +197,7 @@ class ClosedLoop:
         self.head = HeadStabiliser(head if head is not None else HeadParams())
         self.sensors = _Sensors(world, self.params)
         self.pitch_deg: list[float] = []
+        self.roll_deg: list[float] = []
         self._next_head_s = 0.0
         self._neck = 0.0
 
@@ -197,7 +216,7 @@ class ClosedLoop:
             u, done = step(t, head_pose(w))
             if done:
                 return t
-            targets = self.gait.targets(t, u)
+            targets = self.gait.targets(t, u, self.sensors.imu(w.time_s))
             t_next = t0 + (k + 1) * period
             fresh = True
             # the head stabiliser may run faster than the gait: sub-ticks inside the period
@@ -216,7 +235,9 @@ class ClosedLoop:
                     w.set_joint_targets(out.tolist())
                     fresh = False
                 w.step()
-                self.pitch_deg.append(math.degrees(float(w.head_state().rpy_rad[1])))
+                rpy = w.head_state().rpy_rad
+                self.roll_deg.append(math.degrees(float(rpy[0])))
+                self.pitch_deg.append(math.degrees(float(rpy[1])))
             k += 1
 
 
@@ -279,6 +300,7 @@ def run_course(
             head_pitch_abs_deg=Summary.of(
                 np.abs(np.asarray(loop.pitch_deg[len(loop.pitch_deg) // 5 :]))
             ),
+            head_roll_abs_deg=Summary.of(np.abs(np.asarray(loop.roll_deg))),
             head_xy=xy,
             yaw_rate_dps=yaw_rate,
             contacts=world.contact_count(),
@@ -314,6 +336,7 @@ def run_open_loop(
             arrived=False,
             time_s=t_end,
             head_pitch_abs_deg=Summary.of(pitch[settle:]),
+            head_roll_abs_deg=Summary.of(np.abs(np.asarray(loop.roll_deg))),
             head_xy=xy,
             yaw_rate_dps=math.degrees(yaw) / max(t_end, 1e-9),
             contacts=world.contact_count(),

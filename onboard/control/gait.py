@@ -18,7 +18,16 @@ Run-time behaviour beyond the paper:
   ``ramp_time_s``;
 * every target is clamped to ``joint_limit_deg`` and no target moves by more than
   ``max_step_deg`` between two consecutive calls of :meth:`CreepingGait.targets`, whatever the
-  input (steering steps, parameter changes, time going backwards, non-finite values).
+  input (steering steps, parameter changes, time going backwards, non-finite values);
+* given the IMU sample, a roll guard (:mod:`onboard.control.rollguard`) ramps the wave down
+  while the head rolls past ``roll_guard.trip_deg`` and lets it resume once the roll is small.
+
+Spatial frequency: the default ``w_n = 1.0 rad`` (not the pi/4 of DESIGN §7) is what keeps the
+head upright in turns. Measured in pybullet (A = 30°, w_t = 2, constant u slewed in at 2°/s,
+head stabilised; ``docs/control.md``): max |head roll| 44° at u = 5° and 35° at u = 15° with
+w_n = pi/4, 14° / 11° with w_n = 0.9, 3.5° / 3.3° with w_n = 1.0 (3.3-3.5° for every
+|u| <= 20°), 4.4° / 3.2° with pi/3, 9° / 6° with 1.1; the yaw rate per degree of u is the same
+(about 0.26 °/s), the straight speed 0.89 times that of pi/4.
 
 Sign mapping (DESIGN §5): the steering value ``u > 0`` turns the robot left (counter-clockwise).
 In our pybullet body a positive yaw-joint angle turns the snake clockwise, so the yaw joints get
@@ -34,7 +43,8 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from onboard.datatypes import FloatArray
+from onboard.control.rollguard import RollGuard, RollGuardParams
+from onboard.datatypes import FloatArray, ImuSample
 
 
 class GaitParams(BaseModel):
@@ -47,7 +57,7 @@ class GaitParams(BaseModel):
         2.0, ge=0.0, le=20.0, description="temporal frequency w_t, rad/s"
     )
     spatial_freq_rad: float = Field(
-        math.pi / 4, ge=-math.pi, le=math.pi, description="phase step between joints w_n, rad"
+        1.0, ge=-math.pi, le=math.pi, description="phase step between joints w_n, rad"
     )
     joint_count: int = Field(16, ge=2, le=64, description="number of joints (neck first)")
     joint_limit_deg: float = Field(80.0, gt=0.0, le=180.0, description="|target| limit")
@@ -62,6 +72,9 @@ class GaitParams(BaseModel):
     )
     yaw_joint_sign: Literal[-1, 1] = Field(
         -1, description="yaw joint angle = yaw_joint_sign * u (u > 0 turns left)"
+    )
+    roll_guard: RollGuardParams = Field(
+        default_factory=RollGuardParams, description="wave down while the head rolls too far"
     )
 
     @model_validator(mode="after")
@@ -94,6 +107,7 @@ class CreepingGait:
         self._paused = False
         self._steering_rad = 0.0
         self._last: FloatArray = np.zeros(params.joint_count)
+        self._guard = RollGuard(params.roll_guard)
 
     # ----------------------------------------------------------------- state
     @property
@@ -113,6 +127,11 @@ class CreepingGait:
     def stopped(self) -> bool:
         """True when the wave has fully ramped down (amplitude 0) and is not asked to move."""
         return not self._moving() and self._amplitude_rad == 0.0
+
+    @property
+    def roll_guard(self) -> RollGuard:
+        """The roll guard (``tripped`` while the wave is held down for the head's roll)."""
+        return self._guard
 
     @property
     def amplitude_rad(self) -> float:
@@ -156,6 +175,7 @@ class CreepingGait:
             raise ValueError("joint_count cannot change while the gait exists")
         self._advance(t_s)
         self._params = params
+        self._guard.set_params(params.roll_guard)
 
     def reset(self, t_s: float, angles_rad: FloatArray | None = None) -> None:
         """Forget the wave state; ``angles_rad`` are the joints' present angles (default 0)."""
@@ -170,16 +190,21 @@ class CreepingGait:
         self._running = False
         self._paused = False
         self._steering_rad = 0.0
+        self._guard.reset()
         self._last_t_s = t_s if math.isfinite(t_s) else None
 
     # ---------------------------------------------------------------- output
-    def targets(self, t_s: float, steering_rad: float) -> FloatArray:
+    def targets(self, t_s: float, steering_rad: float, imu: ImuSample | None = None) -> FloatArray:
         """The joint targets at ``t_s`` for steering ``u = steering_rad`` (u > 0 turns left).
 
         Returns a (joint_count,) array of radians, joint 1 (the neck) at index 0. A non-finite
         steering value keeps the previous one; time going backwards does not move the wave.
+        ``imu`` is the latest head IMU sample (its roll feeds the roll guard; None = no guard
+        update this call).
         """
         p = self._params
+        # the guard first: a trip lowers the amplitude already in this call's advance
+        self._guard.update(t_s, imu)
         self._advance(t_s)
         if math.isfinite(steering_rad):
             self._steering_rad = steering_rad
@@ -211,9 +236,14 @@ class CreepingGait:
         self._last_t_s = t_s
         p = self._params
         self._phase_rad = (self._phase_rad + p.temporal_freq_radps * dt) % (2.0 * math.pi)
-        target_a = math.radians(p.amplitude_deg) if self._moving() else 0.0
         full_a = max(math.radians(p.amplitude_deg), self._amplitude_rad, 1e-9)
-        rate = math.inf if p.ramp_time_s == 0.0 else full_a / p.ramp_time_s
+        if self._guard.tripped:
+            target_a = 0.0
+            ramp_s = min(p.ramp_time_s, p.roll_guard.ramp_down_s)
+        else:
+            target_a = math.radians(p.amplitude_deg) if self._moving() else 0.0
+            ramp_s = p.ramp_time_s
+        rate = math.inf if ramp_s == 0.0 else full_a / ramp_s
         self._amplitude_rad = _approach(self._amplitude_rad, target_a, rate * dt)
         self._spatial_rad = _approach(
             self._spatial_rad, p.spatial_freq_rad, p.spatial_freq_rate_radps * dt

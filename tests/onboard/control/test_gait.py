@@ -10,6 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from onboard.control.gait import CreepingGait, GaitParams
+from onboard.control.rollguard import RollGuardParams
+from onboard.datatypes import ImuSample
 
 DT = 0.02
 
@@ -176,3 +178,41 @@ def test_no_joint_target_ever_jumps_more_than_the_step_limit(
                 ),
                 t,
             )
+
+
+def _imu(t: float, roll_deg: float) -> ImuSample:
+    return ImuSample(t, math.radians(roll_deg), 0.0, 0.0)
+
+
+def test_a_large_head_roll_ramps_the_wave_down_and_a_calm_head_resumes_it() -> None:
+    p = GaitParams(
+        ramp_time_s=2.0,
+        roll_guard=RollGuardParams(trip_deg=15.0, release_deg=6.0, hold_s=1.0, ramp_down_s=0.5),
+    )
+    gait = CreepingGait(p)
+    gait.start(0.0)
+    for t in np.arange(0.0, 3.0, DT):
+        gait.targets(float(t), 0.1, _imu(float(t), 2.0))
+    assert gait.amplitude_rad == pytest.approx(math.radians(p.amplitude_deg))
+    for t in np.arange(3.0, 3.5 + DT / 2, DT):
+        q = gait.targets(float(t), 0.1, _imu(float(t), 18.0))
+    assert gait.roll_guard.tripped and gait.amplitude_rad == pytest.approx(0.0, abs=1e-9)
+    assert gait.running and not gait.paused  # the mission's state is untouched
+    np.testing.assert_allclose(q[1::2], -0.1)  # the yaw joints keep the steering
+    for t in np.arange(3.5 + DT, 4.4, DT):
+        gait.targets(float(t), 0.1, _imu(float(t), 3.0))
+    assert gait.amplitude_rad == 0.0  # still inside the hold time
+    for t in np.arange(4.6, 6.0, DT):
+        gait.targets(float(t), 0.1, _imu(float(t), 3.0))
+    assert not gait.roll_guard.tripped and gait.amplitude_rad > 0.0
+
+
+def test_without_an_imu_sample_the_guard_keeps_its_state() -> None:
+    gait = CreepingGait(GaitParams(ramp_time_s=0.5))
+    gait.start(0.0)
+    _run(gait, 0.0, 1.0)
+    gait.targets(1.0, 0.0, _imu(1.0, 40.0))
+    _run(gait, 1.0 + DT, 3.0)  # no samples: stays tripped, no release without evidence
+    assert gait.roll_guard.tripped and gait.amplitude_rad == 0.0
+    gait.reset(3.0)
+    assert not gait.roll_guard.tripped

@@ -5,6 +5,8 @@ Cells are indexed ``[iy, ix]``; cell ``(ix, iy)`` covers world ``[ox + ix·r, ox
 lower-left corner), as in :class:`onboard.datatypes.OccupancyView`. A cell holds the log-odds of
 being occupied, 0 = unknown. Beside it the grid keeps the occupancy probability of every cell
 (float32), which the scan matcher interpolates, updated only where cells change.
+Coarser levels of the map are pooled from the finer ones (:meth:`LogOddsGrid.pool_from`) rather
+than ray-traced again, which costs a few percent of the tracing.
 
 Update rule (hector_slam's ``GridMapLogOdds``): within one scan a cell is updated at most once,
 as free (log-odds += l_free) or, taking priority, as occupied (+= l_occ); values are clamped to
@@ -20,6 +22,22 @@ from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN
 from onboard.slam.raycast import IntArray, trace_rays
 
 FloatArray = npt.NDArray[np.float64]
+
+
+def _rows_cols(flat: IntArray, width: int) -> tuple[IntArray, IntArray]:
+    """(iy, ix) of flat cell indices (floor division by a scalar is fast, modulo is not)."""
+    rows = flat // width
+    cols = flat - rows * width
+    return rows, cols
+
+
+def _probability(log_odds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """Occupancy probability 1 / (1 + e^-l) of log-odds ``l`` (a new array)."""
+    p = np.negative(log_odds)
+    np.exp(p, out=p)
+    p += np.float32(1.0)
+    np.reciprocal(p, out=p)
+    return p
 
 
 class LogOddsGrid:
@@ -47,8 +65,7 @@ class LogOddsGrid:
         self.limit = float(limit)
         self.log_odds = np.zeros((height, width), dtype=np.float32)
         self.prob = np.full((height, width), 0.5, dtype=np.float32)
-        self._mark = np.zeros((height, width), dtype=np.int32)
-        self._stamp = 0
+        self._mark = np.zeros((height, width), dtype=np.int32)  # scratch for _unique
 
     @property
     def width(self) -> int:
@@ -67,33 +84,83 @@ class LogOddsGrid:
     def update_scan(self, origin_xy_m: tuple[float, float], ends_xy_m: FloatArray) -> IntArray:
         """Integrate the beams from ``origin_xy_m`` to every end point (world metres).
 
-        Returns the flat indices of the cells touched (with repeats), for change tracking.
+        Returns the flat indices of the cells changed, each once, for the coarser levels and
+        change tracking.
         """
         start = self.world_to_cell(np.array([origin_xy_m], dtype=np.float64))[0]
         ends = self.world_to_cell(ends_xy_m)
         free, occ = trace_rays((int(start[0]), int(start[1])), ends, self.width, self.height)
-        self._stamp += 1
-        if self._stamp >= np.iinfo(np.int32).max:
-            self._mark[:] = 0
-            self._stamp = 1
-        mark = self._mark.reshape(-1)
+        occ = self._unique(occ, exclude=None)
+        free = self._unique(free, exclude=occ)
         lo = self.log_odds.reshape(-1)
-        mark[occ] = self._stamp
-        free = free[mark[free] != self._stamp]
-        # Fancy-index += applies once per distinct index: one update per cell per scan.
-        lo[free] = np.maximum(lo[free] + np.float32(self.log_odds_free), -self.limit)
-        lo[occ] = np.minimum(lo[occ] + np.float32(self.log_odds_occupied), self.limit)
-        touched = np.concatenate([free, occ])
-        self.refresh_probability(touched)
-        return touched
+        prob = self.prob.reshape(-1)
+        for cells, add in ((free, self.log_odds_free), (occ, self.log_odds_occupied)):
+            values = lo.take(cells)
+            values += np.float32(add)
+            np.clip(values, np.float32(-self.limit), np.float32(self.limit), out=values)
+            lo[cells] = values
+            prob[cells] = _probability(values)
+        return np.concatenate([free, occ])
+
+    def _unique(self, flat: IntArray, exclude: IntArray | None) -> IntArray:
+        """``flat`` without repeats and without the cells of ``exclude`` (order kept).
+
+        Each sample writes its position into the scratch grid; the sample that reads its own
+        position back is the one kept for its cell (last writer wins), in O(n) without sorting.
+        """
+        n = flat.shape[0]
+        if n == 0:
+            return flat
+        ids = np.arange(n, dtype=np.int32)
+        mark = self._mark.reshape(-1)
+        mark[flat] = ids
+        if exclude is not None and exclude.size:
+            mark[exclude] = -1
+        kept: IntArray = flat[mark.take(flat) == ids]
+        return kept
+
+    def pool_from(self, finer: LogOddsGrid, fine_flat: IntArray) -> IntArray:
+        """Recompute the cells above the changed cells ``fine_flat`` of the level below.
+
+        A cell holds the largest log-odds of its 2 × 2 finer cells if one of them is occupied
+        (so a thin wall survives), else the smallest (free if any was seen free), the rule by
+        which a loaded map's coarser levels are built. ``finer`` must have twice this grid's
+        width and height and the same origin. Returns this grid's changed cells, each once.
+        """
+        if finer.width != 2 * self.width or finer.height != 2 * self.height:
+            raise ValueError("the finer grid must have twice the cells on each side")
+        fw, w = finer.width, self.width
+        fy, fx = _rows_cols(fine_flat, fw)
+        fy >>= 1
+        fx >>= 1
+        fy *= w
+        fy += fx
+        parent = self._unique(fy, exclude=None)
+        py, px = _rows_cols(parent, w)
+        child = py * (2 * fw)
+        child += 2 * px
+        flo = finer.log_odds.reshape(-1)
+        a, b = flo.take(child), flo.take(child + 1)
+        child += fw
+        c, d = flo.take(child), flo.take(child + 1)
+        high = np.maximum(a, b)
+        np.maximum(high, c, out=high)
+        np.maximum(high, d, out=high)
+        low = np.minimum(a, b)
+        np.minimum(low, c, out=low)
+        np.minimum(low, d, out=low)
+        values = np.where(high > 0.0, high, low)
+        self.log_odds.reshape(-1)[parent] = values
+        self.prob.reshape(-1)[parent] = _probability(values)
+        return parent
 
     def refresh_probability(self, flat_indices: IntArray | None = None) -> None:
         """Recompute the probability cache from the log-odds (all cells when None)."""
         if flat_indices is None:
             self.prob[:] = 1.0 / (1.0 + np.exp(-self.log_odds))
             return
-        lo = self.log_odds.reshape(-1)[flat_indices]
-        self.prob.reshape(-1)[flat_indices] = 1.0 / (1.0 + np.exp(-lo))
+        values = self.log_odds.reshape(-1).take(flat_indices)
+        self.prob.reshape(-1)[flat_indices] = _probability(values)
 
     def classes(self) -> npt.NDArray[np.int8]:
         """The cells as ROS occupancy values: occupied (> 0), free (< 0) or unknown (0)."""

@@ -17,7 +17,6 @@ import numpy.typing as npt
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
 from onboard.slam.grid import FloatArray, LogOddsGrid
 from onboard.slam.params import SlamParams
-from onboard.slam.raycast import IntArray
 
 BLOCK_CELLS = 16
 """Side of the change-tracking block, fine cells; tile sizes must be multiples of it."""
@@ -144,18 +143,25 @@ class MultiLevelMap:
         return np.asarray((u >= 0) & (u < g.width) & (v >= 0) & (v < g.height))
 
     def integrate(self, origin_xy_m: tuple[float, float], ends_xy_m: FloatArray) -> None:
-        """Ray-update every level with one scan's end points (world metres)."""
-        touched: IntArray | None = None
-        for k, grid in enumerate(self.levels):
-            t = grid.update_scan(origin_xy_m, ends_xy_m)
-            if k == 0:
-                touched = t
+        """Ray-update the finest level with one scan's end points (world metres), then pool the
+        changed cells up through the coarser levels (:meth:`LogOddsGrid.pool_from`)."""
+        changed = self.fine.update_scan(origin_xy_m, ends_xy_m)
+        # Blocks are marked from the coarsest level whose cells still fit in one block: every
+        # changed fine cell has its changed parent there, and there are far fewer of them.
+        block_level, block_changed = 0, changed
+        for k, (finer, coarser) in enumerate(zip(self.levels, self.levels[1:], strict=False)):
+            changed = coarser.pool_from(finer, changed)
+            if (1 << (k + 1)) <= BLOCK_CELLS:
+                block_level, block_changed = k + 1, changed
         self.version += 1
         self.updates += 1
-        if touched is not None and touched.size:
-            w = self.fine.width
+        if block_changed.size:
+            grid = self.levels[block_level]
+            per_block = BLOCK_CELLS >> block_level  # cells of that level per block side
+            rows = block_changed // grid.width
+            cols = block_changed - rows * grid.width
             bw = self._block_version.shape[1]
-            blocks = (touched // w) // BLOCK_CELLS * bw + (touched % w) // BLOCK_CELLS
+            blocks = rows // per_block * bw + cols // per_block
             self._block_version.reshape(-1)[blocks] = self.version
 
     def load_classes(self, view: OccupancyView, strength: float) -> None:

@@ -1,13 +1,17 @@
-"""Log-odds grid: one update per cell per scan, occupied wins, clamping, growth keeps cells."""
+"""Log-odds grid: one update per cell per scan, occupied wins, clamping, growth keeps cells;
+coarser levels pooled from finer ones."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN
 from onboard.slam.grid import LogOddsGrid
+from onboard.slam.multimap import MultiLevelMap
+from onboard.slam.params import SlamParams
 
 L_FREE = math.log(0.4 / 0.6)
 L_OCC = math.log(0.9 / 0.1)
@@ -65,3 +69,35 @@ def test_embed_moves_cells_and_origin() -> None:
     assert math.isclose(g.origin_x_m, -0.8) and math.isclose(g.origin_y_m, -0.4)
     np.testing.assert_array_equal(g.log_odds[4:24, 8:58], before)
     assert g.world_to_cell(np.array([[2.05, 1.05]])).tolist() == [[28, 14]]
+
+
+def _pooled(fine: np.ndarray) -> np.ndarray:
+    """The coarser level's rule on a whole grid: max of the 2 x 2 if any is occupied, else min."""
+    h, w = fine.shape
+    blocks = fine.reshape(h // 2, 2, w // 2, 2)
+    high, low = blocks.max(axis=(1, 3)), blocks.min(axis=(1, 3))
+    return np.where(high > 0.0, high, low)
+
+
+def test_coarser_levels_are_the_finer_ones_pooled_after_every_scan() -> None:
+    params = SlamParams(map_size_m=(12.8, 12.8), levels=3)
+    m = MultiLevelMap(params, 0.0, 0.0)
+    rng = np.random.default_rng(3)
+    for _ in range(12):
+        origin = (float(rng.uniform(-2, 2)), float(rng.uniform(-2, 2)))
+        angles = rng.uniform(-math.pi, math.pi, 400)
+        ranges = rng.uniform(0.2, 9.0, 400)  # some end points fall outside the 12.8 m grid
+        ends = np.stack(
+            [origin[0] + ranges * np.cos(angles), origin[1] + ranges * np.sin(angles)], axis=1
+        )
+        m.integrate(origin, ends)
+        for finer, coarser in zip(m.levels, m.levels[1:], strict=False):
+            np.testing.assert_array_equal(coarser.log_odds, _pooled(finer.log_odds))
+            expected = 1.0 / (1.0 + np.exp(-coarser.log_odds.astype(np.float64)))
+            np.testing.assert_allclose(coarser.prob, expected, rtol=1e-5)
+    assert np.count_nonzero(m.levels[2].log_odds > 0) > 0
+
+
+def test_pooling_needs_a_grid_of_half_the_size() -> None:
+    with pytest.raises(ValueError):
+        _grid().pool_from(_grid(), np.array([0], dtype=np.int64))

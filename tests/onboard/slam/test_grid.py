@@ -76,7 +76,8 @@ def _pooled(fine: np.ndarray) -> np.ndarray:
     h, w = fine.shape
     blocks = fine.reshape(h // 2, 2, w // 2, 2)
     high, low = blocks.max(axis=(1, 3)), blocks.min(axis=(1, 3))
-    return np.where(high > 0.0, high, low)
+    pooled: np.ndarray = np.where(high > 0.0, high, low)
+    return pooled
 
 
 def test_coarser_levels_are_the_finer_ones_pooled_after_every_scan() -> None:

@@ -314,17 +314,24 @@ def run_open_loop(
     gait: GaitParams | None = None,
     head: HeadParams | None = None,
     harness: HarnessParams | None = None,
+    slew_dps: float | None = None,
 ) -> CourseResult:
-    """Creep with a constant steering value; reports the head pitch and the mean yaw rate."""
+    """Creep with a constant steering value; reports the head pitch and roll and the mean
+    yaw rate. ``slew_dps`` ramps u in from 0 at that rate (deg/s) as the steering law's slew
+    limit would; None applies it from the start (the gait's step limit only)."""
     hp = harness if harness is not None else HarnessParams()
     with SimWorld(_scene(), seed=hp.seed) as world:
         loop = ClosedLoop(world, gait=gait, head=head, harness=hp)
         start = world.head_pose_2d()
         xy: list[tuple[float, float]] = []
+        t0 = world.time_s
 
         def step(t: float, pose: Pose2D) -> tuple[float, bool]:
             xy.append((pose.x_m, pose.y_m))
-            return steering_rad, False
+            if slew_dps is None:
+                return steering_rad, False
+            ramp = math.radians(slew_dps) * (t - t0)
+            return math.copysign(min(abs(steering_rad), ramp), steering_rad), False
 
         t_end = loop.run(step, duration_s)
         yaw = _unwrapped_yaw_change(world, start)

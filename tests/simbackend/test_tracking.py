@@ -1,7 +1,7 @@
 """Closed-loop pybullet runs of the guidance and control laws (simbackend.tracking).
 
 Simulated time only: the assertions are on tracking errors, pitch and distances, never on
-wall-clock time. About 40 s of wall time in all.
+wall-clock time. About 60 s of wall time in all.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from simbackend.tracking import (
     run_open_loop,
     s_curve_course,
     straight_course,
+    turn_course,
 )
 
 
@@ -57,6 +58,26 @@ def test_default_controller_tracks_the_courses(course: object, mean_m: float, ma
     assert r.cross_track.n > 100
     assert r.cross_track.mean <= mean_m
     assert r.cross_track.max <= max_m
+
+
+@pytest.mark.parametrize("left", [True, False], ids=["left", "right"])
+def test_a_one_metre_turn_from_straight_is_followed_without_rolling_over(left: bool) -> None:
+    # the planner's 1.0 m arcs (issue 6: the snake rolled over in one at w_n = pi/4, where
+    # |head roll| reached 35-45 degrees). With the default gait it stays under ~7 degrees; the
+    # bound sits below the roll guard's 15 degree trip, so the run never needs the guard and
+    # the head stays level enough for the LiDAR
+    course = turn_course(1.0, 60.0, lead_m=0.3, exit_m=0.2, left=left, time_s=120.0)
+    r = run_course(course)
+    assert r.arrived
+    assert r.head_roll_abs_deg.n > 1000
+    assert r.head_roll_abs_deg.max <= 12.0
+    assert r.head_pitch_abs_deg.p95 <= 1.5
+    assert r.cross_track.n > 100
+    assert r.cross_track.mean <= 0.015
+    assert r.cross_track.max <= 0.04
+    # it really turned the way the path does (u > 0 turns left)
+    yaw_sign = 1.0 if left else -1.0
+    assert yaw_sign * r.yaw_rate_dps > 0.0
 
 
 def test_target_is_followed_at_the_standoff_without_contact() -> None:

@@ -7,16 +7,24 @@ executors work unchanged; only the clock differs. Each loop iteration the select
 
 1. poll the real file descriptors with timeout 0; if anything is ready (or the loop has ready
    callbacks) return it at once, without moving the clock;
-2. if an executor job is in flight (any future made by ``run_in_executor``, whichever executor:
-   the default one, ``asyncio.to_thread`` and executors passed explicitly), block on the real
-   selector in short real-time slices until every job has returned, then hand the results to
-   their awaiting futures in submission order: **simulated time stands still while a thread
-   computes**, and neither the thread's speed nor the order in which threads finish changes
-   what the program sees;
+2. if an executor job (any future made by ``run_in_executor``, whichever executor: the default
+   one, ``asyncio.to_thread`` and executors passed explicitly) has not been delivered, wait
+   until every job has returned, then hand the results to their awaiting futures in
+   submission order: **simulated time stands still while a job computes**, and neither a
+   job's speed nor the order in which jobs finish changes what the program sees;
 3. otherwise move the clock to the earlier of the next timer and the attached simulation's next
    event (``SimClockSource.next_event_time()``, e.g. a physics step); if the simulation's event
    is due there, run it (``advance_to``) **before** the due timers run, so a tick scheduled at
    the same instant as a physics step sees the step's data; then poll the real fds again.
+
+Inline jobs (the default unless ``realtime``): a job runs at once, in the loop's thread, when
+it is submitted (in a fresh ``contextvars.Context`` and with no running loop, as in a worker
+thread); its result still waits for the next quiescent point. What the program sees is what
+it sees with threads that finish at once, so results are the same, minus a thread hand-off
+per job (two context switches, costly on a loaded machine). A job must therefore not wait
+for the loop (e.g. ``run_coroutine_threadsafe(...).result()``); pass ``inline_jobs=False`` for
+such programs: jobs then run in their executors' threads and the loop blocks on the real
+selector, in short slices, until they return.
 
 Why PollSelector: epoll sometimes misses pty data written just before a zero-timeout poll;
 ``poll`` runs the tty's buffer flush, so data a simulated device wrote is always seen in the same
@@ -127,7 +135,8 @@ class SimEventLoop(asyncio.SelectorEventLoop):
     ``source`` is the simulation to drive (attach or swap it later with ``attach``);
     ``start_time_s`` the initial clock (s); ``realtime`` paces the clock to the wall clock at
     ``speed`` simulated seconds per wall second; ``max_lag_s`` caps how far (wall s) the
-    simulation may fall behind in real-time mode before it stops trying to catch up.
+    simulation may fall behind in real-time mode before it stops trying to catch up;
+    ``inline_jobs`` runs executor jobs in the loop's thread (default: ``not realtime``).
     """
 
     def __init__(
@@ -138,6 +147,7 @@ class SimEventLoop(asyncio.SelectorEventLoop):
         realtime: bool = False,
         speed: float = 1.0,
         max_lag_s: float = 0.25,
+        inline_jobs: bool | None = None,
     ) -> None:
         selector = _SimSelector()
         super().__init__(selector)
@@ -162,6 +172,7 @@ class SimEventLoop(asyncio.SelectorEventLoop):
             raise
         self._sim_time_s = float(start_time_s)
         self._realtime = realtime
+        self._inline_jobs = (not realtime) if inline_jobs is None else bool(inline_jobs)
         self._speed = float(speed)
         self._max_lag_s = float(max_lag_s)
         self._wall_origin_s = time.monotonic()
@@ -178,6 +189,11 @@ class SimEventLoop(asyncio.SelectorEventLoop):
     @property
     def realtime(self) -> bool:
         return self._realtime
+
+    @property
+    def inline_jobs(self) -> bool:
+        """True if executor jobs run in the loop's thread (see the module docstring)."""
+        return self._inline_jobs
 
     @property
     def source(self) -> SimClockSource | None:
@@ -218,11 +234,42 @@ class SimEventLoop(asyncio.SelectorEventLoop):
         in submission order: how long a thread takes, or which of two threads finishes first,
         cannot change what the program sees. Cancelling the returned future does not stop the
         job (a thread cannot be stopped; a queued job still runs): its result is dropped.
+        With ``inline_jobs`` the job has already run when this returns (``executor`` is then
+        not used, but the default executor must not have been shut down).
         """
-        inner = super().run_in_executor(executor, func, *args)
+        inner = (
+            self._run_inline(executor, func, *args)
+            if self._inline_jobs
+            else super().run_in_executor(executor, func, *args)
+        )
         outer: asyncio.Future[T] = self.create_future()
         self._jobs.append((inner, outer))
         return outer
+
+    def _run_inline(
+        self,
+        executor: concurrent.futures.Executor | None,
+        func: Callable[..., T],
+        *args: Any,
+    ) -> asyncio.Future[T]:
+        """Run ``func(*args)`` now, as a worker thread would: fresh context, no running loop."""
+        self._check_closed()  # type: ignore[attr-defined]
+        if executor is None:
+            self._check_default_executor()  # type: ignore[attr-defined]
+        done: asyncio.Future[T] = self.create_future()
+        running = asyncio.events._get_running_loop()
+        asyncio.events._set_running_loop(None)
+        try:
+            result = contextvars.Context().run(func, *args)
+        except StopIteration as exc:  # a future cannot hold it (as asyncio's wrap_future)
+            done.set_exception(RuntimeError(f"executor job raised {exc!r}"))
+        except Exception as exc:
+            done.set_exception(exc)
+        else:
+            done.set_result(result)
+        finally:
+            asyncio.events._set_running_loop(running)
+        return done
 
     def _deliver_jobs(self) -> None:
         jobs, self._jobs = self._jobs, []
@@ -342,17 +389,25 @@ def run(
     start_time_s: float = 0.0,
     realtime: bool = False,
     speed: float = 1.0,
+    inline_jobs: bool | None = None,
     debug: bool | None = None,
     context: contextvars.Context | None = None,
 ) -> T:
     """Run ``main`` on a fresh ``SimEventLoop`` (like ``asyncio.run``) and close it after.
 
     ``source`` is attached before ``main`` starts and detached before the default executor
-    shuts down; the loop's clock starts at ``start_time_s`` simulated seconds.
+    shuts down; the loop's clock starts at ``start_time_s`` simulated seconds; see
+    ``SimEventLoop`` for ``realtime``, ``speed`` and ``inline_jobs``.
     """
 
     def factory() -> SimEventLoop:
-        return SimEventLoop(source, start_time_s=start_time_s, realtime=realtime, speed=speed)
+        return SimEventLoop(
+            source,
+            start_time_s=start_time_s,
+            realtime=realtime,
+            speed=speed,
+            inline_jobs=inline_jobs,
+        )
 
     with asyncio.Runner(debug=debug, loop_factory=factory) as runner:
         return runner.run(main, context=context)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextvars
 import functools
 import math
 import os
+import threading
 import time
 import tty
 
@@ -71,8 +73,9 @@ def test_start_time_and_wait_for_timeout_in_simulated_time() -> None:
     assert simloop.run(main(), start_time_s=100.0) == (100.0, 107.5)
 
 
+@pytest.mark.parametrize("inline_jobs", [True, False])
 @pytest.mark.parametrize("executor_kind", ["default", "explicit", "to_thread"])
-def test_executor_job_freezes_simulated_time(executor_kind: str) -> None:
+def test_executor_job_freezes_simulated_time(executor_kind: str, inline_jobs: bool) -> None:
     ticks: list[float] = []
 
     async def ticker() -> None:
@@ -105,10 +108,53 @@ def test_executor_job_freezes_simulated_time(executor_kind: str) -> None:
         task.cancel()
         return before, after, ticks_before, ticks_after, len(ticks)
 
-    before, after, n_before, n_after, n_end = simloop.run(main())
+    before, after, n_before, n_after, n_end = simloop.run(main(), inline_jobs=inline_jobs)
     assert before == after == 0.0105
     assert n_before == n_after == 10
     assert n_end == 12
+
+
+def test_inline_jobs_run_like_threads_that_finish_at_once() -> None:
+    """Inline jobs: in the loop's thread, in a fresh context, with no running loop; errors and
+    results reach their awaiters in submission order at the next quiescent point."""
+    var: contextvars.ContextVar[str] = contextvars.ContextVar("var", default="unset")
+
+    def job(tag: str) -> tuple[str, str, bool, str]:
+        try:
+            asyncio.get_running_loop()
+            loop_visible = True
+        except RuntimeError:
+            loop_visible = False
+        seen = var.get()
+        var.set("leaked")
+        return tag, threading.current_thread().name, loop_visible, seen
+
+    def fails() -> None:
+        raise ValueError("bad job")
+
+    async def main() -> list[object]:
+        loop = asyncio.get_running_loop()
+        var.set("task")
+        order: list[object] = []
+        first = loop.run_in_executor(None, job, "a")
+        second = loop.run_in_executor(None, fails)
+        third = asyncio.ensure_future(asyncio.to_thread(job, "c"))
+        assert not first.done()  # delivered later, at a quiescent point, as from a thread
+        order.append(await first)
+        with pytest.raises(ValueError, match="bad job"):
+            await second
+        order.append(await third)
+        order.append(var.get())
+        order.append(loop.time())
+        return order
+
+    inline = simloop.run(main(), inline_jobs=True)
+    assert inline[0] == ("a", threading.main_thread().name, False, "unset")
+    assert inline[1] == ("c", threading.main_thread().name, False, "task")  # to_thread copies
+    assert inline[2:] == ["task", 0.0]
+    threaded = simloop.run(main(), inline_jobs=False)
+    assert threaded[0][1] != threading.main_thread().name  # type: ignore[index]
+    assert [r[::2] for r in threaded[:2]] == [r[::2] for r in inline[:2]]  # type: ignore[index]
 
 
 def test_cancelled_executor_job_still_holds_the_clock() -> None:

@@ -13,7 +13,16 @@ grid traversal our planner uses (so both pay the same per-check cost; the differ
 algorithm and the simplifier); it runs with its defaults (range = 0.2 x extent) and
 ``simplifySolution()``.
 
+Second part, what the robot feels: ``Planner.plan`` (costmap, tiers, route, smoothing) on
+SLAM-like views of the simulation scenes: a 1024 x 1024 view at 0.05 m (the size of the default
+SLAM map), unknown except what 720 LiDAR beams from the start pose see of the scene (free up to
+the first hit, occupied there). A fresh planner per call (cold costmap cache, as after a map
+update), seeds 0..N-1, once with the costmap window (default) and once on the whole view
+(``window_pad_m=None``, the first-round behaviour); OMPL RRTConnect + ``simplifySolution`` on
+the planner's own inflated window grid is the peer (no costmap, no smoothing in its figure).
+
     .venv/bin/python bench/planning.py [--queries 60] [--seed 1] [--no-ompl] [--maps boxes,maze]
+        [--scenes open,cluttered,rooms,corridor] [--plans 10]
 """
 
 from __future__ import annotations
@@ -30,9 +39,12 @@ import numpy.typing as npt
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from onboard.planning import plan_on_grid
+from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView, Pose2D
+from onboard.planning import Planner as OnboardPlanner
+from onboard.planning import PlannerParams, plan_on_grid
 from onboard.planning.collision import GridChecker
 from onboard.planning.route import find_route
+from simbackend.scenes import BoxObstacle, Scene, load_scene
 
 N = 400
 RES = 0.05
@@ -276,7 +288,8 @@ def ompl_planner(name: str) -> Planner | None:
         space = ob.RealVectorStateSpace(2)
         bounds = ob.RealVectorBounds(2)
         bounds.setLow(0.0)
-        bounds.setHigh(N * RES - 1e-9)
+        bounds.setHigh(0, g.shape[1] * RES - 1e-9)
+        bounds.setHigh(1, g.shape[0] * RES - 1e-9)
         space.setBounds(bounds)
         ss = og.SimpleSetup(space)
         si = ss.getSpaceInformation()
@@ -305,12 +318,109 @@ def _length(pts: list[Point]) -> float:
     return sum(math.dist(pts[i], pts[i + 1]) for i in range(len(pts) - 1))
 
 
+# -------------------------------------------------------------------- SLAM-like views
+SLAM_CELLS = 1024
+
+
+def scene_truth(scene: Scene, ox: float, oy: float) -> Grid:
+    """The scene's walls and obstacles on the SLAM-sized grid whose corner is (ox, oy)."""
+    ys, xs = np.mgrid[0:SLAM_CELLS, 0:SLAM_CELLS]
+    cx, cy = ox + (xs + 0.5) * RES, oy + (ys + 0.5) * RES
+    occ = np.zeros((SLAM_CELLS, SLAM_CELLS), dtype=bool)
+    a = scene.arena
+    (sx, sy), t = a.size_m, a.wall_thickness_m
+    if a.walls:
+        outer = (cx > -t) & (cx < sx + t) & (cy > -t) & (cy < sy + t)
+        occ |= outer & ~((cx > 0.0) & (cx < sx) & (cy > 0.0) & (cy < sy))
+    for ob in scene.obstacles:
+        if isinstance(ob, BoxObstacle):
+            c, s = math.cos(math.radians(ob.yaw_deg)), math.sin(math.radians(ob.yaw_deg))
+            dx, dy = cx - ob.center[0], cy - ob.center[1]
+            lx, ly = c * dx + s * dy, -s * dx + c * dy
+            occ |= (np.abs(lx) <= ob.size[0] / 2.0) & (np.abs(ly) <= ob.size[1] / 2.0)
+        else:
+            occ |= np.hypot(cx - ob.center[0], cy - ob.center[1]) <= ob.radius
+    return occ
+
+
+def slam_like_view(scene: Scene, beams: int = 720, range_m: float = 12.0) -> OccupancyView:
+    """What one LiDAR scan from the start pose maps of ``scene``; the rest unknown."""
+    st = scene.start
+    ox, oy = st.x - SLAM_CELLS * RES / 2.0, st.y - SLAM_CELLS * RES / 2.0
+    occ = scene_truth(scene, ox, oy)
+    cells = np.full((SLAM_CELLS, SLAM_CELLS), CELL_UNKNOWN, dtype=np.int8)
+    ang = np.linspace(0.0, 2.0 * math.pi, beams, endpoint=False)
+    r = np.arange(0.0, range_m, RES / 2.0)
+    px = st.x + np.cos(ang)[:, None] * r[None, :]
+    py = st.y + np.sin(ang)[:, None] * r[None, :]
+    ix = np.floor((px - ox) / RES).astype(np.int64).clip(0, SLAM_CELLS - 1)
+    iy = np.floor((py - oy) / RES).astype(np.int64).clip(0, SLAM_CELLS - 1)
+    hit = occ[iy, ix]
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), r.size)
+    free = np.arange(r.size)[None, :] < first[:, None]
+    cells[iy[free], ix[free]] = CELL_FREE
+    rows = np.nonzero(first < r.size)[0]
+    cells[iy[rows, first[rows]], ix[rows, first[rows]]] = CELL_OCCUPIED
+    return OccupancyView(cells, RES, ox, oy, version=1)
+
+
+def mission_bench(scenes: list[str], plans: int, ompl: Planner | None) -> None:
+    print(
+        f"\n{'scene':10} {'goal':12} {'planner':22} {'success':>8} {'med ms':>8} {'p90 ms':>8} "
+        f"{'med len m':>9}"
+    )
+    for name in scenes:
+        scene = load_scene(name)
+        view = slam_like_view(scene)
+        st = scene.start
+        start = Pose2D(st.x, st.y, math.radians(st.yaw_deg))
+        for goal in scene.goals:
+            g = (goal.x, goal.y)
+            rows: dict[str, tuple[list[float], list[float]]] = {}
+            for label, params in (
+                ("ours plan (window)", PlannerParams()),
+                ("ours plan (whole)", PlannerParams(window_pad_m=None)),
+            ):
+                times, lengths = [], []
+                for seed in range(plans):
+                    t0 = time.perf_counter()
+                    res = OnboardPlanner(params).plan(view, start, g, seed=seed)
+                    times.append(time.perf_counter() - t0)
+                    if res.ok and res.path is not None:
+                        lengths.append(res.path.length_m())
+                rows[label] = (times, lengths)
+            if ompl is not None:
+                planner = OnboardPlanner(PlannerParams())
+                cm = planner.costmap(view, [(start.x_m, start.y_m), g])
+                grid = cm.blocked(planner.params.inflation_m)
+                s_m = ((start.x_m - cm.origin_x_m), (start.y_m - cm.origin_y_m))
+                g_m = ((g[0] - cm.origin_x_m), (g[1] - cm.origin_y_m))
+                times, lengths = [], []
+                for seed in range(plans):
+                    t0 = time.perf_counter()
+                    pts = ompl(grid, s_m, g_m, seed)
+                    times.append(time.perf_counter() - t0)
+                    if pts is not None:
+                        lengths.append(_length(pts))
+                rows["OMPL RRTConnect (grid)"] = (times, lengths)
+            for label, (times, lengths) in rows.items():
+                med_len = statistics.median(lengths) if lengths else math.nan
+                print(
+                    f"{name:10} {g!s:12} {label:22} {len(lengths) / plans:8.0%} "
+                    f"{statistics.median(times) * 1e3:8.1f} "
+                    f"{float(np.quantile(times, 0.9)) * 1e3:8.1f} {med_len:9.2f}",
+                    flush=True,
+                )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--queries", type=int, default=60)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--maps", default="boxes,maze,rooms")
     ap.add_argument("--no-ompl", action="store_true")
+    ap.add_argument("--scenes", default="open,cluttered,rooms,corridor", help="'' to skip")
+    ap.add_argument("--plans", type=int, default=10, help="seeds per scene goal")
     args = ap.parse_args(argv)
     if not args.no_ompl:
         try:  # OMPL logs every solve at INFO level
@@ -330,7 +440,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{'map':6} {'planner':18} {'success':>8} {'med ms':>8} {'p90 ms':>8} "
         f"{'med len/opt':>11} {'p90 len/opt':>11} {'invalid':>7}"
     )
-    for mname in args.maps.split(","):
+    for mname in [m for m in args.maps.split(",") if m]:
         rng = np.random.default_rng(args.seed)
         g = makers[mname](rng)
         ref = Reference(g)
@@ -360,6 +470,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{q(times, 0.9) * 1e3:8.1f} {med_r:11.3f} {p90_r:11.3f} {invalid:7d}",
                 flush=True,
             )
+    if args.scenes:
+        mission_bench(args.scenes.split(","), args.plans, planners.get("OMPL RRTConnect"))
     return 0
 
 

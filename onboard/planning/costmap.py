@@ -11,9 +11,10 @@ Window: a SLAM map is mostly unknown space (the default map is 51 m square, the 
 a few metres of it), so the costmap covers only a window of the view: the bounding box of the
 known (not unknown) cells and of the points the caller needs (start, goal, a path), grown by
 ``pad_m`` and clipped to the view. Outside the window lies only unknown space, so with
-``unknown_is_free`` a route round the known region stays inside a pad wider than the inflation,
-and with unknown as obstacle nothing outside is passable anyway; the window's edge counts as
-blocked, as the grid's edge does.
+``unknown_is_free`` a route round the known region stays inside a pad wider than the inflation
+(the shortest route never leaves the box of the obstacles and its end points), and with unknown
+as obstacle nothing outside is passable anyway; the window's edge counts as blocked, as the
+grid's edge does.
 
 Caching: the distance transform is computed once per costmap; the checker of each inflation
 radius is derived from it with a few array operations (its jump bound is the obstacle distance

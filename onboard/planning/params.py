@@ -3,9 +3,10 @@
 Lengths in metres, angles in radians, times in seconds. Defaults: the body half-width of the
 16-module snake (0.065 m modules, half-width ~0.045 m) plus a margin gives ~0.2 m of inflation;
 the creeping gait turns with a ~1 m radius at u = 10° and ~0.33 m at u = 20° (DESIGN §7), so the
-curve aims for 1 m and never goes below the floor. The costmap window's pad (3 m) leaves room
-round the known map for the inflation (0.2 m), the widest clearance tier (0.15 m) and the arcs
-(a 1 m lead-in circle spans 2 m).
+curve aims for 1 m and never goes below the floor. The costmap window's pad (1.5 m) leaves room
+round the known map for the inflation (0.2 m), the widest clearance tier (0.15 m) and a 1 m arc;
+wider pads only add unknown space for the trees to wander in (3 m: 1.2-1.4x the CPU time on the
+scene views of bench/planning.py, and one 11 m detour round the outside of the cluttered arena).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ class PlannerParams(BaseModel):
         0.35, gt=0.0, description="the tightest radius accepted where 1 m does not fit"
     )
     window_pad_m: float | None = Field(
-        3.0,
+        1.5,
         ge=0.0,
         description="the costmap covers the known cells and the query's points grown by this "
         "much (outside them lies only unknown space); None: the whole view",

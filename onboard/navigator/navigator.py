@@ -248,7 +248,8 @@ class Navigator:
         """
         self._s.view = view
         if check is not None and self._mode is Mode.TRACKING:
-            self._request_replan(t_s, f"path check: {check}")
+            reason = getattr(check, "value", check)
+            self._request_replan(t_s, f"the path check says {reason}")
 
     def on_scan(self, scan: LaserScan, t_s: float) -> None:
         """Every LiDAR scan: the target follower's input while following."""

@@ -113,6 +113,9 @@ class SnakeBody:
         self.body_id = self._build(start_xy_m, start_yaw_rad)
         self._joints = list(range(JOINT_COUNT))
         self._targets = [0.0] * JOINT_COUNT
+        self._forces = [params.max_torque_nm] * JOINT_COUNT
+        self._position_gains = [params.position_gain] * JOINT_COUNT
+        self._velocity_gains = [params.velocity_gain] * JOINT_COUNT
         self._apply_targets()
 
     def _build(self, start_xy_m: tuple[float, float], start_yaw_rad: float) -> int:
@@ -187,8 +190,10 @@ class SnakeBody:
         if not all(math.isfinite(a) for a in values):
             raise ValueError("joint targets must be finite")
         lim = self.params.joint_limit_rad
-        self._targets = [min(max(a, -lim), lim) for a in values]
-        self._apply_targets()
+        targets = [min(max(a, -lim), lim) for a in values]
+        if targets != self._targets:  # the motors keep their settings: same targets, no call
+            self._targets = targets
+            self._apply_targets()
 
     @property
     def joint_targets(self) -> tuple[float, ...]:
@@ -196,27 +201,31 @@ class SnakeBody:
         return tuple(self._targets)
 
     def _apply_targets(self) -> None:
-        p = self.params
         pb.setJointMotorControlArray(
             self.body_id,
             self._joints,
             pb.POSITION_CONTROL,
             targetPositions=self._targets,
-            forces=[p.max_torque_nm] * JOINT_COUNT,
-            positionGains=[p.position_gain] * JOINT_COUNT,
-            velocityGains=[p.velocity_gain] * JOINT_COUNT,
+            forces=self._forces,
+            positionGains=self._position_gains,
+            velocityGains=self._velocity_gains,
             physicsClientId=self._client,
         )
 
     def joint_angles(self) -> FloatArray:
         """The 16 actual joint angles, rad, joint 1 first."""
-        states = pb.getJointStates(self.body_id, self._joints, physicsClientId=self._client)
-        return np.array([s[0] for s in states], dtype=np.float64)
+        return self.joint_states()[0]
 
     def joint_torques(self) -> FloatArray:
         """The 16 motor torques applied in the last step, N·m."""
+        return self.joint_states()[1]
+
+    def joint_states(self) -> tuple[FloatArray, FloatArray]:
+        """The 16 joint angles (rad) and motor torques of the last step (N·m), from one query."""
         states = pb.getJointStates(self.body_id, self._joints, physicsClientId=self._client)
-        return np.array([s[3] for s in states], dtype=np.float64)
+        angles = np.array([s[0] for s in states], dtype=np.float64)
+        torques = np.array([s[3] for s in states], dtype=np.float64)
+        return angles, torques
 
     def link_positions(self) -> FloatArray:
         """Centres of mass of the head, the 16 modules and the tail, (18, 3) world, metres."""

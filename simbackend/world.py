@@ -99,9 +99,16 @@ class SimWorld:
             c, params, (scene.start.x, scene.start.y), math.radians(scene.start.yaw_deg)
         )
         self.robot_id = self._body.body_id
-        lin, _ = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
+        lin, ang = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
         self._vel = np.array(lin, dtype=np.float64)
         self._vel_prev = self._vel.copy()
+        self._ang_vel: tuple[float, float, float] = tuple(ang)
+        self._lidar_offset = np.array([params.lidar_forward_m, 0.0, params.lidar_height_m])
+        # Queries of the state after the last step, kept until the next one (step count, ...).
+        self._pose_cache: tuple[int, FloatArray, FloatArray, FloatArray] | None = None
+        self._joint_cache: tuple[int, FloatArray, FloatArray] | None = None
+        # Contacts need the full query only when a box around the body meets other bodies.
+        self._reach_m = params.length_m + 0.5
         self._pairs: set[tuple[int, int, int]] = set()
         self._contact_events = 0
         self._target_contact_events = 0
@@ -219,12 +226,28 @@ class SimWorld:
             )
         pb.stepSimulation(physicsClientId=c)
         self._steps += 1
-        lin, _ = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
+        lin, ang = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
         self._vel_prev = self._vel
         self._vel = np.array(lin, dtype=np.float64)
+        self._ang_vel = ang
         self._count_contacts()
 
+    def _near_other_bodies(self) -> bool:
+        """Whether any body but the robot and the floor overlaps (broadphase AABBs) a box that
+        holds the whole robot: if none does, the robot touches nothing but the floor."""
+        pos, _, _ = self._head_pose()
+        r = self._reach_m
+        found = pb.getOverlappingObjects(
+            [pos[0] - r, pos[1] - r, pos[2] - r],
+            [pos[0] + r, pos[1] + r, pos[2] + r],
+            physicsClientId=self._client,
+        )
+        skip = (self.robot_id, self._floor_id)
+        return any(uid not in skip for uid, _ in found or ())
+
     def _count_contacts(self) -> None:
+        if not self._pairs and not self._near_other_bodies():
+            return  # no contact now, none before: nothing changes
         points = pb.getContactPoints(bodyA=self.robot_id, physicsClientId=self._client)
         pairs = {
             (int(pt[3]), int(pt[2]), int(pt[4]))
@@ -253,15 +276,21 @@ class SimWorld:
         """The 16 position targets in force, rad (after clamping)."""
         return self._body.joint_targets
 
+    def _joint_states(self) -> tuple[FloatArray, FloatArray]:
+        self._check_open()
+        cache = self._joint_cache
+        if cache is None or cache[0] != self._steps:
+            cache = (self._steps, *self._body.joint_states())
+            self._joint_cache = cache
+        return cache[1], cache[2]
+
     def joint_angles(self) -> FloatArray:
         """The 16 actual joint angles, rad, joint 1 first."""
-        self._check_open()
-        return self._body.joint_angles()
+        return self._joint_states()[0].copy()
 
     def joint_torques(self) -> FloatArray:
         """The 16 joint motor torques of the last step, N·m."""
-        self._check_open()
-        return self._body.joint_torques()
+        return self._joint_states()[1].copy()
 
     def link_positions(self) -> FloatArray:
         """Centres of mass of head, 16 modules and tail, (18, 3) world, metres."""
@@ -271,23 +300,35 @@ class SimWorld:
     # -- ground truth -------------------------------------------------------------------
 
     def _head_pose(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        pos, quat = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=self._client)
-        rot = np.array(pb.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
-        return np.array(pos, dtype=np.float64), np.array(quat, dtype=np.float64), rot
+        """Head centre (3,), quaternion (4,) and rotation (3, 3) after the last step; the
+        arrays are shared until the next step: callers copy before handing them out."""
+        cache = self._pose_cache
+        if cache is None or cache[0] != self._steps:
+            pos, quat = pb.getBasePositionAndOrientation(
+                self.robot_id, physicsClientId=self._client
+            )
+            rot = np.array(pb.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
+            cache = (
+                self._steps,
+                np.array(pos, dtype=np.float64),
+                np.array(quat, dtype=np.float64),
+                rot,
+            )
+            self._pose_cache = cache
+        return cache[1], cache[2], cache[3]
 
     def head_state(self) -> HeadState:
         """Ground truth of the head link (see :class:`HeadState` for frames and units)."""
         self._check_open()
         pos, quat, rot = self._head_pose()
-        _, ang = pb.getBaseVelocity(self.robot_id, physicsClientId=self._client)
         accel = (self._vel - self._vel_prev) / self.dt_s
         specific_world = accel + np.array([0.0, 0.0, GRAVITY_MPS2])
         return HeadState(
-            position_m=pos,
+            position_m=pos.copy(),
             rpy_rad=rotation_to_rpy(rot),
-            quaternion_xyzw=quat,
+            quaternion_xyzw=quat.copy(),
             linear_velocity_mps=self._vel.copy(),
-            angular_velocity_body_radps=rot.T @ np.array(ang, dtype=np.float64),
+            angular_velocity_body_radps=rot.T @ np.array(self._ang_vel, dtype=np.float64),
             specific_force_body_mps2=rot.T @ specific_world,
         )
 
@@ -295,9 +336,7 @@ class SimWorld:
         """The LiDAR optical centre (3,) world, metres, and its 3x3 LiDAR-to-world rotation."""
         self._check_open()
         pos, _, rot = self._head_pose()
-        p = self.body_params
-        offset = np.array([p.lidar_forward_m, 0.0, p.lidar_height_m])
-        return pos + rot @ offset, rot
+        return pos + rot @ self._lidar_offset, rot.copy()
 
     def head_pose_2d(self) -> Pose2D:
         """The LiDAR origin projected on the floor and the head's heading (rad, CCW from x)."""
@@ -322,10 +361,14 @@ class SimWorld:
         ranges = np.full(angles.shape, np.inf)
         if angles.size == 0:
             return ranges
-        origin, rot = self.lidar_pose()
-        local = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+        pos, _, rot = self._head_pose()
+        origin = pos + rot @ self._lidar_offset
+        local = np.zeros((angles.size, 3))
+        local[:, 0] = np.cos(angles)
+        local[:, 1] = np.sin(angles)
         ends = origin + max_range_m * (local @ rot.T)
         start = origin.tolist()
+        inf = math.inf
         for lo in range(0, angles.size, _RAY_BATCH_MAX):
             chunk = ends[lo : lo + _RAY_BATCH_MAX]
             hits = pb.rayTestBatch(
@@ -335,9 +378,10 @@ class SimWorld:
                 collisionFilterMask=_RAY_MASK,
                 physicsClientId=self._client,
             )
-            for i, hit in enumerate(hits):
-                if hit[0] >= 0:
-                    ranges[lo + i] = hit[2] * max_range_m
+            fractions = np.fromiter(
+                (hit[2] if hit[0] >= 0 else inf for hit in hits), np.float64, len(hits)
+            )
+            ranges[lo : lo + len(hits)] = fractions * max_range_m
         return ranges
 
     def contact_count(self) -> int:

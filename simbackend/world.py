@@ -356,7 +356,7 @@ class SimWorld:
         angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
         if not (math.isfinite(max_range_m) and max_range_m > 0.0):
             raise ValueError("max_range_m must be a positive finite number")
-        if not np.all(np.isfinite(angles)):
+        if not np.isfinite(angles).all():
             raise ValueError("angles_rad must be finite")
         ranges = np.full(angles.shape, np.inf)
         if angles.size == 0:

@@ -83,7 +83,7 @@ class LidarEmuParams(BaseModel):
     quality_min: int = Field(default=10, ge=1, le=63)
     motor_pwm_default: int = Field(default=660, ge=0, le=1023)
     reset_time_s: float = Field(default=0.2, ge=0.0, le=5.0)
-    max_write_hold_s: float = Field(default=0.05, ge=0.0, le=0.5)
+    max_write_hold_s: float = Field(default=0.1, ge=0.0, le=0.5)
     model: int = Field(default=0x31, ge=0, le=255)  # major 3 (A3), sub 1
     firmware_major: int = Field(default=1, ge=0, le=255)
     firmware_minor: int = Field(default=29, ge=0, le=255)

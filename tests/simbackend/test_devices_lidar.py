@@ -165,11 +165,12 @@ def test_chunked_writes_deliver_the_same_bytes_and_revolution_times() -> None:
         finally:
             emu.close()
 
-    per_step, chunked = run(0.0), run(0.05)
+    hold_s = LidarEmuParams().max_write_hold_s  # the default
+    per_step, chunked = run(0.0), run(hold_s)
     assert len(per_step[1]) >= 3
-    # the same bytes, but for the nodes still held at the end (at most 0.05 s + a step)
+    # the same bytes, but for the nodes still held at the end (at most the hold + a step)
     assert per_step[0].startswith(chunked[0])
-    assert len(per_step[0]) - len(chunked[0]) <= (0.05 + DT_S) * 16000 * 5
+    assert len(per_step[0]) - len(chunked[0]) <= (hold_s + DT_S) * 16000 * 5
     assert chunked[1] == per_step[1]
     assert per_step[2] >= 0.4 * 240  # a write per step
     assert chunked[2] <= per_step[2] / 4

@@ -483,8 +483,14 @@ class Navigator:
         if self._mode in HOLD_MODES and s.last_targets is not None:
             targets = s.last_targets.copy()
         else:
-            targets = self._gait.targets(t_s, u)
             imu = s.latest_imu
+            guard = self._gait.roll_guard
+            trips = guard.trip_count
+            # the roll guard ramps the wave down while the head rolls too far (the LiDAR
+            # would lose the plane and the body is close to rolling over)
+            targets = self._gait.targets(t_s, u, imu)
+            if guard.trip_count != trips:
+                self._event(t_s, "info", "head rolled too far: gait paused until it settles")
             if imu is not None:
                 targets[0] = self._head.neck_target(t_s, float(targets[0]), imu)
         s.last_targets = targets

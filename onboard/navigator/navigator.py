@@ -60,6 +60,13 @@ class NavigatorParams(BaseModel):
     goal_tolerance_m: float = Field(0.1, gt=0.0, description="arrival radius around the goal")
     max_goal_distance_m: float = Field(100.0, gt=0.0)
     replan_min_interval_s: float = Field(1.0, ge=0.0, description="at most one replan per this")
+    follow_temporal_freq_radps: float | None = Field(
+        4.0,
+        gt=0.0,
+        le=20.0,
+        description="the gait's w_t while following a target (it must outpace the target); "
+        "None keeps the navigation gait",
+    )
     yaw_prediction: bool = Field(
         True, description="propagate the SLAM yaw between scans with the IMU's yaw"
     )
@@ -150,6 +157,7 @@ class Navigator:
         self._follower = TargetFollower(target, steering)
         self._mode = Mode.IDLE
         self._s = _State(pose=start_pose)
+        self._nav_gait: GaitParams | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -188,7 +196,8 @@ class Navigator:
 
     @property
     def gait_params(self) -> GaitParams:
-        return self._gait.params
+        """The navigation gait's parameters (also while following with a faster wave)."""
+        return self._nav_gait if self._nav_gait is not None else self._gait.params
 
     @property
     def los_params(self) -> LosParams:
@@ -213,11 +222,27 @@ class Navigator:
             old = self._mode
             self._mode = new
             self._event(t_s, "mode_changed", f"{old.value} -> {new.value} ({trigger.value})")
+            self._follow_gait(old, new, t_s)
             if new in GAIT_MODES and old not in GAIT_MODES:
                 self._gait.start(t_s)
             elif new not in GAIT_MODES and old in GAIT_MODES:
                 self._gait.stop(t_s)
         return new
+
+    def _follow_gait(self, old: Mode, new: Mode, t_s: float) -> None:
+        """Following uses a faster wave (the snake creeps at ~2 cm/s at the navigation gait,
+        as fast as the targets it follows); the navigation gait comes back afterwards."""
+        w_t = self.params.follow_temporal_freq_radps
+        if w_t is None:
+            return
+        if new is Mode.FOLLOWING and old is not Mode.FOLLOWING:
+            self._nav_gait = self._gait.params
+            self._gait.set_params(
+                self._nav_gait.model_copy(update={"temporal_freq_radps": w_t}), t_s
+            )
+        elif old is Mode.FOLLOWING and new is not Mode.FOLLOWING and self._nav_gait is not None:
+            self._gait.set_params(self._nav_gait, t_s)
+            self._nav_gait = None
 
     # ----------------------------------------------------------------- inputs
     def on_imu(self, sample: ImuSample) -> None:
@@ -386,6 +411,12 @@ class Navigator:
         self._fire(Trigger.FOLLOW, t_s)
 
     def set_gait(self, params: GaitParams, t_s: float) -> None:
+        """New navigation gait parameters (phase-continuous); while following, they take
+        effect with the follow frequency and are restored as given afterwards."""
+        w_t = self.params.follow_temporal_freq_radps
+        if self._nav_gait is not None and w_t is not None:
+            self._nav_gait = params
+            params = params.model_copy(update={"temporal_freq_radps": w_t})
         self._gait.set_params(params, t_s)
 
     def set_steering(self, los: LosParams, steering: SteeringParams) -> None:

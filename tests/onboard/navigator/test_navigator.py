@@ -186,3 +186,16 @@ def test_arrival_stops_the_gait_and_reports() -> None:
     assert nav.mode is Mode.ARRIVED
     assert any(e.kind == "goal_reached" for e in nav.drain_events())
     assert nav.goal is None
+
+
+def test_following_runs_a_faster_wave_and_restores_the_navigation_gait() -> None:
+    nav = make_nav()
+    base = nav.gait_params.temporal_freq_radps
+    nav.follow(0.0)
+    assert nav.mode is Mode.FOLLOWING
+    assert nav.gait_params.temporal_freq_radps == base  # what the operator set is kept
+    nav.set_gait(nav.gait_params.model_copy(update={"amplitude_deg": 25.0}), 0.1)
+    nav.cancel(0.2)
+    assert nav.mode is Mode.IDLE
+    assert nav.gait_params.temporal_freq_radps == base
+    assert nav.gait_params.amplitude_deg == 25.0

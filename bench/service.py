@@ -1,0 +1,299 @@
+"""The onboard service in real time against the simulation: loop timing and memory.
+
+Runs :class:`onboard.service.OnboardService` on the ordinary asyncio event loop (as on the
+robot: wall-clock time) while a thread steps the simulation rig (pybullet world, emulated LiDAR,
+IMU and FPGA) paced to the wall clock at 240 Hz; an operator client sends a scene's goal so the
+robot creeps, maps and plans while we measure. Reports:
+
+- control-loop lateness p50 / p99 (ms): how late each 50 Hz tick ran after its due time
+  (t0 + k·period), from the service's own ``LoopStats``;
+- event-loop lag p99 (ms): how late a 50 ms sleep returns, the service's lag monitor;
+- the peer, in the same run: a bare asyncio loop in a subprocess with the same 50 Hz timer and
+  50 ms sleep, nothing else on it, so the machine's own jitter shows beside ours;
+- peak resident memory of this process (pybullet and the rig are in it, so this over-counts),
+  and the onboard-only peak in a subprocess that builds the service with the default
+  50 m x 50 m map without importing pybullet or simbackend, feeds the SLAM scans and plans once.
+
+Goals (DESIGN §12, issue 7): p99 lateness <= 2 ms, lag <= 5 ms, onboard memory < 300 MB.
+Absolute times drift with the load of this shared machine: read ours beside the peer's.
+
+    .venv/bin/python bench/service.py                 # 60 s, scene "open"
+    .venv/bin/python bench/service.py --duration 20   # shorter while developing
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import resource
+import secrets
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+# Run as a script, this file's folder comes first on sys.path and bench/protocol.py would
+# shadow the ``protocol`` package; drop that entry before importing it.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+
+from hostlink.client import RobotClient  # noqa: E402
+from onboard.service import LoopStats, OnboardService  # noqa: E402
+from protocol.uplink import Role  # noqa: E402
+from simbackend.mission import MissionOptions, build_config  # noqa: E402
+from simbackend.rig import SimRig  # noqa: E402
+from simbackend.scenes import load_scene  # noqa: E402
+
+PEER_CODE = r"""
+import asyncio, json, sys
+import numpy as np
+
+async def main(duration_s):
+    loop = asyncio.get_running_loop()
+    late, lag = [], []
+    async def ticks():
+        period = 0.02
+        t0 = loop.time(); k = 0
+        while True:
+            k += 1
+            due = t0 + k * period
+            await asyncio.sleep(max(0.0, due - loop.time()))
+            late.append(max(0.0, loop.time() - due))
+    async def lags():
+        while True:
+            t = loop.time()
+            await asyncio.sleep(0.05)
+            lag.append(max(0.0, loop.time() - t - 0.05))
+    tasks = [asyncio.create_task(ticks()), asyncio.create_task(lags())]
+    await asyncio.sleep(duration_s)
+    for t in tasks:
+        t.cancel()
+    pct = lambda v, q: float(np.percentile(v, q) * 1e3) if v else float("nan")
+    print(json.dumps({"p50_ms": pct(late, 50), "p99_ms": pct(late, 99),
+                      "lag_p99_ms": pct(lag, 99), "ticks": len(late)}))
+
+asyncio.run(main(float(sys.argv[1])))
+"""
+
+ONBOARD_MEMORY_CODE = r"""
+import json, math, sys, tempfile
+from pathlib import Path
+import numpy as np
+from onboard.config import config_from_mapping
+from onboard.datatypes import LaserScan
+from onboard.service import OnboardService
+
+state = tempfile.mkdtemp(prefix="snake-bench-")
+config = config_from_mapping({"service": {"state_directory": state}}, env={})
+assert tuple(config.slam.map_size_m) == (50.0, 50.0), config.slam.map_size_m
+service = OnboardService(config)
+# a 10 m x 8 m room seen from a creeping robot: 1600 beams per scan, 10 Hz, 30 s of scans
+angles = np.linspace(-math.pi, math.pi, 1600, endpoint=False)
+rng = np.random.default_rng(0)
+for k in range(300):
+    x = 0.01 * k
+    c, s = np.cos(angles), np.sin(angles)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (6.0 - x) / c, (-4.0 - x) / np.where(c < 0, c, -1))
+        ty = np.where(s > 0, 4.0 / s, -4.0 / np.where(s < 0, s, -1))
+    ranges = np.minimum(np.abs(tx), np.abs(ty)) + rng.normal(0, 0.01, angles.size)
+    service.slam.process_scan(LaserScan(stamp_s=0.1 * k, angles_rad=angles, ranges_m=ranges))
+view = service.slam.occupancy_view()
+service.planner.plan(view, service.slam.pose, (3.0, 2.0))
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over exec from the (pybullet) parent
+hwm_kb = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
+print(json.dumps({
+    "peak_rss_mb": hwm_kb / 1024.0,
+    "map_cells": int(view.cells.size),
+    "pybullet_loaded": "pybullet" in sys.modules,
+    "simbackend_loaded": any(m.startswith("simbackend") for m in sys.modules),
+}))
+"""
+
+
+class RealtimeStepper(threading.Thread):
+    """Steps ``rig`` in its own thread so simulated time follows the wall clock (240 Hz)."""
+
+    def __init__(self, rig: SimRig) -> None:
+        super().__init__(name="rig-stepper", daemon=True)
+        self.rig = rig
+        self.stop_event = threading.Event()
+        self.max_behind_s = 0.0
+        self._wall0 = time.monotonic()
+        self._sim0 = rig.time_s
+
+    def run(self) -> None:
+        rig = self.rig
+        while not self.stop_event.is_set():
+            target = self._sim0 + (time.monotonic() - self._wall0)
+            behind = target - rig.time_s
+            self.max_behind_s = max(self.max_behind_s, behind)
+            steps = 0
+            while rig.next_event_time() <= target and steps < 24:
+                rig.step()
+                steps += 1
+            wait = rig.next_event_time() - (self._sim0 + (time.monotonic() - self._wall0))
+            if wait > 0:
+                time.sleep(wait)
+
+
+def _pct(values: Any, q: float) -> float:
+    arr = np.fromiter(values, dtype=np.float64)
+    return float(np.percentile(arr, q) * 1e3) if arr.size else math.nan
+
+
+async def _run_service(
+    rig: SimRig, scene_name: str, duration_s: float, tmp: Path
+) -> dict[str, Any]:
+    scene = rig.scene
+    token = secrets.token_urlsafe(24)
+    token_file = tmp / "token"
+    token_file.write_text(token + "\n", encoding="utf-8")
+    token_file.chmod(0o600)
+    config = build_config(scene, rig, MissionOptions(), tmp / "state", token_file)
+    service = OnboardService(config, usb_backend=rig.usb_backend)
+    service.stats = LoopStats.new(window=10**6)  # keep every tick of the run
+    loop = asyncio.get_running_loop()
+    port_ready: asyncio.Future[int] = loop.create_future()
+
+    def started(port: int) -> None:
+        if not port_ready.done():
+            port_ready.set_result(port)
+
+    service.set_on_started(started)
+    peer = await asyncio.create_subprocess_exec(
+        sys.executable, "-c", PEER_CODE, str(duration_s), stdout=asyncio.subprocess.PIPE
+    )
+    async with asyncio.TaskGroup() as tg:
+        svc_task = tg.create_task(service.run())
+        port = await asyncio.wait_for(port_ready, 10.0)
+        async with RobotClient(f"ws://127.0.0.1:{port}/", token, Role.OPERATOR) as client:
+            await asyncio.sleep(2.0)
+            goal = scene.goals[0]
+            await client.set_goal(goal.x, goal.y)
+            await asyncio.sleep(duration_s - 2.0)
+        service.request_shutdown()
+        await svc_task
+    peer_out, _ = await peer.communicate()
+    stats = service.stats
+    pose = service.navigator.pose
+    return {
+        "scene": scene_name,
+        "duration_s": duration_s,
+        "ticks": stats.ticks,
+        "overruns": stats.overruns,
+        "lateness_p50_ms": _pct(stats.lateness_s, 50),
+        "lateness_p99_ms": _pct(stats.lateness_s, 99),
+        "lateness_max_ms": _pct(stats.lateness_s, 100),
+        "lag_p99_ms": _pct(stats.lag_s, 99),
+        "slam_updates": service.slam_updates,
+        "plans": len(service.planning_times_s),
+        "final_mode": service.navigator.mode.value,
+        "moved_m": math.hypot(pose.x_m - scene.start.x, pose.y_m - scene.start.y),
+        "peer": json.loads(peer_out.decode() or "{}"),
+    }
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory (VmHWM), MB."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _onboard_memory() -> dict[str, Any]:
+    proc = subprocess.run(
+        [sys.executable, "-c", ONBOARD_MEMORY_CODE],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+        cwd=Path(__file__).resolve().parents[1],
+    )
+    if proc.returncode != 0:
+        return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr else "failed"}
+    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="wall seconds (default 60)")
+    parser.add_argument("--scene", default="open")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.duration < 5.0:
+        parser.error("--duration must be at least 5 s")
+    with (
+        tempfile.TemporaryDirectory(prefix="snake-bench-") as tmp,
+        SimRig(load_scene(args.scene), seed=args.seed) as rig,
+    ):
+        stepper = RealtimeStepper(rig)
+        stepper.start()
+        try:
+            run = asyncio.run(
+                asyncio.wait_for(
+                    _run_service(rig, args.scene, args.duration, Path(tmp)), args.duration + 60.0
+                )
+            )
+        finally:
+            stepper.stop_event.set()
+            stepper.join(timeout=5.0)
+        run["sim_max_behind_s"] = stepper.max_behind_s
+        run["sim_time_s"] = rig.time_s
+    run["peak_rss_mb_with_pybullet"] = _peak_rss_mb()
+    run["onboard_only"] = _onboard_memory()
+    peer = run["peer"]
+    print(f"service in real time, scene {args.scene}, {args.duration:.0f} s, pid {os.getpid()}")
+    print(f"{'':28s}{'ours':>10s}{'bare loop':>12s}{'goal':>8s}")
+    print(
+        f"{'control lateness p50 (ms)':28s}{run['lateness_p50_ms']:10.3f}"
+        f"{peer.get('p50_ms', math.nan):12.3f}"
+    )
+    print(
+        f"{'control lateness p99 (ms)':28s}{run['lateness_p99_ms']:10.3f}"
+        f"{peer.get('p99_ms', math.nan):12.3f}{'<= 2':>8s}"
+    )
+    print(
+        f"{'event-loop lag p99 (ms)':28s}{run['lag_p99_ms']:10.3f}"
+        f"{peer.get('lag_p99_ms', math.nan):12.3f}{'<= 5':>8s}"
+    )
+    print(f"control lateness max {run['lateness_max_ms']:.1f} ms, overruns {run['overruns']}")
+    print(
+        f"ticks {run['ticks']}, SLAM updates {run['slam_updates']}, plans {run['plans']}, "
+        f"moved {run['moved_m']:.2f} m, final mode {run['final_mode']}"
+    )
+    print(
+        f"simulation kept up: max {run['sim_max_behind_s'] * 1e3:.0f} ms behind the wall clock "
+        f"({run['sim_time_s']:.1f} s simulated)"
+    )
+    print(f"peak RSS of this process (pybullet inside): {run['peak_rss_mb_with_pybullet']:.0f} MB")
+    mem = run["onboard_only"]
+    if "error" in mem:
+        print(f"onboard-only memory: failed: {mem['error']}")
+    else:
+        print(
+            f"onboard-only peak RSS (50 m x 50 m map, {mem['map_cells']} cells, pybullet loaded: "
+            f"{mem['pybullet_loaded']}): {mem['peak_rss_mb']:.0f} MB  (goal < 300)"
+        )
+    with contextlib.suppress(OSError):
+        print(json.dumps(run))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -165,12 +165,16 @@ class HectorSlam:
         """
         p = self.params
         stamp = float(scan.stamp_s)
+        points, times = self._scan_points(scan)
+        if times is not None and times.size and math.isfinite(stamp):
+            # The scan's time is its latest beam's: a last beam stamped early (an angle that
+            # wrapped past 360°) must not move the whole scan back in time.
+            stamp = max(stamp, float(times.max()))
         if not math.isfinite(stamp) or (self._stamp is not None and stamp < self._stamp):
             return self._reject(stamp, "scan stamp not finite or earlier than the last one")
         dt = 0.0 if self._stamp is None else stamp - self._stamp
         predicted = self._predict(stamp, dt, motion_prior)
 
-        points, times = self._scan_points(scan)
         if p.tilt_compensation and points.shape[0]:
             beam_times = times if times is not None else np.full(points.shape[0], stamp)
             attitude = self._imu.attitude_at(beam_times)

@@ -187,6 +187,34 @@ def test_per_point_times_undo_the_distortion_of_a_turn() -> None:
     assert errors[True] < 0.3 * errors[False]
 
 
+def test_a_last_beam_stamped_a_revolution_early_does_not_move_the_scan_back() -> None:
+    # A revolution whose last angle wrapped past 360 deg gets its last beam (and the scan's
+    # stamp) timed at the revolution's start; the scan's time must stay its latest beam's, and
+    # the poses those of the same scans with their true times.
+    world = _off_grid(office_world())
+    poses: dict[bool, list[Pose2D]] = {}
+    for early in (False, True):
+        rng = np.random.default_rng(6)
+        pose = Pose2D(1.0, 3.0, 0.0)
+        slam = HectorSlam(SlamParams(), pose)
+        poses[early] = []
+        for k in range(4):
+            scan = make_scan(world, pose, 0.1 * k, rng)
+            times = np.linspace(0.1 * k - 0.1, 0.1 * k, scan.beam_count)
+            stamp = scan.stamp_s
+            if early:
+                times[-1] -= 0.1
+                stamp = float(times[-1])
+            update = slam.process_scan(
+                LaserScan(stamp, scan.angles_rad, scan.ranges_m, point_times_s=times)
+            )
+            assert update.match_ok, update.reason
+            assert update.stamp_s == pytest.approx(float(times.max()))
+            poses[early].append(update.pose)
+    for a, b in zip(poses[False], poses[True], strict=True):
+        assert a.distance_to(b) < 1e-3
+
+
 def test_tilted_head_scans_are_matched_but_not_mapped() -> None:
     world = _off_grid(office_world())
     poses = loop_path(1.0, 0.1)

@@ -349,7 +349,13 @@ class FpgaDriver:
                     continue
                 except TimeoutError:
                     cmd = _Command(link.Ping)  # idle: make sure the device is still there
-            reply = await self._exchange(loop, cmd.build)
+            try:
+                reply = await self._exchange(loop, cmd.build)
+            except BaseException:
+                # the device vanished (or we are cancelled) mid-exchange: the caller must
+                # hear "no answer" now, not after its own timeout
+                self._resolve(cmd, None)
+                raise
             if isinstance(reply, link.JointState):
                 self._resolve(cmd, self.latest)
             else:

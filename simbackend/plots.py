@@ -77,9 +77,15 @@ def plot_map(
     for c in planned:
         xs.append(c[:, 0])
         ys.append(c[:, 1])
+    if view is not None:
+        known = np.nonzero(view.cells != CELL_UNKNOWN)
+        if known[0].size:
+            res = view.resolution_m
+            xs.append(view.origin_x_m + (known[1] + 0.5) * res)
+            ys.append(view.origin_y_m + (known[0] + 0.5) * res)
     if xs:
         allx, ally = np.concatenate(xs), np.concatenate(ys)
-        pad = 1.0
+        pad = 0.3
         ax.set_xlim(float(allx.min()) - pad, float(allx.max()) + pad)
         ax.set_ylim(float(ally.min()) - pad, float(ally.max()) + pad)
     ax.set_aspect("equal")

@@ -81,8 +81,8 @@ def plot_map(
         known = np.nonzero(view.cells != CELL_UNKNOWN)
         if known[0].size:
             res = view.resolution_m
-            xs.append(view.origin_x_m + (known[1] + 0.5) * res)
-            ys.append(view.origin_y_m + (known[0] + 0.5) * res)
+            xs.append(np.asarray(view.origin_x_m + (known[1] + 0.5) * res, dtype=np.float64))
+            ys.append(np.asarray(view.origin_y_m + (known[0] + 0.5) * res, dtype=np.float64))
     if xs:
         allx, ally = np.concatenate(xs), np.concatenate(ys)
         pad = 0.3

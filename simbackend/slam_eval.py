@@ -19,6 +19,8 @@ positions, RMSE and maximum over all scans. Units: metres, radians, seconds (sim
 from __future__ import annotations
 
 import math
+import os
+import select
 import tempfile
 import time
 from collections.abc import Callable
@@ -109,7 +111,7 @@ def spiral_course(
     first_side_m: float = 6.0,
     shrink_m: float = 1.0,
     radius_m: float = 1.0,
-    speed_mps: float = 0.02,
+    speed_mps: float = 0.015,
 ) -> Course:
     """An inward square spiral of left turns in the start frame, cut at ``length_m``.
 
@@ -161,6 +163,20 @@ class _SteppedWorld(SimWorld):
             hook(self.time_s)
 
 
+def _read_ready(port: serial.Serial) -> bytes:
+    """Everything the port holds now. ``poll`` first: a tty's poll flushes the line
+    discipline's queue, so bytes written in this step are seen in this step (DESIGN §4)."""
+    poller = select.poll()
+    poller.register(port.fileno(), select.POLLIN)
+    data = b""
+    while poller.poll(0):
+        chunk = os.read(port.fileno(), 65536)
+        if not chunk:
+            break
+        data += chunk
+    return data
+
+
 class _Host:
     """The robot side of the two serial links, decoding as the drivers do, feeding the SLAM."""
 
@@ -206,9 +222,9 @@ class _Host:
         self._record_truth()
         self._lidar.on_step(now_s)
         self._imu.on_step(now_s)
-        for frame in self._imu_decoder.feed(self._imu_port.read(65536)):
+        for frame in self._imu_decoder.feed(_read_ready(self._imu_port)):
             self._imu_frame(frame, now_s)
-        for event in self._lidar_decoder.feed(self._lidar_port.read(65536)):
+        for event in self._lidar_decoder.feed(_read_ready(self._lidar_port)):
             if isinstance(event, rplidar.Revolution) and event.angles_rad.size:
                 self._revolution(event, now_s)
 

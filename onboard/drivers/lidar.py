@@ -262,10 +262,12 @@ def revolution_to_scan(
     ccw = np.mod(params.mount_yaw_rad - cw + math.pi, _TWO_PI) - math.pi
     ranges = np.asarray(rev.distances_m, dtype=np.float64).copy()
     ranges[~(ranges > 0.0)] = np.nan  # 0 = no return (nan stays nan)
-    progress = np.mod(cw - cw[0], _TWO_PI) / _TWO_PI
+    # progress round the revolution from the start node; unwrapped, so a last beam whose
+    # angle wrapped past 360 deg counts as the end of this revolution, not its start
+    progress = np.clip((np.unwrap(cw) - cw[0]) / _TWO_PI, 0.0, 1.0) if cw.size else cw
     times = arrival_s - period_s * (1.0 - progress)
     return LaserScan(
-        stamp_s=float(times[-1]),
+        stamp_s=float(times.max()) if times.size else arrival_s,
         angles_rad=ccw,
         ranges_m=ranges,
         range_min_m=params.range_min_m,

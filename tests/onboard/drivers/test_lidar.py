@@ -183,6 +183,18 @@ def test_revolution_to_scan_spreads_times_by_angle() -> None:
     assert scan.stamp_s == pytest.approx(9.975)
 
 
+def test_a_last_beam_wrapped_past_a_full_turn_ends_the_revolution() -> None:
+    """1615 beams: the last one's angle reads 0.00 deg again; it is the newest, not the oldest."""
+    step = 2.0 * math.pi / 1615
+    cw = np.mod(np.arange(1616) * step + 0.001, 2.0 * math.pi)[1:]
+    cw[-1] = 0.0
+    rev = rplidar.Revolution(cw, np.ones(cw.size), np.full(cw.size, 40, np.uint8))
+    scan = revolution_to_scan(rev, 10.0, 0.1, LidarParams(mount_yaw_rad=0.0))
+    assert scan.point_times_s is not None
+    assert np.all(np.diff(scan.point_times_s) >= 0.0)
+    assert scan.stamp_s == pytest.approx(10.0, abs=1e-6)
+
+
 def test_drivers_satisfy_the_service_interfaces() -> None:
     from onboard.drivers import (
         FpgaDriver,

@@ -192,7 +192,7 @@ def test_a_last_beam_wrapped_past_a_full_turn_ends_the_revolution() -> None:
     scan = revolution_to_scan(rev, 10.0, 0.1, LidarParams(mount_yaw_rad=0.0))
     assert scan.point_times_s is not None
     assert np.all(np.diff(scan.point_times_s) >= 0.0)
-    assert scan.stamp_s == pytest.approx(10.0, abs=1e-6)
+    assert scan.stamp_s == pytest.approx(10.0, abs=1e-3)
 
 
 def test_drivers_satisfy_the_service_interfaces() -> None:

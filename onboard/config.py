@@ -71,6 +71,12 @@ class ServiceConfig(_Section):
     watchdog_max_lateness_ms: float = Field(
         20.0, gt=0.0, description="WATCHDOG=1 only while p99 control lateness is below this"
     )
+    map_view_resolution_m: float | None = Field(
+        0.05,
+        gt=0.0,
+        description="cell size of the map the planner and the host see (a whole multiple of "
+        "slam.map_resolution_m; None: the SLAM's own); saved maps keep the SLAM's",
+    )
     state_directory: Path = Path("/var/lib/snake-onboard")
     save_map_on_exit: bool = True
 

@@ -342,8 +342,15 @@ class OnboardService:
             self.slam.add_imu(sample)
         return self.slam.process_scan(scan)
 
+    def _working_view(self) -> OccupancyView:
+        """The map at the planner's and the uplink's resolution (the SLAM may be finer)."""
+        fine = self.config.slam.map_resolution_m
+        coarse = self.config.service.map_view_resolution_m
+        factor = max(1, round(coarse / fine)) if coarse is not None else 1
+        return self.slam.occupancy_view(fine * factor if factor > 1 else None)
+
     def _map_job(self, check: Any) -> tuple[OccupancyView, object | None]:
-        view = self.slam.occupancy_view()
+        view = self._working_view()
         verdict = None
         if check is not None:
             path, robot_xy, progress = check
@@ -360,7 +367,7 @@ class OnboardService:
                 continue
             view = self.view
             if view is None:
-                view = await loop.run_in_executor(self._slam_pool, self.slam.occupancy_view)
+                view = await loop.run_in_executor(self._slam_pool, self._working_view)
                 self.view = view
             result = await loop.run_in_executor(
                 self._plan_pool, self.planner.plan, view, req.start, req.goal

@@ -1,7 +1,10 @@
 """Parameters of the grid SLAM, gathered in one frozen model.
 
-Defaults follow the reference implementation (hector_slam's hector_mapping, DESIGN §6): 0.05 m
-cells (its launch file), three resolution levels, 5 Gauss-Newton iterations on the finest level
+Defaults follow the reference implementation (hector_slam's hector_mapping, DESIGN §6): 0.025 m
+cells (hector_mapping's node default; its launch file uses 0.05 m, but at 0.05 m the matched
+pose of the slowly creeping snake lags by about a centimetre, which the map accumulates: 16 cm
+ATE over a 20 m pybullet run against 1.5 cm at 0.025 m, bench/slam_sim.py), three resolution
+levels, 5 Gauss-Newton iterations on the finest level
 and 3 on coarser ones plus one before the loop, rotation steps clamped to ±0.2 rad, log-odds
 updates of p=0.4 (free) and p=0.9 (occupied), map updates after 0.4 m or 0.06 rad of motion,
 points nearer than 0.4 m dropped. The IMU limit of 1.5° is the LiDAR's tolerance to tilt.
@@ -20,7 +23,7 @@ class SlamParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     # The map.
-    map_resolution_m: float = Field(0.05, gt=0.0, le=1.0)
+    map_resolution_m: float = Field(0.025, gt=0.0, le=1.0)
     map_size_m: tuple[float, float] = (50.0, 50.0)
     map_grows: bool = True
     map_max_size_m: float = Field(400.0, gt=0.0)

@@ -85,7 +85,8 @@ def test_coarser_view_and_changed_tiles(twenty_metres: tuple[HectorSlam, np.ndar
     fine = slam.occupancy_view()
     coarse = slam.occupancy_view(0.2)
     assert coarse.resolution_m == pytest.approx(0.2)
-    assert coarse.shape == (fine.shape[0] // 4, fine.shape[1] // 4)
+    k = round(0.2 / fine.resolution_m)
+    assert coarse.shape == (fine.shape[0] // k, fine.shape[1] // k)
     assert coarse.occupied().sum() > 0
     with pytest.raises(ValueError):
         slam.occupancy_view(0.07)
@@ -338,7 +339,8 @@ def test_fixed_size_map_drops_what_does_not_fit() -> None:
     world = _off_grid(office_world())
     params = SlamParams(map_size_m=(9.6, 9.6), map_grows=False)
     slam, errors = _run(world, loop_path(1.0, 0.05), params=params)
-    assert slam.occupancy_view().shape == (192, 192)
+    side = round(9.6 / params.map_resolution_m)
+    assert slam.occupancy_view().shape == (side, side)
     assert errors.max() < 0.05
 
 

@@ -145,7 +145,13 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if args.max_scans > 0:
         records = records[: args.max_scans]
-    params = SlamParams(map_resolution_m=args.resolution)
+    # the logs come from wheeled robots: faster than the snake, so wider match limits
+    params = SlamParams(
+        map_resolution_m=args.resolution,
+        max_correction_m=0.5,
+        max_correction_rad=0.5,
+        max_speed_mps=2.0,
+    )
     slam, updates, times_ms, points = replay(records, params, args.odometry)
     view = slam.occupancy_view()
     exact, near = endpoint_consistency(view, points)

@@ -50,8 +50,11 @@ class SlamParams(BaseModel):
 
     # Match acceptance: a match is rejected when it moves the pose further than these from the
     # prediction, or when too few end points that land on known cells land near walls.
-    max_correction_m: float = Field(0.5, gt=0.0)
-    max_correction_rad: float = Field(0.5, gt=0.0)
+    # The snake creeps at a few cm/s, so between two scans (0.1 s) the gyro-seeded prediction
+    # is off by millimetres: a match that moves it by decimetres is a bad scan (a rolled head
+    # in a turn), not motion. Wheeled robots want more (slam-replay uses 0.5 m / 0.5 rad).
+    max_correction_m: float = Field(0.15, gt=0.0)
+    max_correction_rad: float = Field(0.3, gt=0.0)
     min_inlier_share: float = Field(0.5, ge=0.0, le=1.0)
     min_known_share: float = Field(0.3, ge=0.0, le=1.0)
     # After this many rejections in a row the inlier test relaxes to ``relaxed_inlier_share``,
@@ -61,7 +64,7 @@ class SlamParams(BaseModel):
 
     # Motion prediction between scans.
     predict_velocity: bool = True
-    max_speed_mps: float = Field(2.0, gt=0.0)
+    max_speed_mps: float = Field(0.5, gt=0.0)
     max_yaw_rate_radps: float = Field(3.0, gt=0.0)
     # The last velocity is extrapolated only over gaps up to this long, and for at most this
     # long after the last accepted match (bad scans in between are dead-reckoned).

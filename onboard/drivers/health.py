@@ -25,9 +25,10 @@ State table (every driver)::
 
 from __future__ import annotations
 
+import asyncio
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
@@ -182,3 +183,35 @@ class RateMeter:
     def rate_hz(self) -> float:
         i = self._interval_s
         return 0.0 if math.isnan(i) or i <= 0.0 else 1.0 / i
+
+
+async def run_sessions(
+    health: HealthTracker,
+    backoff: Backoff,
+    session: Callable[[], Awaitable[None]],
+    failures: Mapping[type[Exception], DeviceState | None],
+) -> None:
+    """A driver's ``run()``: ``session()`` again and again until cancelled.
+
+    A session that ends with one of the ``failures`` exceptions puts the health into the state
+    mapped to it (``None``: the session already set the state) with the exception's text, and
+    the next session starts after the backoff delay; anything else propagates. On the way out
+    (cancellation) the state becomes STOPPED.
+    """
+    loop = asyncio.get_running_loop()
+    kinds = tuple(failures)
+    first = True
+    try:
+        while True:
+            if not first:
+                health.restarts += 1
+            first = False
+            try:
+                await session()
+            except kinds as exc:
+                state = next(s for k, s in failures.items() if isinstance(exc, k))
+                if state is not None:
+                    health.set_state(state, loop.time(), str(exc))
+            await asyncio.sleep(backoff.next_delay_s())
+    finally:
+        health.set_state(DeviceState.STOPPED, loop.time())

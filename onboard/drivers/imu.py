@@ -35,6 +35,7 @@ from onboard.drivers.health import (
     DeviceHealth,
     DeviceState,
     HealthTracker,
+    run_sessions,
 )
 from onboard.drivers.mailbox import Mailbox
 from onboard.drivers.serialport import PortGone, SerialPort, close_port, open_port
@@ -104,21 +105,13 @@ class WitImuDriver:
         """Stream until cancelled; failures are reported in ``health()`` and retried."""
         loop = asyncio.get_running_loop()
         self._health.set_state(DeviceState.STARTING, loop.time())
-        first = True
-        try:
-            while True:
-                if not first:
-                    self._health.restarts += 1
-                first = False
-                try:
-                    await self._session(loop)
-                except PortGone as exc:
-                    self._health.set_state(DeviceState.UNPLUGGED, loop.time(), str(exc))
-                except _Restart:
-                    pass  # state and error were set when it went stale
-                await asyncio.sleep(self._backoff.next_delay_s())
-        finally:
-            self._health.set_state(DeviceState.STOPPED, loop.time())
+        # a stale stream (_Restart) has set its state and error when it went stale
+        await run_sessions(
+            self._health,
+            self._backoff,
+            lambda: self._session(loop),
+            {PortGone: DeviceState.UNPLUGGED, _Restart: None},
+        )
 
     async def _session(self, loop: asyncio.AbstractEventLoop) -> None:
         p = self.params

@@ -47,6 +47,7 @@ from onboard.drivers.health import (
     DeviceHealth,
     DeviceState,
     HealthTracker,
+    run_sessions,
 )
 from onboard.drivers.mailbox import Mailbox
 from onboard.drivers.serialport import PortGone, SerialPort, close_port, open_port
@@ -135,24 +136,16 @@ class RplidarDriver:
     async def run(self) -> None:
         """Scan until cancelled; failures are reported in ``health()`` and retried."""
         loop = asyncio.get_running_loop()
-        first = True
-        try:
-            while True:
-                if not first:
-                    self._health.restarts += 1
-                first = False
-                try:
-                    await self._session(loop)
-                except PortGone as exc:
-                    self._health.set_state(DeviceState.UNPLUGGED, loop.time(), str(exc))
-                except _Stall as exc:
-                    self._stalls += 1
-                    self._health.set_state(DeviceState.STALLED, loop.time(), str(exc))
-                except _HealthError as exc:
-                    self._health.set_state(DeviceState.DEVICE_ERROR, loop.time(), str(exc))
-                await asyncio.sleep(self._backoff.next_delay_s())
-        finally:
-            self._health.set_state(DeviceState.STOPPED, loop.time())
+        await run_sessions(
+            self._health,
+            self._backoff,
+            lambda: self._session(loop),
+            {
+                PortGone: DeviceState.UNPLUGGED,
+                _Stall: DeviceState.STALLED,
+                _HealthError: DeviceState.DEVICE_ERROR,
+            },
+        )
 
     # -- one session: open, start, stream ---------------------------------------------------
 
@@ -203,6 +196,7 @@ class RplidarDriver:
             for event in self._decoder.feed(data) if data else ():
                 if isinstance(event, answer):
                     return event
+        self._stalls += 1
         raise _Stall(f"no answer to {command.name} within {self.params.request_timeout_s} s")
 
     async def _stream(self, loop: asyncio.AbstractEventLoop, port: SerialPort) -> None:
@@ -214,6 +208,7 @@ class RplidarDriver:
             now = loop.time()
             if now >= deadline - TIME_EPS_S:
                 waited = p.start_timeout_s if math.isnan(last_arrival_s) else p.stall_timeout_s
+                self._stalls += 1
                 raise _Stall(f"no revolution for {waited} s")
             data = await port.read_some(deadline - now)
             if not data:

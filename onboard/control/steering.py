@@ -48,7 +48,10 @@ class SteeringParams(BaseModel):
         0.05, ge=0.0, description="incremental gain on the heading error, per update"
     )
     k_d_s: float = Field(0.02, ge=0.0, description="incremental gain on its rate, seconds")
-    u_lim_deg: float = Field(15.0, gt=0.0, le=60.0, description="|u| limit, degrees")
+    # 20 deg: the planner's heading-aligned start arcs go down to 0.35-0.6 m radius, which
+    # u = 15 deg cannot hold (rooms scene: 30 cm off the path); at w_n = 1.0 rad the head
+    # roll stays at ~3 deg p95 up to |u| = 20 deg (docs/control.md)
+    u_lim_deg: float = Field(20.0, gt=0.0, le=60.0, description="|u| limit, degrees")
     rate_hz: float = Field(10.0, gt=0.0, le=1000.0, description="update rate of the law")
     u_rate_limit_dps: float | None = Field(
         2.0, gt=0.0, description="|du/dt| limit, deg/s (None = the paper's, unlimited)"

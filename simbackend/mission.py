@@ -80,6 +80,9 @@ class MissionResult:
     recording: Recording
 
 
+PROGRESS_EVERY_S = 20.0  # simulated seconds between progress lines
+
+
 def default_time_limit_s(scene: Scene) -> float:
     """Room for the snake at ~3 cm/s over 3× the straight-line legs, plus start-up."""
     legs = 0.0
@@ -212,7 +215,9 @@ async def _drive(
                     f"time limit reached on goal {i + 1} in mode {service.navigator.mode.value}"
                 )
             try:
-                msg = await asyncio.wait_for(anext(events), timeout=min(remaining, 5.0))
+                msg = await asyncio.wait_for(
+                    anext(events), timeout=min(remaining, PROGRESS_EVERY_S)
+                )
             except TimeoutError:
                 pose = service.navigator.pose
                 say(
@@ -270,7 +275,7 @@ async def _follow(
         if remaining <= 1e-3:
             return ""
         try:
-            msg = await asyncio.wait_for(anext(events), timeout=min(remaining, 5.0))
+            msg = await asyncio.wait_for(anext(events), timeout=min(remaining, PROGRESS_EVERY_S))
         except TimeoutError:
             say(f"t={loop.time():7.1f}s following, mode={service.navigator.mode.value}")
             continue

@@ -381,7 +381,7 @@ class Ping(_Command):
     type: Literal["ping"] = "ping"
 
 
-Command = Annotated[
+_Commands = (
     SetGoal
     | Cancel
     | Stop
@@ -394,26 +394,10 @@ Command = Annotated[
     | SaveMap
     | Release
     | Resume
-    | Ping,
-    Field(discriminator="type"),
-]
-ClientMessage = Annotated[
-    Hello
-    | SetGoal
-    | Cancel
-    | Stop
-    | Estop
-    | ReleaseEstop
-    | SetMode
-    | SetGait
-    | SetSteering
-    | GetMap
-    | SaveMap
-    | Release
-    | Resume
-    | Ping,
-    Field(discriminator="type"),
-]
+    | Ping
+)
+Command = Annotated[_Commands, Field(discriminator="type")]
+ClientMessage = Annotated[Hello | _Commands, Field(discriminator="type")]
 
 
 # --------------------------------------------------------------------------- robot -> client

@@ -238,6 +238,8 @@ async def _drive(
                 return reached, f"goal {i + 1}: planning failed: {msg.message}"
             if kind is EventKind.FAULT_RAISED:
                 return reached, f"goal {i + 1}: fault: {msg.message}"
+            if kind is EventKind.STOPPED:
+                return reached, f"goal {i + 1}: stopped: {msg.message}"
             if kind is EventKind.ESTOP:
                 return reached, f"goal {i + 1}: e-stopped: {msg.message}"
     return reached, ""

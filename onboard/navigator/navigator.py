@@ -70,6 +70,16 @@ class NavigatorParams(BaseModel):
     yaw_prediction: bool = Field(
         True, description="propagate the SLAM yaw between scans with the IMU's yaw"
     )
+    stall_timeout_s: float = Field(
+        60.0,
+        ge=0.0,
+        description="stop and report when the path still to go has not shrunk by "
+        "stall_min_progress_m for this long while tracking (stuck against something, or the "
+        "pose no longer moves); 0: never",
+    )
+    stall_min_progress_m: float = Field(
+        0.1, gt=0.0, description="the least progress along the path per stall_timeout_s"
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +142,8 @@ class _State:
     last_targets: npt.NDArray[np.float64] | None = None
     steering_rad: float = 0.0
     last_los: LosOutput | None = None
+    # (time, path still to go) when the robot last made stall_min_progress_m of progress
+    progress_ref: tuple[float, float] | None = None
 
 
 class Navigator:
@@ -221,6 +233,7 @@ class Navigator:
         if new is not self._mode:
             old = self._mode
             self._mode = new
+            self._s.progress_ref = None
             self._event(t_s, "mode_changed", f"{old.value} -> {new.value} ({trigger.value})")
             self._follow_gait(old, new, t_s)
             if new in GAIT_MODES and old not in GAIT_MODES:
@@ -464,6 +477,7 @@ class Navigator:
             return  # superseded: a newer goal or replan is queued
         if result.path is not None:
             s.path = result.path
+            s.progress_ref = None  # progress is measured along the new path from here
             self._tracker.set_path(result.path)
             self._event(t_s, "path_planned", result.describe())
             self._fire(Trigger.PLAN_OK, t_s)
@@ -483,6 +497,33 @@ class Navigator:
         p = self.pose
         return self._s.path, (p.x_m, p.y_m), self._tracker.progress_index
 
+    def _stalled(self, t_s: float, los: LosOutput) -> bool:
+        """Stop (STOPPED, goal kept) when the path still to go has not shrunk by
+        ``stall_min_progress_m`` within ``stall_timeout_s``.
+
+        The robot has no bump sensor: a body pressed against an obstacle, a gait that cannot
+        make headway on the floor, or a pose estimate that stopped moving all look like this,
+        and creeping on regardless can only push harder against whatever holds it. The clock
+        restarts on every mode change and every new path.
+        """
+        timeout = self.params.stall_timeout_s
+        if timeout <= 0.0:
+            return False
+        s = self._s
+        ref = s.progress_ref
+        if ref is None or los.remaining_m <= ref[1] - self.params.stall_min_progress_m:
+            s.progress_ref = (t_s, los.remaining_m)
+            return False
+        if t_s - ref[0] < timeout:
+            return False
+        self.stop(
+            t_s,
+            f"no progress: {ref[1] - los.remaining_m:+.2f} m along the path in the last "
+            f"{t_s - ref[0]:.0f} s (less than {self.params.stall_min_progress_m} m); the robot "
+            f"may be stuck or its pose lost, {los.remaining_m:.2f} m to go",
+        )
+        return True
+
     # ------------------------------------------------------------------- tick
     def tick(self, t_s: float) -> TickOutput:
         """One control tick: the 16 joint targets (rad) for the FPGA."""
@@ -497,6 +538,8 @@ class Navigator:
                 self._fire(Trigger.ARRIVE, t_s)
                 self._event(t_s, "goal_reached", f"goal ({pose.x_m:.2f}, {pose.y_m:.2f}) reached")
                 s.goal = None
+                u = 0.0
+            elif self._stalled(t_s, los):
                 u = 0.0
         elif self._mode is Mode.FOLLOWING:
             out = self._follower.step(t_s)

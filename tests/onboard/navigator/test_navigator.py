@@ -199,3 +199,65 @@ def test_following_runs_a_faster_wave_and_restores_the_navigation_gait() -> None
     assert nav.mode is Mode.IDLE
     assert nav.gait_params.temporal_freq_radps == base
     assert nav.gait_params.amplitude_deg == 25.0
+
+
+def test_no_progress_along_the_path_stops_the_robot_and_says_why() -> None:
+    # the pose never moves (stuck, or the SLAM pose froze): after stall_timeout_s the navigator
+    # stops, keeps the goal, and the gait ramps down
+    nav = make_nav()
+    timeout = nav.params.stall_timeout_s
+    t = to_tracking(nav)
+    t, _ = run_ticks(nav, t, round((timeout - 1.0) / DT))
+    assert nav.mode is Mode.TRACKING
+    t, _ = run_ticks(nav, t, round(2.0 / DT))
+    assert nav.mode is Mode.STOPPED
+    assert nav.goal == (2.0, 0.0)
+    stopped = [e for e in nav.drain_events() if e.kind == "stopped"]
+    assert len(stopped) == 1 and "no progress" in stopped[0].message
+    _, targets = run_ticks(nav, t, round(5.0 / DT))
+    assert np.allclose(targets[-1][2::2], 0.0, atol=1e-6)  # the pitch wave has ramped out
+
+
+def test_progress_along_the_path_keeps_the_stall_clock_from_firing() -> None:
+    nav = make_nav()
+    timeout = nav.params.stall_timeout_s
+    step = nav.params.stall_min_progress_m * 1.5
+    t = to_tracking(nav)
+    x = 0.0
+    # creeping slowly but steadily: stall_min_progress_m * 1.5 per (timeout / 2)
+    for _ in range(6):
+        t, _ = run_ticks(nav, t, round(timeout / 2.0 / DT))
+        x += step
+        nav.on_pose(Pose2D(x, 0.0, 0.0), t)
+    assert nav.mode is Mode.TRACKING
+
+
+def test_a_new_path_restarts_the_stall_clock_and_zero_disables_it() -> None:
+    nav = make_nav()
+    timeout = nav.params.stall_timeout_s
+    t = to_tracking(nav)
+    t, _ = run_ticks(nav, t, round(0.75 * timeout / DT))
+    nav.set_goal(2.0, 0.5, None, t)  # a new goal: a new path, progress counted afresh
+    req = nav.take_plan_request()
+    assert req is not None
+    path = Path(
+        waypoints=np.array([[0.0, 0.0], [2.0, 0.5]]),
+        curve=np.column_stack([np.linspace(0, 2, 101), np.linspace(0, 0.5, 101)]),
+    )
+    nav.on_plan_result(req.request_id, plan_ok(path), t)
+    t, _ = run_ticks(nav, t, round(0.75 * timeout / DT))
+    assert nav.mode is Mode.TRACKING
+
+    never = Navigator(
+        params=NavigatorParams(stall_timeout_s=0.0),
+        gait=GaitParams(),
+        los=LosParams(),
+        steering=SteeringParams(),
+        head=HeadParams(),
+        target=TargetParams(),
+        planner=PlannerParams(),
+        start_pose=Pose2D(0.0, 0.0, 0.0),
+    )
+    t = to_tracking(never)
+    run_ticks(never, t, round(3.0 * timeout / DT))
+    assert never.mode is Mode.TRACKING

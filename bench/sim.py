@@ -14,7 +14,12 @@ in a shipped scene and prints, side by side, in the same run:
   wall time, since the machine's load moves wall time a lot;
 - the cost per ``cast_lidar`` call for 67 and 1600 beams beside a bare ``rayTestBatch``.
 
-Usage: ``.venv/bin/python bench/sim.py [--scene open] [--seconds 10] [--mission-seconds 60]``.
+``--fidelity 50,20`` instead prints, for each solver-iteration count, the body's figures that
+the simulation is for (DESIGN §7): creeping speeds, yaw rate per degree of u, head roll in
+turns, stabilised head pitch, joint torques (the table in docs/scenes.md).
+
+Usage: ``.venv/bin/python bench/sim.py [--scene open] [--seconds 10] [--mission-seconds 60]``
+or ``.venv/bin/python bench/sim.py --fidelity 50,20``.
 Absolute figures drift on shared machines; compare the columns of one run.
 """
 
@@ -37,7 +42,7 @@ import pybullet as pb
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from simbackend.body import JOINT_COUNT, is_yaw_joint  # noqa: E402
+from simbackend.body import JOINT_COUNT, BodyParams, is_yaw_joint  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
 from simbackend.world import SimWorld  # noqa: E402
 
@@ -45,11 +50,20 @@ LIDAR_RATE_HZ = 10.0
 LIDAR_BEAMS = 1600
 
 
-def _gait(t_s: float) -> list[float]:
+def _gait(
+    t_s: float,
+    amplitude_deg: float = 30.0,
+    omega_t_radps: float = 2.0,
+    omega_n_rad: float = math.pi / 4.0,
+    u_deg: float = 0.0,
+) -> list[float]:
+    """Open-loop creeping gait (DESIGN eq. 5), raw pybullet sign of u; ramped in over 2 s."""
     ramp = min(1.0, t_s / 2.0)
-    a = math.radians(30.0)
+    a, u = math.radians(amplitude_deg), math.radians(u_deg)
     return [
-        0.0 if is_yaw_joint(i) else ramp * a * math.sin(2.0 * t_s + math.pi / 4.0 * (i + 1))
+        ramp * u
+        if is_yaw_joint(i)
+        else ramp * a * math.sin(omega_t_radps * t_s + omega_n_rad * (i + 1))
         for i in range(JOINT_COUNT)
     ]
 
@@ -116,6 +130,94 @@ def _rig(scene_name: str, seconds: float) -> float:
     return float(factor)
 
 
+def _fidelity_run(
+    iterations: int, seconds: float, *, stab_hz: float | None = None, **gait: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Open loop on a flat wall-less floor: samples (t, x, y, yaw, roll, pitch) every 0.1 s and
+    |joint torques| of every step. With ``stab_hz`` the neck is driven at that rate with
+    q1 + head pitch (DESIGN §7, perfect IMU)."""
+    scene = load_scene("open")
+    flat = scene.model_copy(
+        update={
+            "arena": scene.arena.model_copy(update={"size_m": (20.0, 20.0), "walls": False}),
+            "start": scene.start.model_copy(update={"x": 10.0, "y": 10.0, "yaw_deg": 0.0}),
+            "obstacles": [],
+            "goals": [scene.goals[0].model_copy(update={"x": 11.0, "y": 10.0})],
+            "body": BodyParams(solver_iterations=iterations),
+        }
+    )
+    world = SimWorld(flat)
+    steps = round(seconds / world.dt_s)
+    every = None if stab_hz is None else max(1, round(1.0 / (stab_hz * world.dt_s)))
+    samples: list[tuple[float, ...]] = []
+    torques: list[np.ndarray] = []
+    neck: float | None = None
+    try:
+        for k in range(steps):
+            targets = _gait(world.time_s, **gait)
+            if every is not None and k % every == 0:
+                neck = float(world.joint_angles()[0] + world.head_state().rpy_rad[1])
+            if neck is not None:
+                targets[0] = neck
+            world.set_joint_targets(targets)
+            world.step()
+            if k % 24 == 0:
+                hs = world.head_state()
+                samples.append((world.time_s, *hs.position_m[:2], *hs.rpy_rad[[2, 0, 1]]))
+            torques.append(np.abs(world.joint_torques()))
+    finally:
+        world.close()
+    arr = np.array(samples)
+    arr[:, 3] = np.unwrap(arr[:, 3])
+    return arr, np.array(torques), arr[:, 0] >= 5.0
+
+
+def _fidelity(iterations: int) -> list[str]:
+    """The DESIGN §7 figures of the body at ``iterations`` solver iterations."""
+    out = [f"solver_iterations {iterations}:"]
+    speeds = []
+    for a, wt, wn in (
+        (20.0, 2.0, math.pi / 4),
+        (20.0, 4.0, math.pi / 4),
+        (30.0, 2.0, math.pi / 4),
+        (30.0, 4.0, math.pi / 4),
+        (45.0, 2.0, math.pi / 4),
+        (45.0, 4.0, math.pi / 4),
+        (30.0, 2.0, math.pi / 3),
+    ):
+        s, torques, late = _fidelity_run(
+            iterations, 20.0, amplitude_deg=a, omega_t_radps=wt, omega_n_rad=wn
+        )
+        i = int(np.argmax(late))
+        speed = math.hypot(*(s[-1, 1:3] - s[i, 1:3])) / (s[-1, 0] - s[i, 0])
+        speeds.append(f"A={a:g}° ω_t={wt:g} ω_n={wn:.2f} {speed * 1e3:.1f}")
+        if (a, wt, wn) == (30.0, 2.0, math.pi / 4):
+            after = torques[480:]
+            tq = f"  joint torque p95 {np.percentile(after, 95):.2f} N·m, peak {after.max():.2f}"
+    out.append("  creeping speed, mm/s: " + "; ".join(speeds))
+    out.append(tq)
+    for u in (10.0, -10.0, 20.0):
+        s, _, late = _fidelity_run(iterations, 25.0, u_deg=u)
+        i = int(np.argmax(late))
+        rate = math.degrees(s[-1, 3] - s[i, 3]) / (s[-1, 0] - s[i, 0])
+        out.append(f"  yaw rate u={u:+g}°: {rate:+.3f} °/s, {abs(rate / u):.4f} °/s per ° of u")
+    for wn, u in (
+        (math.pi / 4, 20.0),
+        (math.pi / 4, -20.0),
+        (math.pi / 3, 20.0),
+        (math.pi / 6, 20.0),
+    ):
+        s, _, _ = _fidelity_run(iterations, 15.0, omega_n_rad=wn, u_deg=u)
+        roll = np.degrees(np.abs(s[s[:, 0] > 1.0, 4]).max())
+        turn = math.degrees(s[-1, 3] - s[10, 3])
+        out.append(f"  ω_n={wn:.2f} u={u:+g}°: max |head roll| {roll:.1f}°, turned {turn:+.1f}°")
+    for hz in (240.0, 50.0):
+        s, _, _ = _fidelity_run(iterations, 15.0, stab_hz=hz)
+        p = np.degrees(np.abs(s[s[:, 0] > 2.5, 5]))
+        out.append(f"  head pitch, neck stabilised at {hz:g} Hz: p95 {np.percentile(p, 95):.2f}°")
+    return out
+
+
 def _cpu_s() -> float:
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return usage.ru_utime + usage.ru_stime
@@ -138,7 +240,14 @@ def main() -> None:
     parser.add_argument(
         "--mission-seconds", type=float, default=60.0, help="simulated s of a mission (0: none)"
     )
+    parser.add_argument(
+        "--fidelity", default="", help="solver-iteration counts to compare, e.g. 50,20"
+    )
     args = parser.parse_args()
+    if args.fidelity:
+        for iterations in (int(v) for v in args.fidelity.split(",")):
+            print("\n".join(_fidelity(iterations)), flush=True)
+        return
     engine = _run(args.scene, args.seconds, "engine")
     world = _run(args.scene, args.seconds, "world")
     lidar = _run(args.scene, args.seconds, "lidar")

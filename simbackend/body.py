@@ -15,7 +15,7 @@ yaw joint rotates the module behind it counter-clockwise about +z, so the rear o
 to the right of the part in front; a positive angle on a pitch joint lifts the module behind it.
 Under the creeping gait (DESIGN eq. 5) a **positive yaw offset u on the yaw joints turns the snake
 clockwise** (its heading decreases): at A = 30°, ω_t = 2 rad/s, ω_n = π/4, u = +10° the heading
-changes by about -1.8 °/s, u = -10° gives +1.8 °/s (mirror-symmetric), as DESIGN §5 says. The
+changes by about -1.6 °/s, u = -10° gives +1.6 °/s (mirror-symmetric), as DESIGN §5 says. The
 steering mapping (u > 0 turns left) therefore belongs to the gait, which must command -u here.
 
 Pybullet traps handled here (DESIGN §7): the head's inertial frame equals its link frame, so
@@ -47,7 +47,11 @@ class BodyParams(BaseModel):
     Lengths in metres along the body axis, masses in kg, angles in radians, torques in N·m.
     ``friction`` is the body's lateral friction coefficient; pybullet multiplies it with the
     floor's (the scene's ``arena.friction``). ``time_step_s`` and ``solver_iterations`` set the
-    physics engine (the world steps at ``1 / time_step_s`` Hz). ``lidar_height_m`` is the LiDAR
+    physics engine (the world steps at ``1 / time_step_s`` Hz). ``solver_iterations`` is 20, not
+    DESIGN's 50: measured against 50 (A = 30°, ω_t = 2 rad/s, ω_n = π/4), creeping speeds stay
+    within 3 % over the DESIGN §7 table, the yaw rate per degree of u within 8 %, head roll in
+    turns, stabilised head pitch and joint torques alike, for about 30 % less engine time per
+    step (bench/sim.py; the figures are in docs/scenes.md). ``lidar_height_m`` is the LiDAR
     optical centre's height above the head's centre, ``lidar_forward_m`` its offset forward.
     """
 
@@ -70,7 +74,7 @@ class BodyParams(BaseModel):
     max_torque_nm: float = Field(default=20.0, gt=0.0)
     joint_limit_rad: float = Field(default=math.pi / 2.0, gt=0.0, le=math.pi)
     time_step_s: float = Field(default=1.0 / 240.0, gt=0.0, le=0.05)
-    solver_iterations: int = Field(default=50, ge=1, le=1000)
+    solver_iterations: int = Field(default=20, ge=1, le=1000)
 
     @property
     def length_m(self) -> float:

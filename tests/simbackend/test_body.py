@@ -102,7 +102,7 @@ def test_positive_yaw_offset_turns_clockwise_and_mirrors() -> None:
     for u_deg in (10.0, -10.0):
         with SimWorld(flat_scene()) as w:
             changes[u_deg] = _heading_change_deg(run_gait(w, 20.0, yaw_offset_deg=u_deg), 5.0)
-    # About -1.8 deg/s at u = +10 deg (DESIGN §7: 0.155 deg/s per degree of u).
+    # About -1.6 deg/s at u = +10 deg (DESIGN §7: 0.155 deg/s per degree of u).
     assert changes[10.0] < -15.0
     assert changes[-10.0] > 15.0
     assert changes[10.0] == pytest.approx(-changes[-10.0], rel=0.1)

@@ -8,8 +8,11 @@ head (from first coming within 5 cm of the path until arrival) and max |head rol
 run; then the head roll in constant turns with the DESIGN §7 gait (w_n = pi/4) beside ours, and
 the head pitch while creeping straight with and without stabilisation.
 
-    .venv/bin/python bench/tracking.py            # all (about 4 minutes of CPU)
-    .venv/bin/python bench/tracking.py --quick    # courses only
+It starts with the cost of one LOS step on a 20 m planner-like curve (0.02 m samples), ours
+(vectorised searches) beside the same searches as segment-by-segment loops, on the same poses.
+
+    .venv/bin/python -m bench.tracking            # all (about 4 minutes of CPU)
+    .venv/bin/python -m bench.tracking --quick    # LOS cost and courses only
 """
 
 from __future__ import annotations
@@ -17,14 +20,19 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
+
+import numpy as np
 
 from onboard.control.gait import GaitParams
 from onboard.control.head import HeadParams
-from onboard.control.los import LosParams
+from onboard.control.los import _FRESH_TOLERANCE_M, LosGuidance, LosOutput, LosParams, _Polyline
 from onboard.control.rollguard import RollGuardParams
 from onboard.control.steering import SteeringParams
+from onboard.datatypes import FloatArray, Path
 from simbackend.tracking import (
     CourseResult,
+    _arcs,
     run_course,
     run_open_loop,
     standard_courses,
@@ -48,6 +56,94 @@ PAPER_STEERING = SteeringParams(
 PAPER_GAIT = GaitParams(spatial_freq_rad=math.pi / 4, roll_guard=RollGuardParams(enabled=False))
 
 
+class LoopLos(LosGuidance):
+    """The peer: LosGuidance with its two searches as plain Python loops over the segments
+    (how they were written before they were vectorised; the same results)."""
+
+    def _project(self, line: _Polyline, p: FloatArray) -> tuple[int, float, FloatArray, float]:
+        if self._fresh:
+            self._fresh = False
+            d_all = np.array(
+                [math.dist(p, line.project(j, p)[1]) for j in range(line.segment_count)]
+            )
+            near = np.flatnonzero(d_all <= float(d_all.min()) + _FRESH_TOLERANCE_M)
+            j = int(near[0])
+            while j + 1 < line.segment_count and d_all[j + 1] < d_all[j]:
+                j += 1
+            t, q = line.project(j, p)
+            return j, t, q, float(d_all[j])
+        start, s_limit = self._j, self._s_m + self.params.search_window_m
+        best: tuple[int, float, FloatArray, float] | None = None
+        for j in range(start, line.segment_count):
+            if j > start and line.s[j] > s_limit:
+                break
+            t, q = line.project(j, p)
+            d = math.dist(p, q)
+            if best is None or d < best[3] - 1e-12:
+                best = (j, t, q, d)
+        assert best is not None
+        return best
+
+    def _circle_exit(self, line: _Polyline, p: FloatArray, radius: float) -> FloatArray | None:
+        r2 = radius * radius
+        s_limit = self._s_m + self.params.search_window_m + 4.0 * radius
+        found_inside = False
+        for j in range(self._k, line.segment_count):
+            if j > self._k and line.s[j] > s_limit:
+                return None
+            a, b = line.points[j], line.points[j + 1]
+            d, f = b - a, a - p
+            found_inside = found_inside or float(np.dot(f, f)) <= r2
+            if float(np.dot(b - p, b - p)) <= r2:
+                found_inside = True
+                continue
+            aa = float(np.dot(d, d))
+            if aa <= 0.0:
+                continue
+            bb = 2.0 * float(np.dot(f, d))
+            disc = bb * bb - 4.0 * aa * (float(np.dot(f, f)) - r2)
+            if disc < 0.0:
+                continue
+            t = (-bb + math.sqrt(disc)) / (2.0 * aa)
+            if 0.0 <= t <= 1.0:
+                point: FloatArray = a + t * d
+                return point
+        return line.points[-1].copy() if found_inside else None
+
+
+def los_cost(steps: int = 2000) -> None:
+    """CPU time per LOS step, ours beside the loop peer, and the largest output difference."""
+    curve, kap = _arcs([(1.0, 0.0), (4.0, 1.0), (4.0, -1.0 / 0.7), (6.0, 0.0), (5.0, 0.5)])
+    path = Path(waypoints=curve[[0, -1]], curve=curve, curvature_per_m=kap)
+    normal = np.array([0.3, 1.0])
+    poses = []
+    for i in np.linspace(0.0, curve.shape[0] - 2.0, steps):
+        j, f = int(i), i - int(i)
+        p = curve[j] * (1.0 - f) + curve[j + 1] * f + 0.03 * math.sin(i / 7.0) * normal
+        poses.append((float(p[0]), float(p[1])))
+    print(
+        f"LOS step on a {path_length_m(curve):.0f} m curve of {curve.shape[0]} samples, us of CPU"
+    )
+    print(f"{'guidance':10s}{'ours':>8s}{'loops':>8s}   max |difference|")
+    for guidance in ("tangent", "circle"):
+        runs: list[tuple[float, list[LosOutput]]] = []
+        for cls in (LosGuidance, LoopLos):
+            los = cls(LosParams(guidance="circle" if guidance == "circle" else "tangent"))
+            los.set_path(path)
+            t0 = time.process_time()
+            outs = [los.step(p, 0.0) for p in poses]
+            runs.append(((time.process_time() - t0) / steps, outs))
+        diff = max(
+            max(abs(a.cross_track_m - b.cross_track_m), math.dist(a.los_point, b.los_point))
+            for a, b in zip(runs[0][1], runs[1][1], strict=True)
+        )
+        print(f"{guidance:10s}{runs[0][0] * 1e6:8.0f}{runs[1][0] * 1e6:8.0f}   {diff:.1e} m")
+
+
+def path_length_m(curve: FloatArray) -> float:
+    return float(np.sum(np.hypot(*np.diff(curve, axis=0).T)))
+
+
 def _row(r: CourseResult) -> str:
     c = r.cross_track
     flag = "" if r.arrived else " (not arrived)"
@@ -62,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="skip the open-loop roll and pitch runs")
     args = ap.parse_args(argv)
 
+    los_cost()
+    print()
     print("cross-track error of the head (cm), max |head roll| (deg)")
     print(f"{'':16s}{'paper laws, w_n = pi/4':35s}{'ours (defaults)'}")
     head = f"{'mean':>6s} {'p95':>6s} {'max':>6s} {'roll':>6s}"

@@ -163,6 +163,25 @@ class _Polyline:
         t = float(np.clip(np.dot(p - a, self.tangents[j]) / length, 0.0, 1.0))
         return t, a + t * (self.points[j + 1] - a)
 
+    def project_many(
+        self, lo: int, hi: int, p: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`project` on segments lo..hi-1 at once: parameters t, points q, distances."""
+        a = self.points[lo:hi]
+        length = self.lengths[lo:hi]
+        along = np.einsum("ij,ij->i", p - a, self.tangents[lo:hi])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(length > 0.0, np.clip(along / length, 0.0, 1.0), 0.0)
+        q = a + t[:, None] * (self.points[lo + 1 : hi + 1] - a)
+        rel = p - q
+        return t, q, np.sqrt(np.einsum("ij,ij->i", rel, rel))
+
+    def window_end(self, first: int, s_limit_m: float) -> int:
+        """One past the last segment of a forward search from ``first`` that stops at the first
+        later segment starting beyond arc length ``s_limit_m`` (at least ``first`` itself)."""
+        beyond = int(np.searchsorted(self.s, s_limit_m, side="right"))
+        return min(max(beyond, first + 1), self.segment_count)
+
 
 class LosGuidance:
     """LOS guidance on a :class:`~onboard.datatypes.Path` (paper eq. 3-4, extended)."""
@@ -239,7 +258,10 @@ class LosGuidance:
         # 3. the LOS point
         radius = min(prm.lookahead_m + prm.lookahead_gain * d_best, prm.lookahead_max_m)
         goal = line.points[-1]
-        los_point = self._circle_exit(line, p, radius)
+        # the tangent form needs the circle only to know whether the radius grows (no path
+        # within reach of the circle); nearer than R it is skipped (the result is the same)
+        need_circle = prm.guidance == "circle" or d_best >= radius
+        los_point = self._circle_exit(line, p, radius) if need_circle else None
         if los_point is None and d_best >= radius:
             radius = math.hypot(d_best, radius)
             los_point = self._circle_exit(line, p, radius)
@@ -282,66 +304,57 @@ class LosGuidance:
         """Nearest point on the segments from the current one within the search window.
 
         Right after :meth:`set_path` the whole path is searched and the earliest near point
-        wins (a path that comes back near its start is not entered at its end).
+        wins (a path that comes back near its start is not entered at its end). Vectorised
+        over the window's segments (about 50 at the planner's 0.02 m spacing); the nearest is
+        chosen as a forward scan would, an earlier segment kept unless a later one is nearer
+        by more than 1e-12 m (so a vertex shared by two segments stays on the earlier one).
         """
         if self._fresh:
             self._fresh = False
-            d_all = np.array(
-                [math.dist(p, line.project(j, p)[1]) for j in range(line.segment_count)]
-            )
+            t_all, q_all, d_all = line.project_many(0, line.segment_count, p)
             near = np.flatnonzero(d_all <= float(d_all.min()) + _FRESH_TOLERANCE_M)
             j = int(near[0])
             while j + 1 < line.segment_count and d_all[j + 1] < d_all[j]:
                 j += 1
-            t, q = line.project(j, p)
-            return j, t, q, float(d_all[j])
-        start, s_limit = self._j, self._s_m + self.params.search_window_m
-        best: tuple[int, float, FloatArray, float] | None = None
-        for j in range(start, line.segment_count):
-            if j > start and line.s[j] > s_limit:
-                break
-            t, q = line.project(j, p)
-            d = math.dist(p, q)
-            if best is None or d < best[3] - 1e-12:
-                best = (j, t, q, d)
-        assert best is not None  # at least the current segment is searched
-        return best
+            return j, float(t_all[j]), q_all[j], float(d_all[j])
+        start = self._j
+        end = line.window_end(start, self._s_m + self.params.search_window_m)
+        t_w, q_w, d_w = line.project_many(start, end, p)
+        best = 0
+        best_d = float(d_w[0])
+        for i, d in enumerate(d_w.tolist()):
+            if d < best_d - 1e-12:
+                best, best_d = i, d
+        return start + best, float(t_w[best]), q_w[best], best_d
 
     def _circle_exit(self, line: _Polyline, p: FloatArray, radius: float) -> FloatArray | None:
         """First point, forward from segment k, where the polyline leaves the circle (p, radius).
 
         ``None`` when no segment crosses the circle within reach; the goal itself when the
-        polyline ends inside the circle.
+        polyline ends inside the circle. Vectorised over the segments within reach.
         """
         r2 = radius * radius
-        s_limit = self._s_m + self.params.search_window_m + 4.0 * radius
-        found_inside = False
-        for j in range(self._k, line.segment_count):
-            if j > self._k and line.s[j] > s_limit:
-                return None
-            a = line.points[j]
-            b = line.points[j + 1]
-            d = b - a
-            f = a - p
-            inside_a = float(np.dot(f, f)) <= r2
-            found_inside = found_inside or inside_a
-            end_rel = b - p
-            if float(np.dot(end_rel, end_rel)) <= r2:
-                found_inside = True
-                continue  # the segment ends inside the circle: look further along
-            aa = float(np.dot(d, d))
-            if aa <= 0.0:
-                continue
-            bb = 2.0 * float(np.dot(f, d))
-            cc = float(np.dot(f, f)) - r2
-            disc = bb * bb - 4.0 * aa * cc
-            if disc < 0.0:
-                continue
-            t = (-bb + math.sqrt(disc)) / (2.0 * aa)  # the exit root (nearer P_k+1)
-            if 0.0 <= t <= 1.0:
-                exit_point: FloatArray = a + t * d
-                return exit_point
-        if found_inside:
+        k = self._k
+        end = line.window_end(k, self._s_m + self.params.search_window_m + 4.0 * radius)
+        a = line.points[k:end]
+        d = line.points[k + 1 : end + 1] - a
+        f = a - p
+        ff = np.einsum("ij,ij->i", f, f)
+        end_rel = line.points[k + 1 : end + 1] - p
+        inside_b = np.einsum("ij,ij->i", end_rel, end_rel) <= r2
+        aa = np.einsum("ij,ij->i", d, d)
+        bb = 2.0 * np.einsum("ij,ij->i", f, d)
+        disc = bb * bb - 4.0 * aa * (ff - r2)
+        crossing = ~inside_b & (aa > 0.0) & (disc >= 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            # the exit root (nearer P_k+1) of |a + t d - p|^2 = r^2
+            t = (-bb + np.sqrt(np.where(crossing, disc, 0.0))) / np.where(crossing, 2.0 * aa, 1.0)
+        hit = np.flatnonzero(crossing & (t >= 0.0) & (t <= 1.0))
+        if hit.size:
+            i = int(hit[0])
+            exit_point: FloatArray = a[i] + float(t[i]) * d[i]
+            return exit_point
+        if end == line.segment_count and bool(np.any(ff <= r2) or np.any(inside_b)):
             goal: FloatArray = line.points[-1].copy()
             return goal
         return None

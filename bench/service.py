@@ -152,14 +152,15 @@ def _pct(values: Any, q: float) -> float:
 
 
 async def _run_service(
-    rig: SimRig, scene_name: str, duration_s: float, tmp: Path
+    rig: SimRig, scene_name: str, duration_s: float, tmp: Path, overrides: dict[str, Any]
 ) -> dict[str, Any]:
     scene = rig.scene
     token = secrets.token_urlsafe(24)
     token_file = tmp / "token"
     token_file.write_text(token + "\n", encoding="utf-8")
     token_file.chmod(0o600)
-    config = build_config(scene, rig, MissionOptions(), tmp / "state", token_file)
+    opts = MissionOptions(config_overrides=overrides)
+    config = build_config(scene, rig, opts, tmp / "state", token_file)
     service = OnboardService(config, usb_backend=rig.usb_backend)
     service.stats = LoopStats.new(window=10**6)  # keep every tick of the run
     loop = asyncio.get_running_loop()
@@ -195,6 +196,7 @@ async def _run_service(
         "lateness_p99_ms": _pct(stats.lateness_s, 99),
         "lateness_max_ms": _pct(stats.lateness_s, 100),
         "lag_p99_ms": _pct(stats.lag_s, 99),
+        "switch_interval_ms": config.service.gil_switch_interval_ms,
         "slam_updates": service.slam_updates,
         "plans": len(service.planning_times_s),
         "final_mode": service.navigator.mode.value,
@@ -235,7 +237,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="wall seconds (default 60)")
     parser.add_argument("--scene", default="open")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--switch-interval-ms",
+        type=float,
+        default=None,
+        help="service.gil_switch_interval_ms for this run (default: the config's)",
+    )
     args = parser.parse_args(argv)
+    overrides: dict[str, Any] = {}
+    if args.switch_interval_ms is not None:
+        overrides["service.gil_switch_interval_ms"] = args.switch_interval_ms
     if args.duration < 5.0:
         parser.error("--duration must be at least 5 s")
     with (
@@ -247,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             run = asyncio.run(
                 asyncio.wait_for(
-                    _run_service(rig, args.scene, args.duration, Path(tmp)), args.duration + 60.0
+                    _run_service(rig, args.scene, args.duration, Path(tmp), overrides),
+                    args.duration + 60.0,
                 )
             )
         finally:
@@ -258,7 +270,10 @@ def main(argv: list[str] | None = None) -> int:
     run["peak_rss_mb_with_pybullet"] = _peak_rss_mb()
     run["onboard_only"] = _onboard_memory()
     peer = run["peer"]
-    print(f"service in real time, scene {args.scene}, {args.duration:.0f} s, pid {os.getpid()}")
+    print(
+        f"service in real time, scene {args.scene}, {args.duration:.0f} s, pid {os.getpid()}, "
+        f"thread switch interval {run['switch_interval_ms']:g} ms"
+    )
     print(f"{'':28s}{'ours':>10s}{'bare loop':>12s}{'goal':>8s}")
     print(
         f"{'control lateness p50 (ms)':28s}{run['lateness_p50_ms']:10.3f}"

@@ -77,6 +77,14 @@ class ServiceConfig(_Section):
         description="cell size of the map the planner and the host see (a whole multiple of "
         "slam.map_resolution_m; None: the SLAM's own); saved maps keep the SLAM's",
     )
+    gil_switch_interval_ms: float = Field(
+        1.0,
+        gt=0.0,
+        le=100.0,
+        description="the interpreter's thread switch interval while the service runs "
+        "(Python's default is 5 ms): how long a worker thread running Python code (SLAM, "
+        "planning) can hold the control loop off",
+    )
     state_directory: Path = Path("/var/lib/snake-onboard")
     save_map_on_exit: bool = True
 

@@ -35,6 +35,7 @@ import contextlib
 import logging
 import math
 import signal
+import sys
 from collections import deque
 from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -170,6 +171,11 @@ class OnboardService:
 
     async def run(self) -> None:
         """Run until ``request_shutdown()`` (or SIGTERM when ``install_signals`` was called)."""
+        # SLAM and planning run in worker threads; their Python parts hold the GIL until the
+        # interpreter's switch interval expires, and the 50 Hz tick waits that long (Python's
+        # 5 ms default showed as control lateness). Process-wide, so restored on the way out.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(self.config.service.gil_switch_interval_ms / 1000.0)
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.lidar.run(), name="lidar")
@@ -191,6 +197,7 @@ class OnboardService:
         finally:
             self._slam_pool.shutdown(wait=True)
             self._plan_pool.shutdown(wait=True)
+            sys.setswitchinterval(switch_interval)
 
     def install_signals(self) -> None:
         loop = asyncio.get_running_loop()

@@ -6,10 +6,12 @@ from __future__ import annotations
 import asyncio
 import itertools
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
+from onboard.config import OnboardConfig
 from tests.onboard.test_service_harness import Harness, run_service
 
 
@@ -57,3 +59,20 @@ def test_no_watchdog_pings_unless_systemd_asks(
     h = run_service(tmp_path, scenario)
     assert h.notified("WATCHDOG=1") == []
     assert len(h.notified("READY=1")) == 1 and len(h.notified("STOPPING=1")) == 1
+
+
+def test_the_thread_switch_interval_is_the_configured_one_while_running_and_restored(
+    tmp_path: Path,
+) -> None:
+    seen: dict[str, float] = {}
+    before = sys.getswitchinterval()
+
+    async def scenario(h: Harness) -> None:
+        await h.until(lambda: bool(h.notified("READY=1")), 5.0, "READY=1")
+        seen["running"] = sys.getswitchinterval()
+
+    run_service(tmp_path, scenario)
+    expected = OnboardConfig().service.gil_switch_interval_ms / 1000.0
+    assert seen["running"] == pytest.approx(expected)
+    assert expected != pytest.approx(before)  # the test would not see a change otherwise
+    assert sys.getswitchinterval() == pytest.approx(before)

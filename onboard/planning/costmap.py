@@ -38,6 +38,7 @@ from scipy import ndimage
 
 from onboard.datatypes import CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
 from onboard.planning.collision import GridChecker, border_cells
+from onboard.planning.lattice import Lattice, lattice_factor
 
 _BOUND_EPS_CELLS = 1e-6  # keeps the derived jump bound strictly below the true distance
 
@@ -136,6 +137,7 @@ class Costmap:
         self.obstacle_distance_m = self.obstacle_distance_cells * self.resolution_m
         self._border = border_cells(self.height, self.width)
         self._checkers: dict[float, GridChecker] = {}
+        self._lattices: dict[tuple[float, float], Lattice] = {}
 
     # ------------------------------------------------------------------ frames
     def to_cell(self, x_m: float, y_m: float) -> tuple[float, float]:
@@ -201,6 +203,17 @@ class Costmap:
                 (y0, y1, x0, x1), free = window
                 freed[y0:y1, x0:x1] |= free
         return base.freed(freed) if freed.any() else base
+
+    def lattice(self, inflation_m: float, cell_m: float) -> Lattice:
+        """The coarse lattice (cells about ``cell_m`` wide) of the uncarved ``blocked(inflation_m)``
+        (cached); it serves every carved checker of that inflation, which blocks fewer cells."""
+        key = (float(inflation_m), float(cell_m))
+        lat = self._lattices.get(key)
+        if lat is None:
+            factor = lattice_factor(self.height, self.width, self.resolution_m, cell_m)
+            lat = Lattice(self.checker(inflation_m).blocked, factor)
+            self._lattices[key] = lat
+        return lat
 
     def _carve_window(self, c: Carve) -> tuple[Window, npt.NDArray[np.bool_]] | None:
         """The carve's cell box and, inside it, the cells it frees."""

@@ -21,8 +21,13 @@ class PlannerParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    algorithm: Literal["rrt_connect", "rrt"] = Field(
-        "rrt_connect", description="bidirectional RRT-Connect, or the paper's single-tree RRT"
+    algorithm: Literal["lattice", "rrt_connect", "rrt"] = Field(
+        "lattice",
+        description="shortest path on a coarse 16-connected lattice (RRT-Connect where it has "
+        "none), bidirectional RRT-Connect, or the paper's single-tree RRT",
+    )
+    lattice_cell_m: float = Field(
+        0.2, gt=0.0, description="the lattice's cell size (grown on very large windows)"
     )
     body_half_width_m: float = Field(0.045, gt=0.0, description="half the body's width")
     margin_m: float = Field(0.155, ge=0.0, description="clearance beyond the body half-width")

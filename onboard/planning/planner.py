@@ -161,6 +161,7 @@ class Planner:
                 clearance_margin_m=margin if smooth_margin >= 0.0 else smooth_margin,
                 min_radius_m=curve.min_radius * res,
                 heading_aligned=curve.heading_aligned,
+                lead_in_radius_m=curve.lead_in_radius * res,
                 route_length_m=polyline_length(route.points) * res,
             )
             return PlanResult(PlanStatus.OK, path, stats)
@@ -250,11 +251,15 @@ class Planner:
             budget = max(1, p.max_iterations // 4)
             deadline = min(deadline, time.perf_counter() + p.time_budget_s / 4.0)
             chk = cm.checker(p.inflation_m + margin, self._carves(cm, start, goal, margin))
+        lattice = None
+        if p.algorithm == "lattice":
+            lattice = cm.lattice(p.inflation_m + margin, p.lattice_cell_m)
         return find_route(
             chk,
             s_cell,
             g_cell,
             algorithm=p.algorithm,
+            lattice=lattice,
             step_cells=p.step_m / cm.resolution_m,
             max_iterations=budget,
             goal_bias=p.goal_bias,
@@ -262,6 +267,9 @@ class Planner:
             pull_passes=p.pull_passes,
             rng=rng,
             deadline=deadline,
+            # A margin tier is a nicety: where the lattice misses its (narrowed) passages, the
+            # next tier's lattice may not, and RRT-Connect only runs on the last.
+            fallback=margin == 0.0,
         )
 
     def _carve(

@@ -42,6 +42,7 @@ class PlanStats:
     clearance_margin_m: float = math.nan  # extra clearance the chosen route was planned with
     min_radius_m: float = math.nan  # tightest arc of the curve (inf: straight)
     heading_aligned: bool = False  # the curve leaves the start along the robot's heading
+    lead_in_radius_m: float = math.nan  # the start arc's radius (inf: no arc needed or none fit)
     route_length_m: float = math.nan  # the corner path's length
 
 

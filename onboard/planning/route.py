@@ -1,4 +1,4 @@
-"""Route search: the tree search followed by shortcutting and string pulling, in cell units.
+"""Route search: the lattice or tree search, then shortcutting and string pulling, in cell units.
 
 Shared by ``Planner`` (on the costmap) and ``plan_on_grid`` (on a caller's grid).
 """
@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from onboard.planning.collision import GridChecker
+from onboard.planning.lattice import Lattice
 from onboard.planning.rrt import Point, rrt, rrt_connect
 from onboard.planning.simplify import (
     greedy_shortcut,
@@ -45,15 +46,34 @@ def find_route(
     deadline: float = math.inf,
     extra_fraction: float = 0.5,
     candidates: int = 4,
+    lattice: Lattice | None = None,
+    lattice_pull_passes: int = 2,
+    fallback: bool = True,
 ) -> RouteOutcome:
     """Search and simplify; start and goal must already be known to be free.
 
-    RRT-Connect keeps searching for ``extra_fraction`` of its first solution's iterations;
-    the ``candidates`` shortest connections are shortcut and the shortest result is pulled
-    taut. Single-tree RRT returns its first solution.
+    ``algorithm``: "lattice" (the shortest path on ``lattice``, which must be built from
+    ``checker``'s grid or one with more blocked cells; RRT-Connect where it finds none),
+    "rrt_connect" or "rrt". RRT-Connect keeps searching for ``extra_fraction`` of its first
+    solution's iterations; the ``candidates`` shortest connections are shortcut and the
+    shortest result is pulled taut. Single-tree RRT returns its first solution. A lattice
+    route starts within a few percent of taut, so it gets ``lattice_pull_passes`` passes of
+    string pulling instead of ``pull_passes`` (2 passes: median 1.001-1.002 x optimal on the
+    maps of bench/planning.py, 6 passes: 1.000 at twice the time). ``fallback=False``: no
+    RRT-Connect where the lattice has no route (the answer is then "no route").
     """
     if checker.segment_free(start[0], start[1], goal[0], goal[1]):
         return RouteOutcome([start, goal], 0, 2, False)
+    if algorithm == "lattice":
+        if lattice is None:
+            raise ValueError("the lattice algorithm needs a lattice")
+        coarse = lattice.route(checker, start, goal)
+        if coarse is not None:
+            pts = _shorten(checker, [coarse], random_shortcuts_n, lattice_pull_passes, rng)
+            return RouteOutcome(pts, 0, len(coarse), False)
+        if not fallback:
+            return RouteOutcome(None, 0, 0, False)
+        algorithm = "rrt_connect"
     if algorithm == "rrt_connect":
         found = rrt_connect(
             checker,
@@ -81,8 +101,20 @@ def find_route(
     if found.points is None:
         return RouteOutcome(None, found.iterations, found.nodes, found.timed_out)
     raw = found.candidates or [found.points]
+    pts = _shorten(checker, raw, random_shortcuts_n, pull_passes, rng)
+    return RouteOutcome(pts, found.iterations, found.nodes, False)
+
+
+def _shorten(
+    checker: GridChecker,
+    raw: list[list[Point]],
+    random_shortcuts_n: int,
+    pull_passes: int,
+    rng: np.random.Generator,
+) -> list[Point]:
+    start, goal = raw[0][0], raw[0][-1]
     pts = min((greedy_shortcut(checker, c) for c in raw), key=polyline_length)
     pts = random_shortcuts(checker, pts, random_shortcuts_n, rng)
     pts = pull_taut(checker, pts, pull_passes)
     pts[0], pts[-1] = start, goal
-    return RouteOutcome(pts, found.iterations, found.nodes, False)
+    return pts

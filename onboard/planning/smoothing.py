@@ -20,6 +20,7 @@ corner has no collision-free arc of at least the floor radius.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 from onboard.datatypes import wrap_angle
@@ -28,6 +29,7 @@ from onboard.planning.collision import GridChecker
 Point = tuple[float, float]
 
 _SHRINK = 0.75
+_LEAD_IN_TRIES = 4  # lead-ins smoothed in full before the best so far is taken
 _MIN_DEFLECTION_RAD = math.radians(0.5)
 _MAX_DEFLECTION_RAD = math.radians(179.0)
 
@@ -86,6 +88,7 @@ class Curve:
     corners: list[Point]
     min_radius: float
     heading_aligned: bool
+    lead_in_radius: float = math.inf  # the start arc's radius (inf: none needed or none fits)
 
 
 def _arc_free(checker: GridChecker, arc: Arc, spacing: float) -> bool:
@@ -99,43 +102,102 @@ def _arc_free(checker: GridChecker, arc: Arc, spacing: float) -> bool:
     return True
 
 
-def lead_in(
+def _free_sweep(
+    checker: GridChecker, arc: Arc, spacing: float, limit: float = 2.0 * math.pi
+) -> float:
+    """How far (|sweep|, rad, up to ``limit``) the circle of ``arc`` is free from its start.
+
+    Marched chord by chord at ``spacing`` with the exact traversal; where the checker certifies
+    a free disc round the current point, the arc inside it is skipped unchecked (an arc of
+    length L stays within L of its start, and the disc is convex, so its chords are free too).
+    """
+    r = arc.radius
+    step = spacing / r
+    done = 0.0
+    prev = arc.at(0.0)
+    while done < limit:
+        jump = checker.free_radius(prev[0], prev[1]) / r
+        nxt = min(limit, done + max(step, jump))
+        p = arc.at(nxt * r)
+        if jump < step and not checker.segment_free(prev[0], prev[1], p[0], p[1]):
+            return done
+        done, prev = nxt, p
+    return limit
+
+
+def _start_arc(p0: Point, heading: float, target: Point, r: float, side: float) -> Arc | None:
+    """The arc of radius ``r`` leaving ``p0`` along ``heading`` (side +1 left, -1 right) to
+    where its tangent line meets ``target``; None when the target lies inside its circle."""
+    cx = p0[0] - side * r * math.sin(heading)
+    cy = p0[1] + side * r * math.cos(heading)
+    d = math.hypot(target[0] - cx, target[1] - cy)
+    if d <= r * (1.0 + 1e-9):
+        return None
+    beta = math.atan2(target[1] - cy, target[0] - cx)
+    gamma = math.acos(r / d)
+    phi0 = math.atan2(p0[1] - cy, p0[0] - cx)
+    phit = beta - side * gamma
+    sweep = side * ((side * (phit - phi0)) % (2.0 * math.pi))
+    return Arc(cx, cy, r, phi0, sweep)
+
+
+def lead_ins(
     checker: GridChecker,
-    p0: Point,
+    pts: list[Point],
     heading: float,
-    target: Point,
     *,
     radius: float,
     floor: float,
     spacing: float,
-) -> tuple[Arc | None, Point] | None:
-    """The start arc along ``heading`` toward ``target`` and its end point, or None if none fits.
+) -> Iterator[tuple[Arc | None, int]]:
+    """Start arcs along ``heading`` with the corner index each one's tangent line joins, best
+    first; ``(None, 1)`` alone when the heading already points at ``pts[1]``.
 
-    ``(None, p0)`` when the heading already points at the target.
+    Dubins's CS word to a point, with the point chosen: the arc may join any later corner
+    ``pts[j]`` whose straight line from the arc's end is free, skipping the corners before it,
+    and may turn either way. Larger radii come first (from ``radius`` down by ``_SHRINK`` to
+    ``floor``); at one radius, joins where the next corner's arc of that radius fits on the
+    joining line come before cramped ones, then shorter curves (arc, line, rest of the route)
+    before longer. A tight arc to the first corner thus only comes up when no wider one
+    reaches anything. Every arc yielded is free by the exact traversal.
     """
-    alpha = wrap_angle(math.atan2(target[1] - p0[1], target[0] - p0[0]) - heading)
+    p0 = pts[0]
+    alpha = wrap_angle(math.atan2(pts[1][1] - p0[1], pts[1][0] - p0[0]) - heading)
     if abs(alpha) < _MIN_DEFLECTION_RAD:
-        return None, p0
-    side = 1.0 if alpha > 0.0 else -1.0
+        yield None, 1
+        return
+    n = len(pts)
+    rest = [0.0] * n  # route length from each corner to the goal
+    for j in range(n - 2, -1, -1):
+        rest[j] = rest[j + 1] + math.dist(pts[j], pts[j + 1])
+    toward = 1.0 if alpha > 0.0 else -1.0
     r = radius
     while r >= floor:
-        cx = p0[0] - side * r * math.sin(heading)
-        cy = p0[1] + side * r * math.cos(heading)
-        d = math.hypot(target[0] - cx, target[1] - cy)
-        if d > r * (1.0 + 1e-9):
-            beta = math.atan2(target[1] - cy, target[0] - cx)
-            gamma = math.acos(r / d)
-            phi0 = math.atan2(p0[1] - cy, p0[0] - cx)
-            phit = beta - side * gamma
-            sweep = side * ((side * (phit - phi0)) % (2.0 * math.pi))
-            arc = Arc(cx, cy, r, phi0, sweep)
-            end = arc.at(arc.length)
-            if _arc_free(checker, arc, spacing) and checker.segment_free(
-                end[0], end[1], target[0], target[1]
-            ):
-                return arc, end
+        found: list[tuple[bool, float, int, Arc]] = []
+        for side in (toward, -toward):
+            free = -1.0  # the circle's free sweep, marched on first use
+            for j in range(1, n):
+                arc = _start_arc(p0, heading, pts[j], r, side)
+                if arc is None:
+                    continue
+                if free < 0.0:
+                    free = _free_sweep(checker, Arc(arc.cx, arc.cy, r, arc.a0, side), spacing)
+                if abs(arc.sweep) > free:
+                    continue
+                end = arc.at(arc.length)
+                if not checker.segment_free(end[0], end[1], pts[j][0], pts[j][1]):
+                    continue
+                line = math.dist(end, pts[j])
+                cramped = (
+                    j < n - 1
+                    and r * math.tan(abs(_deflection(end, pts[j], pts[j + 1])) / 2.0) > line
+                )
+                found.append((cramped, arc.length + line + rest[j], j, arc))
+        found.sort(key=lambda c: c[:3])
+        for *_, j, arc in found:
+            if _arc_free(checker, arc, spacing):
+                yield arc, j
         r *= _SHRINK
-    return None
 
 
 def _deflection(a: Point, v: Point, b: Point) -> float:
@@ -326,24 +388,55 @@ def smooth(
             pts.append(p)
     if len(pts) < 2:
         return None
-    prefix: list[Piece] = []
-    aligned = heading is None
-    if heading is not None:
-        got = lead_in(checker, pts[0], heading, pts[1], radius=radius, floor=floor, spacing=spacing)
+    if heading is None:
+        return _curve(checker, pts, None, radius, floor, spacing, aligned=True)
+    best: Curve | None = None
+    leads = lead_ins(checker, pts, heading, radius=radius, floor=floor, spacing=spacing)
+    for tries, (arc, j) in enumerate(leads, start=1):
+        body = pts if arc is None else [arc.at(arc.length), *pts[j:]]
+        got = _curve(checker, body, arc, radius, floor, spacing, aligned=True)
         if got is not None:
-            arc, end = got
-            aligned = True
-            if arc is not None:
-                prefix.append(arc)
-                pts[0] = end
-    pts = _tidy(checker, pts, radius)
+            if got.min_radius >= got.lead_in_radius * (1.0 - 1e-9) or arc is None:
+                return got  # the lead-in is the tightest arc: no later join does better
+            if best is None or got.min_radius > best.min_radius:
+                best = got
+        if tries >= _LEAD_IN_TRIES and best is not None:
+            break
+    if best is not None:
+        return best
+    # No lead-in fits with a curve behind it: leave the start along the first edge.
+    return _curve(checker, pts, None, radius, floor, spacing, aligned=False)
+
+
+def _curve(
+    checker: GridChecker,
+    pts: list[Point],
+    arc: Arc | None,
+    radius: float,
+    floor: float,
+    spacing: float,
+    *,
+    aligned: bool,
+) -> Curve | None:
+    """The start arc (if any) followed by the filleted corner path ``pts`` (which starts at
+    the arc's end); None when a corner takes no arc or a sampled chord collides."""
+    start = pts[0] if arc is None else arc.at(0.0)
+    pts = _tidy(checker, list(pts), radius)
     body = _fillets(checker, pts, radius, floor, spacing)
     if body is None:
         return None
-    pieces = prefix + body
+    pieces: list[Piece] = [] if arc is None else [arc]
+    pieces += body
     points, curv = sample(pieces, spacing)
     for i in range(len(points) - 1):
         if not checker.segment_free(*points[i], *points[i + 1]):
             return None
     radii = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
-    return Curve(points, curv, [corners[0], *pts[1:]], min(radii, default=math.inf), aligned)
+    return Curve(
+        points,
+        curv,
+        [start, *pts[1:]],
+        min(radii, default=math.inf),
+        aligned,
+        math.inf if arc is None else arc.radius,
+    )

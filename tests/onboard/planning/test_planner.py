@@ -32,7 +32,24 @@ def _inflated(view: OccupancyView, inflation_m: float) -> np.ndarray:
     return dist < inflation_m
 
 
-@pytest.mark.parametrize("algorithm", ["rrt_connect", "rrt"])
+def _inflated_with_carves(
+    view: OccupancyView, params: PlannerParams, inflation_m: float, start, goal
+) -> np.ndarray:
+    """``_inflated``, except that within the carve radius of start and goal (inflation plus
+    two cells) only cells nearer than the body half-width / goal clearance are blocked."""
+    out = _inflated(view, inflation_m)
+    h, w = out.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    cx = view.origin_x_m + (xs + 0.5) * view.resolution_m
+    cy = view.origin_y_m + (ys + 0.5) * view.resolution_m
+    radius = inflation_m + 2.0 * view.resolution_m
+    for (x, y), keep in ((start, params.body_half_width_m), (goal, params.goal_clearance_m)):
+        near = np.hypot(cx - x, cy - y) <= radius
+        out[near] = _inflated(view, keep)[near]
+    return out
+
+
+@pytest.mark.parametrize("algorithm", ["lattice", "rrt_connect", "rrt"])
 @pytest.mark.parametrize("yaw", [0.0, math.pi / 2, -2.5])
 def test_paths_are_free_smooth_and_keep_clearance(algorithm, yaw):
     params = PlannerParams(algorithm=algorithm)
@@ -77,7 +94,9 @@ def test_random_boxes_paths_are_collision_free(seed):
     assert r.path is not None
     inflation = params.inflation_m + min(0.0, r.stats.clearance_margin_m)
     assert inflation >= params.body_half_width_m + params.margin_m / 2.0 - 1e-9
-    assert not polyline_hits(_inflated(view, inflation), _cells(view, r.path.curve))
+    # Start and goal may lie in the inflation band; the planner carves a disc round them.
+    grid = _inflated_with_carves(view, params, inflation, (0.3, 0.3), (7.7, 7.7))
+    assert not polyline_hits(grid, _cells(view, r.path.curve))
 
 
 def test_failure_cases_are_typed():
@@ -176,3 +195,38 @@ def test_start_inside_the_inflation_band_can_leave_it():
     start = Pose2D(40 * 0.05 - 0.08, 1.0, math.pi)  # 8 cm from the wall, inflation is 20 cm
     r = Planner(PlannerParams()).plan(view, start, (0.5, 1.0))
     assert r.ok, r.describe()
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.3, -0.3])
+def test_a_start_facing_away_with_room_keeps_the_configured_radius(yaw):
+    # The route's first corner (the top of a short wall behind the robot) is 0.7 m from the
+    # start, inside any 1 m turning circle: an arc to it would have to be tight. There is room
+    # to turn at 1 m and join the route further on.
+    cells = np.zeros((200, 200), dtype=np.int8)
+    cells[72:108, 44:48] = CELL_OCCUPIED  # x 2.2-2.4 m, y 3.6-5.4 m
+    view = OccupancyView(cells, 0.05)
+    params = PlannerParams()
+    start, goal = Pose2D(3.0, 5.0, yaw), (1.0, 5.0)
+    r = Planner(params).plan(view, start, goal)
+    assert r.ok, r.describe()
+    assert r.path is not None and r.path.curvature_per_m is not None
+    assert r.stats.heading_aligned
+    assert r.stats.lead_in_radius_m >= params.min_turning_radius_m - 1e-9
+    assert r.stats.min_radius_m >= params.min_turning_radius_m - 1e-9
+    assert abs(r.path.curvature_per_m[0]) == pytest.approx(1.0 / params.min_turning_radius_m)
+    d = r.path.curve[1] - r.path.curve[0]
+    assert abs(math.remainder(math.atan2(d[1], d[0]) - yaw, math.tau)) < 0.05
+    assert not polyline_hits(_inflated(view, params.inflation_m), _cells(view, r.path.curve))
+    assert _min_clearance_m(view, r.path.curve) >= params.inflation_m - 0.06
+
+
+def test_a_tight_lead_in_only_where_nothing_wider_fits():
+    # Heading north with the wall 0.6-0.8 m to the left and the goal behind it: a 1 m circle
+    # either way meets the wall or leaves no free line to the route, so the arc shrinks.
+    cells = np.zeros((200, 200), dtype=np.int8)
+    cells[72:108, 44:48] = CELL_OCCUPIED
+    view = OccupancyView(cells, 0.05)
+    params = PlannerParams()
+    r = Planner(params).plan(view, Pose2D(3.0, 5.0, math.pi / 2), (1.0, 5.0))
+    assert r.ok and r.stats.heading_aligned, r.describe()
+    assert params.min_turning_radius_floor_m <= r.stats.lead_in_radius_m < 1.0

@@ -1,0 +1,90 @@
+import math
+
+import numpy as np
+import pytest
+
+from onboard.planning import plan_on_grid
+from onboard.planning.collision import GridChecker
+from onboard.planning.lattice import Lattice, lattice_factor
+from onboard.planning.route import find_route
+from onboard.planning.simplify import polyline_length
+from tests.onboard.planning.exact import polyline_hits, segment_hits
+
+RES = 0.05
+
+
+def _route(checker: GridChecker, start, goal, lattice, **kw):
+    args = {
+        "algorithm": "lattice",
+        "step_cells": 60.0,
+        "max_iterations": 20000,
+        "goal_bias": 0.05,
+        "random_shortcuts_n": 40,
+        "pull_passes": 6,
+        "rng": np.random.default_rng(0),
+        "lattice": lattice,
+    }
+    args.update(kw)
+    return find_route(checker, start, goal, **args)
+
+
+@pytest.mark.parametrize(("seed", "factor"), [(0, 2), (1, 3), (2, 4)])
+def test_every_lattice_edge_is_free_by_the_independent_check(seed, factor):
+    rng = np.random.default_rng(seed)
+    g = rng.random((37, 41)) < 0.04  # scattered single cells; shape not a multiple of factor
+    g = g | np.roll(g, 1, axis=1)
+    lat = Lattice(g, factor)
+    checker = GridChecker(g)
+    coo = lat._graph.tocoo()
+    assert coo.nnz > 0
+    for a, b, length in zip(coo.row, coo.col, coo.data, strict=True):
+        p, q = lat.centre(int(a)), lat.centre(int(b))
+        assert not segment_hits(g, p, q)
+        assert checker.segment_free(*p, *q)  # stricter: touching a blocked cell counts
+        assert math.isclose(length, math.dist(p, q))
+
+
+def test_the_shorter_side_of_an_obstacle_wins():
+    # A wall with a gap near the top (short way) and one at the bottom (long way round).
+    g = np.zeros((200, 200), dtype=bool)
+    g[20:185, 98:102] = True
+    checker = GridChecker(g)
+    start, goal = (60.0, 150.0), (140.0, 150.0)
+    lat = Lattice(g, 4)
+    out = _route(checker, start, goal, lat)
+    assert out.points is not None and out.iterations == 0  # the lattice answered
+    assert not polyline_hits(g, out.points)
+    over_top = 2.0 * math.dist(start, (98.0, 185.0)) + 4.0  # along the wall top too
+    assert polyline_length(out.points) <= over_top * 1.01
+
+
+def test_a_passage_the_lattice_misses_is_found_by_rrt_connect():
+    # A 3-cell gap: no fully free 4 x 4 coarse cell crosses it.
+    g = np.zeros((120, 120), dtype=bool)
+    g[:, 58:62] = True
+    g[61:64, 58:62] = False
+    checker = GridChecker(g)
+    lat = Lattice(g, 4)
+    start, goal = (20.0, 60.0), (100.0, 60.0)
+    assert lat.route(checker, start, goal) is None
+    out = _route(checker, start, goal, lat)
+    assert out.points is not None and out.iterations > 0
+    assert not polyline_hits(g, out.points)
+    assert _route(checker, start, goal, lat, fallback=False).points is None
+
+
+def test_factor_follows_the_cell_size_and_caps_the_node_count():
+    assert lattice_factor(400, 400, 0.05, 0.2) == 4
+    assert lattice_factor(100, 100, 0.05, 0.05) == 2
+    f = lattice_factor(4000, 4000, 0.05, 0.2)
+    assert (4000 / f) ** 2 <= 40_000 * 1.01
+
+
+def test_plan_on_grid_sees_a_grid_edited_in_place():
+    g = np.zeros((100, 100), dtype=bool)
+    first = plan_on_grid(g, RES, (0.5, 2.5), (4.5, 2.5))
+    assert first == [(0.5, 2.5), (4.5, 2.5)]
+    g[10:90, 48:52] = True  # the same array object, now with a wall
+    second = plan_on_grid(g, RES, (0.5, 2.5), (4.5, 2.5))
+    assert second is not None and len(second) > 2
+    assert not polyline_hits(g, [(x / RES, y / RES) for x, y in second])

@@ -188,13 +188,13 @@ class SnakeBody:
 
         Raises ``ValueError`` for a wrong count or a non-finite angle (the previous targets stay).
         """
-        values = [float(a) for a in angles_rad]
-        if len(values) != JOINT_COUNT:
-            raise ValueError(f"expected {JOINT_COUNT} joint targets, got {len(values)}")
-        if not all(math.isfinite(a) for a in values):
+        values = np.asarray(angles_rad, dtype=np.float64)
+        if values.shape != (JOINT_COUNT,):
+            raise ValueError(f"expected {JOINT_COUNT} joint targets, got {values.size}")
+        if not np.isfinite(values).all():
             raise ValueError("joint targets must be finite")
         lim = self.params.joint_limit_rad
-        targets = [min(max(a, -lim), lim) for a in values]
+        targets = np.minimum(np.maximum(values, -lim), lim).tolist()
         if targets != self._targets:  # the motors keep their settings: same targets, no call
             self._targets = targets
             self._apply_targets()
@@ -227,9 +227,8 @@ class SnakeBody:
     def joint_states(self) -> tuple[FloatArray, FloatArray]:
         """The 16 joint angles (rad) and motor torques of the last step (N·m), from one query."""
         states = pb.getJointStates(self.body_id, self._joints, physicsClientId=self._client)
-        angles = np.array([s[0] for s in states], dtype=np.float64)
-        torques = np.array([s[3] for s in states], dtype=np.float64)
-        return angles, torques
+        angles, _, _, torques = zip(*states, strict=True)
+        return np.array(angles, dtype=np.float64), np.array(torques, dtype=np.float64)
 
     def link_positions(self) -> FloatArray:
         """Centres of mass of the head, the 16 modules and the tail, (18, 3) world, metres."""

@@ -358,17 +358,21 @@ class SimWorld:
             raise ValueError("max_range_m must be a positive finite number")
         if not np.isfinite(angles).all():
             raise ValueError("angles_rad must be finite")
-        ranges = np.full(angles.shape, np.inf)
         if angles.size == 0:
-            return ranges
+            return np.full(angles.shape, np.inf)
+        return self._cast(angles, max_range_m)
+
+    def _cast(self, angles: FloatArray, max_range_m: float) -> FloatArray:
+        """``cast_lidar`` without the argument checks (the LiDAR emulator's own angles)."""
         pos, _, rot = self._head_pose()
         origin = pos + rot @ self._lidar_offset
-        local = np.zeros((angles.size, 3))
-        local[:, 0] = np.cos(angles)
-        local[:, 1] = np.sin(angles)
-        ends = origin + max_range_m * (local @ rot.T)
+        # Beam directions are rot @ (cos a, sin a, 0): the LiDAR's x and y axes, scaled.
+        ends = np.multiply.outer(np.cos(angles), rot[:, 0] * max_range_m)
+        ends += np.multiply.outer(np.sin(angles), rot[:, 1] * max_range_m)
+        ends += origin
         start = origin.tolist()
         inf = math.inf
+        out: list[float] = []
         for lo in range(0, angles.size, _RAY_BATCH_MAX):
             chunk = ends[lo : lo + _RAY_BATCH_MAX]
             hits = pb.rayTestBatch(
@@ -378,11 +382,8 @@ class SimWorld:
                 collisionFilterMask=_RAY_MASK,
                 physicsClientId=self._client,
             )
-            fractions = np.fromiter(
-                (hit[2] if hit[0] >= 0 else inf for hit in hits), np.float64, len(hits)
-            )
-            ranges[lo : lo + len(hits)] = fractions * max_range_m
-        return ranges
+            out += [hit[2] * max_range_m if hit[0] >= 0 else inf for hit in hits]
+        return np.array(out, dtype=np.float64)
 
     def contact_count(self) -> int:
         """Cumulative robot-obstacle contact events (new link-obstacle pairs), walls included."""

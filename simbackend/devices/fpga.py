@@ -37,6 +37,7 @@ calls come from its own thread, so every entry point takes one lock.
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 from collections import deque
@@ -60,11 +61,19 @@ _PACKET = 64  # full-speed bulk packet (docs/protocol-fpga.md §1)
 # Typical LiPo open-circuit voltage per cell (V) against state of charge.
 _SOC = np.array([0.0, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])
 _OCV_V = np.array([3.27, 3.61, 3.69, 3.73, 3.77, 3.79, 3.82, 3.87, 3.92, 3.98, 4.06, 4.20])
+_SOC_POINTS: tuple[float, ...] = tuple(_SOC.tolist())
+_OCV_POINTS: tuple[float, ...] = tuple(_OCV_V.tolist())
 
 
 def lipo_ocv_per_cell_v(state_of_charge: float) -> float:
     """Open-circuit voltage of one LiPo cell (V) at a state of charge in [0, 1]."""
-    return float(np.interp(min(max(state_of_charge, 0.0), 1.0), _SOC, _OCV_V))
+    # np.interp's arithmetic in plain Python (it runs every physics step: no array overhead).
+    x = min(max(state_of_charge, 0.0), 1.0)
+    j = bisect.bisect_right(_SOC_POINTS, x) - 1
+    if j >= len(_SOC_POINTS) - 1:
+        return _OCV_POINTS[-1]
+    slope = (_OCV_POINTS[j + 1] - _OCV_POINTS[j]) / (_SOC_POINTS[j + 1] - _SOC_POINTS[j])
+    return slope * (x - _SOC_POINTS[j]) + _OCV_POINTS[j]
 
 
 class FpgaWorld(Protocol):
@@ -205,10 +214,10 @@ class FpgaEmulator:
                 self._faults & proto.FaultFlags.UNDERVOLTAGE
             ):
                 self._latch(proto.FaultFlags.UNDERVOLTAGE, min(round(volts * 1000), 0xFFFF))
-            measured = self._measured()
-            beyond = np.flatnonzero(np.abs(measured) > p.joint_fault_limit_rad)
-            if beyond.size and not self._faults & proto.FaultFlags.JOINT_LIMIT:
-                self._latch(proto.FaultFlags.JOINT_LIMIT, int(beyond[0]) + 1)
+            if not self._faults & proto.FaultFlags.JOINT_LIMIT:
+                beyond = np.abs(self._measured()) > p.joint_fault_limit_rad
+                if beyond.any():
+                    self._latch(proto.FaultFlags.JOINT_LIMIT, int(np.argmax(beyond)) + 1)
             released = self.faults.process(b"", now_s)
             if released:
                 self._queue_raw(released)

@@ -176,18 +176,20 @@ class ImuEmulator:
             + self._accel_bias
             + rng.normal(0.0, p.accel_noise_std_mps2, 3)
         )
-        roll, pitch, yaw = (float(v) for v in truth.rpy_rad)
+        roll, pitch, yaw = np.asarray(truth.rpy_rad, np.float64).tolist()
         if self._yaw_origin_rad is None:
             self._yaw_origin_rad = yaw
         self._yaw_drift_rad += float(self._gyro_bias[2]) * dt
-        noise = rng.normal(0.0, p.angle_noise_std_rad, 3)
-        roll_out = _wrap(roll + float(noise[0]))
-        pitch_out = pitch + float(noise[1])
-        yaw_out = _wrap(yaw - self._yaw_origin_rad + self._yaw_drift_rad + float(noise[2]))
+        n_roll, n_pitch, n_yaw = rng.normal(0.0, p.angle_noise_std_rad, 3).tolist()
+        roll_out = _wrap(roll + n_roll)
+        pitch_out = pitch + n_pitch
+        yaw_out = _wrap(yaw - self._yaw_origin_rad + self._yaw_drift_rad + n_yaw)
         temp = p.temperature_c
+        ax, ay, az = accel.tolist()
+        gx, gy, gz = rate.tolist()
         data = (
-            wit.encode(wit.Acceleration(float(accel[0]), float(accel[1]), float(accel[2]), temp))
-            + wit.encode(wit.AngularRate(float(rate[0]), float(rate[1]), float(rate[2]), temp))
+            wit.encode(wit.Acceleration(ax, ay, az, temp))
+            + wit.encode(wit.AngularRate(gx, gy, gz, temp))
             + wit.encode(wit.Angles(roll_out, pitch_out, yaw_out, temp))
         )
         if p.send_quaternion:

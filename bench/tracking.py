@@ -31,11 +31,14 @@ from onboard.control.rollguard import RollGuardParams
 from onboard.control.steering import SteeringParams
 from onboard.datatypes import FloatArray, Path
 from simbackend.tracking import (
+    Course,
     CourseResult,
     _arcs,
+    arc_course,
     run_course,
     run_open_loop,
     standard_courses,
+    straight_course,
     turn_course,
 )
 
@@ -149,28 +152,55 @@ def _row(r: CourseResult) -> str:
     flag = "" if r.arrived else " (not arrived)"
     roll = f"{r.head_roll_abs_deg.max:6.1f}"
     if c.n == 0:
-        return f"{'never within 5 cm':20s} {roll}{flag:15s}"
-    return f"{c.mean * 100:6.2f} {c.p95 * 100:6.2f} {c.max * 100:6.2f} {roll}{flag:15s}"
+        return f"{'never within 5 cm':27s} {roll}{flag:15s}"
+    settled = f"{r.settled_max_m * 100:6.2f}" if math.isfinite(r.settled_max_m) else f"{'-':>6s}"
+    cells = f"{c.mean * 100:6.2f} {c.p95 * 100:6.2f} {c.max * 100:6.2f} {settled}"
+    return f"{cells} {roll}{flag:15s}"
+
+
+def other_starts() -> list[tuple[str, Course]]:
+    """Starts and radii beside the issue's three courses (a check against tuning to them)."""
+    return [
+        ("straight 0.5 m off", straight_course(0.5, length_m=2.5, time_s=170.0)),
+        ("straight 0.15 m off", straight_course(0.15)),
+        ("heading error 30", straight_course(0.0, heading_deg=30.0)),
+        ("heading error -30", straight_course(0.0, heading_deg=-30.0)),
+        ("heading error 60", straight_course(0.0, heading_deg=60.0, time_s=160.0)),
+        ("arc r0.5 90deg", arc_course(0.5, 90.0, time_s=120.0)),
+        ("turn-left-r0.5", turn_course(0.5, left=True)),
+        ("turn-right-r0.35", turn_course(0.35, left=False)),
+    ]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="skip the open-loop roll and pitch runs")
+    ap.add_argument(
+        "--quick", action="store_true", help="skip the other starts and the open-loop runs"
+    )
     args = ap.parse_args(argv)
 
     los_cost()
     print()
-    print("cross-track error of the head (cm), max |head roll| (deg)")
-    print(f"{'':16s}{'paper laws, w_n = pi/4':35s}{'ours (defaults)'}")
-    head = f"{'mean':>6s} {'p95':>6s} {'max':>6s} {'roll':>6s}"
-    print(f"{'course':16s}{head}{'':15s}{head}")
+    print("cross-track error of the head (cm): mean / p95 / max from first within 5 cm to the")
+    print("goal (the issue's measure; a start off the path makes its max the 5 cm threshold),")
+    print("settled = max after first within 1 cm; max |head roll| (deg)")
+    print(f"{'':20s}{'paper laws, w_n = pi/4':42s}{'ours (defaults)'}")
+    head = f"{'mean':>6s} {'p95':>6s} {'max':>6s} {'settld':>6s} {'roll':>6s}"
+    print(f"{'course':20s}{head}{'':15s}{head}")
     courses = [*standard_courses(), turn_course(1.0, left=True), turn_course(1.0, left=False)]
     for course in courses:
         paper = run_course(course, gait=PAPER_GAIT, los=PAPER_LOS, steering=PAPER_STEERING)
         ours = run_course(course)
-        print(f"{course.name:16s}{_row(paper)}{_row(ours)}", flush=True)
+        print(f"{course.name:20s}{_row(paper)}{_row(ours)}", flush=True)
 
     if not args.quick:
+        print(
+            "\nother starts (offset to the right, heading error to the right) and tight arcs, ours"
+        )
+        print(f"{'course':20s}{head}")
+        for label, course in other_starts():
+            print(f"{label:20s}{_row(run_course(course))}", flush=True)
+
         print("\nhead |roll| creeping with constant u (slewed in), 40 s, deg: max / p95")
         print(f"{'u':>6s}   {'w_n = pi/4 (DESIGN §7)':24s}{'ours (defaults)'}")
         for u_deg in (5.0, 10.0, 15.0, -10.0):

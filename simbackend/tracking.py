@@ -51,6 +51,7 @@ class HarnessParams(BaseModel):
     lidar_beams: int = Field(720, ge=8)
     lidar_max_range_m: float = Field(6.0, gt=0.0)
     converge_m: float = Field(0.05, gt=0.0)
+    settle_m: float = Field(0.01, gt=0.0, description="CourseResult.settled_max_m from here")
     seed: int = 0
 
 
@@ -95,11 +96,18 @@ def _arcs(
     return np.array(pts, dtype=np.float64), np.array(kap, dtype=np.float64)
 
 
-def straight_course(offset_m: float = 0.3, length_m: float = 2.0, time_s: float = 130.0) -> Course:
-    """A straight line parallel to the start heading, ``offset_m`` to the right of the head."""
+def straight_course(
+    offset_m: float = 0.3, length_m: float = 2.0, time_s: float = 130.0, heading_deg: float = 0.0
+) -> Course:
+    """A straight line ``offset_m`` to the right of the head, turned ``heading_deg`` (> 0 to the
+    right) from the start heading about the point nearest the head: the head starts with a
+    heading error of ``heading_deg``."""
     curve, kap = _arcs([(length_m, 0.0)])
-    curve = curve + np.array([0.0, -offset_m])
-    return Course("straight", curve, kap, time_s)
+    a = -math.radians(heading_deg)
+    rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    curve = curve @ rot.T + np.array([0.0, -offset_m])
+    name = "straight" if heading_deg == 0.0 else f"straight-{heading_deg:g}deg"
+    return Course(name, curve, kap, time_s)
 
 
 def arc_course(radius_m: float = 1.5, angle_deg: float = 60.0, time_s: float = 100.0) -> Course:
@@ -146,6 +154,9 @@ class CourseResult:
     time_s: float
     head_pitch_abs_deg: Summary
     head_roll_abs_deg: Summary = field(default_factory=lambda: Summary.of(np.zeros(0)))
+    settled_max_m: float = math.nan
+    """max cross-track error after the head first comes within ``settle_m`` (1 cm) of the path:
+    the overshoot after an approach, beside ``cross_track.max`` that includes the approach"""
     head_xy: list[tuple[float, float]] = field(default_factory=list)
     yaw_rate_dps: float = math.nan
     contacts: int = 0
@@ -289,6 +300,9 @@ def run_course(
 
         t_end = loop.run(step, course.time_limit_s)
         arrived = bool(last and last[0].arrived)
+        errors = np.asarray(rec.errors_m)
+        settled = np.flatnonzero(errors <= hp.settle_m)
+        settled_max = float(errors[settled[0] :].max()) if settled.size else math.nan
         yaw_rate = math.degrees(
             (world.head_pose_2d().yaw_rad - yaw0) / max(t_end - world.dt_s, 1e-9)
         )
@@ -301,6 +315,7 @@ def run_course(
                 np.abs(np.asarray(loop.pitch_deg[len(loop.pitch_deg) // 5 :]))
             ),
             head_roll_abs_deg=Summary.of(np.abs(np.asarray(loop.roll_deg))),
+            settled_max_m=settled_max,
             head_xy=xy,
             yaw_rate_dps=yaw_rate,
             contacts=world.contact_count(),

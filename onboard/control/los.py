@@ -68,6 +68,12 @@ class LosParams(BaseModel):
     search_window_m: float = Field(
         1.0, gt=0.0, description="how far ahead of the progress the projection may jump, m"
     )
+    curvature_preview_m: float = Field(
+        0.0,
+        ge=0.0,
+        description="curvature_ahead_per_m is the path curvature this far ahead of the "
+        "head's projection (the steering's feed-forward), m",
+    )
 
     @model_validator(mode="after")
     def _consistent(self) -> LosParams:
@@ -89,6 +95,7 @@ class LosOutput:
     ``progress_m`` arc length of
     the head's projection; ``remaining_m`` arc length from there to the goal;
     ``curvature_per_m`` signed path curvature at the projection (positive = path turns left);
+    ``curvature_ahead_per_m`` the same ``curvature_preview_m`` further along the path;
     ``path_heading_rad`` the path tangent there; ``los_point`` the LOS point (x, y) in metres;
     ``lookahead_m`` the radius used this step; ``arrived`` latched arrival at the goal.
     """
@@ -100,6 +107,7 @@ class LosOutput:
     progress_m: float
     remaining_m: float
     curvature_per_m: float
+    curvature_ahead_per_m: float
     path_heading_rad: float
     los_point: tuple[float, float]
     lookahead_m: float
@@ -175,6 +183,13 @@ class _Polyline:
         q = a + t[:, None] * (self.points[lo + 1 : hi + 1] - a)
         rel = p - q
         return t, q, np.sqrt(np.einsum("ij,ij->i", rel, rel))
+
+    def curvature_at(self, s_m: float) -> float:
+        """Curvature interpolated at arc length ``s_m`` (clamped to the path), 1/m."""
+        j = min(max(int(np.searchsorted(self.s, s_m, side="right")) - 1, 0), self.segment_count - 1)
+        length = float(self.lengths[j])
+        t = min(max((s_m - float(self.s[j])) / length, 0.0), 1.0) if length > 0.0 else 0.0
+        return float((1.0 - t) * self.curvature[j] + t * self.curvature[j + 1])
 
     def window_end(self, first: int, s_limit_m: float) -> int:
         """One past the last segment of a forward search from ``first`` that stops at the first
@@ -293,6 +308,11 @@ class LosGuidance:
             progress_m=self._s_m,
             remaining_m=max(line.total_m - self._s_m, 0.0),
             curvature_per_m=curvature,
+            curvature_ahead_per_m=(
+                line.curvature_at(s_proj + prm.curvature_preview_m)
+                if prm.curvature_preview_m > 0.0
+                else curvature
+            ),
             path_heading_rad=float(math.atan2(tan[1], tan[0])),
             los_point=(float(los_point[0]), float(los_point[1])),
             lookahead_m=radius,

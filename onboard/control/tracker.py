@@ -63,7 +63,7 @@ class PathTracker:
         u = self._pd.step(
             t_s,
             out.heading_error_rad,
-            curvature_per_m=out.curvature_per_m,
+            curvature_per_m=out.curvature_ahead_per_m,
             cross_track_m=out.cross_track_m,
         )
         return u, out

@@ -81,6 +81,31 @@ def test_dense_curve_and_its_curvature() -> None:
     assert inside.cross_track_m > 0.0  # inside a left turn = left of the path
 
 
+def test_curvature_ahead_previews_the_path() -> None:
+    # 1 m straight, then a left arc of 0.5 m radius: 0.2 m before the arc the preview sees it
+    th = np.linspace(0.0, math.pi / 2, 80)
+    arc = np.column_stack([1.0 + 0.5 * np.sin(th), 0.5 * (1.0 - np.cos(th))])
+    straight = np.column_stack([np.linspace(0.0, 1.0, 51)[:-1], np.zeros(50)])
+    pts = np.vstack([straight, arc])
+    kappa = np.concatenate([np.zeros(50), np.full(80, 2.0)])
+    path = Path(waypoints=pts[[0, -1]], curve=pts, curvature_per_m=kappa)
+    plain = LosGuidance(LosParams())
+    ahead = LosGuidance(LosParams(curvature_preview_m=0.25))
+    plain.set_path(path)
+    ahead.set_path(path)
+    at = plain.step((0.8, 0.0), 0.0)
+    assert at.curvature_per_m == 0.0 and at.curvature_ahead_per_m == 0.0
+    out = ahead.step((0.8, 0.0), 0.0)
+    assert out.curvature_per_m == 0.0
+    assert out.curvature_ahead_per_m == pytest.approx(2.0)
+    early = LosGuidance(LosParams(curvature_preview_m=0.25))
+    early.set_path(path)
+    assert early.step((0.7, 0.0), 0.0).curvature_ahead_per_m == 0.0  # 0.95 m: still straight
+    # past the goal the preview holds the last sample's curvature
+    end = ahead.step((1.45, 0.45), math.pi / 2)
+    assert end.curvature_ahead_per_m == pytest.approx(2.0)
+
+
 def test_last_segment_goal_and_arrival() -> None:
     los = LosGuidance(LosParams(guidance="circle", lookahead_m=1.0, goal_tolerance_m=0.1))
     los.set_path(_line([(0.0, 0.0), (3.0, 0.0)]))

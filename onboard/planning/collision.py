@@ -124,6 +124,9 @@ class GridChecker:
         length = math.hypot(dx, dy)
         if length == 0.0:
             return _INF if self.point_free(x0, y0) else 0.0
+        ix, iy = math.floor(x0), math.floor(y0)
+        if 0 <= ix < w and 0 <= iy < h and q[iy * w + ix] - _SQRT2 > length:
+            return _INF  # short segment inside the start cell's free disc (curve chords)
         t = 0.0
         while True:
             px, py = x0 + dx * t, y0 + dy * t

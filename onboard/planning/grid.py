@@ -18,7 +18,7 @@ _MAX_ITERATIONS = 50000
 _STEP_M = 3.0
 _EXTRA = 0.5  # RRT-Connect goes on this fraction of its first solution's iterations
 _CANDIDATES = 4  # connections shortcut and compared
-_LATTICE_CELL_M = 0.2
+_LATTICE_CELL_M = 0.1  # on grids of more than 12 000 coarse cells they grow
 _CACHE_SIZE = 4  # grids whose checker and lattice are kept (keyed by content, not identity)
 
 _cache: dict[tuple[object, ...], tuple[GridChecker, Lattice]] = {}
@@ -67,7 +67,7 @@ def plan_on_grid(
     segment clear of every occupied cell (touching one counts as a collision), or ``None``
     when start or goal is blocked or outside the grid or no path is found within
     ``time_budget_s`` (the result is fixed by ``seed`` unless that budget cuts the search).
-    See ``onboard.planning.lattice`` for the lattice (0.2 m cells).
+    See ``onboard.planning.lattice`` for the lattice (0.1 m cells, 0.2 m on 400 x 400).
     """
     grid = np.asarray(occupied, dtype=bool)
     if grid.ndim != 2 or grid.size == 0 or not resolution_m > 0.0:

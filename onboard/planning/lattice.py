@@ -49,7 +49,7 @@ _MOVES: tuple[tuple[int, int, tuple[tuple[int, int], ...]], ...] = (
     (1, -2, ((0, 0), (0, -1), (1, -1), (1, -2))),
 )
 _REACH = 3  # coarse cells round an end point tried as its connections (a 7 x 7 block)
-_MAX_NODES = 40_000  # the factor grows on large grids to keep Dijkstra at a few milliseconds
+_MAX_NODES = 12_000  # the factor grows on larger grids: Dijkstra stays at about a millisecond
 
 
 def lattice_factor(height: int, width: int, resolution_m: float, cell_m: float) -> int:

@@ -27,7 +27,10 @@ class PlannerParams(BaseModel):
         "none), bidirectional RRT-Connect, or the paper's single-tree RRT",
     )
     lattice_cell_m: float = Field(
-        0.2, gt=0.0, description="the lattice's cell size (grown on very large windows)"
+        0.1,
+        gt=0.0,
+        description="the lattice's cell size, grown where the window would have more than "
+        "12 000 of them (0.2 m on a 20 m window at 0.05 m)",
     )
     body_half_width_m: float = Field(0.045, gt=0.0, description="half the body's width")
     margin_m: float = Field(0.155, ge=0.0, description="clearance beyond the body half-width")

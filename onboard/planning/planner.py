@@ -27,7 +27,7 @@ from onboard.planning.params import PlannerParams
 from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
 from onboard.planning.route import RouteOutcome, find_route
 from onboard.planning.simplify import polyline_length
-from onboard.planning.smoothing import smooth
+from onboard.planning.smoothing import Curve, smooth
 
 
 class Planner:
@@ -146,6 +146,13 @@ class Planner:
             )
             if curve is None:
                 continue
+            corners = route.points
+            if p.heading_lead_in and curve.lead_in_radius < p.min_turning_radius_m / res - 1e-9:
+                alt = self._straight_first(
+                    cm, base, smooth_chk, s_cell, g_cell, start, (gx, gy), margin, curve, seed, k
+                )
+                if alt is not None:
+                    curve, corners = alt
             to_w = np.array([cm.origin_x_m, cm.origin_y_m])
             path = Path(
                 waypoints=np.asarray(curve.corners) * res + to_w,
@@ -162,7 +169,7 @@ class Planner:
                 min_radius_m=curve.min_radius * res,
                 heading_aligned=curve.heading_aligned,
                 lead_in_radius_m=curve.lead_in_radius * res,
-                route_length_m=polyline_length(route.points) * res,
+                route_length_m=polyline_length(corners) * res,
             )
             return PlanResult(PlanStatus.OK, path, stats)
         counts: dict[str, object] = {
@@ -271,6 +278,67 @@ class Planner:
             # next tier's lattice may not, and RRT-Connect only runs on the last.
             fallback=margin == 0.0,
         )
+
+    def _straight_first(
+        self,
+        cm: Costmap,
+        base: GridChecker,
+        smooth_chk: GridChecker,
+        s_cell: tuple[float, float],
+        g_cell: tuple[float, float],
+        start: Pose2D,
+        goal: tuple[float, float],
+        margin: float,
+        curve: Curve,
+        seed: int,
+        tier: int,
+    ) -> tuple[Curve, list[tuple[float, float]]] | None:
+        """A route that first runs straight along the heading, when its curve turns wider.
+
+        The lead-in of ``curve`` had to be tighter than the configured radius: the route's
+        first corners leave no room for a wide arc. Running straight one or two radii first
+        (where free) and routing on from there gives the first turn room for a corner arc of
+        that radius; the result is taken when its tightest arc is wider than ``curve``'s and
+        it is at most a half circle (pi R) longer.
+        """
+        p = self.params
+        res = cm.resolution_m
+        radius = p.min_turning_radius_m / res
+        length = polyline_length(curve.points)
+        c, s = math.cos(start.yaw_rad), math.sin(start.yaw_rad)
+        for d in (radius, 2.0 * radius):
+            ahead = (s_cell[0] + d * c, s_cell[1] + d * s)
+            if not smooth_chk.segment_free(*s_cell, *ahead):
+                break
+            route = self._route(
+                cm,
+                base,
+                ahead,
+                g_cell,
+                (start.x_m, start.y_m),
+                goal,
+                margin,
+                np.random.default_rng([seed, tier, round(d)]),
+                time.perf_counter() + p.time_budget_s / 4.0,
+            )
+            if route.points is None:
+                continue
+            corners = [s_cell, *route.points]
+            alt = smooth(
+                smooth_chk,
+                corners,
+                start.yaw_rad,
+                radius=radius,
+                floor=p.min_turning_radius_floor_m / res,
+                spacing=p.curve_spacing_m / res,
+            )
+            if (
+                alt is not None
+                and alt.min_radius > curve.min_radius * (1.0 + 1e-6)
+                and polyline_length(alt.points) <= length + math.pi * radius
+            ):
+                return alt, corners
+        return None
 
     def _carve(
         self, cm: Costmap, xy: tuple[float, float], margin: float, min_clearance_m: float

@@ -2,9 +2,14 @@
 
 The curve is lines and circular arcs (a G1 "fillet" path, as in Dubins's CS / CSC words):
 
-1. Lead-in: where the robot's heading does not point along the first edge, an arc of the
-   largest radius that fits (turning toward the first corner) leaves the start along the
-   heading and joins the tangent line to that corner (Dubins's CS path to a point).
+1. Lead-in: where the robot's heading does not point along the first edge, an arc leaves the
+   start along the heading and joins the tangent line to a corner of the route (Dubins's CS
+   path to a point). The join may skip corners and the arc may turn either way, so a wide
+   arc is found where the first corner lies inside every wide turning circle; candidates
+   come widest first (``lead_ins``) and the first few are smoothed in full, keeping the curve
+   whose tightest arc is widest (a wide lead-in that forces a tight corner right after it
+   loses to a slightly tighter lead-in). No lead-in at all (the curve leaves along the first
+   edge, ``heading_aligned`` false) only when none of them smooths.
 2. Corners: each corner of deflection θ gets an arc of radius R tangent to both edges, whose
    tangent points lie R·tan(θ/2) from the corner. Radii shrink where two tangent lengths do
    not fit on one edge, and again where the arc would touch a blocked cell, down to the floor;
@@ -29,7 +34,8 @@ from onboard.planning.collision import GridChecker
 Point = tuple[float, float]
 
 _SHRINK = 0.75
-_LEAD_IN_TRIES = 4  # lead-ins smoothed in full before the best so far is taken
+_LEAD_INS_PER_RADIUS = 2  # the best joins of each radius are smoothed in full ...
+_LEAD_IN_TRIES = 8  # ... up to this many in all (four radii from 1 m to the 0.35 m floor)
 _MIN_DEFLECTION_RAD = math.radians(0.5)
 _MAX_DEFLECTION_RAD = math.radians(179.0)
 
@@ -158,8 +164,9 @@ def lead_ins(
     and may turn either way. Larger radii come first (from ``radius`` down by ``_SHRINK`` to
     ``floor``); at one radius, joins where the next corner's arc of that radius fits on the
     joining line come before cramped ones, then shorter curves (arc, line, rest of the route)
-    before longer. A tight arc to the first corner thus only comes up when no wider one
-    reaches anything. Every arc yielded is free by the exact traversal.
+    before longer; the best ``_LEAD_INS_PER_RADIUS`` of each radius are yielded. A tight arc
+    to the first corner thus only comes up when no wider one reaches anything or the wider
+    ones force tighter corners. Every arc yielded is free by the exact traversal.
     """
     p0 = pts[0]
     alpha = wrap_angle(math.atan2(pts[1][1] - p0[1], pts[1][0] - p0[0]) - heading)
@@ -194,8 +201,10 @@ def lead_ins(
                 )
                 found.append((cramped, arc.length + line + rest[j], j, arc))
         found.sort(key=lambda c: c[:3])
+        given = 0
         for *_, j, arc in found:
-            if _arc_free(checker, arc, spacing):
+            if given < _LEAD_INS_PER_RADIUS and _arc_free(checker, arc, spacing):
+                given += 1
                 yield arc, j
         r *= _SHRINK
 
@@ -249,20 +258,56 @@ def _tidy(checker: GridChecker, pts: list[Point], radius: float) -> list[Point]:
 def _fillets(
     checker: GridChecker, pts: list[Point], radius: float, floor: float, spacing: float
 ) -> list[Piece] | None:
-    """Arcs at every corner; a corner whose arc collides is pushed outward and all redone."""
-    for _ in range(3 * len(pts)):
-        got = _try_fillets(checker, pts, radius, floor, spacing)
-        if not isinstance(got, int):
-            return got
-        if not _push_corner(checker, pts, got, radius, floor, spacing):
-            return None
-    return None
+    """Arcs at every corner; a corner whose arc collides is pushed outward and all redone.
+
+    A corner whose arc had to shrink below ``radius`` to stay free (a route pulled taut
+    against an obstacle) is also pushed outward once, to where the full radius fits; the push
+    is kept when no arc of the curve ends up tighter than before.
+    """
+    best: list[Piece] | None = None
+    best_pts = list(pts)
+    widened: set[int] = set()
+
+    def keep() -> list[Piece] | None:
+        pts[:] = best_pts  # the corners the kept pieces were made from
+        return best
+
+    for _ in range(4 * len(pts)):
+        shrunk: list[int] = []
+        got = _try_fillets(checker, pts, radius, floor, spacing, shrunk)
+        if isinstance(got, int):
+            if best is not None:
+                return keep()  # a widening push left a corner without an arc: undo it
+            if not _push_corner(checker, pts, got, radius, floor, spacing):
+                return None
+            continue
+        if got is None or (best is not None and _tightest(got) < _tightest(best)):
+            return keep()
+        best, best_pts = got, list(pts)
+        todo = [i for i in shrunk if i not in widened]
+        if not todo:
+            return best
+        widened.add(todo[0])
+        if not _push_corner(checker, pts, todo[0], radius, radius, spacing):
+            pts[:] = best_pts
+    return keep()
+
+
+def _tightest(pieces: list[Piece]) -> float:
+    return min((p.radius for p in pieces if isinstance(p, Arc)), default=math.inf)
 
 
 def _try_fillets(
-    checker: GridChecker, pts: list[Point], radius: float, floor: float, spacing: float
+    checker: GridChecker,
+    pts: list[Point],
+    radius: float,
+    floor: float,
+    spacing: float,
+    shrunk: list[int] | None = None,
 ) -> list[Piece] | int | None:
-    """The pieces; or the index of a corner with no free arc >= floor; None if hopeless."""
+    """The pieces; or the index of a corner with no free arc >= floor; None if hopeless.
+
+    ``shrunk`` collects the corners whose arc shrank to stay clear of blocked cells."""
     n = len(pts)
     th = [0.0] + [_deflection(pts[i - 1], pts[i], pts[i + 1]) for i in range(1, n - 1)] + [0.0]
     if any(abs(t) > _MAX_DEFLECTION_RAD for t in th):
@@ -296,6 +341,8 @@ def _try_fillets(
                 break
             arc = None
             r[i] *= _SHRINK
+            if shrunk is not None and (not shrunk or shrunk[-1] != i):
+                shrunk.append(i)
         if arc is None:
             return i
         pieces.append(Line(cursor, arc.at(0.0)))
@@ -356,19 +403,20 @@ def _corner_arc(a: Point, v: Point, b: Point, theta: float, r: float) -> Arc:
 def sample(pieces: list[Piece], spacing: float) -> tuple[list[Point], list[float]]:
     """Points every ``spacing`` along the pieces (the last point exactly at the end)."""
     pieces = [p for p in pieces if p.length > 1e-9]
-    total = sum(p.length for p in pieces)
+    lengths = [p.length for p in pieces]
+    curvatures = [p.curvature for p in pieces]
+    total = sum(lengths)
     n = max(2, math.ceil(total / spacing) + 1)
     pts: list[Point] = []
     curv: list[float] = []
-    k, acc = 0, 0.0
+    k, acc, last = 0, 0.0, len(pieces) - 1
     for i in range(n):
         s = total * i / (n - 1)
-        while k < len(pieces) - 1 and s > acc + pieces[k].length:
-            acc += pieces[k].length
+        while k < last and s > acc + lengths[k]:
+            acc += lengths[k]
             k += 1
-        piece = pieces[k]
-        pts.append(piece.at(min(piece.length, max(0.0, s - acc))))
-        curv.append(piece.curvature)
+        pts.append(pieces[k].at(min(lengths[k], max(0.0, s - acc))))
+        curv.append(curvatures[k])
     return pts, curv
 
 
@@ -390,22 +438,46 @@ def smooth(
         return None
     if heading is None:
         return _curve(checker, pts, None, radius, floor, spacing, aligned=True)
-    best: Curve | None = None
+    # Lead-ins are compared by the curve's tightest arc (its pieces only); the winner is then
+    # sampled and checked chord by chord, the next best taking over if that check fails.
+    tried: list[tuple[float, int, Arc | None, tuple[list[Piece], list[Point], float]]] = []
     leads = lead_ins(checker, pts, heading, radius=radius, floor=floor, spacing=spacing)
-    for tries, (arc, j) in enumerate(leads, start=1):
+    for order, (arc, j) in enumerate(leads):
         body = pts if arc is None else [arc.at(arc.length), *pts[j:]]
-        got = _curve(checker, body, arc, radius, floor, spacing, aligned=True)
-        if got is not None:
-            if got.min_radius >= got.lead_in_radius * (1.0 - 1e-9) or arc is None:
-                return got  # the lead-in is the tightest arc: no later join does better
-            if best is None or got.min_radius > best.min_radius:
-                best = got
-        if tries >= _LEAD_IN_TRIES and best is not None:
+        got = _pieces(checker, body, arc, radius, floor, spacing)
+        if got is None:
+            continue
+        tried.append((-got[2], order, arc, got))
+        if arc is None or got[2] >= arc.radius * (1.0 - 1e-9):
+            break  # the lead-in is the tightest arc: no later join does better
+        if order + 1 >= _LEAD_IN_TRIES:
             break
-    if best is not None:
-        return best
+    for *_, arc, got in sorted(tried, key=lambda t: t[:2]):
+        curve = _sampled(checker, pts[0], arc, got, spacing, aligned=True)
+        if curve is not None:
+            return curve
     # No lead-in fits with a curve behind it: leave the start along the first edge.
     return _curve(checker, pts, None, radius, floor, spacing, aligned=False)
+
+
+def _pieces(
+    checker: GridChecker,
+    pts: list[Point],
+    arc: Arc | None,
+    radius: float,
+    floor: float,
+    spacing: float,
+) -> tuple[list[Piece], list[Point], float] | None:
+    """The start arc (if any) and the fillets of the corner path ``pts`` (which starts at the
+    arc's end), the corners kept, and the tightest radius; None when a corner takes no arc."""
+    pts = _tidy(checker, list(pts), radius)
+    body = _fillets(checker, pts, radius, floor, spacing)
+    if body is None:
+        return None
+    pieces: list[Piece] = [] if arc is None else [arc]
+    pieces += body
+    radii = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
+    return pieces, pts, min(radii, default=math.inf)
 
 
 def _curve(
@@ -418,25 +490,34 @@ def _curve(
     *,
     aligned: bool,
 ) -> Curve | None:
-    """The start arc (if any) followed by the filleted corner path ``pts`` (which starts at
-    the arc's end); None when a corner takes no arc or a sampled chord collides."""
-    start = pts[0] if arc is None else arc.at(0.0)
-    pts = _tidy(checker, list(pts), radius)
-    body = _fillets(checker, pts, radius, floor, spacing)
-    if body is None:
+    """``_pieces`` sampled at ``spacing``; None when they fail or a sampled chord collides."""
+    got = _pieces(checker, pts, arc, radius, floor, spacing)
+    if got is None:
         return None
-    pieces: list[Piece] = [] if arc is None else [arc]
-    pieces += body
+    start = pts[0] if arc is None else arc.at(0.0)
+    return _sampled(checker, start, arc, got, spacing, aligned=aligned)
+
+
+def _sampled(
+    checker: GridChecker,
+    start: Point,
+    arc: Arc | None,
+    got: tuple[list[Piece], list[Point], float],
+    spacing: float,
+    *,
+    aligned: bool,
+) -> Curve | None:
+    """The pieces sampled at ``spacing``; None when a sampled chord collides."""
+    pieces, kept, tightest = got
     points, curv = sample(pieces, spacing)
     for i in range(len(points) - 1):
         if not checker.segment_free(*points[i], *points[i + 1]):
             return None
-    radii = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
     return Curve(
         points,
         curv,
-        [start, *pts[1:]],
-        min(radii, default=math.inf),
+        [start, *kept[1:]],
+        tightest,
         aligned,
         math.inf if arc is None else arc.radius,
     )

@@ -32,7 +32,9 @@ CONNECTED = [s for s in range(20) if _connected(_grid(s))][:8]
 def test_paths_are_collision_free_and_end_where_asked(seed):
     g = _grid(seed)
     start, goal = (0.1, 0.1), (5.9, 5.9)
-    pts = plan_on_grid(g, RES, start, goal, seed=seed)
+    # Where the lattice misses a narrow gap RRT-Connect searches; its iteration budget, not
+    # the clock, bounds it (a loaded machine must not fail the test).
+    pts = plan_on_grid(g, RES, start, goal, seed=seed, time_budget_s=60.0)
     assert pts is not None
     assert pts[0] == start and pts[-1] == goal
     assert not polyline_hits(g, [(x / RES, y / RES) for x, y in pts])

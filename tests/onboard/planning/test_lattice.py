@@ -74,10 +74,11 @@ def test_a_passage_the_lattice_misses_is_found_by_rrt_connect():
 
 
 def test_factor_follows_the_cell_size_and_caps_the_node_count():
-    assert lattice_factor(400, 400, 0.05, 0.2) == 4
+    assert lattice_factor(400, 400, 0.05, 0.1) == 4
+    assert lattice_factor(200, 200, 0.05, 0.1) == 2
     assert lattice_factor(100, 100, 0.05, 0.05) == 2
     f = lattice_factor(4000, 4000, 0.05, 0.2)
-    assert (4000 / f) ** 2 <= 40_000 * 1.01
+    assert (4000 / f) ** 2 <= 12_000 * 1.01
 
 
 def test_plan_on_grid_sees_a_grid_edited_in_place():

@@ -220,13 +220,19 @@ def test_a_start_facing_away_with_room_keeps_the_configured_radius(yaw):
     assert _min_clearance_m(view, r.path.curve) >= params.inflation_m - 0.06
 
 
-def test_a_tight_lead_in_only_where_nothing_wider_fits():
-    # Heading north with the wall 0.6-0.8 m to the left and the goal behind it: a 1 m circle
-    # either way meets the wall or leaves no free line to the route, so the arc shrinks.
+def test_no_room_for_a_wide_lead_in_runs_straight_first():
+    # Heading north with the wall 0.6-0.8 m to the left and the goal behind it: a 1 m arc to
+    # the left meets the wall, and any lead-in that reaches the route forces a tight corner
+    # after it. Running straight along the heading first gives the one turn room.
     cells = np.zeros((200, 200), dtype=np.int8)
     cells[72:108, 44:48] = CELL_OCCUPIED
     view = OccupancyView(cells, 0.05)
     params = PlannerParams()
     r = Planner(params).plan(view, Pose2D(3.0, 5.0, math.pi / 2), (1.0, 5.0))
     assert r.ok and r.stats.heading_aligned, r.describe()
-    assert params.min_turning_radius_floor_m <= r.stats.lead_in_radius_m < 1.0
+    assert r.path is not None and r.path.curvature_per_m is not None
+    assert r.path.curvature_per_m[0] == 0.0 and math.isinf(r.stats.lead_in_radius_m)
+    assert r.stats.min_radius_m >= 0.75
+    d = r.path.curve[1] - r.path.curve[0]
+    assert abs(math.remainder(math.atan2(d[1], d[0]) - math.pi / 2, math.tau)) < 0.05
+    assert not polyline_hits(_inflated(view, params.inflation_m), _cells(view, r.path.curve))

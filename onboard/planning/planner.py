@@ -108,11 +108,17 @@ class Planner:
         seed = p.seed if seed is None else seed
         iterations = nodes = attempts = 0
         timed_out = routed = False
-        routes: dict[float, RouteOutcome] = {}
-        for k, (margin, smooth_margin) in enumerate(self._tiers()):
+        routes: dict[tuple[str, float], RouteOutcome] = {}
+        # Where no lattice route smooths (a gap too narrow for any arc), RRT-Connect's routes
+        # are tried through the same tiers: another route class may take arcs.
+        searches = [p.algorithm] + (["rrt_connect"] if p.algorithm == "lattice" else [])
+        tiers = [(a, k, t) for a in searches for k, t in enumerate(self._tiers())]
+        for algorithm, k, (margin, smooth_margin) in tiers:
             attempts += 1
-            route = routes.get(margin)
+            route = routes.get((algorithm, margin))
             if route is None:
+                if algorithm != p.algorithm and not routed:
+                    break  # the lattice's last tier ran RRT-Connect already and found nothing
                 route = self._route(
                     cm,
                     base,
@@ -121,10 +127,11 @@ class Planner:
                     (start.x_m, start.y_m),
                     (gx, gy),
                     margin,
-                    np.random.default_rng([seed, k]),
+                    np.random.default_rng([seed, k] if algorithm == p.algorithm else [seed, k, 1]),
                     deadline,
+                    algorithm,
                 )
-                routes[margin] = route
+                routes[(algorithm, margin)] = route
                 iterations += route.iterations
                 nodes += route.nodes
             if route.points is None:
@@ -250,8 +257,10 @@ class Planner:
         margin: float,
         rng: np.random.Generator,
         deadline: float,
+        algorithm: str | None = None,
     ) -> RouteOutcome:
         p = self.params
+        algorithm = p.algorithm if algorithm is None else algorithm
         chk, budget = base, p.max_iterations
         if margin != 0.0:
             # The margin tiers are a nicety: a quarter of the budgets each.
@@ -259,13 +268,13 @@ class Planner:
             deadline = min(deadline, time.perf_counter() + p.time_budget_s / 4.0)
             chk = cm.checker(p.inflation_m + margin, self._carves(cm, start, goal, margin))
         lattice = None
-        if p.algorithm == "lattice":
+        if algorithm == "lattice":
             lattice = cm.lattice(p.inflation_m + margin, p.lattice_cell_m)
         return find_route(
             chk,
             s_cell,
             g_cell,
-            algorithm=p.algorithm,
+            algorithm=algorithm,
             lattice=lattice,
             step_cells=p.step_m / cm.resolution_m,
             max_iterations=budget,

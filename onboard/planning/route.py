@@ -20,6 +20,9 @@ from onboard.planning.simplify import (
     random_shortcuts,
 )
 
+_LATTICE_SHORTCUTS = 10  # random shortcuts at most, on a lattice route
+_LATTICE_BISECTIONS = 6  # string pulling's slides and cuts to 1/64 on a lattice route
+
 
 @dataclass(frozen=True, slots=True)
 class RouteOutcome:
@@ -58,8 +61,10 @@ def find_route(
     solution's iterations; the ``candidates`` shortest connections are shortcut and the
     shortest result is pulled taut. Single-tree RRT returns its first solution. A lattice
     route starts within a few percent of taut, so it gets ``lattice_pull_passes`` passes of
-    string pulling instead of ``pull_passes`` (2 passes: median 1.001-1.002 x optimal on the
-    maps of bench/planning.py, 6 passes: 1.000 at twice the time). ``fallback=False``: no
+    string pulling instead of ``pull_passes``, at most ``_LATTICE_SHORTCUTS`` random shortcuts
+    and slides found to 1/64 instead of 1/1024 (on the maps of bench/planning.py: median
+    1.001-1.002 x optimal; 6 passes, 40 shortcuts and 1/1024 give 1.000-1.002 at 1.5-2 x the
+    time). ``fallback=False``: no
     RRT-Connect where the lattice has no route (the answer is then "no route").
     """
     if checker.segment_free(start[0], start[1], goal[0], goal[1]):
@@ -69,7 +74,14 @@ def find_route(
             raise ValueError("the lattice algorithm needs a lattice")
         coarse = lattice.route(checker, start, goal)
         if coarse is not None:
-            pts = _shorten(checker, [coarse], random_shortcuts_n, lattice_pull_passes, rng)
+            pts = _shorten(
+                checker,
+                [coarse],
+                min(random_shortcuts_n, _LATTICE_SHORTCUTS),
+                lattice_pull_passes,
+                rng,
+                _LATTICE_BISECTIONS,
+            )
             return RouteOutcome(pts, 0, len(coarse), False)
         if not fallback:
             return RouteOutcome(None, 0, 0, False)
@@ -111,10 +123,11 @@ def _shorten(
     random_shortcuts_n: int,
     pull_passes: int,
     rng: np.random.Generator,
+    bisections: int = 10,
 ) -> list[Point]:
     start, goal = raw[0][0], raw[0][-1]
     pts = min((greedy_shortcut(checker, c) for c in raw), key=polyline_length)
     pts = random_shortcuts(checker, pts, random_shortcuts_n, rng)
-    pts = pull_taut(checker, pts, pull_passes)
+    pts = pull_taut(checker, pts, pull_passes, bisections)
     pts[0], pts[-1] = start, goal
     return pts

@@ -71,14 +71,19 @@ def random_shortcuts(
     return pts
 
 
-def pull_taut(checker: GridChecker, pts: list[Point], passes: int) -> list[Point]:
-    """String pulling: drop, slide and cut corners until nothing shortens (or ``passes`` ran)."""
+def pull_taut(
+    checker: GridChecker, pts: list[Point], passes: int, bisections: int = _BISECTIONS
+) -> list[Point]:
+    """String pulling: drop, slide and cut corners until nothing shortens (or ``passes`` ran).
+
+    Slides and cuts are found by ``bisections`` halvings (to 2**-bisections of their reach).
+    """
     pts = list(pts)
     for _ in range(passes):
         before = polyline_length(pts)
         pts = _drop_visible(checker, pts)
-        pts = _slide_corners(checker, pts)
-        pts = _cut_corners(checker, pts)
+        pts = _slide_corners(checker, pts, bisections)
+        pts = _cut_corners(checker, pts, bisections)
         pts = _drop_visible(checker, pts)
         if polyline_length(pts) > before - 1e-3:
             break
@@ -94,7 +99,7 @@ def _drop_visible(checker: GridChecker, pts: list[Point]) -> list[Point]:
     return out
 
 
-def _slide_corners(checker: GridChecker, pts: list[Point]) -> list[Point]:
+def _slide_corners(checker: GridChecker, pts: list[Point], bisections: int) -> list[Point]:
     """Move each corner toward the nearest point of its neighbours' chord, as far as free."""
     pts = list(pts)
     for i in range(1, len(pts) - 1):
@@ -105,13 +110,13 @@ def _slide_corners(checker: GridChecker, pts: list[Point]) -> list[Point]:
             p = _lerp(v, m, s)
             return _free(checker, a, p) and _free(checker, p, b)
 
-        s = _bisect(ok)
+        s = _bisect(ok, bisections)
         if s > 0.0:
             pts[i] = _lerp(v, m, s)
     return pts
 
 
-def _cut_corners(checker: GridChecker, pts: list[Point]) -> list[Point]:
+def _cut_corners(checker: GridChecker, pts: list[Point], bisections: int) -> list[Point]:
     """Replace corner v by two points on its edges, as far from v as the cut stays free."""
     out = [pts[0]]
     for i in range(1, len(pts) - 1):
@@ -120,7 +125,7 @@ def _cut_corners(checker: GridChecker, pts: list[Point]) -> list[Point]:
         def ok(s: float, a: Point = a, v: Point = v, b: Point = b) -> bool:
             return _free(checker, _lerp(v, a, s * 0.5), _lerp(v, b, s * 0.5))
 
-        s = _bisect(ok)
+        s = _bisect(ok, bisections)
         if s > 0.0:
             out.extend([_lerp(v, a, s * 0.5), _lerp(v, b, s * 0.5)])
         else:
@@ -129,12 +134,12 @@ def _cut_corners(checker: GridChecker, pts: list[Point]) -> list[Point]:
     return _dedupe(out)
 
 
-def _bisect(ok: Callable[[float], bool]) -> float:
-    """Largest s in [0, 1] with ok(s) (ok(0) assumed true), to 2**-_BISECTIONS."""
+def _bisect(ok: Callable[[float], bool], bisections: int) -> float:
+    """Largest s in [0, 1] with ok(s) (ok(0) assumed true), to 2**-bisections."""
     if ok(1.0):
         return 1.0
     lo, hi = 0.0, 1.0
-    for _ in range(_BISECTIONS):
+    for _ in range(bisections):
         mid = 0.5 * (lo + hi)
         if ok(mid):
             lo = mid

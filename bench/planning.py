@@ -1,4 +1,4 @@
-"""Planner benchmark: our RRT-Connect / RRT beside OMPL's RRTConnect / RRT.
+"""Planner benchmark: our lattice search and RRT-Connect / RRT beside OMPL's RRTConnect / RRT.
 
 Three 400 x 400 maps at 0.05 m (20 m x 20 m), already inflated: random boxes, a maze with a
 few loops, rooms with doors. The same start/goal pairs go to every planner. For each we print
@@ -13,7 +13,14 @@ grid traversal our planner uses (so both pay the same per-check cost; the differ
 algorithm and the simplifier); it runs with its defaults (range = 0.2 x extent) and
 ``simplifySolution()``.
 
-Second part, what the robot feels: ``Planner.plan`` (costmap, tiers, route, smoothing) on
+"ours lattice" is ``plan_on_grid`` (the lattice route, RRT-Connect where it has none), warm:
+its per-grid checker and lattice are reused across queries; "cold" empties that cache before
+each query. "ours RRT-Connect" / "ours RRT" are the tree searches with the same shortening.
+
+Second part (``--headings``): ``Planner.plan`` on the same maps and queries with a random start
+heading each, and the radii of the lead-in arcs (see ``heading_bench``).
+
+Third part, what the robot feels: ``Planner.plan`` (costmap, tiers, route, smoothing) on
 SLAM-like views of the simulation scenes: a 1024 x 1024 view at 0.05 m (the size of the default
 SLAM map), unknown except what 720 LiDAR beams from the start pose see of the scene (free up to
 the first hit, occupied there). A fresh planner per call (cold costmap cache, as after a map
@@ -21,8 +28,8 @@ update), seeds 0..N-1, once with the costmap window (default) and once on the wh
 (``window_pad_m=None``, the first-round behaviour); OMPL RRTConnect + ``simplifySolution`` on
 the planner's own inflated window grid is the peer (no costmap, no smoothing in its figure).
 
-    .venv/bin/python bench/planning.py [--queries 60] [--seed 1] [--no-ompl] [--maps boxes,maze]
-        [--scenes open,cluttered,rooms,corridor] [--plans 10]
+    .venv/bin/python -m bench.planning [--queries 60] [--seed 1] [--no-ompl] [--maps boxes,maze]
+        [--headings boxes,maze,rooms] [--scenes open,cluttered,rooms,corridor] [--plans 10]
 """
 
 from __future__ import annotations
@@ -41,7 +48,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView, Pose2D
 from onboard.planning import Planner as OnboardPlanner
-from onboard.planning import PlannerParams, plan_on_grid
+from onboard.planning import PlannerParams, PlanResult, plan_on_grid
+from onboard.planning import grid as grid_module
 from onboard.planning.collision import GridChecker
 from onboard.planning.route import find_route
 from simbackend.scenes import BoxObstacle, Scene, load_scene
@@ -253,26 +261,38 @@ def queries(
 Planner = Callable[[Grid, Point, Point, int], list[Point] | None]
 
 
-def ours_rrt_connect(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
+def ours_lattice(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
     return plan_on_grid(g, RES, s, t, time_budget_s=1.0, seed=seed)
 
 
-def ours_rrt(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
-    checker = GridChecker(g)
-    out = find_route(
-        checker,
-        (s[0] / RES, s[1] / RES),
-        (t[0] / RES, t[1] / RES),
-        algorithm="rrt",
-        step_cells=3.0 / RES,
-        max_iterations=50000,
-        goal_bias=0.05,
-        random_shortcuts_n=40,
-        pull_passes=6,
-        rng=np.random.default_rng(seed),
-        deadline=time.perf_counter() + 1.0,
-    )
-    return None if out.points is None else [(u * RES, v * RES) for u, v in out.points]
+def ours_lattice_cold(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
+    """``plan_on_grid`` with its per-grid cache emptied first (checker and lattice rebuilt)."""
+    grid_module._cache.clear()
+    return plan_on_grid(g, RES, s, t, time_budget_s=1.0, seed=seed)
+
+
+def ours_tree(algorithm: str) -> Planner:
+    """The paper's RRT or RRT-Connect with our shortening, as ``plan_on_grid`` was before the
+    lattice (checker built per call)."""
+
+    def run(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
+        checker = GridChecker(g)
+        out = find_route(
+            checker,
+            (s[0] / RES, s[1] / RES),
+            (t[0] / RES, t[1] / RES),
+            algorithm=algorithm,
+            step_cells=3.0 / RES,
+            max_iterations=50000,
+            goal_bias=0.05,
+            random_shortcuts_n=40,
+            pull_passes=6,
+            rng=np.random.default_rng(seed),
+            deadline=time.perf_counter() + 1.0,
+        )
+        return None if out.points is None else [(u * RES, v * RES) for u, v in out.points]
+
+    return run
 
 
 def ompl_planner(name: str) -> Planner | None:
@@ -369,6 +389,7 @@ def mission_bench(scenes: list[str], plans: int, ompl: Planner | None) -> None:
         f"\n{'scene':10} {'goal':12} {'planner':22} {'success':>8} {'med ms':>8} {'p90 ms':>8} "
         f"{'med len m':>9}"
     )
+    leads: dict[str, tuple[list[float], list[float]]] = {}
     for name in scenes:
         scene = load_scene(name)
         view = slam_like_view(scene)
@@ -377,6 +398,7 @@ def mission_bench(scenes: list[str], plans: int, ompl: Planner | None) -> None:
         for goal in scene.goals:
             g = (goal.x, goal.y)
             rows: dict[str, tuple[list[float], list[float]]] = {}
+            lead = leads.setdefault(name, ([], []))
             for label, params in (
                 ("ours plan (window)", PlannerParams()),
                 ("ours plan (whole)", PlannerParams(window_pad_m=None)),
@@ -386,6 +408,9 @@ def mission_bench(scenes: list[str], plans: int, ompl: Planner | None) -> None:
                     t0 = time.perf_counter()
                     res = OnboardPlanner(params).plan(view, start, g, seed=seed)
                     times.append(time.perf_counter() - t0)
+                    if params.window_pad_m is not None:
+                        lead[0].append(lead_in_radius_m(res))
+                        lead[1].append(res.stats.min_radius_m if res.ok else math.nan)
                     if res.ok and res.path is not None:
                         lengths.append(res.path.length_m())
                 rows[label] = (times, lengths)
@@ -411,6 +436,80 @@ def mission_bench(scenes: list[str], plans: int, ompl: Planner | None) -> None:
                     f"{float(np.quantile(times, 0.9)) * 1e3:8.1f} {med_len:9.2f}",
                     flush=True,
                 )
+    print(RADIUS_HEADER.replace("lead-in arcs", "lead-in arcs, plan (window)"))
+    for name, (radii, tightest) in leads.items():
+        print(radius_row(name, radii, tightest))
+
+
+def lead_in_radius_m(res: PlanResult) -> float:
+    """The start arc's radius from the curve itself (inf: no arc needed; nan: no path; 0: the
+    curve does not leave along the heading, no lead-in fitted)."""
+    if res.path is None or res.path.curvature_per_m is None:
+        return math.nan
+    if not res.stats.heading_aligned:
+        return 0.0
+    k = float(res.path.curvature_per_m[0])
+    return math.inf if k == 0.0 else 1.0 / abs(k)
+
+
+def radius_row(label: str, radii: list[float], tightest: list[float]) -> str:
+    """Lead-in radii (finite = an arc was needed) and each curve's tightest radius."""
+    arcs = np.array([r for r in radii if math.isfinite(r) and r > 0.0])
+    unaligned = sum(r == 0.0 for r in radii)
+    tight = np.array([r for r in tightest if not math.isnan(r)])
+    if arcs.size == 0:
+        return f"{label:28} no lead-in arcs, {unaligned} unaligned"
+    return (
+        f"{label:28} {unaligned:9d} {arcs.size:5d} {np.mean(arcs >= 0.999):8.0%} "
+        f"{float(np.quantile(arcs, 0.1)):6.2f} {float(np.median(arcs)):6.2f} "
+        f"{float(arcs.min()):6.2f} {np.mean(tight >= 0.999):9.0%}"
+    )
+
+
+RADIUS_HEADER = (
+    f"{'lead-in arcs':28} {'unaligned':>9} {'arcs':>5} {'>= 1 m':>8} {'p10 m':>6} {'med m':>6} "
+    f"{'min m':>6} {'curve >=1m':>9}"
+)
+
+
+def heading_bench(maps: list[str], count: int, seed: int) -> None:
+    """``Planner.plan`` on the bench maps with a random start heading per query.
+
+    The maps are already inflated, so the planner adds one cell (body half-width 0.025 m,
+    margin 0.025 m; goals refused within 0.05 m). Prints success and time, then how wide the
+    start arcs are (the tightest arcs of the missions' curves used to be these).
+    """
+    params = PlannerParams(body_half_width_m=0.025, margin_m=0.025, goal_clearance_m=0.05)
+    print(f"\n{'map':6} {'Planner.plan, heading':22} {'success':>8} {'med ms':>8} {'p90 ms':>8}")
+    stats: dict[str, tuple[list[float], list[float]]] = {}
+    for mname in maps:
+        rng = np.random.default_rng(seed)
+        g = MAKERS[mname](rng)
+        qs = queries(g, Reference(g), count, rng)
+        view = OccupancyView(np.where(g, CELL_OCCUPIED, CELL_FREE).astype(np.int8), RES)
+        planner = OnboardPlanner(params)
+        times, radii, tightest, ok = [], [], [], 0
+        hrng = np.random.default_rng(seed + 1)
+        for k, (s, t, _) in enumerate(qs):
+            yaw = float(hrng.uniform(-math.pi, math.pi))
+            t0 = time.perf_counter()
+            res = planner.plan(view, Pose2D(s[0], s[1], yaw), t, seed=k)
+            times.append(time.perf_counter() - t0)
+            ok += res.ok
+            radii.append(lead_in_radius_m(res))
+            tightest.append(res.stats.min_radius_m if res.ok else math.nan)
+        stats[mname] = (radii, tightest)
+        print(
+            f"{mname:6} {'':22} {ok / len(qs):8.0%} {statistics.median(times) * 1e3:8.1f} "
+            f"{float(np.quantile(times, 0.9)) * 1e3:8.1f}",
+            flush=True,
+        )
+    print(RADIUS_HEADER)
+    for mname, (radii, tightest) in stats.items():
+        print(radius_row(mname, radii, tightest))
+
+
+MAKERS = {"boxes": boxes_map, "maze": maze_map, "rooms": rooms_map}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -421,6 +520,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-ompl", action="store_true")
     ap.add_argument("--scenes", default="open,cluttered,rooms,corridor", help="'' to skip")
     ap.add_argument("--plans", type=int, default=10, help="seeds per scene goal")
+    ap.add_argument("--headings", default="boxes,maze,rooms", help="'' to skip")
     args = ap.parse_args(argv)
     if not args.no_ompl:
         try:  # OMPL logs every solve at INFO level
@@ -429,20 +529,24 @@ def main(argv: list[str] | None = None) -> int:
             ou.setLogLevel(ou.LogLevel.LOG_WARN)
         except Exception as e:  # pragma: no cover
             print(f"OMPL log level not set: {e}", file=sys.stderr)
-    planners: dict[str, Planner] = {"ours RRT-Connect": ours_rrt_connect, "ours RRT": ours_rrt}
+    planners: dict[str, Planner] = {
+        "ours lattice": ours_lattice,
+        "ours lattice cold": ours_lattice_cold,
+        "ours RRT-Connect": ours_tree("rrt_connect"),
+        "ours RRT": ours_tree("rrt"),
+    }
     if not args.no_ompl:
         for name in ("RRTConnect", "RRT"):
             p = ompl_planner(name)
             if p is not None:
                 planners[f"OMPL {name}"] = p
-    makers = {"boxes": boxes_map, "maze": maze_map, "rooms": rooms_map}
     print(
         f"{'map':6} {'planner':18} {'success':>8} {'med ms':>8} {'p90 ms':>8} "
         f"{'med len/opt':>11} {'p90 len/opt':>11} {'invalid':>7}"
     )
     for mname in [m for m in args.maps.split(",") if m]:
         rng = np.random.default_rng(args.seed)
-        g = makers[mname](rng)
+        g = MAKERS[mname](rng)
         ref = Reference(g)
         qs = queries(g, ref, args.queries, rng)
         for pname, plan in planners.items():
@@ -470,6 +574,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{q(times, 0.9) * 1e3:8.1f} {med_r:11.3f} {p90_r:11.3f} {invalid:7d}",
                 flush=True,
             )
+    if args.headings:
+        heading_bench([m for m in args.headings.split(",") if m], args.queries, args.seed)
     if args.scenes:
         mission_bench(args.scenes.split(","), args.plans, planners.get("OMPL RRTConnect"))
     return 0

@@ -14,6 +14,8 @@ cell whose value is ``c``, every point closer than ``c - sqrt(2)`` is free, so t
 jumps over that stretch ("sphere tracing") and resumes the DDA beyond it. A bare grid gets the
 bound from a chessboard distance transform; the planner's costmap passes a tighter one derived
 from its obstacle distance transform (``Costmap``), so it never runs a transform per checker.
+A segment shorter than its start cell's free disc (a curve's chords, mostly) is accepted from
+that one lookup.
 """
 
 from __future__ import annotations

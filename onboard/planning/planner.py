@@ -154,9 +154,21 @@ class Planner:
             if curve is None:
                 continue
             corners = route.points
-            if p.heading_lead_in and curve.lead_in_radius < p.min_turning_radius_m / res - 1e-9:
+            tight = curve.lead_in_radius < p.min_turning_radius_m / res - 1e-9
+            if p.heading_lead_in and (tight or not curve.heading_aligned):
                 alt = self._straight_first(
-                    cm, base, smooth_chk, s_cell, g_cell, start, (gx, gy), margin, curve, seed, k
+                    cm,
+                    base,
+                    smooth_chk,
+                    s_cell,
+                    g_cell,
+                    start,
+                    (gx, gy),
+                    margin,
+                    curve,
+                    seed,
+                    k,
+                    deadline,
                 )
                 if alt is not None:
                     curve, corners = alt
@@ -301,14 +313,17 @@ class Planner:
         curve: Curve,
         seed: int,
         tier: int,
+        deadline: float,
     ) -> tuple[Curve, list[tuple[float, float]]] | None:
         """A route that first runs straight along the heading, when its curve turns wider.
 
-        The lead-in of ``curve`` had to be tighter than the configured radius: the route's
-        first corners leave no room for a wide arc. Running straight one or two radii first
-        (where free) and routing on from there gives the first turn room for a corner arc of
-        that radius; the result is taken when its tightest arc is wider than ``curve``'s and
-        it is at most a half circle (pi R) longer.
+        The lead-in of ``curve`` had to be tighter than the configured radius, or none fitted
+        (the curve leaves along its first edge, which the robot cannot turn to on the spot):
+        the route's first corners leave no room for a wide arc. Running straight one or two
+        radii first (where free) and routing on from there gives the first turn room for a
+        corner arc of that radius; the result is taken when it leaves along the heading where
+        ``curve`` does not, or when its tightest arc is wider than ``curve``'s, and in both
+        cases when it is at most a half circle (pi R) longer.
         """
         p = self.params
         res = cm.resolution_m
@@ -328,7 +343,7 @@ class Planner:
                 goal,
                 margin,
                 np.random.default_rng([seed, tier, round(d)]),
-                time.perf_counter() + p.time_budget_s / 4.0,
+                min(deadline, time.perf_counter() + p.time_budget_s / 4.0),
             )
             if route.points is None:
                 continue
@@ -341,11 +356,10 @@ class Planner:
                 floor=p.min_turning_radius_floor_m / res,
                 spacing=p.curve_spacing_m / res,
             )
-            if (
-                alt is not None
-                and alt.min_radius > curve.min_radius * (1.0 + 1e-6)
-                and polyline_length(alt.points) <= length + math.pi * radius
-            ):
+            if alt is None or polyline_length(alt.points) > length + math.pi * radius:
+                continue
+            aligns = alt.heading_aligned and not curve.heading_aligned
+            if aligns or alt.min_radius > curve.min_radius * (1.0 + 1e-6):
                 return alt, corners
         return None
 

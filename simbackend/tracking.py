@@ -50,6 +50,16 @@ class HarnessParams(BaseModel):
     lidar_rate_hz: float = Field(10.0, gt=0.0)
     lidar_beams: int = Field(720, ge=8)
     lidar_max_range_m: float = Field(6.0, gt=0.0)
+    pose_noise_m: float = Field(
+        0.0, ge=0.0, description="sigma on x and y of the pose the tracker gets (a SLAM's error)"
+    )
+    pose_noise_yaw_deg: float = Field(0.0, ge=0.0, description="sigma on its yaw, degrees")
+    pose_rate_hz: float | None = Field(
+        None,
+        gt=0.0,
+        description="the tracker's pose is renewed at this rate and held between "
+        "(a SLAM's scan rate); None: every control tick",
+    )
     converge_m: float = Field(0.05, gt=0.0)
     settle_m: float = Field(0.01, gt=0.0, description="CourseResult.settled_max_m from here")
     seed: int = 0
@@ -187,6 +197,33 @@ class _Sensors:
         )
 
 
+class _PoseSource:
+    """What stands in for the SLAM: the true head pose, optionally noisy and held between
+    updates at ``pose_rate_hz`` (seeded apart from the IMU's noise)."""
+
+    def __init__(self, params: HarnessParams) -> None:
+        self._p = params
+        self._rng = np.random.default_rng([params.seed, 1])
+        self._held: Pose2D | None = None
+        self._next_s = -math.inf
+
+    def pose(self, t_s: float, true: Pose2D) -> Pose2D:
+        p = self._p
+        if p.pose_rate_hz is not None and self._held is not None and t_s < self._next_s - 1e-9:
+            return self._held
+        if p.pose_rate_hz is not None:
+            self._next_s = t_s + 1.0 / p.pose_rate_hz
+        if p.pose_noise_m > 0.0 or p.pose_noise_yaw_deg > 0.0:
+            n = self._rng.normal(size=3)
+            true = Pose2D(
+                true.x_m + p.pose_noise_m * float(n[0]),
+                true.y_m + p.pose_noise_m * float(n[1]),
+                true.yaw_rad + math.radians(p.pose_noise_yaw_deg) * float(n[2]),
+            )
+        self._held = true
+        return true
+
+
 StepFn = Callable[[float, Pose2D], tuple[float, bool]]
 """Per control tick: (t_s, head pose) -> (steering u, done)."""
 
@@ -287,9 +324,10 @@ def run_course(
         xy: list[tuple[float, float]] = []
         last: list[LosOutput] = []
         yaw0 = world.head_pose_2d().yaw_rad
+        slam = _PoseSource(hp)
 
         def step(t: float, pose: Pose2D) -> tuple[float, bool]:
-            u, out = tracker.step(t, pose)
+            u, out = tracker.step(t, slam.pose(t, pose))
             last[:] = [out]
             p = world.head_state().position_m
             xy.append((float(p[0]), float(p[1])))

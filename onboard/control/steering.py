@@ -14,8 +14,8 @@ more often and then holds u between updates. ``e_dot`` is the first-order low-pa
 finite difference of e (time constant ``derivative_tau_s``).
 
 Improvements, each switchable (0 / None disables it; the defaults are our best configuration
-from ``bench/tracking.py``: k_p 0.1, slew limit 2 deg/s, integral LOS 0.6; the paper's own
-values are k_p 0.05, k_d 0.02 s, 15 deg, 10 Hz with every extension off):
+from ``bench/tracking.py``: k_p 0.05, slew limit 2 deg/s, u_lim 20 deg, integral LOS 3; the
+paper's own values are k_p 0.05, k_d 0.02 s, 15 deg, 10 Hz with every extension off):
 
 * ``proportional_gain``: a direct term ``k_e * e`` added outside the accumulator (the paper's
   incremental law is a PI on the heading with a weak proportional part k_d / T);
@@ -25,7 +25,10 @@ values are k_p 0.05, k_d 0.02 s, 15 deg, 10 Hz with every extension off):
 * ``u_rate_limit_dps``: a slew limit on u (a step of u swings the head by about 3.6 times the
   step at once in our pybullet body, and fast swings roll the head over);
 * ``cross_track_integral_gain``: integral LOS, the heading error becomes
-  ``e - k_i * integral(cross_track dt)`` against a steady drift.
+  ``e - k_i * integral(cross_track dt)``, integrated only within ``cross_track_integral_zone_m``
+  of the path and bounded so that the correction stays within pi/2. Our main cross-track loop:
+  at k_i = 3 it holds the head within ~2 cm through 0.35 m arcs where k_i = 0.6 let it drift
+  5 cm.
 
 Units: radians, seconds, metres; u in radians.
 """
@@ -37,6 +40,8 @@ import math
 from pydantic import BaseModel, ConfigDict, Field
 
 from onboard.datatypes import wrap_angle
+
+_MAX_CORRECTION_RAD = math.pi / 2  # bound on the integral LOS's heading correction
 
 
 class SteeringParams(BaseModel):
@@ -65,11 +70,14 @@ class SteeringParams(BaseModel):
     curvature_ff_m: float = Field(
         0.0, ge=0.0, description="feed-forward u_ff = c * path curvature, rad per (1/m)"
     )
+    # 3 (docs/control.md, "integral LOS gain"): pybullet improves up to 16 with no sign of
+    # instability, but a kinematic stand-in of the body (tests/onboard/control/test_tracker.py)
+    # oscillates from ~5; at 0.6 the head drifted 3-5 cm in tight turns
     cross_track_integral_gain: float = Field(
-        0.6, ge=0.0, description="integral LOS: e -= k_i * int(cross-track dt), rad/(m s)"
+        3.0, ge=0.0, description="integral LOS: e -= k_i * int(cross-track dt), rad/(m s)"
     )
     cross_track_integral_limit_ms: float = Field(
-        1.0, gt=0.0, description="|int(cross-track dt)| limit, m s"
+        1.0, gt=0.0, description="|int(cross-track dt)| limit, m s (and at most pi/2 / gain)"
     )
     cross_track_integral_zone_m: float = Field(
         0.05, gt=0.0, description="integrate only while |cross-track| is below this (approach)"
@@ -133,7 +141,11 @@ class PdSteering:
         self._last_t_s = t_s
 
         if p.cross_track_integral_gain > 0.0 and abs(cross_track_m) < p.cross_track_integral_zone_m:
-            lim = p.cross_track_integral_limit_ms
+            # the correction k_i * integral stays within a quarter turn: a larger one would
+            # wrap round and steer the wrong way
+            lim = min(
+                p.cross_track_integral_limit_ms, _MAX_CORRECTION_RAD / p.cross_track_integral_gain
+            )
             self._xt_integral_ms = min(max(self._xt_integral_ms + cross_track_m * dt, -lim), lim)
         error = wrap_angle(heading_error_rad - p.cross_track_integral_gain * self._xt_integral_ms)
 

@@ -76,6 +76,21 @@ def test_cross_track_integral_turns_against_a_steady_offset() -> None:
     assert u < 0.0  # steers right
 
 
+def test_a_large_integral_gain_never_wraps_the_correction_round() -> None:
+    # k_i = 20 with a 1 m s limit could ask for 20 rad of correction, which wraps to a turn the
+    # wrong way; the integral is held at pi/2 / k_i instead, so a steady offset to the left
+    # keeps steering right, down to the limit
+    p = PAPER.model_copy(
+        update={"k_p": 0.5, "cross_track_integral_gain": 20.0, "u_rate_limit_dps": None}
+    )
+    pd = PdSteering(p)
+    for k in range(600):
+        u = pd.step(0.1 * k, 0.0, cross_track_m=0.04)
+        assert u <= 0.0
+    assert u == pytest.approx(-math.radians(p.u_lim_deg))
+    assert pd._xt_integral_ms == pytest.approx(math.pi / 2 / 20.0)
+
+
 def test_non_finite_inputs_hold_u_and_reset_clears() -> None:
     pd = PdSteering(PAPER)
     u = pd.step(0.0, 0.3)

@@ -35,6 +35,7 @@ FloatArray = npt.NDArray[np.float64]
 GRAVITY_MPS2 = 9.81
 _RAY_MASK = ~ROBOT_COLLISION_GROUP  # rays see every collision group but the robot's
 _RAY_BATCH_MAX = 16384  # pybullet's MAX_RAY_INTERSECTION_BATCH_SIZE
+_HINT_MARGIN_M = 0.3  # a hinted beam's first cast reaches this far past its hint
 
 
 @dataclass(frozen=True, slots=True)
@@ -344,13 +345,21 @@ class SimWorld:
         yaw = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
         return Pose2D(float(origin[0]), float(origin[1]), yaw)
 
-    def cast_lidar(self, angles_rad: npt.ArrayLike, max_range_m: float = 25.0) -> FloatArray:
+    def cast_lidar(
+        self,
+        angles_rad: npt.ArrayLike,
+        max_range_m: float = 25.0,
+        range_hint_m: npt.ArrayLike | None = None,
+    ) -> FloatArray:
         """True ranges (m) from the current LiDAR pose for beams at ``angles_rad``.
 
         Angles are counter-clockwise in the LiDAR's own x-y plane (a tilted head tilts the
         beams, which may then hit the floor); ``inf`` where nothing lies within
         ``max_range_m``. Rays never hit the robot's own body (collision-group mask).
-        Raises ``ValueError`` for non-finite angles or a non-positive range.
+        ``range_hint_m`` (one per beam, m; ``inf`` or nan for no guess) is the caller's guess
+        of each range, e.g. the last revolution's at that angle: it changes only the cost,
+        never the result (see :meth:`_cast`). Raises ``ValueError`` for non-finite angles, a
+        non-positive range or a hint of the wrong length.
         """
         self._check_open()
         angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
@@ -358,31 +367,60 @@ class SimWorld:
             raise ValueError("max_range_m must be a positive finite number")
         if not np.isfinite(angles).all():
             raise ValueError("angles_rad must be finite")
+        hint = None
+        if range_hint_m is not None:
+            hint = np.asarray(range_hint_m, dtype=np.float64).reshape(-1)
+            if hint.shape != angles.shape:
+                raise ValueError(f"range_hint_m has {hint.size} values for {angles.size} beams")
         if angles.size == 0:
             return np.full(angles.shape, np.inf)
-        return self._cast(angles, max_range_m)
+        return self._cast(angles, max_range_m, hint)
 
-    def _cast(self, angles: FloatArray, max_range_m: float) -> FloatArray:
-        """``cast_lidar`` without the argument checks (the LiDAR emulator's own angles)."""
+    def _cast(self, angles: FloatArray, max_range_m: float, hint: FloatArray | None) -> FloatArray:
+        """``cast_lidar`` after the argument checks.
+
+        Bullet's closest-hit ray test does not stop at the first hit: every obstacle whose
+        bounding box the segment crosses, up to its end, costs a narrow-phase test (masked or
+        not; measured: a 25 m diagonal ray in the cluttered scene costs ~7x a ray that meets
+        nothing but a wall). With a hint, each beam is cast first up to its hint plus
+        :data:`_HINT_MARGIN_M`, and only the beams that meet nothing there are cast again
+        from that point to ``max_range_m``. The closest hit on [0, L] is the closest on
+        [0, l] if there is one, else the closest on [l, L], so the beams hit what one
+        full-length cast hits, at the same range up to Bullet's own tolerance (its GJK ray
+        cast: < 1 mm on boxes, up to 4 mm on cylinders, measured; tests/simbackend/test_world.py).
+        """
         pos, _, rot = self._head_pose()
         origin = pos + rot @ self._lidar_offset
-        # Beam directions are rot @ (cos a, sin a, 0): the LiDAR's x and y axes, scaled.
-        ends = np.multiply.outer(np.cos(angles), rot[:, 0] * max_range_m)
-        ends += np.multiply.outer(np.sin(angles), rot[:, 1] * max_range_m)
-        ends += origin
+        # Unit beam directions rot @ (cos a, sin a, 0): the LiDAR's x and y axes.
+        dirs = np.multiply.outer(np.cos(angles), rot[:, 0])
+        dirs += np.multiply.outer(np.sin(angles), rot[:, 1])
+        if hint is None:
+            first = np.full(angles.shape, max_range_m)
+        else:
+            first = np.minimum(np.where(hint >= 0.0, hint, np.inf) + _HINT_MARGIN_M, max_range_m)
         start = origin.tolist()
+        ranges = first * self._ray_fractions([start] * angles.size, dirs * first[:, None] + origin)
+        again = np.flatnonzero(np.isinf(ranges) & (first < max_range_m))
+        if again.size:
+            near = first[again]
+            starts = dirs[again] * near[:, None] + origin
+            ends = dirs[again] * max_range_m + origin
+            ranges[again] = near + (max_range_m - near) * self._ray_fractions(starts.tolist(), ends)
+        return ranges
+
+    def _ray_fractions(self, starts: list[list[float]], ends: FloatArray) -> FloatArray:
+        """Hit fraction along each segment (``inf`` for no hit), robot excluded."""
         inf = math.inf
         out: list[float] = []
-        for lo in range(0, angles.size, _RAY_BATCH_MAX):
-            chunk = ends[lo : lo + _RAY_BATCH_MAX]
+        for lo in range(0, len(ends), _RAY_BATCH_MAX):
             hits = pb.rayTestBatch(
-                [start] * len(chunk),
-                chunk.tolist(),
+                starts[lo : lo + _RAY_BATCH_MAX],
+                ends[lo : lo + _RAY_BATCH_MAX].tolist(),
                 numThreads=1,
                 collisionFilterMask=_RAY_MASK,
                 physicsClientId=self._client,
             )
-            out += [hit[2] * max_range_m if hit[0] >= 0 else inf for hit in hits]
+            out += [hit[2] if hit[0] >= 0 else inf for hit in hits]
         return np.array(out, dtype=np.float64)
 
     def contact_count(self) -> int:

@@ -198,9 +198,10 @@ class FpgaEmulator:
             dt = max(now_s - self._now_s, 0.0)
             self._now_s = now_s
             p = self.params
-            torques = np.abs(np.asarray(self._world.joint_torques(), np.float64))
-            self._current_a = p.idle_current_a + p.current_per_torque_a_per_nm * float(
-                torques.sum()
+            # Plain Python on 16 values: cheaper than numpy's per-call overhead, every step.
+            torques: list[float] = np.asarray(self._world.joint_torques(), np.float64).tolist()
+            self._current_a = p.idle_current_a + p.current_per_torque_a_per_nm * sum(
+                map(abs, torques)
             )
             self._soc = max(0.0, self._soc - self._current_a * dt / (p.battery_capacity_ah * 3600))
             if (
@@ -215,9 +216,11 @@ class FpgaEmulator:
             ):
                 self._latch(proto.FaultFlags.UNDERVOLTAGE, min(round(volts * 1000), 0xFFFF))
             if not self._faults & proto.FaultFlags.JOINT_LIMIT:
-                beyond = np.abs(self._measured()) > p.joint_fault_limit_rad
-                if beyond.any():
-                    self._latch(proto.FaultFlags.JOINT_LIMIT, int(np.argmax(beyond)) + 1)
+                limit = p.joint_fault_limit_rad
+                angles: list[float] = self._measured().tolist()
+                beyond = [i for i, a in enumerate(angles) if abs(a) > limit]
+                if beyond:
+                    self._latch(proto.FaultFlags.JOINT_LIMIT, beyond[0] + 1)
             released = self.faults.process(b"", now_s)
             if released:
                 self._queue_raw(released)

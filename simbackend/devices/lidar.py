@@ -64,7 +64,12 @@ FloatArray = npt.NDArray[np.float64]
 class LidarWorld(Protocol):
     """What the LiDAR needs from the world (``SimWorld`` provides it)."""
 
-    def cast_lidar(self, angles_rad: FloatArray, max_range_m: float = 25.0) -> FloatArray: ...
+    def cast_lidar(
+        self,
+        angles_rad: FloatArray,
+        max_range_m: float = 25.0,
+        range_hint_m: FloatArray | None = None,
+    ) -> FloatArray: ...
 
 
 class LidarEmuParams(BaseModel):
@@ -126,6 +131,7 @@ class LidarEmulator:
         self.beams_sent = 0
         self._now_s = 0.0
         self._step_s = 0.0  # the last interval between on_step calls, s
+        self._range_memory_m = np.full(n, np.inf)  # last true range per angle bin, m
         self._power_up(0.0)
 
     # -- public state ------------------------------------------------------------------------
@@ -370,7 +376,17 @@ class LidarEmulator:
         """True ranges (m, inf without a hit) cast now, noisy ranges (m) and, with dropouts
         on, which returns survive them; the generator draws happen here, at the beam's step."""
         p = self.params
-        true_m = np.asarray(self._world.cast_lidar(-angles_cw_rad, p.range_max_m), np.float64)
+        # The last range seen at each angle (0.225° bins) tells the world how far to cast
+        # first; it changes the cost only, never the ranges (SimWorld.cast_lidar).
+        n = p.beams_per_revolution
+        bins = np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
+        true_m = np.asarray(
+            self._world.cast_lidar(
+                -angles_cw_rad, p.range_max_m, range_hint_m=self._range_memory_m[bins]
+            ),
+            np.float64,
+        )
+        self._range_memory_m[bins] = true_m
         noisy = true_m + self._rng.normal(0.0, p.range_noise_std_m, size=true_m.shape)
         kept = None
         if p.dropout_probability > 0.0:

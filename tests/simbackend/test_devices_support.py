@@ -50,7 +50,12 @@ class FakeLidarWorld:
         self.time_s = 0.0
         self.calls: list[FloatArray] = []
 
-    def cast_lidar(self, angles_rad: FloatArray, max_range_m: float = 25.0) -> FloatArray:
+    def cast_lidar(
+        self,
+        angles_rad: FloatArray,
+        max_range_m: float = 25.0,
+        range_hint_m: FloatArray | None = None,
+    ) -> FloatArray:
         ccw = np.mod(np.asarray(angles_rad, np.float64), 2.0 * math.pi)
         self.calls.append(ccw)
         out = np.asarray(self.ranges(ccw, self.time_s), np.float64)

@@ -7,6 +7,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import numpy.typing as npt
+import pybullet as pb
 import pytest
 
 from simbackend.body import BodyParams
@@ -84,6 +85,37 @@ def test_lidar_rejects_bad_input_and_accepts_empty(arena_world: SimWorld) -> Non
         arena_world.cast_lidar(np.array([0.0, math.nan]))
     with pytest.raises(ValueError, match="max_range_m"):
         arena_world.cast_lidar(np.array([0.0]), max_range_m=0.0)
+
+
+def test_range_hints_change_cost_not_ranges() -> None:
+    # Good, short, long, missing and nonsense hints, from poses all over a scene with
+    # boxes, yawed boxes and cylinders: the same beams hit, at the same range within
+    # Bullet's GJK ray-cast tolerance (a full-length cast is itself up to ~1 cm off a true
+    # cylinder at grazing incidence, p99 3 mm; boxes well under 1 mm).
+    rng = np.random.default_rng(3)
+    diffs: list[float] = []
+    with SimWorld(load_scene("cluttered")) as w:
+        sx, sy = w.scene.arena.size_m
+        for _ in range(40):
+            pos = [rng.uniform(0.3, sx - 0.3), rng.uniform(0.3, sy - 0.3), 0.04]
+            rpy = [rng.normal(0.0, 0.05), rng.normal(0.0, 0.05), rng.uniform(-math.pi, math.pi)]
+            pb.resetBasePositionAndOrientation(
+                w.robot_id, pos, pb.getQuaternionFromEuler(rpy), physicsClientId=w.client_id
+            )
+            w.step()
+            angles = rng.uniform(0.0, 2.0 * math.pi, 120)
+            full = w.cast_lidar(angles)
+            offsets = rng.choice([0.0, -0.5, -3.0, 0.2, 4.0, math.nan, math.inf], size=120)
+            hint = np.where(np.isfinite(full), full, 3.0) + offsets
+            hinted = w.cast_lidar(angles, range_hint_m=hint)
+            assert np.array_equal(np.isfinite(full), np.isfinite(hinted))
+            hit = np.isfinite(full)
+            diffs += np.abs(full[hit] - hinted[hit]).tolist()
+        with pytest.raises(ValueError, match="range_hint_m"):
+            w.cast_lidar(np.array([0.0, 1.0]), range_hint_m=np.array([1.0]))
+    assert len(diffs) > 3000
+    assert max(diffs) < 0.02
+    assert np.percentile(diffs, 99) < 2e-3
 
 
 def test_rays_never_hit_the_robot() -> None:

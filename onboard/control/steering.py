@@ -26,7 +26,8 @@ paper's own values are k_p 0.05, k_d 0.02 s, 15 deg, 10 Hz with every extension 
   step at once in our pybullet body, and fast swings roll the head over);
 * ``cross_track_integral_gain``: integral LOS, the heading error becomes
   ``e - k_i * integral(cross_track dt)``, integrated only within ``cross_track_integral_zone_m``
-  of the path and bounded so that the correction stays within pi/2. Our main cross-track loop:
+  of the path (outside it only unwound toward zero, so it cannot freeze a bias in) and bounded
+  so that the correction stays within pi/2. Our main cross-track loop:
   at k_i = 3 it holds the head within ~2 cm through 0.35 m arcs where k_i = 0.6 let it drift
   5 cm.
 
@@ -109,6 +110,30 @@ class PdSteering:
         """The current steering value, radians."""
         return self._u_rad
 
+    def _integrate_cross_track(self, cross_track_m: float, dt: float) -> None:
+        """The integral LOS state: integrated within the zone, only unwound outside it.
+
+        Within ``cross_track_integral_zone_m`` the integral grows against a steady offset.
+        Outside it (an approach from afar, an overshoot, a path that bent away) it must not
+        grow, or it winds up during the approach; but it must unwind, toward zero and never
+        through it: an integral frozen out there holds a heading bias that keeps the head out
+        of the zone for good (seen in a slalom: 34 degrees of bias held the head 23 cm off the
+        path for 90 s while the LOS asked for 27 degrees back).
+        """
+        p = self.params
+        # the correction k_i * integral stays within a quarter turn: a larger one would
+        # wrap round and steer the wrong way
+        lim = min(
+            p.cross_track_integral_limit_ms, _MAX_CORRECTION_RAD / p.cross_track_integral_gain
+        )
+        old = self._xt_integral_ms
+        new = old + cross_track_m * dt
+        if abs(cross_track_m) >= p.cross_track_integral_zone_m:
+            if cross_track_m * old >= 0.0:
+                return  # outside the zone and winding up: hold
+            new = max(new, 0.0) if old > 0.0 else min(new, 0.0)
+        self._xt_integral_ms = min(max(new, -lim), lim)
+
     def step(
         self,
         t_s: float,
@@ -140,13 +165,8 @@ class PdSteering:
             dt = period
         self._last_t_s = t_s
 
-        if p.cross_track_integral_gain > 0.0 and abs(cross_track_m) < p.cross_track_integral_zone_m:
-            # the correction k_i * integral stays within a quarter turn: a larger one would
-            # wrap round and steer the wrong way
-            lim = min(
-                p.cross_track_integral_limit_ms, _MAX_CORRECTION_RAD / p.cross_track_integral_gain
-            )
-            self._xt_integral_ms = min(max(self._xt_integral_ms + cross_track_m * dt, -lim), lim)
+        if p.cross_track_integral_gain > 0.0:
+            self._integrate_cross_track(cross_track_m, dt)
         error = wrap_angle(heading_error_rad - p.cross_track_integral_gain * self._xt_integral_ms)
 
         if self._last_error_rad is None:

@@ -118,3 +118,32 @@ def test_slew_limit_bounds_the_change_of_u() -> None:
     u0 = pd.step(0.0, 0.0)
     u1 = pd.step(0.1, 1.0)
     assert u1 - u0 == pytest.approx(math.radians(0.2))
+
+
+def test_an_integral_wound_up_near_the_path_unwinds_once_the_head_is_out_of_the_zone() -> None:
+    # a long arc held the head 3.5 cm left of the path (inside the zone): the integral winds
+    # up to its limit. Then the path bends away and the head ends up 20 cm to the right, with
+    # the LOS asking to turn left. A frozen integral would cancel that request for good (the
+    # head was seen held 23 cm off for 90 s); it must unwind and let the robot steer back.
+    p = SteeringParams()
+    assert p.cross_track_integral_gain > 0.0
+    pd = PdSteering(p)
+    t = 0.0
+    for _ in range(2000):
+        t += 0.1
+        pd.step(t, 0.0, cross_track_m=0.035)
+    wound = pd._xt_integral_ms
+    assert wound > 0.0
+    for _ in range(300):
+        t += 0.1
+        u = pd.step(t, 0.45, cross_track_m=-0.20)
+    assert pd._xt_integral_ms == pytest.approx(0.0)  # unwound down to zero, not through it
+    assert u == pytest.approx(math.radians(p.u_lim_deg))  # steering back left, hard
+
+
+def test_far_from_the_path_the_integral_does_not_wind_up() -> None:
+    # approaching from 0.3 m off: nothing accumulates outside the zone
+    pd = PdSteering(SteeringParams())
+    for k in range(600):
+        pd.step(0.1 * k, 0.2, cross_track_m=-0.3)
+    assert pd._xt_integral_ms == 0.0

@@ -81,6 +81,7 @@ def find_route(
                 lattice_pull_passes,
                 rng,
                 _LATTICE_BISECTIONS,
+                gallop=True,
             )
             return RouteOutcome(pts, 0, len(coarse), False)
         if not fallback:
@@ -124,9 +125,10 @@ def _shorten(
     pull_passes: int,
     rng: np.random.Generator,
     bisections: int = 10,
+    gallop: bool = False,
 ) -> list[Point]:
     start, goal = raw[0][0], raw[0][-1]
-    pts = min((greedy_shortcut(checker, c) for c in raw), key=polyline_length)
+    pts = min((greedy_shortcut(checker, c, gallop) for c in raw), key=polyline_length)
     pts = random_shortcuts(checker, pts, random_shortcuts_n, rng)
     pts = pull_taut(checker, pts, pull_passes, bisections)
     pts[0], pts[-1] = start, goal

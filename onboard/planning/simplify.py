@@ -31,8 +31,15 @@ def _free(checker: GridChecker, a: Point, b: Point) -> bool:
     return checker.segment_free(a[0], a[1], b[0], b[1])
 
 
-def greedy_shortcut(checker: GridChecker, pts: list[Point]) -> list[Point]:
-    """From each kept vertex jump to the farthest later vertex in sight (tried goal-first)."""
+def greedy_shortcut(checker: GridChecker, pts: list[Point], gallop: bool = False) -> list[Point]:
+    """From each kept vertex jump to the farthest later vertex in sight (tried goal-first).
+
+    ``gallop``: the next vertex is found by doubling the jump while the vertex is in sight,
+    then bisecting between the last one seen and the first one not (O(log n) checks per kept
+    vertex instead of O(n); for long polylines of short edges such as a lattice path). Which
+    vertices are in sight need not be contiguous, so this may keep a vertex the linear scan
+    would skip; either way every kept edge is free.
+    """
     if len(pts) <= 2:
         return list(pts)
     out = [pts[0]]
@@ -40,6 +47,19 @@ def greedy_shortcut(checker: GridChecker, pts: list[Point]) -> list[Point]:
     while i < n - 1:
         if _free(checker, pts[i], pts[n - 1]):
             j = n - 1
+        elif gallop:
+            lo, step = i + 1, 1  # lo: the farthest vertex known to be in sight
+            while lo + step < n - 1 and _free(checker, pts[i], pts[lo + step]):
+                lo += step
+                step *= 2
+            hi = min(lo + step, n - 1)  # not in sight (or the goal, which is not)
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                if _free(checker, pts[i], pts[mid]):
+                    lo = mid
+                else:
+                    hi = mid
+            j = lo
         else:
             j = i + 1
             while j + 1 < n - 1 and _free(checker, pts[i], pts[j + 1]):

@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import numpy as np
@@ -7,7 +8,7 @@ from onboard.planning import plan_on_grid
 from onboard.planning.collision import GridChecker
 from onboard.planning.lattice import Lattice, lattice_factor
 from onboard.planning.route import find_route
-from onboard.planning.simplify import polyline_length
+from onboard.planning.simplify import greedy_shortcut, polyline_length
 from tests.onboard.planning.exact import polyline_hits, segment_hits
 
 RES = 0.05
@@ -89,3 +90,21 @@ def test_plan_on_grid_sees_a_grid_edited_in_place():
     second = plan_on_grid(g, RES, (0.5, 2.5), (4.5, 2.5))
     assert second is not None and len(second) > 2
     assert not polyline_hits(g, [(x / RES, y / RES) for x, y in second])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_galloping_shortcut_keeps_every_edge_free(seed):
+    rng = np.random.default_rng(seed)
+    g = np.zeros((80, 80), dtype=bool)
+    for _ in range(25):  # small boxes: a long lattice path with many corners
+        x, y = rng.integers(4, 72, 2)
+        g[y : y + rng.integers(2, 8), x : x + rng.integers(2, 8)] = True
+    checker = GridChecker(g)
+    coarse = Lattice(g, 2).route(checker, (1.0, 1.0), (79.0, 79.0))
+    assert coarse is not None and len(coarse) > 10
+    for gallop in (False, True):
+        pts = greedy_shortcut(checker, coarse, gallop)
+        assert pts[0] == coarse[0] and pts[-1] == coarse[-1]
+        assert len(pts) <= len(coarse)
+        assert all(checker.segment_free(*a, *b) for a, b in itertools.pairwise(pts))
+        assert not polyline_hits(g, pts)

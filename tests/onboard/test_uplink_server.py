@@ -318,26 +318,27 @@ async def test_flood_is_answered_and_the_control_loop_keeps_its_ticks(token_file
     async with running_server(token_file, command_rate_limit_hz=50.0, command_burst=50) as run:
         loop = asyncio.get_running_loop()
         period_s = 0.02
-        ticks_on_time = 0
         ticks = 0
+        # replies the reader had received at each tick: a server that handled the flood
+        # without yielding would let the loop tick only before or after it
+        replies_at_tick: list[int] = []
+        replies: dict[str, int] = {}
         stop = asyncio.Event()
 
         async def control_loop() -> None:  # a 50 Hz loop scheduled at t0 + k * period
-            nonlocal ticks, ticks_on_time
+            nonlocal ticks
             t0 = loop.time()
             k = 0
             while not stop.is_set():
                 k += 1
                 await asyncio.sleep(max(0.0, t0 + k * period_s - loop.time()))
                 ticks += 1
-                if loop.time() - (t0 + k * period_s) < period_s:
-                    ticks_on_time += 1
+                replies_at_tick.append(sum(replies.values()))
                 run.server.publish(_pose(loop.time()))
 
         ws = await _raw(run.url, HELLO_OP)
         await _recv_json(ws)
         control = asyncio.create_task(control_loop())
-        replies: dict[str, int] = {}
 
         async def read() -> None:
             got = 0
@@ -363,8 +364,10 @@ async def test_flood_is_answered_and_the_control_loop_keeps_its_ticks(token_file
         assert replies["ack"] >= 50
         assert replies["rate_limited"] >= n_messages // 2
         assert set(replies) == {"ack", "rate_limited"}
-        assert ticks >= 5
-        assert ticks_on_time >= ticks - 2, f"control loop starved: {ticks_on_time}/{ticks} on time"
+        # the loop kept ticking while the flood was being answered (how late each tick ran is
+        # a timing figure: bench/uplink.py and bench/service.py measure it)
+        during = [n for n in replies_at_tick if 0 < n < n_messages]
+        assert len(during) >= 5, f"control loop starved: {ticks} ticks, {len(during)} mid-flood"
 
 
 async def test_eight_observers_and_an_operator_at_full_rates(token_file: Path) -> None:

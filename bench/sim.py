@@ -68,14 +68,15 @@ def _gait(
     ]
 
 
-def _run(scene_name: str, seconds: float, mode: str) -> float:
-    """Simulated seconds per wall second for one mode: "engine", "world" or "lidar"."""
+def _run(scene_name: str, seconds: float, mode: str) -> tuple[float, float]:
+    """Simulated seconds per wall second and per CPU second for one mode: "engine", "world"
+    or "lidar"."""
     world = SimWorld(load_scene(scene_name))
     steps = round(seconds / world.dt_s)
     beams_per_s = LIDAR_RATE_HZ * LIDAR_BEAMS
     angles = np.linspace(0.0, 2.0 * math.pi, LIDAR_BEAMS, endpoint=False)
     try:
-        start = time.perf_counter()
+        start, cpu0 = time.perf_counter(), time.process_time()
         for k in range(steps):
             world.set_joint_targets(_gait(k * world.dt_s))
             if mode == "engine":
@@ -87,10 +88,10 @@ def _run(scene_name: str, seconds: float, mode: str) -> float:
                 hi = math.floor((k + 1) * beams_per_s * world.dt_s)
                 idx = np.arange(lo, hi) % LIDAR_BEAMS
                 world.cast_lidar(angles[idx])
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
     finally:
         world.close()
-    return seconds / wall
+    return seconds / wall, seconds / cpu
 
 
 def _cast_cost_ms(scene_name: str, beams: int, calls: int) -> tuple[float, float]:
@@ -120,14 +121,15 @@ def _cast_cost_ms(scene_name: str, beams: int, calls: int) -> tuple[float, float
     return ours, bare
 
 
-def _rig(scene_name: str, seconds: float) -> float:
-    """Simulated seconds per wall second of the full rig with host readers (sim_devices)."""
+def _rig(scene_name: str, seconds: float) -> tuple[float, float]:
+    """Simulated seconds per wall second and per CPU second of the full rig with host readers
+    (sim_devices)."""
     spec = importlib.util.spec_from_file_location("sim_devices", _HERE / "sim_devices.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    factor, _ = module._rig(scene_name, seconds)
-    return float(factor)
+    factor, counts = module._rig(scene_name, seconds)
+    return float(factor), seconds / (counts["cpu_us"] * 1e-6)
 
 
 def _fidelity_run(
@@ -253,11 +255,15 @@ def main() -> None:
     lidar = _run(args.scene, args.seconds, "lidar")
     rig = _rig(args.scene, args.seconds)
     print(f"scene {args.scene!r}, {args.seconds:g} simulated s per mode, creeping gait A=30°")
-    print("real-time factor (simulated s per wall s):")
-    print(f"  bare pybullet engine (peer)     {engine:6.1f}x")
-    print(f"  SimWorld.step                   {world:6.1f}x")
-    print(f"  SimWorld.step + LiDAR 10 Hz x {LIDAR_BEAMS} beams in per-step slices {lidar:6.1f}x")
-    print(f"  SimRig + devices + host readers on SimEventLoop {rig:6.1f}x")
+    print("real-time factor, simulated s per wall s (per CPU s of this process):")
+    rows = (
+        ("bare pybullet engine (peer)", engine),
+        ("SimWorld.step", world),
+        (f"SimWorld.step + LiDAR 10 Hz x {LIDAR_BEAMS} beams in per-step slices", lidar),
+        ("SimRig + devices + host readers on SimEventLoop", rig),
+    )
+    for label, (wall_x, cpu_x) in rows:
+        print(f"  {label:66s} {wall_x:6.1f}x ({cpu_x:5.1f}x)")
     if args.mission_seconds > 0:
         rep = _mission(args.scene, args.mission_seconds)
         sim_s, wall_s, cpu_s = rep["sim_time_s"], rep["wall_s"], rep["cpu_s"]

@@ -76,7 +76,8 @@ def _peer(scene: str, seconds: float) -> float:
 
 
 def _rig(scene: str, seconds: float) -> tuple[float, dict[str, int]]:
-    """Simulated seconds per wall second of the rig with host readers; what they received."""
+    """Simulated seconds per wall second of the rig with host readers; what they received
+    (and ``cpu_us``, the process CPU time of the run, µs: the machine's load moves wall time)."""
     counts = {"lidar_bytes": 0, "revolutions": 0, "imu_frames": 0, "joint_states": 0}
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
     with SimRig(scene, seed=1) as rig:
@@ -119,12 +120,13 @@ def _rig(scene: str, seconds: float) -> tuple[float, dict[str, int]]:
             dev.set_configuration()
             await loop.run_in_executor(pool, exchange, dev, proto.ClearFault(1))
             tasks = [asyncio.create_task(lidar_reader()), asyncio.create_task(imu_reader())]
-            start = time.perf_counter()
+            start, cpu0 = time.perf_counter(), time.process_time()
             for k in range(1, round(seconds * 50) + 1):
                 await asyncio.sleep(k * 0.02 - loop.time())
                 frame = proto.JointTargets(k + 1, _gait(loop.time()), 0.02)
                 counts["joint_states"] += await loop.run_in_executor(pool, exchange, dev, frame)
             wall = time.perf_counter() - start
+            counts["cpu_us"] = round((time.process_time() - cpu0) * 1e6)
             for task in tasks:
                 task.cancel()
             return seconds / wall
@@ -145,7 +147,8 @@ def main() -> None:
     s = args.seconds
     print(f"scene {args.scene}, {s:g} simulated s, real-time factor (simulated s per wall s)")
     print(f"  peer: world.step + LiDAR slices, no devices     {peer:6.1f}x")
-    print(f"  SimRig + devices + host readers on SimEventLoop  {ours:6.1f}x")
+    cpu = s / (counts["cpu_us"] * 1e-6)
+    print(f"  SimRig + devices + host readers on SimEventLoop  {ours:6.1f}x ({cpu:.1f}x per CPU s)")
     print(
         f"  host received: LiDAR {counts['lidar_bytes'] / s / 1000:.1f} kB/s "
         f"({counts['revolutions'] / s:.1f} rev/s; device: {BEAMS * ROTATION_HZ * 5 / 1000:.0f} "

@@ -5,7 +5,8 @@ pose for the SLAM, IMU noise 0.1 deg on roll/pitch) on five courses: a straight 
 0.3 m off, a 1.5 m-radius arc, an S-curve, and 90-degree left and right turns onto a 1.0 m
 radius from a straight (the planner's arcs). Prints mean / p95 / max cross-track error of the
 head (from first coming within 5 cm of the path until arrival) and max |head roll| over the
-run; then the head roll in constant turns with the DESIGN §7 gait (w_n = pi/4) beside ours, and
+run; then other starts and tight arcs, the same courses steered on a noisy pose held at 10 Hz,
+the head roll in constant turns with the DESIGN §7 gait (w_n = pi/4) beside ours, and
 the head pitch while creeping straight with and without stabilisation.
 
 It starts with the cost of one LOS step on a 20 m planner-like curve (0.02 m samples), ours
@@ -33,10 +34,12 @@ from onboard.datatypes import FloatArray, Path
 from simbackend.tracking import (
     Course,
     CourseResult,
+    HarnessParams,
     _arcs,
     arc_course,
     run_course,
     run_open_loop,
+    s_curve_course,
     standard_courses,
     straight_course,
     turn_course,
@@ -56,6 +59,7 @@ PAPER_STEERING = SteeringParams(
     curvature_ff_m=0.0,
     cross_track_integral_gain=0.0,
 )
+NOISY = HarnessParams(pose_noise_m=0.01, pose_noise_yaw_deg=0.5, pose_rate_hz=10.0)
 PAPER_GAIT = GaitParams(spatial_freq_rad=math.pi / 4, roll_guard=RollGuardParams(enabled=False))
 
 
@@ -172,12 +176,49 @@ def other_starts() -> list[tuple[str, Course]]:
     ]
 
 
+def integral_sweep() -> None:
+    """Cross-track error against the integral LOS gain (everything else at the defaults)."""
+    courses = [
+        ("s-curve", s_curve_course()),
+        ("arc r0.5 90deg", arc_course(0.5, 90.0, time_s=120.0)),
+        ("turn-right-r0.35", turn_course(0.35, left=False)),
+    ]
+    runs = (
+        ("ground-truth pose", HarnessParams(), (0.6, 1.5, 3.0, 6.0, 16.0)),
+        ("SLAM-like pose", NOISY, (0.6, 3.0, 6.0)),
+    )
+    for name, harness, gains in runs:
+        print(f"\nintegral LOS gain sweep, {name}: cross-track mean / max (cm)")
+        print(f"{'course':20s}" + "".join(f"{f'k_i {g:g}':>14s}" for g in gains))
+        for label, course in courses:
+            cells = []
+            for g in gains:
+                r = run_course(
+                    course,
+                    steering=SteeringParams(cross_track_integral_gain=g),
+                    harness=harness,
+                )
+                c = r.cross_track
+                mark = "" if r.arrived else "*"
+                cells.append(f"{c.mean * 100:6.2f} /{c.max * 100:5.2f}{mark}")
+            print(f"{label:20s}" + "".join(f"{cell:>14s}" for cell in cells), flush=True)
+    print("(* not arrived)")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
         "--quick", action="store_true", help="skip the other starts and the open-loop runs"
     )
+    ap.add_argument(
+        "--integral-sweep",
+        action="store_true",
+        help="only the integral LOS gain sweep (ground-truth and noisy pose)",
+    )
     args = ap.parse_args(argv)
+    if args.integral_sweep:
+        integral_sweep()
+        return 0
 
     los_cost()
     print()
@@ -200,6 +241,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{'course':20s}{head}")
         for label, course in other_starts():
             print(f"{label:20s}{_row(run_course(course))}", flush=True)
+
+        print(f"\nsteering on a SLAM-like pose ({NOISY.pose_noise_m * 100:g} cm, ", end="")
+        print(f"{NOISY.pose_noise_yaw_deg:g} deg white noise, held at {NOISY.pose_rate_hz:g} Hz)")
+        print(f"{'':20s}{'integral LOS gain 0.6 (before)':42s}{'ours (defaults)'}")
+        print(f"{'course':20s}{head}{'':15s}{head}")
+        before = SteeringParams(cross_track_integral_gain=0.6)
+        for course in (*standard_courses(), turn_course(0.35, left=False)):
+            old = run_course(course, steering=before, harness=NOISY)
+            ours = run_course(course, harness=NOISY)
+            print(f"{course.name:20s}{_row(old)}{_row(ours)}", flush=True)
 
         print("\nhead |roll| creeping with constant u (slewed in), 40 s, deg: max / p95")
         print(f"{'u':>6s}   {'w_n = pi/4 (DESIGN §7)':24s}{'ours (defaults)'}")

@@ -42,10 +42,11 @@ def test_head_stabilisation_keeps_the_lidar_level_while_creeping_straight() -> N
 @pytest.mark.parametrize(
     ("course", "mean_m", "max_m"),
     [
-        # the straight course's max is the 5 cm convergence threshold itself
-        (straight_course(), 0.015, 0.055),
-        (arc_course(), 0.015, 0.045),
-        (s_curve_course(), 0.015, 0.05),
+        # the straight course's max is the 5 cm convergence threshold itself (the first sample
+        # counted is the first within 5 cm); the goal is mean <= 1.5 cm, max <= 4 cm
+        (straight_course(), 0.015, 0.0505),
+        (arc_course(), 0.015, 0.04),
+        (s_curve_course(), 0.015, 0.04),
     ],
     ids=["straight", "arc", "s-curve"],
 )
@@ -58,6 +59,19 @@ def test_default_controller_tracks_the_courses(course: object, mean_m: float, ma
     assert r.cross_track.n > 100
     assert r.cross_track.mean <= mean_m
     assert r.cross_track.max <= max_m
+    assert r.settled_max_m <= 0.02  # no overshoot past 2 cm once on the path
+
+
+def test_the_planners_tightest_arc_is_followed_within_4_cm() -> None:
+    # 0.35 m is the planner's floor on the radius; the integral LOS at 0.6 let the head drift
+    # 5-8 cm at the arc's ends, at 3 it stays within ~2 cm
+    course = turn_course(0.35, 90.0, lead_m=0.3, exit_m=0.3, left=False, time_s=100.0)
+    r = run_course(course)
+    assert r.arrived
+    assert r.cross_track.n > 100
+    assert r.cross_track.mean <= 0.015
+    assert r.cross_track.max <= 0.04
+    assert r.head_roll_abs_deg.max <= 12.0
 
 
 @pytest.mark.parametrize("left", [True, False], ids=["left", "right"])

@@ -12,7 +12,7 @@ the head pitch while creeping straight with and without stabilisation.
 It starts with the cost of one LOS step on a 20 m planner-like curve (0.02 m samples), ours
 (vectorised searches) beside the same searches as segment-by-segment loops, on the same poses.
 
-    .venv/bin/python -m bench.tracking            # all (about 4 minutes of CPU)
+    .venv/bin/python -m bench.tracking            # all (about 5 minutes on 2 shared cores)
     .venv/bin/python -m bench.tracking --quick    # LOS cost and courses only
 """
 

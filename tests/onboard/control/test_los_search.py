@@ -1,10 +1,11 @@
 """The vectorised LOS searches give what a plain segment-by-segment loop gives.
 
-The reference below is the scalar form of :class:`~onboard.control.los.LosGuidance`'s two
-searches (the projection of the head on the path and the circle's exit point), one segment at a
-time as the paper's construction reads; the fast path must agree with it on random paths (dense
-curves, coarse polylines, repeated points, paths that come back near themselves) and head poses
-near and far from them, in both guidance forms.
+The reference, ``bench.tracking.LoopLos`` (also the benchmark's peer), is the scalar form of
+:class:`~onboard.control.los.LosGuidance`'s two searches (the projection of the head on the
+path and the circle's exit point), one segment at a time as the paper's construction reads;
+the fast path must agree with it on random paths (dense curves, coarse polylines, repeated
+points, paths that come back near themselves) and head poses near and far from them, in both
+guidance forms.
 """
 
 from __future__ import annotations
@@ -14,65 +15,9 @@ import math
 import numpy as np
 import pytest
 
-from onboard.control.los import _FRESH_TOLERANCE_M, LosGuidance, LosOutput, LosParams, _Polyline
-from onboard.datatypes import FloatArray, Path
-
-
-class ScalarLos(LosGuidance):
-    """LosGuidance with both searches as plain loops over the segments."""
-
-    def _project(self, line: _Polyline, p: FloatArray) -> tuple[int, float, FloatArray, float]:
-        if self._fresh:
-            self._fresh = False
-            d_all = np.array(
-                [math.dist(p, line.project(j, p)[1]) for j in range(line.segment_count)]
-            )
-            near = np.flatnonzero(d_all <= float(d_all.min()) + _FRESH_TOLERANCE_M)
-            j = int(near[0])
-            while j + 1 < line.segment_count and d_all[j + 1] < d_all[j]:
-                j += 1
-            t, q = line.project(j, p)
-            return j, t, q, float(d_all[j])
-        start, s_limit = self._j, self._s_m + self.params.search_window_m
-        best: tuple[int, float, FloatArray, float] | None = None
-        for j in range(start, line.segment_count):
-            if j > start and line.s[j] > s_limit:
-                break
-            t, q = line.project(j, p)
-            d = math.dist(p, q)
-            if best is None or d < best[3] - 1e-12:
-                best = (j, t, q, d)
-        assert best is not None
-        return best
-
-    def _circle_exit(self, line: _Polyline, p: FloatArray, radius: float) -> FloatArray | None:
-        r2 = radius * radius
-        s_limit = self._s_m + self.params.search_window_m + 4.0 * radius
-        found_inside = False
-        for j in range(self._k, line.segment_count):
-            if j > self._k and line.s[j] > s_limit:
-                return None
-            a, b = line.points[j], line.points[j + 1]
-            d, f = b - a, a - p
-            found_inside = found_inside or float(np.dot(f, f)) <= r2
-            if float(np.dot(b - p, b - p)) <= r2:
-                found_inside = True
-                continue
-            aa = float(np.dot(d, d))
-            if aa <= 0.0:
-                continue
-            bb = 2.0 * float(np.dot(f, d))
-            disc = bb * bb - 4.0 * aa * (float(np.dot(f, f)) - r2)
-            if disc < 0.0:
-                continue
-            t = (-bb + math.sqrt(disc)) / (2.0 * aa)
-            if 0.0 <= t <= 1.0:
-                point: FloatArray = a + t * d
-                return point
-        if found_inside:
-            goal: FloatArray = line.points[-1].copy()
-            return goal
-        return None
+from bench.tracking import LoopLos as ScalarLos
+from onboard.control.los import LosGuidance, LosOutput, LosParams
+from onboard.datatypes import Path
 
 
 def _random_path(rng: np.random.Generator) -> Path:

@@ -47,14 +47,15 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from hostlink.client import RobotClient  # noqa: E402
-from onboard.service import LoopStats, OnboardService  # noqa: E402
+from onboard.config import OnboardConfig  # noqa: E402
+from onboard.service import LoopStats, OnboardService, new_event_loop  # noqa: E402
 from protocol.uplink import Role  # noqa: E402
 from simbackend.mission import MissionOptions, build_config  # noqa: E402
 from simbackend.rig import SimRig  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
 
 PEER_CODE = r"""
-import asyncio, json, sys
+import asyncio, json, selectors, sys
 import numpy as np
 
 async def main(duration_s):
@@ -81,7 +82,10 @@ async def main(duration_s):
     print(json.dumps({"p50_ms": pct(late, 50), "p99_ms": pct(late, 99),
                       "lag_p99_ms": pct(lag, 99), "ticks": len(late)}))
 
-asyncio.run(main(float(sys.argv[1])))
+selector = {"select": selectors.SelectSelector, "poll": selectors.PollSelector,
+            "epoll": selectors.EpollSelector}[sys.argv[2]]
+with asyncio.Runner(loop_factory=lambda: asyncio.SelectorEventLoop(selector())) as runner:
+    runner.run(main(float(sys.argv[1])))
 """
 
 ONBOARD_MEMORY_CODE = r"""
@@ -172,7 +176,12 @@ async def _run_service(
 
     service.set_on_started(started)
     peer = await asyncio.create_subprocess_exec(
-        sys.executable, "-c", PEER_CODE, str(duration_s), stdout=asyncio.subprocess.PIPE
+        sys.executable,
+        "-c",
+        PEER_CODE,
+        str(duration_s),
+        config.service.event_loop_selector,
+        stdout=asyncio.subprocess.PIPE,
     )
     async with asyncio.TaskGroup() as tg:
         svc_task = tg.create_task(service.run())
@@ -197,6 +206,7 @@ async def _run_service(
         "lateness_max_ms": _pct(stats.lateness_s, 100),
         "lag_p99_ms": _pct(stats.lag_s, 99),
         "switch_interval_ms": config.service.gil_switch_interval_ms,
+        "selector": config.service.event_loop_selector,
         "slam_updates": service.slam_updates,
         "plans": len(service.planning_times_s),
         "final_mode": service.navigator.mode.value,
@@ -243,10 +253,18 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="service.gil_switch_interval_ms for this run (default: the config's)",
     )
+    parser.add_argument(
+        "--selector",
+        choices=("select", "poll", "epoll"),
+        default=None,
+        help="service.event_loop_selector for the service and the peer (default: the config's)",
+    )
     args = parser.parse_args(argv)
     overrides: dict[str, Any] = {}
     if args.switch_interval_ms is not None:
         overrides["service.gil_switch_interval_ms"] = args.switch_interval_ms
+    selector = args.selector or OnboardConfig().service.event_loop_selector
+    overrides["service.event_loop_selector"] = selector
     if args.duration < 5.0:
         parser.error("--duration must be at least 5 s")
     with (
@@ -256,12 +274,13 @@ def main(argv: list[str] | None = None) -> int:
         stepper = RealtimeStepper(rig)
         stepper.start()
         try:
-            run = asyncio.run(
-                asyncio.wait_for(
-                    _run_service(rig, args.scene, args.duration, Path(tmp), overrides),
-                    args.duration + 60.0,
+            with asyncio.Runner(loop_factory=lambda: new_event_loop(selector)) as runner:
+                run = runner.run(
+                    asyncio.wait_for(
+                        _run_service(rig, args.scene, args.duration, Path(tmp), overrides),
+                        args.duration + 60.0,
+                    )
                 )
-            )
         finally:
             stepper.stop_event.set()
             stepper.join(timeout=5.0)
@@ -272,7 +291,8 @@ def main(argv: list[str] | None = None) -> int:
     peer = run["peer"]
     print(
         f"service in real time, scene {args.scene}, {args.duration:.0f} s, pid {os.getpid()}, "
-        f"thread switch interval {run['switch_interval_ms']:g} ms"
+        f"thread switch interval {run['switch_interval_ms']:g} ms, "
+        f"selector {run['selector']} (the peer's too)"
     )
     print(f"{'':28s}{'ours':>10s}{'bare loop':>12s}{'goal':>8s}")
     print(

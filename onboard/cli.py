@@ -83,7 +83,7 @@ def _cmd_default_config(_: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from onboard.service import OnboardService
+    from onboard.service import OnboardService, new_event_loop
 
     path = args.config
     if path is None and DEFAULT_CONFIG_PATH.exists():
@@ -103,8 +103,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         service.install_signals()
         await service.run()
 
+    def loop_factory() -> asyncio.AbstractEventLoop:
+        return new_event_loop(config.service.event_loop_selector)
+
     try:
-        asyncio.run(main())
+        with asyncio.Runner(loop_factory=loop_factory) as runner:
+            runner.run(main())
     except KeyboardInterrupt:
         return 130
     except OSError as exc:

@@ -85,6 +85,12 @@ class ServiceConfig(_Section):
         "(Python's default is 5 ms): how long a worker thread running Python code (SLAM, "
         "planning) can hold the control loop off",
     )
+    event_loop_selector: Literal["select", "poll", "epoll"] = Field(
+        "select",
+        description="the event loop's I/O selector: select() wakes the control loop to the "
+        "microsecond, poll() and epoll() round every timeout up to a whole millisecond (~0.75 ms "
+        "of lateness per tick); select() takes file descriptors below 1024 only",
+    )
     state_directory: Path = Path("/var/lib/snake-onboard")
     save_map_on_exit: bool = True
 

@@ -6,12 +6,14 @@ from __future__ import annotations
 import asyncio
 import itertools
 import os
+import selectors
 import sys
 from pathlib import Path
 
 import pytest
 
-from onboard.config import OnboardConfig
+from onboard.config import ConfigError, OnboardConfig, config_from_mapping
+from onboard.service import new_event_loop
 from tests.onboard.test_service_harness import Harness, run_service
 
 
@@ -76,3 +78,26 @@ def test_the_thread_switch_interval_is_the_configured_one_while_running_and_rest
     assert seen["running"] == pytest.approx(expected)
     assert expected != pytest.approx(before)  # the test would not see a change otherwise
     assert sys.getswitchinterval() == pytest.approx(before)
+
+
+@pytest.mark.parametrize("name", ["select", "poll", "epoll"])
+def test_the_service_loop_uses_the_configured_selector(name: str) -> None:
+    loop = new_event_loop(name)
+    try:
+        selector = loop._selector  # type: ignore[attr-defined]
+        expected = {
+            "select": selectors.SelectSelector,
+            "poll": selectors.PollSelector,
+            "epoll": getattr(selectors, "EpollSelector", selectors.PollSelector),
+        }[name]
+        assert type(selector) is expected
+        assert loop.run_until_complete(asyncio.sleep(0.001, result="ran")) == "ran"
+    finally:
+        loop.close()
+
+
+def test_an_unknown_selector_is_refused_by_the_config_and_by_the_loop_factory() -> None:
+    with pytest.raises(ConfigError, match="event_loop_selector"):
+        config_from_mapping({"service": {"event_loop_selector": "kqueue"}}, env={})
+    with pytest.raises(ValueError, match="kqueue"):
+        new_event_loop("kqueue")

@@ -55,7 +55,7 @@ from simbackend.rig import SimRig  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
 
 PEER_CODE = r"""
-import asyncio, json, selectors, sys
+import asyncio, json, sys
 import numpy as np
 
 async def main(duration_s):
@@ -82,9 +82,9 @@ async def main(duration_s):
     print(json.dumps({"p50_ms": pct(late, 50), "p99_ms": pct(late, 99),
                       "lag_p99_ms": pct(lag, 99), "ticks": len(late)}))
 
-selector = {"select": selectors.SelectSelector, "poll": selectors.PollSelector,
-            "epoll": selectors.EpollSelector}[sys.argv[2]]
-with asyncio.Runner(loop_factory=lambda: asyncio.SelectorEventLoop(selector())) as runner:
+from onboard.service import new_event_loop  # the service's own loop factory
+
+with asyncio.Runner(loop_factory=lambda: new_event_loop(sys.argv[2])) as runner:
     runner.run(main(float(sys.argv[1])))
 """
 

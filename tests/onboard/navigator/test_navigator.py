@@ -20,9 +20,9 @@ from onboard.planning import PlannerParams, PlanResult, PlanStatus
 DT = 0.02
 
 
-def make_nav() -> Navigator:
+def make_nav(params: NavigatorParams | None = None) -> Navigator:
     return Navigator(
-        params=NavigatorParams(),
+        params=params if params is not None else NavigatorParams(),
         gait=GaitParams(),
         los=LosParams(),
         steering=SteeringParams(),
@@ -248,16 +248,7 @@ def test_a_new_path_restarts_the_stall_clock_and_zero_disables_it() -> None:
     t, _ = run_ticks(nav, t, round(0.75 * timeout / DT))
     assert nav.mode is Mode.TRACKING
 
-    never = Navigator(
-        params=NavigatorParams(stall_timeout_s=0.0),
-        gait=GaitParams(),
-        los=LosParams(),
-        steering=SteeringParams(),
-        head=HeadParams(),
-        target=TargetParams(),
-        planner=PlannerParams(),
-        start_pose=Pose2D(0.0, 0.0, 0.0),
-    )
+    never = make_nav(NavigatorParams(stall_timeout_s=0.0))
     t = to_tracking(never)
     run_ticks(never, t, round(3.0 * timeout / DT))
     assert never.mode is Mode.TRACKING

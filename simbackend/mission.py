@@ -25,7 +25,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -106,8 +106,26 @@ def _make_token_file(path: FsPath | None, directory: FsPath) -> tuple[FsPath, st
     return target, token
 
 
+class DeviceAddresses(Protocol):
+    """Where the service finds the emulated devices: a SimRig, or a rig in another process
+    (``simbackend.remote.RigProcess``)."""
+
+    @property
+    def lidar_port(self) -> str: ...
+
+    @property
+    def imu_port(self) -> str: ...
+
+    @property
+    def usb_ids(self) -> tuple[int, int]: ...
+
+
 def build_config(
-    scene: Scene, rig: SimRig, opts: MissionOptions, state_dir: FsPath, token_file: FsPath
+    scene: Scene,
+    rig: DeviceAddresses,
+    opts: MissionOptions,
+    state_dir: FsPath,
+    token_file: FsPath,
 ) -> OnboardConfig:
     """The onboard configuration for this rig: device paths, start pose, uplink on loopback."""
     vid, pid = rig.usb_ids

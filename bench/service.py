@@ -1,24 +1,30 @@
 """The onboard service in real time against the simulation: loop timing and memory.
 
 Runs :class:`onboard.service.OnboardService` on the ordinary asyncio event loop (as on the
-robot: wall-clock time) while a thread steps the simulation rig (pybullet world, emulated LiDAR,
-IMU and FPGA) paced to the wall clock at 240 Hz; an operator client sends a scene's goal so the
-robot creeps, maps and plans while we measure. Reports:
+robot: wall-clock time) against the simulation rig (pybullet world, emulated LiDAR, IMU and
+FPGA) stepped at 240 Hz, paced to the wall clock; an operator client sends a scene's goal so
+the robot creeps, maps and plans while we measure. By default the rig runs in its own process
+(``simbackend.remote.RigProcess``: the ports are its ptys, the FPGA is reached through a pyusb
+backend over a socket), as the devices are other hardware on the robot; ``--sim thread`` steps
+it in a thread of this process instead, where its physics and ray casts compete with the event
+loop for the interpreter lock. Reports:
 
 - control-loop lateness p50 / p99 (ms): how late each 50 Hz tick ran after its due time
   (t0 + k·period), from the service's own ``LoopStats``;
 - event-loop lag p99 (ms): how late a 50 ms sleep returns, the service's lag monitor;
 - the peer, in the same run: a bare asyncio loop in a subprocess with the same 50 Hz timer and
   50 ms sleep, nothing else on it, so the machine's own jitter shows beside ours;
-- peak resident memory of this process (pybullet and the rig are in it, so this over-counts),
-  and the onboard-only peak in a subprocess that builds the service with the default
-  50 m x 50 m map without importing pybullet or simbackend, feeds the SLAM scans and plans once.
+- peak resident memory of this process (with ``--sim thread`` pybullet and the rig are in it,
+  so it over-counts), and the onboard-only peak in a subprocess that builds the service with
+  the default 50 m x 50 m map without importing pybullet or simbackend, feeds the SLAM scans
+  and plans once.
 
 Goals (DESIGN §12, issue 7): p99 lateness <= 2 ms, lag <= 5 ms, onboard memory < 300 MB.
 Absolute times drift with the load of this shared machine: read ours beside the peer's.
 
     .venv/bin/python bench/service.py                 # 60 s, scene "open"
     .venv/bin/python bench/service.py --duration 20   # shorter while developing
+    .venv/bin/python bench/service.py --sim thread    # the rig in a thread of this process
 """
 
 from __future__ import annotations
@@ -34,8 +40,6 @@ import secrets
 import subprocess
 import sys
 import tempfile
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +55,7 @@ from onboard.config import OnboardConfig  # noqa: E402
 from onboard.service import LoopStats, OnboardService, new_event_loop  # noqa: E402
 from protocol.uplink import Role  # noqa: E402
 from simbackend.mission import MissionOptions, build_config  # noqa: E402
+from simbackend.remote import RealtimeStepper, RigProcess  # noqa: E402
 from simbackend.rig import SimRig  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
 
@@ -124,39 +129,17 @@ print(json.dumps({
 """
 
 
-class RealtimeStepper(threading.Thread):
-    """Steps ``rig`` in its own thread so simulated time follows the wall clock (240 Hz)."""
-
-    def __init__(self, rig: SimRig) -> None:
-        super().__init__(name="rig-stepper", daemon=True)
-        self.rig = rig
-        self.stop_event = threading.Event()
-        self.max_behind_s = 0.0
-        self._wall0 = time.monotonic()
-        self._sim0 = rig.time_s
-
-    def run(self) -> None:
-        rig = self.rig
-        while not self.stop_event.is_set():
-            target = self._sim0 + (time.monotonic() - self._wall0)
-            behind = target - rig.time_s
-            self.max_behind_s = max(self.max_behind_s, behind)
-            steps = 0
-            while rig.next_event_time() <= target and steps < 24:
-                rig.step()
-                steps += 1
-            wait = rig.next_event_time() - (self._sim0 + (time.monotonic() - self._wall0))
-            if wait > 0:
-                time.sleep(wait)
-
-
 def _pct(values: Any, q: float) -> float:
     arr = np.fromiter(values, dtype=np.float64)
     return float(np.percentile(arr, q) * 1e3) if arr.size else math.nan
 
 
 async def _run_service(
-    rig: SimRig, scene_name: str, duration_s: float, tmp: Path, overrides: dict[str, Any]
+    rig: SimRig | RigProcess,
+    scene_name: str,
+    duration_s: float,
+    tmp: Path,
+    overrides: dict[str, Any],
 ) -> dict[str, Any]:
     scene = rig.scene
     token = secrets.token_urlsafe(24)
@@ -254,6 +237,14 @@ def main(argv: list[str] | None = None) -> int:
         help="service.gil_switch_interval_ms for this run (default: the config's)",
     )
     parser.add_argument(
+        "--sim",
+        choices=("process", "thread"),
+        default="process",
+        help="where the simulation runs: its own process, as hardware is to the robot "
+        "(default), or a thread of the service's process (its physics then competes with "
+        "the event loop for the interpreter lock)",
+    )
+    parser.add_argument(
         "--selector",
         choices=("select", "poll", "epoll"),
         default=None,
@@ -267,32 +258,43 @@ def main(argv: list[str] | None = None) -> int:
     overrides["service.event_loop_selector"] = selector
     if args.duration < 5.0:
         parser.error("--duration must be at least 5 s")
-    with (
-        tempfile.TemporaryDirectory(prefix="snake-bench-") as tmp,
-        SimRig(load_scene(args.scene), seed=args.seed) as rig,
-    ):
-        stepper = RealtimeStepper(rig)
-        stepper.start()
-        try:
+    with tempfile.TemporaryDirectory(prefix="snake-bench-") as tmp:
+
+        def measure(rig: SimRig | RigProcess) -> dict[str, Any]:
             with asyncio.Runner(loop_factory=lambda: new_event_loop(selector)) as runner:
-                run = runner.run(
+                return runner.run(
                     asyncio.wait_for(
                         _run_service(rig, args.scene, args.duration, Path(tmp), overrides),
                         args.duration + 60.0,
                     )
                 )
-        finally:
-            stepper.stop_event.set()
-            stepper.join(timeout=5.0)
-        run["sim_max_behind_s"] = stepper.max_behind_s
-        run["sim_time_s"] = rig.time_s
-    run["peak_rss_mb_with_pybullet"] = _peak_rss_mb()
+
+        if args.sim == "process":
+            with RigProcess(load_scene(args.scene), seed=args.seed) as remote:
+                run = measure(remote)
+            stats = remote.stats
+            run["sim_max_behind_s"] = stats.max_behind_s if stats else math.nan
+            run["sim_time_s"] = stats.sim_time_s if stats else math.nan
+        else:
+            with SimRig(load_scene(args.scene), seed=args.seed) as rig:
+                stepper = RealtimeStepper(rig)
+                stepper.start()
+                try:
+                    run = measure(rig)
+                finally:
+                    stepper.stop_event.set()
+                    stepper.join(timeout=5.0)
+                run["sim_max_behind_s"] = stepper.max_behind_s
+                run["sim_time_s"] = rig.time_s
+    run["sim"] = args.sim
+    run["peak_rss_mb"] = _peak_rss_mb()
     run["onboard_only"] = _onboard_memory()
     peer = run["peer"]
     print(
         f"service in real time, scene {args.scene}, {args.duration:.0f} s, pid {os.getpid()}, "
         f"thread switch interval {run['switch_interval_ms']:g} ms, "
-        f"selector {run['selector']} (the peer's too)"
+        f"selector {run['selector']} (the peer's too), simulation in "
+        + ("its own process" if args.sim == "process" else "a thread of this process")
     )
     print(f"{'':28s}{'ours':>10s}{'bare loop':>12s}{'goal':>8s}")
     print(
@@ -316,7 +318,8 @@ def main(argv: list[str] | None = None) -> int:
         f"simulation kept up: max {run['sim_max_behind_s'] * 1e3:.0f} ms behind the wall clock "
         f"({run['sim_time_s']:.1f} s simulated)"
     )
-    print(f"peak RSS of this process (pybullet inside): {run['peak_rss_mb_with_pybullet']:.0f} MB")
+    inside = " (pybullet and the rig inside)" if args.sim == "thread" else ""
+    print(f"peak RSS of this process{inside}: {run['peak_rss_mb']:.0f} MB")
     mem = run["onboard_only"]
     if "error" in mem:
         print(f"onboard-only memory: failed: {mem['error']}")

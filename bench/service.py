@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import collections
 import contextlib
 import json
 import math
@@ -129,6 +130,18 @@ print(json.dumps({
 """
 
 
+class _Recorded(collections.deque[float]):
+    """A bounded deque that also keeps every value appended to it (``everything``)."""
+
+    def __init__(self, maxlen: int | None) -> None:
+        super().__init__(maxlen=maxlen)
+        self.everything: list[float] = []
+
+    def append(self, value: float) -> None:
+        super().append(value)
+        self.everything.append(value)
+
+
 def _pct(values: Any, q: float) -> float:
     arr = np.fromiter(values, dtype=np.float64)
     return float(np.percentile(arr, q) * 1e3) if arr.size else math.nan
@@ -149,7 +162,12 @@ async def _run_service(
     opts = MissionOptions(config_overrides=overrides)
     config = build_config(scene, rig, opts, tmp / "state", token_file)
     service = OnboardService(config, usb_backend=rig.usb_backend)
-    service.stats = LoopStats.new(window=10**6)  # keep every tick of the run
+    # Keep every tick of the run beside the service's own window (its status message takes
+    # percentiles of that window 10 times a second: a window of the whole run would make the
+    # service's work grow with the run).
+    window = LoopStats.new().lateness_s.maxlen
+    lateness, lag = _Recorded(maxlen=window), _Recorded(maxlen=window)
+    service.stats = LoopStats(lateness, lag)
     loop = asyncio.get_running_loop()
     port_ready: asyncio.Future[int] = loop.create_future()
 
@@ -184,10 +202,10 @@ async def _run_service(
         "duration_s": duration_s,
         "ticks": stats.ticks,
         "overruns": stats.overruns,
-        "lateness_p50_ms": _pct(stats.lateness_s, 50),
-        "lateness_p99_ms": _pct(stats.lateness_s, 99),
-        "lateness_max_ms": _pct(stats.lateness_s, 100),
-        "lag_p99_ms": _pct(stats.lag_s, 99),
+        "lateness_p50_ms": _pct(lateness.everything, 50),
+        "lateness_p99_ms": _pct(lateness.everything, 99),
+        "lateness_max_ms": _pct(lateness.everything, 100),
+        "lag_p99_ms": _pct(lag.everything, 99),
         "switch_interval_ms": config.service.gil_switch_interval_ms,
         "selector": config.service.event_loop_selector,
         "slam_updates": service.slam_updates,

@@ -249,6 +249,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scene", default="open")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
+        "--runs", type=int, default=1, help="back-to-back runs, each with its own rig and peer"
+    )
+    parser.add_argument(
         "--switch-interval-ms",
         type=float,
         default=None,
@@ -276,6 +279,31 @@ def main(argv: list[str] | None = None) -> int:
     overrides["service.event_loop_selector"] = selector
     if args.duration < 5.0:
         parser.error("--duration must be at least 5 s")
+    if args.runs < 1:
+        parser.error("--runs must be at least 1")
+    runs = []
+    for k in range(args.runs):
+        run = _one_run(args, selector, overrides)
+        runs.append(run)
+        if args.runs > 1:
+            print(f"run {k + 1} of {args.runs}")
+        _print_run(run, args)
+    if args.runs > 1:
+        _print_spread(runs)
+    mem = _onboard_memory()
+    if "error" in mem:
+        print(f"onboard-only memory: failed: {mem['error']}")
+    else:
+        print(
+            f"onboard-only peak RSS (50 m x 50 m map, {mem['map_cells']} cells, pybullet loaded: "
+            f"{mem['pybullet_loaded']}): {mem['peak_rss_mb']:.0f} MB  (goal < 300)"
+        )
+    with contextlib.suppress(OSError):
+        print(json.dumps({"runs": runs, "onboard_only": mem}))
+    return 0
+
+
+def _one_run(args: argparse.Namespace, selector: str, overrides: dict[str, Any]) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="snake-bench-") as tmp:
 
         def measure(rig: SimRig | RigProcess) -> dict[str, Any]:
@@ -306,7 +334,10 @@ def main(argv: list[str] | None = None) -> int:
                 run["sim_time_s"] = rig.time_s
     run["sim"] = args.sim
     run["peak_rss_mb"] = _peak_rss_mb()
-    run["onboard_only"] = _onboard_memory()
+    return run
+
+
+def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
     peer = run["peer"]
     print(
         f"service in real time, scene {args.scene}, {args.duration:.0f} s, pid {os.getpid()}, "
@@ -338,17 +369,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     inside = " (pybullet and the rig inside)" if args.sim == "thread" else ""
     print(f"peak RSS of this process{inside}: {run['peak_rss_mb']:.0f} MB")
-    mem = run["onboard_only"]
-    if "error" in mem:
-        print(f"onboard-only memory: failed: {mem['error']}")
-    else:
-        print(
-            f"onboard-only peak RSS (50 m x 50 m map, {mem['map_cells']} cells, pybullet loaded: "
-            f"{mem['pybullet_loaded']}): {mem['peak_rss_mb']:.0f} MB  (goal < 300)"
-        )
-    with contextlib.suppress(OSError):
-        print(json.dumps(run))
-    return 0
+
+
+def _print_spread(runs: list[dict[str, Any]]) -> None:
+    """One line per figure: every run's value, ours beside the peer's."""
+
+    def row(label: str, ours: str, peer: str) -> None:
+        mine = " ".join(f"{r[ours]:.2f}" for r in runs)
+        theirs = " ".join(f"{r['peer'].get(peer, math.nan):.2f}" for r in runs)
+        print(f"  {label:26s} ours {mine}   bare loop {theirs}")
+
+    print(f"over {len(runs)} runs (ms):")
+    row("control lateness p50", "lateness_p50_ms", "p50_ms")
+    row("control lateness p99", "lateness_p99_ms", "p99_ms")
+    row("event-loop lag p99", "lag_p99_ms", "lag_p99_ms")
 
 
 if __name__ == "__main__":

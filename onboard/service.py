@@ -84,9 +84,16 @@ class LoopStats:
 
 
 def _percentile_ms(values: deque[float], q: float) -> float:
+    """The q-th percentile of ``values`` (s) in ms, numpy's default (linear) definition; 0 for
+    none. Plain ``sorted``: a fifth of ``np.percentile``'s cost on a 500-value window, and the
+    status message asks twice, 10 times a second, on the event loop."""
     if not values:
         return 0.0
-    return float(np.percentile(np.fromiter(values, dtype=np.float64), q) * 1e3)
+    ordered = sorted(values)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = int(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return (ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)) * 1e3
 
 
 _SELECTORS: dict[str, Callable[[], selectors.BaseSelector]] = {

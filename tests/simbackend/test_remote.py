@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import errno
 import math
 import multiprocessing.connection as mpc
@@ -220,3 +221,34 @@ def test_only_pyusb_backend_calls_are_served(
     with pytest.raises(NotImplementedError, match="not a pyusb backend call"):
         remote._request("unplug", ())
     assert local.plugged
+
+
+def test_the_real_service_runs_against_a_rig_in_another_process(tmp_path: Path) -> None:
+    """bench/service.py's arrangement: the production service, on an ordinary event loop,
+    reaches the child's devices (ptys, USB over the socket), maps and gets joint states."""
+    from onboard.service import OnboardService
+    from simbackend.mission import MissionOptions, build_config
+
+    token_file = tmp_path / "token"
+    token_file.write_text("t" * 32 + "\n", encoding="utf-8")
+    token_file.chmod(0o600)
+    with RigProcess("open", seed=2) as rig:
+        config = build_config(rig.scene, rig, MissionOptions(), tmp_path / "state", token_file)
+        service = OnboardService(config, usb_backend=rig.usb_backend)
+
+        async def main() -> None:
+            task = asyncio.create_task(service.run())
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline and not (
+                service.slam_updates >= 5 and service.fpga.latest is not None
+            ):
+                assert not task.done(), task
+                await asyncio.sleep(0.1)
+            service.request_shutdown()
+            await asyncio.wait_for(task, 30.0)
+
+        asyncio.run(main())
+    assert service.slam_updates >= 5
+    assert service.fpga.latest is not None and len(service.fpga.latest.angles_rad) == 16
+    assert service.fpga.health().counters["exchanges"] > 0
+    assert rig.stats is not None and rig.stats.usb_requests > 0

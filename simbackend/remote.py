@@ -145,6 +145,7 @@ class UsbBackendServer(threading.Thread):
         self._tokens: dict[int, tuple[int, Any]] = {}  # id(obj) -> (token, obj)
         self._objects: dict[int, Any] = {}
         self._closed = threading.Event()
+        self._active: mpc.Connection | None = None
 
     def _token(self, obj: Any) -> int:
         known = self._tokens.get(id(obj))
@@ -164,8 +165,12 @@ class UsbBackendServer(threading.Thread):
                     return
                 continue
             with conn:
-                if self._admitted(conn):
-                    self._session(conn)
+                if not self._closed.is_set() and self._admitted(conn):
+                    self._active = conn
+                    try:
+                        self._session(conn)
+                    finally:
+                        self._active = None
 
     def _admitted(self, conn: mpc.Connection) -> bool:
         """The client's first message must be the key (a client that sends nothing in 2 s, or
@@ -214,7 +219,21 @@ class UsbBackendServer(threading.Thread):
         return result
 
     def close(self) -> None:
+        """Stop serving: end the session in progress and stop accepting; idempotent."""
+        if self._closed.is_set():
+            return
         self._closed.set()
+        # Closing a socket does not wake a thread blocked on it on Linux: shut the session's
+        # socket down (its recv sees EOF) and connect once to the listener (accept returns).
+        active = self._active
+        if active is not None:
+            with (
+                contextlib.suppress(OSError),
+                socket.fromfd(active.fileno(), socket.AF_UNIX, socket.SOCK_STREAM) as sock,
+            ):
+                sock.shutdown(socket.SHUT_RDWR)
+        with contextlib.suppress(OSError):
+            mpc.Client(self.listener.address, family="AF_UNIX").close()
         with contextlib.suppress(OSError):
             self.listener.close()
 

@@ -60,6 +60,7 @@ def served(tmp_path: Path) -> Iterator[tuple[SimUsbBackend, UsbBackendServer, Re
         remote.close()
         server.close()
         server.join(timeout=5.0)
+        assert not server.is_alive()  # close() wakes a server blocked in accept or recv
 
 
 def _open(backend: RemoteUsbBackend) -> usb.core.Device:
@@ -119,9 +120,9 @@ def test_a_lost_server_is_an_unplugged_device_not_a_hang(
 ) -> None:
     _, server, remote = served
     dev = _open(remote)
-    server.close()
+    server.close()  # ends the session of the connection the client holds
     server.join(timeout=5.0)
-    remote.close()  # the open connection would otherwise still reach the session
+    assert not server.is_alive()
     Path(remote.address).unlink(missing_ok=True)
     with pytest.raises(usb.core.USBError) as gone:
         dev.write(0x01, b"x", timeout=100)

@@ -211,6 +211,10 @@ async def _run_service(
         "slam_updates": service.slam_updates,
         "plans": len(service.planning_times_s),
         "final_mode": service.navigator.mode.value,
+        "fpga": {
+            k: service.fpga.health().counters[k]
+            for k in ("exchanges", "lost_frames", "crc_errors", "usb_errors")
+        },
         "moved_m": math.hypot(pose.x_m - scene.start.x, pose.y_m - scene.start.y),
         "peer": json.loads(peer_out.decode() or "{}"),
     }
@@ -362,6 +366,11 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
     print(
         f"ticks {run['ticks']}, SLAM updates {run['slam_updates']}, plans {run['plans']}, "
         f"moved {run['moved_m']:.2f} m, final mode {run['final_mode']}"
+    )
+    fpga = run["fpga"]
+    print(
+        f"FPGA: {fpga['exchanges']} exchanges, {fpga['lost_frames']} lost, "
+        f"{fpga['crc_errors']} CRC errors, {fpga['usb_errors']} USB errors"
     )
     print(
         f"simulation kept up: max {run['sim_max_behind_s'] * 1e3:.0f} ms behind the wall clock "

@@ -197,8 +197,8 @@ class MultiLevelMap:
     def view(self, resolution_m: float | None = None) -> OccupancyView:
         """The map as ROS cells at the finest resolution or an integer multiple of it."""
         g = self.fine
-        cells = g.classes()
         res = g.resolution_m
+        factor = 1
         if resolution_m is not None:
             factor = round(resolution_m / res)
             if factor < 1 or abs(factor * res - resolution_m) > 1e-6 * resolution_m:
@@ -206,9 +206,15 @@ class MultiLevelMap:
                     f"resolution_m must be a positive integer multiple of {res} m, "
                     f"got {resolution_m}"
                 )
-            if factor > 1:
-                cells = _downsample_classes(cells, factor)
-                res = res * factor
+        level = factor.bit_length() - 1
+        if factor == 1 << level and level < len(self.levels):
+            # A pooled level's classes are the downsampled classes of the finest (its cells
+            # take the largest log-odds of their children if one is occupied, else the
+            # smallest), at a 4^level-th of the cost.
+            cells = self.levels[level].classes()
+        else:
+            cells = _downsample_classes(g.classes(), factor)
+        res = res * factor
         return OccupancyView(
             cells=cells,
             resolution_m=res,

@@ -102,3 +102,49 @@ def test_coarser_levels_are_the_finer_ones_pooled_after_every_scan() -> None:
 def test_pooling_needs_a_grid_of_half_the_size() -> None:
     with pytest.raises(ValueError):
         _grid().pool_from(_grid(), np.array([0], dtype=np.int64))
+
+
+def _downsampled(cells: np.ndarray, factor: int) -> np.ndarray:
+    """The view's rule on whole blocks: occupied if any sub-cell is, else free if any is."""
+    h, w = cells.shape
+    hh, ww = -(-h // factor), -(-w // factor)
+    padded = np.full((hh * factor, ww * factor), CELL_UNKNOWN, dtype=np.int8)
+    padded[:h, :w] = cells
+    blocks = padded.reshape(hh, factor, ww, factor)
+    out = np.full((hh, ww), CELL_UNKNOWN, dtype=np.int8)
+    out[(blocks == CELL_FREE).any(axis=(1, 3))] = CELL_FREE
+    out[(blocks == CELL_OCCUPIED).any(axis=(1, 3))] = CELL_OCCUPIED
+    return out
+
+
+def test_coarse_views_are_the_finest_classes_downsampled() -> None:
+    """The view at 2x / 4x the resolution comes from the pooled levels, 3x from the finest:
+    all must equal the finest classes downsampled, also after growth and after a loaded map."""
+    params = SlamParams(map_size_m=(6.4, 6.4), levels=3, map_growth_step_m=3.2)
+    m = MultiLevelMap(params, 0.0, 0.0)
+    rng = np.random.default_rng(5)
+    res = params.map_resolution_m
+
+    def check() -> None:
+        fine = m.view().cells
+        for factor in (2, 3, 4, 8):
+            view = m.view(factor * res)
+            assert math.isclose(view.resolution_m, factor * res)
+            np.testing.assert_array_equal(view.cells, _downsampled(fine, factor))
+
+    for k in range(8):
+        origin = (float(rng.uniform(-2, 2)) + 0.6 * k, float(rng.uniform(-2, 2)))
+        angles = rng.uniform(-math.pi, math.pi, 300)
+        ranges = rng.uniform(0.2, 4.0, 300)
+        ends = np.stack(
+            [origin[0] + ranges * np.cos(angles), origin[1] + ranges * np.sin(angles)], axis=1
+        )
+        box = ends.min(axis=0), ends.max(axis=0)
+        m.ensure_contains(box[0][0], box[0][1], box[1][0], box[1][1])
+        m.integrate(origin, ends)
+        check()
+    loaded = MultiLevelMap(params, 0.0, 0.0)
+    loaded.load_classes(m.view(), params.log_odds_occupied)
+    m = loaded
+    check()
+    assert np.count_nonzero(m.view(4 * res).cells == CELL_OCCUPIED) > 0

@@ -35,8 +35,14 @@ class Mailbox(Generic[T]):
 
     async def get(self, timeout_s: float | None = None) -> T:
         """The oldest queued item, waiting at most ``timeout_s`` seconds (``TimeoutError``)."""
-        async with asyncio.timeout(timeout_s):
-            item = await self._queue.get()
+        queue = self._queue
+        if not queue.empty():
+            item = queue.get_nowait()  # what Queue.get does then, without arming a timeout
+        elif timeout_s is None:
+            item = await queue.get()
+        else:
+            async with asyncio.timeout(timeout_s):
+                item = await queue.get()
         self.delivered += 1
         return item
 

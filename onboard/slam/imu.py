@@ -11,29 +11,39 @@ used to update the map.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
 from onboard.datatypes import FloatArray, ImuSample
 
+_COLUMNS = 5  # time, integrated yaw, tilt, roll, pitch
+
 
 class ImuTrack:
-    """A short history of the integrated gyro yaw and the tilt, times in service-clock seconds."""
+    """A short history of the integrated gyro yaw and the tilt, times in service-clock seconds.
+
+    The history lives in one float64 array, a row per quantity and a column per sample; the
+    live samples are the columns ``[_lo, _hi)``, so a scan reads them as views without copying.
+    """
 
     def __init__(self, history_s: float, max_gap_s: float) -> None:
         self._history_s = history_s
         self._max_gap_s = max_gap_s
-        self._t: deque[float] = deque()
-        self._yaw: deque[float] = deque()
-        self._tilt: deque[float] = deque()
-        self._roll: deque[float] = deque()
-        self._pitch: deque[float] = deque()
+        self._buf: FloatArray = np.empty((_COLUMNS, 1024), dtype=np.float64)
+        self._lo = 0
+        self._hi = 0
         self._yaw_int = 0.0
         self._last_rate = 0.0
 
     def __len__(self) -> int:
-        return len(self._t)
+        return self._hi - self._lo
+
+    @property
+    def _t(self) -> FloatArray:
+        return self._buf[0, self._lo : self._hi]
+
+    def _column(self, row: int) -> FloatArray:
+        return self._buf[row, self._lo : self._hi]
 
     def add(self, sample: ImuSample) -> bool:
         """Add one sample; returns False (and ignores it) if it is malformed or out of order."""
@@ -46,47 +56,57 @@ class ImuTrack:
         roll, pitch = sample.roll_rad, sample.pitch_rad
         _, q, r = sample.rate_radps
         rate = (q * math.sin(roll) + r * math.cos(roll)) / math.cos(pitch)
-        if self._t:
-            dt = t - self._t[-1]
+        buf = self._buf
+        if self._hi > self._lo:
+            dt = t - float(buf[0, self._hi - 1])
             if dt <= 0.0:
                 return False
             if dt > self._max_gap_s:
                 # A gap: the yaw track restarts (nothing is known across it).
-                self._t.clear()
-                self._yaw.clear()
-                self._tilt.clear()
-                self._roll.clear()
-                self._pitch.clear()
+                self._lo = self._hi = 0
             else:
                 # Trapezoidal integration of the yaw rate.
                 self._yaw_int += 0.5 * (rate + self._last_rate) * dt
         self._last_rate = rate
-        self._t.append(t)
-        self._yaw.append(self._yaw_int)
-        self._tilt.append(max(abs(roll), abs(pitch)))
-        self._roll.append(roll)
-        self._pitch.append(pitch)
-        while self._t and self._t[0] < t - self._history_s:
-            self._t.popleft()
-            self._yaw.popleft()
-            self._tilt.popleft()
-            self._roll.popleft()
-            self._pitch.popleft()
+        if self._hi == buf.shape[1]:
+            buf = self._make_room()
+        i = self._hi
+        buf[0, i] = t
+        buf[1, i] = self._yaw_int
+        buf[2, i] = max(abs(roll), abs(pitch))
+        buf[3, i] = roll
+        buf[4, i] = pitch
+        self._hi = i + 1
+        oldest = t - self._history_s
+        lo = self._lo
+        while lo < self._hi and buf[0, lo] < oldest:
+            lo += 1
+        self._lo = lo
         return True
+
+    def _make_room(self) -> FloatArray:
+        """Move the live samples to the front (doubling the array if they fill half of it)."""
+        live = self._hi - self._lo
+        buf = self._buf
+        if 2 * live > buf.shape[1]:
+            buf = np.empty((_COLUMNS, 2 * buf.shape[1]), dtype=np.float64)
+        buf[:, :live] = self._buf[:, self._lo : self._hi]
+        self._buf, self._lo, self._hi = buf, 0, live
+        return buf
 
     def covers(self, t0: float, t1: float) -> bool:
         """True if the track spans [t0, t1] (within the allowed gap at either end)."""
-        if not self._t:
+        if self._hi == self._lo:
             return False
         slack = self._max_gap_s
-        return self._t[0] - slack <= min(t0, t1) and max(t0, t1) <= self._t[-1] + slack
+        first, last = float(self._buf[0, self._lo]), float(self._buf[0, self._hi - 1])
+        return first - slack <= min(t0, t1) and max(t0, t1) <= last + slack
 
     def yaw_change(self, t0: float, t1: float) -> float | None:
         """Yaw turned from t0 to t1 (rad, counter-clockwise positive), or None if not covered."""
         if not self.covers(t0, t1):
             return None
-        ts = np.fromiter(self._t, dtype=np.float64, count=len(self._t))
-        ys = np.fromiter(self._yaw, dtype=np.float64, count=len(self._yaw))
+        ts, ys = self._t, self._column(1)
         y0, y1 = np.interp([t0, t1], ts, ys)
         return float(y1 - y0)
 
@@ -96,8 +116,7 @@ class ImuTrack:
             return None
         if not self.covers(reference_s, reference_s):
             return None
-        ts = np.fromiter(self._t, dtype=np.float64, count=len(self._t))
-        ys = np.fromiter(self._yaw, dtype=np.float64, count=len(self._yaw))
+        ts, ys = self._t, self._column(1)
         ref = float(np.interp(reference_s, ts, ys))
         return np.interp(times_s, ts, ys) - ref
 
@@ -106,18 +125,15 @@ class ImuTrack:
         the times."""
         if times_s.size == 0 or not self.covers(float(times_s.min()), float(times_s.max())):
             return None
-        ts = np.fromiter(self._t, dtype=np.float64, count=len(self._t))
-        roll = np.fromiter(self._roll, dtype=np.float64, count=len(self._roll))
-        pitch = np.fromiter(self._pitch, dtype=np.float64, count=len(self._pitch))
+        ts, roll, pitch = self._t, self._column(3), self._column(4)
         return np.interp(times_s, ts, roll), np.interp(times_s, ts, pitch)
 
     def max_tilt(self, t0: float, t1: float) -> float | None:
         """Largest |roll| or |pitch| (rad) seen in [t0, t1], or the nearest sample's within the
         allowed gap; None if there is no sample near the interval."""
-        if not self._t:
+        if self._hi == self._lo:
             return None
-        ts = np.fromiter(self._t, dtype=np.float64, count=len(self._t))
-        tilt = np.fromiter(self._tilt, dtype=np.float64, count=len(self._tilt))
+        ts, tilt = self._t, self._column(2)
         lo, hi = min(t0, t1), max(t0, t1)
         inside = (ts >= lo) & (ts <= hi)
         if inside.any():

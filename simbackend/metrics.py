@@ -22,24 +22,65 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 
+@dataclass(frozen=True, slots=True)
+class Polyline:
+    """A polyline (M × 2, M ≥ 1, metres) with its segments (start ``a``, direction ``ab``, each
+    coordinate as its own contiguous array, and squared length) computed once, for measuring
+    many points against the same path."""
+
+    points: FloatArray
+    a_x: FloatArray
+    a_y: FloatArray
+    ab_x: FloatArray
+    ab_y: FloatArray
+    squared_lengths: FloatArray
+
+    @staticmethod
+    def of(polyline: FloatArray) -> Polyline:
+        line = np.asarray(polyline, dtype=np.float64).reshape(-1, 2)
+        a = line[:-1]
+        ab = line[1:] - a
+        denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+        col = np.ascontiguousarray
+        return Polyline(line, col(a[:, 0]), col(a[:, 1]), col(ab[:, 0]), col(ab[:, 1]), denom)
+
+    def distance(self, points: FloatArray) -> FloatArray:
+        """Distance (m) from each point (N × 2) to the polyline."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if self.points.shape[0] == 1:
+            return np.asarray(np.hypot(*(pts - self.points[0]).T), dtype=np.float64)
+        if pts.shape[0] == 1:  # the recorder's case, with scalars (no broadcasting)
+            return np.array([self.nearest(float(pts[0, 0]), float(pts[0, 1]))])
+        best = np.full(pts.shape[0], np.inf)
+        # chunk over points so a long run against a dense curve stays small in memory
+        for start in range(0, pts.shape[0], 512):
+            px = pts[start : start + 512, 0:1]
+            py = pts[start : start + 512, 1:2]
+            t = (px - self.a_x) * self.ab_x
+            t += (py - self.a_y) * self.ab_y
+            t /= self.squared_lengths
+            np.clip(t, 0.0, 1.0, out=t)
+            ex = px - (self.a_x + t * self.ab_x)
+            ey = py - (self.a_y + t * self.ab_y)
+            best[start : start + 512] = np.hypot(ex, ey).min(axis=1)
+        return best
+
+    def nearest(self, x: float, y: float) -> float:
+        """Distance (m) from the point (x, y) to the polyline (:meth:`distance` of one point)."""
+        if self.points.shape[0] == 1:
+            return float(np.hypot(x - self.points[0, 0], y - self.points[0, 1]))
+        t = (x - self.a_x) * self.ab_x
+        t += (y - self.a_y) * self.ab_y
+        t /= self.squared_lengths
+        np.clip(t, 0.0, 1.0, out=t)
+        ex = x - (self.a_x + t * self.ab_x)
+        ey = y - (self.a_y + t * self.ab_y)
+        return float(np.hypot(ex, ey).min())
+
+
 def point_to_polyline_distance(points: FloatArray, polyline: FloatArray) -> FloatArray:
     """Distance (m) from each point (N × 2) to the polyline (M × 2, M ≥ 1)."""
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    line = np.asarray(polyline, dtype=np.float64).reshape(-1, 2)
-    if line.shape[0] == 1:
-        return np.asarray(np.hypot(*(pts - line[0]).T), dtype=np.float64)
-    a = line[:-1]
-    ab = line[1:] - a
-    denom = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
-    best = np.full(pts.shape[0], np.inf)
-    # chunk over points so a long run against a dense curve stays small in memory
-    for start in range(0, pts.shape[0], 512):
-        p = pts[start : start + 512, None, :]
-        t = np.clip(np.einsum("nmj,mj->nm", p - a[None], ab) / denom[None], 0.0, 1.0)
-        proj = a[None] + t[..., None] * ab[None]
-        d = np.hypot(p[..., 0] - proj[..., 0], p[..., 1] - proj[..., 1])
-        best[start : start + 512] = d.min(axis=1)
-    return best
+    return Polyline.of(polyline).distance(points)
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,10 +117,13 @@ class TrackingRecorder:
     errors_m: list[float] = field(default_factory=list)
     legs: list[int] = field(default_factory=list)
     _converged: set[int] = field(default_factory=set)
-    _path_cache: dict[int, FloatArray] = field(default_factory=dict)
+    _last: tuple[FloatArray, Polyline] | None = None  # the curve of the last sample, prepared
 
     def add(self, t_s: float, leg: int, head_xy: tuple[float, float], curve: FloatArray) -> None:
-        d = float(point_to_polyline_distance(np.array([head_xy]), curve)[0])
+        # the recorder samples the same path object at every tick until a replan
+        if self._last is None or self._last[0] is not curve:
+            self._last = (curve, Polyline.of(curve))
+        d = self._last[1].nearest(head_xy[0], head_xy[1])
         if leg not in self._converged:
             if d > self.converge_m:
                 return

@@ -49,3 +49,24 @@ def test_ate_and_summary_and_length() -> None:
     assert Summary.of(np.array([1.0, np.nan, 3.0])).mean == 2.0
     with pytest.raises(ValueError):
         ate(est, true[:2])
+
+
+def test_recorder_measures_against_the_path_of_each_sample_when_it_changes() -> None:
+    """The recorder prepares a curve once and reuses it while the same path object comes in;
+    a new path (a replan) is measured against its own segments."""
+    rec = TrackingRecorder(converge_m=0.05)
+    first = np.array([[0.0, 0.0], [10.0, 0.0]])
+    second = np.array([[0.0, 1.0], [10.0, 1.0]])
+    rec.add(0.0, 0, (1.0, 0.01), first)
+    rec.add(1.0, 0, (2.0, 0.03), first)
+    rec.add(2.0, 0, (3.0, 0.95), second)  # replanned: 5 cm from the new path
+    rec.add(3.0, 0, (4.0, 0.02), first)  # and back
+    assert rec.errors_m == pytest.approx([0.01, 0.03, 0.05, 0.02])
+    rng = np.random.default_rng(2)
+    curve = np.cumsum(rng.normal(size=(40, 2)), axis=0)
+    pts = rng.normal(scale=4.0, size=(30, 2))
+    expected = point_to_polyline_distance(pts, curve)
+    rec = TrackingRecorder(converge_m=np.inf)
+    for i, p in enumerate(pts):
+        rec.add(float(i), 0, (float(p[0]), float(p[1])), curve)
+    np.testing.assert_array_equal(rec.errors_m, expected)

@@ -75,6 +75,8 @@ _QUAT_LSB = 1.0 / 32768.0
 _TEMPERATURE_LSB_C = 0.01
 
 _WORDS = struct.Struct("<4h")
+_BODY = struct.Struct("<BB4h")  # sync, type, words: the frame without its checksum
+_CHECKSUM_BYTES = [bytes((i,)) for i in range(256)]
 _INT16_MIN = -32768
 _INT16_MAX = 32767
 
@@ -139,8 +141,8 @@ def _quantise(value: float, lsb: float) -> int:
 
 
 def _frame(frame_type: int, words: tuple[int, int, int, int]) -> bytes:
-    body = bytes((SYNC, frame_type)) + _WORDS.pack(*words)
-    return body + bytes((sum(body) & 0xFF,))
+    body = _BODY.pack(SYNC, frame_type, *words)
+    return body + _CHECKSUM_BYTES[sum(body) & 0xFF]
 
 
 def encode(frame: ImuFrame) -> bytes:

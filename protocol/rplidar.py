@@ -393,14 +393,15 @@ def encode_scan_nodes(
         raise ValueError("angles_rad, distances_m and qualities must be 1-D of the same length")
     count = angles.shape[0]
     with np.errstate(invalid="ignore"):
-        angle_q6 = np.rint(np.nan_to_num(angles, nan=0.0, posinf=0.0, neginf=0.0) / _Q6_TO_RAD)
+        # non-finite angles become 0 (np.where: nan_to_num costs more than the rest here)
+        angle_q6 = np.rint(np.where(np.isfinite(angles), angles, 0.0) / _Q6_TO_RAD)
         angle_q6 = np.mod(angle_q6, _FULL_CIRCLE_Q6).astype(np.uint16)
         distance_q2 = np.rint(distances / _Q2_TO_M)
         returned = np.isfinite(distance_q2) & (distance_q2 >= 1) & (distance_q2 <= 0xFFFF)
     distance_q2 = np.where(returned, distance_q2, 0).astype(np.uint16)
-    quality_u8 = np.where(
-        returned, np.clip(np.nan_to_num(quality.astype(np.float64)), 0, 63), 0
-    ).astype(np.uint8)
+    quality_f = quality.astype(np.float64)
+    quality_f[np.isnan(quality_f)] = 0.0  # +-inf are clipped to 63 / 0 below
+    quality_u8 = np.where(returned, np.clip(quality_f, 0, 63), 0).astype(np.uint8)
     start = np.zeros(count, dtype=np.uint8)
     if first_is_start and count:
         start[0] = 1

@@ -6,13 +6,15 @@ in a shipped scene and prints, side by side, in the same run:
 - the peer: bare ``pybullet.stepSimulation`` on the same world (the engine alone);
 - ``SimWorld.step`` (physics plus our per-step bookkeeping: target, velocity, contacts);
 - ``SimWorld.step`` plus LiDAR ray casting at 10 Hz x 1600 beams, cast in per-step slices
-  (about 67 beams per step, as the device emulator does);
+  (about 67 beams per step, as the device emulator does), with Bullet's ``rayTestBatch`` (the
+  world's default caster) and with the analytic one (``simbackend.raycast``);
 - the full rig: ``SimRig`` (world + emulated LiDAR, IMU, FPGA) on a ``SimEventLoop`` with
-  host readers as the drivers have them (``bench/sim_devices.py``);
+  host readers as the drivers have them (``bench/sim_devices.py``), with either caster;
 - a whole mission (``snake-sim run``: the real service, drivers, uplink client) for
   ``--mission-seconds`` simulated seconds (0 skips it), with the process CPU time beside the
   wall time, since the machine's load moves wall time a lot;
-- the cost per ``cast_lidar`` call for 67 and 1600 beams beside a bare ``rayTestBatch``.
+- the cost per ``cast_lidar`` call for 67 and 1600 beams with the analytic caster
+  (``simbackend.raycast``) and with Bullet's, beside a bare ``rayTestBatch`` of the same rays.
 
 ``--fidelity 50,20`` instead prints, for each solver-iteration count, the body's figures that
 the simulation is for (DESIGN §7): creeping speeds, yaw rate per degree of u, head roll in
@@ -44,7 +46,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from simbackend.body import JOINT_COUNT, BodyParams, is_yaw_joint  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
-from simbackend.world import SimWorld  # noqa: E402
+from simbackend.world import LidarCaster, SimWorld  # noqa: E402
 
 LIDAR_RATE_HZ = 10.0
 LIDAR_BEAMS = 1600
@@ -68,10 +70,12 @@ def _gait(
     ]
 
 
-def _run(scene_name: str, seconds: float, mode: str) -> tuple[float, float]:
+def _run(
+    scene_name: str, seconds: float, mode: str, caster: LidarCaster = "bullet"
+) -> tuple[float, float]:
     """Simulated seconds per wall second and per CPU second for one mode: "engine", "world"
-    or "lidar"."""
-    world = SimWorld(load_scene(scene_name))
+    or "lidar" (with the world's ``caster``)."""
+    world = SimWorld(load_scene(scene_name), lidar_caster=caster)
     steps = round(seconds / world.dt_s)
     beams_per_s = LIDAR_RATE_HZ * LIDAR_BEAMS
     angles = np.linspace(0.0, 2.0 * math.pi, LIDAR_BEAMS, endpoint=False)
@@ -94,41 +98,56 @@ def _run(scene_name: str, seconds: float, mode: str) -> tuple[float, float]:
     return seconds / wall, seconds / cpu
 
 
-def _cast_cost_ms(scene_name: str, beams: int, calls: int) -> tuple[float, float]:
-    """Mean ms per cast for ``cast_lidar`` and for a bare ``rayTestBatch`` of the same rays."""
-    world = SimWorld(load_scene(scene_name))
-    try:
-        for _ in range(240):
-            world.set_joint_targets(_gait(world.time_s))
-            world.step()
-        angles = np.linspace(0.0, 2.0 * math.pi, beams, endpoint=False)
-        start = time.perf_counter()
-        for _ in range(calls):
-            world.cast_lidar(angles)
-        ours = (time.perf_counter() - start) / calls * 1e3
-        origin, rot = world.lidar_pose()
-        local = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
-        froms = [origin.tolist()] * beams
-        tos = (origin + 25.0 * local @ rot.T).tolist()
-        start = time.perf_counter()
-        for _ in range(calls):
-            pb.rayTestBatch(
-                froms, tos, numThreads=1, collisionFilterMask=-5, physicsClientId=world.client_id
-            )
-        bare = (time.perf_counter() - start) / calls * 1e3
-    finally:
-        world.close()
-    return ours, bare
+def _cast_cost_ms(scene_name: str, beams: int, calls: int) -> tuple[float, float, float]:
+    """ms per cast for ``cast_lidar`` with the analytic caster, with Bullet's, and for a bare
+    ``rayTestBatch`` of the same rays (the best of five blocks of ``calls`` casts each: the
+    machine's load only ever adds time)."""
+    out: list[float] = []
+    for caster in ("analytic", "bullet"):
+        world = SimWorld(load_scene(scene_name), lidar_caster=caster)
+        try:
+            for _ in range(240):
+                world.set_joint_targets(_gait(world.time_s))
+                world.step()
+            angles = np.linspace(0.0, 2.0 * math.pi, beams, endpoint=False)
+            best = math.inf
+            for _ in range(5):
+                start = time.perf_counter()
+                for _ in range(calls):
+                    world.cast_lidar(angles)
+                best = min(best, (time.perf_counter() - start) / calls * 1e3)
+            out.append(best)
+            if caster == "bullet":
+                origin, rot = world.lidar_pose()
+                local = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+                froms = [origin.tolist()] * beams
+                tos = (origin + 25.0 * local @ rot.T).tolist()
+                best = math.inf
+                for _ in range(5):
+                    start = time.perf_counter()
+                    for _ in range(calls):
+                        pb.rayTestBatch(
+                            froms,
+                            tos,
+                            numThreads=1,
+                            collisionFilterMask=-5,
+                            physicsClientId=world.client_id,
+                        )
+                    best = min(best, (time.perf_counter() - start) / calls * 1e3)
+                out.append(best)
+        finally:
+            world.close()
+    return out[0], out[1], out[2]
 
 
-def _rig(scene_name: str, seconds: float) -> tuple[float, float]:
+def _rig(scene_name: str, seconds: float, caster: LidarCaster) -> tuple[float, float]:
     """Simulated seconds per wall second and per CPU second of the full rig with host readers
-    (sim_devices)."""
+    (sim_devices), with the world's ``caster``."""
     spec = importlib.util.spec_from_file_location("sim_devices", _HERE / "sim_devices.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    factor, counts = module._rig(scene_name, seconds)
+    factor, counts = module._rig(scene_name, seconds, caster)
     return float(factor), seconds / (counts["cpu_us"] * 1e-6)
 
 
@@ -252,15 +271,19 @@ def main() -> None:
         return
     engine = _run(args.scene, args.seconds, "engine")
     world = _run(args.scene, args.seconds, "world")
-    lidar = _run(args.scene, args.seconds, "lidar")
-    rig = _rig(args.scene, args.seconds)
+    lidar_bullet = _run(args.scene, args.seconds, "lidar", "bullet")
+    lidar = _run(args.scene, args.seconds, "lidar", "analytic")
+    rig_bullet = _rig(args.scene, args.seconds, "bullet")
+    rig = _rig(args.scene, args.seconds, "analytic")
     print(f"scene {args.scene!r}, {args.seconds:g} simulated s per mode, creeping gait A=30°")
     print("real-time factor, simulated s per wall s (per CPU s of this process):")
     rows = (
         ("bare pybullet engine (peer)", engine),
         ("SimWorld.step", world),
-        (f"SimWorld.step + LiDAR 10 Hz x {LIDAR_BEAMS} beams in per-step slices", lidar),
-        ("SimRig + devices + host readers on SimEventLoop", rig),
+        (f"SimWorld.step + LiDAR 10 Hz x {LIDAR_BEAMS} beams in per-step slices", lidar_bullet),
+        ("  the same with the analytic caster", lidar),
+        ("SimRig + devices + host readers on SimEventLoop", rig_bullet),
+        ("  the same with the analytic caster", rig),
     )
     for label, (wall_x, cpu_x) in rows:
         print(f"  {label:66s} {wall_x:6.1f}x ({cpu_x:5.1f}x)")
@@ -272,10 +295,13 @@ def main() -> None:
             f"{sim_s / wall_s:6.1f}x wall, {sim_s / cpu_s:6.1f}x per CPU second "
             f"({wall_s:.1f} s wall, {cpu_s:.1f} s CPU)"
         )
-    print("ray casting, ms per call (ours beside a bare rayTestBatch):")
-    for beams, calls in ((67, 400), (LIDAR_BEAMS, 40)):
-        ours, bare = _cast_cost_ms(args.scene, beams, calls)
-        print(f"  {beams:5d} beams   cast_lidar {ours:6.3f} ms   rayTestBatch {bare:6.3f} ms")
+    print("ray casting, ms per call (cast_lidar with each caster beside a bare rayTestBatch):")
+    for beams, calls in ((67, 200), (LIDAR_BEAMS, 20)):
+        ours, bullet, bare = _cast_cost_ms(args.scene, beams, calls)
+        print(
+            f"  {beams:5d} beams   analytic {ours:6.3f} ms   bullet {bullet:6.3f} ms   "
+            f"rayTestBatch {bare:6.3f} ms"
+        )
 
 
 if __name__ == "__main__":

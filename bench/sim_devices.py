@@ -12,7 +12,8 @@ eq. 5) in a shipped scene and prints, side by side, in the same run:
   answered by a JointState);
 
 with the bytes and messages the host received, so the device rates are printed beside the
-figure. Usage: ``.venv/bin/python bench/sim_devices.py [--scene open] [--seconds 10]``.
+figure. Usage: ``.venv/bin/python bench/sim_devices.py [--scene open] [--seconds 10]
+[--lidar-caster bullet|analytic]``.
 Absolute figures drift on shared machines; compare the columns of one run.
 """
 
@@ -25,6 +26,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 import serial_asyncio_fast
@@ -41,7 +43,7 @@ from protocol import rplidar  # noqa: E402
 from simbackend.body import JOINT_COUNT, is_yaw_joint  # noqa: E402
 from simbackend.rig import SimRig  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
-from simbackend.world import SimWorld  # noqa: E402
+from simbackend.world import LidarCaster, SimWorld  # noqa: E402
 
 BEAMS = 1600
 ROTATION_HZ = 10.0
@@ -56,9 +58,9 @@ def _gait(t_s: float) -> tuple[float, ...]:
     )
 
 
-def _peer(scene: str, seconds: float) -> float:
+def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "bullet") -> float:
     """Simulated seconds per wall second of world.step + LiDAR slices, no devices."""
-    world = SimWorld(load_scene(scene))
+    world = SimWorld(load_scene(scene), lidar_caster=lidar_caster)
     steps = round(seconds / world.dt_s)
     angles = -np.arange(BEAMS) * (2.0 * math.pi / BEAMS)
     rate = BEAMS * ROTATION_HZ
@@ -75,12 +77,14 @@ def _peer(scene: str, seconds: float) -> float:
         world.close()
 
 
-def _rig(scene: str, seconds: float) -> tuple[float, dict[str, int]]:
+def _rig(
+    scene: str, seconds: float, lidar_caster: LidarCaster = "bullet"
+) -> tuple[float, dict[str, int]]:
     """Simulated seconds per wall second of the rig with host readers; what they received
     (and ``cpu_us``, the process CPU time of the run, µs: the machine's load moves wall time)."""
     counts = {"lidar_bytes": 0, "revolutions": 0, "imu_frames": 0, "joint_states": 0}
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-    with SimRig(scene, seed=1) as rig:
+    with SimRig(scene, seed=1, lidar_caster=lidar_caster) as rig:
 
         async def lidar_reader() -> None:
             reader, writer = await serial_asyncio_fast.open_serial_connection(
@@ -141,11 +145,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scene", default="open")
     parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--lidar-caster", choices=get_args(LidarCaster), default="bullet")
     args = parser.parse_args()
-    peer = _peer(args.scene, args.seconds)
-    ours, counts = _rig(args.scene, args.seconds)
+    peer = _peer(args.scene, args.seconds, args.lidar_caster)
+    ours, counts = _rig(args.scene, args.seconds, args.lidar_caster)
     s = args.seconds
-    print(f"scene {args.scene}, {s:g} simulated s, real-time factor (simulated s per wall s)")
+    print(
+        f"scene {args.scene}, {s:g} simulated s, LiDAR caster {args.lidar_caster}, "
+        "real-time factor (simulated s per wall s)"
+    )
     print(f"  peer: world.step + LiDAR slices, no devices     {peer:6.1f}x")
     cpu = s / (counts["cpu_us"] * 1e-6)
     print(f"  SimRig + devices + host readers on SimEventLoop  {ours:6.1f}x ({cpu:.1f}x per CPU s)")

@@ -44,7 +44,7 @@ from simbackend.devices.imu import ImuEmulator, ImuEmuParams
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
 from simbackend.devices.usbbackend import SimUsbBackend
 from simbackend.scenes import Scene, load_scene
-from simbackend.world import SimWorld
+from simbackend.world import LidarCaster, SimWorld
 
 __all__ = ["GroundTruth", "RigFaults", "SimRig"]
 
@@ -81,7 +81,9 @@ class SimRig:
     ``scene`` a Scene or a shipped scene name / TOML path; ``seed`` seeds the device noise
     (and the world's generator); ``body`` overrides the scene's body; ``realtime`` makes
     :meth:`run` / :meth:`new_loop` pace simulated time to the wall clock; ``link_dir`` is
-    where the serial ports' symlinks go (a private temporary directory when None).
+    where the serial ports' symlinks go (a private temporary directory when None);
+    ``lidar_caster`` chooses the world's ray caster (``SimWorld``: Bullet's, the default, or the
+    scene's exact geometry, ``"analytic"``).
     """
 
     def __init__(
@@ -96,6 +98,7 @@ class SimRig:
         realtime: bool = False,
         truth_rate_hz: float = 50.0,
         link_dir: str | os.PathLike[str] | None = None,
+        lidar_caster: LidarCaster = "bullet",
     ) -> None:
         if not (math.isfinite(truth_rate_hz) and truth_rate_hz > 0.0):
             raise ValueError(f"truth_rate_hz must be positive, got {truth_rate_hz!r}")
@@ -110,7 +113,7 @@ class SimRig:
         lidar_rng, imu_rng, fpga_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)
         )
-        self.world = SimWorld(self.scene, body=body, seed=seed)
+        self.world = SimWorld(self.scene, body=body, seed=seed, lidar_caster=lidar_caster)
         try:
             self.lidar = LidarEmulator(self.world, lidar, rng=lidar_rng, link_dir=self._dir)
             self.imu = ImuEmulator(self.world, imu, rng=imu_rng, link_dir=self._dir)

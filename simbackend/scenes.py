@@ -54,6 +54,21 @@ class Arena(_Frozen):
     wall_thickness_m: float = Field(default=0.1, gt=0.0, le=2.0)
     obstacle_friction: float = Field(default=0.5, ge=0.0, le=5.0)
 
+    def wall_boxes(self) -> list[tuple[float, float, float, float, float]]:
+        """The walls as boxes standing on the floor, (centre x, centre y, half size x, half
+        size y, height) m, axis-aligned: west, east, south, north; none if ``walls`` is off.
+        The west and east walls run past the corners so the four close the rectangle."""
+        if not self.walls:
+            return []
+        sx, sy = self.size_m
+        t, h = self.wall_thickness_m, self.wall_height_m
+        return [
+            (-t / 2.0, sy / 2.0, t / 2.0, sy / 2.0 + t, h),
+            (sx + t / 2.0, sy / 2.0, t / 2.0, sy / 2.0 + t, h),
+            (sx / 2.0, -t / 2.0, sx / 2.0, t / 2.0, h),
+            (sx / 2.0, sy + t / 2.0, sx / 2.0, t / 2.0, h),
+        ]
+
     def contains(self, x_m: float, y_m: float, margin_m: float = 0.0) -> bool:
         """Whether (x, y) lies inside the arena at least ``margin_m`` from its edges."""
         sx, sy = self.size_m

@@ -21,6 +21,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -28,9 +29,11 @@ import pybullet as pb
 
 from onboard.datatypes import Pose2D
 from simbackend.body import ROBOT_COLLISION_GROUP, BodyParams, SnakeBody
+from simbackend.raycast import SceneCaster
 from simbackend.scenes import BoxObstacle, Scene, SceneError, layout_problems
 
 FloatArray = npt.NDArray[np.float64]
+LidarCaster = Literal["analytic", "bullet"]
 
 GRAVITY_MPS2 = 9.81
 _RAY_MASK = ~ROBOT_COLLISION_GROUP  # rays see every collision group but the robot's
@@ -67,9 +70,27 @@ def rotation_to_rpy(rot: FloatArray) -> FloatArray:
 
 
 class SimWorld:
-    """A scene in pybullet with the snake in it; see the module docstring for frames."""
+    """A scene in pybullet with the snake in it; see the module docstring for frames.
 
-    def __init__(self, scene: Scene, *, body: BodyParams | None = None, seed: int = 0) -> None:
+    ``lidar_caster`` chooses how :meth:`cast_lidar` finds ranges: ``"analytic"`` intersects
+    the rays with the scene's exact geometry (:class:`simbackend.raycast.SceneCaster`: the
+    floor, the boxes, the cylinders, the target where it is now), several times cheaper;
+    ``"bullet"`` (the default, for now: docs/scenes.md says why) asks pybullet's
+    ``rayTestBatch`` on the collision shapes (GJK ray casts, hit points within 1 mm of the
+    surface). The two agree on which beams hit but for beams within ~2 mm of an edge, and on
+    ranges within Bullet's tolerance (tests/simbackend/test_raycast.py).
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        *,
+        body: BodyParams | None = None,
+        seed: int = 0,
+        lidar_caster: LidarCaster = "bullet",
+    ) -> None:
+        if lidar_caster not in get_args(LidarCaster):
+            raise ValueError(f"lidar_caster must be 'analytic' or 'bullet', got {lidar_caster!r}")
         params = body if body is not None else scene.body
         if body is not None:
             problems = layout_problems(scene.model_copy(update={"body": params}))
@@ -79,6 +100,8 @@ class SimWorld:
         self.body_params = params
         self.seed = seed
         self.rng = np.random.default_rng(seed)
+        self.lidar_caster: LidarCaster = lidar_caster
+        self._caster = SceneCaster(scene) if lidar_caster == "analytic" else None
         self.dt_s = params.time_step_s
         self._steps = 0
         self._closed = False
@@ -93,6 +116,7 @@ class SimWorld:
             deterministicOverlappingPairs=1,
             physicsClientId=c,
         )
+        self._target_xy: tuple[float, float] | None = None  # where the target is now, m
         self._floor_id = self._build_floor()
         self._obstacle_ids = frozenset(self._build_walls() + self._build_obstacles())
         self._target_id = self._build_target()
@@ -139,19 +163,11 @@ class SimWorld:
         return int(floor)
 
     def _build_walls(self) -> list[int]:
-        arena = self.scene.arena
-        if not arena.walls:
-            return []
-        sx, sy = arena.size_m
-        t, h = arena.wall_thickness_m, arena.wall_height_m
-        f = arena.obstacle_friction
-        specs = [
-            ((-t / 2.0, sy / 2.0, h / 2.0), (t / 2.0, sy / 2.0 + t, h / 2.0)),
-            ((sx + t / 2.0, sy / 2.0, h / 2.0), (t / 2.0, sy / 2.0 + t, h / 2.0)),
-            ((sx / 2.0, -t / 2.0, h / 2.0), (sx / 2.0, t / 2.0, h / 2.0)),
-            ((sx / 2.0, sy + t / 2.0, h / 2.0), (sx / 2.0, t / 2.0, h / 2.0)),
+        f = self.scene.arena.obstacle_friction
+        return [
+            self._static_box((cx, cy, h / 2.0), (hx, hy, h / 2.0), 0.0, f)
+            for cx, cy, hx, hy, h in self.scene.arena.wall_boxes()
         ]
-        return [self._static_box(center, half, 0.0, f) for center, half in specs]
 
     def _build_obstacles(self) -> list[int]:
         c = self._client
@@ -186,6 +202,7 @@ class SimWorld:
             pb.GEOM_CYLINDER, radius=spec.radius, height=spec.height, physicsClientId=c
         )
         x, y = spec.position_at(0.0)
+        self._target_xy = (x, y)
         body = pb.createMultiBody(
             0.0, shape, basePosition=[x, y, spec.height / 2.0], physicsClientId=c
         )
@@ -225,6 +242,7 @@ class SimWorld:
             pb.resetBasePositionAndOrientation(
                 self._target_id, [x, y, spec.height / 2.0], [0.0, 0.0, 0.0, 1.0], physicsClientId=c
             )
+            self._target_xy = (x, y)
         pb.stepSimulation(physicsClientId=c)
         self._steps += 1
         lin, ang = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
@@ -379,6 +397,7 @@ class SimWorld:
     def _cast(self, angles: FloatArray, max_range_m: float, hint: FloatArray | None) -> FloatArray:
         """``cast_lidar`` after the argument checks.
 
+        With the analytic caster, one exact intersection per beam and solid. With Bullet's:
         Bullet's closest-hit ray test does not stop at the first hit: every obstacle whose
         bounding box the segment crosses, up to its end, costs a narrow-phase test (masked or
         not; measured: a 25 m diagonal ray in the cluttered scene costs ~7x a ray that meets
@@ -394,6 +413,9 @@ class SimWorld:
         # Unit beam directions rot @ (cos a, sin a, 0): the LiDAR's x and y axes.
         dirs = np.multiply.outer(np.cos(angles), rot[:, 0])
         dirs += np.multiply.outer(np.sin(angles), rot[:, 1])
+        if self._caster is not None:
+            # Exact geometry: every solid is tested anyway, so a hint would save nothing.
+            return self._caster.cast(origin, dirs, max_range_m, self._target_xy)
         if hint is None:
             first = np.full(angles.shape, max_range_m)
         else:
@@ -433,10 +455,7 @@ class SimWorld:
 
     def target_position(self) -> tuple[float, float] | None:
         """The moving target's centre (m, world) now, or ``None`` if the scene has none."""
-        spec = self.scene.target
-        if spec is None:
-            return None
-        return spec.position_at(self.time_s)
+        return self._target_xy
 
     # -- lifetime -----------------------------------------------------------------------
 

@@ -22,7 +22,7 @@ from simbackend.scenes import (
     TargetSpec,
     load_scene,
 )
-from simbackend.world import SimWorld
+from simbackend.world import LidarCaster, SimWorld
 from tests.simbackend.creeping import creeping_targets, flat_scene, run_gait
 
 FloatArray = npt.NDArray[np.float64]
@@ -56,12 +56,19 @@ def _arena_ranges(origin: FloatArray, dirs: FloatArray, sx: float, sy: float) ->
     return np.asarray(np.minimum(out, tz), dtype=np.float64)
 
 
-@pytest.fixture
-def arena_world() -> Iterator[SimWorld]:
-    w = SimWorld(_scene(start=StartPose(x=2.5, y=3.0, yaw_deg=30.0)))
+@pytest.fixture(params=["analytic", "bullet"])
+def arena_world(request: pytest.FixtureRequest) -> Iterator[SimWorld]:
+    w = SimWorld(_scene(start=StartPose(x=2.5, y=3.0, yaw_deg=30.0)), lidar_caster=request.param)
     _settle(w)
     yield w
     w.close()
+
+
+def test_lidar_caster_is_chosen_by_name() -> None:
+    with SimWorld(flat_scene()) as w:
+        assert w.lidar_caster == "bullet"
+    with pytest.raises(ValueError, match="lidar_caster"):
+        SimWorld(flat_scene(), lidar_caster="gjk")  # type: ignore[arg-type]
 
 
 def test_lidar_ranges_to_known_walls_are_exact(arena_world: SimWorld) -> None:
@@ -94,7 +101,7 @@ def test_range_hints_change_cost_not_ranges() -> None:
     # cylinder at grazing incidence, p99 3 mm; boxes well under 1 mm).
     rng = np.random.default_rng(3)
     diffs: list[float] = []
-    with SimWorld(load_scene("cluttered")) as w:
+    with SimWorld(load_scene("cluttered"), lidar_caster="bullet") as w:
         sx, sy = w.scene.arena.size_m
         for _ in range(40):
             pos = [rng.uniform(0.3, sx - 0.3), rng.uniform(0.3, sy - 0.3), 0.04]
@@ -118,10 +125,11 @@ def test_range_hints_change_cost_not_ranges() -> None:
     assert np.percentile(diffs, 99) < 2e-3
 
 
-def test_rays_never_hit_the_robot() -> None:
+@pytest.mark.parametrize("caster", ["analytic", "bullet"])
+def test_rays_never_hit_the_robot(caster: LidarCaster) -> None:
     # With the LiDAR sunk into the head, backward beams cross the whole body.
     body = BodyParams(lidar_height_m=0.0)
-    with SimWorld(_scene(), body=body) as w:
+    with SimWorld(_scene(), body=body, lidar_caster=caster) as w:
         _settle(w)
         origin, _ = w.lidar_pose()
         back = w.cast_lidar(np.array([math.pi, math.pi - 0.01, math.pi + 0.01]))

@@ -36,39 +36,59 @@ class LevelResult:
 
 
 def _linearise(
-    grid: LogOddsGrid, points: FloatArray, pose: FloatArray
+    grid: LogOddsGrid, px: FloatArray, py: FloatArray, pose: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, int]:
     """H (3x3), the gradient-weighted residual sum g (3,), the residuals and the inside count.
 
-    ``points`` (n, 2) in the laser frame, metres; ``pose`` (x_m, y_m, yaw_rad) in the world.
+    ``px``, ``py`` (n,) the points in the laser frame, metres (contiguous: they are read many
+    times); ``pose`` (x_m, y_m, yaw_rad) in the world.
     """
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    px, py = points[:, 0], points[:, 1]
     inv_res = 1.0 / grid.resolution_m
     # Map coordinates with cell centres at integers.
     u = (c * px - s * py + (pose[0] - grid.origin_x_m)) * inv_res - 0.5
     v = (s * px + c * py + (pose[1] - grid.origin_y_m)) * inv_res - 0.5
     w, h = grid.width, grid.height
-    inside = (u >= 0.0) & (u < w - 1) & (v >= 0.0) & (v < h - 1)
     u0 = np.floor(u)
     v0 = np.floor(v)
     fu = u - u0
     fv = v - v0
-    lin = np.where(inside, v0 * w + u0, 0.0).astype(np.intp)
+    # u in [0, w - 1) <=> floor(u) in [0, w - 2]; the unsigned view puts negative cells (and
+    # nan, which casts to the most negative integer) outside
+    iu = u0.astype(np.intp)
+    iv = v0.astype(np.intp)
+    inside = iu.view(np.uintp) < w - 1
+    inside &= iv.view(np.uintp) < h - 1
+    lin = iv * w
+    lin += iu
+    lin *= inside  # outside points read cell 0, then count for nothing
     flat = grid.prob.reshape(-1)
     m00 = flat.take(lin)
     m10 = flat.take(lin + 1)
-    m01 = flat.take(lin + w)
-    m11 = flat.take(lin + (w + 1))
+    lin += w
+    m01 = flat.take(lin)
+    m11 = flat.take(lin + 1)
+    # the cell values are float32: their differences stay float32 as in the plain formulas
     a = m10 - m00
-    b = m11 - m01
-    val = m00 + fu * a + fv * (m01 - m00 + fu * (b - a))
-    gu = a + fv * (b - a)
-    gv = (m01 - m00) + fu * (m11 - m10 - m01 + m00)
-    gu = np.where(inside, gu, 0.0) * inv_res
-    gv = np.where(inside, gv, 0.0) * inv_res
-    resid = np.where(inside, 1.0 - val, 0.0)
-    jac = np.empty((points.shape[0], 3), dtype=np.float64)
+    d = m01 - m00
+    ba = m11 - m01
+    ba -= a
+    val = fu * ba
+    val += d
+    val *= fv
+    val += m00 + fu * a
+    keep = inside.astype(np.float64)
+    gu = fv * ba
+    gu += a
+    gu *= keep
+    gu *= inv_res
+    gv = fu * (m11 - m10 - m01 + m00)
+    gv += d
+    gv *= keep
+    gv *= inv_res
+    resid = 1.0 - val
+    resid *= keep
+    jac = np.empty((px.shape[0], 3), dtype=np.float64)
     jac[:, 0] = gu
     jac[:, 1] = gv
     jac[:, 2] = gu * (-s * px - c * py) + gv * (c * px - s * py)
@@ -92,8 +112,10 @@ def match_level(
     hess = np.zeros((3, 3))
     rss = 0.0
     inside = 0
+    px = np.ascontiguousarray(points[:, 0])
+    py = np.ascontiguousarray(points[:, 1])
     for _ in range(iterations + 1):
-        hess, grad, resid, inside = _linearise(grid, points, pose)
+        hess, grad, resid, inside = _linearise(grid, px, py, pose)
         rss = float(resid @ resid)
         if inside < 3:
             break
@@ -101,8 +123,8 @@ def match_level(
             step = np.linalg.solve(hess, grad)
         except np.linalg.LinAlgError:
             break
-        if not np.all(np.isfinite(step)):
-            break
+        if not (math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
+            break  # (np.all(np.isfinite(step)) costs ten times as much on 3 numbers)
         step[2] = min(max(step[2], -max_rotation_step_rad), max_rotation_step_rad)
         pose += step
         if math.hypot(step[0], step[1]) < converge_m and abs(step[2]) < converge_rad:

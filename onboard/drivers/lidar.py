@@ -38,6 +38,7 @@ import math
 from typing import TypeVar
 
 import numpy as np
+import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from onboard.datatypes import LaserScan
@@ -259,7 +260,7 @@ def revolution_to_scan(
     ranges[~(ranges > 0.0)] = np.nan  # 0 = no return (nan stays nan)
     # progress round the revolution from the start node; unwrapped, so a last beam whose
     # angle wrapped past 360 deg counts as the end of this revolution, not its start
-    progress = np.clip((np.unwrap(cw) - cw[0]) / _TWO_PI, 0.0, 1.0) if cw.size else cw
+    progress = np.clip((_unwrap(cw) - cw[0]) / _TWO_PI, 0.0, 1.0) if cw.size else cw
     times = arrival_s - period_s * (1.0 - progress)
     return LaserScan(
         stamp_s=float(times.max()) if times.size else arrival_s,
@@ -270,3 +271,11 @@ def revolution_to_scan(
         quality=np.asarray(rev.qualities, dtype=np.uint8),
         point_times_s=times,
     )
+
+
+def _unwrap(angles_rad: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    """``np.unwrap(angles_rad)``, returning the angles themselves when no step reaches π (a
+    revolution wraps at most once, at its end: most have nothing to unwrap)."""
+    if (np.abs(np.diff(angles_rad)) < math.pi).all():  # nan steps go to np.unwrap too
+        return angles_rad
+    return np.unwrap(angles_rad)

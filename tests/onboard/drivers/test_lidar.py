@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from onboard.drivers.health import DeviceState
-from onboard.drivers.lidar import LidarParams, RplidarDriver, revolution_to_scan
+from onboard.drivers.lidar import LidarParams, RplidarDriver, _unwrap, revolution_to_scan
 from protocol import rplidar
 from simbackend import simloop
 from tests.onboard.drivers.fakelidar import FakeRplidar, range_of
@@ -208,3 +208,17 @@ def test_drivers_satisfy_the_service_interfaces() -> None:
     assert isinstance(WitImuDriver(), ImuDevice)
     assert isinstance(FpgaDriver(), JointBus)
     assert not isinstance(WitImuDriver(), JointBus)
+
+
+def test_unwrap_shortcut_is_numpys_unwrap() -> None:
+    """Revolutions with nothing to unwrap skip np.unwrap; every case gives its result."""
+    rng = np.random.default_rng(8)
+    cases = [np.zeros(0), np.array([1.0]), np.linspace(0.0, 6.2, 1600)]
+    for _ in range(200):
+        cw = np.sort(rng.uniform(0.0, 2 * math.pi, int(rng.integers(2, 1700))))
+        cases.append(np.mod(cw + rng.uniform(0.0, 2 * math.pi), 2 * math.pi))  # wraps once
+        cases.append(cw)
+    cases.append(np.array([0.1, math.nan, 0.3]))
+    cases.append(rng.uniform(0.0, 7.0, 50))  # out of order: many steps beyond pi
+    for cw in cases:
+        np.testing.assert_array_equal(_unwrap(cw), np.unwrap(cw))

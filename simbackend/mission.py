@@ -23,7 +23,7 @@ import secrets
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path as FsPath
 from typing import Any, Protocol
 
@@ -81,6 +81,18 @@ class MissionResult:
 
 
 PROGRESS_EVERY_S = 20.0  # simulated seconds between progress lines
+
+QUIET_TELEMETRY: dict[str, Any] = {
+    "uplink.status_rate_hz": 1.0,
+    "uplink.pose_rate_hz": 1.0,
+    "uplink.joints_rate_hz": 1.0,
+    "uplink.scan_rate_hz": 1.0,
+}
+"""Telemetry rates of a mission in simulated time. Its only client is the runner's operator,
+which reads events and nothing else (a client outside the process cannot follow a clock that
+runs faster than the wall's), so the streams are kept alive at 1 Hz rather than sent at the
+robot's rates; paths, events and the map go out as on the robot. ``--realtime`` and any
+``config_overrides`` keep their own."""
 
 
 def default_time_limit_s(scene: Scene) -> float:
@@ -312,6 +324,9 @@ async def _mission(
 ) -> MissionResult:
     say = opts.progress or (lambda _m: None)
     token_file, token = _make_token_file(opts.token_file, workdir)
+    if not opts.realtime:
+        overrides = {**QUIET_TELEMETRY, **opts.config_overrides}
+        opts = replace(opts, config_overrides=overrides)
     config = build_config(scene, rig, opts, workdir / "state", token_file)
     service = OnboardService(config, usb_backend=rig.usb_backend)
     port_ready = asyncio.get_running_loop().create_future()

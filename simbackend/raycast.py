@@ -26,26 +26,44 @@ Units: metres; the world frame of :mod:`simbackend.world` (z up, the floor at z 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 from simbackend.scenes import BoxObstacle, Scene
 
-__all__ = ["SceneCaster"]
+__all__ = ["LidarShot", "SceneCaster"]
 
 FloatArray = npt.NDArray[np.float64]
 
 _TINY = 1e-300  # stands in for a zero direction component: 1/d stays finite, signs stay right
 
 
+@dataclass(slots=True)
+class LidarShot:
+    """Beams leaving the LiDAR at one instant (``SimWorld.capture_lidar``).
+
+    ``angles_rad`` (N,) counter-clockwise in the LiDAR's x-y plane; ``origin_m`` (3,) and
+    ``rotation`` (3, 3, LiDAR to world) its pose then; ``target_xy_m`` the moving target's
+    centre then (None without one); ``ranges`` (N,) m, ``inf`` for no hit, once cast.
+    """
+
+    angles_rad: FloatArray
+    origin_m: FloatArray
+    rotation: FloatArray
+    max_range_m: float
+    target_xy_m: tuple[float, float] | None
+    ranges: FloatArray | None = None
+
+
 class SceneCaster:
     """First hits of rays with a scene's floor, boxes and cylinders (see the module docstring).
 
     The solids' arrays are built once from ``scene``; per call only the target moves, to the
-    ``target_xy_m`` the caller passes (the world's target position at that instant). Cost:
-    about twenty numpy operations on (rays x solids) arrays per call, whatever the rays.
+    ``target_xy_m`` the caller passes (where the target was when each ray left). Every ray may
+    have its own origin, so the beams of many instants go in one call; the arithmetic is
+    elementwise, so a ray's range does not depend on the other rays of the call (bit for bit).
     """
 
     def __init__(self, scene: Scene) -> None:
@@ -59,95 +77,113 @@ class SceneCaster:
             else:
                 cylinders.append((*obs.center, obs.radius, obs.height))
         self._has_target = scene.target is not None
-        if scene.target is not None:
-            cylinders.append(
-                (*scene.target.position_at(0.0), scene.target.radius, scene.target.height)
-            )
-        box = np.array(boxes, dtype=np.float64).reshape(-1, 6)
-        m = box.shape[0]
-        self._box_count = m
-        # The three slabs of box j in columns j (its x), m + j (its y), 2m + j (world z):
-        # local direction = dirs @ axes, local origin = origin @ axes - offset.
-        c, s = np.cos(box[:, 2]), np.sin(box[:, 2])
-        axes = np.zeros((3, 3 * m))
-        axes[0, :m], axes[1, :m] = c, s
-        axes[0, m : 2 * m], axes[1, m : 2 * m] = -s, c
-        axes[2, 2 * m :] = 1.0
-        center = np.stack([box[:, 0], box[:, 1], box[:, 5] / 2.0], axis=1)  # (m, 3)
-        self._box_axes_t = np.ascontiguousarray(axes.T)  # (3m, 3)
-        self._box_offset = (np.tile(center.T, 3) * axes).sum(axis=0)  # centre @ axes, (3m,)
-        self._box_half = np.concatenate([box[:, 3], box[:, 4], box[:, 5] / 2.0])
-        cyl = np.array(cylinders, dtype=np.float64).reshape(-1, 4)
-        self._cyl_center = cyl[:, 0:2].T.copy()  # (2, k)
-        self._cyl_r2 = cyl[:, 2] ** 2
-        self._cyl_mid = cyl[:, 3] / 2.0  # the z slab's centre and half height, m
+        if scene.target is not None:  # the last cylinder; its centre comes with each call
+            cylinders.append((math.nan, math.nan, scene.target.radius, scene.target.height))
+        # Columns (M, 1): one row per solid, broadcast against the rays (1, N).
+        box = np.array(boxes, dtype=np.float64).reshape(-1, 6).T[:, :, None]
+        self._box_count = box.shape[1]
+        self._box_cx, self._box_cy = box[0], box[1]
+        self._box_cos, self._box_sin = np.cos(box[2]), np.sin(box[2])
+        self._box_hx, self._box_hy, self._box_h = box[3], box[4], box[5]
+        cyl = np.array(cylinders, dtype=np.float64).reshape(-1, 4).T[:, :, None]
+        self._cyl_count = cyl.shape[1]
+        self._cyl_cx, self._cyl_cy = cyl[0], cyl[1]
+        self._cyl_r2 = cyl[2] ** 2
+        self._cyl_h = cyl[3]
 
     def cast(
         self,
-        origin_m: Sequence[float] | FloatArray,
+        origin_m: npt.ArrayLike,
         dirs: FloatArray,
-        max_range_m: float,
-        target_xy_m: tuple[float, float] | None = None,
+        max_range_m: float | FloatArray,
+        target_xy_m: npt.ArrayLike | None = None,
     ) -> FloatArray:
-        """Range (m) to the first hit of each ray ``origin_m + t · dirs[i]``, ``inf`` if none
-        lies in (0, ``max_range_m``]. ``origin_m`` (3,) world; ``dirs`` (N, 3) unit vectors,
-        world; ``target_xy_m`` the target's centre now (required when the scene has one)."""
-        origin = np.asarray(origin_m, dtype=np.float64)
-        # Rays along the last axis, solids along the first: contiguous rows, cheap reductions.
+        """Range (m) to the first hit of each ray ``origin + t · dirs[i]``, ``inf`` if none
+        lies in (0, ``max_range_m``]. ``origin_m`` (3,) for all rays or (N, 3), world;
+        ``dirs`` (N, 3) unit vectors, world; ``max_range_m`` a number or one per ray;
+        ``target_xy_m`` the target's centre, (2,) or (N, 2) (required when the scene has one).
+        """
+        o = np.asarray(origin_m, dtype=np.float64)
+        o = o.reshape(3, 1) if o.ndim == 1 else np.ascontiguousarray(o.T)  # (3, 1 or N)
         d = np.ascontiguousarray(np.asarray(dirs, dtype=np.float64).T)  # (3, N)
         dz = d[2].copy()
         dz[dz == 0.0] = _TINY
         inv_dz = 1.0 / dz
         # The floor (two-sided): t where z = 0.
-        t_floor = -float(origin[2]) * inv_dz
+        t_floor = -o[2] * inv_dz
         best = np.where(t_floor > 0.0, t_floor, np.inf)
         if self._box_count:
-            np.minimum(best, self._cast_boxes(origin, d), out=best)
-        if self._cyl_r2.size:
+            np.minimum(best, self._cast_boxes(o, d, inv_dz, t_floor), out=best)
+        if self._cyl_count:
+            cx, cy = self._cyl_cx, self._cyl_cy
             if self._has_target:
                 if target_xy_m is None:
                     raise ValueError("the scene has a target: pass target_xy_m")
-                self._cyl_center[:, -1] = target_xy_m
-            np.minimum(best, self._cast_cylinders(origin, d, inv_dz), out=best)
+                t = np.asarray(target_xy_m, dtype=np.float64)
+                t = t.reshape(2, 1) if t.ndim == 1 else t.T  # (2, 1 or N)
+                cx = np.concatenate(
+                    [np.broadcast_to(cx[:-1], (cx.shape[0] - 1, t.shape[1])), t[:1]]
+                )
+                cy = np.concatenate(
+                    [np.broadcast_to(cy[:-1], (cy.shape[0] - 1, t.shape[1])), t[1:]]
+                )
+            np.minimum(best, self._cast_cylinders(o, d, inv_dz, t_floor, cx, cy), out=best)
         best[best > max_range_m] = np.inf
         return best
 
-    def _cast_boxes(self, origin: FloatArray, d: FloatArray) -> FloatArray:
-        m = self._box_count
-        axes_t = self._box_axes_t  # (3m, 3)
-        local_o = (axes_t @ origin - self._box_offset)[:, None]  # (3m, 1)
-        local_d = axes_t @ d  # (3m, N)
-        local_d[local_d == 0.0] = _TINY
-        inv = np.divide(1.0, local_d, out=local_d)
-        half = self._box_half[:, None]
-        a = (-half - local_o) * inv
-        b = (half - local_o) * inv
-        t_in = np.minimum(a, b)
-        t_out = np.maximum(a, b, out=a)
-        t_in = np.maximum(np.maximum(t_in[:m], t_in[m : 2 * m]), t_in[2 * m :])
-        t_out = np.minimum(np.minimum(t_out[:m], t_out[m : 2 * m]), t_out[2 * m :])
+    def _cast_boxes(
+        self, o: FloatArray, d: FloatArray, inv_dz: FloatArray, t_floor: FloatArray
+    ) -> FloatArray:
+        c, s = self._box_cos, self._box_sin
+        rx, ry = o[0] - self._box_cx, o[1] - self._box_cy
+        # The origin and the directions in each box's frame (M, N).
+        lx, ly = c * rx + s * ry, c * ry - s * rx
+        ldx, ldy = c * d[0] + s * d[1], c * d[1] - s * d[0]
+        t_in, t_out = _slab(o[2], self._box_h, inv_dz, t_floor)
+        for lo, ld, h in ((lx, ldx, self._box_hx), (ly, ldy, self._box_hy)):
+            ld[ld == 0.0] = _TINY
+            inv = np.divide(1.0, ld, out=ld)
+            a = (-h - lo) * inv
+            b = (h - lo) * inv
+            np.maximum(t_in, np.minimum(a, b), out=t_in)
+            np.minimum(t_out, np.maximum(a, b, out=a), out=t_out)
         return _first_entry(t_in, t_out)
 
-    def _cast_cylinders(self, origin: FloatArray, d: FloatArray, inv_dz: FloatArray) -> FloatArray:
-        rel = origin[:2, None] - self._cyl_center  # (2, k)
+    def _cast_cylinders(
+        self,
+        o: FloatArray,
+        d: FloatArray,
+        inv_dz: FloatArray,
+        t_floor: FloatArray,
+        cx: FloatArray,
+        cy: FloatArray,
+    ) -> FloatArray:
+        rx, ry = o[0] - cx, o[1] - cy  # (k, 1 or N)
         dx, dy = d[0], d[1]
-        # |rel + t d_xy|^2 = R^2: a t^2 + 2 b t + c = 0 with a = |d_xy|^2 per ray; a vertical
+        # |r + t d_xy|^2 = R^2: a t^2 + 2 b t + c = 0 with a = |d_xy|^2 per ray; a vertical
         # ray (a = 0) gets a tiny a: inside the radius (c < 0) its side interval is huge.
-        inv_a = 1.0 / np.maximum(dx * dx + dy * dy, _TINY)
-        b = rel.T @ d[:2]  # (k, N)
-        c = (np.einsum("ij,ij->j", rel, rel) - self._cyl_r2)[:, None]
-        disc = b * b - c * (1.0 / inv_a)
+        a = np.maximum(dx * dx + dy * dy, _TINY)
+        inv_a = 1.0 / a
+        b = dx * rx + dy * ry  # (k, N)
+        c = rx * rx + ry * ry - self._cyl_r2
+        disc = b * b - c * a
         root = np.sqrt(np.maximum(disc, 0.0))
         side_in = (-b - root) * inv_a
         side_out = (root - b) * inv_a
         side_in[disc < 0.0] = np.inf  # the ray misses the side
-        mid = self._cyl_mid[:, None]
-        lo = float(origin[2]) - mid
-        za = (-mid - lo) * inv_dz
-        zb = (mid - lo) * inv_dz
-        t_in = np.maximum(np.minimum(za, zb), side_in)
-        t_out = np.minimum(np.maximum(za, zb), side_out)
+        t_in, t_out = _slab(o[2], self._cyl_h, inv_dz, t_floor)
+        np.maximum(t_in, side_in, out=t_in)
+        np.minimum(t_out, side_out, out=t_out)
         return _first_entry(t_in, t_out)
+
+
+def _slab(
+    oz: FloatArray, height: FloatArray, inv_dz: FloatArray, t_floor: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """The interval (t_in, t_out) (M, N) of each ray in each solid's slab 0 <= z <= height:
+    ``t_floor`` where the ray meets z = 0 (N,), ``height`` (M, 1), ``oz`` (1 or N,)."""
+    t_top = (height - oz) * inv_dz
+    return np.minimum(t_floor, t_top), np.maximum(t_floor, t_top)
 
 
 def _first_entry(t_in: FloatArray, t_out: FloatArray) -> FloatArray:

@@ -29,7 +29,7 @@ import pybullet as pb
 
 from onboard.datatypes import Pose2D
 from simbackend.body import ROBOT_COLLISION_GROUP, BodyParams, SnakeBody
-from simbackend.raycast import SceneCaster
+from simbackend.raycast import LidarShot, SceneCaster
 from simbackend.scenes import BoxObstacle, Scene, SceneError, layout_problems
 
 FloatArray = npt.NDArray[np.float64]
@@ -59,6 +59,13 @@ class HeadState:
     linear_velocity_mps: FloatArray
     angular_velocity_body_radps: FloatArray
     specific_force_body_mps2: FloatArray
+
+
+def _beam_dirs(angles: FloatArray, rot: FloatArray) -> FloatArray:
+    """Unit beam directions (N, 3), world: rot @ (cos a, sin a, 0), the LiDAR's x and y axes."""
+    dirs = np.multiply.outer(np.cos(angles), rot[:, 0])
+    dirs += np.multiply.outer(np.sin(angles), rot[:, 1])
+    return dirs
 
 
 def rotation_to_rpy(rot: FloatArray) -> FloatArray:
@@ -375,9 +382,34 @@ class SimWorld:
         beams, which may then hit the floor); ``inf`` where nothing lies within
         ``max_range_m``. Rays never hit the robot's own body (collision-group mask).
         ``range_hint_m`` (one per beam, m; ``inf`` or nan for no guess) is the caller's guess
-        of each range, e.g. the last revolution's at that angle: it changes only the cost,
-        never the result (see :meth:`_cast`). Raises ``ValueError`` for non-finite angles, a
-        non-positive range or a hint of the wrong length.
+        of each range, e.g. the last revolution's at that angle: with Bullet's caster it
+        changes only the cost, never which beams hit (see :meth:`_cast`); the analytic one
+        ignores it. Raises ``ValueError`` for non-finite angles, a non-positive range or a
+        hint of the wrong length. The same as :meth:`capture_lidar` then :meth:`resolve_lidar`.
+        """
+        shot = self.capture_lidar(angles_rad, max_range_m, range_hint_m)
+        self.resolve_lidar([shot])
+        assert shot.ranges is not None
+        return shot.ranges
+
+    @property
+    def uses_range_hints(self) -> bool:
+        """Whether ``range_hint_m`` can save cost (Bullet's caster) or is ignored (analytic)."""
+        return self._caster is None
+
+    def capture_lidar(
+        self,
+        angles_rad: npt.ArrayLike,
+        max_range_m: float = 25.0,
+        range_hint_m: npt.ArrayLike | None = None,
+    ) -> LidarShot:
+        """The beams at ``angles_rad`` from the LiDAR pose of now, as :meth:`cast_lidar`
+        casts them (same arguments and errors), to be cast now or later.
+
+        With Bullet's caster they are cast at once (its world moves on: the target); with
+        the analytic one the pose and the target's position are kept and
+        :meth:`resolve_lidar` casts many shots in one go: the same ranges, bit for bit, at a
+        fraction of the cost of one call per physics step.
         """
         self._check_open()
         angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
@@ -390,14 +422,48 @@ class SimWorld:
             hint = np.asarray(range_hint_m, dtype=np.float64).reshape(-1)
             if hint.shape != angles.shape:
                 raise ValueError(f"range_hint_m has {hint.size} values for {angles.size} beams")
+        pos, _, rot = self._head_pose()  # arrays of this step: replaced, never changed
+        origin = pos + rot @ self._lidar_offset
+        shot = LidarShot(angles, origin, rot, max_range_m, self._target_xy)
         if angles.size == 0:
-            return np.full(angles.shape, np.inf)
-        return self._cast(angles, max_range_m, hint)
+            shot.ranges = np.full(angles.shape, np.inf)
+        elif self._caster is None:
+            shot.ranges = self._cast(shot, hint)
+        return shot
 
-    def _cast(self, angles: FloatArray, max_range_m: float, hint: FloatArray | None) -> FloatArray:
-        """``cast_lidar`` after the argument checks.
+    def resolve_lidar(self, shots: Sequence[LidarShot]) -> None:
+        """Cast every shot of ``shots`` not cast yet (sets its ``ranges``), all in one go."""
+        todo = [shot for shot in shots if shot.ranges is None]
+        if not todo:
+            return
+        assert self._caster is not None  # only the analytic caster leaves shots to resolve
+        if len(todo) == 1:
+            shot = todo[0]
+            shot.ranges = self._caster.cast(
+                shot.origin_m,
+                _beam_dirs(shot.angles_rad, shot.rotation),
+                shot.max_range_m,
+                shot.target_xy_m,
+            )
+            return
+        counts = [shot.angles_rad.size for shot in todo]
+        angles = np.concatenate([shot.angles_rad for shot in todo])
+        rot = np.repeat(np.stack([shot.rotation for shot in todo]), counts, axis=0)
+        origins = np.repeat(np.stack([shot.origin_m for shot in todo]), counts, axis=0)
+        reach = np.repeat([shot.max_range_m for shot in todo], counts)
+        target = None
+        if todo[0].target_xy_m is not None:
+            target = np.repeat([shot.target_xy_m for shot in todo], counts, axis=0)
+        dirs = np.cos(angles)[:, None] * rot[:, :, 0] + np.sin(angles)[:, None] * rot[:, :, 1]
+        ranges = self._caster.cast(origins, dirs, reach, target)
+        lo = 0
+        for shot, n in zip(todo, counts, strict=True):
+            shot.ranges = ranges[lo : lo + n]
+            lo += n
 
-        With the analytic caster, one exact intersection per beam and solid. With Bullet's:
+    def _cast(self, shot: LidarShot, hint: FloatArray | None) -> FloatArray:
+        """Bullet's ranges for ``shot`` (cast now: its pose is the current one).
+
         Bullet's closest-hit ray test does not stop at the first hit: every obstacle whose
         bounding box the segment crosses, up to its end, costs a narrow-phase test (masked or
         not; measured: a 25 m diagonal ray in the cluttered scene costs ~7x a ray that meets
@@ -408,14 +474,8 @@ class SimWorld:
         full-length cast hits, at the same range up to Bullet's own tolerance (its GJK ray
         cast: < 1 mm on boxes, up to 4 mm on cylinders, measured; tests/simbackend/test_world.py).
         """
-        pos, _, rot = self._head_pose()
-        origin = pos + rot @ self._lidar_offset
-        # Unit beam directions rot @ (cos a, sin a, 0): the LiDAR's x and y axes.
-        dirs = np.multiply.outer(np.cos(angles), rot[:, 0])
-        dirs += np.multiply.outer(np.sin(angles), rot[:, 1])
-        if self._caster is not None:
-            # Exact geometry: every solid is tested anyway, so a hint would save nothing.
-            return self._caster.cast(origin, dirs, max_range_m, self._target_xy)
+        angles, origin, max_range_m = shot.angles_rad, shot.origin_m, shot.max_range_m
+        dirs = _beam_dirs(angles, shot.rotation)
         if hint is None:
             first = np.full(angles.shape, max_range_m)
         else:

@@ -16,8 +16,10 @@ Measurement model (defaults: A3 datasheet, DESIGN §8):
   axis), ``a0`` the overshoot past 0° of the previous revolution; with a jitter of 0 the
   angles are exactly ``i · 360°/N``;
 * each physics step, the beams measured since the last one are cast from the LiDAR's pose
-  *at that step* (``world.cast_lidar`` at counter-clockwise angles ``-a``), so head motion
-  distorts a revolution as on the robot;
+  *at that step* (``world.capture_lidar`` at counter-clockwise angles ``-a``), so head motion
+  distorts a revolution as on the robot; a world may cast them then or keep the pose and
+  cast a whole chunk's steps in one go before the chunk is written (``resolve_lidar``: the
+  analytic caster does, for the same ranges); the noise is drawn at the step either way;
 * their nodes reach the host in chunks, as through a USB-serial adapter: the held nodes are
   written the step before a revolution's start node and again at the step that measures it
   (so the host reads a revolution complete at the same instant, and in the same loop
@@ -46,6 +48,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -55,6 +58,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from protocol import rplidar
 from simbackend.devices.faults import FaultInjector
 from simbackend.devices.serialpty import SerialPty
+from simbackend.raycast import LidarShot
 
 __all__ = ["LidarEmuParams", "LidarEmulator", "LidarWorld"]
 
@@ -62,14 +66,21 @@ FloatArray = npt.NDArray[np.float64]
 
 
 class LidarWorld(Protocol):
-    """What the LiDAR needs from the world (``SimWorld`` provides it)."""
+    """What the LiDAR needs from the world (``SimWorld`` provides it): beams captured at the
+    pose of now (``capture_lidar``, as ``SimWorld.cast_lidar``), cast now or by a later
+    ``resolve_lidar`` of many at once; ``uses_range_hints`` whether hints save cost."""
 
-    def cast_lidar(
+    @property
+    def uses_range_hints(self) -> bool: ...
+
+    def capture_lidar(
         self,
         angles_rad: FloatArray,
         max_range_m: float = 25.0,
         range_hint_m: FloatArray | None = None,
-    ) -> FloatArray: ...
+    ) -> LidarShot: ...
+
+    def resolve_lidar(self, shots: Sequence[LidarShot]) -> None: ...
 
 
 class LidarEmuParams(BaseModel):
@@ -169,9 +180,10 @@ class LidarEmulator:
 
     def _power_up(self, now_s: float) -> None:
         self._decoder = rplidar.RequestDecoder()
-        # Beams measured but not yet written: (cw angles, true m, noisy m, kept, start flag).
+        # Beams measured but not yet written: (cw angles, the step's shot and the slice of
+        # it, range noise m, kept, start flag); the shots are cast by the time they are sent.
         self._pending: list[
-            tuple[FloatArray, FloatArray, FloatArray, npt.NDArray[np.bool_] | None, bool]
+            tuple[FloatArray, LidarShot, slice, FloatArray, npt.NDArray[np.bool_] | None, bool]
         ] = []
         self._pending_has_start = False
         self._pending_since_s = now_s
@@ -298,14 +310,15 @@ class LidarEmulator:
         if not segments or not self._scanning:
             return
         angles = segments[0][0] if len(segments) == 1 else np.concatenate([a for a, _ in segments])
-        true_m, noisy_m, kept = self._sample_ranges(angles)
+        shot, noise_m, kept = self._sample_ranges(angles)
         if not self._pending:
             self._pending_since_s = now_s
         lo = 0
         for seg, first_is_start in segments:
             hi = lo + seg.size
             keep = None if kept is None else kept[lo:hi]
-            self._pending.append((seg, true_m[lo:hi], noisy_m[lo:hi], keep, first_is_start))
+            part = slice(lo, hi)
+            self._pending.append((seg, shot, part, noise_m[part], keep, first_is_start))
             self._pending_has_start |= first_is_start
             lo = hi
 
@@ -329,18 +342,19 @@ class LidarEmulator:
         self._pending_has_start = False
         if not pending:
             return b""
+        self._world.resolve_lidar([seg[1] for seg in pending])
         angles = np.concatenate([seg[0] for seg in pending])
-        true_m = np.concatenate([seg[1] for seg in pending])
-        noisy_m = np.concatenate([seg[2] for seg in pending])
-        kept = None if pending[0][3] is None else np.concatenate([seg[3] for seg in pending])
+        true_m = np.concatenate([_ranges(seg[1])[seg[2]] for seg in pending])
+        noisy_m = true_m + np.concatenate([seg[3] for seg in pending])
+        kept = None if pending[0][4] is None else np.concatenate([seg[4] for seg in pending])
         ranges, quality = self._finish_ranges(true_m, noisy_m, kept)
         # One encode per run that starts with a start node (at most two per chunk normally).
-        bounds = [i for i, seg in enumerate(pending) if seg[4] and i > 0]
+        bounds = [i for i, seg in enumerate(pending) if seg[5] and i > 0]
         out = bytearray()
         lo_seg, lo = 0, 0
         for hi_seg in [*bounds, len(pending)]:
             hi = lo + sum(seg[0].size for seg in pending[lo_seg:hi_seg])
-            first_is_start = pending[lo_seg][4]
+            first_is_start = pending[lo_seg][5]
             self.revolutions_started += int(first_is_start)
             out += rplidar.encode_scan_nodes(
                 angles[lo:hi], ranges[lo:hi], quality[lo:hi], first_is_start=first_is_start
@@ -372,26 +386,26 @@ class LidarEmulator:
 
     def _sample_ranges(
         self, angles_cw_rad: FloatArray
-    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_] | None]:
-        """True ranges (m, inf without a hit) cast now, noisy ranges (m) and, with dropouts
-        on, which returns survive them; the generator draws happen here, at the beam's step."""
+    ) -> tuple[LidarShot, FloatArray, npt.NDArray[np.bool_] | None]:
+        """The beams captured now (cast now or when sent: ``world.capture_lidar``), their
+        range noise (m) and, with dropouts on, which returns survive them; the generator
+        draws happen here, at the beam's step."""
         p = self.params
-        # The last range seen at each angle (0.225° bins) tells the world how far to cast
-        # first; it changes the cost only, never the ranges (SimWorld.cast_lidar).
-        n = p.beams_per_revolution
-        bins = np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
-        true_m = np.asarray(
-            self._world.cast_lidar(
-                -angles_cw_rad, p.range_max_m, range_hint_m=self._range_memory_m[bins]
-            ),
-            np.float64,
-        )
-        self._range_memory_m[bins] = true_m
-        noisy = true_m + self._rng.normal(0.0, p.range_noise_std_m, size=true_m.shape)
+        hint = bins = None
+        if self._world.uses_range_hints:
+            # The last range seen at each angle (0.225° bins) tells the world how far to
+            # cast first; it changes the cost only, never which beams hit.
+            n = p.beams_per_revolution
+            bins = np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
+            hint = self._range_memory_m[bins]
+        shot = self._world.capture_lidar(-angles_cw_rad, p.range_max_m, range_hint_m=hint)
+        if bins is not None and shot.ranges is not None:
+            self._range_memory_m[bins] = shot.ranges
+        noise = self._rng.normal(0.0, p.range_noise_std_m, size=angles_cw_rad.shape)
         kept = None
         if p.dropout_probability > 0.0:
-            kept = self._rng.random(true_m.shape) >= p.dropout_probability
-        return true_m, noisy, kept
+            kept = self._rng.random(angles_cw_rad.shape) >= p.dropout_probability
+        return shot, noise, kept
 
     def _finish_ranges(
         self, true_m: FloatArray, noisy: FloatArray, kept: npt.NDArray[np.bool_] | None
@@ -410,3 +424,10 @@ class LidarEmulator:
     def close(self) -> None:
         """Remove the port for good. Idempotent."""
         self._pty.close()
+
+
+def _ranges(shot: LidarShot) -> FloatArray:
+    ranges = shot.ranges
+    if ranges is None:
+        raise RuntimeError("the world left a LiDAR shot uncast after resolve_lidar")
+    return ranges

@@ -16,6 +16,8 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from simbackend.raycast import LidarShot
+
 FloatArray = npt.NDArray[np.float64]
 DT_S = 1.0 / 240.0
 
@@ -50,16 +52,24 @@ class FakeLidarWorld:
         self.time_s = 0.0
         self.calls: list[FloatArray] = []
 
-    def cast_lidar(
+    uses_range_hints = False
+
+    def capture_lidar(
         self,
         angles_rad: FloatArray,
         max_range_m: float = 25.0,
         range_hint_m: FloatArray | None = None,
-    ) -> FloatArray:
+    ) -> LidarShot:
+        """Cast at once (as SimWorld with Bullet's caster): the ranges of now."""
         ccw = np.mod(np.asarray(angles_rad, np.float64), 2.0 * math.pi)
         self.calls.append(ccw)
         out = np.asarray(self.ranges(ccw, self.time_s), np.float64)
-        return np.where(out <= max_range_m, out, np.inf)
+        shot = LidarShot(ccw, np.zeros(3), np.eye(3), max_range_m, None)
+        shot.ranges = np.where(out <= max_range_m, out, np.inf)
+        return shot
+
+    def resolve_lidar(self, shots: Sequence[LidarShot]) -> None:
+        assert all(shot.ranges is not None for shot in shots)
 
 
 @dataclass

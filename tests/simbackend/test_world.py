@@ -71,6 +71,39 @@ def test_lidar_caster_is_chosen_by_name() -> None:
         SimWorld(flat_scene(), lidar_caster="gjk")  # type: ignore[arg-type]
 
 
+@pytest.mark.parametrize("caster", ["analytic", "bullet"])
+def test_captured_beams_cast_later_in_one_go_equal_casts_at_each_step(caster: LidarCaster) -> None:
+    # The beams of each step, from that step's pose and target position, bit for bit.
+    base = load_scene("target")
+    assert base.target is not None
+    fast = base.target.model_copy(update={"speed_mps": 0.5, "start_delay_s": 0.0})
+    scene = base.model_copy(update={"target": fast})
+    with SimWorld(scene, lidar_caster=caster) as now, SimWorld(scene, lidar_caster=caster) as later:
+        assert later.uses_range_hints == (caster == "bullet")
+        expected, shots = [], []
+        for k in range(60):
+            for w in (now, later):
+                w.set_joint_targets(
+                    creeping_targets(
+                        w.time_s,
+                        amplitude_rad=math.radians(30.0),
+                        omega_t_radps=2.0,
+                        omega_n_rad=math.pi / 4.0,
+                        yaw_offset_rad=0.0,
+                    )
+                )
+                w.step()
+            angles = np.arange(k * 67, (k + 1) * 67) * (2.0 * math.pi / 1600.0)
+            expected.append(now.cast_lidar(angles))
+            shots.append(later.capture_lidar(angles))
+        later.resolve_lidar(shots)
+        assert all(
+            np.array_equal(shot.ranges, ranges)  # type: ignore[arg-type]
+            for shot, ranges in zip(shots, expected, strict=True)
+        )
+        assert np.isfinite(np.concatenate(expected)).mean() > 0.9
+
+
 def test_lidar_ranges_to_known_walls_are_exact(arena_world: SimWorld) -> None:
     origin, rot = arena_world.lidar_pose()
     angles = np.linspace(-math.pi, math.pi, 720, endpoint=False)

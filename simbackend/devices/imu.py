@@ -138,6 +138,17 @@ class ImuEmulator:
         self._yaw_drift_rad = 0.0
         self._yaw_origin_rad: float | None = None if p.yaw_reference == "power_on" else 0.0
         self._period_s = 1.0 / p.rate_hz
+        # Standard deviations of the per-sample draws, in the order drawn: gyro bias walk,
+        # gyro noise, accelerometer noise, angle noise (x, y, z each).
+        self._sigmas = np.repeat(
+            [
+                p.gyro_bias_walk_radps_per_sqrt_s * math.sqrt(self._period_s),
+                p.gyro_noise_std_radps,
+                p.accel_noise_std_mps2,
+                p.angle_noise_std_rad,
+            ],
+            3,
+        )
         self._t0_s = now_s
         self._next_index = 0
 
@@ -164,23 +175,21 @@ class ImuEmulator:
         p = self.params
         dt = self._period_s
         truth = self._world.head_state()
-        rng = self._rng
-        self._gyro_bias += rng.normal(0.0, p.gyro_bias_walk_radps_per_sqrt_s * math.sqrt(dt), 3)
+        # One call for the twelve draws: the same numbers as four normal(0, sigma, 3) calls
+        # (each is sigma times the next standard normal), in the same order.
+        noise = self._rng.standard_normal(12) * self._sigmas
+        self._gyro_bias += noise[0:3]
         rate = (
-            np.asarray(truth.angular_velocity_body_radps, np.float64)
-            + self._gyro_bias
-            + rng.normal(0.0, p.gyro_noise_std_radps, 3)
+            np.asarray(truth.angular_velocity_body_radps, np.float64) + self._gyro_bias + noise[3:6]
         )
         accel = (
-            np.asarray(truth.specific_force_body_mps2, np.float64)
-            + self._accel_bias
-            + rng.normal(0.0, p.accel_noise_std_mps2, 3)
+            np.asarray(truth.specific_force_body_mps2, np.float64) + self._accel_bias + noise[6:9]
         )
         roll, pitch, yaw = np.asarray(truth.rpy_rad, np.float64).tolist()
         if self._yaw_origin_rad is None:
             self._yaw_origin_rad = yaw
         self._yaw_drift_rad += float(self._gyro_bias[2]) * dt
-        n_roll, n_pitch, n_yaw = rng.normal(0.0, p.angle_noise_std_rad, 3).tolist()
+        n_roll, n_pitch, n_yaw = noise[9:12].tolist()
         roll_out = _wrap(roll + n_roll)
         pitch_out = pitch + n_pitch
         yaw_out = _wrap(yaw - self._yaw_origin_rad + self._yaw_drift_rad + n_yaw)

@@ -39,8 +39,14 @@ def scan_message(scan: LaserScan, pose: Pose2D, max_beams: int) -> Scan:
     return Scan(
         stamp_s=max(0.0, scan.stamp_s),
         pose=ScanPose(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=wrap_angle(pose.yaw_rad)),
-        angles_rad=[float(a) for a in angles],
-        ranges_m=[float(r) if ok else None for r, ok in zip(ranges, valid, strict=True)],
+        # tolist: Python floats at once (iterating the arrays makes a numpy scalar per beam)
+        angles_rad=np.asarray(angles, dtype=np.float64).tolist(),
+        ranges_m=[
+            r if ok else None
+            for r, ok in zip(
+                np.asarray(ranges, dtype=np.float64).tolist(), valid.tolist(), strict=True
+            )
+        ],
     )
 
 

@@ -215,12 +215,13 @@ class FpgaEmulator:
                 self._faults & proto.FaultFlags.UNDERVOLTAGE
             ):
                 self._latch(proto.FaultFlags.UNDERVOLTAGE, min(round(volts * 1000), 0xFFFF))
-            if not self._faults & proto.FaultFlags.JOINT_LIMIT:
+            # (A zero flag set tests false without the enum's slower & on every step.)
+            if not self._faults or not self._faults & proto.FaultFlags.JOINT_LIMIT:
                 limit = p.joint_fault_limit_rad
                 angles: list[float] = self._measured().tolist()
-                beyond = [i for i, a in enumerate(angles) if abs(a) > limit]
-                if beyond:
-                    self._latch(proto.FaultFlags.JOINT_LIMIT, beyond[0] + 1)
+                if max(map(abs, angles)) > limit:
+                    beyond = next(i for i, a in enumerate(angles) if abs(a) > limit)
+                    self._latch(proto.FaultFlags.JOINT_LIMIT, beyond + 1)
             released = self.faults.process(b"", now_s)
             if released:
                 self._queue_raw(released)

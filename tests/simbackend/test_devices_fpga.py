@@ -201,6 +201,28 @@ def test_battery_discharges_with_effort_and_latches_undervoltage() -> None:
     assert state.faults & proto.FaultFlags.UNDERVOLTAGE
 
 
+def test_a_joint_beyond_its_fault_limit_latches_joint_limit_naming_it(link: Link) -> None:
+    link.step(100)  # the watchdog is not armed yet: the only fault will be the joint's
+    limit = FpgaEmuParams().joint_fault_limit_rad
+    # Joint 7 pushed from outside (the fake halves its distance to the target each step).
+    link.world.angles[6] = -2.0 * (limit + 0.01)
+    link.step()
+    (fault,) = link.read_all()
+    assert fault == proto.Fault(link.seq, proto.FaultFlags.JOINT_LIMIT, 7)
+    link.step(10)
+    assert link.read_all() == []  # latched once
+    link.world.angles[6] = 0.0
+    state = link.exchange(proto.ClearFault)  # the cause is gone: cleared
+    assert isinstance(state, proto.JointState) and state.faults == proto.FaultFlags(0)
+    link.targets([0.0] * J, 0.0)  # arms the watchdog; let it latch, then a joint too
+    link.step(49)
+    assert [f.code for f in link.read_all()] == [proto.FaultFlags.WATCHDOG]
+    link.world.angles[1] = 2.0 * (limit + 0.01)
+    link.step()
+    (fault,) = link.read_all()
+    assert fault.code == proto.FaultFlags.JOINT_LIMIT and fault.detail == 2  # type: ignore[attr-defined]
+
+
 def test_unplug_gives_enodev_and_replug_enumerates_again(link: Link) -> None:
     link.fpga.faults.unplug()
     with pytest.raises(usb.core.USBError) as exc:

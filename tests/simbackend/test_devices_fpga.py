@@ -219,8 +219,7 @@ def test_a_joint_beyond_its_fault_limit_latches_joint_limit_naming_it(link: Link
     assert [f.code for f in link.read_all()] == [proto.FaultFlags.WATCHDOG]
     link.world.angles[1] = 2.0 * (limit + 0.01)
     link.step()
-    (fault,) = link.read_all()
-    assert fault.code == proto.FaultFlags.JOINT_LIMIT and fault.detail == 2  # type: ignore[attr-defined]
+    assert link.read_all() == [proto.Fault(link.seq, proto.FaultFlags.JOINT_LIMIT, 2)]
 
 
 def test_unplug_gives_enodev_and_replug_enumerates_again(link: Link) -> None:

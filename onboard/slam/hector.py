@@ -87,6 +87,8 @@ class HectorSlam:
         self._rejections = 0
         self._velocity = (0.0, 0.0)
         self._yaw_rate = 0.0
+        # (stamp, pose) of the last accepted match of a level head: the motion reference.
+        self._motion_ref: tuple[float, Pose2D] | None = None
         self._last_update_pose: Pose2D | None = None
         self._localisation_only = False
 
@@ -213,7 +215,7 @@ class HectorSlam:
             pose, cov, inlier = outcome
             reason = ""
 
-        self._accept(stamp, dt, pose, cov)
+        self._accept(stamp, dt, pose, cov, update_motion=not gated)
         updated = False
         if gated:
             reason = f"head tilted {math.degrees(tilt or 0.0):.1f} deg: map not updated"
@@ -387,17 +389,30 @@ class HectorSlam:
             or abs(wrap_angle(pose.yaw_rad - last.yaw_rad)) >= p.update_angle_rad
         )
 
-    def _accept(self, stamp: float, dt: float, pose: Pose2D, cov: FloatArray) -> None:
+    def _accept(
+        self, stamp: float, dt: float, pose: Pose2D, cov: FloatArray, *, update_motion: bool
+    ) -> None:
+        """Take a matched pose. The velocity and yaw rate the next prediction extrapolates are
+        the motion since the last match that was ``update_motion`` (a level head): a match of
+        a tilted scan moves the pose but not the motion estimate, so one bad tilted match
+        cannot throw the predictions of the scans after it off (a 0.14 m jump taken as
+        1.4 m/s made every later match look too far from its prediction and the SLAM
+        dead-reckoned away, measured in tests/simbackend/test_slam_eval.py)."""
         p = self.params
-        if dt > 0.0 and self._stamp is not None:
-            vx = (pose.x_m - self._pose.x_m) / dt
-            vy = (pose.y_m - self._pose.y_m) / dt
-            speed = math.hypot(vx, vy)
-            if speed > p.max_speed_mps:
-                vx, vy = vx * p.max_speed_mps / speed, vy * p.max_speed_mps / speed
-            self._velocity = (vx, vy)
-            rate = wrap_angle(pose.yaw_rad - self._pose.yaw_rad) / dt
-            self._yaw_rate = max(-p.max_yaw_rate_radps, min(p.max_yaw_rate_radps, rate))
+        ref = self._motion_ref
+        if update_motion:
+            span = stamp - ref[0] if ref is not None else 0.0
+            if ref is not None and span > 0.0:
+                vx = (pose.x_m - ref[1].x_m) / span
+                vy = (pose.y_m - ref[1].y_m) / span
+                speed = math.hypot(vx, vy)
+                if speed > p.max_speed_mps:
+                    vx, vy = vx * p.max_speed_mps / speed, vy * p.max_speed_mps / speed
+                self._velocity = (vx, vy)
+                rate = wrap_angle(pose.yaw_rad - ref[1].yaw_rad) / span
+                self._yaw_rate = max(-p.max_yaw_rate_radps, min(p.max_yaw_rate_radps, rate))
+            if dt > 0.0 or ref is None:
+                self._motion_ref = (stamp, pose)
         self._pose = pose
         self._cov = cov
         self._stamp = stamp

@@ -239,6 +239,34 @@ def test_tilted_head_scans_are_matched_but_not_mapped() -> None:
     assert not level.gated and level.map_updated
 
 
+def test_one_bad_tilted_match_does_not_throw_the_later_predictions_off() -> None:
+    """A tilted scan whose match lands 0.12 m off (accepted: within max_correction_m) moves the
+    pose, but the motion estimate stays that of the level scans: the next level scans match
+    at once. (Taken as motion, 0.12 m in 0.1 s was clamped to max_speed_mps and each later
+    prediction ran 5 cm a scan ahead, too far to match: the SLAM dead-reckoned away.)"""
+    world = _off_grid(office_world())
+    poses = loop_path(0.6, 0.003)  # creeping, 3 cm/s at 10 Hz
+    rng = np.random.default_rng(12)
+    slam = HectorSlam(SlamParams(), poses[0])
+    bad = 120
+    for k, truth in enumerate(poses):
+        t = 0.1 * k
+        pitch = math.radians(3.0) if k == bad else 0.0
+        slam.add_imu(ImuSample(t - 0.001, 0.0, pitch, 0.0))
+        if k == bad:
+            off = Pose2D(truth.x_m, truth.y_m + 0.12, truth.yaw_rad)
+            scan = make_tilted_scan(world, off, t, rng, roll_rad=0.0, pitch_rad=pitch)
+        else:
+            scan = make_scan(world, truth, t, rng)
+        update = slam.process_scan(scan)
+        if k == bad:
+            assert update.gated and update.match_ok and truth.distance_to(update.pose) > 0.08
+            continue
+        assert update.match_ok, (k, update.reason)
+        if k > bad + 1:
+            assert truth.distance_to(update.pose) < 0.01, k
+
+
 def _bad_scans() -> list[LaserScan]:
     n = 1600
     a = np.linspace(-math.pi, math.pi, n, endpoint=False)

@@ -280,10 +280,10 @@ def main() -> None:
     rows = (
         ("bare pybullet engine (peer)", engine),
         ("SimWorld.step", world),
-        (f"SimWorld.step + LiDAR 10 Hz x {LIDAR_BEAMS} beams in per-step slices", lidar_bullet),
-        ("  the same with the analytic caster", lidar),
-        ("SimRig + devices + host readers on SimEventLoop", rig_bullet),
-        ("  the same with the analytic caster", rig),
+        (f"SimWorld.step + LiDAR 10 Hz x {LIDAR_BEAMS} beams, Bullet's caster", lidar_bullet),
+        ("  the same with the analytic caster (the default)", lidar),
+        ("SimRig + devices + host readers on SimEventLoop, Bullet's caster", rig_bullet),
+        ("  the same with the analytic caster (the default)", rig),
     )
     for label, (wall_x, cpu_x) in rows:
         print(f"  {label:66s} {wall_x:6.1f}x ({cpu_x:5.1f}x)")

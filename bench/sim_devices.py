@@ -58,7 +58,7 @@ def _gait(t_s: float) -> tuple[float, ...]:
     )
 
 
-def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "bullet") -> float:
+def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "analytic") -> float:
     """Simulated seconds per wall second of world.step + LiDAR slices, no devices."""
     world = SimWorld(load_scene(scene), lidar_caster=lidar_caster)
     steps = round(seconds / world.dt_s)
@@ -78,7 +78,7 @@ def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "bullet") -> f
 
 
 def _rig(
-    scene: str, seconds: float, lidar_caster: LidarCaster = "bullet"
+    scene: str, seconds: float, lidar_caster: LidarCaster = "analytic"
 ) -> tuple[float, dict[str, int]]:
     """Simulated seconds per wall second of the rig with host readers; what they received
     (and ``cpu_us``, the process CPU time of the run, µs: the machine's load moves wall time)."""
@@ -145,7 +145,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scene", default="open")
     parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--lidar-caster", choices=get_args(LidarCaster), default="bullet")
+    parser.add_argument("--lidar-caster", choices=get_args(LidarCaster), default="analytic")
     args = parser.parse_args()
     peer = _peer(args.scene, args.seconds, args.lidar_caster)
     ours, counts = _rig(args.scene, args.seconds, args.lidar_caster)

@@ -82,8 +82,8 @@ class SimRig:
     (and the world's generator); ``body`` overrides the scene's body; ``realtime`` makes
     :meth:`run` / :meth:`new_loop` pace simulated time to the wall clock; ``link_dir`` is
     where the serial ports' symlinks go (a private temporary directory when None);
-    ``lidar_caster`` chooses the world's ray caster (``SimWorld``: Bullet's, the default, or the
-    scene's exact geometry, ``"analytic"``).
+    ``lidar_caster`` chooses the world's ray caster (``SimWorld``: the scene's exact geometry,
+    ``"analytic"``, the default, or Bullet's, ``"bullet"``).
     """
 
     def __init__(
@@ -98,7 +98,7 @@ class SimRig:
         realtime: bool = False,
         truth_rate_hz: float = 50.0,
         link_dir: str | os.PathLike[str] | None = None,
-        lidar_caster: LidarCaster = "bullet",
+        lidar_caster: LidarCaster = "analytic",
     ) -> None:
         if not (math.isfinite(truth_rate_hz) and truth_rate_hz > 0.0):
             raise ValueError(f"truth_rate_hz must be positive, got {truth_rate_hz!r}")

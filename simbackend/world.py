@@ -81,8 +81,8 @@ class SimWorld:
 
     ``lidar_caster`` chooses how :meth:`cast_lidar` finds ranges: ``"analytic"`` intersects
     the rays with the scene's exact geometry (:class:`simbackend.raycast.SceneCaster`: the
-    floor, the boxes, the cylinders, the target where it is now), several times cheaper;
-    ``"bullet"`` (the default, for now: docs/scenes.md says why) asks pybullet's
+    floor, the boxes, the cylinders, the target where it is now), several times cheaper, the
+    default; ``"bullet"`` asks pybullet's
     ``rayTestBatch`` on the collision shapes (GJK ray casts, hit points within 1 mm of the
     surface). The two agree on which beams hit but for beams within ~2 mm of an edge, and on
     ranges within Bullet's tolerance (tests/simbackend/test_raycast.py).
@@ -94,7 +94,7 @@ class SimWorld:
         *,
         body: BodyParams | None = None,
         seed: int = 0,
-        lidar_caster: LidarCaster = "bullet",
+        lidar_caster: LidarCaster = "analytic",
     ) -> None:
         if lidar_caster not in get_args(LidarCaster):
             raise ValueError(f"lidar_caster must be 'analytic' or 'bullet', got {lidar_caster!r}")

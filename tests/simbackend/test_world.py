@@ -66,6 +66,8 @@ def arena_world(request: pytest.FixtureRequest) -> Iterator[SimWorld]:
 
 def test_lidar_caster_is_chosen_by_name() -> None:
     with SimWorld(flat_scene()) as w:
+        assert w.lidar_caster == "analytic"
+    with SimWorld(flat_scene(), lidar_caster="bullet") as w:
         assert w.lidar_caster == "bullet"
     with pytest.raises(ValueError, match="lidar_caster"):
         SimWorld(flat_scene(), lidar_caster="gjk")  # type: ignore[arg-type]

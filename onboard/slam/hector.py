@@ -87,7 +87,7 @@ class HectorSlam:
         self._rejections = 0
         self._velocity = (0.0, 0.0)
         self._yaw_rate = 0.0
-        # (stamp, pose) of the last accepted match of a level head: the motion reference.
+        # (stamp, pose) of the last accepted match of plausible motion: the motion reference.
         self._motion_ref: tuple[float, Pose2D] | None = None
         self._last_update_pose: Pose2D | None = None
         self._localisation_only = False
@@ -215,7 +215,7 @@ class HectorSlam:
             pose, cov, inlier = outcome
             reason = ""
 
-        self._accept(stamp, dt, pose, cov, update_motion=not gated)
+        self._accept(stamp, pose, cov)
         updated = False
         if gated:
             reason = f"head tilted {math.degrees(tilt or 0.0):.1f} deg: map not updated"
@@ -389,29 +389,27 @@ class HectorSlam:
             or abs(wrap_angle(pose.yaw_rad - last.yaw_rad)) >= p.update_angle_rad
         )
 
-    def _accept(
-        self, stamp: float, dt: float, pose: Pose2D, cov: FloatArray, *, update_motion: bool
-    ) -> None:
+    def _accept(self, stamp: float, pose: Pose2D, cov: FloatArray) -> None:
         """Take a matched pose. The velocity and yaw rate the next prediction extrapolates are
-        the motion since the last match that was ``update_motion`` (a level head): a match of
-        a tilted scan moves the pose but not the motion estimate, so one bad tilted match
-        cannot throw the predictions of the scans after it off (a 0.14 m jump taken as
-        1.4 m/s made every later match look too far from its prediction and the SLAM
-        dead-reckoned away, measured in tests/simbackend/test_slam_eval.py)."""
+        the motion since the last accepted match whose motion was plausible: a match that
+        implies more than ``max_speed_mps`` (a bad match, or the jump back after dead
+        reckoning) moves the pose but neither the motion estimate nor its reference. (Taken as
+        motion, one tilted scan matched 0.14 m off was 1.4 m/s, clamped to 0.5 m/s: every later
+        prediction ran ahead of the robot, too far to match, and the SLAM dead-reckoned away;
+        tests/simbackend/test_slam_eval.py.) In the common case the reference is the previous
+        scan."""
         p = self.params
         ref = self._motion_ref
-        if update_motion:
-            span = stamp - ref[0] if ref is not None else 0.0
-            if ref is not None and span > 0.0:
-                vx = (pose.x_m - ref[1].x_m) / span
-                vy = (pose.y_m - ref[1].y_m) / span
-                speed = math.hypot(vx, vy)
-                if speed > p.max_speed_mps:
-                    vx, vy = vx * p.max_speed_mps / speed, vy * p.max_speed_mps / speed
+        span = stamp - ref[0] if ref is not None else 0.0
+        if ref is None:
+            self._motion_ref = (stamp, pose)
+        elif span > 0.0:
+            vx = (pose.x_m - ref[1].x_m) / span
+            vy = (pose.y_m - ref[1].y_m) / span
+            if math.hypot(vx, vy) <= p.max_speed_mps:
                 self._velocity = (vx, vy)
                 rate = wrap_angle(pose.yaw_rad - ref[1].yaw_rad) / span
                 self._yaw_rate = max(-p.max_yaw_rate_radps, min(p.max_yaw_rate_radps, rate))
-            if dt > 0.0 or ref is None:
                 self._motion_ref = (stamp, pose)
         self._pose = pose
         self._cov = cov

@@ -241,9 +241,9 @@ def test_tilted_head_scans_are_matched_but_not_mapped() -> None:
 
 def test_one_bad_tilted_match_does_not_throw_the_later_predictions_off() -> None:
     """A tilted scan whose match lands 0.12 m off (accepted: within max_correction_m) moves the
-    pose, but the motion estimate stays that of the level scans: the next level scans match
-    at once. (Taken as motion, 0.12 m in 0.1 s was clamped to max_speed_mps and each later
-    prediction ran 5 cm a scan ahead, too far to match: the SLAM dead-reckoned away.)"""
+    pose, but 1.2 m/s is no motion of this robot (> max_speed_mps): the motion estimate stays,
+    and the next level scans match at once. (Taken as motion, clamped to max_speed_mps, each
+    later prediction ran 5 cm a scan ahead, too far to match: the SLAM dead-reckoned away.)"""
     world = _off_grid(office_world())
     poses = loop_path(0.6, 0.003)  # creeping, 3 cm/s at 10 Hz
     rng = np.random.default_rng(12)

@@ -37,6 +37,7 @@ from protocol.uplink import (
     SetSteering,
     Status,
     Stop,
+    TelemetryKind,
 )
 
 if TYPE_CHECKING:
@@ -154,16 +155,20 @@ class RobotAdapter:
         self._svc.uplink.publish(Event(stamp_s=max(0.0, t_s), kind=k, message=message[:1000]))
 
     def publish_tick(self, t_s: float, targets_rad: list[float]) -> None:
-        """Each control tick: pose and joints (the uplink gates them to their rates)."""
+        """Each control tick: pose and joints, built only when the uplink's rate gates will
+        pass them (they are offered at the control rate and sent at their own)."""
         svc = self._svc
+        uplink = svc.uplink
         if self._started_s is None:
             self._started_s = t_s
         pose = svc.navigator.pose
         self._poses.append((t_s, pose.x_m, pose.y_m))
-        svc.uplink.publish(pose_message(pose, t_s, svc.pose_covariance))
-        reading = svc.fpga.latest
-        actual = list(reading.angles_rad) if reading is not None else []
-        svc.uplink.publish(joints_message(t_s, targets_rad, actual))
+        if uplink.wants(TelemetryKind.POSE):
+            uplink.publish(pose_message(pose, t_s, svc.pose_covariance))
+        if uplink.wants(TelemetryKind.JOINTS):
+            reading = svc.fpga.latest
+            actual = list(reading.angles_rad) if reading is not None else []
+            uplink.publish(joints_message(t_s, targets_rad, actual))
         path = svc.navigator.path
         if path is not self._last_path:
             self._last_path = path
@@ -171,7 +176,8 @@ class RobotAdapter:
 
     def on_scan(self, scan: LaserScan, pose: Pose2D) -> None:
         svc = self._svc
-        svc.uplink.publish(scan_message(scan, pose, svc.config.uplink.scan_max_beams))
+        if svc.uplink.wants(TelemetryKind.SCAN):
+            svc.uplink.publish(scan_message(scan, pose, svc.config.uplink.scan_max_beams))
 
     def on_map(self, view: OccupancyView) -> None:
         self._svc.uplink.publish_map(view)
@@ -187,6 +193,8 @@ class RobotAdapter:
 
     def publish_status(self, t_s: float) -> None:
         svc = self._svc
+        if not svc.uplink.wants(TelemetryKind.STATUS):
+            return
         nav = svc.navigator
         reading = svc.fpga.latest
         battery = None

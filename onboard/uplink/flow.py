@@ -43,8 +43,12 @@ class RateGate:
         self._tolerance_s = 0.25 * self._period_s
         self._next_s = float("-inf")
 
+    def due(self, now_s: float) -> bool:
+        """Whether :meth:`admit` would let a message through at ``now_s`` (consumes nothing)."""
+        return now_s >= self._next_s - self._tolerance_s
+
     def admit(self, now_s: float) -> bool:
-        if now_s < self._next_s - self._tolerance_s:
+        if not self.due(now_s):
             return False
         self._next_s = max(
             self._next_s + self._period_s, now_s + self._period_s - self._tolerance_s

@@ -193,6 +193,20 @@ class UplinkServer:
     def clients(self) -> list[ClientInfo]:
         return [c.info for c in self._clients]
 
+    def wants(self, kind: TelemetryKind) -> bool:
+        """Whether a ``kind`` message published now would reach a client (one is connected and
+        its rate gate for the stream is due); consumes nothing. Publishers ask first so as not
+        to build messages the gates would drop (pose and joints are offered every control
+        tick, a scan every revolution)."""
+        if not self._clients or self._loop is None:
+            return False
+        now = self._loop.time()
+        for client in self._clients:
+            gate = client.gates.get(kind)
+            if gate is None or gate.due(now):
+                return True
+        return False
+
     def publish(self, message: Telemetry) -> None:
         """Queue a telemetry message for every client whose rate for its stream allows it.
 

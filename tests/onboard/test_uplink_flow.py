@@ -48,3 +48,16 @@ def test_queue_drops_oldest_droppable_first_then_oldest() -> None:
     for i in range(5):
         queue.push(QueueItem("event", f"e{i}", droppable=False))
     assert [queue.pop().text for _ in range(len(queue))] == ["e2", "e3", "e4"]
+
+
+def test_rate_gate_due_says_what_admit_would_and_consumes_nothing() -> None:
+    asked, twin = RateGate(20.0), RateGate(20.0)
+    times = [k * 0.013 for k in range(300)]
+    passed = 0
+    for t in times:
+        due = asked.due(t)
+        assert asked.due(t) == due  # asking twice changes nothing
+        admitted = asked.admit(t)
+        assert admitted == due
+        passed += admitted
+    assert passed == _admitted(twin, times)  # the same as a gate nobody asked

@@ -258,6 +258,21 @@ async def test_telemetry_rates_and_latest_cache(token_file: Path) -> None:
         assert isinstance(robot.latest[u.TelemetryKind.EVENT], u.Event)
 
 
+async def test_wants_tells_publishers_whether_a_message_would_go_out(token_file: Path) -> None:
+    async with running_server(token_file) as run:
+        assert not run.server.wants(u.TelemetryKind.POSE)  # nobody connected: build nothing
+        async with RobotClient(run.url, TOKEN):
+            await _wait_for(lambda: bool(run.server.clients))
+            now = asyncio.get_running_loop().time()
+            assert run.server.wants(u.TelemetryKind.POSE)
+            run.server.publish(_pose(now))
+            assert not run.server.wants(u.TelemetryKind.POSE)  # the 20 Hz gate just passed one
+            assert run.server.wants(u.TelemetryKind.SCAN)  # its own gate is untouched
+            assert run.server.wants(u.TelemetryKind.EVENT)  # events are not gated
+            await asyncio.sleep(0.06)
+            assert run.server.wants(u.TelemetryKind.POSE)
+
+
 def _view(cells: np.ndarray, version: int = 0) -> OccupancyView:  # type: ignore[type-arg]
     return OccupancyView(cells=cells.astype(np.int8), resolution_m=0.05, origin_x_m=-1.0,
                          origin_y_m=-2.0, version=version)  # fmt: skip

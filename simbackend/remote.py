@@ -208,11 +208,14 @@ class UsbBackendServer(threading.Thread):
             return [self._token(dev) for dev in backend.enumerate_devices()]
         if method.startswith("get_") and method.endswith("_descriptor"):
             return _plain(getattr(backend, method)(*args))
-        if buffer is not None:  # (typecode, bytes): transfers with a buffer argument
+        if buffer is not None:  # transfers: (typecode, bytes out) or (typecode, items in)
             typecode, data = buffer
-            buf = array.array(typecode, data)
+            reading = isinstance(data, int)
+            buf = array.array(
+                typecode, bytes(data * array.array(typecode).itemsize) if reading else data
+            )
             count = getattr(backend, method)(*args[:-1], buf, args[-1])
-            return count, buf.tobytes()
+            return count, buf.tobytes()[:count] if reading else b""
         result = getattr(backend, method)(*args)
         if method == "open_device":
             return self._token(result)
@@ -387,34 +390,40 @@ class RemoteUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
     # -- transfers ----------------------------------------------------------------------------
 
     def _transfer(
-        self, method: str, args: tuple[Any, ...], buff: array.array[Any], timeout: int
+        self,
+        method: str,
+        args: tuple[Any, ...],
+        buff: array.array[Any],
+        timeout: int,
+        *,
+        reading: bool,
     ) -> int:
-        count, data = self._request(
-            method, (*args, timeout), buffer=(buff.typecode, buff.tobytes())
-        )
-        view = memoryview(buff).cast("B")
-        view[: len(data)] = data
+        """Out: the buffer's bytes go over. In: only its size, and the bytes read come back."""
+        payload = (buff.typecode, len(buff) if reading else buff.tobytes())
+        count, data = self._request(method, (*args, timeout), buffer=payload)
+        if reading:
+            memoryview(buff).cast("B")[: len(data)] = data
         return int(count)
 
     def bulk_write(
         self, dev_handle: _Ref, ep: int, intf: int, data: array.array[Any], timeout: int
     ) -> int:
-        return self._transfer("bulk_write", (dev_handle, ep, intf), data, timeout)
+        return self._transfer("bulk_write", (dev_handle, ep, intf), data, timeout, reading=False)
 
     def bulk_read(
         self, dev_handle: _Ref, ep: int, intf: int, buff: array.array[Any], timeout: int
     ) -> int:
-        return self._transfer("bulk_read", (dev_handle, ep, intf), buff, timeout)
+        return self._transfer("bulk_read", (dev_handle, ep, intf), buff, timeout, reading=True)
 
     def intr_write(
         self, dev_handle: _Ref, ep: int, intf: int, data: array.array[Any], timeout: int
     ) -> int:
-        return self._transfer("intr_write", (dev_handle, ep, intf), data, timeout)
+        return self._transfer("intr_write", (dev_handle, ep, intf), data, timeout, reading=False)
 
     def intr_read(
         self, dev_handle: _Ref, ep: int, intf: int, buff: array.array[Any], timeout: int
     ) -> int:
-        return self._transfer("intr_read", (dev_handle, ep, intf), buff, timeout)
+        return self._transfer("intr_read", (dev_handle, ep, intf), buff, timeout, reading=True)
 
     def ctrl_transfer(
         self,
@@ -427,7 +436,11 @@ class RemoteUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
         timeout: int,
     ) -> int:
         return self._transfer(
-            "ctrl_transfer", (dev_handle, bmRequestType, bRequest, wValue, wIndex), data, timeout
+            "ctrl_transfer",
+            (dev_handle, bmRequestType, bRequest, wValue, wIndex),
+            data,
+            timeout,
+            reading=bool(bmRequestType & 0x80),  # device-to-host
         )
 
 

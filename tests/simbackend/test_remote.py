@@ -20,9 +20,11 @@ import serial
 import usb.core
 import usb.util
 
+from onboard.service import OnboardService
 from protocol import fpga as proto
 from protocol import rplidar
 from simbackend.devices.usbbackend import SimUsbBackend, UsbIdentity
+from simbackend.mission import MissionOptions, build_config
 from simbackend.remote import RemoteUsbBackend, RigProcess, UsbBackendServer
 
 VID, PID = 0x1209, 0x0042
@@ -227,9 +229,6 @@ def test_only_pyusb_backend_calls_are_served(
 def test_the_real_service_runs_against_a_rig_in_another_process(tmp_path: Path) -> None:
     """bench/service.py's arrangement: the production service, on an ordinary event loop,
     reaches the child's devices (ptys, USB over the socket), maps and gets joint states."""
-    from onboard.service import OnboardService
-    from simbackend.mission import MissionOptions, build_config
-
     token_file = tmp_path / "token"
     token_file.write_text("t" * 32 + "\n", encoding="utf-8")
     token_file.chmod(0o600)

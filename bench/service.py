@@ -13,11 +13,16 @@ loop for the interpreter lock. Reports:
   (t0 + k·period), from the service's own ``LoopStats``;
 - event-loop lag p99 (ms): how late a 50 ms sleep returns, the service's lag monitor;
 - the peer, in the same run: a bare asyncio loop in a subprocess with the same 50 Hz timer and
-  50 ms sleep, nothing else on it, so the machine's own jitter shows beside ours;
+  50 ms sleep, nothing else on it, at the same scheduling as ours, so the machine's own jitter
+  shows beside ours;
 - peak resident memory of this process (with ``--sim thread`` pybullet and the rig are in it,
   so it over-counts), and the onboard-only peak in a subprocess that builds the service with
   the default 50 m x 50 m map without importing pybullet or simbackend, feeds the SLAM scans
   and plans once.
+
+The service runs with the deployed configuration's ``service.realtime_priority``
+(``deploy/config.example.toml``: the loop's thread at SCHED_FIFO, its workers at normal
+priority, ``onboard.scheduling``); ``--realtime-priority 0`` runs it at normal priority.
 
 Goals (DESIGN §12, issue 7): p99 lateness <= 2 ms, lag <= 5 ms, onboard memory < 300 MB.
 Absolute times drift with the load of this shared machine: read ours beside the peer's.
@@ -25,6 +30,7 @@ Absolute times drift with the load of this shared machine: read ours beside the 
     .venv/bin/python bench/service.py                 # 60 s, scene "open"
     .venv/bin/python bench/service.py --duration 20   # shorter while developing
     .venv/bin/python bench/service.py --sim thread    # the rig in a thread of this process
+    .venv/bin/python bench/service.py --realtime-priority 0   # the loop at normal priority
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ import secrets
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +59,7 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from hostlink.client import RobotClient  # noqa: E402
-from onboard.config import OnboardConfig  # noqa: E402
+from onboard.config import OnboardConfig, load_config  # noqa: E402
 from onboard.service import LoopStats, OnboardService, new_event_loop  # noqa: E402
 from protocol.uplink import Role  # noqa: E402
 from simbackend.mission import MissionOptions, build_config  # noqa: E402
@@ -60,9 +67,12 @@ from simbackend.remote import RealtimeStepper, RigProcess  # noqa: E402
 from simbackend.rig import SimRig  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
 
+DEPLOYED_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "config.example.toml"
+
 PEER_CODE = r"""
 import asyncio, json, sys
 import numpy as np
+from onboard.scheduling import enter_realtime
 
 async def main(duration_s):
     loop = asyncio.get_running_loop()
@@ -86,10 +96,12 @@ async def main(duration_s):
         t.cancel()
     pct = lambda v, q: float(np.percentile(v, q) * 1e3) if v else float("nan")
     print(json.dumps({"p50_ms": pct(late, 50), "p99_ms": pct(late, 99),
-                      "lag_p99_ms": pct(lag, 99), "ticks": len(late)}))
+                      "lag_p99_ms": pct(lag, 99), "ticks": len(late),
+                      "scheduling": scheduling.describe()}))
 
 from onboard.service import new_event_loop  # the service's own loop factory
 
+scheduling, _ = enter_realtime(int(sys.argv[3]) or None)
 with asyncio.Runner(loop_factory=lambda: new_event_loop(sys.argv[2])) as runner:
     runner.run(main(float(sys.argv[1])))
 """
@@ -131,15 +143,18 @@ print(json.dumps({
 
 
 class _Recorded(collections.deque[float]):
-    """A bounded deque that also keeps every value appended to it (``everything``)."""
+    """A bounded deque that also keeps every value appended to it (``everything``) and the
+    monotonic time it was appended at (``times``)."""
 
     def __init__(self, maxlen: int | None) -> None:
         super().__init__(maxlen=maxlen)
         self.everything: list[float] = []
+        self.times: list[float] = []
 
     def append(self, value: float) -> None:
         super().append(value)
         self.everything.append(value)
+        self.times.append(time.monotonic())
 
 
 def _pct(values: Any, q: float) -> float:
@@ -182,6 +197,7 @@ async def _run_service(
         PEER_CODE,
         str(duration_s),
         config.service.event_loop_selector,
+        str(config.service.realtime_priority or 0),
         stdout=asyncio.subprocess.PIPE,
     )
     async with asyncio.TaskGroup() as tg:
@@ -196,6 +212,8 @@ async def _run_service(
         await svc_task
     peer_out, _ = await peer.communicate()
     stats = service.stats
+    t0 = lateness.times[0] if lateness.times else 0.0
+    worst = sorted(zip(lateness.everything, lateness.times, strict=True), reverse=True)[:5]
     pose = service.navigator.pose
     return {
         "scene": scene_name,
@@ -206,8 +224,10 @@ async def _run_service(
         "lateness_p99_ms": _pct(lateness.everything, 99),
         "lateness_max_ms": _pct(lateness.everything, 100),
         "lag_p99_ms": _pct(lag.everything, 99),
+        "worst_ticks": [(round(t - t0, 2), round(late * 1e3, 2)) for late, t in worst],
         "switch_interval_ms": config.service.gil_switch_interval_ms,
         "selector": config.service.event_loop_selector,
+        "scheduling": service.scheduling.describe(),
         "slam_updates": service.slam_updates,
         "plans": len(service.planning_times_s),
         "final_mode": service.navigator.mode.value,
@@ -262,6 +282,13 @@ def main(argv: list[str] | None = None) -> int:
         help="service.gil_switch_interval_ms for this run (default: the config's)",
     )
     parser.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=None,
+        help="service.realtime_priority: SCHED_FIFO priority of the loop's thread, 0 for "
+        f"normal priority (default: {DEPLOYED_CONFIG.relative_to(DEPLOYED_CONFIG.parents[1])}'s)",
+    )
+    parser.add_argument(
         "--sim",
         choices=("process", "thread"),
         default="process",
@@ -279,6 +306,11 @@ def main(argv: list[str] | None = None) -> int:
     overrides: dict[str, Any] = {}
     if args.switch_interval_ms is not None:
         overrides["service.gil_switch_interval_ms"] = args.switch_interval_ms
+    if args.realtime_priority is None:
+        args.realtime_priority = load_config(DEPLOYED_CONFIG, env={}).service.realtime_priority or 0
+    if not 0 <= args.realtime_priority <= 99:
+        parser.error("--realtime-priority must be 0 (normal priority) to 99")
+    overrides["service.realtime_priority"] = args.realtime_priority or None
     selector = args.selector or OnboardConfig().service.event_loop_selector
     overrides["service.event_loop_selector"] = selector
     if args.duration < 5.0:
@@ -346,7 +378,8 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
     print(
         f"service in real time, scene {args.scene}, {args.duration:.0f} s, pid {os.getpid()}, "
         f"thread switch interval {run['switch_interval_ms']:g} ms, "
-        f"selector {run['selector']} (the peer's too), simulation in "
+        f"selector {run['selector']} (the peer's too), control loop thread at "
+        f"{run['scheduling']} (the peer's: {peer.get('scheduling', '?')}), simulation in "
         + ("its own process" if args.sim == "process" else "a thread of this process")
     )
     print(f"{'':28s}{'ours':>10s}{'bare loop':>12s}{'goal':>8s}")
@@ -363,6 +396,10 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
         f"{peer.get('lag_p99_ms', math.nan):12.3f}{'<= 5':>8s}"
     )
     print(f"control lateness max {run['lateness_max_ms']:.1f} ms, overruns {run['overruns']}")
+    print(
+        "worst ticks (s into the run: ms late): "
+        + ", ".join(f"{t:.1f}: {ms:.1f}" for t, ms in run["worst_ticks"])
+    )
     print(
         f"ticks {run['ticks']}, SLAM updates {run['slam_updates']}, plans {run['plans']}, "
         f"moved {run['moved_m']:.2f} m, final mode {run['final_mode']}"

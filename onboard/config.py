@@ -85,6 +85,14 @@ class ServiceConfig(_Section):
         "(Python's default is 5 ms): how long a worker thread running Python code (SLAM, "
         "planning) can hold the control loop off",
     )
+    realtime_priority: int | None = Field(
+        None,
+        ge=1,
+        le=99,
+        description="run the event loop's thread (the control loop, the drivers, the head "
+        "stabiliser) at SCHED_FIFO with this priority, the worker threads at normal priority; "
+        "None: normal priority. A refused priority (no LimitRTPRIO) is logged, not fatal",
+    )
     event_loop_selector: Literal["select", "poll", "epoll"] = Field(
         "select",
         description="the event loop's I/O selector: select() wakes the control loop to the "

@@ -53,6 +53,7 @@ from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.planning import Planner
 from onboard.robotport import RobotAdapter
+from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
 from onboard.slam import HectorSlam, SlamUpdate
 from onboard.uplink import UplinkServer
@@ -170,8 +171,15 @@ class OnboardService:
         self._shutdown = asyncio.Event()
         self._plan_wakeup = asyncio.Event()
         self._imu_for_slam: list[ImuSample] = []
-        self._slam_pool = ThreadPoolExecutor(1, thread_name_prefix="slam")
-        self._plan_pool = ThreadPoolExecutor(1, thread_name_prefix="plan")
+        # Workers start at normal priority even when the loop's thread runs at real-time
+        # priority (they inherit it from the thread that creates them): onboard.scheduling.
+        self._slam_pool = ThreadPoolExecutor(
+            1, thread_name_prefix="slam", initializer=normal_scheduling
+        )
+        self._plan_pool = ThreadPoolExecutor(
+            1, thread_name_prefix="plan", initializer=normal_scheduling
+        )
+        self.scheduling = Scheduling("normal")
         self._estop_sent = False
         self._want_estop = False
         self._battery_warned = False
@@ -208,6 +216,10 @@ class OnboardService:
         # 5 ms default showed as control lateness). Process-wide, so restored on the way out.
         switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(self.config.service.gil_switch_interval_ms / 1000.0)
+        # The loop's thread at SCHED_FIFO when configured (onboard.scheduling: why, and what
+        # a refusal does); restored on the way out, as the loop's thread is the caller's.
+        self.scheduling, restore_scheduling = enter_realtime(self.config.service.realtime_priority)
+        log.info("control loop thread: %s", self.scheduling.describe())
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.lidar.run(), name="lidar")
@@ -229,6 +241,7 @@ class OnboardService:
         finally:
             self._slam_pool.shutdown(wait=True)
             self._plan_pool.shutdown(wait=True)
+            restore_scheduling()
             sys.setswitchinterval(switch_interval)
 
     def install_signals(self) -> None:
@@ -508,7 +521,7 @@ class OnboardService:
         directory = self.config.service.state_directory / "maps"
         directory.mkdir(parents=True, exist_ok=True)
         yaml_path = directory / f"{name or 'map'}.yaml"
-        await loop.run_in_executor(None, save_map, view, yaml_path)
+        await loop.run_in_executor(self._slam_pool, save_map, view, yaml_path)
         return yaml_path
 
     def _ready_to_announce(self, running_s: float) -> bool:
@@ -528,6 +541,8 @@ class OnboardService:
         parts = []
         for h in (self.lidar.health(), self.imu.health(), self.fpga.health()):
             parts.append(f"{h.device} {h.state.value}")
+        if self.scheduling.refused:
+            parts.append(f"control loop at {self.scheduling.describe()}")
         return ", ".join(parts)
 
 

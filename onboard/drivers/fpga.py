@@ -58,6 +58,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from onboard.datatypes import JointReading
 from onboard.drivers.health import Backoff, DeviceHealth, DeviceState, HealthTracker
+from onboard.scheduling import normal_scheduling
 from protocol import fpga as link
 
 _READ_SIZE_BYTES = 512  # one high-speed bulk packet: every v1 frame fits
@@ -255,7 +256,10 @@ class FpgaDriver:
     async def run(self) -> None:
         """Connect, serve commands, reconnect on failure; runs until cancelled."""
         loop = asyncio.get_running_loop()
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fpga-usb")
+        # normal_scheduling: the thread must not inherit the loop's real-time priority.
+        self._executor = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="fpga-usb", initializer=normal_scheduling
+        )
         first = True
         try:
             while True:

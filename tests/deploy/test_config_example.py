@@ -14,7 +14,10 @@ from onboard.config import OnboardConfig, load_config
 EXAMPLE = Path(__file__).resolve().parents[2] / "deploy" / "config.example.toml"
 # Keys whose value in the example differs from the built-in default, each marked in the file
 # with a "differs from the default" comment on the line above it.
-DOCUMENTED_DIFFERENCES = {"uplink.token_file": "/etc/snake-onboard/secrets/token"}
+DOCUMENTED_DIFFERENCES = {
+    "service.realtime_priority": 20,
+    "uplink.token_file": "/etc/snake-onboard/secrets/token",
+}
 
 
 def model_keys(model: type[BaseModel], prefix: str = "") -> set[str]:

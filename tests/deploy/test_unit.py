@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from onboard.config import DEFAULT_CONFIG_PATH, STATE_DIRECTORY_ENV, ServiceConfig
+from onboard.config import DEFAULT_CONFIG_PATH, STATE_DIRECTORY_ENV, ServiceConfig, load_config
 
 UNIT = Path(__file__).resolve().parents[2] / "deploy" / "snake-onboard.service"
 
@@ -40,6 +40,17 @@ def test_hardening_still_allows_serial_and_usb() -> None:
     assert {"char-ttyUSB rw", "char-ttyACM rw", "char-usb_device rw"} <= set(d["DeviceAllow"])
     assert set(d["SupplementaryGroups"][0].split()) >= {"dialout", "plugdev"}
     assert d["ProtectSystem"] == ["strict"]
+
+
+def test_the_unit_lets_the_deployed_config_take_its_realtime_priority() -> None:
+    """An unprivileged user may take SCHED_FIFO up to RLIMIT_RTPRIO (onboard.scheduling)."""
+    d = directives()
+    example = load_config(UNIT.parent / "config.example.toml", env={})
+    priority = example.service.realtime_priority
+    assert priority is not None, "the deployed config runs the control loop at SCHED_FIFO"
+    assert d["RestrictRealtime"] == ["no"]
+    assert int(d["LimitRTPRIO"][0]) >= priority
+    assert "CPUSchedulingPolicy" not in d, "a unit-wide policy would raise the workers too"
 
 
 def test_the_state_directory_matches_the_configuration() -> None:

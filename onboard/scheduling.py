@@ -4,9 +4,9 @@ Why: the 50 Hz control loop, the drivers' reads and the head stabiliser all run 
 loop's thread, and on the robot's 2-core computer that thread shares the cores with the SLAM
 and planning workers, the FPGA's USB thread and every other process. Under Linux's normal
 scheduler (SCHED_OTHER) a timer that fires while both cores are busy waits its turn behind
-them: ``bench/service.py`` measured control-loop lateness p99 of 2.5–3.5 ms that way. With
-the loop's thread at SCHED_FIFO the kernel runs it the moment its timer fires (0.65–0.82 ms
-p99 in the same benchmark; the figures are in bench/README.md).
+them: ``bench/service.py`` measured control-loop lateness p99 of 1.4–3.5 ms that way. With
+the loop's thread at SCHED_FIFO the kernel runs it the moment its timer fires: 0.35–1.90 ms
+p99 over twelve runs of the same benchmark (README.md, component figures).
 
 Only the event loop's thread is raised. A Linux thread inherits the policy of the thread that
 creates it, and the service's worker pools create their threads from the loop's thread, so

@@ -177,7 +177,8 @@ async def _watch(client: RobotClient, args: argparse.Namespace, out: TextIO) -> 
     try:
         while t_end is None or loop.time() < t_end:
             with contextlib.suppress(HostlinkError, TimeoutError):
-                meter.latency(await asyncio.wait_for(client.ping(), args.timeout))
+                async with asyncio.timeout(args.timeout):
+                    meter.latency(await client.ping())
             status = client.latest.get(TelemetryKind.STATUS)
             pose = client.latest.get(TelemetryKind.POSE)
             lines = (

@@ -216,7 +216,9 @@ class RobotClient:
 
     async def wait_connected(self, timeout_s: float) -> None:
         """Wait until the link is up (after a reconnect); raises TimeoutError."""
-        await asyncio.wait_for(self._connected.wait(), timeout_s)
+        # asyncio.timeout, not wait_for: Python 3.11's wait_for can lose a cancellation
+        async with asyncio.timeout(timeout_s):
+            await self._connected.wait()
 
     async def _open_with_retries(self) -> None:
         delay_s = self._retry_delay_s
@@ -252,7 +254,8 @@ class RobotClient:
         try:
             hello = Hello(token=self._token, role=self.role, client_name=self._name[:64])
             await ws.send(encode_message(hello))
-            raw = await asyncio.wait_for(ws.recv(), self._open_timeout_s)
+            async with asyncio.timeout(self._open_timeout_s):
+                raw = await ws.recv()
             reply = parse_server_message(raw, max_bytes=self._max_bytes)
         except ConnectionClosed as exc:
             await ws.close()
@@ -391,7 +394,8 @@ class RobotClient:
         self._pending[command_id] = future
         try:
             await self._ws.send(encode_message(msg))
-            ack = await asyncio.wait_for(future, self._command_timeout_s)
+            async with asyncio.timeout(self._command_timeout_s):
+                ack = await future
         except ConnectionClosed:
             raise ConnectionLost("the link to the robot dropped") from None
         finally:

@@ -111,10 +111,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
             runner.run(main())
     except KeyboardInterrupt:
         return 130
-    except OSError as exc:
+    except (ConfigError, OSError) as exc:
         print(f"snake-onboard: {exc}", file=sys.stderr)
         return 1
+    except BaseExceptionGroup as group:
+        # The service's TaskGroup wraps what a task raised: a token file that is not secret
+        # (ConfigError) or a port already taken (OSError) is a one-line error, as above;
+        # anything else is a bug and keeps its traceback.
+        startup, rest = group.split((ConfigError, OSError))
+        if startup is None or rest is not None:
+            raise
+        for leaf in _leaves(startup):
+            print(f"snake-onboard: {leaf}", file=sys.stderr)
+        return 1
     return 0
+
+
+def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
+    out: list[BaseException] = []
+    for exc in group.exceptions:
+        out.extend(_leaves(exc) if isinstance(exc, BaseExceptionGroup) else [exc])
+    return out
 
 
 def _cmd_slam_replay(argv: Sequence[str]) -> int:

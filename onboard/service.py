@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from onboard.aio import wait_for
 from onboard.config import OnboardConfig
 from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
@@ -256,13 +257,13 @@ class OnboardService:
         self.navigator.stop(t, "shutting down")
         if self.config.service.save_map_on_exit:
             try:
-                self.map_saved_to = await asyncio.wait_for(self.save_map("shutdown"), 1.5)
+                self.map_saved_to = await wait_for(self.save_map("shutdown"), 1.5)
             except Exception as exc:  # the map save must never block the shutdown
                 log.error("map save at shutdown failed: %s", exc)
         # hold the posture we had: the last targets once more, then the loops stop
         if self._last_targets_rad:
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(self.fpga.send_targets(self._last_targets_rad, 0.1), 0.3)
+                await wait_for(self.fpga.send_targets(self._last_targets_rad, 0.1), 0.3)
 
     def _uplink_started(self, port: int) -> None:
         self.bound_port = port
@@ -317,7 +318,7 @@ class OnboardService:
         vanishing device must not hold back the next ticks' (which supersede it anyway), or
         the FPGA's watchdog starves after a reconnect."""
         with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(command, 2.0 / self.config.service.control_rate_hz)
+            await wait_for(command, 2.0 / self.config.service.control_rate_hz)
 
     async def _fpga_sender(self) -> None:
         """Hands the newest joint targets to the FPGA driver; e-stop goes first, at once.

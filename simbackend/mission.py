@@ -30,6 +30,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from hostlink.client import CommandError, RobotClient
+from onboard.aio import wait_for
 from onboard.config import OnboardConfig, config_from_mapping
 from onboard.datatypes import OccupancyView, Path
 from onboard.navigator import Mode
@@ -245,9 +246,7 @@ async def _drive(
                     f"time limit reached on goal {i + 1} in mode {service.navigator.mode.value}"
                 )
             try:
-                msg = await asyncio.wait_for(
-                    anext(events), timeout=min(remaining, PROGRESS_EVERY_S)
-                )
+                msg = await wait_for(anext(events), min(remaining, PROGRESS_EVERY_S))
             except TimeoutError:
                 pose = service.navigator.pose
                 say(
@@ -307,7 +306,7 @@ async def _follow(
         if remaining <= 1e-3:
             return ""
         try:
-            msg = await asyncio.wait_for(anext(events), timeout=min(remaining, PROGRESS_EVERY_S))
+            msg = await wait_for(anext(events), min(remaining, PROGRESS_EVERY_S))
         except TimeoutError:
             say(f"t={loop.time():7.1f}s following, mode={service.navigator.mode.value}")
             continue

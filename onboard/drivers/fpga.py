@@ -56,6 +56,7 @@ import usb.core
 import usb.util
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from onboard.aio import wait_for
 from onboard.datatypes import JointReading
 from onboard.drivers.health import Backoff, DeviceHealth, DeviceState, HealthTracker
 from onboard.scheduling import normal_scheduling
@@ -301,7 +302,7 @@ class FpgaDriver:
             self._fail_pending()
             device, self._device = self._device, None
             with contextlib.suppress(Exception):
-                await asyncio.wait_for(
+                await wait_for(
                     loop.run_in_executor(self._executor, self._release_sync, device),
                     self.params.exchange_timeout_s,
                 )
@@ -389,7 +390,7 @@ class FpgaDriver:
         data = link.encode(frame)
         expect_info = isinstance(frame, link.Ping)
         try:
-            result = await asyncio.wait_for(
+            result = await wait_for(
                 loop.run_in_executor(
                     self._executor, self._exchange_sync, data, frame.sequence, expect_info
                 ),
@@ -530,9 +531,7 @@ class FpgaDriver:
             dev.clear_halt(endpoint)
 
     def _usb(self, loop: asyncio.AbstractEventLoop, func: Callable[[], Any]) -> Any:
-        return asyncio.wait_for(
-            loop.run_in_executor(self._executor, func), self.params.exchange_timeout_s
-        )
+        return wait_for(loop.run_in_executor(self._executor, func), self.params.exchange_timeout_s)
 
     # -- command queue ---------------------------------------------------------------------
 
@@ -552,7 +551,7 @@ class FpgaDriver:
         # The serving task always resolves the future; the bound is a second line of defence.
         bound_s = self.params.exchange_timeout_s * (2 + len(self._urgent))
         try:
-            return await asyncio.wait_for(asyncio.shield(cmd.future), bound_s)
+            return await wait_for(asyncio.shield(cmd.future), bound_s)
         except TimeoutError:
             return None
 

@@ -33,6 +33,7 @@ from pydantic import JsonValue
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 
+from onboard.aio import wait_for
 from onboard.datatypes import OccupancyView
 from onboard.errors import (
     CommandRejected,
@@ -314,7 +315,7 @@ class UplinkServer:
     async def _handshake(self, ws: ServerConnection) -> _Client | None:
         p = self.params
         try:
-            raw = await asyncio.wait_for(ws.recv(), p.hello_timeout_s)
+            raw = await wait_for(ws.recv(), p.hello_timeout_s)
         except TimeoutError:
             self._handshake_failures += 1
             await ws.close(CloseCode.HELLO_TIMEOUT, f"no hello within {p.hello_timeout_s:g} s")
@@ -518,7 +519,7 @@ class UplinkServer:
         try:
             result = self._robot.handle_command(msg, client=client.info)
             if inspect.isawaitable(result):
-                result = await asyncio.wait_for(result, self.params.command_timeout_s)
+                result = await wait_for(result, self.params.command_timeout_s)
         except CommandRejected as exc:
             return Error(id=msg.id, code=_wire_code(exc), message=exc.reason[:1000] or msg.type)
         except TimeoutError:

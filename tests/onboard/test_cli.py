@@ -79,6 +79,34 @@ def test_run_refuses_a_bad_configuration_before_starting(
     assert "uplink.port" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("problem", ["token readable by others", "port taken"])
+def test_run_fails_in_one_line_when_the_uplink_cannot_start(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], problem: str
+) -> None:
+    """Errors found once the service runs (inside its TaskGroup) read like a bad config."""
+    import socket
+
+    token = tmp_path / "token"
+    token.write_text("t" * 32 + "\n", encoding="utf-8")
+    token.chmod(0o644 if problem == "token readable by others" else 0o600)
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1] if problem == "port taken" else 0
+        path = tmp_path / "config.toml"
+        path.write_text(
+            f'[service]\nstate_directory = "{tmp_path / "state"}"\n'
+            f'[uplink]\nhost = "127.0.0.1"\nport = {port}\ntoken_file = "{token}"\n',
+            encoding="utf-8",
+        )
+        assert main(["run", "--config", str(path)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.startswith("snake-onboard: ")]
+    expected = "chmod 600" if problem == "token readable by others" else "address already in use"
+    assert len(lines) == 1 and expected in lines[0].lower(), err
+
+
 def test_the_installed_entry_point_exits_non_zero(tmp_path: Path) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[service]\ncontrol_rate_hz = 0\n", encoding="utf-8")

@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import os
 import socket
+from collections import deque
+
+SENT_KEPT = 64
 
 
 class Notifier:
@@ -17,7 +20,10 @@ class Notifier:
 
     def __init__(self, address: str | None = None) -> None:
         self._address = address if address is not None else os.environ.get("NOTIFY_SOCKET")
-        self.sent: list[str] = []
+        # The last messages sent (tests, diagnostics): bounded, as the service pings the
+        # watchdog every second for as long as it runs. ``count`` counts them all.
+        self.sent: deque[str] = deque(maxlen=SENT_KEPT)
+        self.count = 0
         self.errors = 0
 
     @property
@@ -41,6 +47,7 @@ class Notifier:
             self.errors += 1
             return False
         self.sent.append("\n".join(fields))
+        self.count += 1
         return True
 
     def ready(self, status: str) -> bool:

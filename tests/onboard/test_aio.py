@@ -65,10 +65,11 @@ def test_the_fpga_driver_ends_when_cancelled_as_a_usb_job_finishes() -> None:
         driver = FpgaDriver(backend=object())
         driver._open_sync = slow_open  # type: ignore[method-assign]
         task = asyncio.create_task(driver.run())
-        while not inside.is_set():
-            await asyncio.sleep(0.001)
+        assert await asyncio.to_thread(inside.wait, 5.0)
         release.set()
-        time.sleep(0.2)  # the worker finishes and queues its result before the loop runs on
+        # Block the loop on purpose: the worker finishes and queues its result, so the cancel
+        # below lands in the same loop iteration as the USB job's completion.
+        time.sleep(0.2)  # noqa: ASYNC251
         task.cancel()
         done, _ = await asyncio.wait([task], timeout=3.0)
         if not done:  # the old code ran on: stop it for good before failing

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from onboard.sdnotify import Notifier, watchdog_interval_s
+from onboard.sdnotify import SENT_KEPT, Notifier, watchdog_interval_s
 
 
 @pytest.fixture
@@ -36,13 +36,26 @@ def test_every_message_is_one_datagram_of_newline_separated_fields(
     assert sock.recv(4096) == b"STATUS=fpga running"
     assert n.stopping()
     assert sock.recv(4096) == b"STOPPING=1\nSTATUS=stopping"
-    assert n.sent == [
+    assert list(n.sent) == [
         "READY=1\nSTATUS=lidar running, imu running, fpga unplugged",
         "WATCHDOG=1",
         "STATUS=fpga running",
         "STOPPING=1\nSTATUS=stopping",
     ]
     assert n.errors == 0
+
+
+def test_a_service_running_for_days_keeps_only_the_last_messages(
+    notify_socket: tuple[socket.socket, str],
+) -> None:
+    """One WATCHDOG=1 a second for as long as the robot runs: the record is bounded."""
+    sock, address = notify_socket
+    n = Notifier(address)
+    for k in range(SENT_KEPT * 3):
+        assert n.status(f"tick {k}")
+        sock.recv(64)
+    assert n.count == SENT_KEPT * 3
+    assert list(n.sent) == [f"STATUS=tick {k}" for k in range(SENT_KEPT * 2, SENT_KEPT * 3)]
 
 
 def test_an_abstract_address_starts_with_at() -> None:
@@ -68,14 +81,14 @@ def test_without_notify_socket_every_call_is_a_no_op(monkeypatch: pytest.MonkeyP
     n = Notifier()
     assert not n.enabled
     assert not n.ready("x") and not n.watchdog() and not n.stopping()
-    assert n.sent == [] and n.errors == 0
+    assert not n.sent and n.count == 0 and n.errors == 0
 
 
 def test_a_vanished_socket_is_counted_never_raised(tmp_path: Path) -> None:
     n = Notifier(str(tmp_path / "nobody-listens"))
     assert not n.watchdog()
     assert not n.ready("x")
-    assert n.errors == 2 and n.sent == []
+    assert n.errors == 2 and not n.sent and n.count == 0
 
 
 def test_watchdog_interval_is_half_of_watchdog_usec(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -229,7 +229,7 @@ async def _run_service(
         "selector": config.service.event_loop_selector,
         "scheduling": service.scheduling.describe(),
         "slam_updates": service.slam_updates,
-        "plans": len(service.planning_times_s),
+        "plans": service.plans_done,
         "final_mode": service.navigator.mode.value,
         "fpga": {
             k: service.fpga.health().counters[k]

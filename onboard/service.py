@@ -188,7 +188,9 @@ class OnboardService:
         self._imu_yaw_history: deque[tuple[float, float]] = deque(maxlen=400)
         self.map_saved_to: FsPath | None = None
         self.slam_updates = 0
-        self.planning_times_s: list[float] = []
+        # The last plans' times (bounded: the robot may replan for hours); plans_done counts all.
+        self.planning_times_s: deque[float] = deque(maxlen=10_000)
+        self.plans_done = 0
         # (scan stamp, SLAM pose) of recent updates, for evaluation against ground truth
         self.slam_history: deque[tuple[float, Pose2D]] = deque(maxlen=200_000)
         self.pose_covariance: list[float] = [0.0] * 9
@@ -426,6 +428,7 @@ class OnboardService:
                 self._plan_pool, self.planner.plan, view, req.start, req.goal
             )
             self.planning_times_s.append(result.planning_time_s)
+            self.plans_done += 1
             self.navigator.on_plan_result(req.request_id, result, loop.time())
             self._plan_wakeup.set()
 

@@ -36,6 +36,8 @@ def test_service_starts_reports_ready_plans_and_arrives(tmp_path: Path) -> None:
 
     # it mapped: the walls around the start are in the map
     assert svc.slam_updates > 50
+    assert svc.plans_done >= 1 and list(svc.planning_times_s)[-1] > 0.0
+    assert len(svc.planning_times_s) == svc.plans_done  # the record is bounded, not short
     view = svc.view
     assert view is not None
     assert np.count_nonzero(view.cells == 100) > 50

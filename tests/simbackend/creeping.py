@@ -40,6 +40,27 @@ def creeping_targets(
     ]
 
 
+def creep_step(
+    world: SimWorld,
+    *,
+    amplitude_deg: float = 30.0,
+    omega_t_radps: float = 2.0,
+    omega_n_rad: float = math.pi / 4.0,
+    yaw_offset_deg: float = 0.0,
+) -> None:
+    """Set the creeping gait's targets for the world's current time and take one step."""
+    world.set_joint_targets(
+        creeping_targets(
+            world.time_s,
+            amplitude_rad=math.radians(amplitude_deg),
+            omega_t_radps=omega_t_radps,
+            omega_n_rad=omega_n_rad,
+            yaw_offset_rad=math.radians(yaw_offset_deg),
+        )
+    )
+    world.step()
+
+
 def flat_scene(size_m: float = 20.0) -> Scene:
     """A wall-less square floor with the head at its centre, heading +x."""
     c = size_m / 2.0
@@ -72,20 +93,16 @@ def run_gait(
     sample_every: int = 24,
 ) -> Trace:
     """Drive ``world`` open loop for ``duration_s`` and sample the head every few steps."""
-    a, u = math.radians(amplitude_deg), math.radians(yaw_offset_deg)
     times, pos, rpy, joints = [], [], [], []
     steps = round(duration_s / world.dt_s)
     for k in range(steps):
-        world.set_joint_targets(
-            creeping_targets(
-                world.time_s,
-                amplitude_rad=a,
-                omega_t_radps=omega_t_radps,
-                omega_n_rad=omega_n_rad,
-                yaw_offset_rad=u,
-            )
+        creep_step(
+            world,
+            amplitude_deg=amplitude_deg,
+            omega_t_radps=omega_t_radps,
+            omega_n_rad=omega_n_rad,
+            yaw_offset_deg=yaw_offset_deg,
         )
-        world.step()
         if k % sample_every == 0 or k == steps - 1:
             hs = world.head_state()
             times.append(world.time_s)

@@ -23,7 +23,7 @@ from simbackend.scenes import (
     load_scene,
 )
 from simbackend.world import LidarCaster, SimWorld
-from tests.simbackend.creeping import creeping_targets, flat_scene, run_gait
+from tests.simbackend.creeping import creep_step, flat_scene, run_gait
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -85,16 +85,7 @@ def test_captured_beams_cast_later_in_one_go_equal_casts_at_each_step(caster: Li
         expected, shots = [], []
         for k in range(60):
             for w in (now, later):
-                w.set_joint_targets(
-                    creeping_targets(
-                        w.time_s,
-                        amplitude_rad=math.radians(30.0),
-                        omega_t_radps=2.0,
-                        omega_n_rad=math.pi / 4.0,
-                        yaw_offset_rad=0.0,
-                    )
-                )
-                w.step()
+                creep_step(w)
             angles = np.arange(k * 67, (k + 1) * 67) * (2.0 * math.pi / 1600.0)
             expected.append(now.cast_lidar(angles))
             shots.append(later.capture_lidar(angles))
@@ -199,16 +190,7 @@ def test_specific_force_averages_to_gravity_while_creeping() -> None:
     with SimWorld(flat_scene()) as w:
         forces = []
         for _ in range(round(6.0 / w.dt_s)):
-            w.set_joint_targets(
-                creeping_targets(
-                    w.time_s,
-                    amplitude_rad=math.radians(30.0),
-                    omega_t_radps=2.0,
-                    omega_n_rad=math.pi / 4.0,
-                    yaw_offset_rad=0.0,
-                )
-            )
-            w.step()
+            creep_step(w)
             if w.time_s > 2.9:  # after the ramp, over whole gait periods (pi s)
                 hs = w.head_state()
                 _, rot = w.lidar_pose()
@@ -251,16 +233,7 @@ def test_same_seed_gives_identical_trajectories_and_worlds_do_not_interfere() ->
         logs: list[list[FloatArray]] = [[] for _ in worlds]
         for _ in range(round(seconds / worlds[0].dt_s)):
             for w, log in zip(worlds, logs, strict=True):
-                w.set_joint_targets(
-                    creeping_targets(
-                        w.time_s,
-                        amplitude_rad=math.radians(30.0),
-                        omega_t_radps=2.0,
-                        omega_n_rad=math.pi / 4.0,
-                        yaw_offset_rad=math.radians(10.0),
-                    )
-                )
-                w.step()
+                creep_step(w, yaw_offset_deg=10.0)
                 log.append(np.concatenate([w.head_state().position_m, w.joint_angles()]))
         return logs
 

@@ -14,7 +14,7 @@ more often and then holds u between updates. ``e_dot`` is the first-order low-pa
 finite difference of e (time constant ``derivative_tau_s``).
 
 Improvements, each switchable (0 / None disables it; the defaults are our best configuration
-from ``bench/tracking.py``: k_p 0.05, slew limit 2 deg/s, u_lim 20 deg, integral LOS 3; the
+from ``bench/tracking.py``: k_p 0.05, slew limit 2 deg/s, u_lim 30 deg, integral LOS 3; the
 paper's own values are k_p 0.05, k_d 0.02 s, 15 deg, 10 Hz with every extension off):
 
 * ``proportional_gain``: a direct term ``k_e * e`` added outside the accumulator (the paper's
@@ -54,10 +54,12 @@ class SteeringParams(BaseModel):
         0.05, ge=0.0, description="incremental gain on the heading error, per update"
     )
     k_d_s: float = Field(0.02, ge=0.0, description="incremental gain on its rate, seconds")
-    # 20 deg: the planner's heading-aligned start arcs go down to 0.35-0.6 m radius, which
-    # u = 15 deg cannot hold (rooms scene: 30 cm off the path); at w_n = 1.0 rad the head
-    # roll stays at ~3 deg p95 up to |u| = 20 deg (docs/control.md)
-    u_lim_deg: float = Field(20.0, gt=0.0, le=60.0, description="|u| limit, degrees")
+    # 30 deg: the planner's arcs go down to its 0.35 m floor. Held for long, the body with
+    # the default gait turns on a 0.47 m radius at u = 20 deg, 0.34 m at 25 and 0.30 m at
+    # 30 (open loop, docs/control.md "Steering limit"): at 20 the steering saturated in a
+    # turn-around on a 0.35-0.42 m arc and the head drifted 17-34 cm out. Max head roll
+    # 5.7 deg at u = 30 (the roll guard trips at 15)
+    u_lim_deg: float = Field(30.0, gt=0.0, le=60.0, description="|u| limit, degrees")
     rate_hz: float = Field(10.0, gt=0.0, le=1000.0, description="update rate of the law")
     u_rate_limit_dps: float | None = Field(
         2.0, gt=0.0, description="|du/dt| limit, deg/s (None = the paper's, unlimited)"

@@ -2,11 +2,13 @@
 
 Lengths in metres, angles in radians, times in seconds. Defaults: the body half-width of the
 16-module snake (0.065 m modules, half-width ~0.045 m) plus a margin gives ~0.2 m of inflation;
-the creeping gait turns with a ~1 m radius at u = 10° and ~0.33 m at u = 20° (DESIGN §7), so the
-curve aims for 1 m and never goes below the floor. The costmap window's pad (1.5 m) leaves room
-round the known map for the inflation (0.2 m), the widest clearance tier (0.15 m) and a 1 m arc;
-wider pads only add unknown space for the trees to wander in (3 m: 1.2-1.4x the CPU time on the
-scene views of bench/planning.py, and one 11 m detour round the outside of the cluttered arena).
+the creeping gait holds a turn of ~1.1 m radius at u = 12°, 0.47 m at 20° and 0.30 m at 30° (the
+steering's limit; docs/control.md "Steering limit"), so the curve aims for 1 m and never goes
+below the 0.35 m floor, which the steering can hold for a whole turn-around. The costmap window's
+pad (1.5 m) leaves room round the known map for the inflation (0.2 m), the widest clearance tier
+(0.15 m) and a 1 m arc; wider pads only add unknown space for the trees to wander in (3 m:
+1.2-1.4x the CPU time on the scene views of bench/planning.py, and one 11 m detour round the
+outside of the cluttered arena).
 """
 
 from __future__ import annotations

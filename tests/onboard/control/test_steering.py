@@ -134,7 +134,8 @@ def test_an_integral_wound_up_near_the_path_unwinds_once_the_head_is_out_of_the_
         pd.step(t, 0.0, cross_track_m=0.035)
     wound = pd._xt_integral_ms
     assert wound > 0.0
-    for _ in range(300):
+    # 40 s: the slew limit (2 deg/s) takes 30 s from one limit to the other
+    for _ in range(400):
         t += 0.1
         u = pd.step(t, 0.45, cross_track_m=-0.20)
     assert pd._xt_integral_ms == pytest.approx(0.0)  # unwound down to zero, not through it

@@ -48,6 +48,13 @@ class PlannerParams(BaseModel):
         description="extra clearance first asked of the corner path so the arcs have room; "
         "halved, then dropped, when no route or no smooth curve exists with it",
     )
+    turn_swing_m: float = Field(
+        0.15,
+        ge=0.0,
+        description="extra room every arc keeps on its outer side, where the body runs in a "
+        "turn (its mid-section up to 0.2 m outside the head's path); dropped where no curve "
+        "has it",
+    )
     min_turning_radius_m: float = Field(1.0, gt=0.0, description="the radius the curve aims for")
     min_turning_radius_floor_m: float = Field(
         0.35, gt=0.0, description="the tightest radius accepted where 1 m does not fit"

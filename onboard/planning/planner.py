@@ -2,10 +2,13 @@
 
 Pure and synchronous; run it in a worker (DESIGN §4: CPU time there costs no simulated time).
 ``plan`` tries clearance tiers: first the route is asked to keep ``smoothing_margin_m`` of
-extra clearance (room for the arcs), then half of it, then none; last, where a squeeze
-leaves no room for any arc, the curve of that route may use half of ``margin_m`` (the body
-half-width is never given up). The first tier whose route smooths into a collision-free
-curve wins; ``stats.clearance_margin_m`` says which (negative: margin given up).
+extra clearance (room for the arcs), then half of it, then none; each route's curve is tried
+first with every arc keeping ``turn_swing_m`` more room on its outer side (where the body runs
+in a turn), then without it. Last, where a squeeze leaves no room for any arc, the curve of
+the taut route may use half of ``margin_m`` (the body half-width is never given up). The
+first tier whose route smooths into a collision-free curve wins; ``stats.clearance_margin_m``
+says which (negative: margin given up) and ``stats.turn_swing_m`` whether the arcs kept
+their outer room.
 The result is fixed by the seed and the iteration budget; ``time_budget_s`` (measured with
 ``time.perf_counter``) only cuts a search short as a safety net, and then ``stats.timed_out``
 says so.
@@ -112,8 +115,8 @@ class Planner:
         # Where no lattice route smooths (a gap too narrow for any arc), RRT-Connect's routes
         # are tried through the same tiers: another route class may take arcs.
         searches = [p.algorithm] + (["rrt_connect"] if p.algorithm == "lattice" else [])
-        tiers = [(a, k, t) for a in searches for k, t in enumerate(self._tiers())]
-        for algorithm, k, (margin, smooth_margin) in tiers:
+        tiers = [(a, *t) for a in searches for t in self._tiers()]
+        for algorithm, k, margin, smooth_margin, swing_m in tiers:
             attempts += 1
             route = routes.get((algorithm, margin))
             if route is None:
@@ -150,8 +153,13 @@ class Planner:
                 radius=p.min_turning_radius_m / res,
                 floor=p.min_turning_radius_floor_m / res,
                 spacing=p.curve_spacing_m / res,
+                swing=swing_m / res,
             )
             if curve is None:
+                continue
+            if swing_m > 0.0 and p.heading_lead_in and not curve.heading_aligned:
+                # no lead-in keeps the arcs' outer room; the next tier, the same route without
+                # it, may have one (the robot cannot turn on the spot to a first edge)
                 continue
             corners = route.points
             tight = curve.lead_in_radius < p.min_turning_radius_m / res - 1e-9
@@ -165,6 +173,7 @@ class Planner:
                     start,
                     (gx, gy),
                     margin,
+                    swing_m,
                     curve,
                     seed,
                     k,
@@ -185,6 +194,7 @@ class Planner:
                 attempts=attempts,
                 timed_out=timed_out,
                 clearance_margin_m=margin if smooth_margin >= 0.0 else smooth_margin,
+                turn_swing_m=swing_m,
                 min_radius_m=curve.min_radius * res,
                 heading_aligned=curve.heading_aligned,
                 lead_in_radius_m=curve.lead_in_radius * res,
@@ -250,12 +260,18 @@ class Planner:
         return None
 
     # --------------------------------------------------------------- helpers
-    def _tiers(self) -> list[tuple[float, float]]:
-        """(route's extra clearance, curve's extra clearance) per attempt, in order."""
+    def _tiers(self) -> list[tuple[int, float, float, float]]:
+        """(tier, route's extra clearance, curve's extra clearance, arcs' outer room) per
+        attempt, in order: each clearance tier with the outer room, then without it. The tier
+        number seeds its searches, the same with or without the room."""
         m = self.params.smoothing_margin_m
-        tiers = [(m, 0.0), (m / 2.0, 0.0), (0.0, 0.0)] if m > 0.0 else [(0.0, 0.0)]
+        w = self.params.turn_swing_m
+        clearances = [(m, 0.0), (m / 2.0, 0.0), (0.0, 0.0)] if m > 0.0 else [(0.0, 0.0)]
+        tiers = []
+        for k, (route_m, curve_m) in enumerate(clearances):
+            tiers += [(k, route_m, curve_m, w)] + ([(k, route_m, curve_m, 0.0)] if w > 0.0 else [])
         if self.params.margin_m > 0.0:
-            tiers.append((0.0, -self.params.margin_m / 2.0))
+            tiers.append((len(clearances), 0.0, -self.params.margin_m / 2.0, 0.0))
         return tiers
 
     def _route(
@@ -310,6 +326,7 @@ class Planner:
         start: Pose2D,
         goal: tuple[float, float],
         margin: float,
+        swing_m: float,
         curve: Curve,
         seed: int,
         tier: int,
@@ -355,6 +372,7 @@ class Planner:
                 radius=radius,
                 floor=p.min_turning_radius_floor_m / res,
                 spacing=p.curve_spacing_m / res,
+                swing=swing_m / res,
             )
             if alt is None or polyline_length(alt.points) > length + math.pi * radius:
                 continue

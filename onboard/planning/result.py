@@ -40,6 +40,7 @@ class PlanStats:
     attempts: int = 0  # clearance tiers tried
     timed_out: bool = False  # the time budget (not the iteration budget) cut a search
     clearance_margin_m: float = math.nan  # extra clearance the chosen route was planned with
+    turn_swing_m: float = math.nan  # extra room its arcs keep on their outer side (0: none)
     min_radius_m: float = math.nan  # tightest arc of the curve (inf: straight)
     heading_aligned: bool = False  # the curve leaves the start along the robot's heading
     lead_in_radius_m: float = math.nan  # the start arc's radius (inf: no arc needed or none fit)

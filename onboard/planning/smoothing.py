@@ -17,7 +17,11 @@ The curve is lines and circular arcs (a G1 "fillet" path, as in Dubins's CS / CS
    outer edges) when that is free.
 
 Every arc is checked chord by chord with the exact grid traversal (chords at the sampling
-spacing, so the sampled curve the tracker follows is itself checked). The result's curvature is
+spacing, so the sampled curve the tracker follows is itself checked). With ``swing`` > 0 the arc
+of ``swing`` more radius round the same centre is checked too: in a turn the snake's body runs
+outside the head's circle (its mid-section 13-17 cm out, up to 20 cm, at every radius from 0.3
+to 1.2 m, measured in pybullet; docs/planning.md), so an arc needs that much more room on its
+outer side than the head's path does. The result's curvature is
 0 on lines and ±1/R on arcs (positive = turning left), never above 1/floor; ``None`` means a
 corner has no collision-free arc of at least the floor radius.
 """
@@ -97,7 +101,19 @@ class Curve:
     lead_in_radius: float = math.inf  # the start arc's radius (inf: none needed or none fits)
 
 
-def _arc_free(checker: GridChecker, arc: Arc, spacing: float) -> bool:
+def _outer(arc: Arc, swing: float) -> Arc:
+    """The arc ``swing`` farther from the centre, over the same angles."""
+    return Arc(arc.cx, arc.cy, arc.radius + swing, arc.a0, arc.sweep)
+
+
+def _arc_free(checker: GridChecker, arc: Arc, spacing: float, swing: float) -> bool:
+    """Whether the arc, and with ``swing`` > 0 its outer companion, touch no blocked cell."""
+    if not _chords_free(checker, arc, spacing):
+        return False
+    return swing <= 0.0 or _chords_free(checker, _outer(arc, swing), spacing)
+
+
+def _chords_free(checker: GridChecker, arc: Arc, spacing: float) -> bool:
     n = max(2, math.ceil(arc.length / spacing) + 1)
     prev = arc.at(0.0)
     for k in range(1, n):
@@ -108,7 +124,16 @@ def _arc_free(checker: GridChecker, arc: Arc, spacing: float) -> bool:
     return True
 
 
-def _free_sweep(
+def _free_sweep(checker: GridChecker, arc: Arc, spacing: float, swing: float) -> float:
+    """How far (|sweep|, rad) the circle of ``arc`` is free from its start, and with
+    ``swing`` > 0 its outer companion too."""
+    free = _circle_free_sweep(checker, arc, spacing)
+    if swing > 0.0 and free > 0.0:
+        free = _circle_free_sweep(checker, _outer(arc, swing), spacing, free)
+    return free
+
+
+def _circle_free_sweep(
     checker: GridChecker, arc: Arc, spacing: float, limit: float = 2.0 * math.pi
 ) -> float:
     """How far (|sweep|, rad, up to ``limit``) the circle of ``arc`` is free from its start.
@@ -155,6 +180,7 @@ def lead_ins(
     radius: float,
     floor: float,
     spacing: float,
+    swing: float = 0.0,
 ) -> Iterator[tuple[Arc | None, int]]:
     """Start arcs along ``heading`` with the corner index each one's tangent line joins, best
     first; ``(None, 1)`` alone when the heading already points at ``pts[1]``.
@@ -188,7 +214,9 @@ def lead_ins(
                 if arc is None:
                     continue
                 if free < 0.0:
-                    free = _free_sweep(checker, Arc(arc.cx, arc.cy, r, arc.a0, side), spacing)
+                    free = _free_sweep(
+                        checker, Arc(arc.cx, arc.cy, r, arc.a0, side), spacing, swing
+                    )
                 if abs(arc.sweep) > free:
                     continue
                 end = arc.at(arc.length)
@@ -203,7 +231,7 @@ def lead_ins(
         found.sort(key=lambda c: c[:3])
         given = 0
         for *_, j, arc in found:
-            if given < _LEAD_INS_PER_RADIUS and _arc_free(checker, arc, spacing):
+            if given < _LEAD_INS_PER_RADIUS and _arc_free(checker, arc, spacing, swing):
                 given += 1
                 yield arc, j
         r *= _SHRINK
@@ -256,7 +284,12 @@ def _tidy(checker: GridChecker, pts: list[Point], radius: float) -> list[Point]:
 
 
 def _fillets(
-    checker: GridChecker, pts: list[Point], radius: float, floor: float, spacing: float
+    checker: GridChecker,
+    pts: list[Point],
+    radius: float,
+    floor: float,
+    spacing: float,
+    swing: float,
 ) -> list[Piece] | None:
     """Arcs at every corner; a corner whose arc collides is pushed outward and all redone.
 
@@ -274,11 +307,11 @@ def _fillets(
 
     for _ in range(4 * len(pts)):
         shrunk: list[int] = []
-        got = _try_fillets(checker, pts, radius, floor, spacing, shrunk)
+        got = _try_fillets(checker, pts, radius, floor, spacing, swing, shrunk)
         if isinstance(got, int):
             if best is not None:
                 return keep()  # a widening push left a corner without an arc: undo it
-            if not _push_corner(checker, pts, got, radius, floor, spacing):
+            if not _push_corner(checker, pts, got, radius, floor, spacing, swing):
                 return None
             continue
         if got is None or (best is not None and _tightest(got) < _tightest(best)):
@@ -288,7 +321,7 @@ def _fillets(
         if not todo:
             return best
         widened.add(todo[0])
-        if not _push_corner(checker, pts, todo[0], radius, radius, spacing):
+        if not _push_corner(checker, pts, todo[0], radius, radius, spacing, swing):
             pts[:] = best_pts
     return keep()
 
@@ -303,6 +336,7 @@ def _try_fillets(
     radius: float,
     floor: float,
     spacing: float,
+    swing: float,
     shrunk: list[int] | None = None,
 ) -> list[Piece] | int | None:
     """The pieces; or the index of a corner with no free arc >= floor; None if hopeless.
@@ -337,7 +371,7 @@ def _try_fillets(
         arc = None
         while r[i] >= floor:
             arc = _corner_arc(pts[i - 1], pts[i], pts[i + 1], th[i], r[i])
-            if _arc_free(checker, arc, spacing):
+            if _arc_free(checker, arc, spacing, swing):
                 break
             arc = None
             r[i] *= _SHRINK
@@ -353,7 +387,13 @@ def _try_fillets(
 
 
 def _push_corner(
-    checker: GridChecker, pts: list[Point], i: int, radius: float, floor: float, spacing: float
+    checker: GridChecker,
+    pts: list[Point],
+    i: int,
+    radius: float,
+    floor: float,
+    spacing: float,
+    swing: float,
 ) -> bool:
     """Move corner ``i`` outward along its bisector until an arc >= floor fits there.
 
@@ -382,7 +422,7 @@ def _push_corner(
                 continue
             if not (checker.segment_free(*a, *p) and checker.segment_free(*p, *b)):
                 continue
-            if _arc_free(checker, _corner_arc(a, p, b, th2, r), spacing):
+            if _arc_free(checker, _corner_arc(a, p, b, th2, r), spacing, swing):
                 pts[i] = p
                 return True
         r *= _SHRINK
@@ -428,8 +468,10 @@ def smooth(
     radius: float,
     floor: float,
     spacing: float,
+    swing: float = 0.0,
 ) -> Curve | None:
-    """The curvature-bounded curve through ``corners`` (cells); ``heading`` None: no lead-in."""
+    """The curvature-bounded curve through ``corners`` (cells); ``heading`` None: no lead-in;
+    ``swing`` (cells) the extra room every arc keeps on its outer side."""
     pts = [corners[0]]
     for p in corners[1:]:
         if math.dist(p, pts[-1]) > 1e-9:
@@ -437,14 +479,16 @@ def smooth(
     if len(pts) < 2:
         return None
     if heading is None:
-        return _curve(checker, pts, None, radius, floor, spacing, aligned=True)
+        return _curve(checker, pts, None, radius, floor, spacing, swing, aligned=True)
     # Lead-ins are compared by the curve's tightest arc (its pieces only); the winner is then
     # sampled and checked chord by chord, the next best taking over if that check fails.
     tried: list[tuple[float, int, Arc | None, tuple[list[Piece], list[Point], float]]] = []
-    leads = lead_ins(checker, pts, heading, radius=radius, floor=floor, spacing=spacing)
+    leads = lead_ins(
+        checker, pts, heading, radius=radius, floor=floor, spacing=spacing, swing=swing
+    )
     for order, (arc, j) in enumerate(leads):
         body = pts if arc is None else [arc.at(arc.length), *pts[j:]]
-        got = _pieces(checker, body, arc, radius, floor, spacing)
+        got = _pieces(checker, body, arc, radius, floor, spacing, swing)
         if got is None:
             continue
         tried.append((-got[2], order, arc, got))
@@ -453,11 +497,11 @@ def smooth(
         if order + 1 >= _LEAD_IN_TRIES:
             break
     for *_, arc, got in sorted(tried, key=lambda t: t[:2]):
-        curve = _sampled(checker, pts[0], arc, got, spacing, aligned=True)
+        curve = _sampled(checker, pts[0], arc, got, spacing, swing, aligned=True)
         if curve is not None:
             return curve
     # No lead-in fits with a curve behind it: leave the start along the first edge.
-    return _curve(checker, pts, None, radius, floor, spacing, aligned=False)
+    return _curve(checker, pts, None, radius, floor, spacing, swing, aligned=False)
 
 
 def _pieces(
@@ -467,11 +511,12 @@ def _pieces(
     radius: float,
     floor: float,
     spacing: float,
+    swing: float,
 ) -> tuple[list[Piece], list[Point], float] | None:
     """The start arc (if any) and the fillets of the corner path ``pts`` (which starts at the
     arc's end), the corners kept, and the tightest radius; None when a corner takes no arc."""
     pts = _tidy(checker, list(pts), radius)
-    body = _fillets(checker, pts, radius, floor, spacing)
+    body = _fillets(checker, pts, radius, floor, spacing, swing)
     if body is None:
         return None
     pieces: list[Piece] = [] if arc is None else [arc]
@@ -487,15 +532,16 @@ def _curve(
     radius: float,
     floor: float,
     spacing: float,
+    swing: float,
     *,
     aligned: bool,
 ) -> Curve | None:
     """``_pieces`` sampled at ``spacing``; None when they fail or a sampled chord collides."""
-    got = _pieces(checker, pts, arc, radius, floor, spacing)
+    got = _pieces(checker, pts, arc, radius, floor, spacing, swing)
     if got is None:
         return None
     start = pts[0] if arc is None else arc.at(0.0)
-    return _sampled(checker, start, arc, got, spacing, aligned=aligned)
+    return _sampled(checker, start, arc, got, spacing, swing, aligned=aligned)
 
 
 def _sampled(
@@ -504,15 +550,21 @@ def _sampled(
     arc: Arc | None,
     got: tuple[list[Piece], list[Point], float],
     spacing: float,
+    swing: float,
     *,
     aligned: bool,
 ) -> Curve | None:
-    """The pieces sampled at ``spacing``; None when a sampled chord collides."""
+    """The pieces sampled at ``spacing``; None when a sampled chord (or, with ``swing``, an
+    arc's outer companion) collides."""
     pieces, kept, tightest = got
     points, curv = sample(pieces, spacing)
     for i in range(len(points) - 1):
         if not checker.segment_free(*points[i], *points[i + 1]):
             return None
+    if swing > 0.0:
+        for piece in pieces:
+            if isinstance(piece, Arc) and not _chords_free(checker, _outer(piece, swing), spacing):
+                return None
     return Curve(
         points,
         curv,

@@ -236,3 +236,47 @@ def test_no_room_for_a_wide_lead_in_runs_straight_first():
     d = r.path.curve[1] - r.path.curve[0]
     assert abs(math.remainder(math.atan2(d[1], d[0]) - math.pi / 2, math.tau)) < 0.05
     assert not polyline_hits(_inflated(view, params.inflation_m), _cells(view, r.path.curve))
+
+
+def _facing_a_wall(wall_x_m: float) -> OccupancyView:
+    """A 6 x 4 m room; a wall from y = 0.5 to 3.5 m whose west face is at ``wall_x_m``."""
+    cells = np.zeros((80, 120), dtype=np.int8)
+    cells[[0, -1], :] = CELL_OCCUPIED
+    cells[:, [0, -1]] = CELL_OCCUPIED
+    i = round(wall_x_m / 0.05)
+    cells[10:70, i : i + 2] = CELL_OCCUPIED
+    return OccupancyView(cells, 0.05)
+
+
+def test_arcs_keep_room_on_their_outer_side_for_the_body():
+    # Facing a wall 0.8 m ahead with the goal behind: the turn-around's outer side faces the
+    # wall, and the body runs up to 0.2 m outside the head's path there (a 4 cm gap in
+    # pybullet without this room: four contacts). The arc keeps turn_swing_m beyond the
+    # inflation between its outer side and the wall.
+    params = PlannerParams()
+    assert params.turn_swing_m > 0.0
+    view = _facing_a_wall(4.8)
+    r = Planner(params).plan(view, Pose2D(4.0, 2.0, 0.0), (1.0, 2.4))
+    assert r.ok and r.stats.heading_aligned, r.describe()
+    assert r.path is not None
+    assert r.stats.turn_swing_m == params.turn_swing_m
+    reach = float(r.path.curve[:, 0].max())
+    assert reach <= 4.8 - params.inflation_m - params.turn_swing_m + 0.05
+    # without it the same query turns wider, into the room the body needs
+    bare = Planner(params.model_copy(update={"turn_swing_m": 0.0})).plan(
+        view, Pose2D(4.0, 2.0, 0.0), (1.0, 2.4)
+    )
+    assert bare.ok and bare.path is not None
+    assert float(bare.path.curve[:, 0].max()) > reach + 0.05
+
+
+def test_where_no_arc_has_the_room_it_is_given_up_not_the_turn():
+    # 0.62 m to the wall: the floor radius (0.35 m) plus the inflation fits, the swing does not.
+    # The plan still leaves along the heading, without the outer room.
+    params = PlannerParams()
+    view = _facing_a_wall(4.62)
+    r = Planner(params).plan(view, Pose2D(4.0, 2.0, 0.0), (1.0, 2.4))
+    assert r.ok and r.stats.heading_aligned, r.describe()
+    assert r.path is not None
+    assert r.stats.turn_swing_m == 0.0
+    assert not polyline_hits(_inflated(view, params.inflation_m), _cells(view, r.path.curve))

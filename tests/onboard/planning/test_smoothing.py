@@ -37,3 +37,50 @@ def test_without_room_outside_the_arc_shrinks_instead():
     assert curve is not None
     assert 7.0 <= curve.min_radius < 20.0
     assert not polyline_hits(blocked, curve.points)
+
+
+def _facing_a_wall() -> tuple[np.ndarray, list[tuple[float, float]]]:
+    """Heading +x at (100, 100) with blocked cells from x = 130 on; the route runs back west."""
+    blocked = np.zeros((200, 200), dtype=bool)
+    blocked[:, 130:] = True
+    return blocked, [(100.0, 100.0), (20.0, 110.0)]
+
+
+def test_arcs_keep_the_swing_on_their_outer_side():
+    # The lead-in turns toward the wall, so its outer side faces it: the 20-cell arc reaches
+    # x = 120, 10 cells short of the wall. With 12 cells of swing it must stay 12 cells clear,
+    # which the next radius (15, to x = 115) does.
+    blocked, corners = _facing_a_wall()
+    chk = GridChecker(blocked)
+    plain = smooth(chk, corners, 0.0, radius=20.0, floor=7.0, spacing=0.4)
+    swung = smooth(chk, corners, 0.0, radius=20.0, floor=7.0, spacing=0.4, swing=12.0)
+    assert plain is not None and swung is not None
+    assert plain.lead_in_radius == pytest.approx(20.0)
+    assert max(p[0] for p in plain.points) > 130.0 - 12.0
+    assert swung.heading_aligned
+    assert swung.lead_in_radius == pytest.approx(15.0)
+    assert max(p[0] for p in swung.points) + 12.0 <= 130.0
+    assert not polyline_hits(blocked, swung.points)
+
+
+def test_a_corner_arc_keeps_the_swing_or_shrinks():
+    # the box corner with walls 12 cells outside the route: a 20-cell arc fits (the corner is
+    # pushed out), but not with 8 cells of swing toward the walls beyond it
+    blocked, corners = _box_corner()
+    blocked[115:, :] = True
+    blocked[:, 115:] = True
+    chk = GridChecker(blocked)
+    plain = smooth(chk, corners, None, radius=20.0, floor=7.0, spacing=0.4)
+    swung = smooth(chk, corners, None, radius=20.0, floor=7.0, spacing=0.4, swing=8.0)
+    assert plain is not None and swung is not None
+    assert swung.min_radius < plain.min_radius
+    # every arc sample's outer companion (8 cells out from the arc's centre) is free
+    pts, curv = np.asarray(swung.points), np.asarray(swung.curvature)
+    for i in range(1, len(pts) - 1):
+        if curv[i] == 0.0:
+            continue
+        t = pts[i + 1] - pts[i - 1]
+        t /= np.hypot(*t)
+        outward = -np.sign(curv[i]) * np.array([-t[1], t[0]])  # away from the centre
+        q = pts[i] + 8.0 * outward
+        assert not blocked[int(q[1]), int(q[0])]

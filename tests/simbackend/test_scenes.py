@@ -80,6 +80,20 @@ def test_goals_are_reachable_through_1_2_m_openings(name: str) -> None:
         assert _reachable(scene, goal, clearance_m=0.55), goal
 
 
+HOLDOUTS = sorted((Path(__file__).resolve().parents[2] / "bench" / "holdout").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", HOLDOUTS, ids=[p.stem for p in HOLDOUTS])
+def test_the_hold_out_scenes_load_and_their_goals_are_reachable(path: Path) -> None:
+    # bench/holdout's scenes are run by hand (bench/README.md); a format change must not
+    # leave them behind. Their openings may be narrower than the shipped scenes' (1.0 m)
+    assert len(HOLDOUTS) >= 6
+    scene = load_scene(path)
+    assert scene.name == path.stem and scene.description
+    for goal in [(g.x, g.y) for g in scene.goals]:
+        assert _reachable(scene, goal, clearance_m=0.45), goal
+
+
 def test_unreachable_goal_is_enclosed() -> None:
     scene = load_scene("unreachable")
     assert not _reachable(scene, (scene.goals[0].x, scene.goals[0].y), clearance_m=0.05)

@@ -94,10 +94,12 @@ class PdSteering:
         self.params = params if params is not None else SteeringParams()
         self.reset()
 
-    def reset(self) -> None:
-        """Back to u = 0 with no derivative or integral history."""
-        self._acc_rad = 0.0
-        self._u_rad = 0.0
+    def reset(self, u_rad: float = 0.0) -> None:
+        """No derivative or integral history; u starts again from ``u_rad`` (default 0: the
+        body straight; the u the body holds, so that it is not reshaped at once)."""
+        u = u_rad if math.isfinite(u_rad) else 0.0
+        self._acc_rad = u
+        self._u_rad = u
         self._last_t_s: float | None = None
         self._last_error_rad: float | None = None
         self._rate_radps = 0.0

@@ -50,16 +50,23 @@ class PathTracker:
         """Follow ``path`` from now on (a replan mid-run keeps u, so the steering is smooth)."""
         self._los.set_path(path)
 
-    def reset(self) -> None:
-        """Forget the steering history (u back to 0)."""
-        self._pd.reset()
+    def reset(self, u_rad: float = 0.0) -> None:
+        """Forget the steering history; u starts again from ``u_rad`` (default 0)."""
+        self._pd.reset(u_rad)
 
     def step(self, t_s: float, pose: Pose2D) -> tuple[float, LosOutput]:
-        """The steering value u (rad) and the LOS report for the head at ``pose``."""
+        """The steering value u (rad) and the LOS report for the head at ``pose``.
+
+        On arrival u is held where it is (the history is forgotten): the body keeps its bend
+        while the wave ramps down, and the next path's steering starts from it. Snapping u to
+        0 reshapes the whole body at once (the gait's step limit allows 150 deg/s) and swings
+        the head several centimetres off the spot the next path is planned from.
+        """
         out = self._los.step((pose.x_m, pose.y_m), pose.yaw_rad)
         if out.arrived:
-            self._pd.reset()
-            return 0.0, out
+            held = self._pd.u_rad
+            self._pd.reset(held)
+            return held, out
         u = self._pd.step(
             t_s,
             out.heading_error_rad,

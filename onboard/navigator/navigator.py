@@ -528,7 +528,9 @@ class Navigator:
     def tick(self, t_s: float) -> TickOutput:
         """One control tick: the 16 joint targets (rad) for the FPGA."""
         s = self._s
-        u = 0.0
+        # outside tracking and following the yaw joints keep the last steering (the gait's
+        # stop ramps the wave down only): no body reshape when the robot arrives or stops
+        u = s.steering_rad
         los: LosOutput | None = None
         if self._mode is Mode.TRACKING and s.path is not None:
             pose = self.pose
@@ -538,9 +540,8 @@ class Navigator:
                 self._fire(Trigger.ARRIVE, t_s)
                 self._event(t_s, "goal_reached", f"goal ({pose.x_m:.2f}, {pose.y_m:.2f}) reached")
                 s.goal = None
-                u = 0.0
             elif self._stalled(t_s, los):
-                u = 0.0
+                u = s.steering_rad
         elif self._mode is Mode.FOLLOWING:
             out = self._follower.step(t_s)
             if out.lost:

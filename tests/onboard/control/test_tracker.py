@@ -40,12 +40,32 @@ def test_tracker_converges_to_a_line_from_an_offset() -> None:
     assert tracker.progress_m > 3.0 * 0.9
 
 
-def test_arrival_gives_zero_steering() -> None:
+def test_arrival_with_a_straight_body_gives_zero_steering() -> None:
     tracker = PathTracker(LosParams(goal_tolerance_m=0.1), SteeringParams())
     tracker.set_path(Path.polyline(np.array([[0.0, 0.0], [1.0, 0.0]])))
     u, out = tracker.step(0.0, Pose2D(0.95, 0.0, 0.0))
     assert out.arrived and u == 0.0
     assert tracker.has_path
+
+
+def test_arrival_holds_the_steering_and_the_next_path_starts_from_it() -> None:
+    # snapping u to 0 on arrival reshaped the body at once and swung the head ~8 cm off the
+    # spot the next leg was planned from (a random scene: 5 cm cross-track at the leg's start)
+    tracker = PathTracker(LosParams(goal_tolerance_m=0.1), SteeringParams())
+    tracker.set_path(Path.polyline(np.array([[0.0, 0.0], [1.0, 0.0]])))
+    t = 0.0
+    for _ in range(100):  # heading 30 degrees right of the path: u winds up to the left
+        t += 0.1
+        u, out = tracker.step(t, Pose2D(0.2, 0.0, -0.5))
+    assert not out.arrived and u > math.radians(5.0)
+    held, out = tracker.step(t + 0.1, Pose2D(0.95, 0.0, 0.0))
+    assert out.arrived and held == pytest.approx(u, abs=math.radians(0.3))
+    tracker.set_path(Path.polyline(np.array([[0.95, 0.0], [3.0, 0.0]])))
+    # on the new path, heading along it: u leaves the held value at the slew limit, no faster
+    slew = math.radians(SteeringParams().u_rate_limit_dps or 0.0)
+    after, _ = tracker.step(t + 0.3, Pose2D(0.95, 0.0, 0.0))
+    assert abs(after - held) <= slew * 0.2 + 1e-9
+    assert after > 0.0
 
 
 def test_set_params_keeps_the_path() -> None:

@@ -188,6 +188,30 @@ def test_arrival_stops_the_gait_and_reports() -> None:
     assert nav.goal is None
 
 
+def test_arrival_keeps_the_yaw_joints_bent_and_the_next_leg_starts_from_them() -> None:
+    # the gait's stop ramps the wave down only; the steering is held through ARRIVED and the
+    # next leg's tracker starts from it, so the body is never reshaped at once
+    nav = make_nav()
+    t = to_tracking(nav)
+    nav.on_pose(Pose2D(1.0, 0.1, -0.4), t)  # off the path, heading away: u turns left
+    t, _ = run_ticks(nav, t, 200)
+    u = nav.tick(t).steering_rad
+    assert u > math.radians(3.0)
+    nav.on_pose(Pose2D(1.98, 0.0, 0.0), t)
+    t, held = run_ticks(nav, t, 1)
+    assert nav.mode is Mode.ARRIVED
+    t, held = run_ticks(nav, t, 150)
+    yaw = [i for i in range(len(held[-1])) if i % 2 == 1]
+    sign = GaitParams().yaw_joint_sign
+    assert np.allclose(np.asarray(held[-1])[yaw], sign * u, atol=math.radians(0.5))
+    nav.set_goal(4.0, 0.0, None, t)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, plan_ok(straight_path()), t)
+    first = nav.tick(t + DT)
+    assert abs(first.steering_rad - u) <= math.radians(1.0)
+
+
 def test_following_runs_a_faster_wave_and_restores_the_navigation_gait() -> None:
     nav = make_nav()
     base = nav.gait_params.temporal_freq_radps

@@ -63,25 +63,18 @@ def test_default_controller_tracks_the_courses(course: object, mean_m: float, ma
     assert r.settled_max_m <= 0.02  # no overshoot past 2 cm once on the path
 
 
-def test_the_planners_tightest_arc_is_followed_within_4_cm() -> None:
-    # 0.35 m is the planner's floor on the radius; the integral LOS at 0.6 let the head drift
-    # 5-8 cm at the arc's ends, at 3 it stays within ~2 cm
-    course = turn_course(0.35, 90.0, lead_m=0.3, exit_m=0.3, left=False, time_s=100.0)
-    r = run_course(course)
-    assert r.arrived
-    assert r.cross_track.n > 100
-    assert r.cross_track.mean <= 0.015
-    assert r.cross_track.max <= 0.04
-    assert r.head_roll_abs_deg.max <= 12.0
-
-
-def test_a_turn_around_on_the_planners_tightest_arc_is_followed_within_4_cm() -> None:
-    # a turn-around needs the curvature held, not just the entry transient: the body holds
-    # 0.35 m only above u ~ 25 deg (0.47 m at 20 deg), and with the steering clamped at 20 the
-    # head drifted 17 cm out of a 180 degree turn (34 cm in 300). The planner's floor is read
-    # from its defaults, so lowering it below what the steering can hold fails here
+@pytest.mark.parametrize(
+    ("angle_deg", "left"), [(90.0, False), (200.0, True)], ids=["quarter-right", "turn-around"]
+)
+def test_the_planners_tightest_arc_is_followed_within_4_cm(angle_deg: float, left: bool) -> None:
+    # The planner's floor on the radius, read from its defaults (lowering it below what the
+    # steering can hold fails here). A quarter turn: the integral LOS at 0.6 let the head drift
+    # 5-8 cm at the arc's ends, at 3 it stays within ~2 cm. A turn-around needs the curvature
+    # held, not just the entry transient: the body holds 0.35 m only above u ~ 25 deg (0.47 m
+    # at 20 deg), and with the steering clamped at 20 the head drifted 17 cm out of a 180
+    # degree turn (34 cm in 300)
     floor_m = PlannerParams().min_turning_radius_floor_m
-    course = turn_course(floor_m, 200.0, lead_m=0.3, exit_m=0.3, time_s=160.0)
+    course = turn_course(floor_m, angle_deg, lead_m=0.3, exit_m=0.3, left=left, time_s=160.0)
     r = run_course(course)
     assert r.arrived
     assert r.cross_track.n > 100

@@ -497,7 +497,7 @@ def smooth(
         if order + 1 >= _LEAD_IN_TRIES:
             break
     for *_, arc, got in sorted(tried, key=lambda t: t[:2]):
-        curve = _sampled(checker, pts[0], arc, got, spacing, swing, aligned=True)
+        curve = _sampled(checker, pts[0], arc, got, spacing, aligned=True)
         if curve is not None:
             return curve
     # No lead-in fits with a curve behind it: leave the start along the first edge.
@@ -541,7 +541,7 @@ def _curve(
     if got is None:
         return None
     start = pts[0] if arc is None else arc.at(0.0)
-    return _sampled(checker, start, arc, got, spacing, swing, aligned=aligned)
+    return _sampled(checker, start, arc, got, spacing, aligned=aligned)
 
 
 def _sampled(
@@ -550,21 +550,16 @@ def _sampled(
     arc: Arc | None,
     got: tuple[list[Piece], list[Point], float],
     spacing: float,
-    swing: float,
     *,
     aligned: bool,
 ) -> Curve | None:
-    """The pieces sampled at ``spacing``; None when a sampled chord (or, with ``swing``, an
-    arc's outer companion) collides."""
+    """The pieces sampled at ``spacing``; None when a sampled chord collides (the arcs' outer
+    companions were checked where the arcs were made: ``lead_ins`` and ``_try_fillets``)."""
     pieces, kept, tightest = got
     points, curv = sample(pieces, spacing)
     for i in range(len(points) - 1):
         if not checker.segment_free(*points[i], *points[i + 1]):
             return None
-    if swing > 0.0:
-        for piece in pieces:
-            if isinstance(piece, Arc) and not _chords_free(checker, _outer(piece, swing), spacing):
-                return None
     return Curve(
         points,
         curv,

@@ -21,7 +21,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Literal, get_args
+from typing import Literal, NamedTuple, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -61,19 +61,27 @@ class HeadState:
     specific_force_body_mps2: FloatArray
 
 
+class HeadMotion(NamedTuple):
+    """What an IMU on the head measures, as plain floats (:meth:`SimWorld.head_motion`):
+    roll, pitch, yaw (rad, ZYX), the body rates (rad/s, head frame) and the specific force
+    (m/s², head frame), the same numbers as :class:`HeadState`'s."""
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    wx_radps: float
+    wy_radps: float
+    wz_radps: float
+    fx_mps2: float
+    fy_mps2: float
+    fz_mps2: float
+
+
 def _beam_dirs(angles: FloatArray, rot: FloatArray) -> FloatArray:
     """Unit beam directions (N, 3), world: rot @ (cos a, sin a, 0), the LiDAR's x and y axes."""
     dirs = np.multiply.outer(np.cos(angles), rot[:, 0])
     dirs += np.multiply.outer(np.sin(angles), rot[:, 1])
     return dirs
-
-
-def rotation_to_rpy(rot: FloatArray) -> FloatArray:
-    """ZYX Euler angles (roll, pitch, yaw), rad, of a 3x3 body-to-world rotation."""
-    pitch = math.asin(max(-1.0, min(1.0, -float(rot[2, 0]))))
-    roll = math.atan2(float(rot[2, 1]), float(rot[2, 2]))
-    yaw = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
-    return np.array([roll, pitch, yaw], dtype=np.float64)
 
 
 class SimWorld:
@@ -132,15 +140,35 @@ class SimWorld:
         )
         self.robot_id = self._body.body_id
         lin, ang = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
-        self._vel = np.array(lin, dtype=np.float64)
-        self._vel_prev = self._vel.copy()
+        self._vel: tuple[float, float, float] = tuple(lin)
+        self._vel_prev = self._vel
         self._ang_vel: tuple[float, float, float] = tuple(ang)
         self._lidar_offset = np.array([params.lidar_forward_m, 0.0, params.lidar_height_m])
-        # Queries of the state after the last step, kept until the next one (step count, ...).
-        self._pose_cache: tuple[int, FloatArray, FloatArray, FloatArray] | None = None
+        # Queries of the state after the last step, kept until the next one (step count, the
+        # head's position, quaternion and rotation, and the rotation's nine floats row-major).
+        self._pose_cache: (
+            tuple[int, FloatArray, FloatArray, FloatArray, tuple[float, ...]] | None
+        ) = None
+        self._motion_cache: tuple[int, HeadMotion] | None = None
+        self._origin_cache: tuple[int, FloatArray, FloatArray] | None = None
         self._joint_cache: tuple[int, FloatArray, FloatArray] | None = None
         # Contacts need the full query only when a box around the body meets other bodies.
         self._reach_m = params.length_m + 0.5
+        # The other bodies' broadphase boxes, kept here: they never change but for the
+        # target's, which only moves (its box relative to its centre). Testing them in numpy
+        # saves a pybullet command (~10 µs) every step.
+        statics = [pb.getAABB(uid, -1, physicsClientId=c) for uid in sorted(self._obstacle_ids)]
+        self._static_lo = np.array([lo for lo, _ in statics], dtype=np.float64).reshape(-1, 3)
+        self._static_hi = np.array([hi for _, hi in statics], dtype=np.float64).reshape(-1, 3)
+        self._target_box: tuple[FloatArray, FloatArray] | None = None
+        if self._target_id is not None and self._target_xy is not None:
+            lo, hi = pb.getAABB(self._target_id, -1, physicsClientId=c)
+            centre = np.array([*self._target_xy, 0.0])
+            self._target_box = (np.array(lo) - centre, np.array(hi) - centre)
+        # Where the last test found the robot's box clear of every other body, and by how
+        # much: (head x, y, z, target x, y, gap m), or None. Until the head and the target
+        # together have moved less than the gap, the box stays clear and needs no test.
+        self._clear_at: tuple[float, float, float, float, float, float] | None = None
         self._pairs: set[tuple[int, int, int]] = set()
         self._contact_events = 0
         self._target_contact_events = 0
@@ -254,7 +282,7 @@ class SimWorld:
         self._steps += 1
         lin, ang = pb.getBaseVelocity(self.robot_id, physicsClientId=c)
         self._vel_prev = self._vel
-        self._vel = np.array(lin, dtype=np.float64)
+        self._vel = lin
         self._ang_vel = ang
         self._count_contacts()
 
@@ -262,14 +290,33 @@ class SimWorld:
         """Whether any body but the robot and the floor overlaps (broadphase AABBs) a box that
         holds the whole robot: if none does, the robot touches nothing but the floor."""
         pos, _, _ = self._head_pose()
+        x, y, z = pos.tolist()
+        tx, ty = self._target_xy if self._target_xy is not None else (0.0, 0.0)
+        clear = self._clear_at
+        if clear is not None:
+            moved = max(abs(x - clear[0]), abs(y - clear[1]), abs(z - clear[2]))
+            moved += max(abs(tx - clear[3]), abs(ty - clear[4]))
+            if moved < clear[5]:
+                return False
+            self._clear_at = None
         r = self._reach_m
-        found = pb.getOverlappingObjects(
-            [pos[0] - r, pos[1] - r, pos[2] - r],
-            [pos[0] + r, pos[1] + r, pos[2] + r],
-            physicsClientId=self._client,
-        )
-        skip = (self.robot_id, self._floor_id)
-        return any(uid not in skip for uid, _ in found or ())
+        lo, hi = self._static_lo, self._static_hi
+        if self._target_box is not None:
+            shift = np.array([tx, ty, 0.0])
+            lo = np.vstack([lo, self._target_box[0] + shift])
+            hi = np.vstack([hi, self._target_box[1] + shift])
+        if lo.shape[0] == 0:
+            gap = math.inf
+        else:
+            # Per box and axis, how far apart the two boxes are (<= 0 where they overlap);
+            # boxes are apart if they are on some axis, and the nearest decides the gap.
+            centre = np.array([x, y, z])
+            apart = np.maximum(lo - (centre + r), (centre - r) - hi).max(axis=1)
+            gap = float(apart.min())
+        if gap <= 0.0:
+            return True
+        self._clear_at = (x, y, z, tx, ty, gap)
+        return False
 
     def _count_contacts(self) -> None:
         if not self._pairs and not self._near_other_bodies():
@@ -330,39 +377,83 @@ class SimWorld:
         arrays are shared until the next step: callers copy before handing them out."""
         cache = self._pose_cache
         if cache is None or cache[0] != self._steps:
-            pos, quat = pb.getBasePositionAndOrientation(
-                self.robot_id, physicsClientId=self._client
-            )
-            rot = np.array(pb.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
-            cache = (
-                self._steps,
-                np.array(pos, dtype=np.float64),
-                np.array(quat, dtype=np.float64),
-                rot,
-            )
-            self._pose_cache = cache
+            cache = self._query_pose()
         return cache[1], cache[2], cache[3]
+
+    def _query_pose(self) -> tuple[int, FloatArray, FloatArray, FloatArray, tuple[float, ...]]:
+        pos, quat = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=self._client)
+        flat = pb.getMatrixFromQuaternion(quat)
+        cache = (
+            self._steps,
+            np.array(pos, dtype=np.float64),
+            np.array(quat, dtype=np.float64),
+            np.array(flat, dtype=np.float64).reshape(3, 3),
+            tuple(flat),
+        )
+        self._pose_cache = cache
+        return cache
+
+    def head_motion(self) -> HeadMotion:
+        """The head's attitude, body rates and specific force after the last step (the
+        fields of :meth:`head_state` an IMU reads), as floats: cheap enough for every step."""
+        self._check_open()
+        cached = self._motion_cache
+        if cached is not None and cached[0] == self._steps:
+            return cached[1]
+        pose = self._pose_cache
+        if pose is None or pose[0] != self._steps:
+            pose = self._query_pose()
+        r = pose[4]
+        dt = self.dt_s
+        v, v0 = self._vel, self._vel_prev
+        # a - g in the world (finite differences over the last step), then R^T (world to head).
+        sx = (v[0] - v0[0]) / dt
+        sy = (v[1] - v0[1]) / dt
+        sz = (v[2] - v0[2]) / dt + GRAVITY_MPS2
+        wx, wy, wz = self._ang_vel
+        motion = HeadMotion(
+            math.atan2(r[7], r[8]),
+            math.asin(max(-1.0, min(1.0, -r[6]))),
+            math.atan2(r[3], r[0]),
+            r[0] * wx + r[3] * wy + r[6] * wz,
+            r[1] * wx + r[4] * wy + r[7] * wz,
+            r[2] * wx + r[5] * wy + r[8] * wz,
+            r[0] * sx + r[3] * sy + r[6] * sz,
+            r[1] * sx + r[4] * sy + r[7] * sz,
+            r[2] * sx + r[5] * sy + r[8] * sz,
+        )
+        self._motion_cache = (self._steps, motion)
+        return motion
 
     def head_state(self) -> HeadState:
         """Ground truth of the head link (see :class:`HeadState` for frames and units)."""
         self._check_open()
-        pos, quat, rot = self._head_pose()
-        accel = (self._vel - self._vel_prev) / self.dt_s
-        specific_world = accel + np.array([0.0, 0.0, GRAVITY_MPS2])
+        pos, quat, _ = self._head_pose()
+        m = self.head_motion()
         return HeadState(
             position_m=pos.copy(),
-            rpy_rad=rotation_to_rpy(rot),
+            rpy_rad=np.array(m[0:3], dtype=np.float64),
             quaternion_xyzw=quat.copy(),
-            linear_velocity_mps=self._vel.copy(),
-            angular_velocity_body_radps=rot.T @ np.array(self._ang_vel, dtype=np.float64),
-            specific_force_body_mps2=rot.T @ specific_world,
+            linear_velocity_mps=np.array(self._vel, dtype=np.float64),
+            angular_velocity_body_radps=np.array(m[3:6], dtype=np.float64),
+            specific_force_body_mps2=np.array(m[6:9], dtype=np.float64),
         )
 
     def lidar_pose(self) -> tuple[FloatArray, FloatArray]:
         """The LiDAR optical centre (3,) world, metres, and its 3x3 LiDAR-to-world rotation."""
         self._check_open()
-        pos, _, rot = self._head_pose()
-        return pos + rot @ self._lidar_offset, rot.copy()
+        origin, rot = self._lidar_origin()
+        return origin.copy(), rot.copy()
+
+    def _lidar_origin(self) -> tuple[FloatArray, FloatArray]:
+        """The LiDAR optical centre and rotation after the last step, shared until the next
+        one (callers copy before handing them out)."""
+        cache = self._origin_cache
+        if cache is None or cache[0] != self._steps:
+            pos, _, rot = self._head_pose()
+            cache = (self._steps, pos + rot @ self._lidar_offset, rot)
+            self._origin_cache = cache
+        return cache[1], cache[2]
 
     def head_pose_2d(self) -> Pose2D:
         """The LiDAR origin projected on the floor and the head's heading (rad, CCW from x)."""
@@ -415,15 +506,16 @@ class SimWorld:
         angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
         if not (math.isfinite(max_range_m) and max_range_m > 0.0):
             raise ValueError("max_range_m must be a positive finite number")
-        if not np.isfinite(angles).all():
+        # A finite sum means every angle is finite (inf and nan survive a sum), one reduction
+        # instead of two on the every-step path; an overflowing sum gets the full check.
+        if not math.isfinite(float(np.add.reduce(angles))) and not np.isfinite(angles).all():
             raise ValueError("angles_rad must be finite")
         hint = None
         if range_hint_m is not None:
             hint = np.asarray(range_hint_m, dtype=np.float64).reshape(-1)
             if hint.shape != angles.shape:
                 raise ValueError(f"range_hint_m has {hint.size} values for {angles.size} beams")
-        pos, _, rot = self._head_pose()  # arrays of this step: replaced, never changed
-        origin = pos + rot @ self._lidar_offset
+        origin, rot = self._lidar_origin()  # arrays of this step: replaced, never changed
         shot = LidarShot(angles, origin, rot, max_range_m, self._target_xy)
         if angles.size == 0:
             shot.ranges = np.full(angles.shape, np.inf)

@@ -140,9 +140,11 @@ class FpgaEmulator:
         self._last_sequence = 0
         self._last_rx_s: float | None = None  # None: watchdog disarmed
         self.gains: tuple[float, float, float] | None = None  # kp, kd, torque limit
-        held = self._measured()
-        self._start = held.copy()
-        self._target = held.copy()
+        held: list[float] = self._measured().tolist()
+        # Setpoints as Python floats: interpolated every physics step, where numpy's
+        # per-call overhead on 16 values costs more than the arithmetic (same results).
+        self._start = held
+        self._target = held
         self._t_start_s = 0.0
         self._duration_s = 0.0
         self._holding = True
@@ -183,14 +185,14 @@ class FpgaEmulator:
     def setpoints_rad(self, now_s: float | None = None) -> FloatArray:
         """The joint setpoints (rad, joint 1 first) at ``now_s`` (default: the last step)."""
         with self._lock:
-            return self._setpoint(self._now_s if now_s is None else now_s)
+            return np.array(self._setpoint(self._now_s if now_s is None else now_s))
 
     # -- the physics step -------------------------------------------------------------------
 
     def before_step(self, now_s: float) -> None:
         """Drive the world's joint targets with the setpoints for the step ending at ``now_s``."""
         with self._lock:
-            self._world.set_joint_targets(self._setpoint(now_s).tolist())
+            self._world.set_joint_targets(self._setpoint(now_s))
 
     def after_step(self, now_s: float) -> None:
         """Watchdog, battery and joint checks after the physics step that ended at ``now_s``."""
@@ -293,7 +295,7 @@ class FpgaEmulator:
         limit = self.params.joint_limit_rad
         now = self._now_s
         self._start = self._setpoint(now)
-        self._target = np.clip(np.asarray(frame.angles_rad, np.float64), -limit, limit)
+        self._target = np.clip(np.asarray(frame.angles_rad, np.float64), -limit, limit).tolist()
         self._t_start_s = now
         self._duration_s = frame.interpolation_s
         self._holding = False
@@ -339,20 +341,20 @@ class FpgaEmulator:
 
     # -- setpoints --------------------------------------------------------------------------
 
-    def _setpoint(self, now_s: float) -> FloatArray:
+    def _setpoint(self, now_s: float) -> list[float]:
         if self._duration_s <= 0.0:
-            return self._target.copy()
+            return list(self._target)
         frac = min(max((now_s - self._t_start_s) / self._duration_s, 0.0), 1.0)
-        return self._start + (self._target - self._start) * frac
+        return [s + (t - s) * frac for s, t in zip(self._start, self._target, strict=True)]
 
-    def _hold_at(self, angles: FloatArray) -> None:
-        self._start = angles.copy()
-        self._target = angles.copy()
+    def _hold_at(self, angles: list[float]) -> None:
+        self._start = list(angles)
+        self._target = list(angles)
         self._duration_s = 0.0
         self._holding = True
 
     def _hold_measured(self) -> None:
-        self._hold_at(self._measured())
+        self._hold_at(self._measured().tolist())
 
     def _hold_setpoint(self) -> None:
         self._hold_at(self._setpoint(self._now_s))

@@ -3,7 +3,7 @@
 Every ``1 / rate_hz`` simulated seconds the device writes, as ``protocol.imu`` frames, in this
 order: 0x51 acceleration, 0x52 angular rate, 0x53 roll/pitch/yaw, and 0x59 quaternion if
 ``send_quaternion``. Each sample is made at the first physics step at or after its due time
-from ``world.head_state()`` (the ground truth of the head link), so frames are written at
+from ``world.head_motion()`` (the ground truth of the head link), so frames are written at
 physics-step instants (jitter below one step, 4.2 ms at 240 Hz).
 
 Mounting and frames: the sensor's axes are the head's (x forward along the head, y left,
@@ -41,28 +41,18 @@ from protocol import imu as wit
 from simbackend.devices.faults import FaultInjector
 from simbackend.devices.serialpty import SerialPty
 
-__all__ = ["HeadTruth", "ImuEmuParams", "ImuEmulator", "ImuWorld"]
+__all__ = ["ImuEmuParams", "ImuEmulator", "ImuWorld"]
 
 FloatArray = npt.NDArray[np.float64]
 
 
-class HeadTruth(Protocol):
-    """The fields of ``simbackend.world.HeadState`` the IMU reads."""
-
-    @property
-    def rpy_rad(self) -> FloatArray: ...
-
-    @property
-    def angular_velocity_body_radps(self) -> FloatArray: ...
-
-    @property
-    def specific_force_body_mps2(self) -> FloatArray: ...
-
-
 class ImuWorld(Protocol):
-    """What the IMU needs from the world (``SimWorld`` provides it)."""
+    """What the IMU needs from the world (``SimWorld`` provides it): ``head_motion()``, the
+    head link's ground truth as nine floats in this order: roll, pitch, yaw (rad, ZYX), the
+    body rates x, y, z (rad/s, head frame) and the specific force x, y, z (m/s², head frame;
+    ``simbackend.world.HeadMotion``)."""
 
-    def head_state(self) -> HeadTruth: ...
+    def head_motion(self) -> tuple[float, ...]: ...
 
 
 class ImuEmuParams(BaseModel):
@@ -129,12 +119,14 @@ class ImuEmulator:
     @property
     def gyro_bias_radps(self) -> FloatArray:
         """The gyro's current bias (x, y, z), rad/s (ground truth for tests)."""
-        return self._gyro_bias.copy()
+        return np.array(self._gyro_bias, dtype=np.float64)
 
     def _power_up(self, now_s: float) -> None:
         p = self.params
-        self._accel_bias = self._rng.normal(0.0, p.accel_bias_std_mps2, 3)
-        self._gyro_bias = self._rng.normal(0.0, p.gyro_bias_std_radps, 3)
+        # Plain floats: a sample's arithmetic on three values each costs less than numpy's
+        # per-call overhead (the same IEEE operations in the same order, so the same numbers).
+        self._accel_bias: list[float] = self._rng.normal(0.0, p.accel_bias_std_mps2, 3).tolist()
+        self._gyro_bias: list[float] = self._rng.normal(0.0, p.gyro_bias_std_radps, 3).tolist()
         self._yaw_drift_rad = 0.0
         self._yaw_origin_rad: float | None = None if p.yaw_reference == "power_on" else 0.0
         self._period_s = 1.0 / p.rate_hz
@@ -174,28 +166,24 @@ class ImuEmulator:
     def _sample(self) -> bytes:
         p = self.params
         dt = self._period_s
-        truth = self._world.head_state()
+        roll, pitch, yaw, *rate_true, fx, fy, fz = self._world.head_motion()
         # One call for the twelve draws: the same numbers as four normal(0, sigma, 3) calls
         # (each is sigma times the next standard normal), in the same order.
-        noise = self._rng.standard_normal(12) * self._sigmas
-        self._gyro_bias += noise[0:3]
-        rate = (
-            np.asarray(truth.angular_velocity_body_radps, np.float64) + self._gyro_bias + noise[3:6]
-        )
-        accel = (
-            np.asarray(truth.specific_force_body_mps2, np.float64) + self._accel_bias + noise[6:9]
-        )
-        roll, pitch, yaw = np.asarray(truth.rpy_rad, np.float64).tolist()
+        n: list[float] = (self._rng.standard_normal(12) * self._sigmas).tolist()
+        b = self._gyro_bias
+        b[0] += n[0]
+        b[1] += n[1]
+        b[2] += n[2]
+        gx, gy, gz = (w + bias + e for w, bias, e in zip(rate_true, b, n[3:6], strict=True))
+        ab = self._accel_bias
+        ax, ay, az = fx + ab[0] + n[6], fy + ab[1] + n[7], fz + ab[2] + n[8]
         if self._yaw_origin_rad is None:
             self._yaw_origin_rad = yaw
-        self._yaw_drift_rad += float(self._gyro_bias[2]) * dt
-        n_roll, n_pitch, n_yaw = noise[9:12].tolist()
-        roll_out = _wrap(roll + n_roll)
-        pitch_out = pitch + n_pitch
-        yaw_out = _wrap(yaw - self._yaw_origin_rad + self._yaw_drift_rad + n_yaw)
+        self._yaw_drift_rad += b[2] * dt
+        roll_out = _wrap(roll + n[9])
+        pitch_out = pitch + n[10]
+        yaw_out = _wrap(yaw - self._yaw_origin_rad + self._yaw_drift_rad + n[11])
         temp = p.temperature_c
-        ax, ay, az = accel.tolist()
-        gx, gy, gz = rate.tolist()
         data = (
             wit.encode(wit.Acceleration(ax, ay, az, temp))
             + wit.encode(wit.AngularRate(gx, gy, gz, temp))

@@ -202,8 +202,7 @@ class LidarEmulator:
             self._origin_s = now_s
             self._next_beam = 0
             self._rev_first_beam = 0
-            self._rev_offset_rad = 0.0
-            self._rev_step_rad = self._draw_step()
+            self._set_revolution(0.0, self._draw_step())
 
     def _unplug(self) -> None:
         self._pty.unplug()
@@ -301,8 +300,8 @@ class LidarEmulator:
                 self._next_revolution(in_rev)
                 continue
             stop = min(end, rev_end)
-            i = np.arange(k - self._rev_first_beam, stop - self._rev_first_beam, dtype=np.float64)
-            angles_rad: FloatArray = self._rev_offset_rad + i * self._rev_step_rad
+            lo, hi = k - self._rev_first_beam, stop - self._rev_first_beam
+            angles_rad: FloatArray = self._rev_angles_rad[lo:hi]
             segments.append((angles_rad, k == self._rev_first_beam))
             if stop == rev_end:
                 self._next_revolution(in_rev)
@@ -365,16 +364,26 @@ class LidarEmulator:
 
     def _beams_in_revolution(self) -> int:
         """Beams of the current revolution: those whose angle stays below 360°."""
-        left = (2.0 * math.pi - self._rev_offset_rad) / self._rev_step_rad
-        return max(1, math.floor(left - 1e-9) + 1)
+        return self._rev_beams
+
+    def _set_revolution(self, offset_rad: float, step_rad: float) -> None:
+        """A revolution starts at ``offset_rad`` with beams ``step_rad`` apart: its beam
+        count and every beam's angle, computed once (each step takes a slice)."""
+        self._rev_offset_rad = offset_rad
+        self._rev_step_rad = step_rad
+        left = (2.0 * math.pi - offset_rad) / step_rad
+        self._rev_beams = max(1, math.floor(left - 1e-9) + 1)
+        self._rev_angles_rad: FloatArray = (
+            offset_rad + np.arange(self._rev_beams, dtype=np.float64) * step_rad
+        )
 
     def _next_revolution(self, beams_in_rev: int) -> None:
         """The rotor passes 0°: the next revolution starts, at a (possibly) new speed."""
         overshoot = self._rev_offset_rad + beams_in_rev * self._rev_step_rad - 2.0 * math.pi
         self._rev_first_beam += beams_in_rev
         # Rounding residue (with no jitter N steps make 360° exactly) is snapped to 0°.
-        self._rev_offset_rad = overshoot if 1e-9 < overshoot < self._rev_step_rad else 0.0
-        self._rev_step_rad = self._draw_step()
+        offset = overshoot if 1e-9 < overshoot < self._rev_step_rad else 0.0
+        self._set_revolution(offset, self._draw_step())
 
     def _draw_step(self) -> float:
         """Angle between beams (rad) for one revolution: 360°/N at the nominal speed."""

@@ -83,8 +83,13 @@ class FakeImuWorld:
     def __init__(self) -> None:
         self.head = FakeHead()
 
-    def head_state(self) -> FakeHead:
-        return self.head
+    def head_motion(self) -> tuple[float, ...]:
+        h = self.head
+        return (
+            *np.asarray(h.rpy_rad, np.float64).tolist(),
+            *np.asarray(h.angular_velocity_body_radps, np.float64).tolist(),
+            *np.asarray(h.specific_force_body_mps2, np.float64).tolist(),
+        )
 
 
 class FakeJointWorld:

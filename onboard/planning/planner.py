@@ -6,9 +6,12 @@ extra clearance (room for the arcs), then half of it, then none; each route's cu
 first with every arc keeping ``turn_swing_m`` more room on its outer side (where the body runs
 in a turn), then without it. Last, where a squeeze leaves no room for any arc, the curve of
 the taut route may use half of ``margin_m`` (the body half-width is never given up). The
-first tier whose route smooths into a collision-free curve wins; ``stats.clearance_margin_m``
-says which (negative: margin given up) and ``stats.turn_swing_m`` whether the arcs kept
-their outer room.
+first tier whose route smooths into a collision-free curve that leaves along the robot's
+heading wins; where none does (facing a wall too close for any arc), the first curve found
+is returned, leaving along its first edge (``stats.heading_aligned`` is then False: the robot
+cannot turn on the spot, so it swings wide of that edge). ``stats.clearance_margin_m`` says
+which tier (negative: margin given up) and ``stats.turn_swing_m`` whether the arcs kept their
+outer room.
 The result is fixed by the seed and the iteration budget; ``time_budget_s`` (measured with
 ``time.perf_counter``) only cuts a search short as a safety net, and then ``stats.timed_out``
 says so.
@@ -16,6 +19,7 @@ says so.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import time
@@ -112,6 +116,7 @@ class Planner:
         iterations = nodes = attempts = 0
         timed_out = routed = False
         routes: dict[tuple[str, float], RouteOutcome] = {}
+        unaligned: PlanResult | None = None  # the first curve that leaves off the heading
         # Where no lattice route smooths (a gap too narrow for any arc), RRT-Connect's routes
         # are tried through the same tiers: another route class may take arcs.
         searches = [p.algorithm] + (["rrt_connect"] if p.algorithm == "lattice" else [])
@@ -200,7 +205,20 @@ class Planner:
                 lead_in_radius_m=curve.lead_in_radius * res,
                 route_length_m=polyline_length(corners) * res,
             )
+            if p.heading_lead_in and not curve.heading_aligned:
+                # The robot cannot turn on the spot to the curve's first edge (it would swing
+                # wide of it by up to a turning diameter): a later tier, with less clearance
+                # or another route, may leave along the heading. This one is kept in case
+                # none does.
+                if unaligned is None:
+                    unaligned = PlanResult(PlanStatus.OK, path, stats)
+                continue
             return PlanResult(PlanStatus.OK, path, stats)
+        if unaligned is not None:
+            stats = dataclasses.replace(
+                unaligned.stats, planning_time_s=time.perf_counter() - t0, attempts=attempts
+            )
+            return dataclasses.replace(unaligned, stats=stats)
         counts: dict[str, object] = {
             "iterations": iterations,
             "tree_nodes": nodes,

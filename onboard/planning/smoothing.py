@@ -39,9 +39,15 @@ Point = tuple[float, float]
 
 _SHRINK = 0.75
 _LEAD_INS_PER_RADIUS = 2  # the best joins of each radius are smoothed in full ...
-_LEAD_IN_TRIES = 8  # ... up to this many in all (four radii from 1 m to the 0.35 m floor)
+_LEAD_IN_TRIES = 10  # ... up to this many in all (five radii from 1 m to the 0.35 m floor)
 _MIN_DEFLECTION_RAD = math.radians(0.5)
 _MAX_DEFLECTION_RAD = math.radians(179.0)
+
+
+def _smaller(r: float, floor: float) -> float:
+    """The radius to try after ``r``: ``r`` shrunk by ``_SHRINK``, but never past the floor,
+    which is tried itself (1 m, 0.75, 0.56, 0.42, then 0.35, not 0.32); 0 after the floor."""
+    return 0.0 if r <= floor else max(r * _SHRINK, floor)
 
 
 @dataclass(frozen=True, slots=True)
@@ -187,12 +193,12 @@ def lead_ins(
 
     Dubins's CS word to a point, with the point chosen: the arc may join any later corner
     ``pts[j]`` whose straight line from the arc's end is free, skipping the corners before it,
-    and may turn either way. Larger radii come first (from ``radius`` down by ``_SHRINK`` to
-    ``floor``); at one radius, joins where the next corner's arc of that radius fits on the
-    joining line come before cramped ones, then shorter curves (arc, line, rest of the route)
-    before longer; the best ``_LEAD_INS_PER_RADIUS`` of each radius are yielded. A tight arc
-    to the first corner thus only comes up when no wider one reaches anything or the wider
-    ones force tighter corners. Every arc yielded is free by the exact traversal.
+    and may turn either way. Larger radii come first (from ``radius`` down by ``_SHRINK``,
+    ``floor`` itself last); at one radius, joins where the next corner's arc of that radius
+    fits on the joining line come before cramped ones, then shorter curves (arc, line, rest of
+    the route) before longer; the best ``_LEAD_INS_PER_RADIUS`` of each radius are yielded.
+    A tight arc to the first corner thus only comes up when no wider one reaches anything or
+    the wider ones force tighter corners. Every arc yielded is free by the exact traversal.
     """
     p0 = pts[0]
     alpha = wrap_angle(math.atan2(pts[1][1] - p0[1], pts[1][0] - p0[0]) - heading)
@@ -234,7 +240,7 @@ def lead_ins(
             if given < _LEAD_INS_PER_RADIUS and _arc_free(checker, arc, spacing, swing):
                 given += 1
                 yield arc, j
-        r *= _SHRINK
+        r = _smaller(r, floor)
 
 
 def _deflection(a: Point, v: Point, b: Point) -> float:
@@ -374,7 +380,7 @@ def _try_fillets(
             if _arc_free(checker, arc, spacing, swing):
                 break
             arc = None
-            r[i] *= _SHRINK
+            r[i] = _smaller(r[i], floor)
             if shrunk is not None and (not shrunk or shrunk[-1] != i):
                 shrunk.append(i)
         if arc is None:
@@ -425,7 +431,7 @@ def _push_corner(
             if _arc_free(checker, _corner_arc(a, p, b, th2, r), spacing, swing):
                 pts[i] = p
                 return True
-        r *= _SHRINK
+        r = _smaller(r, floor)
     return False
 
 

@@ -270,6 +270,39 @@ def test_arcs_keep_room_on_their_outer_side_for_the_body():
     assert float(bare.path.curve[:, 0].max()) > reach + 0.05
 
 
+@pytest.mark.parametrize("wall_x_m", [4.5, 4.55])
+def test_the_floor_radius_itself_is_tried_for_a_turn_around(wall_x_m: float):
+    # 0.5-0.55 m to the wall: 0.42 m (the radius before the floor in the 1 m, 0.75, 0.56, ...
+    # shrink) plus the inflation does not fit, the 0.35 m floor does. The robot, which cannot
+    # turn on the spot, must not be handed a curve that leaves along its first edge.
+    params = PlannerParams()
+    view = _facing_a_wall(wall_x_m)
+    r = Planner(params).plan(view, Pose2D(4.0, 2.0, 0.0), (1.0, 2.4))
+    assert r.ok and r.stats.heading_aligned, r.describe()
+    assert r.stats.lead_in_radius_m == pytest.approx(params.min_turning_radius_floor_m)
+    assert r.path is not None
+    assert not polyline_hits(_inflated(view, params.inflation_m), _cells(view, r.path.curve))
+
+
+def test_half_the_margin_is_given_up_before_the_heading():
+    # 0.36 m short of a box, heading into it, the goal behind to the west: no arc leaves
+    # along the heading with the full inflation, so the first tiers' curves leave along their
+    # first edge. A later tier's curve, using half of the margin, turns along the heading;
+    # that one is taken (the robot would swing up to a turning diameter wide of the other).
+    cells = np.zeros((80, 120), dtype=np.int8)
+    cells[[0, -1], :] = CELL_OCCUPIED
+    cells[:, [0, -1]] = CELL_OCCUPIED
+    cells[30:50, 50:70] = CELL_OCCUPIED  # a 1 x 1 m box, its south face at y = 1.5 m
+    view = OccupancyView(cells, 0.05)
+    params = PlannerParams()
+    r = Planner(params).plan(view, Pose2D(2.983, 1.142, 1.2066), (0.461, 1.016))
+    assert r.ok and r.stats.heading_aligned, r.describe()
+    assert r.stats.clearance_margin_m == pytest.approx(-params.margin_m / 2.0)
+    assert r.path is not None
+    relaxed = _inflated(view, params.inflation_m - params.margin_m / 2.0)
+    assert not polyline_hits(relaxed, _cells(view, r.path.curve))
+
+
 def test_where_no_arc_has_the_room_it_is_given_up_not_the_turn():
     # 0.62 m to the wall: the floor radius (0.35 m) plus the inflation fits, the swing does not.
     # The plan still leaves along the heading, without the outer room.

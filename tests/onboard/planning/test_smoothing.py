@@ -46,6 +46,20 @@ def _facing_a_wall() -> tuple[np.ndarray, list[tuple[float, float]]]:
     return blocked, [(100.0, 100.0), (20.0, 110.0)]
 
 
+def test_a_lead_in_may_take_the_floor_radius_itself():
+    # Radii 20, 15, 11.25, 8.4 reach past x = 108, where the wall starts; the floor, 7, does
+    # not (shrinking 8.4 once more would give 6.3, below the floor, and no lead-in at all).
+    blocked = np.zeros((200, 200), dtype=bool)
+    blocked[:, 108:] = True
+    curve = smooth(
+        GridChecker(blocked), [(100.0, 100.0), (20.0, 110.0)], 0.0,
+        radius=20.0, floor=7.0, spacing=0.4,
+    )  # fmt: skip
+    assert curve is not None and curve.heading_aligned
+    assert curve.lead_in_radius == pytest.approx(7.0)
+    assert not polyline_hits(blocked, curve.points)
+
+
 def test_arcs_keep_the_swing_on_their_outer_side():
     # The lead-in turns toward the wall, so its outer side faces it: the 20-cell arc reaches
     # x = 120, 10 cells short of the wall. With 12 cells of swing it must stay 12 cells clear,

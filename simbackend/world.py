@@ -287,8 +287,9 @@ class SimWorld:
         self._count_contacts()
 
     def _near_other_bodies(self) -> bool:
-        """Whether any body but the robot and the floor overlaps (broadphase AABBs) a box that
-        holds the whole robot: if none does, the robot touches nothing but the floor."""
+        """Whether any body but the robot and the floor has its bounding box (Bullet's, kept
+        from the build; the target's moved with it) overlapping a box that holds the whole
+        robot: if none does, the robot touches nothing but the floor."""
         pos, _, _ = self._head_pose()
         x, y, z = pos.tolist()
         tx, ty = self._target_xy if self._target_xy is not None else (0.0, 0.0)

@@ -61,6 +61,11 @@ class HeadState:
     specific_force_body_mps2: FloatArray
 
 
+# (step count, head position (3,), quaternion (4,), rotation (3, 3), its nine floats row-major,
+# LiDAR optical centre (3,)), all world frame
+_PoseCache = tuple[int, FloatArray, FloatArray, FloatArray, tuple[float, ...], FloatArray]
+
+
 class HeadMotion(NamedTuple):
     """What an IMU on the head measures, as plain floats (:meth:`SimWorld.head_motion`):
     roll, pitch, yaw (rad, ZYX), the body rates (rad/s, head frame) and the specific force
@@ -145,12 +150,10 @@ class SimWorld:
         self._ang_vel: tuple[float, float, float] = tuple(ang)
         self._lidar_offset = np.array([params.lidar_forward_m, 0.0, params.lidar_height_m])
         # Queries of the state after the last step, kept until the next one (step count, the
-        # head's position, quaternion and rotation, and the rotation's nine floats row-major).
-        self._pose_cache: (
-            tuple[int, FloatArray, FloatArray, FloatArray, tuple[float, ...]] | None
-        ) = None
+        # head's position, quaternion and rotation, the rotation's nine floats row-major, and
+        # the LiDAR's optical centre).
+        self._pose_cache: _PoseCache | None = None
         self._motion_cache: tuple[int, HeadMotion] | None = None
-        self._origin_cache: tuple[int, FloatArray, FloatArray] | None = None
         self._joint_cache: tuple[int, FloatArray, FloatArray] | None = None
         # Contacts need the full query only when a box around the body meets other bodies.
         self._reach_m = params.length_m + 0.5
@@ -376,20 +379,25 @@ class SimWorld:
     def _head_pose(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Head centre (3,), quaternion (4,) and rotation (3, 3) after the last step; the
         arrays are shared until the next step: callers copy before handing them out."""
-        cache = self._pose_cache
-        if cache is None or cache[0] != self._steps:
-            cache = self._query_pose()
+        cache = self._pose()
         return cache[1], cache[2], cache[3]
 
-    def _query_pose(self) -> tuple[int, FloatArray, FloatArray, FloatArray, tuple[float, ...]]:
+    def _pose(self) -> _PoseCache:
+        """The head's pose after the last step, queried once per step (one pybullet command)."""
+        cache = self._pose_cache
+        if cache is not None and cache[0] == self._steps:
+            return cache
         pos, quat = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=self._client)
         flat = pb.getMatrixFromQuaternion(quat)
+        position = np.array(pos, dtype=np.float64)
+        rot = np.array(flat, dtype=np.float64).reshape(3, 3)
         cache = (
             self._steps,
-            np.array(pos, dtype=np.float64),
+            position,
             np.array(quat, dtype=np.float64),
-            np.array(flat, dtype=np.float64).reshape(3, 3),
+            rot,
             tuple(flat),
+            position + rot @ self._lidar_offset,
         )
         self._pose_cache = cache
         return cache
@@ -401,10 +409,7 @@ class SimWorld:
         cached = self._motion_cache
         if cached is not None and cached[0] == self._steps:
             return cached[1]
-        pose = self._pose_cache
-        if pose is None or pose[0] != self._steps:
-            pose = self._query_pose()
-        r = pose[4]
+        r = self._pose()[4]
         dt = self.dt_s
         v, v0 = self._vel, self._vel_prev
         # a - g in the world (finite differences over the last step), then R^T (world to head).
@@ -449,12 +454,8 @@ class SimWorld:
     def _lidar_origin(self) -> tuple[FloatArray, FloatArray]:
         """The LiDAR optical centre and rotation after the last step, shared until the next
         one (callers copy before handing them out)."""
-        cache = self._origin_cache
-        if cache is None or cache[0] != self._steps:
-            pos, _, rot = self._head_pose()
-            cache = (self._steps, pos + rot @ self._lidar_offset, rot)
-            self._origin_cache = cache
-        return cache[1], cache[2]
+        cache = self._pose()
+        return cache[5], cache[3]
 
     def head_pose_2d(self) -> Pose2D:
         """The LiDAR origin projected on the floor and the head's heading (rad, CCW from x)."""

@@ -186,6 +186,9 @@ class Planner:
                 )
                 if alt is not None:
                     curve, corners = alt
+            aligned = curve.heading_aligned or not p.heading_lead_in
+            if not aligned and unaligned is not None:
+                continue  # an earlier tier's curve off the heading is the last resort already
             to_w = np.array([cm.origin_x_m, cm.origin_y_m])
             path = Path(
                 waypoints=np.asarray(curve.corners) * res + to_w,
@@ -205,13 +208,12 @@ class Planner:
                 lead_in_radius_m=curve.lead_in_radius * res,
                 route_length_m=polyline_length(corners) * res,
             )
-            if p.heading_lead_in and not curve.heading_aligned:
+            if not aligned:
                 # The robot cannot turn on the spot to the curve's first edge (it would swing
                 # wide of it by up to a turning diameter): a later tier, with less clearance
                 # or another route, may leave along the heading. This one is kept in case
                 # none does.
-                if unaligned is None:
-                    unaligned = PlanResult(PlanStatus.OK, path, stats)
+                unaligned = PlanResult(PlanStatus.OK, path, stats)
                 continue
             return PlanResult(PlanStatus.OK, path, stats)
         if unaligned is not None:

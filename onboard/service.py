@@ -52,7 +52,7 @@ from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
-from onboard.planning import Planner
+from onboard.planning import Planner, ReplanReason
 from onboard.robotport import RobotAdapter
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
@@ -386,9 +386,11 @@ class OnboardService:
             self.robot.on_scan(scan, update.pose)
             if update.map_updated or self.view is None:
                 check = self.navigator.needs_path_check()
-                view, verdict = await loop.run_in_executor(self._slam_pool, self._map_job, check)
+                view, verdict, blocked = await loop.run_in_executor(
+                    self._slam_pool, self._map_job, check
+                )
                 self.view = view
-                self.navigator.on_map(view, loop.time(), verdict)
+                self.navigator.on_map(view, loop.time(), verdict, blocked)
                 self.robot.on_map(view)
             self._plan_wakeup.set()
 
@@ -404,13 +406,15 @@ class OnboardService:
         factor = max(1, round(coarse / fine)) if coarse is not None else 1
         return self.slam.occupancy_view(fine * factor if factor > 1 else None)
 
-    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None]:
+    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None, int | None]:
         view = self._working_view()
-        verdict = None
+        verdict = blocked = None
         if check is not None:
             path, robot_xy, progress = check
             verdict = self.planner.check_path(view, path, robot_xy, progress)
-        return view, verdict
+            if verdict is ReplanReason.BLOCKED:
+                blocked = self.planner.first_blocked(view, path, progress)
+        return view, verdict, blocked
 
     async def _plan_loop(self) -> None:
         loop = asyncio.get_running_loop()

@@ -38,7 +38,7 @@ from onboard.datatypes import (
 )
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator.modes import GAIT_MODES, HOLD_MODES, Mode, Trigger, next_mode
-from onboard.planning import PlannerParams, PlanResult
+from onboard.planning import PlannerParams, PlanResult, ReplanReason
 
 
 class Fault(Flag):
@@ -79,6 +79,14 @@ class NavigatorParams(BaseModel):
     )
     stall_min_progress_m: float = Field(
         0.1, gt=0.0, description="the least progress along the path per stall_timeout_s"
+    )
+    blocked_carry_on_m: float = Field(
+        1.0,
+        ge=0.0,
+        description="when the path check finds the path blocked and the replan finds no new "
+        "path, keep tracking the old one while at least this much of it is clear ahead of the "
+        "robot (the map grows as it goes, and every map update that still finds it blocked "
+        "asks for a replan again); stop once less is left. 0: stop at once",
     )
 
 
@@ -144,6 +152,10 @@ class _State:
     last_los: LosOutput | None = None
     # (time, path still to go) when the robot last made stall_min_progress_m of progress
     progress_ref: tuple[float, float] | None = None
+    # Where along the path (arc length from its start, m) the last path check found it
+    # blocked (None: clear), and whether the robot carries on along it after a failed replan.
+    blocked_at_m: float | None = None
+    carrying_on: bool = False
 
 
 class Navigator:
@@ -278,16 +290,38 @@ class Navigator:
             else (s.latest_imu.yaw_rad if s.latest_imu is not None else None)
         )
 
-    def on_map(self, view: OccupancyView, t_s: float, check: object | None = None) -> None:
+    def on_map(
+        self,
+        view: OccupancyView,
+        t_s: float,
+        check: object | None = None,
+        blocked_index: int | None = None,
+    ) -> None:
         """A new map snapshot; while tracking, ask for a replan when it blocks the path.
 
         ``check`` is the planner's verdict on the remaining path (a replan reason or None),
-        computed by the service's worker with ``Planner.check_path``.
+        computed by the service's worker with ``Planner.check_path``; with a BLOCKED one,
+        ``blocked_index`` is where on ``path.curve`` the first blocked segment starts
+        (``Planner.first_blocked``; None: unknown, taken as right here).
         """
-        self._s.view = view
-        if check is not None and self._mode is Mode.TRACKING:
-            reason = getattr(check, "value", check)
-            self._request_replan(t_s, f"the path check says {reason}")
+        s = self._s
+        s.view = view
+        if self._mode is not Mode.TRACKING or s.path is None:
+            return
+        if check is None:
+            s.blocked_at_m = None
+            s.carrying_on = False
+            return
+        if check is ReplanReason.BLOCKED:
+            s.blocked_at_m = (
+                self._tracker.progress_m
+                if blocked_index is None
+                else _arc_length_at(s.path, blocked_index)
+            )
+        else:
+            s.blocked_at_m = None
+        reason = getattr(check, "value", check)
+        self._request_replan(t_s, f"the path check says {reason}")
 
     def on_scan(self, scan: LaserScan, t_s: float) -> None:
         """Every LiDAR scan: the target follower's input while following."""
@@ -478,17 +512,45 @@ class Navigator:
         if result.path is not None:
             s.path = result.path
             s.progress_ref = None  # progress is measured along the new path from here
+            s.blocked_at_m = None
+            s.carrying_on = False
             self._tracker.set_path(result.path)
             self._event(t_s, "path_planned", result.describe())
             self._fire(Trigger.PLAN_OK, t_s)
         else:
-            # Also while tracking: the replan was asked for because the path is blocked or
-            # the robot left it, so carrying on along it is not safe. The planner is
+            clear = self._clear_ahead_m()
+            keep = self.params.blocked_carry_on_m
+            if self._mode is Mode.TRACKING and keep > 0.0 and clear > keep:
+                # The path is blocked far ahead: the part before the block is still safe, and
+                # the robot sees more of the map as it goes (an optimistic plan through
+                # unknown space meets walls one scan at a time). Every map update that still
+                # finds it blocked asks for a replan again; tick() stops the robot once less
+                # than blocked_carry_on_m of it is clear.
+                s.carrying_on = True
+                self._event(
+                    t_s,
+                    "info",
+                    f"no new path yet ({result.describe()}); carrying on along the current "
+                    f"path, blocked {clear:.2f} m ahead, while the map grows",
+                )
+                return
+            # Otherwise the replan was asked for because the path is blocked near the robot
+            # or the robot left it, so carrying on along it is not safe. The planner is
             # deterministic for a map, so retrying at once would only repeat the answer;
             # the operator decides (a new goal, or the same one once the map changed).
             self._event(t_s, "planning_failed", result.describe())
             s.path = None
             self._fire(Trigger.PLAN_FAILED, t_s)
+
+    def _clear_ahead_m(self) -> float:
+        """Path length (m) from the robot's progress to where the path was found blocked
+        (inf when it was not; 0 outside tracking)."""
+        s = self._s
+        if self._mode is not Mode.TRACKING or s.path is None:
+            return 0.0
+        if s.blocked_at_m is None:
+            return math.inf
+        return s.blocked_at_m - self._tracker.progress_m
 
     def needs_path_check(self) -> tuple[Path, tuple[float, float], int] | None:
         """What the service's worker should check against the next map (path, robot, progress)."""
@@ -536,7 +598,18 @@ class Navigator:
             pose = self.pose
             u, los = self._tracker.step(t_s, pose)
             s.last_los = los
-            if los.arrived:
+            if s.carrying_on and self._clear_ahead_m() < self.params.blocked_carry_on_m:
+                self._event(
+                    t_s,
+                    "planning_failed",
+                    f"no new path found, and the path is blocked "
+                    f"{max(self._clear_ahead_m(), 0.0):.2f} m ahead",
+                )
+                s.path = None
+                s.carrying_on = False
+                self._fire(Trigger.PLAN_FAILED, t_s)
+                u = s.steering_rad
+            elif los.arrived:
                 self._fire(Trigger.ARRIVE, t_s)
                 self._event(t_s, "goal_reached", f"goal ({pose.x_m:.2f}, {pose.y_m:.2f}) reached")
                 s.goal = None
@@ -570,3 +643,11 @@ class Navigator:
                 targets[0] = self._head.neck_target(t_s, float(targets[0]), imu)
         s.last_targets = targets
         return TickOutput(targets, self._mode is Mode.ESTOP, u, los)
+
+
+def _arc_length_at(path: Path, index: int) -> float:
+    """Arc length (m) of ``path.curve`` from its first sample to sample ``index``."""
+    curve = path.curve[: max(0, int(index)) + 1]
+    if curve.shape[0] < 2:
+        return 0.0
+    return float(np.sum(np.hypot(*np.diff(curve, axis=0).T)))

@@ -260,23 +260,33 @@ class Planner:
         """
         p = self.params
         curve = path.curve
-        i0 = min(max(0, int(progress_index)), curve.shape[0] - 1)
+        i0: int = min(max(0, int(progress_index)), int(curve.shape[0]) - 1)
+        if self.first_blocked(view, path, i0) is not None:
+            return ReplanReason.BLOCKED
+        if _distance_to_polyline(curve[i0:], robot_xy) > p.replan_deviation_m:
+            return ReplanReason.DEVIATED
+        if goal is not None and math.dist(goal, path.goal) > p.new_goal_tolerance_m:
+            return ReplanReason.NEW_GOAL
+        return None
+
+    def first_blocked(self, view: OccupancyView, path: Path, progress_index: int) -> int | None:
+        """The index into ``path.curve`` where the first blocked segment from
+        ``progress_index`` on starts (the checks of :meth:`check_path`), None if none is."""
+        p = self.params
+        curve = path.curve
+        i0: int = min(max(0, int(progress_index)), int(curve.shape[0]) - 1)
         rest = curve[i0:]
         lo, hi = np.min(rest, axis=0), np.max(rest, axis=0)
         cm = self.costmap(view, [(float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))])
         start = (float(curve[0, 0]), float(curve[0, 1]))
         chk = cm.checker(p.inflation_m, [self._carve(cm, start, 0.0, p.body_half_width_m)])
-        cells = (curve[i0:] - np.array([cm.origin_x_m, cm.origin_y_m])) / cm.resolution_m
+        cells = (rest - np.array([cm.origin_x_m, cm.origin_y_m])) / cm.resolution_m
         pts = [(float(u), float(v)) for u, v in cells]
         if len(pts) == 1 and not chk.point_free(*pts[0]):
-            return ReplanReason.BLOCKED
-        for a, b in itertools.pairwise(pts):
+            return i0
+        for k, (a, b) in enumerate(itertools.pairwise(pts)):
             if not chk.segment_free(a[0], a[1], b[0], b[1]):
-                return ReplanReason.BLOCKED
-        if _distance_to_polyline(curve[i0:], robot_xy) > p.replan_deviation_m:
-            return ReplanReason.DEVIATED
-        if goal is not None and math.dist(goal, path.goal) > p.new_goal_tolerance_m:
-            return ReplanReason.NEW_GOAL
+                return i0 + k
         return None
 
     # --------------------------------------------------------------- helpers

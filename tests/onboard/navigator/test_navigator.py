@@ -15,7 +15,7 @@ from onboard.control.target import TargetParams
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, ImuSample, OccupancyView, Path, Pose2D
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode, Navigator, NavigatorParams
-from onboard.planning import PlannerParams, PlanResult, PlanStatus
+from onboard.planning import PlannerParams, PlanResult, PlanStatus, ReplanReason
 
 DT = 0.02
 
@@ -276,3 +276,98 @@ def test_a_new_path_restarts_the_stall_clock_and_zero_disables_it() -> None:
     t = to_tracking(never)
     run_ticks(never, t, round(3.0 * timeout / DT))
     assert never.mode is Mode.TRACKING
+
+
+def _tracking_a_long_path(nav: Navigator) -> tuple[float, Path]:
+    """Tracking a 4 m straight path along +x (samples every 0.02 m) from the origin."""
+    path = Path(
+        waypoints=np.array([[0.0, 0.0], [4.0, 0.0]]),
+        curve=np.column_stack([np.linspace(0.0, 4.0, 201), np.zeros(201)]),
+    )
+    nav.set_goal(4.0, 0.0, None, 0.0)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, plan_ok(path), 0.1)
+    assert nav.mode is Mode.TRACKING
+    return 0.1, path
+
+
+def _blocked_then_no_path(nav: Navigator, t: float, blocked_index: int) -> None:
+    """A map update finds the path blocked from ``blocked_index`` on; the replan fails."""
+    nav.on_map(free_view(), t, ReplanReason.BLOCKED, blocked_index)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, PlanResult(PlanStatus.CANNOT_SMOOTH, message="no arc"), t)
+
+
+def test_a_path_blocked_far_ahead_is_followed_on_while_no_new_path_is_found() -> None:
+    nav = make_nav()
+    t, path = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    _blocked_then_no_path(nav, t, 150)  # blocked from x = 3.0 m: 2.5 m ahead
+    assert nav.mode is Mode.TRACKING and nav.path is path
+    events = nav.drain_events()
+    assert not any(e.kind == "planning_failed" for e in events)
+    assert any(e.kind == "info" and "carrying on" in e.message for e in events)
+    # The next map update that still finds it blocked asks again, and a new path is taken.
+    t += nav.params.replan_min_interval_s
+    nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, plan_ok(straight_path()), t)
+    assert nav.mode is Mode.TRACKING and nav.path is not path
+
+
+def test_a_path_blocked_near_the_robot_stops_it_when_no_new_path_is_found() -> None:
+    nav = make_nav()
+    t, _ = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(2.5, 0.0, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    _blocked_then_no_path(nav, t, 150)  # 0.5 m ahead: less than blocked_carry_on_m
+    assert nav.mode is Mode.STOPPED and nav.path is None
+    assert any(e.kind == "planning_failed" for e in nav.drain_events())
+    # A block of unknown place counts as here; 0 turns carrying on off.
+    for params, index in ((NavigatorParams(), None), (NavigatorParams(blocked_carry_on_m=0), 199)):
+        nav = make_nav(params)
+        t, _ = _tracking_a_long_path(nav)
+        nav.on_pose(Pose2D(0.2, 0.0, 0.0), t)
+        t, _ = run_ticks(nav, t, 5)
+        nav.on_map(free_view(), t, ReplanReason.BLOCKED, index)
+        req = nav.take_plan_request()
+        assert req is not None
+        nav.on_plan_result(req.request_id, PlanResult(PlanStatus.NO_ROUTE, message="none"), t)
+        assert nav.mode is Mode.STOPPED, (params, index)
+
+
+def test_carrying_on_stops_short_of_the_block_when_no_path_turns_up() -> None:
+    nav = make_nav()
+    t, _ = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    _blocked_then_no_path(nav, t, 150)
+    x = 0.5
+    while nav.mode is Mode.TRACKING and x < 3.0:
+        x += 0.05
+        nav.on_pose(Pose2D(x, 0.0, 0.0), t)
+        t, _ = run_ticks(nav, t, 5)
+    assert nav.mode is Mode.STOPPED
+    # stopped with blocked_carry_on_m still clear, give or take a tick's creep
+    assert 3.0 - x == pytest.approx(nav.params.blocked_carry_on_m, abs=0.06)
+    failed = [e for e in nav.drain_events() if e.kind == "planning_failed"]
+    assert len(failed) == 1 and "blocked" in failed[0].message
+
+
+def test_a_path_found_clear_again_is_no_longer_carried_on_as_blocked() -> None:
+    nav = make_nav()
+    t, path = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    _blocked_then_no_path(nav, t, 150)
+    nav.on_map(free_view(), t + 0.5, None)  # the block is gone from the map
+    x = 0.5
+    while x < 3.5:
+        x += 0.05
+        nav.on_pose(Pose2D(x, 0.0, 0.0), t)
+        t, _ = run_ticks(nav, t, 5)
+    assert nav.mode is Mode.TRACKING and nav.path is path

@@ -38,7 +38,7 @@ from onboard.datatypes import (
 )
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator.modes import GAIT_MODES, HOLD_MODES, Mode, Trigger, next_mode
-from onboard.planning import PlannerParams, PlanResult, ReplanReason
+from onboard.planning import PlannerParams, PlanResult, PlanStatus, ReplanReason
 
 
 class Fault(Flag):
@@ -80,6 +80,14 @@ class NavigatorParams(BaseModel):
     stall_min_progress_m: float = Field(
         0.1, gt=0.0, description="the least progress along the path per stall_timeout_s"
     )
+    replan_commit_m: float = Field(
+        0.5,
+        ge=0.0,
+        description="a replan for a path found blocked farther ahead than twice this keeps "
+        "this much of the current path ahead of the robot and plans on from its end, so the "
+        "stretch the robot is about to drive (a turn it is in) does not change under it; "
+        "0: always plan from the robot's pose",
+    )
     blocked_carry_on_m: float = Field(
         1.0,
         ge=0.0,
@@ -98,6 +106,10 @@ class PlanRequest:
     start: Pose2D
     goal: tuple[float, float]
     reason: str
+    # Set when ``start`` is a point ahead on the path being tracked (the navigator's own
+    # business): the index of that point on the path's curve, and the path itself.
+    commit_index: int | None = None
+    commit_path: Path | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,6 +168,7 @@ class _State:
     # blocked (None: clear), and whether the robot carries on along it after a failed replan.
     blocked_at_m: float | None = None
     carrying_on: bool = False
+    carry_on_reason: str = ""  # the planner's verdict that left the robot carrying on
 
 
 class Navigator:
@@ -321,7 +334,9 @@ class Navigator:
         else:
             s.blocked_at_m = None
         reason = getattr(check, "value", check)
-        self._request_replan(t_s, f"the path check says {reason}")
+        self._request_replan(
+            t_s, f"the path check says {reason}", commit=check is ReplanReason.BLOCKED
+        )
 
     def on_scan(self, scan: LaserScan, t_s: float) -> None:
         """Every LiDAR scan: the target follower's input while following."""
@@ -471,15 +486,47 @@ class Navigator:
         self._follower.set_steering(steering)
 
     # --------------------------------------------------------------- planning
-    def _queue_plan(self, t_s: float, reason: str) -> None:
-        g = self._s.goal
+    def _queue_plan(self, t_s: float, reason: str, commit: bool = False) -> None:
+        s = self._s
+        g = s.goal
         if g is None:
             return
-        rid = self._s.next_request_id
-        self._s.next_request_id += 1
-        self._s.pending_request = PlanRequest(rid, self.pose, (g.x_m, g.y_m), reason)
+        rid = s.next_request_id
+        s.next_request_id += 1
+        start, index = self.pose, None
+        ahead = self._commit_point() if commit else None
+        if ahead is not None:
+            start, index = ahead
+        s.pending_request = PlanRequest(
+            rid, start, (g.x_m, g.y_m), reason, index, s.path if index is not None else None
+        )
 
-    def _request_replan(self, t_s: float, reason: str) -> None:
+    def _commit_point(self) -> tuple[Pose2D, int] | None:
+        """The pose ``replan_commit_m`` ahead of the robot on the path being tracked (the
+        curve's tangent there) and its index on the curve, when the path is clear for twice
+        that and goes on beyond it; else None."""
+        s = self._s
+        keep = self.params.replan_commit_m
+        if keep <= 0.0 or self._mode is not Mode.TRACKING or s.path is None:
+            return None
+        if self._clear_ahead_m() < 2.0 * keep:
+            return None
+        curve = s.path.curve
+        i0 = self._tracker.progress_index
+        seg = np.hypot(*np.diff(curve[i0:], axis=0).T)
+        along = np.cumsum(seg)
+        # the projection lies on segment i0; measure from the sample that starts it
+        k = int(
+            np.searchsorted(along, keep + (self._tracker.progress_m - _arc_length_at(s.path, i0)))
+        )
+        i = i0 + k + 1
+        if i >= curve.shape[0] - 1:
+            return None  # the goal is about as near: plan from the robot
+        dx, dy = curve[i + 1] - curve[i]
+        pose = Pose2D(float(curve[i, 0]), float(curve[i, 1]), math.atan2(float(dy), float(dx)))
+        return pose, i
+
+    def _request_replan(self, t_s: float, reason: str, *, commit: bool = False) -> None:
         s = self._s
         if s.in_flight is not None or s.pending_request is not None:
             return
@@ -488,7 +535,7 @@ class Navigator:
         s.last_replan_s = t_s
         s.replans += 1
         self._event(t_s, "info", f"replanning: {reason}")
-        self._queue_plan(t_s, reason)
+        self._queue_plan(t_s, reason, commit)
 
     def take_plan_request(self) -> PlanRequest | None:
         """The planning job to run now, if any (at most one is in flight)."""
@@ -509,24 +556,45 @@ class Navigator:
             return
         if req.goal != (s.goal.x_m, s.goal.y_m) or s.pending_request is not None:
             return  # superseded: a newer goal or replan is queued
+        committed = req.commit_index is not None
+        if committed and (req.commit_path is not s.path or self._mode is not Mode.TRACKING):
+            return  # planned on from a path no longer tracked
+        if committed and result.path is None:
+            # Planned on from a point ahead, the planner found nothing: ask again from the
+            # robot's pose (another start may have a way), before giving anything up.
+            self._queue_plan(t_s, req.reason)
+            return
         if result.path is not None:
-            s.path = result.path
+            path = result.path
+            if committed and s.path is not None and req.commit_index is not None:
+                path = _stitched(s.path, self._tracker.progress_index, req.commit_index, path)
+            s.path = path
             s.progress_ref = None  # progress is measured along the new path from here
             s.blocked_at_m = None
             s.carrying_on = False
-            self._tracker.set_path(result.path)
-            self._event(t_s, "path_planned", result.describe())
+            self._tracker.set_path(path)
+            kept = ""
+            if committed:
+                kept = f"; the next {self.params.replan_commit_m:.2f} m of the last path kept"
+            self._event(t_s, "path_planned", result.describe() + kept)
             self._fire(Trigger.PLAN_OK, t_s)
         else:
             clear = self._clear_ahead_m()
             keep = self.params.blocked_carry_on_m
-            if self._mode is Mode.TRACKING and keep > 0.0 and clear > keep:
+            # Only where more map can show a way: routes without a smooth curve (the room
+            # for the arcs may lie beyond what is seen), or a search cut short by its budget.
+            # No route through unknown space taken as free is final: more map only adds walls.
+            hopeful = result.status is PlanStatus.CANNOT_SMOOTH or (
+                result.status is PlanStatus.NO_ROUTE and result.stats.timed_out
+            )
+            if self._mode is Mode.TRACKING and hopeful and keep > 0.0 and clear > keep:
                 # The path is blocked far ahead: the part before the block is still safe, and
                 # the robot sees more of the map as it goes (an optimistic plan through
                 # unknown space meets walls one scan at a time). Every map update that still
                 # finds it blocked asks for a replan again; tick() stops the robot once less
                 # than blocked_carry_on_m of it is clear.
                 s.carrying_on = True
+                s.carry_on_reason = result.describe()
                 self._event(
                     t_s,
                     "info",
@@ -602,7 +670,7 @@ class Navigator:
                 self._event(
                     t_s,
                     "planning_failed",
-                    f"no new path found, and the path is blocked "
+                    f"no new path found ({s.carry_on_reason}), and the path is blocked "
                     f"{max(self._clear_ahead_m(), 0.0):.2f} m ahead",
                 )
                 s.path = None
@@ -651,3 +719,21 @@ def _arc_length_at(path: Path, index: int) -> float:
     if curve.shape[0] < 2:
         return 0.0
     return float(np.sum(np.hypot(*np.diff(curve, axis=0).T)))
+
+
+def _stitched(old: Path, from_index: int, to_index: int, new: Path) -> Path:
+    """``old``'s curve from sample ``from_index`` to ``to_index`` (where ``new`` starts),
+    then ``new``: the path the robot drives after a replan that kept the stretch ahead."""
+    i0 = min(max(0, int(from_index)), int(to_index) - 1)
+    head = old.curve[i0:to_index]
+    curve = np.vstack([head, new.curve])
+    curvature = None
+    if new.curvature_per_m is not None:
+        before = (
+            old.curvature_per_m[i0:to_index]
+            if old.curvature_per_m is not None
+            else np.zeros(head.shape[0])
+        )
+        curvature = np.concatenate([before, new.curvature_per_m])
+    waypoints = np.vstack([old.curve[i0], new.waypoints])
+    return Path(waypoints=waypoints, curve=curve, curvature_per_m=curvature)

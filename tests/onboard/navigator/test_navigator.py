@@ -15,7 +15,7 @@ from onboard.control.target import TargetParams
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, ImuSample, OccupancyView, Path, Pose2D
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode, Navigator, NavigatorParams
-from onboard.planning import PlannerParams, PlanResult, PlanStatus, ReplanReason
+from onboard.planning import PlannerParams, PlanResult, PlanStats, PlanStatus, ReplanReason
 
 DT = 0.02
 
@@ -292,12 +292,17 @@ def _tracking_a_long_path(nav: Navigator) -> tuple[float, Path]:
     return 0.1, path
 
 
-def _blocked_then_no_path(nav: Navigator, t: float, blocked_index: int) -> None:
-    """A map update finds the path blocked from ``blocked_index`` on; the replan fails."""
+def _blocked_then_no_path(nav: Navigator, t: float, blocked_index: int) -> list[Pose2D]:
+    """A map update finds the path blocked from ``blocked_index`` on; every replan it leads
+    to fails. The starts of those replans."""
     nav.on_map(free_view(), t, ReplanReason.BLOCKED, blocked_index)
-    req = nav.take_plan_request()
-    assert req is not None
-    nav.on_plan_result(req.request_id, PlanResult(PlanStatus.CANNOT_SMOOTH, message="no arc"), t)
+    starts = []
+    while (req := nav.take_plan_request()) is not None:
+        starts.append(req.start)
+        failed = PlanResult(PlanStatus.CANNOT_SMOOTH, message="no arc")
+        nav.on_plan_result(req.request_id, failed, t)
+    assert starts
+    return starts
 
 
 def test_a_path_blocked_far_ahead_is_followed_on_while_no_new_path_is_found() -> None:
@@ -334,9 +339,8 @@ def test_a_path_blocked_near_the_robot_stops_it_when_no_new_path_is_found() -> N
         nav.on_pose(Pose2D(0.2, 0.0, 0.0), t)
         t, _ = run_ticks(nav, t, 5)
         nav.on_map(free_view(), t, ReplanReason.BLOCKED, index)
-        req = nav.take_plan_request()
-        assert req is not None
-        nav.on_plan_result(req.request_id, PlanResult(PlanStatus.NO_ROUTE, message="none"), t)
+        while (req := nav.take_plan_request()) is not None:
+            nav.on_plan_result(req.request_id, PlanResult(PlanStatus.NO_ROUTE, message="-"), t)
         assert nav.mode is Mode.STOPPED, (params, index)
 
 
@@ -356,6 +360,21 @@ def test_carrying_on_stops_short_of_the_block_when_no_path_turns_up() -> None:
     assert 3.0 - x == pytest.approx(nav.params.blocked_carry_on_m, abs=0.06)
     failed = [e for e in nav.drain_events() if e.kind == "planning_failed"]
     assert len(failed) == 1 and "blocked" in failed[0].message
+    assert "cannot_smooth: no arc" in failed[0].message  # the planner's verdict is kept
+
+
+def test_no_route_at_all_is_not_carried_on_however_far_the_block() -> None:
+    # No route even through unknown space taken as free: more map can only add walls.
+    for stats, carried in ((PlanStats(), False), (PlanStats(timed_out=True), True)):
+        nav = make_nav()
+        t, _ = _tracking_a_long_path(nav)
+        nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
+        t, _ = run_ticks(nav, t, 5)
+        nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150)
+        while (req := nav.take_plan_request()) is not None:
+            result = PlanResult(PlanStatus.NO_ROUTE, stats=stats, message="walled in")
+            nav.on_plan_result(req.request_id, result, t)
+        assert (nav.mode is Mode.TRACKING) is carried, stats
 
 
 def test_a_path_found_clear_again_is_no_longer_carried_on_as_blocked() -> None:
@@ -371,3 +390,83 @@ def test_a_path_found_clear_again_is_no_longer_carried_on_as_blocked() -> None:
         nav.on_pose(Pose2D(x, 0.0, 0.0), t)
         t, _ = run_ticks(nav, t, 5)
     assert nav.mode is Mode.TRACKING and nav.path is path
+
+
+def test_a_replan_for_a_block_far_ahead_keeps_the_stretch_ahead_of_the_robot() -> None:
+    nav = make_nav()
+    t, path = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(0.5, 0.03, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150)  # blocked 2.5 m ahead
+    req = nav.take_plan_request()
+    assert req is not None
+    keep = nav.params.replan_commit_m
+    # planned on from replan_commit_m ahead on the path, along its tangent
+    assert req.start.x_m == pytest.approx(0.5 + keep, abs=0.021)
+    assert req.start.y_m == 0.0 and req.start.yaw_rad == 0.0
+    # the answer is joined on: the path runs from the robot's projection along the old one
+    # to that point, then along the new one
+    new = Path(
+        waypoints=np.array([[req.start.x_m, 0.0], [req.start.x_m + 1.0, 1.0]]),
+        curve=np.column_stack(
+            [req.start.x_m + np.linspace(0.0, 1.0, 51), np.linspace(0.0, 1.0, 51)]
+        ),
+        curvature_per_m=np.zeros(51),
+    )
+    nav.on_plan_result(req.request_id, plan_ok(new), t)
+    got = nav.path
+    assert got is not None and got is not path and nav.mode is Mode.TRACKING
+    assert got.curve[0, 0] == pytest.approx(0.5, abs=0.021)
+    assert np.array_equal(got.curve[-51:], new.curve)
+    before = got.curve[:-51]
+    assert np.all(before[:, 1] == 0.0) and np.all(np.diff(before[:, 0]) > 0.0)
+    assert got.curvature_per_m is not None and got.curvature_per_m.shape == (len(got.curve),)
+    message = [e.message for e in nav.drain_events() if e.kind == "path_planned"][-1]
+    assert "kept" in message
+
+
+def test_replans_plan_from_the_robot_unless_the_block_is_far_ahead() -> None:
+    # a block near the robot, a deviation, and replan_commit_m = 0: from the robot's pose
+    for params, check, index in (
+        (NavigatorParams(), ReplanReason.BLOCKED, 60),  # 0.7 m ahead: less than 2 x 0.5
+        (NavigatorParams(), ReplanReason.DEVIATED, None),
+        (NavigatorParams(replan_commit_m=0.0), ReplanReason.BLOCKED, 150),
+    ):
+        nav = make_nav(params)
+        t, _ = _tracking_a_long_path(nav)
+        nav.on_pose(Pose2D(0.5, 0.03, 0.0), t)
+        t, _ = run_ticks(nav, t, 5)
+        nav.on_map(free_view(), t, check, index)
+        req = nav.take_plan_request()
+        assert req is not None and req.commit_index is None, (params, check)
+        assert (req.start.x_m, req.start.y_m) == (0.5, 0.03)
+    # near the goal there is nothing to plan on from
+    nav = make_nav()
+    t, _ = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(3.6, 0.0, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    nav.on_map(free_view(), t, ReplanReason.BLOCKED, 199)
+    req = nav.take_plan_request()
+    assert req is not None and req.commit_index is None
+
+
+def test_a_failed_replan_from_ahead_is_asked_again_from_the_robot() -> None:
+    nav = make_nav()
+    t, path = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(0.5, 0.03, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    starts = _blocked_then_no_path(nav, t, 150)
+    assert len(starts) == 2
+    assert starts[0].x_m > 0.9 and (starts[1].x_m, starts[1].y_m) == (0.5, 0.03)
+    assert nav.mode is Mode.TRACKING and nav.path is path  # then carrying on
+    # and a success from the robot's pose is taken as it is
+    t += nav.params.replan_min_interval_s
+    nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150)
+    req = nav.take_plan_request()
+    assert req is not None and req.commit_index is not None
+    nav.on_plan_result(req.request_id, PlanResult(PlanStatus.NO_ROUTE, message="none"), t)
+    again = nav.take_plan_request()
+    assert again is not None and again.commit_index is None
+    fresh = straight_path()
+    nav.on_plan_result(again.request_id, plan_ok(fresh), t)
+    assert nav.path is fresh

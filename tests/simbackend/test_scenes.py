@@ -86,12 +86,13 @@ HOLDOUTS = sorted((Path(__file__).resolve().parents[2] / "bench" / "holdout").gl
 @pytest.mark.parametrize("path", HOLDOUTS, ids=[p.stem for p in HOLDOUTS])
 def test_the_hold_out_scenes_load_and_their_goals_are_reachable(path: Path) -> None:
     # bench/holdout's scenes are run by hand (bench/README.md); a format change must not
-    # leave them behind. Their openings may be narrower than the shipped scenes' (1.0 m)
-    assert len(HOLDOUTS) >= 6
+    # leave them behind. Their openings may be narrower than the shipped scenes' (1.0 m), down
+    # to 0.6 m (narrowdoor): a disc of the planner's inflation (0.2 m) and a cell must pass.
+    assert len(HOLDOUTS) >= 8
     scene = load_scene(path)
     assert scene.name == path.stem and scene.description
     for goal in [(g.x, g.y) for g in scene.goals]:
-        assert _reachable(scene, goal, clearance_m=0.45), goal
+        assert _reachable(scene, goal, clearance_m=0.25), goal
 
 
 def test_unreachable_goal_is_enclosed() -> None:

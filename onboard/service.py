@@ -390,7 +390,8 @@ class OnboardService:
                     self._slam_pool, self._map_job, check
                 )
                 self.view = view
-                self.navigator.on_map(view, loop.time(), verdict, blocked)
+                checked = check[0] if check is not None else None
+                self.navigator.on_map(view, loop.time(), verdict, blocked, checked)
                 self.robot.on_map(view)
             self._plan_wakeup.set()
 

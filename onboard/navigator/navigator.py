@@ -309,17 +309,22 @@ class Navigator:
         t_s: float,
         check: object | None = None,
         blocked_index: int | None = None,
+        checked: Path | None = None,
     ) -> None:
         """A new map snapshot; while tracking, ask for a replan when it blocks the path.
 
         ``check`` is the planner's verdict on the remaining path (a replan reason or None),
         computed by the service's worker with ``Planner.check_path``; with a BLOCKED one,
         ``blocked_index`` is where on ``path.curve`` the first blocked segment starts
-        (``Planner.first_blocked``; None: unknown, taken as right here).
+        (``Planner.first_blocked``; None: unknown, taken as right here). ``checked`` is the
+        path the verdict is about (``needs_path_check``'s): a verdict on a path replaced
+        since is dropped.
         """
         s = self._s
         s.view = view
         if self._mode is not Mode.TRACKING or s.path is None:
+            return
+        if checked is not None and checked is not s.path:
             return
         if check is None:
             s.blocked_at_m = None

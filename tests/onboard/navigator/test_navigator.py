@@ -470,3 +470,14 @@ def test_a_failed_replan_from_ahead_is_asked_again_from_the_robot() -> None:
     fresh = straight_path()
     nav.on_plan_result(again.request_id, plan_ok(fresh), t)
     assert nav.path is fresh
+
+
+def test_a_path_check_on_a_path_replaced_since_is_dropped() -> None:
+    nav = make_nav()
+    t, path = _tracking_a_long_path(nav)
+    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
+    t, _ = run_ticks(nav, t, 5)
+    nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150, straight_path())  # another path's
+    assert nav.take_plan_request() is None
+    nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150, path)  # this one's
+    assert nav.take_plan_request() is not None

@@ -278,8 +278,12 @@ def test_a_new_path_restarts_the_stall_clock_and_zero_disables_it() -> None:
     assert never.mode is Mode.TRACKING
 
 
-def _tracking_a_long_path(nav: Navigator) -> tuple[float, Path]:
-    """Tracking a 4 m straight path along +x (samples every 0.02 m) from the origin."""
+def _on_a_long_path(
+    params: NavigatorParams | None = None, x_m: float = 0.5, y_m: float = 0.0
+) -> tuple[Navigator, float, Path]:
+    """A navigator tracking a 4 m straight path along +x (samples every 0.02 m) from the
+    origin, its robot at (``x_m``, ``y_m``) on it: the navigator, the time and the path."""
+    nav = make_nav(params)
     path = Path(
         waypoints=np.array([[0.0, 0.0], [4.0, 0.0]]),
         curve=np.column_stack([np.linspace(0.0, 4.0, 201), np.zeros(201)]),
@@ -289,7 +293,9 @@ def _tracking_a_long_path(nav: Navigator) -> tuple[float, Path]:
     assert req is not None
     nav.on_plan_result(req.request_id, plan_ok(path), 0.1)
     assert nav.mode is Mode.TRACKING
-    return 0.1, path
+    nav.on_pose(Pose2D(x_m, y_m, 0.0), 0.1)
+    t, _ = run_ticks(nav, 0.1, 5)
+    return nav, t, path
 
 
 def _blocked_then_no_path(nav: Navigator, t: float, blocked_index: int) -> list[Pose2D]:
@@ -306,10 +312,7 @@ def _blocked_then_no_path(nav: Navigator, t: float, blocked_index: int) -> list[
 
 
 def test_a_path_blocked_far_ahead_is_followed_on_while_no_new_path_is_found() -> None:
-    nav = make_nav()
-    t, path = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, path = _on_a_long_path(x_m=0.5)
     _blocked_then_no_path(nav, t, 150)  # blocked from x = 3.0 m: 2.5 m ahead
     assert nav.mode is Mode.TRACKING and nav.path is path
     events = nav.drain_events()
@@ -325,19 +328,13 @@ def test_a_path_blocked_far_ahead_is_followed_on_while_no_new_path_is_found() ->
 
 
 def test_a_path_blocked_near_the_robot_stops_it_when_no_new_path_is_found() -> None:
-    nav = make_nav()
-    t, _ = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(2.5, 0.0, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, _ = _on_a_long_path(x_m=2.5)
     _blocked_then_no_path(nav, t, 150)  # 0.5 m ahead: less than blocked_carry_on_m
     assert nav.mode is Mode.STOPPED and nav.path is None
     assert any(e.kind == "planning_failed" for e in nav.drain_events())
     # A block of unknown place counts as here; 0 turns carrying on off.
     for params, index in ((NavigatorParams(), None), (NavigatorParams(blocked_carry_on_m=0), 199)):
-        nav = make_nav(params)
-        t, _ = _tracking_a_long_path(nav)
-        nav.on_pose(Pose2D(0.2, 0.0, 0.0), t)
-        t, _ = run_ticks(nav, t, 5)
+        nav, t, _ = _on_a_long_path(params, x_m=0.2)
         nav.on_map(free_view(), t, ReplanReason.BLOCKED, index)
         while (req := nav.take_plan_request()) is not None:
             nav.on_plan_result(req.request_id, PlanResult(PlanStatus.NO_ROUTE, message="-"), t)
@@ -345,10 +342,7 @@ def test_a_path_blocked_near_the_robot_stops_it_when_no_new_path_is_found() -> N
 
 
 def test_carrying_on_stops_short_of_the_block_when_no_path_turns_up() -> None:
-    nav = make_nav()
-    t, _ = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, _ = _on_a_long_path(x_m=0.5)
     _blocked_then_no_path(nav, t, 150)
     x = 0.5
     while nav.mode is Mode.TRACKING and x < 3.0:
@@ -366,10 +360,7 @@ def test_carrying_on_stops_short_of_the_block_when_no_path_turns_up() -> None:
 def test_no_route_at_all_is_not_carried_on_however_far_the_block() -> None:
     # No route even through unknown space taken as free: more map can only add walls.
     for stats, carried in ((PlanStats(), False), (PlanStats(timed_out=True), True)):
-        nav = make_nav()
-        t, _ = _tracking_a_long_path(nav)
-        nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
-        t, _ = run_ticks(nav, t, 5)
+        nav, t, _ = _on_a_long_path(x_m=0.5)
         nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150)
         while (req := nav.take_plan_request()) is not None:
             result = PlanResult(PlanStatus.NO_ROUTE, stats=stats, message="walled in")
@@ -378,10 +369,7 @@ def test_no_route_at_all_is_not_carried_on_however_far_the_block() -> None:
 
 
 def test_a_path_found_clear_again_is_no_longer_carried_on_as_blocked() -> None:
-    nav = make_nav()
-    t, path = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, path = _on_a_long_path(x_m=0.5)
     _blocked_then_no_path(nav, t, 150)
     nav.on_map(free_view(), t + 0.5, None)  # the block is gone from the map
     x = 0.5
@@ -393,10 +381,7 @@ def test_a_path_found_clear_again_is_no_longer_carried_on_as_blocked() -> None:
 
 
 def test_a_replan_for_a_block_far_ahead_keeps_the_stretch_ahead_of_the_robot() -> None:
-    nav = make_nav()
-    t, path = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(0.5, 0.03, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, path = _on_a_long_path(x_m=0.5, y_m=0.03)
     nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150)  # blocked 2.5 m ahead
     req = nav.take_plan_request()
     assert req is not None
@@ -432,29 +417,20 @@ def test_replans_plan_from_the_robot_unless_the_block_is_far_ahead() -> None:
         (NavigatorParams(), ReplanReason.DEVIATED, None),
         (NavigatorParams(replan_commit_m=0.0), ReplanReason.BLOCKED, 150),
     ):
-        nav = make_nav(params)
-        t, _ = _tracking_a_long_path(nav)
-        nav.on_pose(Pose2D(0.5, 0.03, 0.0), t)
-        t, _ = run_ticks(nav, t, 5)
+        nav, t, _ = _on_a_long_path(params, x_m=0.5, y_m=0.03)
         nav.on_map(free_view(), t, check, index)
         req = nav.take_plan_request()
         assert req is not None and req.commit_index is None, (params, check)
         assert (req.start.x_m, req.start.y_m) == (0.5, 0.03)
     # near the goal there is nothing to plan on from
-    nav = make_nav()
-    t, _ = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(3.6, 0.0, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, _ = _on_a_long_path(x_m=3.6)
     nav.on_map(free_view(), t, ReplanReason.BLOCKED, 199)
     req = nav.take_plan_request()
     assert req is not None and req.commit_index is None
 
 
 def test_a_failed_replan_from_ahead_is_asked_again_from_the_robot() -> None:
-    nav = make_nav()
-    t, path = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(0.5, 0.03, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, path = _on_a_long_path(x_m=0.5, y_m=0.03)
     starts = _blocked_then_no_path(nav, t, 150)
     assert len(starts) == 2
     assert starts[0].x_m > 0.9 and (starts[1].x_m, starts[1].y_m) == (0.5, 0.03)
@@ -473,10 +449,7 @@ def test_a_failed_replan_from_ahead_is_asked_again_from_the_robot() -> None:
 
 
 def test_a_path_check_on_a_path_replaced_since_is_dropped() -> None:
-    nav = make_nav()
-    t, path = _tracking_a_long_path(nav)
-    nav.on_pose(Pose2D(0.5, 0.0, 0.0), t)
-    t, _ = run_ticks(nav, t, 5)
+    nav, t, path = _on_a_long_path(x_m=0.5)
     nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150, straight_path())  # another path's
     assert nav.take_plan_request() is None
     nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150, path)  # this one's

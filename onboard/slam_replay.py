@@ -150,7 +150,6 @@ def main(argv: list[str] | None = None) -> int:
         map_resolution_m=args.resolution,
         max_correction_m=0.5,
         max_correction_rad=0.5,
-        correction_floor_m=0.5,
         max_speed_mps=2.0,
     )
     slam, updates, times_ms, points = replay(records, params, args.odometry)

@@ -86,7 +86,6 @@ class HectorSlam:
         self._matched_stamp: float | None = None
         self._rejections = 0
         self._velocity = (0.0, 0.0)
-        self._velocity_known = False  # measured from two matches at least once
         self._yaw_rate = 0.0
         # (stamp, pose) of the last accepted match of plausible motion: the motion reference.
         self._motion_ref: tuple[float, Pose2D] | None = None
@@ -210,7 +209,7 @@ class HectorSlam:
         if self._map.is_empty:
             pose, cov, inlier, reason = predicted, self._cov, math.nan, ""
         else:
-            outcome = self._match(points, predicted, stamp)
+            outcome = self._match(points, predicted)
             if isinstance(outcome, str):
                 return self._dead_reckon(stamp, predicted, outcome, points.shape[0], gated)
             pose, cov, inlier = outcome
@@ -317,17 +316,10 @@ class HectorSlam:
         return out
 
     def _match(
-        self, points: FloatArray, predicted: Pose2D, stamp: float
+        self, points: FloatArray, predicted: Pose2D
     ) -> tuple[Pose2D, FloatArray, float] | str:
         """The matched pose, its covariance and inlier share; or why the match is rejected."""
         p = self.params
-        # Extrapolating a measured velocity, the prediction is off by little, and by more the
-        # longer since the last accepted match (dead reckoning in between); without one (the
-        # first motion, a stale estimate) by up to max_correction_m.
-        gate_m = p.max_correction_m
-        if p.predict_velocity and self._velocity_known and self._velocity_fresh(stamp):
-            since = stamp - (self._matched_stamp or stamp)
-            gate_m = min(gate_m, p.correction_floor_m + p.correction_growth_mps * since)
         levels = self._map.levels
         result = match_scan(
             levels,
@@ -344,7 +336,7 @@ class HectorSlam:
         pose = Pose2D(float(result.pose[0]), float(result.pose[1]), float(result.pose[2]))
         jump = predicted.distance_to(pose)
         turn = abs(wrap_angle(pose.yaw_rad - predicted.yaw_rad))
-        if jump > gate_m or turn > p.max_correction_rad:
+        if jump > p.max_correction_m or turn > p.max_correction_rad:
             return f"scan match moved {jump:.2f} m / {math.degrees(turn):.0f} deg from prediction"
         known, inlier = self._inliers(points, pose)
         relaxed = self._rejections >= p.max_consecutive_rejections
@@ -416,7 +408,6 @@ class HectorSlam:
             vy = (pose.y_m - ref[1].y_m) / span
             if math.hypot(vx, vy) <= p.max_speed_mps:
                 self._velocity = (vx, vy)
-                self._velocity_known = True
                 rate = wrap_angle(pose.yaw_rad - ref[1].yaw_rad) / span
                 self._yaw_rate = max(-p.max_yaw_rate_radps, min(p.max_yaw_rate_radps, rate))
                 self._motion_ref = (stamp, pose)

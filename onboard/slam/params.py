@@ -55,12 +55,6 @@ class SlamParams(BaseModel):
     # in a turn), not motion. Wheeled robots want more (slam-replay uses 0.5 m / 0.5 rad).
     max_correction_m: float = Field(0.15, gt=0.0)
     max_correction_rad: float = Field(0.3, gt=0.0)
-    # The translation gate is tighter right after an accepted match: correction_floor_m plus
-    # correction_growth_mps per second since it (0.05 m at the next scan, 10 Hz), capped at
-    # max_correction_m. One scan in 34 missions matched 0.12-0.14 m off (under 0.15 m) and,
-    # accepted, put the pose there for a scan; the next scan matched back.
-    correction_floor_m: float = Field(0.04, gt=0.0)
-    correction_growth_mps: float = Field(0.1, ge=0.0)
     min_inlier_share: float = Field(0.5, ge=0.0, le=1.0)
     min_known_share: float = Field(0.3, ge=0.0, le=1.0)
     # After this many rejections in a row the inlier test relaxes to ``relaxed_inlier_share``,

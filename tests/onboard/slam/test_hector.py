@@ -239,20 +239,15 @@ def test_tilted_head_scans_are_matched_but_not_mapped() -> None:
     assert not level.gated and level.map_updated
 
 
-@pytest.mark.parametrize("gate", ["tight", "wide"])
-def test_one_bad_tilted_match_does_not_throw_the_later_predictions_off(gate: str) -> None:
-    """A tilted scan whose match lands 0.12 m off. By default it is rejected: 12 cm in 0.1 s
-    is no correction a measured creeping velocity leaves to make (correction_floor_m 0.04 m
-    plus 0.1 m/s since the last match), and the pose is dead-reckoned. With the gate as wide
-    as max_correction_m it is accepted and moves the pose, but 1.2 m/s is no motion of this
-    robot (> max_speed_mps): the motion estimate stays, and the next level scans match at
-    once. (Taken as motion, clamped to max_speed_mps, each later prediction ran 5 cm a scan
-    ahead, too far to match: the SLAM dead-reckoned away.)"""
+def test_one_bad_tilted_match_does_not_throw_the_later_predictions_off() -> None:
+    """A tilted scan whose match lands 0.12 m off (accepted: within max_correction_m) moves the
+    pose, but 1.2 m/s is no motion of this robot (> max_speed_mps): the motion estimate stays,
+    and the next level scans match at once. (Taken as motion, clamped to max_speed_mps, each
+    later prediction ran 5 cm a scan ahead, too far to match: the SLAM dead-reckoned away.)"""
     world = _off_grid(office_world())
     poses = loop_path(0.6, 0.003)  # creeping, 3 cm/s at 10 Hz
     rng = np.random.default_rng(12)
-    params = SlamParams() if gate == "tight" else SlamParams(correction_floor_m=0.15)
-    slam = HectorSlam(params, poses[0])
+    slam = HectorSlam(SlamParams(), poses[0])
     bad = 120
     for k, truth in enumerate(poses):
         t = 0.1 * k
@@ -265,12 +260,7 @@ def test_one_bad_tilted_match_does_not_throw_the_later_predictions_off(gate: str
             scan = make_scan(world, truth, t, rng)
         update = slam.process_scan(scan)
         if k == bad:
-            assert update.gated
-            if gate == "tight":
-                assert not update.match_ok and "moved 0.12 m" in update.reason
-                assert truth.distance_to(update.pose) < 0.01
-            else:
-                assert update.match_ok and truth.distance_to(update.pose) > 0.08
+            assert update.gated and update.match_ok and truth.distance_to(update.pose) > 0.08
             continue
         assert update.match_ok, (k, update.reason)
         if k > bad + 1:

@@ -52,7 +52,7 @@ from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
-from onboard.planning import Planner, ReplanReason
+from onboard.planning import Planner
 from onboard.robotport import RobotAdapter
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
@@ -412,9 +412,7 @@ class OnboardService:
         verdict = blocked = None
         if check is not None:
             path, robot_xy, progress = check
-            verdict = self.planner.check_path(view, path, robot_xy, progress)
-            if verdict is ReplanReason.BLOCKED:
-                blocked = self.planner.first_blocked(view, path, progress)
+            verdict, blocked = self.planner.check_path_at(view, path, robot_xy, progress)
         return view, verdict, blocked
 
     async def _plan_loop(self) -> None:

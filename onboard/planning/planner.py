@@ -256,18 +256,32 @@ class Planner:
         BLOCKED when a segment of it now touches a blocked cell (same inflation and start
         carve as ``plan``) or leaves the map, DEVIATED when ``robot_xy`` (world, m) is farther
         than ``replan_deviation_m`` from it, NEW_GOAL when ``goal`` is given and the path does
-        not end there; else None.
+        not end there; else None. :meth:`check_path_at` also says where it is blocked.
         """
+        return self.check_path_at(view, path, robot_xy, progress_index, goal=goal)[0]
+
+    def check_path_at(
+        self,
+        view: OccupancyView,
+        path: Path,
+        robot_xy: tuple[float, float],
+        progress_index: int,
+        *,
+        goal: tuple[float, float] | None = None,
+    ) -> tuple[ReplanReason | None, int | None]:
+        """:meth:`check_path`'s verdict, with BLOCKED the :meth:`first_blocked` index too
+        (else None): one pass over the remaining path for both."""
         p = self.params
         curve = path.curve
         i0: int = min(max(0, int(progress_index)), int(curve.shape[0]) - 1)
-        if self.first_blocked(view, path, i0) is not None:
-            return ReplanReason.BLOCKED
+        blocked = self.first_blocked(view, path, i0)
+        if blocked is not None:
+            return ReplanReason.BLOCKED, blocked
         if _distance_to_polyline(curve[i0:], robot_xy) > p.replan_deviation_m:
-            return ReplanReason.DEVIATED
+            return ReplanReason.DEVIATED, None
         if goal is not None and math.dist(goal, path.goal) > p.new_goal_tolerance_m:
-            return ReplanReason.NEW_GOAL
-        return None
+            return ReplanReason.NEW_GOAL, None
+        return None, None
 
     def first_blocked(self, view: OccupancyView, path: Path, progress_index: int) -> int | None:
         """The index into ``path.curve`` where the first blocked segment from

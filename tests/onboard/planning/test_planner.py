@@ -178,6 +178,13 @@ def test_check_path_blocked_deviated_new_goal():
     cells[iy - 1 : iy + 2, ix - 1 : ix + 2] = CELL_OCCUPIED
     new = OccupancyView(cells, view.resolution_m, view.origin_x_m, view.origin_y_m, version=1)
     assert planner.check_path(new, path, here, i) is ReplanReason.BLOCKED
+    # where: the first blocked segment starts before the obstacle, within the inflation of it
+    verdict, at = planner.check_path_at(new, path, here, i)
+    assert verdict is ReplanReason.BLOCKED and at is not None and i < at < j
+    assert at == planner.first_blocked(new, path, i)
+    dist = float(np.hypot(*(path.curve[at] - path.curve[j])))
+    assert dist < PlannerParams().inflation_m + 0.1
+    assert planner.check_path_at(view, path, here, i) == (None, None)
     # ... but not once the robot is past it
     assert planner.check_path(new, path, tuple(path.curve[-5]), path.curve.shape[0] - 5) is None
     # and the replan goes round it

@@ -5,12 +5,13 @@ Per scan (Bao et al. 2024 §3.1; Kohlbrecher et al. 2011):
 1. predict the laser pose from the previous one: the gyro's yaw change over the interval (or
    the yaw rate of the last matches) and the last velocity, or a motion prior the caller gives
    (wheel odometry in log replay);
-2. take the end points of the valid beams farther than ``min_range_m``; if the beams carry
-   times, undo the motion distortion of the revolution (:mod:`onboard.slam.deskew`);
-3. match them against the map coarse to fine by Gauss-Newton (:mod:`onboard.slam.matcher`) and
-   accept the result unless it jumps too far from the prediction or its end points miss the
-   known walls;
-4. update the map (every level, Bresenham rays) only if the match was accepted, the head was
+2. take the end points of the valid beams farther than ``map_min_range_m``; if the beams
+   carry times, undo the motion distortion of the revolution (:mod:`onboard.slam.deskew`);
+3. match those farther than ``min_range_m`` against the map coarse to fine by Gauss-Newton
+   (:mod:`onboard.slam.matcher`) and accept the result unless it jumps too far from the
+   prediction or its end points miss the known walls;
+4. update the map with them all (every level, Bresenham rays; an obstacle nearer than
+   ``min_range_m`` must still reach the planner) only if the match was accepted, the head was
    level within ``tilt_limit_deg`` during the scan, the map is not fixed (localisation only),
    and the laser moved ``update_distance_m`` or turned ``update_angle_rad`` since the last
    update (or it is the first scan).
@@ -26,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from onboard.datatypes import FloatArray, ImuSample, LaserScan, OccupancyView, Pose2D, wrap_angle
 from onboard.slam.deskew import deskew_points
@@ -37,6 +39,8 @@ from onboard.slam.tilt import level_points
 
 ORIGIN = Pose2D(0.0, 0.0, 0.0)
 """The default initial pose: the map frame is the world frame."""
+
+_Mask = npt.NDArray[np.bool_]
 
 
 def _no_covariance() -> FloatArray:
@@ -167,7 +171,7 @@ class HectorSlam:
         """
         p = self.params
         stamp = float(scan.stamp_s)
-        points, times = self._scan_points(scan)
+        points, times, matchable, mapped = self._scan_points(scan)
         if times is not None and times.size and math.isfinite(stamp):
             # The scan's time is its latest beam's: a last beam stamped early (an angle that
             # wrapped past 360°) must not move the whole scan back in time.
@@ -189,10 +193,16 @@ class HectorSlam:
                 )
                 if times is not None:
                     times = times[keep]
-        if points.shape[0] < p.min_points:
-            return self._dead_reckon(stamp, predicted, f"too few points ({points.shape[0]})")
+                if matchable is not None:
+                    matchable = matchable[keep]
+                if mapped is not None:
+                    mapped = mapped[keep]
+        matched = points.shape[0] if matchable is None else int(np.count_nonzero(matchable))
+        if matched < p.min_points:
+            return self._dead_reckon(stamp, predicted, f"too few points ({matched})")
         if times is not None:
             points = self._deskew(points, times, stamp, predicted)
+        match_points = points if matchable is None else points[matchable]
 
         tilt = self._imu.max_tilt(float(times.min()) if times is not None else stamp, stamp)
         gated = tilt is not None and tilt > p.tilt_limit_rad
@@ -209,9 +219,9 @@ class HectorSlam:
         if self._map.is_empty:
             pose, cov, inlier, reason = predicted, self._cov, math.nan, ""
         else:
-            outcome = self._match(points, predicted)
+            outcome = self._match(match_points, predicted)
             if isinstance(outcome, str):
-                return self._dead_reckon(stamp, predicted, outcome, points.shape[0], gated)
+                return self._dead_reckon(stamp, predicted, outcome, matched, gated)
             pose, cov, inlier = outcome
             reason = ""
 
@@ -220,7 +230,7 @@ class HectorSlam:
         if gated:
             reason = f"head tilted {math.degrees(tilt or 0.0):.1f} deg: map not updated"
         elif not self._localisation_only and self._due_for_update(pose):
-            world = self._to_world(points, pose)
+            world = self._to_world(points if mapped is None else points[mapped], pose)
             inside = self._map.contains_mask(world)
             if self._map.contains_mask(np.array([[pose.x_m, pose.y_m]]))[0] and inside.any():
                 self._map.integrate((pose.x_m, pose.y_m), world[inside])
@@ -236,7 +246,7 @@ class HectorSlam:
             gated=gated,
             match_ok=True,
             reason=reason,
-            points_used=int(points.shape[0]),
+            points_used=matched,
             inlier_share=inlier,
             map_version=self._map.version,
         )
@@ -259,15 +269,22 @@ class HectorSlam:
         vx, vy = self._velocity if extrapolate else (0.0, 0.0)
         return Pose2D(last.x_m + vx * dt, last.y_m + vy * dt, wrap_angle(last.yaw_rad + dyaw))
 
-    def _scan_points(self, scan: LaserScan) -> tuple[FloatArray, FloatArray | None]:
-        """Laser-frame end points (n, 2) of the usable beams, and their times if known."""
+    def _scan_points(
+        self, scan: LaserScan
+    ) -> tuple[FloatArray, FloatArray | None, _Mask | None, _Mask | None]:
+        """Laser-frame end points (n, 2) of the usable beams (for the map or the match),
+        their times if known, which of them are far enough to match and which to map (None:
+        all of them)."""
+        p = self.params
         r = np.asarray(scan.ranges_m, dtype=np.float64)
         a = np.asarray(scan.angles_rad, dtype=np.float64)
+        match_min = max(p.min_range_m, scan.range_min_m)
+        map_min = max(p.map_min_range_m, scan.range_min_m)
         with np.errstate(invalid="ignore"):
             ok = (
                 np.isfinite(r)
                 & np.isfinite(a)
-                & (r >= max(self.params.min_range_m, scan.range_min_m))
+                & (r >= min(match_min, map_min))
                 & (r < scan.range_max_m)
             )
         times: FloatArray | None = None
@@ -283,7 +300,9 @@ class HectorSlam:
         pts = np.empty((r.shape[0], 2), dtype=np.float64)
         pts[:, 0] = r * np.cos(a)
         pts[:, 1] = r * np.sin(a)
-        return pts, times
+        matchable = None if match_min <= map_min else r >= match_min
+        mapped = None if map_min <= match_min else r >= map_min
+        return pts, times, matchable, mapped
 
     def _deskew(
         self, points: FloatArray, times: FloatArray, stamp: float, predicted: Pose2D

@@ -7,7 +7,8 @@ ATE over a 20 m pybullet run against 1.5 cm at 0.025 m, bench/slam_sim.py), thre
 levels, 5 Gauss-Newton iterations on the finest level
 and 3 on coarser ones plus one before the loop, rotation steps clamped to ±0.2 rad, log-odds
 updates of p=0.4 (free) and p=0.9 (occupied), map updates after 0.4 m or 0.06 rad of motion,
-points nearer than 0.4 m dropped. The IMU limit of 1.5° is the LiDAR's tolerance to tilt.
+points nearer than 0.4 m not matched (but mapped down to 0.2 m, the LiDAR's blind zone). The IMU
+limit of 1.5° is the LiDAR's tolerance to tilt.
 """
 
 from __future__ import annotations
@@ -37,8 +38,13 @@ class SlamParams(BaseModel):
     update_distance_m: float = Field(0.4, ge=0.0)
     update_angle_rad: float = Field(0.06, ge=0.0)
 
-    # Scan points.
+    # Scan points. Matching uses the end points farther than min_range_m (hector_mapping's
+    # laser_min_dist); the map is updated with those farther than map_min_range_m, so that an
+    # obstacle right in front of the robot (a start facing a wall, a tight door) is mapped and
+    # planned round. Both are also cut at the scan's own range_min_m (the LiDAR's blind zone).
+    # A robot whose own body can reach the scan plane needs map_min_range_m beyond it.
     min_range_m: float = Field(0.4, ge=0.0)
+    map_min_range_m: float = Field(0.2, ge=0.0)
     min_points: int = Field(20, ge=3)
 
     # Gauss-Newton scan matching.

@@ -377,3 +377,37 @@ def test_bad_initial_pose_is_refused() -> None:
         HectorSlam(SlamParams(), Pose2D(math.nan, 0.0, 0.0))
     with pytest.raises(ValueError):
         SlamParams(map_size_m=(0.0, 5.0))
+
+
+def test_an_obstacle_nearer_than_the_match_range_is_mapped_but_not_matched() -> None:
+    """Points from map_min_range_m (0.2 m) to min_range_m (0.4 m) reach the map only."""
+    base = office_world()
+    wall = np.array([[-1.7, -0.3, -1.7, 0.3]])  # 0.3 m in front of the laser
+    world = World(np.vstack([base.segments, wall]), base.circles)
+    start = Pose2D(-2.0, 0.0, 0.0)
+
+    def wall_cells(params: SlamParams, range_min_m: float = 0.15) -> tuple[int, int]:
+        scan = make_scan(world, start, 0.0, np.random.default_rng(3))
+        scan = LaserScan(
+            scan.stamp_s,
+            scan.angles_rad,
+            scan.ranges_m,
+            range_min_m=range_min_m,
+            range_max_m=scan.range_max_m,
+        )
+        slam = HectorSlam(params, start)
+        update = slam.process_scan(scan)
+        view = slam.occupancy_view()
+        hits = 0
+        for y in np.arange(-0.2, 0.21, 0.05):  # all nearer than 0.4 m
+            ix, iy = view.world_to_cell(-1.7, float(y))
+            hits += int(np.any(view.cells[iy - 1 : iy + 2, ix - 1 : ix + 2] == CELL_OCCUPIED))
+        far = int(np.count_nonzero(scan.ranges_m >= max(0.4, range_min_m)))
+        assert update.points_used == far  # the near wall's points are not matched
+        return hits, update.points_used
+
+    mapped, used = wall_cells(SlamParams())
+    assert mapped == 9  # every 5 cm of the wall's face
+    assert wall_cells(SlamParams(map_min_range_m=0.4))[0] == 0  # mapped from 0.4 m: a gap
+    assert wall_cells(SlamParams(), range_min_m=0.45)[0] == 0  # inside the blind zone
+    assert used > 1000

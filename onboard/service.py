@@ -501,7 +501,7 @@ class OnboardService:
         last = self.uplink.operator_last_seen_s
         if last is None or cfg.link_loss_action == "continue":
             return
-        moving = self.navigator.mode in (Mode.TRACKING, Mode.FOLLOWING, Mode.PLANNING)
+        moving = self.navigator.mode in (Mode.TRACKING, Mode.FOLLOWING, Mode.PLANNING, Mode.BACKING)
         if moving and now - last > cfg.link_loss_timeout_s:
             message = f"operator link lost for {now - last:.1f} s"
             self.robot.event(now, "link_lost", message)

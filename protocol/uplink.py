@@ -154,6 +154,7 @@ class RobotMode(StrEnum):
     TRACKING = "tracking"
     ARRIVED = "arrived"
     FOLLOWING = "following"
+    BACKING = "backing"
     STOPPED = "stopped"
     ESTOP = "estop"
     FAULT = "fault"

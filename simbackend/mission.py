@@ -193,7 +193,7 @@ async def _record(
         rec.true_xy.append((truth.x_m, truth.y_m))
         rec.roll_deg.append(math.degrees(float(head.rpy_rad[0])))
         rec.pitch_deg.append(math.degrees(float(head.rpy_rad[1])))
-        rec.moving.append(nav.mode in (Mode.TRACKING, Mode.FOLLOWING))
+        rec.moving.append(nav.mode in (Mode.TRACKING, Mode.FOLLOWING, Mode.BACKING))
         path = nav.path
         if path is not None and path is not last_path:
             rec.planned.append(path)

@@ -16,6 +16,9 @@ Run-time behaviour beyond the paper:
   bounded rates;
 * ``start``/``stop`` (and ``pause``/``unpause``) ramp the amplitude up or down over
   ``ramp_time_s``;
+* ``set_reverse(True)`` runs the wave the other way (the phase integrates ``-w_t dt``): the
+  wave travels head-wards and the robot creeps tail first, as fast as forwards (measured in
+  pybullet, ``tests/simbackend/test_body.py``); the targets stay continuous;
 * every target is clamped to ``joint_limit_deg`` and no target moves by more than
   ``max_step_deg`` between two consecutive calls of :meth:`CreepingGait.targets`, whatever the
   input (steering steps, parameter changes, time going backwards, non-finite values);
@@ -105,6 +108,7 @@ class CreepingGait:
         self._last_t_s: float | None = None
         self._running = False
         self._paused = False
+        self._reverse = False
         self._steering_rad = 0.0
         self._last: FloatArray = np.zeros(params.joint_count)
         self._guard = RollGuard(params.roll_guard)
@@ -122,6 +126,11 @@ class CreepingGait:
     @property
     def paused(self) -> bool:
         return self._paused
+
+    @property
+    def reverse(self) -> bool:
+        """True while the wave runs head-wards (the robot creeps tail first)."""
+        return self._reverse
 
     @property
     def stopped(self) -> bool:
@@ -169,6 +178,12 @@ class CreepingGait:
         self._advance(t_s)
         self._paused = False
 
+    def set_reverse(self, reverse: bool, t_s: float) -> None:
+        """Run the wave head-wards (tail first) or tail-wards (head first) from ``t_s`` on;
+        the phase is kept, so no target jumps."""
+        self._advance(t_s)
+        self._reverse = bool(reverse)
+
     def set_params(self, params: GaitParams, t_s: float) -> None:
         """Change the gait at ``t_s``; the phase is kept, A and w_n slew to the new values."""
         if params.joint_count != self._params.joint_count:
@@ -189,6 +204,7 @@ class CreepingGait:
         self._spatial_rad = self._params.spatial_freq_rad
         self._running = False
         self._paused = False
+        self._reverse = False
         self._steering_rad = 0.0
         self._guard.reset()
         self._last_t_s = t_s if math.isfinite(t_s) else None
@@ -235,7 +251,8 @@ class CreepingGait:
             return
         self._last_t_s = t_s
         p = self._params
-        self._phase_rad = (self._phase_rad + p.temporal_freq_radps * dt) % (2.0 * math.pi)
+        w_t = -p.temporal_freq_radps if self._reverse else p.temporal_freq_radps
+        self._phase_rad = (self._phase_rad + w_t * dt) % (2.0 * math.pi)
         full_a = max(math.radians(p.amplitude_deg), self._amplitude_rad, 1e-9)
         if self._guard.tripped:
             target_a = 0.0

@@ -2,8 +2,12 @@
 
 Invariants (each one is tested in tests/onboard/navigator/test_modes.py):
 
-1. The gait runs only in TRACKING and FOLLOWING. In every other mode the joint targets are the
-   held posture or a ramp down to the resting posture; nothing else moves the robot.
+1. The gait runs only in TRACKING, FOLLOWING and BACKING. In every other mode the joint
+   targets are the held posture or a ramp down to the resting posture; nothing else moves the
+   robot. BACKING creeps straight backwards (the wave reversed), for a bounded distance, and
+   is entered only from PLANNING, when the path found cannot leave along the robot's heading
+   (an obstacle close ahead) and the strip behind the tail is clear; it always ends in
+   PLANNING again (BACKED_UP) or in a mode a command asked for.
 2. ESTOP is left only by RELEASE_ESTOP, and only into STOPPED: a released e-stop never moves
    the robot by itself.
 3. FAULT is left only by RESUME (the operator's word) and only while no fault is active; it
@@ -27,6 +31,7 @@ class Mode(Enum):
     TRACKING = "tracking"
     ARRIVED = "arrived"
     FOLLOWING = "following"
+    BACKING = "backing"
     STOPPED = "stopped"
     ESTOP = "estop"
     FAULT = "fault"
@@ -37,6 +42,8 @@ class Trigger(Enum):
     PLAN_OK = "plan_ok"  # the planner returned a path
     PLAN_FAILED = "plan_failed"  # the planner found no path (reason in the event)
     ARRIVE = "arrive"  # the tracker reached the goal
+    BACK_UP = "back_up"  # the path found leaves off the heading: creep back, then plan again
+    BACKED_UP = "backed_up"  # the back-up is done (its distance, or its time limit)
     FOLLOW = "follow"  # the operator asked to follow the target
     TARGET_LOST = "target_lost"  # the follower lost the target
     CANCEL = "cancel"  # cancel the goal / the following
@@ -55,6 +62,7 @@ _MOVING_OR_READY = (
     Mode.TRACKING,
     Mode.ARRIVED,
     Mode.FOLLOWING,
+    Mode.BACKING,
     Mode.STOPPED,
 )
 
@@ -66,6 +74,8 @@ TRANSITIONS: dict[tuple[Mode, Trigger], Mode] = {
     (Mode.PLANNING, Trigger.PLAN_FAILED): Mode.STOPPED,
     (Mode.TRACKING, Trigger.PLAN_FAILED): Mode.STOPPED,
     (Mode.TRACKING, Trigger.ARRIVE): Mode.ARRIVED,
+    (Mode.PLANNING, Trigger.BACK_UP): Mode.BACKING,
+    (Mode.BACKING, Trigger.BACKED_UP): Mode.PLANNING,
     # target following
     **{(m, Trigger.FOLLOW): Mode.FOLLOWING for m in _MOVING_OR_READY},
     (Mode.FOLLOWING, Trigger.TARGET_LOST): Mode.STOPPED,
@@ -73,6 +83,7 @@ TRANSITIONS: dict[tuple[Mode, Trigger], Mode] = {
     (Mode.PLANNING, Trigger.CANCEL): Mode.IDLE,
     (Mode.TRACKING, Trigger.CANCEL): Mode.IDLE,
     (Mode.FOLLOWING, Trigger.CANCEL): Mode.IDLE,
+    (Mode.BACKING, Trigger.CANCEL): Mode.IDLE,
     (Mode.ARRIVED, Trigger.CANCEL): Mode.IDLE,
     (Mode.STOPPED, Trigger.CANCEL): Mode.IDLE,
     (Mode.IDLE, Trigger.CANCEL): Mode.IDLE,
@@ -86,7 +97,7 @@ TRANSITIONS: dict[tuple[Mode, Trigger], Mode] = {
 }
 
 # Modes in which the creeping gait runs (invariant 1).
-GAIT_MODES = frozenset({Mode.TRACKING, Mode.FOLLOWING})
+GAIT_MODES = frozenset({Mode.TRACKING, Mode.FOLLOWING, Mode.BACKING})
 # Modes in which the joint targets are frozen where they are (no ramp: hold the posture).
 HOLD_MODES = frozenset({Mode.ESTOP, Mode.FAULT})
 

@@ -29,6 +29,7 @@ from onboard.control.target import TargetFollower, TargetParams
 from onboard.control.tracker import PathTracker
 from onboard.datatypes import (
     CELL_OCCUPIED,
+    CELL_UNKNOWN,
     ImuSample,
     LaserScan,
     OccupancyView,
@@ -87,6 +88,29 @@ class NavigatorParams(BaseModel):
         "this much of the current path ahead of the robot and plans on from its end, so the "
         "stretch the robot is about to drive (a turn it is in) does not change under it; "
         "0: always plan from the robot's pose",
+    )
+    backup_step_m: float = Field(
+        0.15,
+        ge=0.0,
+        description="when the path found for a goal cannot leave along the robot's heading "
+        "(an obstacle too close ahead for any arc to turn away from it), creep straight back "
+        "this far, tail first, then plan again; only from a standstill with the body straight "
+        "and the strip behind the tail clear on the map. 0: never back up",
+    )
+    backup_max_m: float = Field(
+        0.6, ge=0.0, description="the most the robot backs up for one goal, m"
+    )
+    backup_timeout_s: float = Field(
+        30.0,
+        gt=0.0,
+        description="a back-up that has not covered backup_step_m by then ends anyway, and the "
+        "robot plans again from where it is",
+    )
+    body_length_m: float = Field(
+        1.65,
+        gt=0.0,
+        description="from the head's centre (the LiDAR) to the tail's end, m: the strip this "
+        "long plus backup_step_m behind the head must be clear before the robot backs up",
     )
     blocked_carry_on_m: float = Field(
         1.0,
@@ -169,6 +193,11 @@ class _State:
     blocked_at_m: float | None = None
     carrying_on: bool = False
     carry_on_reason: str = ""  # the planner's verdict that left the robot carrying on
+    # Backing up (Mode.BACKING): how far the robot has backed up for this goal, and the pose
+    # and time the current back-up started at.
+    backed_m: float = 0.0
+    backup_from: Pose2D | None = None
+    backup_started_s: float = 0.0
 
 
 class Navigator:
@@ -262,6 +291,7 @@ class Navigator:
             self._event(t_s, "mode_changed", f"{old.value} -> {new.value} ({trigger.value})")
             self._follow_gait(old, new, t_s)
             if new in GAIT_MODES and old not in GAIT_MODES:
+                self._gait.set_reverse(new is Mode.BACKING, t_s)
                 self._gait.start(t_s)
             elif new not in GAIT_MODES and old in GAIT_MODES:
                 self._gait.stop(t_s)
@@ -382,6 +412,7 @@ class Navigator:
             self._check_goal_cell(view, x_m, y_m)
         self._s.goal = _Goal(x_m, y_m, yaw_rad)
         self._s.path = None
+        self._s.backed_m = 0.0
         self._fire(Trigger.GOAL, t_s)
         self._event(t_s, "goal_accepted", f"goal ({x_m:.2f}, {y_m:.2f}) accepted")
         self._queue_plan(t_s, "new goal")
@@ -569,6 +600,9 @@ class Navigator:
             # robot's pose (another start may have a way), before giving anything up.
             self._queue_plan(t_s, req.reason)
             return
+        if result.path is not None and self._should_back_up(result):
+            self._back_up(t_s, result)
+            return
         if result.path is not None:
             path = result.path
             if committed and s.path is not None and req.commit_index is not None:
@@ -614,6 +648,101 @@ class Navigator:
             self._event(t_s, "planning_failed", result.describe())
             s.path = None
             self._fire(Trigger.PLAN_FAILED, t_s)
+
+    # ------------------------------------------------------------- backing up
+    def _should_back_up(self, result: PlanResult) -> bool:
+        """Whether to creep back before taking ``result``: a first plan (the robot standing)
+        whose curve cannot leave along the heading, with back-up distance left for this goal,
+        the body straight (the yaw joints near 0) and the strip behind it clear."""
+        p = self.params
+        s = self._s
+        # a curve along the heading that gives up part of the margin is backed away from too
+        squeezed = not result.stats.heading_aligned or result.stats.clearance_margin_m < 0.0
+        if self._mode is not Mode.PLANNING or not squeezed:
+            return False
+        if not self.planner_params.heading_lead_in or p.backup_step_m <= 0.0:
+            return False
+        if s.backed_m + p.backup_step_m > p.backup_max_m + 1e-9:
+            return False
+        if abs(s.steering_rad) > _STRAIGHT_BODY_RAD or s.view is None:
+            return False
+        return self._clear_behind(s.view, self.pose, p.body_length_m + p.backup_step_m)
+
+    def _clear_behind(self, view: OccupancyView, pose: Pose2D, length_m: float) -> bool:
+        """No occupied cell (nor unknown one, if the planner takes unknown as blocked) within
+        the body's clearance of the segment ``length_m`` straight back from ``pose``."""
+        pp = self.planner_params
+        half = pp.body_half_width_m + pp.margin_m
+        c, sn = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        tail_x, tail_y = pose.x_m - length_m * c, pose.y_m - length_m * sn
+        res = view.resolution_m
+        lo_x, hi_x = min(pose.x_m, tail_x) - half, max(pose.x_m, tail_x) + half
+        lo_y, hi_y = min(pose.y_m, tail_y) - half, max(pose.y_m, tail_y) + half
+        rows, cols = view.shape
+        x0 = max(0, math.floor((lo_x - view.origin_x_m) / res))
+        x1 = min(cols, math.ceil((hi_x - view.origin_x_m) / res))
+        y0 = max(0, math.floor((lo_y - view.origin_y_m) / res))
+        y1 = min(rows, math.ceil((hi_y - view.origin_y_m) / res))
+        if (
+            x0 >= x1
+            or y0 >= y1
+            or view.origin_x_m > lo_x
+            or view.origin_y_m > lo_y
+            or view.origin_x_m + cols * res < hi_x
+            or view.origin_y_m + rows * res < hi_y
+        ):
+            return False  # the strip leaves the map: nothing is known there
+        cells = view.cells[y0:y1, x0:x1]
+        bad = cells == CELL_OCCUPIED
+        if not pp.unknown_is_free:
+            bad |= cells == CELL_UNKNOWN
+        iy, ix = np.nonzero(bad)
+        if iy.size == 0:
+            return True
+        # each such cell's centre in the robot frame: behind (along < 0) and beside the axis
+        dx = view.origin_x_m + (ix + x0 + 0.5) * res - pose.x_m
+        dy = view.origin_y_m + (iy + y0 + 0.5) * res - pose.y_m
+        along = -(dx * c + dy * sn)
+        side = np.abs(-dx * sn + dy * c)
+        within = np.clip(along, 0.0, length_m)
+        near = np.hypot(along - within, side) <= half + 0.5 * res
+        return not bool(np.any(near & (along >= 0.0)))
+
+    def _back_up(self, t_s: float, result: PlanResult) -> None:
+        s = self._s
+        s.backup_from = self.pose
+        s.backup_started_s = t_s
+        step = self.params.backup_step_m
+        self._event(
+            t_s,
+            "info",
+            f"the path found ({result.describe()}) cannot leave along the heading: an "
+            f"obstacle is too close ahead to turn away from; backing up {step:.2f} m, tail "
+            "first, to plan again from there",
+        )
+        self._fire(Trigger.BACK_UP, t_s)
+
+    def _backing_done(self, t_s: float) -> bool:
+        """While backing up: whether it has covered its distance or run out of time."""
+        s = self._s
+        start = s.backup_from
+        if start is None:
+            return True
+        pose = self.pose
+        back = -(
+            (pose.x_m - start.x_m) * math.cos(start.yaw_rad)
+            + (pose.y_m - start.y_m) * math.sin(start.yaw_rad)
+        )
+        timed_out = t_s - s.backup_started_s >= self.params.backup_timeout_s
+        if back < self.params.backup_step_m and not timed_out:
+            return False
+        s.backed_m += self.params.backup_step_m
+        s.backup_from = None
+        how = "time limit reached" if back < self.params.backup_step_m else "done"
+        self._event(t_s, "info", f"backed up {max(back, 0.0):.2f} m ({how}); planning again")
+        self._fire(Trigger.BACKED_UP, t_s)
+        self._queue_plan(t_s, "backed up")
+        return True
 
     def _clear_ahead_m(self) -> float:
         """Path length (m) from the robot's progress to where the path was found blocked
@@ -688,6 +817,9 @@ class Navigator:
                 s.goal = None
             elif self._stalled(t_s, los):
                 u = s.steering_rad
+        elif self._mode is Mode.BACKING:
+            u = 0.0  # straight back: the body was straight when it started
+            self._backing_done(t_s)
         elif self._mode is Mode.FOLLOWING:
             out = self._follower.step(t_s)
             if out.lost:
@@ -716,6 +848,10 @@ class Navigator:
                 targets[0] = self._head.neck_target(t_s, float(targets[0]), imu)
         s.last_targets = targets
         return TickOutput(targets, self._mode is Mode.ESTOP, u, los)
+
+
+# The body counts as straight (its strip behind the head as the body's own) within this bend.
+_STRAIGHT_BODY_RAD = math.radians(2.0)
 
 
 def _arc_length_at(path: Path, index: int) -> float:

@@ -97,6 +97,17 @@ def test_creeps_head_first_at_the_design_speed(
     assert abs(_heading_change_deg(trace, 5.0)) < 3.0  # u = 0 goes straight
 
 
+def test_the_reversed_wave_creeps_tail_first_as_fast(world: SimWorld) -> None:
+    """The navigator's back-up (onboard.control.gait ``set_reverse``): w_t < 0 in eq. 5."""
+    trace = run_gait(world, 15.0, omega_t_radps=-2.0)
+    i = int(np.searchsorted(trace.times_s, 5.0))
+    d = trace.positions_m[-1] - trace.positions_m[i]
+    speed = math.hypot(d[0], d[1]) / (trace.times_s[-1] - trace.times_s[i])
+    assert speed == pytest.approx(0.029, rel=0.3)
+    assert -d[0] > 0.9 * math.hypot(d[0], d[1])  # backwards, along the start heading's -x
+    assert abs(_heading_change_deg(trace, 5.0)) < 3.0
+
+
 def test_positive_yaw_offset_turns_clockwise_and_mirrors() -> None:
     changes = {}
     for u_deg in (10.0, -10.0):

@@ -90,6 +90,25 @@ def test_temporal_frequency_change_keeps_phase_continuous() -> None:
     assert np.max(np.abs(after - before[-1])) < math.radians(30) * 4.0 * DT * 1.01
 
 
+def test_reverse_runs_the_wave_head_wards_with_no_jump() -> None:
+    p = GaitParams(ramp_time_s=0.0, max_step_deg=90.0)
+    gait = CreepingGait(p)
+    gait.start(0.0)
+    before = _run(gait, 0.0, 1.0)
+    assert not gait.reverse
+    phase = gait.phase_rad
+    gait.set_reverse(True, 1.0 - DT)
+    after = gait.targets(1.0, 0.0)
+    assert gait.reverse
+    # the phase now integrates -w_t dt: theta_n = A sin(-w_t t + w_n n), a head-ward wave
+    assert gait.phase_rad == pytest.approx((phase - p.temporal_freq_radps * DT) % (2 * math.pi))
+    assert np.max(np.abs(after - before[-1])) < math.radians(30) * 2.0 * DT * 1.01
+    _run(gait, 1.0 + DT, 2.0)
+    assert gait.phase_rad == pytest.approx((phase - p.temporal_freq_radps * 1.0) % (2 * math.pi))
+    gait.reset(2.0)
+    assert not gait.reverse
+
+
 def test_spatial_frequency_and_amplitude_slew() -> None:
     p = GaitParams(ramp_time_s=1.0, spatial_freq_rate_radps=0.1)
     gait = CreepingGait(p)

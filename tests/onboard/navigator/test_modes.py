@@ -62,3 +62,24 @@ def test_transitions_not_in_the_table_are_refused() -> None:
         assert next_mode(m, t) is None
     assert next_mode(Mode.IDLE, Trigger.ARRIVE) is None
     assert next_mode(Mode.ESTOP, Trigger.GOAL) is None
+
+
+def test_backing_is_entered_only_from_planning_and_ends_in_planning() -> None:
+    assert Mode.BACKING in GAIT_MODES
+    into = {(m, t) for (m, t), new in TRANSITIONS.items() if new is Mode.BACKING}
+    assert into == {(Mode.PLANNING, Trigger.BACK_UP)}
+    out = {
+        (t, new)
+        for (m, t), new in TRANSITIONS.items()
+        if m is Mode.BACKING and new is not Mode.BACKING
+    }
+    assert out == {
+        (Trigger.BACKED_UP, Mode.PLANNING),
+        (Trigger.GOAL, Mode.PLANNING),
+        (Trigger.FOLLOW, Mode.FOLLOWING),
+        (Trigger.CANCEL, Mode.IDLE),
+        (Trigger.STOP, Mode.STOPPED),
+        (Trigger.IDLE, Mode.IDLE),
+        (Trigger.ESTOP, Mode.ESTOP),
+        (Trigger.FAULT, Mode.FAULT),
+    }

@@ -454,3 +454,172 @@ def test_a_path_check_on_a_path_replaced_since_is_dropped() -> None:
     assert nav.take_plan_request() is None
     nav.on_map(free_view(), t, ReplanReason.BLOCKED, 150, path)  # this one's
     assert nav.take_plan_request() is not None
+
+
+# -- backing up from an obstacle too close ahead ---------------------------------------------
+
+
+def _room(*occupied_m: tuple[float, float]) -> OccupancyView:
+    """A free 6 m x 5 m map round the robot at (0, 0) (cells of 0.05 m), with the cells at
+    ``occupied_m`` (world, m) occupied."""
+    cells = np.full((100, 120), CELL_FREE, dtype=np.int8)
+    view = OccupancyView(cells, 0.05, origin_x_m=-3.5, origin_y_m=-2.5)
+    for x, y in occupied_m:
+        ix, iy = view.world_to_cell(x, y)
+        cells[iy, ix] = CELL_OCCUPIED
+    return OccupancyView(cells, 0.05, origin_x_m=-3.5, origin_y_m=-2.5)
+
+
+def _turn_back_path() -> Path:
+    pts = np.array([[0.0, 0.0], [-1.0, 1.0]])
+    curve = np.column_stack([np.linspace(0.0, -1.0, 51), np.linspace(0.0, 1.0, 51)])
+    return Path(waypoints=pts, curve=curve)
+
+
+def _plan(aligned: bool, margin_m: float = 0.15) -> PlanResult:
+    stats = PlanStats(heading_aligned=aligned, clearance_margin_m=margin_m)
+    return PlanResult(PlanStatus.OK, path=_turn_back_path(), stats=stats)
+
+
+def _answer(nav: Navigator, result: PlanResult, t: float) -> None:
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, result, t)
+
+
+def _back_up_by(nav: Navigator, t: float, back_m: float) -> float:
+    """Ticks while the pose moves ``back_m`` straight back (along -x) over 5 s."""
+    for k in range(1, 251):
+        t += DT
+        nav.on_pose(Pose2D(-back_m * k / 250, 0.0, 0.0), t)
+        nav.on_imu(ImuSample(t, 0.0, 0.0, 0.0))
+        nav.tick(t)
+        if nav.mode is not Mode.BACKING:
+            break
+    return t
+
+
+def test_a_path_off_the_heading_is_backed_away_from_then_planned_again() -> None:
+    nav = make_nav()
+    nav.on_map(_room((0.35, 0.0), (0.35, 0.1), (0.35, -0.1)), 0.0)  # a wall 0.35 m ahead
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=False), 0.1)
+    assert nav.mode is Mode.BACKING and nav.path is None  # the path off the heading: not taken
+    events = nav.drain_events()
+    assert any(e.kind == "info" and "backing up 0.15 m" in e.message for e in events)
+    assert nav.take_plan_request() is None  # nothing is planned while it backs up
+    t, targets = run_ticks(nav, 0.1, 100)
+    assert nav._gait.reverse and nav.mode is Mode.BACKING  # the wave runs head-wards
+    assert np.ptp(np.array(targets)[:, 2::2], axis=0).max() > math.radians(10.0)
+    assert np.abs(np.array(targets)[-1, 1::2]).max() < 1e-9  # straight: the yaw joints at 0
+    t = _back_up_by(nav, t, 0.16)
+    assert nav.mode is Mode.PLANNING
+    events = nav.drain_events()
+    assert any("backed up 0.1" in e.message and "(done)" in e.message for e in events)
+    req = nav.take_plan_request()
+    assert req is not None and req.reason == "backed up"
+    assert req.start.x_m == pytest.approx(-0.16, abs=0.01)  # planned from where it backed to
+    nav.on_plan_result(req.request_id, _plan(aligned=True), t)
+    assert nav.mode is Mode.TRACKING and nav.path is not None
+    run_ticks(nav, t, 5)
+    assert not nav._gait.reverse  # head first again
+
+
+def test_a_curve_along_the_heading_that_gives_up_margin_is_backed_away_from_too() -> None:
+    nav = make_nav()
+    nav.on_map(_room(), 0.0)
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=True, margin_m=-0.0775), 0.1)
+    assert nav.mode is Mode.BACKING
+    nav2 = make_nav()
+    nav2.on_map(_room(), 0.0)
+    nav2.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav2, _plan(aligned=True, margin_m=0.0), 0.1)  # a tier with no extra margin: fine
+    assert nav2.mode is Mode.TRACKING
+
+
+def test_backing_up_stops_at_its_limit_and_then_takes_the_path_off_the_heading() -> None:
+    nav = make_nav(NavigatorParams(backup_step_m=0.2, backup_max_m=0.4))
+    nav.on_map(_room(), 0.0)
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    t = 0.1
+    for _ in range(2):
+        _answer(nav, _plan(aligned=False), t)
+        assert nav.mode is Mode.BACKING
+        for _ in range(400):  # the pose moves back 0.2 m more each time
+            t += DT
+            nav.on_pose(Pose2D(nav.pose.x_m - 0.002, 0.0, 0.0), t)
+            nav.tick(t)
+            if nav.mode is not Mode.BACKING:
+                break
+        assert nav.mode is Mode.PLANNING
+    _answer(nav, _plan(aligned=False), t)  # 0.4 m backed up: no more
+    assert nav.mode is Mode.TRACKING and nav.path is not None
+    nav.set_goal(-1.5, 1.0, None, t)  # a new goal may back up again
+    _answer(nav, _plan(aligned=False), t)
+    assert nav.mode is Mode.BACKING
+
+
+@pytest.mark.parametrize(
+    ("occupied", "backs_up"),
+    [
+        ((-1.75, 0.0), False),  # the tail's end is 1.65 m back, plus the 0.15 m step
+        ((-1.0, 0.15), False),  # beside the body, within its clearance
+        ((-2.1, 0.0), True),  # beyond the step and the clearance
+        ((-1.0, 0.3), True),  # beside, outside the clearance
+        ((0.1, 0.0), True),  # ahead of the head: what it backs away from
+    ],
+)
+def test_backing_up_needs_the_strip_behind_the_body_clear(
+    occupied: tuple[float, float], backs_up: bool
+) -> None:
+    nav = make_nav()
+    nav.on_map(_room(occupied), 0.0)
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=False), 0.1)
+    assert (nav.mode is Mode.BACKING) is backs_up
+    if not backs_up:
+        assert nav.mode is Mode.TRACKING  # the path off the heading, as before
+
+
+def test_no_backing_up_without_a_map_or_when_disabled() -> None:
+    nav = make_nav()
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=False), 0.1)
+    assert nav.mode is Mode.TRACKING
+    nav = make_nav(NavigatorParams(backup_step_m=0.0))
+    nav.on_map(_room(), 0.0)
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=False), 0.1)
+    assert nav.mode is Mode.TRACKING
+
+
+def test_a_back_up_that_makes_no_headway_ends_at_its_time_limit() -> None:
+    nav = make_nav(NavigatorParams(backup_timeout_s=3.0))
+    nav.on_map(_room(), 0.0)
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=False), 0.1)
+    t, _ = run_ticks(nav, 0.1, 140)  # 2.8 s, the pose never moves
+    assert nav.mode is Mode.BACKING
+    run_ticks(nav, t, 20)
+    assert nav.mode is Mode.PLANNING
+    assert any("time limit reached" in e.message for e in nav.drain_events())
+    assert nav.take_plan_request() is not None
+
+
+def test_stop_cancel_and_estop_end_a_back_up() -> None:
+    for command, mode in (("stop", Mode.STOPPED), ("cancel", Mode.IDLE), ("estop", Mode.ESTOP)):
+        nav = make_nav()
+        nav.on_map(_room(), 0.0)
+        nav.set_goal(-1.0, 1.0, None, 0.0)
+        _answer(nav, _plan(aligned=False), 0.1)
+        assert nav.mode is Mode.BACKING
+        t, _ = run_ticks(nav, 0.1, 50)
+        getattr(nav, command)(t)
+        assert nav.mode is mode
+        t, targets = run_ticks(nav, t, 200)
+        assert nav.mode is mode and nav.take_plan_request() is None
+        if mode is Mode.ESTOP:
+            assert np.ptp(np.array(targets), axis=0).max() == 0.0  # frozen
+        else:
+            assert np.ptp(np.array(targets[-20:])[:, 2::2], axis=0).max() < 1e-6  # ramped down

@@ -352,6 +352,12 @@ class Navigator:
         """
         s = self._s
         s.view = view
+        if self._mode is Mode.BACKING:
+            # the strip still to back into is checked again on every new map
+            left = max(0.0, self.params.backup_step_m - self._backed_m())
+            if not self._clear_behind(view, self.pose, self.params.body_length_m + left):
+                self._end_back_up(t_s, "the map shows something behind: stopped short")
+            return
         if self._mode is not Mode.TRACKING or s.path is None:
             return
         if checked is not None and checked is not s.path:
@@ -722,27 +728,33 @@ class Navigator:
         )
         self._fire(Trigger.BACK_UP, t_s)
 
-    def _backing_done(self, t_s: float) -> bool:
-        """While backing up: whether it has covered its distance or run out of time."""
-        s = self._s
-        start = s.backup_from
+    def _backed_m(self) -> float:
+        """How far the robot has come straight back since this back-up started (m)."""
+        start = self._s.backup_from
         if start is None:
-            return True
+            return 0.0
         pose = self.pose
-        back = -(
+        return -(
             (pose.x_m - start.x_m) * math.cos(start.yaw_rad)
             + (pose.y_m - start.y_m) * math.sin(start.yaw_rad)
         )
-        timed_out = t_s - s.backup_started_s >= self.params.backup_timeout_s
-        if back < self.params.backup_step_m and not timed_out:
-            return False
-        s.backed_m += self.params.backup_step_m
+
+    def _backing_done(self, t_s: float) -> None:
+        """While backing up: end it once it has covered its distance or run out of time."""
+        back = self._backed_m()
+        if back >= self.params.backup_step_m:
+            self._end_back_up(t_s, "done")
+        elif t_s - self._s.backup_started_s >= self.params.backup_timeout_s:
+            self._end_back_up(t_s, "time limit reached")
+
+    def _end_back_up(self, t_s: float, how: str) -> None:
+        s = self._s
+        back = self._backed_m()
+        s.backed_m += self.params.backup_step_m  # a cut-short back-up uses up its step too
         s.backup_from = None
-        how = "time limit reached" if back < self.params.backup_step_m else "done"
         self._event(t_s, "info", f"backed up {max(back, 0.0):.2f} m ({how}); planning again")
         self._fire(Trigger.BACKED_UP, t_s)
         self._queue_plan(t_s, "backed up")
-        return True
 
     def _clear_ahead_m(self) -> float:
         """Path length (m) from the robot's progress to where the path was found blocked

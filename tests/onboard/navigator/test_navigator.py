@@ -623,3 +623,17 @@ def test_stop_cancel_and_estop_end_a_back_up() -> None:
             assert np.ptp(np.array(targets), axis=0).max() == 0.0  # frozen
         else:
             assert np.ptp(np.array(targets[-20:])[:, 2::2], axis=0).max() < 1e-6  # ramped down
+
+
+def test_a_back_up_stops_short_when_a_new_map_shows_something_behind() -> None:
+    nav = make_nav()
+    nav.on_map(_room(), 0.0)
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=False), 0.1)
+    t, _ = run_ticks(nav, 0.1, 10)
+    nav.on_map(_room((-2.5, 0.0)), t)  # clear of the strip: backing goes on
+    assert nav.mode is Mode.BACKING
+    nav.on_map(_room((-1.78, 0.0)), t)  # within the step behind the tail
+    assert nav.mode is Mode.PLANNING
+    assert any("stopped short" in e.message for e in nav.drain_events())
+    assert nav.take_plan_request() is not None

@@ -89,7 +89,9 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
         f"  SLAM ATE        rmse {cm(ate['rmse'])}  max {cm(ate['max'])}",
         f"  head pitch p95  {rep['head_pitch_deg']['p95']:.2f} deg",
         f"  path {rep['path_length_m'] or 0:.2f} m planned, {rep['travelled_m'] or 0:.2f} m "
-        f"travelled, {rep['replans']} replans, planning median "
+        f"travelled, {rep['replans']} replans"
+        + (f", {rep['backups']} back-ups" if rep.get("backups") else "")
+        + ", planning median "
         f"{1e3 * rep['planning_time_s']['median']:.1f} ms",
         f"  sim {rep['sim_time_s']:.1f} s in {rep['wall_time_s']:.1f} s wall "
         f"({rep['realtime_factor']}x real time)",

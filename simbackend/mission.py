@@ -443,6 +443,7 @@ def _report(
         "path_length_m": _r(sum(p.length_m() for p in rec.leg_paths.values())),
         "travelled_m": _r(path_length(np.array(rec.true_xy))),
         "replans": service.navigator.replans,
+        "backups": service.navigator.backups,
         "plans": service.plans_done,
         "planning_time_s": {"median": _r(float(np.median(times)) if times else 0.0)},
         "follow": follow,

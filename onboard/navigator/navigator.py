@@ -196,6 +196,7 @@ class _State:
     # Backing up (Mode.BACKING): how far the robot has backed up for this goal, and the pose
     # and time the current back-up started at.
     backed_m: float = 0.0
+    backups: int = 0
     backup_from: Pose2D | None = None
     backup_started_s: float = 0.0
 
@@ -255,6 +256,11 @@ class Navigator:
     @property
     def replans(self) -> int:
         return self._s.replans
+
+    @property
+    def backups(self) -> int:
+        """Back-ups begun (BACKING entered) since start."""
+        return self._s.backups
 
     @property
     def last_los(self) -> LosOutput | None:
@@ -718,6 +724,7 @@ class Navigator:
         s = self._s
         s.backup_from = self.pose
         s.backup_started_s = t_s
+        s.backups += 1
         step = self.params.backup_step_m
         self._event(
             t_s,

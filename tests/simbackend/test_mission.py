@@ -54,6 +54,7 @@ def test_the_tiny_mission_arrives_without_collision(first_run: dict[str, object]
     assert isinstance(ate, dict) and ate["rmse"] is not None and ate["rmse"] < 0.03
     for key in ("sim_time_s", "wall_time_s", "realtime_factor", "head_pitch_deg", "replans"):
         assert key in rep
+    assert rep["backups"] == 0  # its start leaves room to turn
 
 
 def test_the_same_seed_gives_the_same_report(tiny: Path, first_run: dict[str, object]) -> None:

@@ -505,6 +505,7 @@ def test_a_path_off_the_heading_is_backed_away_from_then_planned_again() -> None
     nav.set_goal(-1.0, 1.0, None, 0.0)
     _answer(nav, _plan(aligned=False), 0.1)
     assert nav.mode is Mode.BACKING and nav.path is None  # the path off the heading: not taken
+    assert nav.backups == 1
     events = nav.drain_events()
     assert any(e.kind == "info" and "backing up 0.15 m" in e.message for e in events)
     assert nav.take_plan_request() is None  # nothing is planned while it backs up

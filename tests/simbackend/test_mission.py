@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from simbackend.cli import main as sim_main
+from simbackend.cli import summary_lines
 from simbackend.mission import MissionOptions, run_mission
 from simbackend.scenes import load_scene
 
@@ -83,3 +84,11 @@ def test_a_bad_scene_is_one_clear_line(tmp_path: Path, capsys: pytest.CaptureFix
     assert sim_main(["run", str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "broken.toml" in err[0] and "size_m" in err[0]
+
+
+def test_the_summary_names_back_ups_only_when_there_were_some(
+    first_run: dict[str, object],
+) -> None:
+    assert not any("back-up" in line for line in summary_lines(dict(first_run)))
+    lines = summary_lines({**first_run, "backups": 2})
+    assert any(", 2 back-ups, planning median" in line for line in lines)

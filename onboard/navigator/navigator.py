@@ -711,7 +711,8 @@ class Navigator:
         iy, ix = np.nonzero(bad)
         if iy.size == 0:
             return True
-        # each such cell's centre in the robot frame: behind (along < 0) and beside the axis
+        # each such cell's centre in the robot frame: how far behind the head (along > 0)
+        # and how far beside the axis
         dx = view.origin_x_m + (ix + x0 + 0.5) * res - pose.x_m
         dy = view.origin_y_m + (iy + y0 + 0.5) * res - pose.y_m
         along = -(dx * c + dy * sn)

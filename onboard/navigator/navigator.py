@@ -350,7 +350,7 @@ class Navigator:
         """A new map snapshot; while tracking, ask for a replan when it blocks the path.
 
         ``check`` is the planner's verdict on the remaining path (a replan reason or None),
-        computed by the service's worker with ``Planner.check_path``; with a BLOCKED one,
+        computed by the service's worker with ``Planner.check_path_at``; with a BLOCKED one,
         ``blocked_index`` is where on ``path.curve`` the first blocked segment starts
         (``Planner.first_blocked``; None: unknown, taken as right here). ``checked`` is the
         path the verdict is about (``needs_path_check``'s): a verdict on a path replaced
@@ -433,22 +433,10 @@ class Navigator:
         if not view.contains(x_m, y_m):
             return  # the map may grow; the planner decides about space beyond it
         clearance = self.planner_params.goal_clearance_m
-        r = max(1, math.ceil(clearance / view.resolution_m))
-        ix, iy = view.world_to_cell(x_m, y_m)
-        rows, cols = view.shape
-        y0, y1, x0, x1 = (
-            max(0, iy - r),
-            min(rows, iy + r + 1),
-            max(0, ix - r),
-            min(cols, ix + r + 1),
+        cx, cy = _blocked_centres(
+            view, x_m - clearance, y_m - clearance, x_m + clearance, y_m + clearance
         )
-        occupied = view.cells[y0:y1, x0:x1] == CELL_OCCUPIED
-        cy, cx = np.nonzero(occupied)
-        # distance from the goal to the centre of each occupied cell in the window
-        dx = view.origin_x_m + (cx + x0 + 0.5) * view.resolution_m - x_m
-        dy = view.origin_y_m + (cy + y0 + 0.5) * view.resolution_m - y_m
-        win_hit = bool(np.any(np.hypot(dx, dy) <= clearance + 0.5 * view.resolution_m))
-        if win_hit:
+        if np.any(np.hypot(cx - x_m, cy - y_m) <= clearance + 0.5 * view.resolution_m):
             raise GoalRejected(
                 f"goal ({x_m:.2f}, {y_m:.2f}) is inside or within "
                 f"{clearance} m of a mapped obstacle"
@@ -687,34 +675,21 @@ class Navigator:
         half = pp.body_half_width_m + pp.margin_m
         c, sn = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
         tail_x, tail_y = pose.x_m - length_m * c, pose.y_m - length_m * sn
-        res = view.resolution_m
         lo_x, hi_x = min(pose.x_m, tail_x) - half, max(pose.x_m, tail_x) + half
         lo_y, hi_y = min(pose.y_m, tail_y) - half, max(pose.y_m, tail_y) + half
         rows, cols = view.shape
-        x0 = max(0, math.floor((lo_x - view.origin_x_m) / res))
-        x1 = min(cols, math.ceil((hi_x - view.origin_x_m) / res))
-        y0 = max(0, math.floor((lo_y - view.origin_y_m) / res))
-        y1 = min(rows, math.ceil((hi_y - view.origin_y_m) / res))
+        res = view.resolution_m
         if (
-            x0 >= x1
-            or y0 >= y1
-            or view.origin_x_m > lo_x
+            view.origin_x_m > lo_x
             or view.origin_y_m > lo_y
             or view.origin_x_m + cols * res < hi_x
             or view.origin_y_m + rows * res < hi_y
         ):
             return False  # the strip leaves the map: nothing is known there
-        cells = view.cells[y0:y1, x0:x1]
-        bad = cells == CELL_OCCUPIED
-        if not pp.unknown_is_free:
-            bad |= cells == CELL_UNKNOWN
-        iy, ix = np.nonzero(bad)
-        if iy.size == 0:
-            return True
+        cx, cy = _blocked_centres(view, lo_x, lo_y, hi_x, hi_y, unknown=not pp.unknown_is_free)
         # each such cell's centre in the robot frame: how far behind the head (along > 0)
         # and how far beside the axis
-        dx = view.origin_x_m + (ix + x0 + 0.5) * res - pose.x_m
-        dy = view.origin_y_m + (iy + y0 + 0.5) * res - pose.y_m
+        dx, dy = cx - pose.x_m, cy - pose.y_m
         along = -(dx * c + dy * sn)
         side = np.abs(-dx * sn + dy * c)
         within = np.clip(along, 0.0, length_m)
@@ -868,6 +843,35 @@ class Navigator:
                 targets[0] = self._head.neck_target(t_s, float(targets[0]), imu)
         s.last_targets = targets
         return TickOutput(targets, self._mode is Mode.ESTOP, u, los)
+
+
+def _blocked_centres(
+    view: OccupancyView,
+    lo_x: float,
+    lo_y: float,
+    hi_x: float,
+    hi_y: float,
+    *,
+    unknown: bool = False,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """World centres (x, y, m) of the occupied cells of ``view`` (and the unknown ones with
+    ``unknown``) among the cells that overlap the box [lo_x, hi_x] x [lo_y, hi_y]."""
+    res = view.resolution_m
+    rows, cols = view.shape
+    x0 = max(0, math.floor((lo_x - view.origin_x_m) / res))
+    x1 = min(cols, math.ceil((hi_x - view.origin_x_m) / res))
+    y0 = max(0, math.floor((lo_y - view.origin_y_m) / res))
+    y1 = min(rows, math.ceil((hi_y - view.origin_y_m) / res))
+    if x0 >= x1 or y0 >= y1:
+        return np.empty(0), np.empty(0)
+    cells = view.cells[y0:y1, x0:x1]
+    bad = cells == CELL_OCCUPIED
+    if unknown:
+        bad |= cells == CELL_UNKNOWN
+    iy, ix = np.nonzero(bad)
+    xs = view.origin_x_m + (ix + x0 + 0.5).astype(np.float64) * res
+    ys = view.origin_y_m + (iy + y0 + 0.5).astype(np.float64) * res
+    return xs, ys
 
 
 # The body counts as straight (its strip behind the head as the body's own) within this bend.

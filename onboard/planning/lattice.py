@@ -125,13 +125,7 @@ class Lattice:
         begins = self._connections(checker, start)
         if not ends or not begins:
             return None
-        dist, pred, _ = dijkstra(
-            self._graph,
-            directed=True,
-            indices=[n for n, _ in ends],
-            return_predecessors=True,
-            min_only=True,
-        )
+        dist, pred = self._from(ends)
         best, first = math.inf, -1
         for n, d in begins:
             total = d + float(dist[n])
@@ -146,3 +140,28 @@ class Lattice:
             node = int(pred[node])
         pts.append(goal)
         return pts
+
+    def _from(
+        self, ends: list[tuple[int, float]]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int32]]:
+        """Lattice distances (fine cells) and predecessors of every node from the ``ends``
+        (their own connections not counted)."""
+        dist, pred, _ = dijkstra(
+            self._graph,
+            directed=True,
+            indices=[n for n, _ in ends],
+            return_predecessors=True,
+            min_only=True,
+        )
+        return np.asarray(dist, dtype=np.float64), np.asarray(pred)
+
+    def distances_from(self, checker: GridChecker, goal: Point) -> npt.NDArray[np.float64] | None:
+        """The lattice distance (fine cells) from every coarse node to ``goal``, as a coarse
+        ``[cy, cx]`` grid (``inf`` where the lattice has no way), or None when the goal sees
+        no node. Each node's distance to its nearest end node, plus the shortest of the
+        goal's connections: a lower bound of the way through the lattice."""
+        ends = self._connections(checker, goal)
+        if not ends:
+            return None
+        dist = self._from(ends)[0].reshape(self.height, self.width)
+        return dist + min(d for _, d in ends)

@@ -75,6 +75,13 @@ class PlannerParams(BaseModel):
     random_shortcuts: int = Field(40, ge=0, description="random shortcut attempts after the greedy")
     pull_passes: int = Field(6, ge=0, description="string-pulling passes over the corners")
     curve_spacing_m: float = Field(0.02, gt=0.0, description="spacing of the curve's samples")
+    curvature_search_expansions: int = Field(
+        20000,
+        ge=0,
+        description="where no route's curve leaves along the heading, search curves of lines "
+        "and arcs (never below the floor radius) directly, up to this many expansions "
+        "(hybrid A*; 0: off)",
+    )
     heading_lead_in: bool = Field(
         True, description="leave the start along the robot's heading with a turning arc"
     )

@@ -30,11 +30,15 @@ import numpy as np
 from onboard.datatypes import OccupancyView, Path, Pose2D
 from onboard.planning.collision import GridChecker
 from onboard.planning.costmap import Carve, Costmap, Window, covers, known_box, union, window_for
+from onboard.planning.hybrid import curvature_search, heuristic_field
 from onboard.planning.params import PlannerParams
 from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
 from onboard.planning.route import RouteOutcome, find_route
 from onboard.planning.simplify import polyline_length
 from onboard.planning.smoothing import Curve, smooth
+
+# Step of the curvature search (m): under a tenth of a turn at the floor radius, a few cells.
+_SEARCH_STEP_M = 0.15
 
 
 class Planner:
@@ -216,6 +220,31 @@ class Planner:
                 unaligned = PlanResult(PlanStatus.OK, path, stats)
                 continue
             return PlanResult(PlanStatus.OK, path, stats)
+        if routed and p.heading_lead_in and p.curvature_search_expansions > 0:
+            found, spent = self._curvature_search(cm, base, s_cell, g_cell, start.yaw_rad)
+            iterations += spent
+            if found is not None:
+                curve = found
+                to_w = np.array([cm.origin_x_m, cm.origin_y_m])
+                path = Path(
+                    waypoints=np.asarray(curve.corners) * res + to_w,
+                    curve=np.asarray(curve.points) * res + to_w,
+                    curvature_per_m=np.asarray(curve.curvature) / res,
+                )
+                stats = PlanStats(
+                    planning_time_s=time.perf_counter() - t0,
+                    iterations=iterations,
+                    tree_nodes=nodes,
+                    attempts=attempts + 1,
+                    timed_out=timed_out,
+                    clearance_margin_m=0.0,
+                    turn_swing_m=0.0,
+                    min_radius_m=curve.min_radius * res,
+                    heading_aligned=True,
+                    lead_in_radius_m=curve.lead_in_radius * res,
+                    route_length_m=polyline_length(curve.points) * res,
+                )
+                return PlanResult(PlanStatus.OK, path, stats)
         if unaligned is not None:
             stats = dataclasses.replace(
                 unaligned.stats, planning_time_s=time.perf_counter() - t0, attempts=attempts
@@ -424,6 +453,39 @@ class Planner:
             if aligns or alt.min_radius > curve.min_radius * (1.0 + 1e-6):
                 return alt, corners
         return None
+
+    def _curvature_search(
+        self,
+        cm: Costmap,
+        base: GridChecker,
+        s_cell: tuple[float, float],
+        g_cell: tuple[float, float],
+        heading: float,
+    ) -> tuple[Curve | None, int]:
+        """The hybrid A* curve (``hybrid.curvature_search``) on the base clearance, led by the
+        lattice's distances to the goal (None when it finds none), and its expansions."""
+        p = self.params
+        res = cm.resolution_m
+        lattice = cm.lattice(p.inflation_m, p.lattice_cell_m)
+        coarse = lattice.distances_from(base, g_cell)
+        if coarse is None:
+            return None, 0
+        field = heuristic_field(coarse, lattice.factor, cm.height, cm.width)
+        floor = p.min_turning_radius_floor_m / res
+        radii = tuple(sorted({floor, max(floor, 2.0 * floor), p.min_turning_radius_m / res}))
+        return curvature_search(
+            base,
+            s_cell,
+            heading,
+            g_cell,
+            field,
+            radii=radii,
+            step=max(1.0, _SEARCH_STEP_M / res),
+            spacing=p.curve_spacing_m / res,
+            bin_cells=max(1.0, lattice.factor / 2.0),
+            max_expansions=p.curvature_search_expansions,
+            deadline=time.perf_counter() + p.time_budget_s,
+        )
 
     def _carve(
         self, cm: Costmap, xy: tuple[float, float], margin: float, min_clearance_m: float

@@ -34,3 +34,25 @@ def enclosed_goal() -> OccupancyView:
     cells[60:90, 60:62] = cells[60:90, 88:90] = CELL_OCCUPIED
     cells[60:62, 60:90] = cells[88:90, 60:90] = CELL_OCCUPIED
     return OccupancyView(cells, RES)
+
+
+def folded_lanes(lane_m: float, opening_m: float = 0.9) -> OccupancyView:
+    """A 6 m arena of two lanes ``lane_m`` wide, one above the other, split by a 0.12 m wall
+    from x = 0 to ``opening_m`` short of the far end: a U-turn round the wall's end."""
+    length, wall = 6.0, 0.12
+    height = 2.0 * lane_m + wall
+    pad = 0.2
+    cells = np.full((round((height + 2 * pad) / RES), round((length + 2 * pad) / RES)), CELL_FREE)
+    cells = cells.astype(np.int8)
+
+    def rect(x0: float, y0: float, x1: float, y1: float) -> None:
+        iy0, iy1 = round((y0 + pad) / RES), round((y1 + pad) / RES)
+        ix0, ix1 = round((x0 + pad) / RES), round((x1 + pad) / RES)
+        cells[iy0:iy1, ix0:ix1] = CELL_OCCUPIED
+
+    rect(-0.1, -0.1, length + 0.1, 0.0)
+    rect(-0.1, height, length + 0.1, height + 0.1)
+    rect(-0.1, -0.1, 0.0, height + 0.1)
+    rect(length, -0.1, length + 0.1, height + 0.1)
+    rect(0.0, lane_m, length - opening_m, lane_m + wall)
+    return OccupancyView(cells, RES, origin_x_m=-pad, origin_y_m=-pad)

@@ -1,0 +1,271 @@
+"""A search over curves of bounded curvature (hybrid A*), for where no route smooths.
+
+The planner's other curves come from a corner route made smooth afterwards (``smoothing``):
+the route is the shortest one, pulled taut against the inflated obstacles, and its arcs must
+fit between its corners. Where a turn needs the route to swing wide first (a U-turn round the
+end of a wall in a lane barely two turning radii wide: the taut route hugs the wall's end on
+both sides, and no arc of the floor radius fits between its corners) no smoothing of that
+route works. This search builds the curve itself, piece by piece: from the robot's pose along
+its heading, each step a line or an arc of one of a few radii (never below the floor), so every
+curve it finds is drivable as found (Dolgov, Thrun, Montemerlo & Diebel, "Path planning for
+autonomous vehicles in unknown semi-structured environments", IJRR 29(5), 2010; here forward
+only, since the gait's reverse is not steered).
+
+- States are continuous (x, y, heading); a state is dropped when an earlier one reached the
+  same bin (``bin_cells`` square, ``_HEADING_BINS`` headings) at no greater cost.
+- The cost is the length, a little more on tighter arcs and where the turn changes side,
+  so wide, calm curves win among those that fit. The heuristic is the obstacle-aware distance
+  to the goal on the planner's coarse lattice (``Lattice.distances_from``), which leads the
+  search round walls instead of into them, weighted a little (``_GREED``) for speed: the
+  answer is a good drivable curve, not the shortest one.
+- Every few expansions, a Dubins CS word (an arc along the heading, then the tangent line)
+  is tried from the state to the goal, widest radius first; the first one free ends the search.
+- Collision checks are exact and conservative: a step's points, every half cell, must each
+  have a certified free disc (``GridChecker.free_radius``) at least as wide as their spacing,
+  so the discs cover the step; the final curve is then sampled and checked chord by chord
+  with the exact traversal, like every other curve.
+
+Deterministic: no randomness; ``max_expansions`` bounds the work (``deadline`` is only a
+safety net). Cell units throughout, as in ``smoothing``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import time
+
+import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
+
+from onboard.planning.collision import GridChecker
+from onboard.planning.smoothing import Arc, Curve, Line, Piece, _start_arc, sample
+
+Point = tuple[float, float]
+
+_HEADING_BINS = 72  # 5 degrees
+_GREED = 1.3  # heuristic weight
+_TIGHT_COST = 0.3  # extra cost per unit length on an arc of the floor radius (less on wider)
+_SWITCH_COST = 0.5  # extra cost per unit length on a step that turns the other way than before
+_SHOT_EVERY = 4  # expansions between tries of the straight-to-goal Dubins word
+_SAMPLE = 0.5  # spacing (cells) of the points a step is checked at
+
+
+def heuristic_field(
+    distances: npt.NDArray[np.float64], factor: int, height: int, width: int
+) -> npt.NDArray[np.float64]:
+    """The coarse lattice's distances to the goal (coarse ``[cy, cx]``, fine-cell units)
+    spread to fine cells ``[iy, ix]``; coarse cells the lattice has not (blocked there, but
+    free at fine resolution beside a wall) take their nearest reached neighbour's distance
+    plus the step to it, twice over; what is still unreached stays ``inf``."""
+    d = np.asarray(distances, dtype=np.float64).copy()
+    for _ in range(2):
+        near = ndimage.minimum_filter(d, size=3, mode="constant", cval=math.inf)
+        d = np.where(np.isfinite(d), d, near + 1.5 * factor)
+    fine = np.repeat(np.repeat(d, factor, axis=0), factor, axis=1)
+    return np.ascontiguousarray(fine[:height, :width])
+
+
+def _step(x: float, y: float, th: float, kappa: float, length: float) -> tuple[float, float, float]:
+    """The pose ``length`` along a line (kappa 0) or an arc of curvature ``kappa``."""
+    if kappa == 0.0:
+        return x + length * math.cos(th), y + length * math.sin(th), th
+    th1 = th + kappa * length
+    return (
+        x + (math.sin(th1) - math.sin(th)) / kappa,
+        y - (math.cos(th1) - math.cos(th)) / kappa,
+        th1,
+    )
+
+
+def _step_free(
+    checker: GridChecker, x: float, y: float, th: float, kappa: float, length: float
+) -> bool:
+    """Whether the step's points, every ``_SAMPLE`` or less, each have a free disc at least
+    as wide as their spacing (which covers the step between them: an exact test)."""
+    n = max(1, math.ceil(length / _SAMPLE))
+    ds = length / n
+    for k in range(1, n + 1):
+        px, py, _ = _step(x, y, th, kappa, ds * k)
+        if checker.free_radius(px, py) < ds + 1e-9:
+            return False
+    return True
+
+
+def _arc_of(x: float, y: float, th: float, kappa: float, length: float) -> Arc:
+    r = 1.0 / abs(kappa)
+    side = 1.0 if kappa > 0.0 else -1.0
+    cx, cy = x - side * r * math.sin(th), y + side * r * math.cos(th)
+    return Arc(cx, cy, r, math.atan2(y - cy, x - cx), kappa * length)
+
+
+def _chords_free(checker: GridChecker, piece: Piece, spacing: float) -> bool:
+    n = max(2, math.ceil(piece.length / spacing) + 1)
+    prev = piece.at(0.0)
+    for k in range(1, n):
+        p = piece.at(piece.length * k / (n - 1))
+        if not checker.segment_free(prev[0], prev[1], p[0], p[1]):
+            return False
+        prev = p
+    return True
+
+
+def _shot(
+    checker: GridChecker,
+    x: float,
+    y: float,
+    th: float,
+    goal: Point,
+    radii: tuple[float, ...],
+    spacing: float,
+) -> list[Piece] | None:
+    """A free Dubins CS word from the pose to ``goal`` (an arc along the heading, widest of
+    ``radii`` first, then the tangent line), or None."""
+    alpha = math.atan2(goal[1] - y, goal[0] - x) - th
+    alpha = (alpha + math.pi) % (2.0 * math.pi) - math.pi
+    if abs(alpha) < math.radians(0.5):
+        line = Line((x, y), goal)
+        return [line] if checker.segment_free(x, y, *goal) else None
+    side = 1.0 if alpha > 0.0 else -1.0
+    for r in radii:
+        arc = _start_arc((x, y), th, goal, r, side)
+        if arc is None or abs(arc.sweep) > math.pi:
+            continue
+        end = arc.at(arc.length)
+        if checker.segment_free(end[0], end[1], *goal) and _chords_free(checker, arc, spacing):
+            return [arc, Line(end, goal)]
+    return None
+
+
+def _merged(pieces: list[Piece]) -> list[Piece]:
+    """Consecutive lines joined, consecutive arcs of one circle joined."""
+    out: list[Piece] = []
+    for p in pieces:
+        last = out[-1] if out else None
+        if isinstance(p, Line) and isinstance(last, Line):
+            out[-1] = Line(last.a, p.b)
+        elif (
+            isinstance(p, Arc)
+            and isinstance(last, Arc)
+            and abs(p.radius - last.radius) < 1e-9
+            and (p.sweep > 0.0) == (last.sweep > 0.0)
+            and math.hypot(p.cx - last.cx, p.cy - last.cy) < 1e-6
+        ):
+            out[-1] = Arc(last.cx, last.cy, last.radius, last.a0, last.sweep + p.sweep)
+        else:
+            out.append(p)
+    return out
+
+
+def curvature_search(
+    checker: GridChecker,
+    start: Point,
+    heading: float,
+    goal: Point,
+    heuristic: npt.NDArray[np.float64],
+    *,
+    radii: tuple[float, ...],
+    step: float,
+    spacing: float,
+    bin_cells: float,
+    max_expansions: int,
+    deadline: float,
+) -> tuple[Curve | None, int]:
+    """A curve from ``start`` along ``heading`` to ``goal`` (cells) made of lines and arcs of
+    ``radii`` (cells; the smallest is the floor), or None within ``max_expansions``; and the
+    expansions spent.
+
+    ``heuristic`` is the distance to the goal per fine cell ``[iy, ix]`` (``inf`` where the
+    lattice does not reach), ``step`` the length of one step, ``spacing`` the final curve's
+    sample spacing (cells).
+    """
+    floor = min(radii)
+    kappas = [0.0] + [s / r for r in sorted(radii, reverse=True) for s in (1.0, -1.0)]
+    shot_radii = tuple(sorted(radii, reverse=True))
+    h_rows, h_cols = heuristic.shape
+
+    def h(x: float, y: float) -> float:
+        ix, iy = math.floor(x), math.floor(y)
+        euclid = math.hypot(goal[0] - x, goal[1] - y)
+        if 0 <= ix < h_cols and 0 <= iy < h_rows:
+            v = float(heuristic[iy, ix])
+            if math.isfinite(v):
+                return max(v, euclid)
+        return 3.0 * euclid + 10.0 * step  # off the lattice's reach: last resort
+
+    bin_th = 2.0 * math.pi / _HEADING_BINS
+
+    def key(x: float, y: float, th: float) -> tuple[int, int, int]:
+        return (
+            math.floor(x / bin_cells),
+            math.floor(y / bin_cells),
+            round(th / bin_th) % _HEADING_BINS,
+        )
+
+    # node: (x, y, heading, curvature of the step that reached it, parent index)
+    nodes: list[tuple[float, float, float, float, int]] = [(start[0], start[1], heading, 0.0, -1)]
+    best: dict[tuple[int, int, int], float] = {key(*start, heading): 0.0}
+    heap: list[tuple[float, float, int]] = [(_GREED * h(*start), 0.0, 0)]
+    expansions = 0
+    end: tuple[int, list[Piece]] | None = None
+    while heap and expansions < max_expansions:
+        _, g, i = heapq.heappop(heap)
+        x, y, th, k_in, _ = nodes[i]
+        if best.get(key(x, y, th), math.inf) < g - 1e-9:
+            continue  # a cheaper state of this bin came later
+        if expansions % _SHOT_EVERY == 0:
+            shot = _shot(checker, x, y, th, goal, shot_radii, spacing)
+            if shot is not None:
+                end = (i, shot)
+                break
+        expansions += 1
+        if expansions % 256 == 0 and time.perf_counter() > deadline:
+            break
+        for kappa in kappas:
+            if not _step_free(checker, x, y, th, kappa, step):
+                continue
+            nx, ny, nth = _step(x, y, th, kappa, step)
+            cost = step * (1.0 + _TIGHT_COST * abs(kappa) * floor)
+            if kappa * k_in < 0.0:
+                cost += _SWITCH_COST * step
+            ng = g + cost
+            k = key(nx, ny, nth)
+            if best.get(k, math.inf) <= ng:
+                continue
+            best[k] = ng
+            nodes.append((nx, ny, nth, kappa, i))
+            heapq.heappush(heap, (ng + _GREED * h(nx, ny), ng, len(nodes) - 1))
+    if end is None:
+        return None, expansions
+    i, tail = end
+    chain: list[int] = []
+    while i > 0:
+        chain.append(i)
+        i = nodes[i][4]
+    pieces: list[Piece] = []
+    for j in reversed(chain):
+        px, py, pth, _, _ = nodes[nodes[j][4]]
+        kappa = nodes[j][3]
+        if kappa == 0.0:
+            pieces.append(Line((px, py), (nodes[j][0], nodes[j][1])))
+        else:
+            pieces.append(_arc_of(px, py, pth, kappa, step))
+    pieces = _merged(pieces + tail)
+    points, curvature = sample(pieces, spacing)
+    for a, b in itertools.pairwise(points):
+        if not checker.segment_free(a[0], a[1], b[0], b[1]):
+            return None, expansions
+    corners = [start] + [p.at(p.length) for p in pieces]
+    arcs = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
+    first = pieces[0]
+    curve = Curve(
+        points,
+        curvature,
+        corners,
+        min(arcs, default=math.inf),
+        True,
+        first.radius if isinstance(first, Arc) else math.inf,
+    )
+    return curve, expansions

@@ -1,0 +1,124 @@
+"""The curvature search (hybrid A*): where no route smooths, a curve is searched directly."""
+
+import math
+
+import numpy as np
+import pytest
+
+from onboard.datatypes import Pose2D
+from onboard.planning import Planner, PlannerParams, PlanStatus
+from onboard.planning.collision import GridChecker
+from onboard.planning.hybrid import curvature_search
+from tests.onboard.planning.exact import polyline_hits
+from tests.onboard.planning.maps import folded_lanes
+from tests.onboard.planning.test_planner import _cells, _inflated_with_carves, _min_clearance_m
+
+# A U-turn round a wall's end between lanes 0.85 m wide: the taut route hugs the wall's end on
+# both sides and no arc of the 0.35 m floor fits between its corners.
+LANE = 0.85
+START = Pose2D(4.6, LANE / 2.0, 0.0)
+GOAL = (1.0, LANE + 0.12 + LANE / 2.0)
+
+
+def _plan(expansions: int = 20000):
+    params = PlannerParams(curvature_search_expansions=expansions)
+    return params, Planner(params).plan(folded_lanes(LANE), START, GOAL)
+
+
+def test_a_u_turn_no_route_smooths_is_searched_as_a_curve() -> None:
+    _, without = _plan(0)
+    assert without.status is PlanStatus.CANNOT_SMOOTH  # the case the search is for
+    params, r = _plan()
+    assert r.ok, r.describe()
+    path = r.path
+    assert path is not None and path.curvature_per_m is not None
+    view = folded_lanes(LANE)
+    np.testing.assert_allclose(path.curve[0], [START.x_m, START.y_m], atol=1e-9)
+    np.testing.assert_allclose(path.curve[-1], GOAL, atol=1e-9)
+    # free of the inflated walls (independent check), the clearance kept
+    grid = _inflated_with_carves(view, params, params.inflation_m, (START.x_m, START.y_m), GOAL)
+    assert not polyline_hits(grid, _cells(view, path.curve))
+    assert _min_clearance_m(view, path.curve) >= params.inflation_m - 0.06  # as test_planner
+    # never tighter than the floor, sampled at the curve spacing, along the heading at first
+    floor = params.min_turning_radius_floor_m
+    assert np.max(np.abs(path.curvature_per_m)) <= 1.0 / floor + 1e-9
+    steps = np.hypot(*np.diff(path.curve, axis=0).T)
+    assert np.max(steps) <= params.curve_spacing_m + 1e-9
+    turn = np.abs(np.diff(np.unwrap(np.arctan2(*np.diff(path.curve, axis=0).T[::-1]))))
+    assert np.max(turn / steps[1:]) <= 1.0 / floor * 1.05
+    d = path.curve[1] - path.curve[0]
+    assert abs(math.atan2(d[1], d[0]) - START.yaw_rad) < 0.05
+    assert r.stats.heading_aligned and r.stats.min_radius_m >= floor - 1e-9
+    # it turns round: the far end of the wall is passed, the heading reversed
+    assert path.curve[:, 0].max() > 6.0 - 0.9
+    end = path.curve[-1] - path.curve[-2]
+    assert end[0] < 0.0
+
+
+def test_the_curvature_search_is_deterministic() -> None:
+    _, a = _plan()
+    _, b = _plan()
+    assert a.path is not None and b.path is not None
+    np.testing.assert_array_equal(a.path.curve, b.path.curve)
+    assert a.stats.iterations == b.stats.iterations > 0
+
+
+def test_no_curve_where_no_turn_of_the_floor_radius_fits() -> None:
+    # lanes 0.6 m wide: a U-turn of the 0.35 m floor needs more room than the two lanes give
+    params = PlannerParams()
+    view = folded_lanes(0.6)
+    r = Planner(params).plan(view, Pose2D(4.0, 0.3, 0.0), (1.0, 0.6 + 0.12 + 0.3))
+    assert r.status is PlanStatus.CANNOT_SMOOTH, r.describe()
+    assert r.stats.iterations > 0  # the search ran, and found nothing
+
+
+@pytest.mark.parametrize("heading", [0.0, math.pi / 2.0, -2.0])
+def test_a_curve_in_open_space_leaves_along_the_heading_and_reaches_the_goal(heading) -> None:
+    blocked = np.zeros((60, 80), dtype=bool)
+    blocked[:, 0] = blocked[:, -1] = blocked[0, :] = blocked[-1, :] = True
+    checker = GridChecker(blocked)
+    field = np.full(blocked.shape, 0.0)
+    ys, xs = np.mgrid[0:60, 0:80]
+    goal = (60.0, 30.0)
+    field = np.hypot(xs + 0.5 - goal[0], ys + 0.5 - goal[1])
+    curve, spent = curvature_search(
+        checker,
+        (20.0, 30.0),
+        heading,
+        goal,
+        field,
+        radii=(7.0, 14.0, 20.0),
+        step=3.0,
+        spacing=0.4,
+        bin_cells=1.0,
+        max_expansions=5000,
+        deadline=math.inf,
+    )
+    assert curve is not None and spent >= 0  # a first shot may reach the goal at once
+    pts = np.asarray(curve.points)
+    np.testing.assert_allclose(pts[0], [20.0, 30.0])
+    np.testing.assert_allclose(pts[-1], goal)
+    d = pts[1] - pts[0]
+    assert abs(math.remainder(math.atan2(d[1], d[0]) - heading, math.tau)) < 0.05
+    assert curve.min_radius >= 7.0 - 1e-9 and curve.heading_aligned
+
+
+def test_the_search_gives_up_within_its_expansions() -> None:
+    blocked = np.zeros((40, 40), dtype=bool)
+    blocked[:, 25:27] = True  # a wall across: the goal is not reachable
+    checker = GridChecker(blocked)
+    field = np.full(blocked.shape, 10.0)
+    curve, spent = curvature_search(
+        checker,
+        (10.0, 20.0),
+        0.0,
+        (35.0, 20.0),
+        field,
+        radii=(7.0,),
+        step=3.0,
+        spacing=0.4,
+        bin_cells=1.0,
+        max_expansions=300,
+        deadline=math.inf,
+    )
+    assert curve is None and spent <= 300

@@ -41,7 +41,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from onboard.planning.collision import GridChecker
-from onboard.planning.smoothing import Arc, Curve, Line, Piece, _start_arc, sample
+from onboard.planning.smoothing import Arc, Curve, Line, Piece, _chords_free, _start_arc, sample
 
 Point = tuple[float, float]
 
@@ -99,17 +99,6 @@ def _arc_of(x: float, y: float, th: float, kappa: float, length: float) -> Arc:
     side = 1.0 if kappa > 0.0 else -1.0
     cx, cy = x - side * r * math.sin(th), y + side * r * math.cos(th)
     return Arc(cx, cy, r, math.atan2(y - cy, x - cx), kappa * length)
-
-
-def _chords_free(checker: GridChecker, piece: Piece, spacing: float) -> bool:
-    n = max(2, math.ceil(piece.length / spacing) + 1)
-    prev = piece.at(0.0)
-    for k in range(1, n):
-        p = piece.at(piece.length * k / (n - 1))
-        if not checker.segment_free(prev[0], prev[1], p[0], p[1]):
-            return False
-        prev = p
-    return True
 
 
 def _shot(

@@ -114,6 +114,32 @@ class Planner:
                 f"goal {_xy(gx, gy)} is within {p.goal_clearance_m} m of an obstacle",
             )
         res = cm.resolution_m
+
+        def success(
+            curve: Curve, corners: Sequence[tuple[float, float]], margin_m: float, swing_m: float
+        ) -> PlanResult:
+            """The curve (cells) as the answer, with the statistics so far."""
+            to_w = np.array([cm.origin_x_m, cm.origin_y_m])
+            path = Path(
+                waypoints=np.asarray(curve.corners) * res + to_w,
+                curve=np.asarray(curve.points) * res + to_w,
+                curvature_per_m=np.asarray(curve.curvature) / res,
+            )
+            stats = PlanStats(
+                planning_time_s=time.perf_counter() - t0,
+                iterations=iterations,
+                tree_nodes=nodes,
+                attempts=attempts,
+                timed_out=timed_out,
+                clearance_margin_m=margin_m,
+                turn_swing_m=swing_m,
+                min_radius_m=curve.min_radius * res,
+                heading_aligned=curve.heading_aligned,
+                lead_in_radius_m=curve.lead_in_radius * res,
+                route_length_m=polyline_length(list(corners)) * res,
+            )
+            return PlanResult(PlanStatus.OK, path, stats)
+
         base = cm.checker(p.inflation_m, self._carves(cm, (start.x_m, start.y_m), (gx, gy), 0.0))
         s_cell, g_cell = cm.to_cell(start.x_m, start.y_m), cm.to_cell(gx, gy)
         seed = p.seed if seed is None else seed
@@ -193,58 +219,23 @@ class Planner:
             aligned = curve.heading_aligned or not p.heading_lead_in
             if not aligned and unaligned is not None:
                 continue  # an earlier tier's curve off the heading is the last resort already
-            to_w = np.array([cm.origin_x_m, cm.origin_y_m])
-            path = Path(
-                waypoints=np.asarray(curve.corners) * res + to_w,
-                curve=np.asarray(curve.points) * res + to_w,
-                curvature_per_m=np.asarray(curve.curvature) / res,
-            )
-            stats = PlanStats(
-                planning_time_s=time.perf_counter() - t0,
-                iterations=iterations,
-                tree_nodes=nodes,
-                attempts=attempts,
-                timed_out=timed_out,
-                clearance_margin_m=margin if smooth_margin >= 0.0 else smooth_margin,
-                turn_swing_m=swing_m,
-                min_radius_m=curve.min_radius * res,
-                heading_aligned=curve.heading_aligned,
-                lead_in_radius_m=curve.lead_in_radius * res,
-                route_length_m=polyline_length(corners) * res,
+            result = success(
+                curve, corners, margin if smooth_margin >= 0.0 else smooth_margin, swing_m
             )
             if not aligned:
                 # The robot cannot turn on the spot to the curve's first edge (it would swing
                 # wide of it by up to a turning diameter): a later tier, with less clearance
                 # or another route, may leave along the heading. This one is kept in case
                 # none does.
-                unaligned = PlanResult(PlanStatus.OK, path, stats)
+                unaligned = result
                 continue
-            return PlanResult(PlanStatus.OK, path, stats)
+            return result
         if routed and p.heading_lead_in and p.curvature_search_expansions > 0:
             found, spent = self._curvature_search(cm, base, s_cell, g_cell, start.yaw_rad)
             iterations += spent
+            attempts += 1
             if found is not None:
-                curve = found
-                to_w = np.array([cm.origin_x_m, cm.origin_y_m])
-                path = Path(
-                    waypoints=np.asarray(curve.corners) * res + to_w,
-                    curve=np.asarray(curve.points) * res + to_w,
-                    curvature_per_m=np.asarray(curve.curvature) / res,
-                )
-                stats = PlanStats(
-                    planning_time_s=time.perf_counter() - t0,
-                    iterations=iterations,
-                    tree_nodes=nodes,
-                    attempts=attempts + 1,
-                    timed_out=timed_out,
-                    clearance_margin_m=0.0,
-                    turn_swing_m=0.0,
-                    min_radius_m=curve.min_radius * res,
-                    heading_aligned=True,
-                    lead_in_radius_m=curve.lead_in_radius * res,
-                    route_length_m=polyline_length(curve.points) * res,
-                )
-                return PlanResult(PlanStatus.OK, path, stats)
+                return success(found, found.points, 0.0, 0.0)
         if unaligned is not None:
             stats = dataclasses.replace(
                 unaligned.stats, planning_time_s=time.perf_counter() - t0, attempts=attempts

@@ -119,7 +119,8 @@ def _arc_free(checker: GridChecker, arc: Arc, spacing: float, swing: float) -> b
     return swing <= 0.0 or _chords_free(checker, _outer(arc, swing), spacing)
 
 
-def _chords_free(checker: GridChecker, arc: Arc, spacing: float) -> bool:
+def _chords_free(checker: GridChecker, arc: Arc | Line, spacing: float) -> bool:
+    """Whether the chords between points ``spacing`` apart (or less) along the piece are free."""
     n = max(2, math.ceil(arc.length / spacing) + 1)
     prev = arc.at(0.0)
     for k in range(1, n):

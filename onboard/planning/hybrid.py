@@ -20,10 +20,11 @@ only, since the gait's reverse is not steered).
   answer is a good drivable curve, not the shortest one.
 - Every few expansions, a Dubins CS word (an arc along the heading, then the tangent line)
   is tried from the state to the goal, widest radius first; the first one free ends the search.
-- Collision checks are exact and conservative: a step's points, every half cell, must each
-  have a certified free disc (``GridChecker.free_radius``) at least as wide as their spacing,
-  so the discs cover the step; the final curve is then sampled and checked chord by chord
-  with the exact traversal, like every other curve.
+- Collision checks: a step's points, every half cell, each need a certified free disc
+  (``GridChecker.free_radius``) at least as wide as their spacing, so the discs cover the
+  step, or else a free chord from the point before by the exact traversal (near the inflated
+  obstacles, and in the discs carved round start and goal, where no disc is certified); the
+  final curve is then sampled and checked chord by chord, like every other curve.
 
 Deterministic: no randomness; ``max_expansions`` bounds the work (``deadline`` is only a
 safety net). Cell units throughout, as in ``smoothing``.
@@ -83,14 +84,18 @@ def _step(x: float, y: float, th: float, kappa: float, length: float) -> tuple[f
 def _step_free(
     checker: GridChecker, x: float, y: float, th: float, kappa: float, length: float
 ) -> bool:
-    """Whether the step's points, every ``_SAMPLE`` or less, each have a free disc at least
-    as wide as their spacing (which covers the step between them: an exact test)."""
+    """Whether the step is free: its points, every ``_SAMPLE`` or less, each with a free disc
+    at least as wide as their spacing (the discs cover the step between them), or else the
+    chord from the point before by the exact traversal (cells with no certified disc: next
+    to the inflated obstacles, or carved round the start and goal)."""
     n = max(1, math.ceil(length / _SAMPLE))
     ds = length / n
+    px, py = x, y
     for k in range(1, n + 1):
-        px, py, _ = _step(x, y, th, kappa, ds * k)
-        if checker.free_radius(px, py) < ds + 1e-9:
+        qx, qy, _ = _step(x, y, th, kappa, ds * k)
+        if checker.free_radius(qx, qy) < ds + 1e-9 and not checker.segment_free(px, py, qx, qy):
             return False
+        px, py = qx, qy
     return True
 
 

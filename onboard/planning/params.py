@@ -76,7 +76,7 @@ class PlannerParams(BaseModel):
     pull_passes: int = Field(6, ge=0, description="string-pulling passes over the corners")
     curve_spacing_m: float = Field(0.02, gt=0.0, description="spacing of the curve's samples")
     curvature_search_expansions: int = Field(
-        20000,
+        3000,
         ge=0,
         description="where no route's curve leaves along the heading, search curves of lines "
         "and arcs (never below the floor radius) directly, up to this many expansions "

@@ -238,7 +238,10 @@ class Planner:
                 return success(found, found.points, 0.0, 0.0)
         if unaligned is not None:
             stats = dataclasses.replace(
-                unaligned.stats, planning_time_s=time.perf_counter() - t0, attempts=attempts
+                unaligned.stats,
+                planning_time_s=time.perf_counter() - t0,
+                attempts=attempts,
+                iterations=iterations,
             )
             return dataclasses.replace(unaligned, stats=stats)
         counts: dict[str, object] = {

@@ -1,5 +1,6 @@
 """The curvature search (hybrid A*): where no route smooths, a curve is searched directly."""
 
+import itertools
 import math
 
 import numpy as np
@@ -64,10 +65,12 @@ def test_the_curvature_search_is_deterministic() -> None:
 
 
 def test_no_curve_where_no_turn_of_the_floor_radius_fits() -> None:
-    # lanes 0.6 m wide: a U-turn of the 0.35 m floor needs more room than the two lanes give
+    # lanes 0.45 m wide: the head's centre keeps 0.2 m from the walls, so a U-turn from one
+    # lane to the other spans at most 0.45 - 0.2 + 0.12 + 0.45 - 0.2 = 0.62 m, a radius of
+    # 0.31 m, under the 0.35 m floor
     params = PlannerParams()
-    view = folded_lanes(0.6)
-    r = Planner(params).plan(view, Pose2D(4.0, 0.3, 0.0), (1.0, 0.6 + 0.12 + 0.3))
+    view = folded_lanes(0.45)
+    r = Planner(params).plan(view, Pose2D(4.0, 0.225, 0.0), (1.0, 0.45 + 0.12 + 0.225))
     assert r.status is PlanStatus.CANNOT_SMOOTH, r.describe()
     assert r.stats.iterations > 0  # the search ran, and found nothing
 
@@ -122,3 +125,36 @@ def test_the_search_gives_up_within_its_expansions() -> None:
         deadline=math.inf,
     )
     assert curve is None and spent <= 300
+
+
+def test_the_search_leaves_a_start_carved_out_of_the_inflation_band() -> None:
+    # The robot stands within the inflation of a wall below it: the planner carves a disc of
+    # free cells round the start, which have no certified free disc of their own.
+    blocked = np.zeros((60, 80), dtype=bool)
+    blocked[:, 0] = blocked[:, -1] = blocked[-1, :] = True
+    blocked[:6, :] = True  # the wall's inflation band, up to y = 6 cells
+    carve = np.zeros_like(blocked)
+    ys, xs = np.mgrid[0:60, 0:80]
+    carve[np.hypot(xs + 0.5 - 20.0, ys + 0.5 - 4.0) <= 6.0] = True
+    carve[:2, :] = False  # the wall itself stays
+    blocked[:40, 40:43] = True  # a wall between start and goal: no Dubins word from the start
+    checker = GridChecker(blocked).freed(carve)
+    goal = (60.0, 10.0)
+    field = np.hypot(xs + 0.5 - goal[0], ys + 0.5 - goal[1])
+    curve, spent = curvature_search(
+        checker,
+        (20.0, 4.0),
+        0.0,
+        goal,
+        field,
+        radii=(7.0,),
+        step=3.0,
+        spacing=0.4,
+        bin_cells=1.0,
+        max_expansions=5000,
+        deadline=math.inf,
+    )
+    assert curve is not None and spent > 1
+    pts = np.asarray(curve.points)
+    assert pts[:, 1].max() > 40.0  # over the wall
+    assert not any(not checker.segment_free(*a, *b) for a, b in itertools.pairwise(pts))

@@ -19,7 +19,11 @@ only, since the gait's reverse is not steered).
   search round walls instead of into them, weighted a little (``_GREED``) for speed: the
   answer is a good drivable curve, not the shortest one.
 - Every few expansions, a Dubins CS word (an arc along the heading, then the tangent line)
-  is tried from the state to the goal, widest radius first; the first one free ends the search.
+  is tried from the state to the goal, on the smoothing's ladder of radii (1 m, 0.75, 0.56,
+  0.42, the floor), widest first. The first one free makes a
+  curve; the search then goes on for ``_WIDER_TRIES`` expansions more, through states whose
+  arcs are all wider than that curve's tightest, for a curve whose tightest arc is wider (as
+  the smoothing prefers the widest radius that fits: the gait tracks a wide arc better).
 - Collision checks: a step's points, every half cell, each need a certified free disc
   (``GridChecker.free_radius``) at least as wide as their spacing, so the discs cover the
   step, or else a free chord from the point before by the exact traversal (near the inflated
@@ -42,7 +46,16 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from onboard.planning.collision import GridChecker
-from onboard.planning.smoothing import Arc, Curve, Line, Piece, _chords_free, _start_arc, sample
+from onboard.planning.smoothing import (
+    Arc,
+    Curve,
+    Line,
+    Piece,
+    _chords_free,
+    _smaller,
+    _start_arc,
+    sample,
+)
 
 Point = tuple[float, float]
 
@@ -52,6 +65,7 @@ _TIGHT_COST = 0.3  # extra cost per unit length on an arc of the floor radius (l
 _SWITCH_COST = 0.5  # extra cost per unit length on a step that turns the other way than before
 _SHOT_EVERY = 4  # expansions between tries of the straight-to-goal Dubins word
 _SAMPLE = 0.5  # spacing (cells) of the points a step is checked at
+_WIDER_TRIES = 300  # expansions spent, after a first curve, looking for one with wider arcs
 
 
 def heuristic_field(
@@ -112,7 +126,7 @@ def _shot(
     y: float,
     th: float,
     goal: Point,
-    radii: tuple[float, ...],
+    radii: list[float],
     spacing: float,
 ) -> list[Piece] | None:
     """A free Dubins CS word from the pose to ``goal`` (an arc along the heading, widest of
@@ -177,7 +191,13 @@ def curvature_search(
     """
     floor = min(radii)
     kappas = [0.0] + [s / r for r in sorted(radii, reverse=True) for s in (1.0, -1.0)]
-    shot_radii = tuple(sorted(radii, reverse=True))
+    # the shots try the smoothing's ladder of radii (widest first, down by 0.75 to the floor)
+    shot_radii: list[float] = []
+    r = max(radii)
+    while r > 0.0:
+        shot_radii.append(r)
+        r = _smaller(r, floor)
+    widest = shot_radii[0]
     h_rows, h_cols = heuristic.shape
 
     def h(x: float, y: float) -> float:
@@ -198,26 +218,41 @@ def curvature_search(
             round(th / bin_th) % _HEADING_BINS,
         )
 
-    # node: (x, y, heading, curvature of the step that reached it, parent index)
+    # node: (x, y, heading, curvature of the step that reached it, parent index); and the
+    # tightest radius on the way to each node
     nodes: list[tuple[float, float, float, float, int]] = [(start[0], start[1], heading, 0.0, -1)]
+    tightest: list[float] = [math.inf]
     best: dict[tuple[int, int, int], float] = {key(*start, heading): 0.0}
     heap: list[tuple[float, float, int]] = [(_GREED * h(*start), 0.0, 0)]
     expansions = 0
     end: tuple[int, list[Piece]] | None = None
-    while heap and expansions < max_expansions:
+    end_radius = 0.0  # the tightest radius of the curve ``end`` makes
+    stop_at = max_expansions
+    while heap and expansions < stop_at:
         _, g, i = heapq.heappop(heap)
         x, y, th, k_in, _ = nodes[i]
         if best.get(key(x, y, th), math.inf) < g - 1e-9:
             continue  # a cheaper state of this bin came later
+        if tightest[i] <= end_radius + 1e-9:
+            continue  # cannot make a curve wider than the one found
         if expansions % _SHOT_EVERY == 0:
             shot = _shot(checker, x, y, th, goal, shot_radii, spacing)
             if shot is not None:
-                end = (i, shot)
-                break
+                first = shot[0]
+                radius = min(tightest[i], first.radius if isinstance(first, Arc) else math.inf)
+                if radius > end_radius + 1e-9:
+                    if end is None:  # look a little further for a wider one
+                        stop_at = min(stop_at, expansions + _WIDER_TRIES)
+                    end, end_radius = (i, shot), radius
+                    if radius >= widest - 1e-9:
+                        break  # as wide as any curve gets
         expansions += 1
         if expansions % 256 == 0 and time.perf_counter() > deadline:
             break
         for kappa in kappas:
+            r_step = math.inf if kappa == 0.0 else 1.0 / abs(kappa)
+            if min(tightest[i], r_step) <= end_radius + 1e-9:
+                continue
             if not _step_free(checker, x, y, th, kappa, step):
                 continue
             nx, ny, nth = _step(x, y, th, kappa, step)
@@ -230,6 +265,7 @@ def curvature_search(
                 continue
             best[k] = ng
             nodes.append((nx, ny, nth, kappa, i))
+            tightest.append(min(tightest[i], r_step))
             heapq.heappush(heap, (ng + _GREED * h(nx, ny), ng, len(nodes) - 1))
     if end is None:
         return None, expansions

@@ -7,9 +7,12 @@ first with every arc keeping ``turn_swing_m`` more room on its outer side (where
 in a turn), then without it. Last, where a squeeze leaves no room for any arc, the curve of
 the taut route may use half of ``margin_m`` (the body half-width is never given up). The
 first tier whose route smooths into a collision-free curve that leaves along the robot's
-heading wins; where none does (facing a wall too close for any arc), the first curve found
-is returned, leaving along its first edge (``stats.heading_aligned`` is then False: the robot
-cannot turn on the spot, so it swings wide of that edge). ``stats.clearance_margin_m`` says
+heading wins. Where none does, a curvature search (hybrid A*, ``hybrid``) builds a curve of
+lines and arcs from the robot's pose itself (a U-turn whose taut route leaves no room for
+arcs between its corners); where that finds none either (facing a wall too close for any
+arc), the first curve found is returned, leaving along its first edge
+(``stats.heading_aligned`` is then False: the robot cannot turn on the spot, so it swings wide
+of that edge). ``stats.clearance_margin_m`` says
 which tier (negative: margin given up) and ``stats.turn_swing_m`` whether the arcs kept their
 outer room.
 The result is fixed by the seed and the iteration budget; ``time_budget_s`` (measured with

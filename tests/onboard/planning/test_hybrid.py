@@ -56,6 +56,16 @@ def test_a_u_turn_no_route_smooths_is_searched_as_a_curve() -> None:
     assert end[0] < 0.0
 
 
+@pytest.mark.parametrize("lane", [0.8, 0.85])
+def test_the_curvature_search_prefers_wider_arcs_where_they_fit(lane: float) -> None:
+    # The first curve found turns at 0.42 m; looking on a little finds one at 0.56 m (the
+    # lanes allow up to ~0.7 m: 2 * lane + 0.12 - 2 * 0.2 across).
+    r = Planner(PlannerParams()).plan(
+        folded_lanes(lane), Pose2D(4.6, lane / 2.0, 0.0), (1.0, lane + 0.12 + lane / 2.0)
+    )
+    assert r.ok and r.stats.min_radius_m >= 0.56 - 1e-6, r.describe()
+
+
 def test_the_curvature_search_is_deterministic() -> None:
     _, a = _plan()
     _, b = _plan()

@@ -479,7 +479,7 @@ class Planner:
             radii=radii,
             step=max(1.0, _SEARCH_STEP_M / res),
             spacing=p.curve_spacing_m / res,
-            bin_cells=max(1.0, lattice.factor / 2.0),
+            bin_cells=float(lattice.factor),
             max_expansions=p.curvature_search_expansions,
             deadline=time.perf_counter() + p.time_budget_s,
         )

@@ -21,6 +21,31 @@ START = Pose2D(4.6, LANE / 2.0, 0.0)
 GOAL = (1.0, LANE + 0.12 + LANE / 2.0)
 
 
+def _search(
+    checker: GridChecker,
+    start: tuple[float, float],
+    heading: float,
+    goal: tuple[float, float],
+    field: np.ndarray,
+    radii: tuple[float, ...],
+    max_expansions: int,
+):
+    """``curvature_search`` with 3-cell steps, 0.4-cell samples and 1-cell bins."""
+    return curvature_search(
+        checker,
+        start,
+        heading,
+        goal,
+        field,
+        radii=radii,
+        step=3.0,
+        spacing=0.4,
+        bin_cells=1.0,
+        max_expansions=max_expansions,
+        deadline=math.inf,
+    )
+
+
 def _plan(expansions: int = 20000):
     params = PlannerParams(curvature_search_expansions=expansions)
     return params, Planner(params).plan(folded_lanes(LANE), START, GOAL)
@@ -94,19 +119,7 @@ def test_a_curve_in_open_space_leaves_along_the_heading_and_reaches_the_goal(hea
     ys, xs = np.mgrid[0:60, 0:80]
     goal = (60.0, 30.0)
     field = np.hypot(xs + 0.5 - goal[0], ys + 0.5 - goal[1])
-    curve, spent = curvature_search(
-        checker,
-        (20.0, 30.0),
-        heading,
-        goal,
-        field,
-        radii=(7.0, 14.0, 20.0),
-        step=3.0,
-        spacing=0.4,
-        bin_cells=1.0,
-        max_expansions=5000,
-        deadline=math.inf,
-    )
+    curve, spent = _search(checker, (20.0, 30.0), heading, goal, field, (7.0, 14.0, 20.0), 5000)
     assert curve is not None and spent >= 0  # a first shot may reach the goal at once
     pts = np.asarray(curve.points)
     np.testing.assert_allclose(pts[0], [20.0, 30.0])
@@ -121,19 +134,7 @@ def test_the_search_gives_up_within_its_expansions() -> None:
     blocked[:, 25:27] = True  # a wall across: the goal is not reachable
     checker = GridChecker(blocked)
     field = np.full(blocked.shape, 10.0)
-    curve, spent = curvature_search(
-        checker,
-        (10.0, 20.0),
-        0.0,
-        (35.0, 20.0),
-        field,
-        radii=(7.0,),
-        step=3.0,
-        spacing=0.4,
-        bin_cells=1.0,
-        max_expansions=300,
-        deadline=math.inf,
-    )
+    curve, spent = _search(checker, (10.0, 20.0), 0.0, (35.0, 20.0), field, (7.0,), 300)
     assert curve is None and spent <= 300
 
 
@@ -151,19 +152,7 @@ def test_the_search_leaves_a_start_carved_out_of_the_inflation_band() -> None:
     checker = GridChecker(blocked).freed(carve)
     goal = (60.0, 10.0)
     field = np.hypot(xs + 0.5 - goal[0], ys + 0.5 - goal[1])
-    curve, spent = curvature_search(
-        checker,
-        (20.0, 4.0),
-        0.0,
-        goal,
-        field,
-        radii=(7.0,),
-        step=3.0,
-        spacing=0.4,
-        bin_cells=1.0,
-        max_expansions=5000,
-        deadline=math.inf,
-    )
+    curve, spent = _search(checker, (20.0, 4.0), 0.0, goal, field, (7.0,), 5000)
     assert curve is not None and spent > 1
     pts = np.asarray(curve.points)
     assert pts[:, 1].max() > 40.0  # over the wall

@@ -155,7 +155,15 @@ def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetectio
     step_rad = float(np.median(steps)) if steps.size else 0.0
     found: list[TargetDetection] = []
     for group in _clusters(xy, rng, params.cluster_gap_m, step_rad):
-        if group.shape[0] < params.min_points:
+        n = group.shape[0]
+        if n < params.min_points:
+            continue
+        # A circle that passes the tests (r <= max_radius_m, RMS residual <= max_residual_m)
+        # holds every point within r + sqrt(n) * RMS of its centre (no residual exceeds
+        # sqrt(n) times the RMS), so a cluster wider than that on either axis (a wall, mostly)
+        # cannot pass: skip the fit, the same answer at a fraction of the cost.
+        span = float(np.max(group.max(axis=0) - group.min(axis=0)))
+        if span > 2.0 * (params.max_radius_m + math.sqrt(n) * params.max_residual_m) + 1e-9:
             continue
         fit = fit_circle(group)
         if fit is None:

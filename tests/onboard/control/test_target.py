@@ -126,3 +126,53 @@ def test_the_track_is_not_handed_to_another_round_object() -> None:
     assert pillar_only.detection is not None and pillar_only.detection.x_m == first.detection.x_m
     back = follower.step(0.2, _scan(0.2, _cast([(1.15, 0.02, 0.1), (1.5, 1.5, 0.15)])))
     assert back.detection is not None and abs(back.detection.y_m) < 0.1
+
+
+def test_clusters_too_wide_for_any_accepted_circle_are_not_fitted(monkeypatch) -> None:
+    from onboard.control import target
+
+    fitted: list[int] = []
+    real = target.fit_circle
+
+    def counting(points: np.ndarray):
+        fitted.append(len(points))
+        return real(points)
+
+    monkeypatch.setattr(target, "fit_circle", counting)
+    det = detect_target(_scan(0.0, _cast([(1.0, 0.3, 0.1)], walls_x=3.0)), TargetParams())
+    assert det is not None and det.radius_m == pytest.approx(0.1, abs=0.01)
+    assert len(fitted) == 1  # the target's arc; not the wall's long cluster
+
+
+def test_the_width_test_drops_no_detection() -> None:
+    """Against fitting every cluster (the same acceptance tests), on noisy random scans."""
+    from onboard.control import target
+
+    params = TargetParams()
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        circles = [
+            (rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), rng.uniform(0.02, 0.6))
+            for _ in range(int(rng.integers(1, 5)))
+        ]
+        wall = float(rng.uniform(1.0, 4.0) * rng.choice([-1.0, 1.0]))
+        ranges = _cast(circles, walls_x=wall) + rng.normal(0.0, 0.004, BEAMS.shape)
+        scan = _scan(0.0, ranges)
+        got = [(d.x_m, d.y_m, d.radius_m) for d in target.detect_targets(scan, params)]
+        valid = scan.valid_mask() & (np.nan_to_num(ranges, nan=np.inf) <= params.max_range_m)
+        ang, rr = BEAMS[valid], ranges[valid]
+        order = np.argsort(np.mod(ang, 2.0 * math.pi))
+        ang, rr = ang[order], rr[order]
+        xy = np.column_stack([rr * np.cos(ang), rr * np.sin(ang)])
+        step = float(np.median(np.diff(np.mod(ang, 2.0 * math.pi))))
+        want = []
+        for group in target._clusters(xy, rr, params.cluster_gap_m, step):
+            fit = fit_circle(group) if group.shape[0] >= params.min_points else None
+            if fit is None:
+                continue
+            cx, cy, r, rms = fit
+            accepted = params.min_radius_m <= r <= params.max_radius_m
+            accepted &= rms <= params.max_residual_m
+            if accepted and math.hypot(cx, cy) > float(np.hypot(*group.T).mean()):
+                want.append((cx, cy, r))
+        assert got == want

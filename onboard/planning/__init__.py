@@ -1,4 +1,5 @@
-"""onboard.planning: RRT / RRT-Connect on the SLAM map, smoothed to a curve the snake can follow.
+"""onboard.planning: lattice / RRT routes on the SLAM map, smoothed to a curve the snake can follow
+(or, where no smoothing fits, a curvature search builds the curve: ``hybrid``).
 
 ``Planner(params).plan(view, start, goal)`` answers a ``PlanResult`` (a ``Path`` or a typed
 failure); ``Planner.check_path`` says when the remaining path needs a replan;

@@ -33,7 +33,7 @@ from hostlink.client import CommandError, RobotClient
 from onboard.aio import wait_for
 from onboard.config import OnboardConfig, config_from_mapping
 from onboard.datatypes import OccupancyView, Path
-from onboard.navigator import Mode
+from onboard.navigator import GAIT_MODES, Mode
 from onboard.service import OnboardService
 from protocol.uplink import Event, EventKind, Role, TelemetryKind
 from simbackend.metrics import Summary, TrackingRecorder, ate, path_length
@@ -193,7 +193,7 @@ async def _record(
         rec.true_xy.append((truth.x_m, truth.y_m))
         rec.roll_deg.append(math.degrees(float(head.rpy_rad[0])))
         rec.pitch_deg.append(math.degrees(float(head.rpy_rad[1])))
-        rec.moving.append(nav.mode in (Mode.TRACKING, Mode.FOLLOWING, Mode.BACKING))
+        rec.moving.append(nav.mode in GAIT_MODES)
         path = nav.path
         if path is not None and path is not last_path:
             rec.planned.append(path)

@@ -253,8 +253,6 @@ def curvature_search(
             r_step = math.inf if kappa == 0.0 else 1.0 / abs(kappa)
             if min(tightest[i], r_step) <= end_radius + 1e-9:
                 continue
-            if not _step_free(checker, x, y, th, kappa, step):
-                continue
             nx, ny, nth = _step(x, y, th, kappa, step)
             cost = step * (1.0 + _TIGHT_COST * abs(kappa) * floor)
             if kappa * k_in < 0.0:
@@ -262,6 +260,8 @@ def curvature_search(
             ng = g + cost
             k = key(nx, ny, nth)
             if best.get(k, math.inf) <= ng:
+                continue  # dominated: no collision check needed
+            if not _step_free(checker, x, y, th, kappa, step):
                 continue
             best[k] = ng
             nodes.append((nx, ny, nth, kappa, i))

@@ -51,7 +51,7 @@ from onboard.planning.smoothing import (
     Curve,
     Line,
     Piece,
-    _chords_free,
+    _arc_free,
     _smaller,
     _start_arc,
     sample,
@@ -96,18 +96,46 @@ def _step(x: float, y: float, th: float, kappa: float, length: float) -> tuple[f
 
 
 def _step_free(
-    checker: GridChecker, x: float, y: float, th: float, kappa: float, length: float
+    checker: GridChecker,
+    x: float,
+    y: float,
+    th: float,
+    kappa: float,
+    length: float,
+    swing: float = 0.0,
 ) -> bool:
     """Whether the step is free: its points, every ``_SAMPLE`` or less, each with a free disc
     at least as wide as their spacing (the discs cover the step between them), or else the
     chord from the point before by the exact traversal (cells with no certified disc: next
-    to the inflated obstacles, or carved round the start and goal)."""
-    n = max(1, math.ceil(length / _SAMPLE))
+    to the inflated obstacles, or carved round the start and goal). With ``swing`` > 0 an
+    arc's outer companion (``swing`` farther from its centre, as ``smoothing`` keeps for the
+    body's swing in turns) is checked the same way; a line has none."""
+    if not _points_free(checker, x, y, th, kappa, length, 0.0):
+        return False
+    return swing <= 0.0 or kappa == 0.0 or _points_free(checker, x, y, th, kappa, length, swing)
+
+
+def _points_free(
+    checker: GridChecker,
+    x: float,
+    y: float,
+    th: float,
+    kappa: float,
+    length: float,
+    out: float,
+) -> bool:
+    """``_step_free`` for the step's points moved ``out`` away from its arc's centre."""
+    scale = out * abs(kappa)  # the outer arc is (1 + scale) times as long
+    side = 1.0 if kappa > 0.0 else -1.0
+    n = max(1, math.ceil(length * (1.0 + scale) / _SAMPLE))
     ds = length / n
-    px, py = x, y
+    gap = ds * (1.0 + scale)
+    px, py = x + side * out * math.sin(th), y - side * out * math.cos(th)
     for k in range(1, n + 1):
-        qx, qy, _ = _step(x, y, th, kappa, ds * k)
-        if checker.free_radius(qx, qy) < ds + 1e-9 and not checker.segment_free(px, py, qx, qy):
+        qx, qy, qth = _step(x, y, th, kappa, ds * k)
+        if out > 0.0:
+            qx, qy = qx + side * out * math.sin(qth), qy - side * out * math.cos(qth)
+        if checker.free_radius(qx, qy) < gap + 1e-9 and not checker.segment_free(px, py, qx, qy):
             return False
         px, py = qx, qy
     return True
@@ -128,9 +156,11 @@ def _shot(
     goal: Point,
     radii: list[float],
     spacing: float,
+    swing: float,
 ) -> list[Piece] | None:
     """A free Dubins CS word from the pose to ``goal`` (an arc along the heading, widest of
-    ``radii`` first, then the tangent line), or None."""
+    ``radii`` first, then the tangent line; the arc's outer companion ``swing`` farther out
+    free too), or None."""
     alpha = math.atan2(goal[1] - y, goal[0] - x) - th
     alpha = (alpha + math.pi) % (2.0 * math.pi) - math.pi
     if abs(alpha) < math.radians(0.5):
@@ -142,7 +172,7 @@ def _shot(
         if arc is None or abs(arc.sweep) > math.pi:
             continue
         end = arc.at(arc.length)
-        if checker.segment_free(end[0], end[1], *goal) and _chords_free(checker, arc, spacing):
+        if checker.segment_free(end[0], end[1], *goal) and _arc_free(checker, arc, spacing, swing):
             return [arc, Line(end, goal)]
     return None
 
@@ -180,10 +210,12 @@ def curvature_search(
     bin_cells: float,
     max_expansions: int,
     deadline: float,
+    swing: float = 0.0,
 ) -> tuple[Curve | None, int]:
     """A curve from ``start`` along ``heading`` to ``goal`` (cells) made of lines and arcs of
     ``radii`` (cells; the smallest is the floor), or None within ``max_expansions``; and the
-    expansions spent.
+    expansions spent. With ``swing`` > 0 (cells) every arc keeps that much more room on its
+    outer side, as ``smoothing``'s arcs do.
 
     ``heuristic`` is the distance to the goal per fine cell ``[iy, ix]`` (``inf`` where the
     lattice does not reach), ``step`` the length of one step, ``spacing`` the final curve's
@@ -236,7 +268,7 @@ def curvature_search(
         if tightest[i] <= end_radius + 1e-9:
             continue  # cannot make a curve wider than the one found
         if expansions % _SHOT_EVERY == 0:
-            shot = _shot(checker, x, y, th, goal, shot_radii, spacing)
+            shot = _shot(checker, x, y, th, goal, shot_radii, spacing, swing)
             if shot is not None:
                 first = shot[0]
                 radius = min(tightest[i], first.radius if isinstance(first, Arc) else math.inf)
@@ -261,7 +293,7 @@ def curvature_search(
             k = key(nx, ny, nth)
             if best.get(k, math.inf) <= ng:
                 continue  # dominated: no collision check needed
-            if not _step_free(checker, x, y, th, kappa, step):
+            if not _step_free(checker, x, y, th, kappa, step, swing):
                 continue
             best[k] = ng
             nodes.append((nx, ny, nth, kappa, i))

@@ -7,10 +7,12 @@ first with every arc keeping ``turn_swing_m`` more room on its outer side (where
 in a turn), then without it. Last, where a squeeze leaves no room for any arc, the curve of
 the taut route may use half of ``margin_m`` (the body half-width is never given up). The
 first tier whose route smooths into a collision-free curve that leaves along the robot's
-heading wins. Where none does, a curvature search (hybrid A*, ``hybrid``) builds a curve of
-lines and arcs from the robot's pose itself (a U-turn whose taut route leaves no room for
-arcs between its corners); where that finds none either (facing a wall too close for any
-arc), the first curve found is returned, leaving along its first edge
+heading wins; if its arcs keep no outer room, a curvature search (hybrid A*, ``hybrid``)
+that builds a curve of lines and arcs from the robot's pose itself, every arc keeping the
+room, may replace it (a turn round another way, not much longer). Where no tier's curve
+leaves along the heading, the search runs with the room, then without it (a U-turn whose
+taut route leaves no room for arcs between its corners); where it finds none either (facing
+a wall too close for any arc), the first curve found is returned, leaving along its first edge
 (``stats.heading_aligned`` is then False: the robot cannot turn on the spot, so it swings wide
 of that edge). ``stats.clearance_margin_m`` says
 which tier (negative: margin given up) and ``stats.turn_swing_m`` whether the arcs kept their
@@ -42,6 +44,10 @@ from onboard.planning.smoothing import Curve, smooth
 
 # Step of the curvature search (m): under a tenth of a turn at the floor radius, a few cells.
 _SEARCH_STEP_M = 0.15
+# How much longer (x the tiers' curve, plus metres) a curve of the search that keeps the
+# arcs' outer room may be and still win over a tiers' curve that keeps none.
+_DETOUR_FACTOR = 1.5
+_DETOUR_M = 1.0
 
 
 class Planner:
@@ -150,6 +156,22 @@ class Planner:
         timed_out = routed = False
         routes: dict[tuple[str, float], RouteOutcome] = {}
         unaligned: PlanResult | None = None  # the first curve that leaves off the heading
+        searching = p.heading_lead_in and p.curvature_search_expansions > 0
+
+        def searched(swings: list[float]) -> PlanResult | None:
+            """The curvature search's curve, keeping the first of ``swings`` (m of the arcs'
+            outer room) with which it finds one, as the answer; None if none."""
+            nonlocal iterations, attempts
+            for swing in swings:
+                found, spent = self._curvature_search(
+                    cm, base, s_cell, g_cell, start.yaw_rad, swing
+                )
+                iterations += spent
+                attempts += 1
+                if found is not None:
+                    return success(found, found.points, 0.0, swing)
+            return None
+
         # Where no lattice route smooths (a gap too narrow for any arc), RRT-Connect's routes
         # are tried through the same tiers: another route class may take arcs.
         searches = [p.algorithm] + (["rrt_connect"] if p.algorithm == "lattice" else [])
@@ -232,13 +254,21 @@ class Planner:
                 # none does.
                 unaligned = result
                 continue
+            if swing_m > 0.0 or p.turn_swing_m <= 0.0 or not searching:
+                return result
+            # No tier's curve keeps the arcs' outer room, where the body runs in a turn: the
+            # curvature search may find one that does, going round another way.
+            assert result.path is not None
+            roomy = searched([p.turn_swing_m])
+            if roomy is not None and roomy.path is not None:
+                limit = _DETOUR_FACTOR * result.path.length_m() + _DETOUR_M
+                if roomy.path.length_m() <= limit:
+                    return roomy
             return result
-        if routed and p.heading_lead_in and p.curvature_search_expansions > 0:
-            found, spent = self._curvature_search(cm, base, s_cell, g_cell, start.yaw_rad)
-            iterations += spent
-            attempts += 1
+        if routed and searching:
+            found = searched([p.turn_swing_m, 0.0] if p.turn_swing_m > 0.0 else [0.0])
             if found is not None:
-                return success(found, found.points, 0.0, 0.0)
+                return found
         if unaligned is not None:
             stats = dataclasses.replace(
                 unaligned.stats,
@@ -458,9 +488,11 @@ class Planner:
         s_cell: tuple[float, float],
         g_cell: tuple[float, float],
         heading: float,
+        swing_m: float = 0.0,
     ) -> tuple[Curve | None, int]:
         """The hybrid A* curve (``hybrid.curvature_search``) on the base clearance, led by the
-        lattice's distances to the goal (None when it finds none), and its expansions."""
+        lattice's distances to the goal (None when it finds none), and its expansions; with
+        ``swing_m`` > 0 its arcs keep that much outer room."""
         p = self.params
         res = cm.resolution_m
         lattice = cm.lattice(p.inflation_m, p.lattice_cell_m)
@@ -482,6 +514,7 @@ class Planner:
             bin_cells=float(lattice.factor),
             max_expansions=p.curvature_search_expansions,
             deadline=time.perf_counter() + p.time_budget_s,
+            swing=swing_m / res,
         )
 
     def _carve(

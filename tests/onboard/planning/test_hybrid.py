@@ -11,8 +11,13 @@ from onboard.planning import Planner, PlannerParams, PlanStatus
 from onboard.planning.collision import GridChecker
 from onboard.planning.hybrid import curvature_search
 from tests.onboard.planning.exact import polyline_hits
-from tests.onboard.planning.maps import folded_lanes
-from tests.onboard.planning.test_planner import _cells, _inflated_with_carves, _min_clearance_m
+from tests.onboard.planning.maps import fin_beside_wall, folded_lanes
+from tests.onboard.planning.test_planner import (
+    _cells,
+    _inflated,
+    _inflated_with_carves,
+    _min_clearance_m,
+)
 
 # A U-turn round a wall's end between lanes 0.85 m wide: the taut route hugs the wall's end on
 # both sides and no arc of the 0.35 m floor fits between its corners.
@@ -84,8 +89,9 @@ def test_a_u_turn_no_route_smooths_is_searched_as_a_curve() -> None:
 @pytest.mark.parametrize("lane", [0.8, 0.85])
 def test_the_curvature_search_prefers_wider_arcs_where_they_fit(lane: float) -> None:
     # The first curve found turns at 0.42 m; looking on a little finds one at 0.56 m (the
-    # lanes allow up to ~0.7 m: 2 * lane + 0.12 - 2 * 0.2 across).
-    r = Planner(PlannerParams()).plan(
+    # lanes allow up to ~0.7 m: 2 * lane + 0.12 - 2 * 0.2 across). With no outer room kept:
+    # with it, 0.42 m is as wide as fits in 0.8 m lanes.
+    r = Planner(PlannerParams(turn_swing_m=0.0)).plan(
         folded_lanes(lane), Pose2D(4.6, lane / 2.0, 0.0), (1.0, lane + 0.12 + lane / 2.0)
     )
     assert r.ok and r.stats.min_radius_m >= 0.56 - 1e-6, r.describe()
@@ -157,3 +163,38 @@ def test_the_search_leaves_a_start_carved_out_of_the_inflation_band() -> None:
     pts = np.asarray(curve.points)
     assert pts[:, 1].max() > 40.0  # over the wall
     assert not any(not checker.segment_free(*a, *b) for a, b in itertools.pairwise(pts))
+
+
+def _outer_room_hits(view, params, path) -> int:
+    """Arc samples of ``path`` whose point ``turn_swing_m`` out from the arc's centre is in
+    the inflated grid (an independent check of the room the body's swing needs)."""
+    curve, kappa = path.curve, path.curvature_per_m
+    tangent = np.gradient(curve, axis=0)
+    tangent /= np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
+    right = np.stack([tangent[:, 1], -tangent[:, 0]], axis=1)  # outward of a left turn
+    arcs = np.abs(kappa) > 1e-9
+    outer = curve[arcs] + params.turn_swing_m * np.sign(kappa[arcs])[:, None] * right[arcs]
+    grid = _inflated(view, params.inflation_m)
+    ij = np.floor((outer - [view.origin_x_m, view.origin_y_m]) / view.resolution_m).astype(int)
+    return int(np.count_nonzero(grid[ij[:, 1], ij[:, 0]]))
+
+
+@pytest.mark.parametrize("yaw_deg", [-60.0, -73.0, -90.0, -100.0])
+def test_a_turn_round_that_keeps_no_outer_room_is_searched_for_one_that_does(yaw_deg) -> None:
+    # Between a wall and a fin 1.45 m apart, facing down, the goal past the fin: the tiers'
+    # curves turn round next to the wall, where the body's swing reaches it (a random scene:
+    # 2 contacts); the search finds a turn round that keeps the outer room.
+    view = fin_beside_wall()
+    start, goal = Pose2D(0.85, 1.8, math.radians(yaw_deg)), (2.2, 0.7)
+    tiers = PlannerParams(curvature_search_expansions=0)
+    before = Planner(tiers).plan(view, start, goal)
+    assert before.ok and before.stats.turn_swing_m == 0.0
+    assert _outer_room_hits(view, tiers, before.path) > 0
+    params = PlannerParams()
+    r = Planner(params).plan(view, start, goal)
+    assert r.ok and r.path is not None, r.describe()
+    assert r.stats.turn_swing_m == params.turn_swing_m and r.stats.heading_aligned
+    assert _outer_room_hits(view, params, r.path) == 0
+    grid = _inflated_with_carves(view, params, params.inflation_m, (start.x_m, start.y_m), goal)
+    assert not polyline_hits(grid, _cells(view, r.path.curve))
+    assert r.path.length_m() <= 1.5 * before.path.length_m() + 1.0

@@ -172,6 +172,16 @@ class Planner:
                     return success(found, found.points, 0.0, swing)
             return None
 
+        def restamped(result: PlanResult) -> PlanResult:
+            """An earlier answer with the time, attempts and iterations spent until now."""
+            stats = dataclasses.replace(
+                result.stats,
+                planning_time_s=time.perf_counter() - t0,
+                attempts=attempts,
+                iterations=iterations,
+            )
+            return dataclasses.replace(result, stats=stats)
+
         # Where no lattice route smooths (a gap too narrow for any arc), RRT-Connect's routes
         # are tried through the same tiers: another route class may take arcs.
         searches = [p.algorithm] + (["rrt_connect"] if p.algorithm == "lattice" else [])
@@ -264,19 +274,13 @@ class Planner:
                 limit = _DETOUR_FACTOR * result.path.length_m() + _DETOUR_M
                 if roomy.path.length_m() <= limit:
                     return roomy
-            return result
+            return restamped(result)
         if routed and searching:
             found = searched([p.turn_swing_m, 0.0] if p.turn_swing_m > 0.0 else [0.0])
             if found is not None:
                 return found
         if unaligned is not None:
-            stats = dataclasses.replace(
-                unaligned.stats,
-                planning_time_s=time.perf_counter() - t0,
-                attempts=attempts,
-                iterations=iterations,
-            )
-            return dataclasses.replace(unaligned, stats=stats)
+            return restamped(unaligned)
         counts: dict[str, object] = {
             "iterations": iterations,
             "tree_nodes": nodes,

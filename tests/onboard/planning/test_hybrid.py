@@ -198,3 +198,17 @@ def test_a_turn_round_that_keeps_no_outer_room_is_searched_for_one_that_does(yaw
     grid = _inflated_with_carves(view, params, params.inflation_m, (start.x_m, start.y_m), goal)
     assert not polyline_hits(grid, _cells(view, r.path.curve))
     assert r.path.length_m() <= 1.5 * before.path.length_m() + 1.0
+
+
+def test_a_search_for_the_outer_room_that_finds_none_keeps_the_tiers_curve_and_counts() -> None:
+    # Facing the wall 0.6 m away: the tiers turn round keeping no outer room, and no curve
+    # keeps it; the answer is the tiers' curve, its statistics counting the search too.
+    view = fin_beside_wall()
+    start, goal = Pose2D(0.6, 1.4, math.pi), (2.2, 0.7)
+    before = Planner(PlannerParams(curvature_search_expansions=0)).plan(view, start, goal)
+    r = Planner(PlannerParams()).plan(view, start, goal)
+    assert before.ok and r.ok and before.path is not None and r.path is not None
+    assert r.stats.turn_swing_m == 0.0 and r.stats.heading_aligned
+    np.testing.assert_array_equal(r.path.curve, before.path.curve)
+    assert r.stats.attempts == before.stats.attempts + 1
+    assert r.stats.iterations > before.stats.iterations

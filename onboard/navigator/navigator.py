@@ -93,9 +93,10 @@ class NavigatorParams(BaseModel):
         0.15,
         ge=0.0,
         description="when the path found for a goal cannot leave along the robot's heading "
-        "(an obstacle too close ahead for any arc to turn away from it), creep straight back "
-        "this far, tail first, then plan again; only from a standstill with the body straight "
-        "and the strip behind the tail clear on the map. 0: never back up",
+        "(an obstacle too close ahead for any arc to turn away from it), or does so only by "
+        "giving up part of the margin or the arcs' outer room, creep straight back this far, "
+        "tail first, then plan again; only from a standstill with the body straight and the "
+        "strip behind the tail clear on the map. 0: never back up",
     )
     backup_max_m: float = Field(
         0.6, ge=0.0, description="the most the robot backs up for one goal, m"
@@ -650,15 +651,26 @@ class Navigator:
             self._fire(Trigger.PLAN_FAILED, t_s)
 
     # ------------------------------------------------------------- backing up
+    def _squeezed(self, result: PlanResult) -> str:
+        """Why backing up may give a better plan than ``result`` ("" if nothing): its curve
+        cannot leave along the heading, or does so only by giving up part of the margin or
+        the arcs' outer room (where the body swings out in a turn)."""
+        stats = result.stats
+        if not stats.heading_aligned:
+            return "cannot leave along the heading"
+        if stats.clearance_margin_m < 0.0:
+            return "leaves along the heading only by giving up part of the clearance margin"
+        if stats.turn_swing_m < self.planner_params.turn_swing_m:
+            return "keeps no room for the body's swing in its turns"
+        return ""
+
     def _should_back_up(self, result: PlanResult) -> bool:
         """Whether to creep back before taking ``result``: a first plan (the robot standing)
-        whose curve cannot leave along the heading, with back-up distance left for this goal,
-        the body straight (the yaw joints near 0) and the strip behind it clear."""
+        that is squeezed (``_squeezed``), with back-up distance left for this goal, the body
+        straight (the yaw joints near 0) and the strip behind it clear."""
         p = self.params
         s = self._s
-        # a curve along the heading that gives up part of the margin is backed away from too
-        squeezed = not result.stats.heading_aligned or result.stats.clearance_margin_m < 0.0
-        if self._mode is not Mode.PLANNING or not squeezed:
+        if self._mode is not Mode.PLANNING or not self._squeezed(result):
             return False
         if not self.planner_params.heading_lead_in or p.backup_step_m <= 0.0:
             return False
@@ -705,9 +717,8 @@ class Navigator:
         self._event(
             t_s,
             "info",
-            f"the path found ({result.describe()}) cannot leave along the heading: an "
-            f"obstacle is too close ahead to turn away from; backing up {step:.2f} m, tail "
-            "first, to plan again from there",
+            f"the path found ({result.describe()}) {self._squeezed(result)}: an obstacle is "
+            f"too close ahead; backing up {step:.2f} m, tail first, to plan again from there",
         )
         self._fire(Trigger.BACK_UP, t_s)
 

@@ -476,8 +476,8 @@ def _turn_back_path() -> Path:
     return Path(waypoints=pts, curve=curve)
 
 
-def _plan(aligned: bool, margin_m: float = 0.15) -> PlanResult:
-    stats = PlanStats(heading_aligned=aligned, clearance_margin_m=margin_m)
+def _plan(aligned: bool, margin_m: float = 0.15, swing_m: float = 0.15) -> PlanResult:
+    stats = PlanStats(heading_aligned=aligned, clearance_margin_m=margin_m, turn_swing_m=swing_m)
     return PlanResult(PlanStatus.OK, path=_turn_back_path(), stats=stats)
 
 
@@ -536,6 +536,21 @@ def test_a_curve_along_the_heading_that_gives_up_margin_is_backed_away_from_too(
     nav2.on_map(_room(), 0.0)
     nav2.set_goal(-1.0, 1.0, None, 0.0)
     _answer(nav2, _plan(aligned=True, margin_m=0.0), 0.1)  # a tier with no extra margin: fine
+    assert nav2.mode is Mode.TRACKING
+
+
+def test_a_curve_whose_arcs_keep_no_outer_room_is_backed_away_from_too() -> None:
+    nav = make_nav()
+    nav.on_map(_room(), 0.0)
+    nav.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav, _plan(aligned=True, swing_m=0.0), 0.1)
+    assert nav.mode is Mode.BACKING
+    events = nav.drain_events()
+    assert any("no room for the body's swing" in e.message for e in events)
+    nav2 = make_nav()
+    nav2.on_map(_room(), 0.0)
+    nav2.set_goal(-1.0, 1.0, None, 0.0)
+    _answer(nav2, _plan(aligned=True, swing_m=nav2.planner_params.turn_swing_m), 0.1)
     assert nav2.mode is Mode.TRACKING
 
 

@@ -110,21 +110,18 @@ def _step_free(
     to the inflated obstacles, or carved round the start and goal). With ``swing`` > 0 an
     arc's outer companion (``swing`` farther from its centre, as ``smoothing`` keeps for the
     body's swing in turns) is checked the same way; a line has none."""
-    if not _points_free(checker, x, y, th, kappa, length, 0.0):
+    pose = (x, y, th)
+    if not _points_free(checker, pose, kappa, length, 0.0):
         return False
-    return swing <= 0.0 or kappa == 0.0 or _points_free(checker, x, y, th, kappa, length, swing)
+    return swing <= 0.0 or kappa == 0.0 or _points_free(checker, pose, kappa, length, swing)
 
 
 def _points_free(
-    checker: GridChecker,
-    x: float,
-    y: float,
-    th: float,
-    kappa: float,
-    length: float,
-    out: float,
+    checker: GridChecker, pose: tuple[float, float, float], kappa: float, length: float, out: float
 ) -> bool:
-    """``_step_free`` for the step's points moved ``out`` away from its arc's centre."""
+    """``_step_free`` for the points of the step from ``pose`` moved ``out`` away from its
+    arc's centre."""
+    x, y, th = pose
     scale = out * abs(kappa)  # the outer arc is (1 + scale) times as long
     side = 1.0 if kappa > 0.0 else -1.0
     n = max(1, math.ceil(length * (1.0 + scale) / _SAMPLE))

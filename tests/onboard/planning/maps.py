@@ -40,40 +40,34 @@ def folded_lanes(lane_m: float, opening_m: float = 0.9) -> OccupancyView:
     """A 6 m arena of two lanes ``lane_m`` wide, one above the other, split by a 0.12 m wall
     from x = 0 to ``opening_m`` short of the far end: a U-turn round the wall's end."""
     length, wall = 6.0, 0.12
-    height = 2.0 * lane_m + wall
-    pad = 0.2
-    cells = np.full((round((height + 2 * pad) / RES), round((length + 2 * pad) / RES)), CELL_FREE)
-    cells = cells.astype(np.int8)
-
-    def rect(x0: float, y0: float, x1: float, y1: float) -> None:
-        iy0, iy1 = round((y0 + pad) / RES), round((y1 + pad) / RES)
-        ix0, ix1 = round((x0 + pad) / RES), round((x1 + pad) / RES)
-        cells[iy0:iy1, ix0:ix1] = CELL_OCCUPIED
-
-    rect(-0.1, -0.1, length + 0.1, 0.0)
-    rect(-0.1, height, length + 0.1, height + 0.1)
-    rect(-0.1, -0.1, 0.0, height + 0.1)
-    rect(length, -0.1, length + 0.1, height + 0.1)
-    rect(0.0, lane_m, length - opening_m, lane_m + wall)
-    return OccupancyView(cells, RES, origin_x_m=-pad, origin_y_m=-pad)
+    return _walled_room(
+        length, 2.0 * lane_m + wall, [(0.0, lane_m, length - opening_m, lane_m + wall)]
+    )
 
 
 def fin_beside_wall() -> OccupancyView:
     """A 4 m x 3 m walled room with a 0.14 m fin from the bottom wall up to y = 1.9 m at
     x = 1.45 m: a robot between the fin and the left wall, facing down, whose goal is past the
     fin must turn round in a space 1.45 m wide (a hold-out's layout, random-15-4)."""
-    width, height, pad = 4.0, 3.0, 0.2
+    return _walled_room(4.0, 3.0, [(1.45, 0.0, 1.6, 1.9)])
+
+
+def _walled_room(
+    width: float, height: float, boxes: list[tuple[float, float, float, float]]
+) -> OccupancyView:
+    """A room from (0, 0) to (width, height) m with 0.1 m walls round it and the ``boxes``
+    (x0, y0, x1, y1, m) occupied, on a map padded 0.2 m beyond the room."""
+    pad = 0.2
     cells = np.full((round((height + 2 * pad) / RES), round((width + 2 * pad) / RES)), CELL_FREE)
     cells = cells.astype(np.int8)
-
-    def rect(x0: float, y0: float, x1: float, y1: float) -> None:
+    walls = [
+        (-0.1, -0.1, width + 0.1, 0.0),
+        (-0.1, height, width + 0.1, height + 0.1),
+        (-0.1, -0.1, 0.0, height + 0.1),
+        (width, -0.1, width + 0.1, height + 0.1),
+    ]
+    for x0, y0, x1, y1 in walls + boxes:
         iy0, iy1 = round((y0 + pad) / RES), round((y1 + pad) / RES)
         ix0, ix1 = round((x0 + pad) / RES), round((x1 + pad) / RES)
         cells[iy0:iy1, ix0:ix1] = CELL_OCCUPIED
-
-    rect(-0.1, -0.1, width + 0.1, 0.0)
-    rect(-0.1, height, width + 0.1, height + 0.1)
-    rect(-0.1, -0.1, 0.0, height + 0.1)
-    rect(width, -0.1, width + 0.1, height + 0.1)
-    rect(1.45, 0.0, 1.6, 1.9)
     return OccupancyView(cells, RES, origin_x_m=-pad, origin_y_m=-pad)

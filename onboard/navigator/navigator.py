@@ -94,9 +94,9 @@ class NavigatorParams(BaseModel):
         ge=0.0,
         description="when the path found for a goal cannot leave along the robot's heading "
         "(an obstacle too close ahead for any arc to turn away from it), or does so only by "
-        "giving up part of the margin or the arcs' outer room, creep straight back this far, "
-        "tail first, then plan again; only from a standstill with the body straight and the "
-        "strip behind the tail clear on the map. 0: never back up",
+        "giving up part of the margin or its first turn's outer room, creep straight back "
+        "this far, tail first, then plan again; only from a standstill with the body straight "
+        "and the strip behind the tail clear on the map. 0: never back up",
     )
     backup_max_m: float = Field(
         0.6, ge=0.0, description="the most the robot backs up for one goal, m"
@@ -653,15 +653,19 @@ class Navigator:
     # ------------------------------------------------------------- backing up
     def _squeezed(self, result: PlanResult) -> str:
         """Why backing up may give a better plan than ``result`` ("" if nothing): its curve
-        cannot leave along the heading, or does so only by giving up part of the margin or
-        the arcs' outer room (where the body swings out in a turn)."""
+        cannot leave along the heading, or does so only by giving up part of the margin, or
+        its arcs lose their outer room (where the body swings out in a turn) within a body
+        length of the start, where backing up changes the turn."""
         stats = result.stats
         if not stats.heading_aligned:
             return "cannot leave along the heading"
         if stats.clearance_margin_m < 0.0:
             return "leaves along the heading only by giving up part of the clearance margin"
-        if stats.turn_swing_m < self.planner_params.turn_swing_m:
-            return "keeps no room for the body's swing in its turns"
+        if (
+            stats.turn_swing_m < self.planner_params.turn_swing_m
+            and stats.outer_room_lost_m <= self.params.body_length_m
+        ):
+            return "keeps no room for the body's swing in its first turn"
         return ""
 
     def _should_back_up(self, result: PlanResult) -> bool:

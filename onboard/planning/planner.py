@@ -40,7 +40,7 @@ from onboard.planning.params import PlannerParams
 from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
 from onboard.planning.route import RouteOutcome, find_route
 from onboard.planning.simplify import polyline_length
-from onboard.planning.smoothing import Curve, smooth
+from onboard.planning.smoothing import Curve, outer_room_lost, smooth
 
 # Step of the curvature search (m): under a tenth of a turn at the floor radius, a few cells.
 _SEARCH_STEP_M = 0.15
@@ -134,6 +134,9 @@ class Planner:
                 curve=np.asarray(curve.points) * res + to_w,
                 curvature_per_m=np.asarray(curve.curvature) / res,
             )
+            lost = math.inf
+            if swing_m < p.turn_swing_m:
+                lost = outer_room_lost(base, curve.points, curve.curvature, p.turn_swing_m / res)
             stats = PlanStats(
                 planning_time_s=time.perf_counter() - t0,
                 iterations=iterations,
@@ -142,6 +145,7 @@ class Planner:
                 timed_out=timed_out,
                 clearance_margin_m=margin_m,
                 turn_swing_m=swing_m,
+                outer_room_lost_m=lost * res,
                 min_radius_m=curve.min_radius * res,
                 heading_aligned=curve.heading_aligned,
                 lead_in_radius_m=curve.lead_in_radius * res,

@@ -41,6 +41,9 @@ class PlanStats:
     timed_out: bool = False  # the time budget (not the iteration budget) cut a search
     clearance_margin_m: float = math.nan  # extra clearance the chosen route was planned with
     turn_swing_m: float = math.nan  # extra room its arcs keep on their outer side (0: none)
+    # how far along the curve the first stretch of arc without ``turn_swing_m`` of outer room
+    # begins (inf: none; when ``turn_swing_m`` is 0, the room the planner wants is checked)
+    outer_room_lost_m: float = math.nan
     min_radius_m: float = math.nan  # tightest arc of the curve (inf: straight)
     heading_aligned: bool = False  # the curve leaves the start along the robot's heading
     lead_in_radius_m: float = math.nan  # the start arc's radius (inf: no arc needed or none fit)

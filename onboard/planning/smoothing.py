@@ -467,6 +467,26 @@ def sample(pieces: list[Piece], spacing: float) -> tuple[list[Point], list[float
     return pts, curv
 
 
+def outer_room_lost(
+    checker: GridChecker, points: list[Point], curvature: list[float], swing: float
+) -> float:
+    """How far along the sampled curve (cells) the first chord on an arc begins whose copy
+    ``swing`` out to the arc's outer side is not free; ``inf`` if none."""
+    s = 0.0
+    for i in range(1, len(points)):
+        (ax, ay), (bx, by) = points[i - 1], points[i]
+        seg = math.hypot(bx - ax, by - ay)
+        k = curvature[i]
+        if seg > 1e-12 and k != 0.0 and k * curvature[i - 1] > 0.0:
+            # the outer side of a left turn (k > 0) is the right of the direction of travel
+            side = swing / seg if k > 0.0 else -swing / seg
+            nx, ny = side * (by - ay), -side * (bx - ax)
+            if not checker.segment_free(ax + nx, ay + ny, bx + nx, by + ny):
+                return s
+        s += seg
+    return math.inf
+
+
 def smooth(
     checker: GridChecker,
     corners: list[Point],

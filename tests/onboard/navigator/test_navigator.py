@@ -476,8 +476,15 @@ def _turn_back_path() -> Path:
     return Path(waypoints=pts, curve=curve)
 
 
-def _plan(aligned: bool, margin_m: float = 0.15, swing_m: float = 0.15) -> PlanResult:
-    stats = PlanStats(heading_aligned=aligned, clearance_margin_m=margin_m, turn_swing_m=swing_m)
+def _plan(
+    aligned: bool, margin_m: float = 0.15, swing_m: float = 0.15, room_lost_m: float = math.inf
+) -> PlanResult:
+    stats = PlanStats(
+        heading_aligned=aligned,
+        clearance_margin_m=margin_m,
+        turn_swing_m=swing_m,
+        outer_room_lost_m=room_lost_m,
+    )
     return PlanResult(PlanStatus.OK, path=_turn_back_path(), stats=stats)
 
 
@@ -539,19 +546,26 @@ def test_a_curve_along_the_heading_that_gives_up_margin_is_backed_away_from_too(
     assert nav2.mode is Mode.TRACKING
 
 
-def test_a_curve_whose_arcs_keep_no_outer_room_is_backed_away_from_too() -> None:
+@pytest.mark.parametrize(
+    ("swing_m", "room_lost_m", "backs_up"),
+    [
+        (0.0, 0.4, True),  # the first turn keeps no outer room: backed away from
+        (0.0, 1.6, True),  # lost within a body length (1.65 m) of the start
+        (0.0, 3.0, False),  # lost in a turn far ahead: backing up would not change it
+        (0.15, math.inf, False),  # the room kept
+    ],
+)
+def test_a_curve_whose_first_turn_keeps_no_outer_room_is_backed_away_from_too(
+    swing_m: float, room_lost_m: float, backs_up: bool
+) -> None:
     nav = make_nav()
     nav.on_map(_room(), 0.0)
     nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=True, swing_m=0.0), 0.1)
-    assert nav.mode is Mode.BACKING
-    events = nav.drain_events()
-    assert any("no room for the body's swing" in e.message for e in events)
-    nav2 = make_nav()
-    nav2.on_map(_room(), 0.0)
-    nav2.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav2, _plan(aligned=True, swing_m=nav2.planner_params.turn_swing_m), 0.1)
-    assert nav2.mode is Mode.TRACKING
+    _answer(nav, _plan(aligned=True, swing_m=swing_m, room_lost_m=room_lost_m), 0.1)
+    assert (nav.mode is Mode.BACKING) is backs_up
+    assert (nav.mode is Mode.TRACKING) is not backs_up
+    said = any("no room for the body's swing" in e.message for e in nav.drain_events())
+    assert said is backs_up
 
 
 def test_backing_up_stops_at_its_limit_and_then_takes_the_path_off_the_heading() -> None:

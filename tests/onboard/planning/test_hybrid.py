@@ -165,9 +165,10 @@ def test_the_search_leaves_a_start_carved_out_of_the_inflation_band() -> None:
     assert not any(not checker.segment_free(*a, *b) for a, b in itertools.pairwise(pts))
 
 
-def _outer_room_hits(view, params, path) -> int:
-    """Arc samples of ``path`` whose point ``turn_swing_m`` out from the arc's centre is in
-    the inflated grid (an independent check of the room the body's swing needs)."""
+def _outer_room_hit_at(view, params, path) -> np.ndarray:
+    """Distances along ``path`` (m) of its arc samples whose point ``turn_swing_m`` out from
+    the arc's centre is in the inflated grid (an independent check of the room the body's
+    swing needs)."""
     curve, kappa = path.curve, path.curvature_per_m
     tangent = np.gradient(curve, axis=0)
     tangent /= np.hypot(tangent[:, 0], tangent[:, 1])[:, None]
@@ -176,7 +177,12 @@ def _outer_room_hits(view, params, path) -> int:
     outer = curve[arcs] + params.turn_swing_m * np.sign(kappa[arcs])[:, None] * right[arcs]
     grid = _inflated(view, params.inflation_m)
     ij = np.floor((outer - [view.origin_x_m, view.origin_y_m]) / view.resolution_m).astype(int)
-    return int(np.count_nonzero(grid[ij[:, 1], ij[:, 0]]))
+    along = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(curve, axis=0).T))])
+    return along[arcs][grid[ij[:, 1], ij[:, 0]]]
+
+
+def _outer_room_hits(view, params, path) -> int:
+    return int(_outer_room_hit_at(view, params, path).size)
 
 
 @pytest.mark.parametrize("yaw_deg", [-60.0, -73.0, -90.0, -100.0])
@@ -189,12 +195,18 @@ def test_a_turn_round_that_keeps_no_outer_room_is_searched_for_one_that_does(yaw
     tiers = PlannerParams(curvature_search_expansions=0)
     before = Planner(tiers).plan(view, start, goal)
     assert before.ok and before.stats.turn_swing_m == 0.0
-    assert _outer_room_hits(view, tiers, before.path) > 0
+    hits = _outer_room_hit_at(view, tiers, before.path)
+    assert hits.size > 0
+    # where the room is first lost, as the statistics say (the navigator backs away from a
+    # first turn without it)
+    assert before.stats.outer_room_lost_m == pytest.approx(hits[0], abs=0.15)
+    assert before.stats.outer_room_lost_m < 1.65
     params = PlannerParams()
     r = Planner(params).plan(view, start, goal)
     assert r.ok and r.path is not None, r.describe()
     assert r.stats.turn_swing_m == params.turn_swing_m and r.stats.heading_aligned
     assert _outer_room_hits(view, params, r.path) == 0
+    assert r.stats.outer_room_lost_m == math.inf
     grid = _inflated_with_carves(view, params, params.inflation_m, (start.x_m, start.y_m), goal)
     assert not polyline_hits(grid, _cells(view, r.path.curve))
     assert r.path.length_m() <= 1.5 * before.path.length_m() + 1.0

@@ -178,7 +178,11 @@ class SnakeBody:
                 angularDamping=0.0,
                 physicsClientId=c,
             )
-            pb.setCollisionFilterGroupMask(body, link, ROBOT_COLLISION_GROUP, -1, physicsClientId=c)
+            # The body has no self-collision; masking its own group out also spares the
+            # broadphase the always-overlapping pairs of neighbouring links.
+            pb.setCollisionFilterGroupMask(
+                body, link, ROBOT_COLLISION_GROUP, ~ROBOT_COLLISION_GROUP, physicsClientId=c
+            )
         for j in range(n):
             pb.changeDynamics(body, j, jointDamping=0.0, physicsClientId=c)
         return int(body)

@@ -160,7 +160,8 @@ class SimWorld:
         # The other bodies' broadphase boxes, kept here: they never change but for the
         # target's, which only moves (its box relative to its centre). Testing them in numpy
         # saves a pybullet command (~10 µs) every step.
-        statics = [pb.getAABB(uid, -1, physicsClientId=c) for uid in sorted(self._obstacle_ids)]
+        self._static_ids = tuple(sorted(self._obstacle_ids))
+        statics = [pb.getAABB(uid, -1, physicsClientId=c) for uid in self._static_ids]
         self._static_lo = np.array([lo for lo, _ in statics], dtype=np.float64).reshape(-1, 3)
         self._static_hi = np.array([hi for _, hi in statics], dtype=np.float64).reshape(-1, 3)
         self._target_box: tuple[FloatArray, FloatArray] | None = None
@@ -168,10 +169,13 @@ class SimWorld:
             lo, hi = pb.getAABB(self._target_id, -1, physicsClientId=c)
             centre = np.array([*self._target_xy, 0.0])
             self._target_box = (np.array(lo) - centre, np.array(hi) - centre)
-        # Where the last test found the robot's box clear of every other body, and by how
-        # much: (head x, y, z, target x, y, gap m), or None. Until the head and the target
-        # together have moved less than the gap, the box stays clear and needs no test.
-        self._clear_at: tuple[float, float, float, float, float, float] | None = None
+        # The last test of the robot's box against the other bodies' boxes: (head x, y, z,
+        # target x, y, gap m, the bodies found near), or None. Until the head and the target
+        # together have moved less than the gap (the smallest over the bodies found apart),
+        # no other body can come near and the test need not run.
+        self._near_at: tuple[float, float, float, float, float, float, tuple[int, ...]] | None = (
+            None
+        )
         self._pairs: set[tuple[int, int, int]] = set()
         self._contact_events = 0
         self._target_contact_events = 0
@@ -289,48 +293,54 @@ class SimWorld:
         self._ang_vel = ang
         self._count_contacts()
 
-    def _near_other_bodies(self) -> bool:
-        """Whether any body but the robot and the floor has its bounding box (Bullet's, kept
-        from the build; the target's moved with it) overlapping a box that holds the whole
-        robot: if none does, the robot touches nothing but the floor."""
+    def _near_bodies(self) -> tuple[int, ...]:
+        """The bodies but the robot and the floor whose bounding boxes (Bullet's, kept from the
+        build; the target's moved with it) overlap a box that holds the whole robot: only they
+        can touch it. Empty when none does. The answer may hold a body that has since moved
+        apart (it is then asked for contacts in vain), never miss one that came near."""
         pos, _, _ = self._head_pose()
         x, y, z = pos.tolist()
         tx, ty = self._target_xy if self._target_xy is not None else (0.0, 0.0)
-        clear = self._clear_at
-        if clear is not None:
-            moved = max(abs(x - clear[0]), abs(y - clear[1]), abs(z - clear[2]))
-            moved += max(abs(tx - clear[3]), abs(ty - clear[4]))
-            if moved < clear[5]:
-                return False
-            self._clear_at = None
+        last = self._near_at
+        if last is not None:
+            moved = max(abs(x - last[0]), abs(y - last[1]), abs(z - last[2]))
+            moved += max(abs(tx - last[3]), abs(ty - last[4]))
+            if moved < last[5]:
+                return last[6]
         r = self._reach_m
-        lo, hi = self._static_lo, self._static_hi
-        if self._target_box is not None:
+        lo, hi, ids = self._static_lo, self._static_hi, self._static_ids
+        if self._target_box is not None and self._target_id is not None:
             shift = np.array([tx, ty, 0.0])
             lo = np.vstack([lo, self._target_box[0] + shift])
             hi = np.vstack([hi, self._target_box[1] + shift])
-        if lo.shape[0] == 0:
-            gap = math.inf
-        else:
+            ids = (*ids, self._target_id)
+        near: tuple[int, ...] = ()
+        gap = math.inf
+        if ids:
             # Per box and axis, how far apart the two boxes are (<= 0 where they overlap);
             # boxes are apart if they are on some axis, and the nearest decides the gap.
             centre = np.array([x, y, z])
             apart = np.maximum(lo - (centre + r), (centre - r) - hi).max(axis=1)
-            gap = float(apart.min())
-        if gap <= 0.0:
-            return True
-        self._clear_at = (x, y, z, tx, ty, gap)
-        return False
+            overlap = apart <= 0.0
+            near = tuple(ids[i] for i in np.flatnonzero(overlap).tolist())
+            if len(near) < len(ids):
+                gap = float(apart[~overlap].min())
+        self._near_at = (x, y, z, tx, ty, gap, near)
+        return near
 
     def _count_contacts(self) -> None:
-        if not self._pairs and not self._near_other_bodies():
-            return  # no contact now, none before: nothing changes
-        points = pb.getContactPoints(bodyA=self.robot_id, physicsClientId=self._client)
-        pairs = {
-            (int(pt[3]), int(pt[2]), int(pt[4]))
-            for pt in points
-            if pt[2] != self._floor_id and pt[2] != self.robot_id
-        }
+        near = self._near_bodies()
+        if not near:
+            self._pairs = set()  # a body out of reach touches nothing
+            return
+        # One query per body within reach: the robot's contacts with the floor (most of
+        # them, ~70 with the body lying flat) are never turned into Python tuples.
+        pairs = set()
+        for body in near:
+            for pt in pb.getContactPoints(
+                bodyA=self.robot_id, bodyB=body, physicsClientId=self._client
+            ):
+                pairs.add((int(pt[3]), int(pt[2]), int(pt[4])))
         for _, other, _ in pairs - self._pairs:
             if other == self._target_id:
                 self._target_contact_events += 1

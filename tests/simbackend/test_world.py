@@ -211,23 +211,30 @@ def test_contact_count_counts_obstacle_touches() -> None:
 
 
 def test_the_contact_shortcut_never_misses_a_contact() -> None:
-    # The world asks Bullet for contacts only while some other body's box comes within the
-    # robot's reach, and skips even that test while the robot is clear by a known gap. At
-    # every step, every contact Bullet has must have been found near. The robot starts clear
-    # of the walls and the box, by metres; the target then sweeps through its body.
+    # The world asks Bullet for the robot's contacts with each body whose box comes within
+    # the robot's reach, one body at a time, and skips even that test while the robot is
+    # clear by a known gap. At every step, every contact Bullet has must have been found
+    # near, and the pairs found must be Bullet's. The robot starts clear of the walls and the
+    # box, by metres; the target then sweeps through its body.
     box = BoxObstacle(shape="box", center=(6.0, 1.0), size=(1.0, 0.2, 0.5))
     target = TargetSpec(radius=0.12, speed_mps=0.4, waypoints=[(11.0, 5.0), (1.0, 5.0)])
     scene = _scene(arena=Arena(size_m=(12.0, 10.0)), start=StartPose(x=6.0, y=5.0), target=target)
     with SimWorld(scene.model_copy(update={"obstacles": [box]})) as w:
-        assert not w._near_other_bodies()
+        assert w._near_bodies() == ()
         touching = 0
         for _ in range(round(20.0 / w.dt_s)):
             creep_step(w)
             points = pb.getContactPoints(bodyA=w.robot_id, physicsClientId=w.client_id)
-            others = {pt[2] for pt in points} - {w._floor_id, w.robot_id}
+            pairs = {
+                (pt[3], pt[2], pt[4]) for pt in points if pt[2] not in (w._floor_id, w.robot_id)
+            }
+            others = {body for _, body, _ in pairs}
             if others:
                 touching += 1
-                assert w._near_other_bodies(), f"missed {others} at t = {w.time_s:.3f} s"
+                missed = others - set(w._near_bodies())
+                assert not missed, f"missed {missed} at t = {w.time_s:.3f} s"
+            # the world's own per-body queries found exactly the pairs Bullet has
+            assert w._pairs == pairs, f"t = {w.time_s:.3f} s"
         assert touching > 0
         assert w.target_contact_count() > 0
 

@@ -22,11 +22,17 @@ the document's §4:
 * SetGains values are clamped and stored (``gains``); the physics keeps the body's own drive
   gains (the world has no gain interface).
 
-Battery: a LiPo pack of ``battery_cells`` cells and ``battery_capacity_ah``. Each physics step
-it draws ``idle_current_a + current_per_torque_a_per_nm · Σ|τ_i|`` (τ the joint torques, N·m);
-the state of charge falls by I·dt / capacity, the open-circuit voltage follows a typical LiPo
+Battery: a LiPo pack of ``battery_cells`` cells and ``battery_capacity_ah``. It draws
+``idle_current_a + current_per_torque_a_per_nm · Σ|τ_i|`` (τ the joint torques, N·m); the
+state of charge falls by I·dt / capacity, the open-circuit voltage follows a typical LiPo
 discharge curve, and the reported voltage is ``cells · OCV(SoC) − I · R_internal`` plus ADC
 noise. Voltages in volts, currents in amperes, times in simulated seconds.
+
+Monitor: the FPGA polls its servos (torques, angles) and the battery at ``monitor_rate_hz``
+(100 Hz, a servo bus's rate), at the first physics step and then at the first one at or after
+each k / rate: the battery integrates the current over the time since the last poll and the
+joint-limit check sees that poll's angles. The watchdog is checked every physics step;
+JointState frames read the angles of the step they answer.
 
 Unplug (``faults.unplug()``) is a USB link loss: the FPGA runs on from the battery (its
 watchdog trips); replug re-enumerates (pending IN data is lost, the watchdog disarmed until
@@ -113,6 +119,7 @@ class FpgaEmuParams(BaseModel):
     current_per_torque_a_per_nm: float = Field(default=0.1, ge=0.0, le=10.0)
     undervoltage_v_per_cell: float = Field(default=3.3, ge=2.5, le=4.2)
     undervoltage_hysteresis_v_per_cell: float = Field(default=0.1, ge=0.0, le=1.0)
+    monitor_rate_hz: float = Field(default=100.0, gt=0.0, le=10000.0)
 
 
 class FpgaEmulator:
@@ -139,6 +146,9 @@ class FpgaEmulator:
         self._faults = proto.FaultFlags(0)
         self._last_sequence = 0
         self._last_rx_s: float | None = None  # None: watchdog disarmed
+        self._monitor_period_s = 1.0 / p.monitor_rate_hz
+        self._monitor_s = 0.0  # the last monitor poll (simulated s)
+        self._monitor_index = 0  # the next poll is due at index * period (the first step)
         self.gains: tuple[float, float, float] | None = None  # kp, kd, torque limit
         held: list[float] = self._measured().tolist()
         # Setpoints as Python floats: interpolated every physics step, where numpy's
@@ -197,36 +207,46 @@ class FpgaEmulator:
     def after_step(self, now_s: float) -> None:
         """Watchdog, battery and joint checks after the physics step that ended at ``now_s``."""
         with self._lock:
-            dt = max(now_s - self._now_s, 0.0)
             self._now_s = now_s
             p = self.params
-            # Plain Python on 16 values: cheaper than numpy's per-call overhead, every step.
-            torques: list[float] = np.asarray(self._world.joint_torques(), np.float64).tolist()
-            self._current_a = p.idle_current_a + p.current_per_torque_a_per_nm * sum(
-                map(abs, torques)
-            )
-            self._soc = max(0.0, self._soc - self._current_a * dt / (p.battery_capacity_ah * 3600))
             if (
                 self._last_rx_s is not None
                 and now_s - self._last_rx_s > p.watchdog_timeout_s
                 and not self._faults & proto.FaultFlags.WATCHDOG
             ):
                 self._latch(proto.FaultFlags.WATCHDOG, 0)
-            volts = self._terminal_v()
-            if volts < p.undervoltage_v_per_cell * p.battery_cells and not (
-                self._faults & proto.FaultFlags.UNDERVOLTAGE
-            ):
-                self._latch(proto.FaultFlags.UNDERVOLTAGE, min(round(volts * 1000), 0xFFFF))
-            # (A zero flag set tests false without the enum's slower & on every step.)
-            if not self._faults or not self._faults & proto.FaultFlags.JOINT_LIMIT:
-                limit = p.joint_fault_limit_rad
-                angles: list[float] = self._measured().tolist()
-                if max(map(abs, angles)) > limit:
-                    beyond = next(i for i, a in enumerate(angles) if abs(a) > limit)
-                    self._latch(proto.FaultFlags.JOINT_LIMIT, beyond + 1)
+            if now_s >= self._monitor_index * self._monitor_period_s - 1e-9:
+                self._monitor(now_s)
             released = self.faults.process(b"", now_s)
             if released:
                 self._queue_raw(released)
+
+    def _monitor(self, now_s: float) -> None:
+        """One poll of the servos and the battery (see the module docstring)."""
+        p = self.params
+        period = self._monitor_period_s
+        self._monitor_index = max(self._monitor_index + 1, math.floor(now_s / period + 1e-9) + 1)
+        dt = max(now_s - self._monitor_s, 0.0)
+        self._monitor_s = now_s
+        # The current drawn since the last poll is taken to be this poll's (a zero-order hold).
+        # Plain Python on 16 values: cheaper than numpy's per-call overhead.
+        torques: list[float] = np.asarray(self._world.joint_torques(), np.float64).tolist()
+        self._current_a = p.idle_current_a + p.current_per_torque_a_per_nm * sum(
+            map(abs, torques)
+        )
+        self._soc = max(0.0, self._soc - self._current_a * dt / (p.battery_capacity_ah * 3600))
+        volts = self._terminal_v()
+        if volts < p.undervoltage_v_per_cell * p.battery_cells and not (
+            self._faults & proto.FaultFlags.UNDERVOLTAGE
+        ):
+            self._latch(proto.FaultFlags.UNDERVOLTAGE, min(round(volts * 1000), 0xFFFF))
+        # (A zero flag set tests false without the enum's slower &.)
+        if not self._faults or not self._faults & proto.FaultFlags.JOINT_LIMIT:
+            limit = p.joint_fault_limit_rad
+            angles: list[float] = self._measured().tolist()
+            if max(map(abs, angles)) > limit:
+                beyond = next(i for i, a in enumerate(angles) if abs(a) > limit)
+                self._latch(proto.FaultFlags.JOINT_LIMIT, beyond + 1)
 
     # -- the USB function (called by the backend, under its lock) ------------------------------
 

@@ -201,12 +201,18 @@ def test_battery_discharges_with_effort_and_latches_undervoltage() -> None:
     assert state.faults & proto.FaultFlags.UNDERVOLTAGE
 
 
+def _push(link: Link, joint: int, angle_rad: float, steps: int) -> None:
+    """Hold ``joint`` at ``angle_rad`` from outside through ``steps`` steps."""
+    link.world.pinned[joint] = angle_rad
+    link.step(steps)
+    del link.world.pinned[joint]
+
+
 def test_a_joint_beyond_its_fault_limit_latches_joint_limit_naming_it(link: Link) -> None:
     link.step(100)  # the watchdog is not armed yet: the only fault will be the joint's
     limit = FpgaEmuParams().joint_fault_limit_rad
-    # Joint 7 pushed from outside (the fake halves its distance to the target each step).
-    link.world.angles[6] = -2.0 * (limit + 0.01)
-    link.step()
+    # Joint 7 pushed from outside for 3 steps: the monitor polls at 100 Hz, so once in them.
+    _push(link, 6, -(limit + 0.01), 3)
     (fault,) = link.read_all()
     assert fault == proto.Fault(link.seq, proto.FaultFlags.JOINT_LIMIT, 7)
     link.step(10)
@@ -217,9 +223,29 @@ def test_a_joint_beyond_its_fault_limit_latches_joint_limit_naming_it(link: Link
     link.targets([0.0] * J, 0.0)  # arms the watchdog; let it latch, then a joint too
     link.step(49)
     assert [f.code for f in link.read_all()] == [proto.FaultFlags.WATCHDOG]
-    link.world.angles[1] = 2.0 * (limit + 0.01)
-    link.step()
+    _push(link, 1, limit + 0.01, 3)
     assert link.read_all() == [proto.Fault(link.seq, proto.FaultFlags.JOINT_LIMIT, 2)]
+
+
+def test_the_monitor_polls_the_joints_and_the_battery_at_its_rate() -> None:
+    params = FpgaEmuParams(monitor_rate_hz=10.0, battery_noise_std_v=0.0)
+    world = FakeJointWorld(torque_nm=2.0)
+    link = Link(FpgaEmulator(world, params, rng=np.random.default_rng(0)), world)
+    link.step()  # the first step polls: the current is the joints' already
+    current = params.idle_current_a + params.current_per_torque_a_per_nm * 2.0 * J
+    assert link.fpga.battery_v == pytest.approx(
+        2 * lipo_ocv_per_cell_v(link.fpga.state_of_charge)
+        - current * params.battery_internal_resistance_ohm
+    )
+    soc = link.fpga.state_of_charge
+    world.torque_nm = 0.0
+    _push(link, 3, params.joint_fault_limit_rad + 0.01, 22)  # to t = 23/240 s: no poll
+    assert link.read_all() == [] and link.fpga.state_of_charge == soc
+    _push(link, 3, params.joint_fault_limit_rad + 0.01, 1)  # t = 0.1 s: the next poll
+    assert link.read_all() == [proto.Fault(0, proto.FaultFlags.JOINT_LIMIT, 4)]
+    # the battery drew the new (idle) current over the 0.1 s - 1/240 s since the last poll
+    drawn = params.idle_current_a * (0.1 - DT_S) / (params.battery_capacity_ah * 3600)
+    assert link.fpga.state_of_charge == pytest.approx(soc - drawn, rel=1e-12)
 
 
 def test_unplug_gives_enodev_and_replug_enumerates_again(link: Link) -> None:

@@ -93,13 +93,15 @@ class FakeImuWorld:
 
 
 class FakeJointWorld:
-    """Joints that follow their targets with a first-order lag each step (``follow``)."""
+    """Joints that follow their targets with a first-order lag each step (``follow``), but
+    those held from outside (``pinned``: joint index -> angle, rad)."""
 
     def __init__(self, joints: int = 16, torque_nm: float = 1.0) -> None:
         self.targets = np.zeros(joints)
         self.angles = np.zeros(joints)
         self.torque_nm = torque_nm
         self.history: list[FloatArray] = []
+        self.pinned: dict[int, float] = {}
 
     def set_joint_targets(self, angles_rad: Sequence[float]) -> None:
         self.targets = np.asarray(angles_rad, np.float64)
@@ -113,6 +115,8 @@ class FakeJointWorld:
 
     def follow(self) -> None:
         self.angles = self.angles + 0.5 * (self.targets - self.angles)
+        for joint, angle in self.pinned.items():
+            self.angles[joint] = angle
 
 
 async def sim_sleep_until(time_s: float) -> None:

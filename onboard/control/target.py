@@ -33,6 +33,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from onboard.control.steering import PdSteering, SteeringParams
 from onboard.datatypes import FloatArray, LaserScan
 
+_EPS = float(np.finfo(np.float64).eps)
+
 
 class TargetParams(BaseModel):
     """Target detector and follower parameters (metres, seconds)."""
@@ -93,36 +95,89 @@ def fit_circle(points: FloatArray) -> tuple[float, float, float, float] | None:
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[0] < 3 or pts.shape[1] != 2:
         return None
+    n = pts.shape[0]
     mean = pts.mean(axis=0)
     q = pts - mean  # centred for conditioning
-    # Kasa: x^2 + y^2 + D x + E y + F = 0, linear least squares
-    a = np.column_stack([q, np.ones(q.shape[0])])
-    b = -(q**2).sum(axis=1)
-    sol, _, rank, _ = np.linalg.lstsq(a, b, rcond=None)
-    if rank < 3:
-        return None  # collinear points: no circle
-    cx, cy = -sol[0] / 2.0, -sol[1] / 2.0
-    r2 = cx * cx + cy * cy - sol[2]
-    if not (np.isfinite(r2) and r2 > 0.0):
+    x = np.ascontiguousarray(q[:, 0])
+    y = np.ascontiguousarray(q[:, 1])
+    # Kasa: x^2 + y^2 + D x + E y + F = 0, linear least squares in (D, E, F). The columns x, y
+    # of its matrix [x y 1] sum to zero, so the normal equations split into the 2 x 2 scatter
+    # for (D, E) and F = -mean(x^2 + y^2); the matrix's singular values are the square roots
+    # of the scatter's eigenvalues and of n, and it is rank deficient (collinear points: no
+    # circle) by the test numpy's lstsq applies (rcond = eps * max(n, 3)).
+    sxx, syy, sxy = float(x @ x), float(y @ y), float(x @ y)
+    z = x * x + y * y
+    sxz, syz = float(x @ z), float(y @ z)
+    det = sxx * syy - sxy * sxy
+    half_tr = 0.5 * (sxx + syy)
+    lam_max = half_tr + math.sqrt(max(half_tr * half_tr - det, 0.0))
+    lam_min = det / lam_max if lam_max > 0.0 else 0.0
+    sigma_max = math.sqrt(max(lam_max, float(n)))
+    if not (lam_min > 0.0 and math.sqrt(lam_min) > _EPS * max(n, 3) * sigma_max):
         return None
-    c = np.array([cx, cy])
+    d = (sxy * syz - syy * sxz) / det
+    e = (sxy * sxz - sxx * syz) / det
+    f = -float(z.sum()) / n
+    cx, cy = -d / 2.0, -e / 2.0
+    r2 = cx * cx + cy * cy - f
+    if not (math.isfinite(r2) and r2 > 0.0):
+        return None
     r = math.sqrt(r2)
     for _ in range(10):  # Gauss-Newton on the geometric distances |p - c| - r
-        diff = q - c
-        dist = np.hypot(*diff.T)
-        if np.any(dist < 1e-12):
+        dx = x - cx
+        dy = y - cy
+        dist = np.hypot(dx, dy)
+        if float(dist.min()) < 1e-12:
             break
+        ux = dx / dist
+        uy = dy / dist
         res = dist - r
-        jac = np.column_stack([-diff / dist[:, None], -np.ones(q.shape[0])])
-        delta, *_ = np.linalg.lstsq(jac, -res, rcond=None)
-        c = c + delta[:2]
-        r = r + float(delta[2])
-        if float(np.abs(delta).max()) < 1e-9:
+        # J = [-ux, -uy, -1] per point: solve (J^T J) delta = -J^T res, 3 x 3 (Cramer)
+        step = _solve_sym3(
+            float(ux @ ux),
+            float(ux @ uy),
+            float(ux.sum()),
+            float(uy @ uy),
+            float(uy.sum()),
+            float(n),
+            (float(ux @ res), float(uy @ res), float(res.sum())),
+        )
+        if step is None:
             break
-    if not (math.isfinite(r) and r > 0.0 and np.all(np.isfinite(c))):
+        dcx, dcy, dr = step
+        cx += dcx
+        cy += dcy
+        r += dr
+        if max(abs(dcx), abs(dcy), abs(dr)) < 1e-9:
+            break
+    if not (math.isfinite(r) and r > 0.0 and math.isfinite(cx) and math.isfinite(cy)):
         return None
-    rms = float(np.sqrt(np.mean((np.hypot(*(q - c).T) - r) ** 2)))
-    return float(c[0] + mean[0]), float(c[1] + mean[1]), r, rms
+    rms = math.sqrt(float(np.mean((np.hypot(x - cx, y - cy) - r) ** 2)))
+    return cx + float(mean[0]), cy + float(mean[1]), r, rms
+
+
+def _solve_sym3(
+    a: float, b: float, c: float, d: float, e: float, f: float, rhs: tuple[float, float, float]
+) -> tuple[float, float, float] | None:
+    """The solution of [[a, b, c], [b, d, e], [c, e, f]] x = rhs, or None when the matrix is
+    singular to working precision or the solution is not finite."""
+    m00 = d * f - e * e
+    m01 = c * e - b * f
+    m02 = b * e - c * d
+    det = a * m00 + b * m01 + c * m02
+    scale = max(abs(a), abs(d), abs(f))
+    if not (math.isfinite(det) and abs(det) > _EPS * scale**3):
+        return None
+    m11 = a * f - c * c
+    m12 = b * c - a * e
+    m22 = a * d - b * b
+    r0, r1, r2 = rhs
+    x0 = (m00 * r0 + m01 * r1 + m02 * r2) / det
+    x1 = (m01 * r0 + m11 * r1 + m12 * r2) / det
+    x2 = (m02 * r0 + m12 * r1 + m22 * r2) / det
+    if not (math.isfinite(x0) and math.isfinite(x1) and math.isfinite(x2)):
+        return None
+    return x0, x1, x2
 
 
 def _clusters(

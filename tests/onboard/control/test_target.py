@@ -60,6 +60,31 @@ def test_fit_circle_recovers_a_noisy_arc() -> None:
     assert fit_circle(np.column_stack([np.arange(5.0), np.zeros(5)])) is None
 
 
+def test_fit_circle_is_the_geometric_least_squares_circle() -> None:
+    # An independent minimiser of the same cost, sum (|p - c| - r)^2, from the true circle.
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        r0 = rng.uniform(0.03, 0.3)
+        c0 = rng.uniform(-4.0, 4.0, 2)
+        th = rng.uniform(0.0, 2 * math.pi) + np.linspace(0.0, rng.uniform(0.6, 3.0), 30)
+        pts = c0 + r0 * np.column_stack([np.cos(th), np.sin(th)])
+        pts += rng.normal(0.0, 0.002, pts.shape)
+        fit = fit_circle(pts)
+        assert fit is not None
+        ref = least_squares(
+            lambda v, p=pts: np.hypot(*(p - v[:2]).T) - v[2],
+            [*c0, r0],
+            xtol=1e-14,
+            ftol=1e-14,
+            gtol=1e-14,
+        ).x
+        assert fit[:3] == pytest.approx(tuple(ref), abs=1e-7)
+        rms = math.sqrt(np.mean((np.hypot(*(pts - ref[:2]).T) - ref[2]) ** 2))
+        assert fit[3] == pytest.approx(rms, abs=1e-9)
+
+
 def test_detects_the_round_target_and_rejects_a_wall() -> None:
     params = TargetParams()
     scan = _scan(0.0, _cast([(1.0, 0.3, 0.1)], walls_x=3.0))

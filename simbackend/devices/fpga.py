@@ -231,9 +231,7 @@ class FpgaEmulator:
         # The current drawn since the last poll is taken to be this poll's (a zero-order hold).
         # Plain Python on 16 values: cheaper than numpy's per-call overhead.
         torques: list[float] = np.asarray(self._world.joint_torques(), np.float64).tolist()
-        self._current_a = p.idle_current_a + p.current_per_torque_a_per_nm * sum(
-            map(abs, torques)
-        )
+        self._current_a = p.idle_current_a + p.current_per_torque_a_per_nm * sum(map(abs, torques))
         self._soc = max(0.0, self._soc - self._current_a * dt / (p.battery_capacity_ah * 3600))
         volts = self._terminal_v()
         if volts < p.undervoltage_v_per_cell * p.battery_cells and not (

@@ -30,6 +30,7 @@ from onboard.control.tracker import PathTracker
 from onboard.datatypes import (
     CELL_OCCUPIED,
     CELL_UNKNOWN,
+    FloatArray,
     ImuSample,
     LaserScan,
     OccupancyView,
@@ -113,6 +114,15 @@ class NavigatorParams(BaseModel):
         description="from the head's centre (the LiDAR) to the tail's end, m: the strip this "
         "long plus backup_step_m behind the head must be clear before the robot backs up",
     )
+    lead_out_max_m: float = Field(
+        1.65,
+        ge=0.0,
+        description="when the first plan for a goal (from a standstill, the body straight) "
+        "turns before the body has left an obstacle lying beside it on that turn's outer side "
+        "(where the body swings out as it bends into the turn: within the planner's "
+        "turn_swing_m plus clearance), go straight first until it has, up to this far, and "
+        "plan the rest from there; only if the strip ahead is clear on the map. 0: never",
+    )
     blocked_carry_on_m: float = Field(
         1.0,
         ge=0.0,
@@ -135,6 +145,11 @@ class PlanRequest:
     # business): the index of that point on the path's curve, and the path itself.
     commit_index: int | None = None
     commit_path: Path | None = None
+    # Set when ``start`` is the end of a straight lead-out from the robot's pose (see
+    # ``NavigatorParams.lead_out_max_m``): that line, and the plan from the robot's pose to
+    # fall back on if none is found from its end.
+    lead_out: Path | None = None
+    fallback: PlanResult | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -601,13 +616,29 @@ class Navigator:
             # robot's pose (another start may have a way), before giving anything up.
             self._queue_plan(t_s, req.reason)
             return
-        if result.path is not None and self._should_back_up(result):
+        if req.lead_out is None and result.path is not None and self._should_back_up(result):
             self._back_up(t_s, result)
             return
+        if req.lead_out is None and result.path is not None and self._lead_out(t_s, result):
+            return
+        lead = ""
+        if req.lead_out is not None:
+            if result.path is None and req.fallback is not None:
+                self._event(
+                    t_s,
+                    "info",
+                    f"no path from the end of the straight lead-out ({result.describe()}); "
+                    "taking the one from the robot's pose",
+                )
+                result = req.fallback
+            elif result.path is not None:
+                lead = f" after {_length_m(req.lead_out.curve):.2f} m straight ahead"
         if result.path is not None:
             path = result.path
             if committed and s.path is not None and req.commit_index is not None:
                 path = _stitched(s.path, self._tracker.progress_index, req.commit_index, path)
+            elif lead and req.lead_out is not None:
+                path = _stitched(req.lead_out, 0, req.lead_out.curve.shape[0] - 1, path)
             s.path = path
             s.progress_ref = None  # progress is measured along the new path from here
             s.blocked_at_m = None
@@ -616,7 +647,7 @@ class Navigator:
             kept = ""
             if committed:
                 kept = f"; the next {self.params.replan_commit_m:.2f} m of the last path kept"
-            self._event(t_s, "path_planned", result.describe() + kept)
+            self._event(t_s, "path_planned", result.describe() + lead + kept)
             self._fire(Trigger.PLAN_OK, t_s)
         else:
             clear = self._clear_ahead_m()
@@ -649,6 +680,79 @@ class Navigator:
             self._event(t_s, "planning_failed", result.describe())
             s.path = None
             self._fire(Trigger.PLAN_FAILED, t_s)
+
+    # ------------------------------------------------------------- the lead-out
+    def _lead_out(self, t_s: float, result: PlanResult) -> bool:
+        """Before taking a first plan: if its first turn comes before the straight body has
+        left an obstacle beside it on that turn's outer side, queue a plan from the end of a
+        straight lead-out instead (True); see ``NavigatorParams.lead_out_max_m``."""
+        p = self.params
+        s = self._s
+        path = result.path
+        if (
+            self._mode is not Mode.PLANNING
+            or p.lead_out_max_m <= 0.0
+            or path is None
+            or path.curvature_per_m is None
+            or s.view is None
+            or s.goal is None
+            or abs(s.steering_rad) > _STRAIGHT_BODY_RAD
+        ):
+            return False
+        pose = self.pose
+        turn = _first_turn(path)
+        if turn is None:
+            return False
+        turn_at_m, left = turn
+        behind_m = self._nearest_beside(s.view, pose, left)
+        if behind_m is None or turn_at_m >= p.body_length_m - behind_m:
+            return False  # nothing beside the body, or the body is past it by that turn
+        length = p.body_length_m - behind_m + _LEAD_OUT_MARGIN_M
+        if length > p.lead_out_max_m + 1e-9:
+            return False
+        c, sn = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        ahead = Pose2D(pose.x_m, pose.y_m, pose.yaw_rad + math.pi)
+        if not self._clear_behind(s.view, ahead, length):
+            return False  # the strip ahead is not clear: take the plan as it is
+        end = Pose2D(pose.x_m + length * c, pose.y_m + length * sn, pose.yaw_rad)
+        steps = max(2, math.ceil(length / self.planner_params.curve_spacing_m) + 1)
+        f = np.linspace(0.0, 1.0, steps)[:, None]
+        line = np.array([pose.x_m, pose.y_m]) + f * np.array([length * c, length * sn])
+        lead = Path(waypoints=line[[0, -1]], curve=line, curvature_per_m=np.zeros(steps))
+        side = "right" if left else "left"  # the outer side of the turn
+        self._event(
+            t_s,
+            "info",
+            f"the path found ({result.describe()}) turns {turn_at_m:.2f} m ahead, while an "
+            f"obstacle lies {behind_m:.2f} m behind the head on the body's {side}, where the "
+            f"body swings out in that turn: going {length:.2f} m straight ahead first",
+        )
+        rid = s.next_request_id
+        s.next_request_id += 1
+        s.pending_request = PlanRequest(
+            rid, end, (s.goal.x_m, s.goal.y_m), "lead-out", lead_out=lead, fallback=result
+        )
+        return True
+
+    def _nearest_beside(self, view: OccupancyView, pose: Pose2D, left_turn: bool) -> float | None:
+        """How far behind the head (m) the nearest obstacle lies beside the straight body on
+        the outer side of a turn (left_turn: the right side), within the planner's clearance
+        of the body's axis moved ``turn_swing_m`` outwards; None if there is none."""
+        swing = self.planner_params.turn_swing_m
+        length = self.params.body_length_m
+        out = -1.0 if left_turn else 1.0  # the outer side's sign along the left normal
+        c, sn = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        moved = Pose2D(pose.x_m - out * swing * sn, pose.y_m + out * swing * c, pose.yaw_rad)
+        cells = self._blocked_behind(view, moved, length, whole_strip=False)
+        if cells is None:
+            return None
+        along, side, near = cells
+        # only what lies on the outer side of the body's own axis: the inner side is where
+        # the body swings away from
+        near &= out * side + swing > 0.0
+        if not np.any(near):
+            return None
+        return float(np.min(np.clip(along[near], 0.0, length)))
 
     # ------------------------------------------------------------- backing up
     def _squeezed(self, result: PlanResult) -> str:
@@ -687,6 +791,18 @@ class Navigator:
     def _clear_behind(self, view: OccupancyView, pose: Pose2D, length_m: float) -> bool:
         """No occupied cell (nor unknown one, if the planner takes unknown as blocked) within
         the body's clearance of the segment ``length_m`` straight back from ``pose``."""
+        cells = self._blocked_behind(view, pose, length_m, whole_strip=True)
+        return cells is not None and not bool(np.any(cells[2]))
+
+    def _blocked_behind(
+        self, view: OccupancyView, pose: Pose2D, length_m: float, *, whole_strip: bool
+    ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]] | None:
+        """The blocked cells (occupied; unknown too if the planner takes it as blocked) round
+        the segment ``length_m`` straight back from ``pose``: how far behind ``pose`` each
+        centre lies, how far to its left (signed), and whether it is within the planner's
+        clearance (``body_half_width_m + margin_m``, and half a cell with ``whole_strip``) of
+        the segment and not ahead of ``pose``. None with ``whole_strip`` when the strip leaves
+        the map (nothing is known there)."""
         pp = self.planner_params
         half = pp.body_half_width_m + pp.margin_m
         c, sn = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
@@ -695,22 +811,23 @@ class Navigator:
         lo_y, hi_y = min(pose.y_m, tail_y) - half, max(pose.y_m, tail_y) + half
         rows, cols = view.shape
         res = view.resolution_m
-        if (
+        if whole_strip and (
             view.origin_x_m > lo_x
             or view.origin_y_m > lo_y
             or view.origin_x_m + cols * res < hi_x
             or view.origin_y_m + rows * res < hi_y
         ):
-            return False  # the strip leaves the map: nothing is known there
+            return None
         cx, cy = _blocked_centres(view, lo_x, lo_y, hi_x, hi_y, unknown=not pp.unknown_is_free)
-        # each such cell's centre in the robot frame: how far behind the head (along > 0)
-        # and how far beside the axis
+        # each such cell's centre in the pose's frame: how far behind it (along > 0) and how
+        # far to its left
         dx, dy = cx - pose.x_m, cy - pose.y_m
         along = -(dx * c + dy * sn)
-        side = np.abs(-dx * sn + dy * c)
+        side = -dx * sn + dy * c
         within = np.clip(along, 0.0, length_m)
-        near = np.hypot(along - within, side) <= half + 0.5 * res
-        return not bool(np.any(near & (along >= 0.0)))
+        reach = half + (0.5 * res if whole_strip else 0.0)
+        near = (np.hypot(along - within, side) <= reach) & (along >= 0.0)
+        return along, side, near
 
     def _back_up(self, t_s: float, result: PlanResult) -> None:
         s = self._s
@@ -891,6 +1008,25 @@ def _blocked_centres(
 
 # The body counts as straight (its strip behind the head as the body's own) within this bend.
 _STRAIGHT_BODY_RAD = math.radians(2.0)
+_LEAD_OUT_MARGIN_M = 0.1  # the lead-out goes this much past where the body clears
+_TURN_CURVATURE_PER_M = 0.05  # a curve bending more than this (20 m radius) turns
+
+
+def _length_m(curve: FloatArray) -> float:
+    return float(np.hypot(*np.diff(curve, axis=0).T).sum())
+
+
+def _first_turn(path: Path) -> tuple[float, bool] | None:
+    """Where (m along the curve) the path's first turn begins and whether it turns left;
+    None for a straight path or one without curvature."""
+    k = path.curvature_per_m
+    if k is None:
+        return None
+    turning = np.flatnonzero(np.abs(k) > _TURN_CURVATURE_PER_M)
+    if turning.size == 0:
+        return None
+    i = int(turning[0])
+    return _length_m(path.curve[: i + 1]), bool(k[i] > 0.0)
 
 
 def _arc_length_at(path: Path, index: int) -> float:

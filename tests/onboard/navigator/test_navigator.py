@@ -667,3 +667,104 @@ def test_a_back_up_stops_short_when_a_new_map_shows_something_behind() -> None:
     assert nav.mode is Mode.PLANNING
     assert any("stopped short" in e.message for e in nav.drain_events())
     assert nav.take_plan_request() is not None
+
+
+def _left_arc(x0: float, radius_m: float = 1.0) -> Path:
+    """A quarter turn to the left from (x0, 0) heading +x: curvature +1 / radius throughout."""
+    phi = np.linspace(0.0, math.pi / 2.0, 80)
+    curve = np.column_stack([x0 + radius_m * np.sin(phi), radius_m * (1.0 - np.cos(phi))])
+    return Path(waypoints=curve[[0, -1]], curve=curve, curvature_per_m=np.full(80, 1.0 / radius_m))
+
+
+def _arc_plan(x0: float = 0.0) -> PlanResult:
+    return PlanResult(PlanStatus.OK, path=_left_arc(x0), stats=_aligned())
+
+
+def _aligned() -> PlanStats:
+    """A plan's statistics that give no reason to back up."""
+    return PlanStats(heading_aligned=True, clearance_margin_m=0.15, turn_swing_m=0.15)
+
+
+def test_a_first_turn_that_swings_the_body_into_an_obstacle_beside_it_waits_for_a_lead_out() -> (
+    None
+):
+    # The body lies along -x behind the head; a post 0.175 m to its right, 0.775 m behind
+    # the head (a cell's centre), is where the body swings out when it bends into a left
+    # turn. Going straight 1.65 - 0.775 + 0.1 m first leaves it behind the tail by then.
+    nav = make_nav()
+    nav.on_map(_room((-0.775, -0.175)), 0.0)
+    nav.set_goal(1.0, 1.0, None, 0.0)
+    _answer(nav, _arc_plan(), 0.1)
+    assert nav.mode is Mode.PLANNING and nav.path is None
+    events = nav.drain_events()
+    assert any("m behind the head on the body's right" in e.message for e in events)
+    assert any("straight ahead first" in e.message for e in events), events
+    req = nav.take_plan_request()
+    assert req is not None and req.lead_out is not None
+    assert (req.start.x_m, req.start.y_m, req.start.yaw_rad) == pytest.approx((0.975, 0.0, 0.0))
+    nav.on_plan_result(req.request_id, _arc_plan(0.975), 0.2)
+    assert nav.mode is Mode.TRACKING and nav.path is not None
+    curve = nav.path.curve
+    assert tuple(curve[0]) == pytest.approx((0.0, 0.0))
+    assert tuple(curve[-1]) == pytest.approx((1.975, 1.0))
+    straight = curve[curve[:, 0] <= 0.975]
+    assert np.abs(straight[:, 1]).max() < 1e-12  # straight ahead to the lead-out's end
+    assert np.all(np.diff(curve[:, 0]) > -1e-12)  # one curve, no step back at the joint
+    assert nav.path.curvature_per_m is not None
+    assert np.all(nav.path.curvature_per_m[: straight.shape[0] - 1] == 0.0)
+    planned = [e.message for e in nav.drain_events() if e.kind == "path_planned"]
+    assert planned and planned[0].endswith("after 0.97 m straight ahead")
+    assert nav.take_plan_request() is None
+
+
+@pytest.mark.parametrize(
+    ("occupied", "why"),
+    [
+        (((-0.8, 0.2),), "on the inner side: the body swings away from it"),
+        (((-0.8, -0.6),), "farther out than the swing and the clearance"),
+        (((-0.8, -0.2), (0.5, 0.0)), "the strip ahead is not clear"),
+        (((0.0, -0.2),), "beside the head: the body would need 1.72 m, more than 1.65 m"),
+    ],
+)
+def test_no_lead_out_when_it_cannot_help(
+    occupied: tuple[tuple[float, float], ...], why: str
+) -> None:
+    nav = make_nav()
+    nav.on_map(_room(*occupied), 0.0)
+    nav.set_goal(1.0, 1.0, None, 0.0)
+    _answer(nav, _arc_plan(), 0.1)
+    assert nav.mode is Mode.TRACKING, why
+    assert nav.take_plan_request() is None
+
+
+def test_no_lead_out_when_disabled_or_the_turn_comes_after_the_body_has_passed() -> None:
+    nav = make_nav(NavigatorParams(lead_out_max_m=0.0))
+    nav.on_map(_room((-0.8, -0.2)), 0.0)
+    nav.set_goal(1.0, 1.0, None, 0.0)
+    _answer(nav, _arc_plan(), 0.1)
+    assert nav.mode is Mode.TRACKING
+    # a path straight for 1 m before it turns: the post is then behind the tail
+    nav = make_nav()
+    nav.on_map(_room((-0.8, -0.2)), 0.0)
+    nav.set_goal(2.0, 1.0, None, 0.0)
+    arc = _left_arc(1.0)
+    line = np.column_stack([np.linspace(0.0, 1.0, 51), np.zeros(51)])
+    path = Path(
+        waypoints=np.array([[0.0, 0.0], [2.0, 1.0]]),
+        curve=np.vstack([line[:-1], arc.curve]),
+        curvature_per_m=np.concatenate([np.zeros(50), np.ones(80)]),
+    )
+    _answer(nav, PlanResult(PlanStatus.OK, path=path, stats=_aligned()), 0.1)
+    assert nav.mode is Mode.TRACKING
+
+
+def test_a_lead_out_without_a_plan_from_its_end_takes_the_first_plan() -> None:
+    nav = make_nav()
+    nav.on_map(_room((-0.8, -0.2)), 0.0)
+    nav.set_goal(1.0, 1.0, None, 0.0)
+    first = _arc_plan()
+    _answer(nav, first, 0.1)
+    _answer(nav, PlanResult(PlanStatus.NO_ROUTE), 0.2)
+    assert nav.mode is Mode.TRACKING and nav.path is first.path
+    events = [e.message for e in nav.drain_events()]
+    assert any("no path from the end of the straight lead-out" in m for m in events), events

@@ -585,7 +585,9 @@ class SimWorld:
         else:
             first = np.minimum(np.where(hint >= 0.0, hint, np.inf) + _HINT_MARGIN_M, max_range_m)
         start = origin.tolist()
-        ranges = first * self._ray_fractions([start] * angles.size, dirs * first[:, None] + origin)
+        ranges: FloatArray = first * self._ray_fractions(
+            [start] * angles.size, dirs * first[:, None] + origin
+        )
         again = np.flatnonzero(np.isinf(ranges) & (first < max_range_m))
         if again.size:
             near = first[again]

@@ -388,7 +388,7 @@ class HectorSlam:
         p = self.params
         sigma2 = result.residual_sq_sum / max(1, result.points_inside - 3)
         try:
-            cov = np.linalg.inv(result.hessian) * max(sigma2, 1e-6)
+            cov: FloatArray = np.linalg.inv(result.hessian) * max(sigma2, 1e-6)
         except np.linalg.LinAlgError:
             return _no_covariance()
         if not np.all(np.isfinite(cov)):

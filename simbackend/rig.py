@@ -4,16 +4,12 @@
 and is the :class:`simbackend.simloop.SimClockSource` of a :class:`SimEventLoop`: its events
 are the physics steps (240 Hz), and each step does, in this order (DESIGN §4)::
 
-    FPGA setpoints -> world.step() -> IMU sample when due -> LiDAR slice -> FPGA checks
+    FPGA setpoints -> world.step() -> LiDAR slice -> IMU sample when due -> FPGA checks
 
-so a service tick scheduled at a step's instant sees that step's data. The IMU writes before
-the LiDAR casts: the kernel moves pty bytes to the reading side in a worker thread, and the
-host's poll waits for it (``simloop``), so the most frequent write goes first and that work
-overlaps the LiDAR's on another core. The devices are independent: the order changes no byte.
-
-The production drivers open ``rig.lidar_port`` and ``rig.imu_port`` with pyserial and find
-the FPGA with ``usb.core.find(idVendor=..., idProduct=..., backend=rig.usb_backend)``: nothing
-in onboard knows it is simulated. Use::
+so a service tick scheduled at a step's instant sees that step's data. The production
+drivers open ``rig.lidar_port`` and ``rig.imu_port`` with pyserial and find the FPGA with
+``usb.core.find(idVendor=..., idProduct=..., backend=rig.usb_backend)``: nothing in onboard
+knows it is simulated. Use::
 
     with SimRig("corridor", seed=1) as rig:
         rig.run(service_main(config_for(rig)))          # a fresh SimEventLoop on the rig
@@ -182,8 +178,8 @@ class SimRig:
         now = (self.world.step_count + 1) * self._dt_s
         self.fpga.before_step(now)
         self.world.step()
-        self.imu.on_step(now)
         self.lidar.on_step(now)
+        self.imu.on_step(now)
         self.fpga.after_step(now)
         if now >= self._truth_index * self._truth_period_s - 1e-9:
             self._record_truth()

@@ -85,7 +85,9 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
         f"scene {rep['scene']} seed {rep['seed']}: "
         + ("SUCCESS" if rep["success"] else "FAILED")
         + f", {rep['reached_goals']}/{rep['goals']} goals, {rep['collisions']} collisions",
-        f"  tracking error  mean {cm(te['mean'])}  p95 {cm(te['p95'])}  max {cm(te['max'])}",
+        f"  tracking error  mean {cm(te['mean'])}  p95 {cm(te['p95'])}  max {cm(te['max'])}"
+        if rep.get("tracking_samples", 1)
+        else "  tracking error  none measured (no path was tracked)",
         f"  SLAM ATE        rmse {cm(ate['rmse'])}  max {cm(ate['max'])}",
         f"  head pitch p95  {rep['head_pitch_deg']['p95']:.2f} deg",
         f"  path {rep['path_length_m'] or 0:.2f} m planned, {rep['travelled_m'] or 0:.2f} m "
@@ -99,9 +101,14 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
     follow = rep.get("follow")
     if follow:
         err = follow["standoff_error_m"]
+        held = (
+            f"error mean {cm(err['mean'])} max {cm(err['max'])}"
+            if follow.get("samples", 1)
+            else "never held"
+        )
         lines.append(
-            f"  following       stand-off {follow['standoff_m']:.2f} m, error mean "
-            f"{cm(err['mean'])} max {cm(err['max'])}, {follow['target_contacts']} target contacts"
+            f"  following       stand-off {follow['standoff_m']:.2f} m, {held}, "
+            f"{follow['target_contacts']} target contacts"
         )
     if rep.get("reason"):
         lines.append(f"  reason: {rep['reason']}")

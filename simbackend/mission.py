@@ -28,6 +28,7 @@ from pathlib import Path as FsPath
 from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from hostlink.client import CommandError, RobotClient
 from onboard.aio import wait_for
@@ -39,6 +40,8 @@ from protocol.uplink import Event, EventKind, Role, TelemetryKind
 from simbackend.metrics import Summary, TrackingRecorder, ate, path_length
 from simbackend.rig import SimRig
 from simbackend.scenes import Scene
+
+FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(slots=True)
@@ -96,6 +99,14 @@ robot's rates; paths, events and the map go out as on the robot. ``--realtime`` 
 ``config_overrides`` keep their own."""
 
 
+CREEP_SPEED_MPS = 0.03
+"""About how fast the snake creeps under the default gait (DESIGN §7: 29 mm/s at A = 30°,
+ω_t = 2 rad/s); what the runner's time budgets assume."""
+
+STANDOFF_BAND_M = 0.1
+"""A follow run holds its stand-off when the distance stays within this of it."""
+
+
 def default_time_limit_s(scene: Scene) -> float:
     """Room for the snake at ~3 cm/s over 3× the straight-line legs, plus start-up."""
     legs = 0.0
@@ -103,7 +114,7 @@ def default_time_limit_s(scene: Scene) -> float:
     for g in scene.goals:
         legs += math.hypot(g.x - x, g.y - y)
         x, y = g.x, g.y
-    return 60.0 + 3.0 * legs / 0.03
+    return 60.0 + 3.0 * legs / CREEP_SPEED_MPS
 
 
 def _make_token_file(path: FsPath | None, directory: FsPath) -> tuple[FsPath, str]:
@@ -275,14 +286,45 @@ async def _drive(
 
 
 def follow_duration_s(scene: Scene) -> float:
-    """How long to follow: the target's whole motion plus 20 s of holding at the end."""
+    """How long to follow: the target's whole motion plus 20 s of holding at the end. A target
+    that stops (``mode = "stop"``) faster than the snake creeps is waited for as long as the
+    snake needs at ~3 cm/s from its start to the first waypoint and along the route, so that
+    the run is judged on the stand-off the robot reaches, not cut off while it closes in."""
     tgt = scene.target
     if tgt is None:
         return 0.0
     pts = [tuple(p) for p in tgt.waypoints]
     length = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
     speed = max(tgt.speed_mps, 1e-3)
-    return tgt.start_delay_s + length / speed + 20.0
+    motion = tgt.start_delay_s + length / speed
+    if tgt.mode == "stop":
+        start = (scene.start.x, scene.start.y)
+        motion = max(motion, (math.dist(start, pts[0]) + length) / CREEP_SPEED_MPS)
+    return motion + 20.0
+
+
+def judge_standoff(distances_m: FloatArray, standoff_m: float) -> tuple[Summary, str]:
+    """The stand-off error from the first sample within ``STANDOFF_BAND_M`` of ``standoff_m``
+    on, and why the run fails on it ('' if it held): the robot never came within the band
+    (with how near it came), or the error left the band after it did (how far, and when)."""
+    d = np.asarray(distances_m, dtype=np.float64)
+    inside = np.nonzero(np.abs(d - standoff_m) <= STANDOFF_BAND_M)[0]
+    if not inside.size:
+        if not d.size:
+            return Summary.of(d), "no distance to the target was measured"
+        nearest = float(np.min(np.abs(d - standoff_m)))
+        return Summary.of(np.zeros(0)), (
+            f"the robot never came within {STANDOFF_BAND_M:g} m of its {standoff_m:.2f} m "
+            f"stand-off (nearest {nearest:.2f} m off it; a target faster than the snake "
+            "creeps cannot be held)"
+        )
+    held = np.abs(d[inside[0] :] - standoff_m)
+    err = Summary.of(held)
+    if err.max > STANDOFF_BAND_M:
+        return err, (
+            f"stand-off not held within {STANDOFF_BAND_M:g} m: {err.max:.2f} m off at worst"
+        )
+    return err, ""
 
 
 async def _follow(
@@ -398,21 +440,18 @@ def _report(
     follow: dict[str, Any] | None = None
     standoff_ok = True
     if not scene.goals:
-        d = np.array(rec.follow_distance_m)
         standoff = service.config.target.standoff_m
         # judged once the robot has closed in: from its first time within the band
-        inside = np.nonzero(np.abs(d - standoff) <= 0.1)[0]
-        held = d[inside[0] :] if inside.size else np.zeros(0)
-        err = Summary.of(np.abs(held - standoff))
-        standoff_ok = inside.size > 0 and err.max <= 0.1
+        err, why = judge_standoff(np.array(rec.follow_distance_m), standoff)
+        standoff_ok = not why
         follow = {
             "standoff_m": standoff,
             "standoff_error_m": _rounded(err),
             "samples": err.n,
             "target_contacts": target_contacts,
         }
-        if not reason and not standoff_ok:
-            reason = "stand-off not held within 0.1 m"
+        if not reason and why:
+            reason = why
     success = (
         reached == len(scene.goals)
         and collisions == 0

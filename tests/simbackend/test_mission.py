@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import itertools
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from simbackend.cli import main as sim_main
 from simbackend.cli import summary_lines
-from simbackend.mission import MissionOptions, run_mission
+from simbackend.mission import (
+    CREEP_SPEED_MPS,
+    MissionOptions,
+    follow_duration_s,
+    judge_standoff,
+    run_mission,
+)
 from simbackend.scenes import load_scene
 
 TINY = """
@@ -92,3 +101,52 @@ def test_the_summary_names_back_ups_only_when_there_were_some(
     assert not any("back-up" in line for line in summary_lines(dict(first_run)))
     lines = summary_lines({**first_run, "backups": 2})
     assert any(", 2 back-ups, planning median" in line for line in lines)
+
+
+def test_the_summary_says_what_was_not_measured(first_run: dict[str, object]) -> None:
+    assert any("tracking error  mean" in line for line in summary_lines(dict(first_run)))
+    follow = {"standoff_m": 0.6, "target_contacts": 0}
+    never = {"mean": 0.0, "p95": 0.0, "max": 0.0}
+    lines = summary_lines(
+        {
+            **first_run,
+            "tracking_samples": 0,
+            "follow": {**follow, "standoff_error_m": never, "samples": 0},
+        }
+    )
+    assert "  tracking error  none measured (no path was tracked)" in lines
+    assert "  following       stand-off 0.60 m, never held, 0 target contacts" in lines
+    held = {"mean": 0.0571, "p95": 0.08, "max": 0.0998}
+    lines = summary_lines(
+        {**first_run, "follow": {**follow, "standoff_error_m": held, "samples": 9}}
+    )
+    assert any("stand-off 0.60 m, error mean 5.71 cm max 9.98 cm, 0 target" in ln for ln in lines)
+
+
+def test_a_stopping_target_faster_than_the_snake_is_waited_for() -> None:
+    scene = load_scene("target")
+    tgt = scene.target
+    assert tgt is not None and tgt.mode == "stop"
+    route = sum(math.dist(a, b) for a, b in itertools.pairwise([tuple(p) for p in tgt.waypoints]))
+    slow = follow_duration_s(scene)
+    assert slow == pytest.approx(tgt.start_delay_s + route / tgt.speed_mps + 20.0)
+    fast = scene.model_copy(update={"target": tgt.model_copy(update={"speed_mps": 0.2})})
+    reach = math.dist((scene.start.x, scene.start.y), tuple(tgt.waypoints[0])) + route
+    assert follow_duration_s(fast) == pytest.approx(reach / CREEP_SPEED_MPS + 20.0)
+    looping = scene.model_copy(
+        update={"target": tgt.model_copy(update={"speed_mps": 0.2, "mode": "loop"})}
+    )
+    # a target that keeps moving cannot be caught by waiting: one pass, as before
+    assert follow_duration_s(looping) == pytest.approx(tgt.start_delay_s + route / 0.2 + 20.0)
+
+
+def test_the_stand_off_is_judged_from_the_first_time_within_the_band() -> None:
+    err, why = judge_standoff(np.array([2.0, 1.2, 0.65, 0.58, 0.62, 0.61]), 0.6)
+    assert why == "" and err.n == 4 and err.max == pytest.approx(0.05)
+    err, why = judge_standoff(np.array([1.5, 0.9, 0.82]), 0.6)
+    assert err.n == 0 and "never came within 0.1 m of its 0.60 m stand-off" in why
+    assert "nearest 0.22 m off it" in why
+    err, why = judge_standoff(np.array([0.9, 0.6, 0.64, 0.95, 0.7]), 0.6)
+    assert err.max == pytest.approx(0.35) and "0.35 m off at worst" in why
+    err, why = judge_standoff(np.zeros(0), 0.6)
+    assert err.n == 0 and why == "no distance to the target was measured"

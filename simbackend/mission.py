@@ -104,7 +104,8 @@ CREEP_SPEED_MPS = 0.03
 ω_t = 2 rad/s); what the runner's time budgets assume."""
 
 STANDOFF_BAND_M = 0.1
-"""A follow run holds its stand-off when the distance stays within this of it."""
+"""A follow run holds its stand-off when the distance stays within this of it, from the first
+time the robot has closed in to within the follower's own band (``standoff_band_m``) of it."""
 
 
 def default_time_limit_s(scene: Scene) -> float:
@@ -303,18 +304,22 @@ def follow_duration_s(scene: Scene) -> float:
     return motion + 20.0
 
 
-def judge_standoff(distances_m: FloatArray, standoff_m: float) -> tuple[Summary, str]:
-    """The stand-off error from the first sample within ``STANDOFF_BAND_M`` of ``standoff_m``
-    on, and why the run fails on it ('' if it held): the robot never came within the band
-    (with how near it came), or the error left the band after it did (how far, and when)."""
+def judge_standoff(
+    distances_m: FloatArray, standoff_m: float, closed_in_m: float
+) -> tuple[Summary, str]:
+    """The stand-off error from the first sample within ``closed_in_m`` of ``standoff_m`` on
+    (the robot has closed in: the follower's own band, so a robot still creeping up at the
+    target's speed just outside it is not judged yet), and why the run fails on it ('' if it
+    held within ``STANDOFF_BAND_M``): the robot never closed in (and how near it came), or
+    the error left the band after it did (how far)."""
     d = np.asarray(distances_m, dtype=np.float64)
-    inside = np.nonzero(np.abs(d - standoff_m) <= STANDOFF_BAND_M)[0]
+    inside = np.nonzero(np.abs(d - standoff_m) <= closed_in_m)[0]
     if not inside.size:
         if not d.size:
             return Summary.of(d), "no distance to the target was measured"
         nearest = float(np.min(np.abs(d - standoff_m)))
         return Summary.of(np.zeros(0)), (
-            f"the robot never came within {STANDOFF_BAND_M:g} m of its {standoff_m:.2f} m "
+            f"the robot never came within {closed_in_m:g} m of its {standoff_m:.2f} m "
             f"stand-off (nearest {nearest:.2f} m off it; a target faster than the snake "
             "creeps cannot be held)"
         )
@@ -442,7 +447,8 @@ def _report(
     if not scene.goals:
         standoff = service.config.target.standoff_m
         # judged once the robot has closed in: from its first time within the band
-        err, why = judge_standoff(np.array(rec.follow_distance_m), standoff)
+        band = service.config.target.standoff_band_m
+        err, why = judge_standoff(np.array(rec.follow_distance_m), standoff, band)
         standoff_ok = not why
         follow = {
             "standoff_m": standoff,

@@ -140,13 +140,15 @@ def test_a_stopping_target_faster_than_the_snake_is_waited_for() -> None:
     assert follow_duration_s(looping) == pytest.approx(tgt.start_delay_s + route / 0.2 + 20.0)
 
 
-def test_the_stand_off_is_judged_from_the_first_time_within_the_band() -> None:
-    err, why = judge_standoff(np.array([2.0, 1.2, 0.65, 0.58, 0.62, 0.61]), 0.6)
-    assert why == "" and err.n == 4 and err.max == pytest.approx(0.05)
-    err, why = judge_standoff(np.array([1.5, 0.9, 0.82]), 0.6)
-    assert err.n == 0 and "never came within 0.1 m of its 0.60 m stand-off" in why
-    assert "nearest 0.22 m off it" in why
-    err, why = judge_standoff(np.array([0.9, 0.6, 0.64, 0.95, 0.7]), 0.6)
+def test_the_stand_off_is_judged_once_the_robot_has_closed_in() -> None:
+    # judged from the first sample within the follower's band (0.05 m): 0.69 and 0.702, a
+    # robot still creeping up at the target's speed round 0.7 m, are not judged yet
+    err, why = judge_standoff(np.array([2.0, 1.2, 0.69, 0.702, 0.645, 0.58, 0.62, 0.61]), 0.6, 0.05)
+    assert why == "" and err.n == 4 and err.max == pytest.approx(0.045)
+    err, why = judge_standoff(np.array([1.5, 0.9, 0.69, 0.72]), 0.6, 0.05)
+    assert err.n == 0 and "never came within 0.05 m of its 0.60 m stand-off" in why
+    assert "nearest 0.09 m off it" in why
+    err, why = judge_standoff(np.array([0.9, 0.6, 0.64, 0.95, 0.7]), 0.6, 0.05)
     assert err.max == pytest.approx(0.35) and "0.35 m off at worst" in why
-    err, why = judge_standoff(np.zeros(0), 0.6)
+    err, why = judge_standoff(np.zeros(0), 0.6, 0.05)
     assert err.n == 0 and why == "no distance to the target was measured"

@@ -106,8 +106,9 @@ def test_a_one_metre_turn_from_straight_is_followed_without_rolling_over(left: b
 def test_target_is_followed_at_the_standoff_without_contact() -> None:
     r = run_follow(follow_scene(), 50.0, gait=GaitParams(temporal_freq_radps=4.0))
     d = np.asarray(r.distances_m)
-    reached = int(np.argmax(d <= 0.6 + 0.1))
-    assert d[reached] <= 0.7
+    # held from the first time within the follower's band (0.05 m), as the mission judges it
+    reached = int(np.argmax(d <= 0.6 + 0.05))
+    assert d[reached] <= 0.65
     assert np.all(np.abs(d[reached:] - 0.6) <= 0.1)
     assert r.target_contacts == 0
     assert r.lost_reported_at_s is None

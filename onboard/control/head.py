@@ -37,7 +37,10 @@ class HeadParams(BaseModel):
         1, description="neck angle change per unit of head pitch to be removed"
     )
     rate_lead_s: float = Field(
-        0.0, ge=0.0, description="predict the pitch this far ahead with the gyro, seconds"
+        0.02,
+        ge=0.0,
+        description="predict the pitch this far ahead with the gyro, seconds (one 50 Hz "
+        "control period: the FPGA reaches a neck target over the commanded time)",
     )
     integral_rate_per_s: float = Field(
         100.0, gt=0.0, description="without the neck's measured angle: integral gain, 1/s"

@@ -504,6 +504,8 @@ def run_follow(
                 loop.gait.pause(t)
             elif not hold and paused[0]:
                 loop.gait.unpause(t)
+            if not hold:
+                loop.gait.set_speed_scale(out.speed_scale, t)
             paused[0] = hold
             return out.steering_rad, False
 

@@ -110,6 +110,7 @@ class CreepingGait:
         self._paused = False
         self._reverse = False
         self._steering_rad = 0.0
+        self._speed_scale = 1.0
         self._last: FloatArray = np.zeros(params.joint_count)
         self._guard = RollGuard(params.roll_guard)
 
@@ -178,6 +179,19 @@ class CreepingGait:
         self._advance(t_s)
         self._paused = False
 
+    @property
+    def speed_scale(self) -> float:
+        """The fraction of ``temporal_freq_radps`` the wave runs at (1 unless slowed)."""
+        return self._speed_scale
+
+    def set_speed_scale(self, scale: float, t_s: float) -> None:
+        """Run the wave at ``scale`` (0..1) times ``temporal_freq_radps`` from ``t_s`` on: the
+        creeping speed is proportional to w_t (DESIGN §7), so this sets the speed; the phase
+        is kept. A non-finite value is ignored; others are clipped to [0, 1]."""
+        self._advance(t_s)
+        if math.isfinite(scale):
+            self._speed_scale = min(1.0, max(0.0, float(scale)))
+
     def set_reverse(self, reverse: bool, t_s: float) -> None:
         """Run the wave head-wards (tail first) or tail-wards (head first) from ``t_s`` on;
         the phase is kept, so no target jumps."""
@@ -206,6 +220,7 @@ class CreepingGait:
         self._paused = False
         self._reverse = False
         self._steering_rad = 0.0
+        self._speed_scale = 1.0
         self._guard.reset()
         self._last_t_s = t_s if math.isfinite(t_s) else None
 
@@ -251,7 +266,9 @@ class CreepingGait:
             return
         self._last_t_s = t_s
         p = self._params
-        w_t = -p.temporal_freq_radps if self._reverse else p.temporal_freq_radps
+        w_t = p.temporal_freq_radps * self._speed_scale
+        if self._reverse:
+            w_t = -w_t
         self._phase_rad = (self._phase_rad + w_t * dt) % (2.0 * math.pi)
         full_a = max(math.radians(p.amplitude_deg), self._amplitude_rad, 1e-9)
         if self._guard.tripped:

@@ -13,10 +13,21 @@ distances, and it is accepted when the radius is in range, the RMS residual smal
 faces the LiDAR (the centre lies beyond the points). Of several candidates the one nearest the
 previous detection wins, else the nearest.
 
-Following: ``speed`` is CREEP while the centre distance exceeds ``standoff_m +
-standoff_band_m`` and STOP once it is within ``standoff_m`` (hysteresis in between); ``hold``
-tells the caller to pause the gait. Without a detection for ``lost_timeout_s`` the follower
-reports ``lost`` and STOP.
+Following: the robot matches the target's speed at the stand-off. While it creeps, a PI law
+on the distance error ``e = d - standoff_m`` sets ``speed_scale``, the fraction of the follow
+gait's wave speed to run at (creeping speed is proportional to w_t, DESIGN §7)::
+
+    speed_scale = clamp(k_p e + I, 0, 1),   dI/dt = k_i e  (k_i * speed_unwind when e < 0)
+
+I is kept within [0, 1] and not integrated while the output is saturated in the direction e
+pushes it (anti-windup). Far off the robot creeps at full speed; at the stand-off I holds the
+wave speed that keeps pace with the target (zero once it has stopped), so the robot neither
+trails it nor stops and starts. The integral unwinds ``speed_unwind`` times faster than it
+grows, so a target that stops is overrun by about 2 cm rather than 5 (docs/control.md,
+"Matching the target's speed"). ``speed`` is STOP (``hold``: the caller pauses the gait, which
+ramps the wave down) only once the target has come nearer than ``standoff_m -
+standoff_band_m``, and CREEP again once it is farther than ``standoff_m + standoff_band_m``.
+Without a detection for ``lost_timeout_s`` the follower reports ``lost`` and STOP.
 
 Units: metres, radians, seconds; positions in the laser frame of the scan.
 """
@@ -34,6 +45,10 @@ from onboard.control.steering import PdSteering, SteeringParams
 from onboard.datatypes import FloatArray, LaserScan
 
 _EPS = float(np.finfo(np.float64).eps)
+_MAX_STEP_S = 0.5  # the speed law integrates at most this much time per step (a stalled tick)
+# Below this fraction of the follow gait's wave speed the body barely turns: the incremental
+# steering law holds u there instead of winding it up against a bearing it cannot act on.
+_STEER_MIN_SCALE = 0.1
 
 
 class TargetParams(BaseModel):
@@ -49,9 +64,30 @@ class TargetParams(BaseModel):
     max_range_m: float = Field(4.0, gt=0.0, description="ignore points beyond this range")
     standoff_m: float = Field(0.6, gt=0.0, description="LiDAR-to-target-centre distance to keep")
     standoff_band_m: float = Field(
-        0.05, ge=0.0, description="creep again once farther than standoff + band"
+        0.05,
+        ge=0.0,
+        description="creep again once farther than standoff + band (and pause once nearer "
+        "than standoff - band)",
     )
     lost_timeout_s: float = Field(1.0, gt=0.0, description="no detection this long = lost")
+    speed_kp_per_m: float = Field(
+        9.0,
+        ge=0.0,
+        description="wave speed (fraction of the follow gait's) per metre beyond the "
+        "stand-off: the proportional term of the speed law",
+    )
+    speed_ki_per_m_s: float = Field(
+        1.7,
+        ge=0.0,
+        description="its integral term, per metre-second: it learns the target's speed, so "
+        "the robot matches it at the stand-off instead of trailing behind",
+    )
+    speed_unwind: float = Field(
+        4.0,
+        ge=1.0,
+        description="the integral falls this many times faster inside the stand-off than it "
+        "rises outside: a target that stops is not overrun",
+    )
     association_gate_m: float = Field(
         0.5, gt=0.0, description="a candidate this near the previous detection is preferred"
     )
@@ -266,7 +302,9 @@ class Speed(Enum):
 class FollowOutput:
     """One follower step: heading error ``phi_rad`` (eq. 6, > 0 = target left), the
     steering value ``steering_rad`` (> 0 turns left), ``distance_m`` to the target's centre
-    (nan if never seen), the ``speed`` command (``hold`` = pause the gait), ``lost`` and why."""
+    (nan if never seen), the ``speed`` command (``hold`` = pause the gait), ``lost`` and why,
+    and ``speed_scale``, the fraction of the follow gait's wave speed to creep at (0 when
+    not creeping)."""
 
     phi_rad: float
     steering_rad: float
@@ -275,6 +313,7 @@ class FollowOutput:
     lost: bool
     reason: str
     detection: TargetDetection | None
+    speed_scale: float = 0.0
 
     @property
     def hold(self) -> bool:
@@ -296,6 +335,8 @@ class TargetFollower:
         self._last: TargetDetection | None = None
         self._last_seen_t_s: float | None = None
         self._speed = Speed.STOP
+        self._integral = 0.0
+        self._last_step_t_s: float | None = None
 
     def set_steering(self, steering: SteeringParams) -> None:
         self._pd.set_params(steering)
@@ -324,6 +365,7 @@ class TargetFollower:
         if seen is None or t_s - seen > p.lost_timeout_s:
             if seen is not None or t_s - self._start_t_s > p.lost_timeout_s:
                 self._speed = Speed.STOP
+                self._integral = 0.0
                 self._pd.reset()
                 why = "target not seen" if seen is None else "target lost"
                 reason = f"{why} for more than {p.lost_timeout_s:.1f} s"
@@ -332,11 +374,23 @@ class TargetFollower:
         det = self._last
         assert det is not None  # seen implies a detection
         distance = det.distance_m
-        if distance <= p.standoff_m:
-            self._speed = Speed.STOP
-        elif distance > p.standoff_m + p.standoff_band_m:
+        err = distance - p.standoff_m
+        last_t, self._last_step_t_s = self._last_step_t_s, t_s
+        dt = 0.0 if last_t is None else min(max(t_s - last_t, 0.0), _MAX_STEP_S)
+        if self._speed is Speed.CREEP and err < -p.standoff_band_m:
+            self._speed = Speed.STOP  # the target came nearer: pause (the body lies flat)
+        elif err > p.standoff_band_m:
             self._speed = Speed.CREEP
+        scale = 0.0
+        if self._speed is Speed.CREEP:
+            raw = p.speed_kp_per_m * err + self._integral
+            # anti-windup: no integration that drives a saturated output further in
+            if not ((raw >= 1.0 and err > 0.0) or (raw <= 0.0 and err < 0.0)):
+                ki = p.speed_ki_per_m_s * (p.speed_unwind if err < 0.0 else 1.0)
+                self._integral = min(1.0, max(0.0, self._integral + ki * err * dt))
+            scale = min(1.0, max(0.0, p.speed_kp_per_m * err + self._integral))
         phi = det.bearing_rad
-        # no integration while the body stands still: it cannot turn then
-        u = self._pd.step(t_s, phi) if self._speed is Speed.CREEP else self._pd.u_rad
-        return FollowOutput(phi, u, distance, self._speed, False, "following", det)
+        # no integration while the body (nearly) stands still: it cannot turn then
+        steer = self._speed is Speed.CREEP and scale >= _STEER_MIN_SCALE
+        u = self._pd.step(t_s, phi) if steer else self._pd.u_rad
+        return FollowOutput(phi, u, distance, self._speed, False, "following", det, scale)

@@ -322,6 +322,8 @@ class Navigator:
     def _follow_gait(self, old: Mode, new: Mode, t_s: float) -> None:
         """Following uses a faster wave (the snake creeps at ~2 cm/s at the navigation gait,
         as fast as the targets it follows); the navigation gait comes back afterwards."""
+        if old is Mode.FOLLOWING and new is not Mode.FOLLOWING:
+            self._gait.set_speed_scale(1.0, t_s)  # the follower's slowing ends with it
         w_t = self.params.follow_temporal_freq_radps
         if w_t is None:
             return
@@ -957,6 +959,7 @@ class Navigator:
                 if out.hold:
                     self._gait.pause(t_s)
                 else:
+                    self._gait.set_speed_scale(out.speed_scale, t_s)
                     self._gait.unpause(t_s)
         s.steering_rad = u
 

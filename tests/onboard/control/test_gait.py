@@ -90,6 +90,27 @@ def test_temporal_frequency_change_keeps_phase_continuous() -> None:
     assert np.max(np.abs(after - before[-1])) < math.radians(30) * 4.0 * DT * 1.01
 
 
+def test_speed_scale_slows_the_wave_with_no_jump() -> None:
+    p = GaitParams(ramp_time_s=0.0, max_step_deg=90.0)
+    gait = CreepingGait(p)
+    gait.start(0.0)
+    _run(gait, 0.0, 1.0)
+    assert gait.speed_scale == 1.0
+    phase = gait.phase_rad
+    gait.set_speed_scale(0.25, 1.0 - DT)
+    gait.targets(1.0, 0.0)
+    assert gait.phase_rad == pytest.approx((phase + 0.25 * p.temporal_freq_radps * DT) % math.tau)
+    gait.set_speed_scale(0.0, 1.0)
+    still = _run(gait, 1.0 + DT, 2.0)
+    assert np.ptp(still, axis=0).max() == 0.0  # at scale 0 the wave stands still
+    for bad, kept in ((math.nan, 0.0), (2.0, 1.0), (-1.0, 0.0), (math.inf, 0.0)):
+        gait.set_speed_scale(bad, 2.0)
+        assert gait.speed_scale == kept
+    gait.set_speed_scale(0.5, 2.0)
+    gait.reset(2.0)
+    assert gait.speed_scale == 1.0
+
+
 def test_reverse_runs_the_wave_head_wards_with_no_jump() -> None:
     p = GaitParams(ramp_time_s=0.0, max_step_deg=90.0)
     gait = CreepingGait(p)

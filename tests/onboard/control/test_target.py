@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -115,22 +116,103 @@ def test_bad_scans_are_safe() -> None:
     assert detect_target(tiny, params) is None
 
 
-def test_follower_creeps_stops_at_standoff_and_reports_loss() -> None:
+def test_follower_creeps_stops_inside_the_standoff_and_reports_loss() -> None:
     params = TargetParams(standoff_m=0.6, standoff_band_m=0.05, lost_timeout_s=1.0)
     follower = TargetFollower(params, SteeringParams())
     far = follower.step(0.0, _scan(0.0, _cast([(1.5, 0.3, 0.1)])))
     assert far.speed is Speed.CREEP and not far.hold and not far.lost
+    assert far.speed_scale == 1.0  # far off: the full follow speed
     assert far.phi_rad > 0.0 and far.steering_rad > 0.0  # target left: turn left
     follower.step(0.05, _scan(0.05, _cast([(1.1, 0.15, 0.1)])))  # closing in, within the gate
     follower.step(0.08, _scan(0.08, _cast([(0.75, 0.05, 0.1)])))
-    near = follower.step(0.1, _scan(0.1, _cast([(0.55, 0.0, 0.1)])))
-    assert near.speed is Speed.STOP and near.hold
+    at = follower.step(0.1, _scan(0.1, _cast([(0.58, 0.0, 0.1)])))
+    # just inside the stand-off the wave slows to a standstill, the gait is not paused
+    assert at.speed is Speed.CREEP and not at.hold and at.speed_scale == 0.0
+    near = follower.step(0.12, _scan(0.12, _cast([(0.53, 0.0, 0.1)])))
+    assert near.speed is Speed.STOP and near.hold and near.speed_scale == 0.0
     band = follower.step(0.2, _scan(0.2, _cast([(0.63, 0.0, 0.1)])))
     assert band.speed is Speed.STOP  # hysteresis
+    again = follower.step(0.25, _scan(0.25, _cast([(0.67, 0.0, 0.1)])))
+    assert again.speed is Speed.CREEP and 0.0 < again.speed_scale < 1.0
     gone = follower.step(0.7, _scan(0.7, _cast([])))
     assert not gone.lost  # not yet past the timeout
     lost = follower.step(1.3, None)
     assert lost.lost and lost.speed is Speed.STOP and "lost" in lost.reason
+
+
+def _follow_kinematic(
+    params: TargetParams,
+    target_speed: Callable[[float], float],
+    duration_s: float,
+    *,
+    v_max_mps: float = 0.05,
+    start_m: float = 1.2,
+) -> tuple[np.ndarray, np.ndarray, list[Speed]]:
+    """A kinematic stand-in of the body on a line: it creeps at ``speed_scale * v_max`` while
+    the follower creeps (and stands still when it holds), the target ahead moves at
+    ``target_speed(t)``; 50 Hz ticks, a scan every fifth. Returns the times, the distances
+    and the speed commands."""
+    follower = TargetFollower(params, SteeringParams())
+    robot, target = 0.0, start_m
+    times, dists, speeds = [], [], []
+    scale = 0.0
+    for k in range(round(duration_s / 0.02)):
+        t = k * 0.02
+        robot += scale * v_max_mps * 0.02
+        target += target_speed(t) * 0.02
+        scan = _scan(t, _cast([(target - robot, 0.0, 0.12)])) if k % 5 == 0 else None
+        out = follower.step(t, scan)
+        scale = out.speed_scale
+        times.append(t)
+        dists.append(target - robot)
+        speeds.append(out.speed)
+    return np.array(times), np.array(dists), speeds
+
+
+def test_the_follower_matches_a_moving_targets_speed_at_the_standoff() -> None:
+    # the robot catches up at full speed, then creeps on at the target's pace: no stop and
+    # start (the wave slows instead of pausing) and the distance settles on the stand-off
+    params = TargetParams()
+    t, d, speeds = _follow_kinematic(params, lambda t: 0.02, 240.0)
+    closed = t >= t[np.argmax(d <= params.standoff_m + params.standoff_band_m)]
+    assert Speed.STOP not in [s for s, c in zip(speeds, closed, strict=True) if c]
+    assert np.max(np.abs(d[t >= 120.0] - params.standoff_m)) < 0.005
+    # the proportional law alone trails the target by v_t / (v_max k_p) = 4.4 cm
+    p_only = params.model_copy(update={"speed_ki_per_m_s": 0.0})
+    t, d, _ = _follow_kinematic(p_only, lambda t: 0.02, 240.0)
+    assert np.mean(d[t >= 120.0]) - params.standoff_m == pytest.approx(0.044, abs=0.005)
+
+
+@pytest.mark.parametrize("speed", [0.01, 0.02, 0.03])
+def test_a_target_that_stops_is_overrun_by_little(speed: float) -> None:
+    # the integral holds the target's speed and must unwind once it stops: the robot runs
+    # on by about 1 cm per 1 cm/s of the target's speed (at 60 % of the robot's own here),
+    # slows to a standstill on its wave and stays there
+    params = TargetParams()
+    t, d, speeds = _follow_kinematic(params, lambda t: speed if t < 150.0 else 0.0, 240.0)
+    after = d[t >= 150.0]
+    assert np.min(after) > params.standoff_m - 1.1 * speed
+    assert np.ptp(after[-500:]) < 1e-6  # at rest for the last 10 s
+    assert speeds[-1] is Speed.CREEP  # slowed to a standstill, not paused
+
+
+def test_chasing_a_faster_target_winds_no_speed_up() -> None:
+    # the target outruns the robot (0.08 m/s against 0.05) for 20 s and then stops: the robot
+    # chases it at full speed with the integral held (anti-windup) and runs on past the
+    # stand-off by what the integral gathers as it slows down (1.5 cm here); winding up
+    # during the chase, it ran on 5 cm and paused the gait
+    params = TargetParams()
+    t, d, speeds = _follow_kinematic(params, lambda t: 0.08 if t < 20.0 else 0.0, 160.0)
+    assert np.max(d) > 1.5  # it was outrun
+    assert np.min(d[t >= 20.0]) > params.standoff_m - 0.025
+    assert speeds[-1] is Speed.CREEP
+
+
+def test_the_unwind_factor_is_what_limits_the_overrun() -> None:
+    stops = lambda t: 0.03 if t < 150.0 else 0.0  # noqa: E731
+    fast = _follow_kinematic(TargetParams(), stops, 240.0)[1]
+    slow = _follow_kinematic(TargetParams(speed_unwind=1.0), stops, 240.0)[1]
+    assert np.min(slow) < np.min(fast) - 0.01
 
 
 def test_follower_never_seeing_a_target_reports_it() -> None:

@@ -12,7 +12,15 @@ from onboard.control.head import HeadParams
 from onboard.control.los import LosParams
 from onboard.control.steering import SteeringParams
 from onboard.control.target import TargetParams
-from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, ImuSample, OccupancyView, Path, Pose2D
+from onboard.datatypes import (
+    CELL_FREE,
+    CELL_OCCUPIED,
+    ImuSample,
+    LaserScan,
+    OccupancyView,
+    Path,
+    Pose2D,
+)
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode, Navigator, NavigatorParams
 from onboard.planning import PlannerParams, PlanResult, PlanStats, PlanStatus, ReplanReason
@@ -223,6 +231,33 @@ def test_following_runs_a_faster_wave_and_restores_the_navigation_gait() -> None
     assert nav.mode is Mode.IDLE
     assert nav.gait_params.temporal_freq_radps == base
     assert nav.gait_params.amplitude_deg == 25.0
+
+
+def _target_scan(t: float, distance_m: float) -> LaserScan:
+    """A scan of a 0.12 m round target straight ahead, its centre ``distance_m`` away."""
+    beams = np.linspace(-math.pi, math.pi, 1600, endpoint=False)
+    b = distance_m * np.cos(beams)
+    disc = b**2 - (distance_m**2 - 0.12**2)
+    hit = (disc >= 0.0) & (b > 0.0)
+    ranges = np.where(hit, b - np.sqrt(np.maximum(disc, 0.0)), np.inf)
+    return LaserScan(stamp_s=t, angles_rad=beams, ranges_m=ranges)
+
+
+def test_following_slows_the_wave_at_the_standoff_and_restores_its_speed() -> None:
+    nav = make_nav()
+    nav.follow(0.0)
+    t = 0.0
+    for start, distance, scale in ((1.5, 1.5, 1.0), (1.5, 0.58, 0.0)):
+        for k in range(10):  # the target closes in within the tracker's gate
+            nav.on_scan(_target_scan(t, distance + (start - distance) * (9 - k) / 9), t)
+            t, _ = run_ticks(nav, t, 5)
+        assert nav._gait.speed_scale == scale
+    assert nav.mode is Mode.FOLLOWING and not nav._gait.paused  # slowed to rest, not paused
+    t, held = run_ticks(nav, t, 20)
+    pitch = np.asarray(held)[:, 2::2]  # the wave's joints but the stabilised neck
+    assert np.ptp(pitch, axis=0).max() < 1e-9  # the wave stands still
+    nav.cancel(t)
+    assert nav.mode is Mode.IDLE and nav._gait.speed_scale == 1.0
 
 
 def test_no_progress_along_the_path_stops_the_robot_and_says_why() -> None:

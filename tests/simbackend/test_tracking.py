@@ -110,6 +110,11 @@ def test_target_is_followed_at_the_standoff_without_contact() -> None:
     reached = int(np.argmax(d <= 0.6 + 0.05))
     assert d[reached] <= 0.65
     assert np.all(np.abs(d[reached:] - 0.6) <= 0.1)
+    # the speed law keeps pace with the target (2 cm/s) instead of stopping and starting: the
+    # distance settles within a centimetre of the stand-off (0.56-0.69 m with stops, before)
+    settled = np.asarray(r.times_s) >= 40.0
+    assert np.all(np.abs(d[settled] - 0.6) <= 0.015)
+    assert not any(out.hold for out in r.outputs[reached:])
     assert r.target_contacts == 0
     assert r.lost_reported_at_s is None
 

@@ -499,7 +499,9 @@ def run_follow(
                     loop.gait.stop(t)
                 lost_xy.append((pose.x_m, pose.y_m))
                 return 0.0, False
-            hold = out.speed is Speed.STOP
+            # this harness has no map to check the strip behind on: it holds instead of
+            # backing away from a target that came too near
+            hold = out.speed is not Speed.CREEP
             if hold and not paused[0]:
                 loop.gait.pause(t)
             elif not hold and paused[0]:

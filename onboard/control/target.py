@@ -24,10 +24,14 @@ pushes it (anti-windup). Far off the robot creeps at full speed; at the stand-of
 wave speed that keeps pace with the target (zero once it has stopped), so the robot neither
 trails it nor stops and starts. The integral unwinds ``speed_unwind`` times faster than it
 grows, so a target that stops is overrun by about 2 cm rather than 5 (docs/control.md,
-"Matching the target's speed"). ``speed`` is STOP (``hold``: the caller pauses the gait, which
-ramps the wave down) only once the target has come nearer than ``standoff_m -
-standoff_band_m``, and CREEP again once it is farther than ``standoff_m + standoff_band_m``.
-Without a detection for ``lost_timeout_s`` the follower reports ``lost`` and STOP.
+"Matching the target's speed"). Once the target has come nearer than ``standoff_m -
+standoff_band_m`` (it comes at the robot), ``speed`` is BACK: creep tail first at
+``speed_scale = min(1, 2 k_p |e|)``, u held, until the target is at the stand-off again (the
+navigator backs away only while the strip behind the tail is clear on its map, else it holds);
+with ``back_away`` off it is STOP (``hold``: the caller pauses the gait, which ramps the wave
+down) instead, and CREEP again once the target is farther than ``standoff_m +
+standoff_band_m``. Without a detection for ``lost_timeout_s`` the follower reports ``lost`` and
+STOP.
 
 Units: metres, radians, seconds; positions in the laser frame of the scan.
 """
@@ -49,6 +53,9 @@ _MAX_STEP_S = 0.5  # the speed law integrates at most this much time per step (a
 # Below this fraction of the follow gait's wave speed the body barely turns: the incremental
 # steering law holds u there instead of winding it up against a bearing it cannot act on.
 _STEER_MIN_SCALE = 0.1
+# Backing away is proportional only (no integral: the target that came at the robot need not
+# keep coming), with twice the gain, which halves its lag behind a target that does.
+_BACK_GAIN = 2.0
 
 
 class TargetParams(BaseModel):
@@ -87,6 +94,11 @@ class TargetParams(BaseModel):
         ge=1.0,
         description="the integral falls this many times faster inside the stand-off than it "
         "rises outside: a target that stops is not overrun",
+    )
+    back_away: bool = Field(
+        True,
+        description="back away, tail first, from a target nearer than standoff - band (the "
+        "navigator does only while the strip behind the body is clear); false: pause",
     )
     association_gate_m: float = Field(
         0.5, gt=0.0, description="a candidate this near the previous detection is preferred"
@@ -296,6 +308,7 @@ class Speed(Enum):
 
     STOP = "stop"
     CREEP = "creep"
+    BACK = "back"  # creep tail first, away from a target that came too near
 
 
 @dataclass(frozen=True, slots=True)
@@ -377,12 +390,16 @@ class TargetFollower:
         err = distance - p.standoff_m
         last_t, self._last_step_t_s = self._last_step_t_s, t_s
         dt = 0.0 if last_t is None else min(max(t_s - last_t, 0.0), _MAX_STEP_S)
-        if self._speed is Speed.CREEP and err < -p.standoff_band_m:
-            self._speed = Speed.STOP  # the target came nearer: pause (the body lies flat)
-        elif err > p.standoff_band_m:
+        if self._speed is not Speed.BACK and err < -p.standoff_band_m:
+            # the target came nearer: back away from it, or pause (the body lies flat)
+            self._speed = Speed.BACK if p.back_away else Speed.STOP
+            self._integral = 0.0  # it was not going our way
+        elif err > p.standoff_band_m or (self._speed is Speed.BACK and err >= 0.0):
             self._speed = Speed.CREEP
         scale = 0.0
-        if self._speed is Speed.CREEP:
+        if self._speed is Speed.BACK:
+            scale = min(1.0, -_BACK_GAIN * p.speed_kp_per_m * err)
+        elif self._speed is Speed.CREEP:
             raw = p.speed_kp_per_m * err + self._integral
             # anti-windup: no integration that drives a saturated output further in
             if not ((raw >= 1.0 and err > 0.0) or (raw <= 0.0 and err < 0.0)):

@@ -14,6 +14,7 @@ The mode table and its invariants are in :mod:`onboard.navigator.modes`.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Flag, auto
 
@@ -25,7 +26,7 @@ from onboard.control.gait import CreepingGait, GaitParams
 from onboard.control.head import HeadParams, HeadStabiliser
 from onboard.control.los import LosOutput, LosParams
 from onboard.control.steering import SteeringParams
-from onboard.control.target import TargetFollower, TargetParams
+from onboard.control.target import FollowOutput, Speed, TargetFollower, TargetParams
 from onboard.control.tracker import PathTracker
 from onboard.datatypes import (
     CELL_OCCUPIED,
@@ -215,6 +216,12 @@ class _State:
     backups: int = 0
     backup_from: Pose2D | None = None
     backup_started_s: float = 0.0
+    # Following: whether the last wish to back away from a too-near target was refused (the
+    # strip behind not clear), so that the event is said once per refusal.
+    follow_back_blocked: bool = False
+    # The head's recent track (x, y, m), newest last, points >= _TRAIL_STEP_M apart, about a
+    # body length and a half of it: the body lies along it (it creeps where the head went).
+    trail: deque[tuple[float, float]] = field(default_factory=deque)
 
 
 class Navigator:
@@ -324,6 +331,8 @@ class Navigator:
         as fast as the targets it follows); the navigation gait comes back afterwards."""
         if old is Mode.FOLLOWING and new is not Mode.FOLLOWING:
             self._gait.set_speed_scale(1.0, t_s)  # the follower's slowing ends with it
+            self._gait.set_reverse(new is Mode.BACKING, t_s)  # and its backing away
+            self._s.follow_back_blocked = False
         w_t = self.params.follow_temporal_freq_radps
         if w_t is None:
             return
@@ -351,6 +360,11 @@ class Navigator:
         s = self._s
         s.pose = pose
         s.pose_stamp_s = stamp_s
+        trail = s.trail
+        if not trail or math.dist(trail[-1], (pose.x_m, pose.y_m)) >= _TRAIL_STEP_M:
+            trail.append((pose.x_m, pose.y_m))
+            if len(trail) * _TRAIL_STEP_M > 1.5 * self.params.body_length_m + 1.0:
+                trail.popleft()
         s.imu_yaw_at_pose = (
             imu_yaw_rad
             if imu_yaw_rad is not None
@@ -796,6 +810,51 @@ class Navigator:
         cells = self._blocked_behind(view, pose, length_m, whole_strip=True)
         return cells is not None and not bool(np.any(cells[2]))
 
+    def _tail_pose(self) -> Pose2D | None:
+        """Where the tail end is and which way the body points there, from the head's track
+        a body length back (None while the head has come less than that)."""
+        trail = self._s.trail
+        pose = self.pose
+        left = self.params.body_length_m
+        ahead = (pose.x_m, pose.y_m)
+        for point in reversed(trail):
+            step = math.dist(point, ahead)
+            if step >= left and step > 0.0:
+                f = left / step
+                tail = (ahead[0] + (point[0] - ahead[0]) * f, ahead[1] + (point[1] - ahead[1]) * f)
+                yaw = math.atan2(ahead[1] - point[1], ahead[0] - point[0])
+                return Pose2D(tail[0], tail[1], yaw)
+            left -= step
+            ahead = point
+        return None
+
+    def _may_back_away(self, t_s: float, out: FollowOutput) -> bool:
+        """Whether the follower may back away from a target that came too near: the strip the
+        tail backs into (``backup_step_m`` and a margin on from the tail end, along the body's
+        own track: tail first, the body retraces it) is clear on the map. Before the head has
+        come a body length the body lies straight behind it, and the strip is checked from
+        the head. Says so, once, when it is not and the robot holds instead."""
+        s = self._s
+        view = s.view
+        p = self.params
+        tail = self._tail_pose()
+        if view is None:
+            clear = False
+        elif tail is None:
+            clear = self._clear_behind(view, self.pose, p.body_length_m + p.backup_step_m)
+        else:
+            clear = self._clear_behind(view, tail, p.backup_step_m + _TAIL_MARGIN_M)
+        if not clear and not s.follow_back_blocked:
+            self._event(
+                t_s,
+                "info",
+                f"the target is {out.distance_m:.2f} m away, nearer than the stand-off, and "
+                "the map shows something where the tail would back into: holding instead of "
+                "backing away",
+            )
+        s.follow_back_blocked = not clear
+        return clear
+
     def _blocked_behind(
         self, view: OccupancyView, pose: Pose2D, length_m: float, *, whole_strip: bool
     ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]] | None:
@@ -956,9 +1015,12 @@ class Navigator:
                 self._event(t_s, "target_lost", out.reason)
             else:
                 u = out.steering_rad
-                if out.hold:
+                back = out.speed is Speed.BACK and self._may_back_away(t_s, out)
+                if out.hold or (out.speed is Speed.BACK and not back):
                     self._gait.pause(t_s)
                 else:
+                    if back != self._gait.reverse:
+                        self._gait.set_reverse(back, t_s)
                     self._gait.set_speed_scale(out.speed_scale, t_s)
                     self._gait.unpause(t_s)
         s.steering_rad = u
@@ -1008,6 +1070,14 @@ def _blocked_centres(
     ys = view.origin_y_m + (iy + y0 + 0.5).astype(np.float64) * res
     return xs, ys
 
+
+# The head's track for the tail's whereabouts (_tail_pose): one point per this much travel,
+# coarser than the gait's fore-and-aft sway of the head (a few cm), which would otherwise lay
+# the track down several times over and put the tail half a body length too near.
+_TRAIL_STEP_M = 0.1
+# Backing away from a too-near target, the strip checked behind the tail end is this much
+# longer than backup_step_m.
+_TAIL_MARGIN_M = 0.15
 
 # The body counts as straight (its strip behind the head as the body's own) within this bend.
 _STRAIGHT_BODY_RAD = math.radians(2.0)

@@ -117,7 +117,7 @@ def test_bad_scans_are_safe() -> None:
 
 
 def test_follower_creeps_stops_inside_the_standoff_and_reports_loss() -> None:
-    params = TargetParams(standoff_m=0.6, standoff_band_m=0.05, lost_timeout_s=1.0)
+    params = TargetParams(standoff_m=0.6, standoff_band_m=0.05, lost_timeout_s=1.0, back_away=False)
     follower = TargetFollower(params, SteeringParams())
     far = follower.step(0.0, _scan(0.0, _cast([(1.5, 0.3, 0.1)])))
     assert far.speed is Speed.CREEP and not far.hold and not far.lost
@@ -138,6 +138,22 @@ def test_follower_creeps_stops_inside_the_standoff_and_reports_loss() -> None:
     assert not gone.lost  # not yet past the timeout
     lost = follower.step(1.3, None)
     assert lost.lost and lost.speed is Speed.STOP and "lost" in lost.reason
+
+
+def test_follower_backs_away_from_a_target_that_comes_near() -> None:
+    follower = TargetFollower(TargetParams(), SteeringParams())
+    t = 0.0
+    for d in (0.8, 0.7, 0.62, 0.56, 0.52):  # the target comes at the robot
+        out = follower.step(t, _scan(t, _cast([(d, 0.0, 0.1)])))
+        t += 0.1
+    assert out.speed is Speed.BACK and not out.hold
+    assert out.speed_scale == 1.0  # 2 k_p times how far inside, at most the full speed
+    u = out.steering_rad
+    out = follower.step(t, _scan(t, _cast([(0.57, 0.05, 0.1)])))
+    assert out.speed is Speed.BACK and out.steering_rad == u  # u held while backing
+    assert out.speed_scale == pytest.approx(2.0 * 9.0 * (0.6 - math.hypot(0.57, 0.05)))
+    out = follower.step(t + 0.1, _scan(t + 0.1, _cast([(0.605, 0.0, 0.1)])))
+    assert out.speed is Speed.CREEP and out.speed_scale == pytest.approx(9.0 * 0.005, abs=0.002)
 
 
 def _follow_kinematic(

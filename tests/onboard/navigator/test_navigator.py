@@ -260,6 +260,45 @@ def test_following_slows_the_wave_at_the_standoff_and_restores_its_speed() -> No
     assert nav.mode is Mode.IDLE and nav._gait.speed_scale == 1.0
 
 
+def _come_at(nav: Navigator, t: float, distances: np.ndarray) -> float:
+    for d in distances:
+        nav.on_scan(_target_scan(t, float(d)), t)
+        t, _ = run_ticks(nav, t, 5)
+    return t
+
+
+def test_following_backs_away_from_a_target_that_comes_near_while_the_way_back_is_clear() -> None:
+    nav = make_nav()
+    view = free_view()
+    cells = view.cells.copy()
+    cells[50, 80] = CELL_FREE
+    nav.on_map(OccupancyView(cells, 0.05, origin_x_m=-2.5, origin_y_m=-2.5), 0.0)
+    nav.follow(0.0)
+    t = _come_at(nav, 0.0, np.linspace(0.9, 0.5, 12))  # the target comes at the robot
+    assert nav.mode is Mode.FOLLOWING
+    assert nav._gait.reverse and not nav._gait.paused  # tail first, away from it
+    t = _come_at(nav, t, np.linspace(0.5, 0.62, 6))  # it is at the stand-off again
+    assert not nav._gait.reverse
+    t = _come_at(nav, t, np.linspace(0.62, 0.5, 6))
+    assert nav._gait.reverse
+    nav.cancel(t)
+    assert not nav._gait.reverse  # the back-away ends with the following
+    assert not [e for e in nav.drain_events() if "holding" in e.message]
+
+
+def test_following_holds_when_something_is_behind_instead_of_backing_into_it() -> None:
+    nav = make_nav()
+    cells = np.full((100, 100), CELL_FREE, dtype=np.int8)
+    cells[45:56, 10:14] = CELL_OCCUPIED  # a box 1.8-2.0 m behind the head (the body is 1.65 m)
+    nav.on_map(OccupancyView(cells, 0.05, origin_x_m=-2.5, origin_y_m=-2.5), 0.0)
+    nav.follow(0.0)
+    t = _come_at(nav, 0.0, np.linspace(0.9, 0.5, 12))
+    assert nav.mode is Mode.FOLLOWING and nav._gait.paused and not nav._gait.reverse
+    t = _come_at(nav, t, np.full(4, 0.5))
+    holding = [e for e in nav.drain_events() if "holding instead of backing away" in e.message]
+    assert len(holding) == 1  # said once, not every tick
+
+
 def test_no_progress_along_the_path_stops_the_robot_and_says_why() -> None:
     # the pose never moves (stuck, or the SLAM pose froze): after stall_timeout_s the navigator
     # stops, keeps the goal, and the gait ramps down

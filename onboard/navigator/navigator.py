@@ -361,8 +361,13 @@ class Navigator:
         s.pose = pose
         s.pose_stamp_s = stamp_s
         trail = s.trail
-        if not trail or math.dist(trail[-1], (pose.x_m, pose.y_m)) >= _TRAIL_STEP_M:
-            trail.append((pose.x_m, pose.y_m))
+        head = (pose.x_m, pose.y_m)
+        # backing up (or swaying back) the head retraces its track: points it has come back
+        # past go, so that the track never folds back on itself
+        while len(trail) >= 2 and math.dist(head, trail[-2]) < math.dist(trail[-1], trail[-2]):
+            trail.pop()
+        if not trail or math.dist(trail[-1], head) >= _TRAIL_STEP_M:
+            trail.append(head)
             if len(trail) * _TRAIL_STEP_M > 1.5 * self.params.body_length_m + 1.0:
                 trail.popleft()
         s.imu_yaw_at_pose = (

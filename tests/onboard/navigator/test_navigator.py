@@ -286,6 +286,35 @@ def test_following_backs_away_from_a_target_that_comes_near_while_the_way_back_i
     assert not [e for e in nav.drain_events() if "holding" in e.message]
 
 
+def test_the_tail_is_found_a_body_length_back_along_the_heads_track() -> None:
+    nav = make_nav()
+    length = nav.params.body_length_m
+    assert nav._tail_pose() is None  # the head has not come a body length yet
+    # forward 1 m along x, then a quarter circle of radius 1 m to the left, swaying 3 cm
+    # back and forth; then 0.3 m back along the arc (backing up retraces the track)
+    track = [(x, 0.0) for x in np.arange(0.0, 1.0, 0.01)]
+    track += [(1.0 + math.sin(a), 1.0 - math.cos(a)) for a in np.arange(0.0, math.pi / 2, 0.01)]
+    swayed = []
+    for k, (x, y) in enumerate(track):
+        swayed.append((x, y))
+        if k % 5 == 4 and k >= 5:
+            swayed.append(track[k - 3])  # a step back, as the gait sways the head
+    a_back = math.pi / 2 - 0.3
+    swayed += [
+        (1.0 + math.sin(a), 1.0 - math.cos(a)) for a in np.arange(math.pi / 2, a_back, -0.01)
+    ]
+    for x, y in swayed:
+        nav.on_pose(Pose2D(float(x), float(y), 0.0), 0.0)
+    tail = nav._tail_pose()
+    assert tail is not None
+    # the head is 0.3 rad short of the arc's end: the tail lies a body length back along it
+    head_s = 1.0 + a_back  # arc length of the head along the track
+    tail_s = head_s - length
+    assert tail_s < 1.0  # on the straight part
+    assert (tail.x_m, tail.y_m) == pytest.approx((tail_s, 0.0), abs=0.06)
+    assert abs(tail.yaw_rad) < math.radians(12.0)  # pointing along the straight
+
+
 def test_following_holds_when_something_is_behind_instead_of_backing_into_it() -> None:
     nav = make_nav()
     cells = np.full((100, 100), CELL_FREE, dtype=np.int8)

@@ -79,7 +79,7 @@ class TargetParams(BaseModel):
     lost_timeout_s: float = Field(1.0, gt=0.0, description="no detection this long = lost")
     speed_kp_per_m: float = Field(
         9.0,
-        ge=0.0,
+        gt=0.0,  # without it the integral alone would rock the robot to and fro, undamped
         description="wave speed (fraction of the follow gait's) per metre beyond the "
         "stand-off: the proportional term of the speed law",
     )

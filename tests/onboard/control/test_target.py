@@ -212,6 +212,17 @@ def test_a_target_that_stops_is_overrun_by_little(speed: float) -> None:
     assert speeds[-1] is Speed.CREEP  # slowed to a standstill, not paused
 
 
+def test_speed_law_settings_out_of_range_are_refused() -> None:
+    for bad in (
+        {"speed_kp_per_m": 0.0},
+        {"speed_ki_per_m_s": -0.1},
+        {"speed_unwind": 0.5},
+        {"speed_kp_per_m": float("nan")},
+    ):
+        with pytest.raises(ValueError):
+            TargetParams(**bad)
+
+
 def test_chasing_a_faster_target_winds_no_speed_up() -> None:
     # the target outruns the robot (0.08 m/s against 0.05) for 20 s and then stops: the robot
     # chases it at full speed with the integral held (anti-windup) and runs on past the

@@ -19,10 +19,11 @@ gait's wave speed to run at (creeping speed is proportional to w_t, DESIGN §7):
 
     speed_scale = clamp(k_p e + I, 0, 1),   dI/dt = k_i e  (k_i * speed_unwind when e < 0)
 
-I is kept within [0, 1] and not integrated while the output is saturated in the direction e
-pushes it (anti-windup). Far off the robot creeps at full speed; at the stand-off I holds the
-wave speed that keeps pace with the target (zero once it has stopped), so the robot neither
-trails it nor stops and starts. The integral unwinds ``speed_unwind`` times faster than it
+I is kept within [0, 1] and not integrated while the output is held at full speed with the
+target still running away (anti-windup); at rest inside the stand-off it goes on falling. Far
+off the robot creeps at full speed; at the stand-off I holds the wave speed that keeps pace
+with the target (zero once it has stopped), so the robot neither trails it nor stops and
+starts. The integral unwinds ``speed_unwind`` times faster than it
 grows, so a target that stops is overrun by about 2 cm rather than 5 (docs/control.md,
 "Matching the target's speed"). Once the target has come nearer than ``standoff_m -
 standoff_band_m`` (it comes at the robot), ``speed`` is BACK: creep tail first at
@@ -50,9 +51,6 @@ from onboard.datatypes import FloatArray, LaserScan
 
 _EPS = float(np.finfo(np.float64).eps)
 _MAX_STEP_S = 0.5  # the speed law integrates at most this much time per step (a stalled tick)
-# Below this fraction of the follow gait's wave speed the body barely turns: the incremental
-# steering law holds u there instead of winding it up against a bearing it cannot act on.
-_STEER_MIN_SCALE = 0.1
 # Backing away is proportional only (no integral: the target that came at the robot need not
 # keep coming), with twice the gain, which halves its lag behind a target that does.
 _BACK_GAIN = 2.0
@@ -401,13 +399,16 @@ class TargetFollower:
             scale = min(1.0, -_BACK_GAIN * p.speed_kp_per_m * err)
         elif self._speed is Speed.CREEP:
             raw = p.speed_kp_per_m * err + self._integral
-            # anti-windup: no integration that drives a saturated output further in
-            if not ((raw >= 1.0 and err > 0.0) or (raw <= 0.0 and err < 0.0)):
+            # anti-windup: no integration while the output is held at full speed with the
+            # target still running away; at rest inside the stand-off the integral goes on
+            # falling (the target stopped), or its stale value would hold the robot there
+            if not (raw >= 1.0 and err > 0.0):
                 ki = p.speed_ki_per_m_s * (p.speed_unwind if err < 0.0 else 1.0)
                 self._integral = min(1.0, max(0.0, self._integral + ki * err * dt))
             scale = min(1.0, max(0.0, p.speed_kp_per_m * err + self._integral))
         phi = det.bearing_rad
-        # no integration while the body (nearly) stands still: it cannot turn then
-        steer = self._speed is Speed.CREEP and scale >= _STEER_MIN_SCALE
-        u = self._pd.step(t_s, phi) if steer else self._pd.u_rad
+        # steering while creeping, at any wave speed: a bend of the yaw joints turns the head
+        # at once even with the wave at rest; none while paused or backing (the body lies flat,
+        # or retraces its track)
+        u = self._pd.step(t_s, phi) if self._speed is Speed.CREEP else self._pd.u_rad
         return FollowOutput(phi, u, distance, self._speed, False, "following", det, scale)

@@ -165,7 +165,8 @@ def _follow_kinematic(
     start_m: float = 1.2,
 ) -> tuple[np.ndarray, np.ndarray, list[Speed]]:
     """A kinematic stand-in of the body on a line: it creeps at ``speed_scale * v_max`` while
-    the follower creeps (and stands still when it holds), the target ahead moves at
+    the follower creeps, backs at that speed when it backs away (and stands still when it
+    holds), the target ahead moves at
     ``target_speed(t)``; 50 Hz ticks, a scan every fifth. Returns the times, the distances
     and the speed commands."""
     follower = TargetFollower(params, SteeringParams())
@@ -178,7 +179,7 @@ def _follow_kinematic(
         target += target_speed(t) * 0.02
         scan = _scan(t, _cast([(target - robot, 0.0, 0.12)])) if k % 5 == 0 else None
         out = follower.step(t, scan)
-        scale = out.speed_scale
+        scale = -out.speed_scale if out.speed is Speed.BACK else out.speed_scale
         times.append(t)
         dists.append(target - robot)
         speeds.append(out.speed)
@@ -210,6 +211,20 @@ def test_a_target_that_stops_is_overrun_by_little(speed: float) -> None:
     assert np.min(after) > params.standoff_m - 1.1 * speed
     assert np.ptp(after[-500:]) < 1e-6  # at rest for the last 10 s
     assert speeds[-1] is Speed.CREEP  # slowed to a standstill, not paused
+
+
+def test_the_robot_backs_away_from_a_target_coming_at_it_and_keeps_its_distance() -> None:
+    # followed for 100 s, then the target turns back at the robot at 2 cm/s: it backs away
+    # tail first and holds the distance v_t / (2 k_p v_max) = 2.2 cm inside the stand-off
+    params = TargetParams()
+    t, d, speeds = _follow_kinematic(params, lambda t: 0.02 if t < 100.0 else -0.02, 200.0)
+    assert Speed.BACK in speeds
+    late = t >= 150.0
+    assert np.all(np.abs(d[late] - (params.standoff_m - 0.022)) < 0.003)
+    assert np.min(d[t >= 100.0]) > params.standoff_m - 0.06
+    off = params.model_copy(update={"back_away": False})
+    t, d, speeds = _follow_kinematic(off, lambda t: 0.02 if t < 100.0 else -0.02, 200.0)
+    assert Speed.BACK not in speeds and np.min(d) < 0.1  # it only waits, and is run into
 
 
 def test_speed_law_settings_out_of_range_are_refused() -> None:

@@ -23,8 +23,8 @@ I is kept within [0, 1] and not integrated while the output is held at full spee
 target still running away (anti-windup); at rest inside the stand-off it goes on falling. Far
 off the robot creeps at full speed; at the stand-off I holds the wave speed that keeps pace
 with the target (zero once it has stopped), so the robot neither trails it nor stops and
-starts. The integral unwinds ``speed_unwind`` times faster than it
-grows, so a target that stops is overrun by about 2 cm rather than 5 (docs/control.md,
+starts. The integral unwinds ``speed_unwind`` times faster than it grows, so a target that
+stops is overrun by about 1 cm per cm/s of its speed rather than 1.5 (docs/control.md,
 "Matching the target's speed"). Once the target has come nearer than ``standoff_m -
 standoff_band_m`` (it comes at the robot), ``speed`` is BACK: creep tail first at
 ``speed_scale = min(1, 2 k_p |e|)``, u held, until the target is at the stand-off again (the

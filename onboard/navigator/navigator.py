@@ -219,6 +219,9 @@ class _State:
     # Following: whether the last wish to back away from a too-near target was refused (the
     # strip behind not clear), so that the event is said once per refusal.
     follow_back_blocked: bool = False
+    # The last verdict on the strip behind the tail: (pose stamp, map view, clear). The pose
+    # and the map change at the scan rate, the control tick runs five times as often.
+    follow_back_check: tuple[float, OccupancyView, bool] | None = None
     # The head's recent track (x, y, m), newest last, points >= _TRAIL_STEP_M apart, about a
     # body length and a half of it: the body lies along it (it creeps where the head went).
     trail: deque[tuple[float, float]] = field(default_factory=deque)
@@ -842,13 +845,18 @@ class Navigator:
         s = self._s
         view = s.view
         p = self.params
-        tail = self._tail_pose()
+        last = s.follow_back_check
         if view is None:
             clear = False
-        elif tail is None:
-            clear = self._clear_behind(view, self.pose, p.body_length_m + p.backup_step_m)
+        elif last is not None and last[0] == s.pose_stamp_s and last[1] is view:
+            clear = last[2]
         else:
-            clear = self._clear_behind(view, tail, p.backup_step_m + _TAIL_MARGIN_M)
+            tail = self._tail_pose()
+            if tail is None:
+                clear = self._clear_behind(view, self.pose, p.body_length_m + p.backup_step_m)
+            else:
+                clear = self._clear_behind(view, tail, p.backup_step_m + _TAIL_MARGIN_M)
+            s.follow_back_check = (s.pose_stamp_s, view, clear)
         if not clear and not s.follow_back_blocked:
             self._event(
                 t_s,

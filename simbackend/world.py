@@ -552,14 +552,19 @@ class SimWorld:
             return
         counts = [shot.angles_rad.size for shot in todo]
         angles = np.concatenate([shot.angles_rad for shot in todo])
-        rot = np.repeat(np.stack([shot.rotation for shot in todo]), counts, axis=0)
-        origins = np.repeat(np.stack([shot.origin_m for shot in todo]), counts, axis=0)
-        reach = np.repeat([shot.max_range_m for shot in todo], counts)
+        # Each beam's shot, then per beam its shot's pose, gathered in the (3, N) layout the
+        # caster works in (handed over as transposed views: no copy on its side).
+        shot_of = np.repeat(np.arange(len(todo)), counts)
+        rot = np.stack([shot.rotation for shot in todo])  # (S, 3, 3)
+        x_axis = rot[:, :, 0].T[:, shot_of]
+        y_axis = rot[:, :, 1].T[:, shot_of]
+        origins = np.stack([shot.origin_m for shot in todo]).T[:, shot_of]
+        reach = np.array([shot.max_range_m for shot in todo])[shot_of]
         target = None
         if todo[0].target_xy_m is not None:
-            target = np.repeat([shot.target_xy_m for shot in todo], counts, axis=0)
-        dirs = np.cos(angles)[:, None] * rot[:, :, 0] + np.sin(angles)[:, None] * rot[:, :, 1]
-        ranges = self._caster.cast(origins, dirs, reach, target)
+            target = np.array([shot.target_xy_m for shot in todo])[shot_of]
+        dirs = np.cos(angles) * x_axis + np.sin(angles) * y_axis
+        ranges = self._caster.cast(origins.T, dirs.T, reach, target)
         lo = 0
         for shot, n in zip(todo, counts, strict=True):
             shot.ranges = ranges[lo : lo + n]

@@ -19,7 +19,9 @@ Measurement model (defaults: A3 datasheet, DESIGN §8):
   *at that step* (``world.capture_lidar`` at counter-clockwise angles ``-a``), so head motion
   distorts a revolution as on the robot; a world may cast them then or keep the pose and
   cast a whole chunk's steps in one go before the chunk is written (``resolve_lidar``: the
-  analytic caster does, for the same ranges); the noise is drawn at the step either way;
+  analytic caster does, for the same ranges); the range noise of held beams is drawn in one
+  go too, before the device's generator draws anything else (a revolution's speed, the
+  dropouts, a byte fault), so every beam gets the number it would get drawn at its step;
 * their nodes reach the host in chunks, as through a USB-serial adapter: the held nodes are
   written the step before a revolution's start node and again at the step that measures it
   (so the host reads a revolution complete at the same instant, and in the same loop
@@ -181,10 +183,14 @@ class LidarEmulator:
     def _power_up(self, now_s: float) -> None:
         self._decoder = rplidar.RequestDecoder()
         # Beams measured but not yet written: (cw angles, the step's shot and the slice of
-        # it, range noise m, kept, start flag); the shots are cast by the time they are sent.
-        self._pending: list[
-            tuple[FloatArray, LidarShot, slice, FloatArray, npt.NDArray[np.bool_] | None, bool]
-        ] = []
+        # it, start flag); the shots are cast by the time they are sent.
+        self._pending: list[tuple[FloatArray, LidarShot, slice, bool]] = []
+        # Their range noise (m) in measurement order, drawn in batches (see _draw_noise), the
+        # count of held beams whose noise is still to draw, and with dropouts on, which
+        # returns survive them.
+        self._noise: list[FloatArray] = []
+        self._undrawn = 0
+        self._kept: list[npt.NDArray[np.bool_]] = []
         self._pending_has_start = False
         self._pending_since_s = now_s
         self._scanning = False
@@ -207,7 +213,10 @@ class LidarEmulator:
     def _unplug(self) -> None:
         self._pty.unplug()
         self._scanning = False
+        self._draw_noise()  # drawn at the beams' steps, lost with them
         self._pending = []  # the adapter's buffer dies with the power
+        self._noise = []
+        self._kept = []
         self._pending_has_start = False
 
     def _replug(self) -> None:
@@ -224,9 +233,10 @@ class LidarEmulator:
         self._now_s = now_s
         if not self.faults.plugged:
             return
-        requests = self._decoder.feed(self._pty.read())
+        data = self._pty.read()
+        requests = self._decoder.feed(data) if data else []
         # Nodes measured before a request were on the wire before the device answered it.
-        out = bytearray(self._take_pending() if requests else b"")
+        out = bytearray(self._take_pending()) if requests else bytearray()
         for request in requests:
             self._handle(request, now_s, out)
         if self._banner_due and now_s >= self._busy_until_s:
@@ -291,7 +301,8 @@ class LidarEmulator:
         end = math.floor((now_s - self._origin_s) * self._beam_rate_hz + 1e-9) + 1
         start = max(self._next_beam, end - n)  # never more than one turn per step
         self._next_beam = max(self._next_beam, end)
-        segments: list[tuple[FloatArray, bool]] = []
+        # (cw angles, the same counter-clockwise, first is a start node) per revolution
+        segments: list[tuple[FloatArray, FloatArray, bool]] = []
         k = start
         while k < end:
             in_rev = self._beams_in_revolution()
@@ -301,23 +312,30 @@ class LidarEmulator:
                 continue
             stop = min(end, rev_end)
             lo, hi = k - self._rev_first_beam, stop - self._rev_first_beam
-            angles_rad: FloatArray = self._rev_angles_rad[lo:hi]
-            segments.append((angles_rad, k == self._rev_first_beam))
+            segments.append(
+                (
+                    self._rev_angles_rad[lo:hi],
+                    self._rev_angles_ccw[lo:hi],
+                    k == self._rev_first_beam,
+                )
+            )
             if stop == rev_end:
                 self._next_revolution(in_rev)
             k = stop
         if not segments or not self._scanning:
             return
-        angles = segments[0][0] if len(segments) == 1 else np.concatenate([a for a, _ in segments])
-        shot, noise_m, kept = self._sample_ranges(angles)
+        if len(segments) == 1:
+            angles_cw, angles_ccw = segments[0][0], segments[0][1]
+        else:
+            angles_cw = np.concatenate([seg[0] for seg in segments])
+            angles_ccw = np.concatenate([seg[1] for seg in segments])
+        shot = self._sample_ranges(angles_cw, angles_ccw)
         if not self._pending:
             self._pending_since_s = now_s
         lo = 0
-        for seg, first_is_start in segments:
+        for seg, _, first_is_start in segments:
             hi = lo + seg.size
-            keep = None if kept is None else kept[lo:hi]
-            part = slice(lo, hi)
-            self._pending.append((seg, shot, part, noise_m[part], keep, first_is_start))
+            self._pending.append((seg, shot, slice(lo, hi), first_is_start))
             self._pending_has_start |= first_is_start
             lo = hi
 
@@ -341,19 +359,26 @@ class LidarEmulator:
         self._pending_has_start = False
         if not pending:
             return b""
-        self._world.resolve_lidar([seg[1] for seg in pending])
+        self._draw_noise()
+        noise, self._noise = self._noise, []
+        kept_parts, self._kept = self._kept, []
+        shots: list[LidarShot] = []
+        for seg in pending:  # a step's shot holds one or two segments, in a row
+            if not shots or seg[1] is not shots[-1]:
+                shots.append(seg[1])
+        self._world.resolve_lidar(shots)
         angles = np.concatenate([seg[0] for seg in pending])
         true_m = np.concatenate([_ranges(seg[1])[seg[2]] for seg in pending])
-        noisy_m = true_m + np.concatenate([seg[3] for seg in pending])
-        kept = None if pending[0][4] is None else np.concatenate([seg[4] for seg in pending])
+        noisy_m = true_m + (noise[0] if len(noise) == 1 else np.concatenate(noise))
+        kept = np.concatenate(kept_parts) if kept_parts else None
         ranges, quality = self._finish_ranges(true_m, noisy_m, kept)
         # One encode per run that starts with a start node (at most two per chunk normally).
-        bounds = [i for i, seg in enumerate(pending) if seg[5] and i > 0]
+        bounds = [i for i, seg in enumerate(pending) if seg[3] and i > 0]
         out = bytearray()
         lo_seg, lo = 0, 0
         for hi_seg in [*bounds, len(pending)]:
             hi = lo + sum(seg[0].size for seg in pending[lo_seg:hi_seg])
-            first_is_start = pending[lo_seg][5]
+            first_is_start = pending[lo_seg][3]
             self.revolutions_started += int(first_is_start)
             out += rplidar.encode_scan_nodes(
                 angles[lo:hi], ranges[lo:hi], quality[lo:hi], first_is_start=first_is_start
@@ -376,6 +401,7 @@ class LidarEmulator:
         self._rev_angles_rad: FloatArray = (
             offset_rad + np.arange(self._rev_beams, dtype=np.float64) * step_rad
         )
+        self._rev_angles_ccw: FloatArray = -self._rev_angles_rad  # as the world casts them
 
     def _next_revolution(self, beams_in_rev: int) -> None:
         """The rotor passes 0°: the next revolution starts, at a (possibly) new speed."""
@@ -390,15 +416,15 @@ class LidarEmulator:
         jitter = self.params.rotation_jitter_fraction
         speed = 1.0
         if jitter > 0.0:
+            self._draw_noise()  # the held beams' draws came first
             speed += float(np.clip(self._rng.normal(0.0, jitter), -3 * jitter, 3 * jitter))
         return 2.0 * math.pi / self.params.beams_per_revolution * speed
 
-    def _sample_ranges(
-        self, angles_cw_rad: FloatArray
-    ) -> tuple[LidarShot, FloatArray, npt.NDArray[np.bool_] | None]:
-        """The beams captured now (cast now or when sent: ``world.capture_lidar``), their
-        range noise (m) and, with dropouts on, which returns survive them; the generator
-        draws happen here, at the beam's step."""
+    def _sample_ranges(self, angles_cw_rad: FloatArray, angles_ccw_rad: FloatArray) -> LidarShot:
+        """The beams captured now (cast now or when sent: ``world.capture_lidar``; the same
+        angles clockwise and counter-clockwise), held for the next chunk; their range noise
+        is drawn with the chunk's (see :meth:`_draw_noise`), and with dropouts on, the
+        noise and which returns survive them are drawn here, at the beams' step."""
         p = self.params
         hint = bins = None
         if self._world.uses_range_hints:
@@ -407,14 +433,27 @@ class LidarEmulator:
             n = p.beams_per_revolution
             bins = np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
             hint = self._range_memory_m[bins]
-        shot = self._world.capture_lidar(-angles_cw_rad, p.range_max_m, range_hint_m=hint)
+        shot = self._world.capture_lidar(angles_ccw_rad, p.range_max_m, range_hint_m=hint)
         if bins is not None and shot.ranges is not None:
             self._range_memory_m[bins] = shot.ranges
-        noise = self._rng.normal(0.0, p.range_noise_std_m, size=angles_cw_rad.shape)
-        kept = None
+        self._undrawn += angles_cw_rad.size
         if p.dropout_probability > 0.0:
-            kept = self._rng.random(angles_cw_rad.shape) >= p.dropout_probability
-        return shot, noise, kept
+            self._draw_noise()
+            self._kept.append(self._rng.random(angles_cw_rad.shape) >= p.dropout_probability)
+        return shot
+
+    def _draw_noise(self) -> None:
+        """Draw the range noise of the held beams that have none yet, in one call.
+
+        The generator's normal draws are sequential, so one call for n + m beams gives the
+        numbers of a call for n then one for m: drawing a chunk's noise when it is sent, or
+        before the generator draws anything else, gives every beam the number it got when
+        each step drew its own (the same bytes, at a fraction of the calls)."""
+        if self._undrawn:
+            self._noise.append(
+                self._rng.normal(0.0, self.params.range_noise_std_m, size=self._undrawn)
+            )
+            self._undrawn = 0
 
     def _finish_ranges(
         self, true_m: FloatArray, noisy: FloatArray, kept: npt.NDArray[np.bool_] | None

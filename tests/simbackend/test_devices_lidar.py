@@ -130,14 +130,17 @@ def test_scan_is_clockwise_full_revolutions_at_the_rotation_rate(lidar: LidarEmu
     np.testing.assert_allclose(gaps, 0.1, atol=1.0 / 240 + 1e-9)
 
 
-def test_chunked_writes_deliver_the_same_bytes_and_revolution_times() -> None:
+@pytest.mark.parametrize("dropout", [0.0, 0.1])
+def test_chunked_writes_deliver_the_same_bytes_and_revolution_times(dropout: float) -> None:
     """Holding nodes for a chunk changes how often the pty is written, not what the host
-    reads nor when it reads a revolution complete."""
+    reads nor when it reads a revolution complete: a chunk's range noise, drawn in one go,
+    is what each step would have drawn, with the revolutions' speed jitter and dropouts
+    drawn from the same generator in between."""
 
     def run(hold_s: float) -> tuple[bytes, list[float], int]:
         emu = LidarEmulator(
             FakeLidarWorld(ramp),
-            LidarEmuParams(max_write_hold_s=hold_s),
+            LidarEmuParams(max_write_hold_s=hold_s, dropout_probability=dropout),
             rng=np.random.default_rng(3),
         )
 
@@ -174,6 +177,39 @@ def test_chunked_writes_deliver_the_same_bytes_and_revolution_times() -> None:
     assert chunked[1] == per_step[1]
     assert per_step[2] >= 0.4 * 240  # a write per step
     assert chunked[2] <= per_step[2] / 4
+
+
+def test_held_noise_is_drawn_before_a_revolutions_speed_at_irregular_steps() -> None:
+    """With steps of irregular length the device cannot always write the held nodes the step
+    before a revolution starts, so the new revolution's speed may be drawn with noise still
+    held: the held noise is drawn first, and the bytes equal those of per-step writes."""
+    intervals = np.random.default_rng(5).choice([0.5, 1.0, 2.5], size=400) * DT_S
+
+    def run(hold_s: float) -> bytes:
+        emu = LidarEmulator(
+            FakeLidarWorld(ramp),
+            LidarEmuParams(max_write_hold_s=hold_s),
+            rng=np.random.default_rng(3),
+        )
+        host = serial.Serial(emu.port, 256000, timeout=0)
+        try:
+            host.write(rplidar.encode_request(rplidar.Command.SCAN))
+            data = bytearray()
+            now = 0.0
+            for dt in intervals:
+                now += float(dt)
+                emu.on_step(now)
+                data += host.read(65536)
+            return bytes(data)
+        finally:
+            host.close()
+            emu.close()
+
+    per_step, chunked = run(0.0), run(LidarEmuParams().max_write_hold_s)
+    # (the chunked stream ends with up to a hold's nodes unwritten)
+    common = min(len(per_step), len(chunked))
+    assert common > 10_000
+    assert per_step[:common] == chunked[:common]
 
 
 def test_rotation_jitter_varies_the_beams_per_revolution() -> None:

@@ -17,6 +17,7 @@ import itertools
 import math
 import os
 import tomllib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -155,20 +156,40 @@ class TargetSpec(_Frozen):
     mode: Literal["stop", "loop", "pingpong"] = "stop"
     start_delay_s: float = Field(default=0.0, ge=0.0)
 
-    def position_at(self, t_s: float) -> Point2:
-        """The target centre (m, world) at simulated time ``t_s`` (s since the start)."""
+    def route(self) -> TargetRoute:
+        """The route worked out (legs and their lengths), for many :meth:`position_at` calls."""
         pts = list(self.waypoints)
         if self.mode == "loop" and len(pts) > 1:
             pts.append(pts[0])
         elif self.mode == "pingpong" and len(pts) > 1:
             pts = pts + pts[-2::-1]
         seg = [math.dist(a, b) for a, b in itertools.pairwise(pts)]
-        total = sum(seg)
-        s = max(t_s - self.start_delay_s, 0.0) * self.speed_mps
+        return TargetRoute(tuple(pts), tuple(seg), sum(seg), self)
+
+    def position_at(self, t_s: float) -> Point2:
+        """The target centre (m, world) at simulated time ``t_s`` (s since the start)."""
+        return self.route().position_at(t_s)
+
+
+@dataclass(frozen=True, slots=True)
+class TargetRoute:
+    """A target's route, from :meth:`TargetSpec.route`: the points in the order it passes
+    them (the first again for a loop, the way back for a ping-pong), each leg's length and
+    the total, m. The world asks for the target's position every physics step."""
+
+    points: tuple[Point2, ...]
+    legs_m: tuple[float, ...]
+    total_m: float
+    spec: TargetSpec
+
+    def position_at(self, t_s: float) -> Point2:
+        """The target centre (m, world) at simulated time ``t_s`` (s since the start)."""
+        pts, spec, total = self.points, self.spec, self.total_m
+        s = max(t_s - spec.start_delay_s, 0.0) * spec.speed_mps
         if total <= 0.0 or not math.isfinite(s):
             return pts[0]
-        s = min(s, total) if self.mode == "stop" else math.fmod(s, total)
-        for (a, b), length in zip(itertools.pairwise(pts), seg, strict=True):
+        s = min(s, total) if spec.mode == "stop" else math.fmod(s, total)
+        for (a, b), length in zip(itertools.pairwise(pts), self.legs_m, strict=True):
             if s <= length and length > 0.0:
                 f = s / length
                 return (a[0] + f * (b[0] - a[0]), a[1] + f * (b[1] - a[1]))

@@ -137,6 +137,7 @@ class SimWorld:
             physicsClientId=c,
         )
         self._target_xy: tuple[float, float] | None = None  # where the target is now, m
+        self._target_route = scene.target.route() if scene.target is not None else None
         self._floor_id = self._build_floor()
         self._obstacle_ids = frozenset(self._build_walls() + self._build_obstacles())
         self._target_id = self._build_target()
@@ -278,11 +279,14 @@ class SimWorld:
         """Advance the physics by one step of ``dt_s`` (the target moves first)."""
         self._check_open()
         c = self._client
-        spec = self.scene.target
-        if spec is not None and self._target_id is not None:
-            x, y = spec.position_at((self._steps + 1) * self.dt_s)
+        route = self._target_route
+        if route is not None and self._target_id is not None:
+            x, y = route.position_at((self._steps + 1) * self.dt_s)
             pb.resetBasePositionAndOrientation(
-                self._target_id, [x, y, spec.height / 2.0], [0.0, 0.0, 0.0, 1.0], physicsClientId=c
+                self._target_id,
+                [x, y, route.spec.height / 2.0],
+                [0.0, 0.0, 0.0, 1.0],
+                physicsClientId=c,
             )
             self._target_xy = (x, y)
         pb.stepSimulation(physicsClientId=c)

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
+import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from onboard.control.steering import PdSteering, SteeringParams
@@ -226,21 +227,19 @@ def _solve_sym3(
     return x0, x1, x2
 
 
-def _clusters(
+def _cluster_starts(
     xy: FloatArray, ranges: FloatArray, gap_m: float, step_rad: float
-) -> list[FloatArray]:
-    """Split consecutive points where neighbours are farther apart than the gap."""
-    if xy.shape[0] == 0:
-        return []
+) -> tuple[npt.NDArray[np.intp], bool]:
+    """Where each cluster of consecutive points begins (the first at 0; neighbours farther
+    apart than the gap split them), and whether the last joins the first across the scan's
+    wrap-around. ``xy`` holds at least one point."""
     jump = np.hypot(*np.diff(xy, axis=0).T)
     allowed = gap_m + 2.0 * ranges[1:] * step_rad  # a beam spacing's worth of margin
-    cuts = np.flatnonzero(jump > allowed) + 1
-    groups = np.split(xy, cuts)
-    # the scan wraps around: join the last and first groups if they touch
-    if len(groups) > 1 and float(np.hypot(*(xy[0] - xy[-1]))) <= gap_m + 2.0 * ranges[0] * step_rad:
-        groups[0] = np.vstack([groups[-1], groups[0]])
-        groups.pop()
-    return groups
+    starts = np.concatenate([[0], np.flatnonzero(jump > allowed) + 1])
+    wraps = (
+        starts.size > 1 and float(np.hypot(*(xy[0] - xy[-1]))) <= gap_m + 2.0 * ranges[0] * step_rad
+    )
+    return starts, wraps
 
 
 def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetection]:
@@ -254,18 +253,29 @@ def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetectio
     xy = np.column_stack([rng * np.cos(ang), rng * np.sin(ang)])
     steps = np.diff(np.mod(ang, 2.0 * math.pi))
     step_rad = float(np.median(steps)) if steps.size else 0.0
+    # The clusters, their sizes and extents, found for all at once.
+    starts, wraps = _cluster_starts(xy, rng, params.cluster_gap_m, step_rad)
+    ends = np.append(starts[1:], xy.shape[0])
+    counts = ends - starts
+    lo = np.minimum.reduceat(xy, starts, axis=0)
+    hi = np.maximum.reduceat(xy, starts, axis=0)
+    if wraps:  # the last cluster is the first one's beginning
+        counts[0] += counts[-1]
+        lo[0] = np.minimum(lo[0], lo[-1])
+        hi[0] = np.maximum(hi[0], hi[-1])
+        counts, lo, hi = counts[:-1], lo[:-1], hi[:-1]
+    # A circle that passes the tests (r <= max_radius_m, RMS residual <= max_residual_m)
+    # holds every point within r + sqrt(n) * RMS of its centre (no residual exceeds sqrt(n)
+    # times the RMS), so a cluster wider than that on either axis (a wall, mostly) cannot
+    # pass: only the others are fitted, the same answer at a fraction of the cost.
+    span = (hi - lo).max(axis=1)
+    widest = 2.0 * (params.max_radius_m + np.sqrt(counts) * params.max_residual_m) + 1e-9
     found: list[TargetDetection] = []
-    for group in _clusters(xy, rng, params.cluster_gap_m, step_rad):
-        n = group.shape[0]
-        if n < params.min_points:
-            continue
-        # A circle that passes the tests (r <= max_radius_m, RMS residual <= max_residual_m)
-        # holds every point within r + sqrt(n) * RMS of its centre (no residual exceeds
-        # sqrt(n) times the RMS), so a cluster wider than that on either axis (a wall, mostly)
-        # cannot pass: skip the fit, the same answer at a fraction of the cost.
-        span = float(np.max(group.max(axis=0) - group.min(axis=0)))
-        if span > 2.0 * (params.max_radius_m + math.sqrt(n) * params.max_residual_m) + 1e-9:
-            continue
+    for g in np.flatnonzero((counts >= params.min_points) & (span <= widest)).tolist():
+        if g == 0 and wraps:
+            group = np.vstack([xy[starts[-1] :], xy[: ends[0]]])
+        else:
+            group = xy[starts[g] : ends[g]]
         fit = fit_circle(group)
         if fit is None:
             continue

@@ -293,18 +293,37 @@ def test_clusters_too_wide_for_any_accepted_circle_are_not_fitted(monkeypatch) -
     assert len(fitted) == 1  # the target's arc; not the wall's long cluster
 
 
+def _clusters_one_by_one(
+    xy: np.ndarray, ranges: np.ndarray, gap_m: float, step_rad: float
+) -> list[np.ndarray]:
+    """The reference clustering: split consecutive points where neighbours are farther apart
+    than the gap (a beam spacing's worth of margin), then join the last cluster to the first
+    (before it) where the scan's wrap-around does not split them."""
+    jump = np.hypot(*np.diff(xy, axis=0).T)
+    cuts = np.flatnonzero(jump > gap_m + 2.0 * ranges[1:] * step_rad) + 1
+    groups = np.split(xy, cuts)
+    if len(groups) > 1 and float(np.hypot(*(xy[0] - xy[-1]))) <= gap_m + 2.0 * ranges[0] * step_rad:
+        groups[0] = np.vstack([groups[-1], groups[0]])
+        groups.pop()
+    return groups
+
+
 def test_the_width_test_drops_no_detection() -> None:
     """Against fitting every cluster (the same acceptance tests), on noisy random scans."""
     from onboard.control import target
 
     params = TargetParams()
     rng = np.random.default_rng(3)
+    # first a target across the scan's wrap-around (its arc is the last and first beams,
+    # one cluster), with the wall behind the LiDAR; then random scans
+    scenes = [([(1.0, 0.0, 0.1), (-0.5, 1.5, 0.2)], -2.0)]
     for _ in range(40):
         circles = [
             (rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), rng.uniform(0.02, 0.6))
             for _ in range(int(rng.integers(1, 5)))
         ]
-        wall = float(rng.uniform(1.0, 4.0) * rng.choice([-1.0, 1.0]))
+        scenes.append((circles, float(rng.uniform(1.0, 4.0) * rng.choice([-1.0, 1.0]))))
+    for k, (circles, wall) in enumerate(scenes):
         ranges = _cast(circles, walls_x=wall) + rng.normal(0.0, 0.004, BEAMS.shape)
         scan = _scan(0.0, ranges)
         got = [(d.x_m, d.y_m, d.radius_m) for d in target.detect_targets(scan, params)]
@@ -315,7 +334,7 @@ def test_the_width_test_drops_no_detection() -> None:
         xy = np.column_stack([rr * np.cos(ang), rr * np.sin(ang)])
         step = float(np.median(np.diff(np.mod(ang, 2.0 * math.pi))))
         want = []
-        for group in target._clusters(xy, rr, params.cluster_gap_m, step):
+        for group in _clusters_one_by_one(xy, rr, params.cluster_gap_m, step):
             fit = fit_circle(group) if group.shape[0] >= params.min_points else None
             if fit is None:
                 continue
@@ -325,3 +344,5 @@ def test_the_width_test_drops_no_detection() -> None:
             if accepted and math.hypot(cx, cy) > float(np.hypot(*group.T).mean()):
                 want.append((cx, cy, r))
         assert got == want
+        if k == 0:  # the wrap-around target, found whole
+            assert any(abs(x - 1.0) < 0.02 and abs(y) < 0.02 for x, y, _ in got)

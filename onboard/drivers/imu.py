@@ -10,9 +10,12 @@ Public API::
 
 One ``ImuSample`` per 0x53 angles frame, stamped with the loop time at which its bytes were
 read, carrying the latest 0x52 angular rate and 0x51 acceleration seen before it (the device
-sends 0x51, 0x52, 0x53 in that order each cycle). Units: radians, rad/s, m/s². The sensor is
-mounted with its axes along the head's (x forward, y left, z up), so its frame is the
-``ImuSample`` body frame as is.
+sends 0x51, 0x52, 0x53 in that order each cycle). The port's bytes are decoded as they arrive,
+in the event loop's read callback (``open_callback_port``): at 200 samples a second a reader
+task would be woken, and a read timeout armed and cancelled, for every sample. A watch task
+wakes only at the deadlines below (one timer each, moved on by the samples). Units: radians,
+rad/s, m/s². The sensor is mounted with its axes along the head's (x forward, y left, z up), so
+its frame is the ``ImuSample`` body frame as is.
 
 Health: RUNNING while samples arrive; STALLED when no byte arrived for ``stale_after_s``;
 DEVICE_ERROR when bytes arrive but none forms a sample for ``stale_after_s`` (garbage: wrong
@@ -38,7 +41,7 @@ from onboard.drivers.health import (
     run_sessions,
 )
 from onboard.drivers.mailbox import Mailbox
-from onboard.drivers.serialport import PortGone, SerialPort, close_port, open_port
+from onboard.drivers.serialport import CallbackPort, PortGone, close_port, open_callback_port
 from protocol import imu as wit
 
 
@@ -83,6 +86,13 @@ class WitImuDriver:
         self._accel: tuple[float, float, float] | None = None
         self._sample_count = 0
         self._reported_garbage = 0
+        # The stream of the current session (see _session): the last sample's loop time, bytes
+        # since it, whether the silence has lasted long enough to reopen, and the future the
+        # watch waits on (resolved by its timer, by the port's loss or by a due reopen).
+        self._last_sample_s = 0.0
+        self._bytes_since_sample = 0
+        self._restart_due = False
+        self._wake: asyncio.Future[None]
 
     @property
     def samples(self) -> Mailbox[ImuSample]:
@@ -116,53 +126,96 @@ class WitImuDriver:
     async def _session(self, loop: asyncio.AbstractEventLoop) -> None:
         p = self.params
         self._health.set_state(DeviceState.STARTING, loop.time())
-        port: SerialPort | None = None
+        port: CallbackPort | None = None
+        self._last_sample_s = loop.time()
+        self._bytes_since_sample = 0
+        self._restart_due = False
+        self._wake = loop.create_future()
         try:
-            port = await open_port(p.port, p.baudrate, p.open_timeout_s)
+            port = await open_callback_port(
+                p.port, p.baudrate, p.open_timeout_s, lambda data: self._on_data(loop, data)
+            )
             self._health.rate.reset()
-            await self._stream(loop, port)
+            await self._watch(loop, port)
         finally:
             await close_port(port, p.close_timeout_s)
 
-    async def _stream(self, loop: asyncio.AbstractEventLoop, port: SerialPort) -> None:
+    def _on_data(self, loop: asyncio.AbstractEventLoop, data: bytes) -> None:
+        """Bytes from the port, as they arrive (the port's callback: no task is woken)."""
+        now = loop.time()
+        self._bytes_since_sample += len(data)
+        got_sample = False
+        for frame in self._decoder.feed(data):
+            got_sample |= self._handle(frame, now)
+        self._note_garbage(now)
+        if got_sample:
+            self._last_sample_s = now
+            self._bytes_since_sample = 0
+            self._health.set_state(DeviceState.RUNNING, now)
+            self._backoff.reset()
+        elif self._check_silence(now):
+            self._restart_due = True
+            self._wake_up()
+
+    async def _watch(self, loop: asyncio.AbstractEventLoop, port: CallbackPort) -> None:
+        """Wake when the stream would go stale, then when it would be time to reopen (one
+        timer per deadline: a sample only moves the deadline on), until the port goes."""
+
+        def on_lost(_: asyncio.Future[BaseException]) -> None:
+            self._wake_up()
+
+        port.lost.add_done_callback(on_lost)
+        try:
+            await self._watch_deadlines(loop, port)
+        finally:
+            port.lost.remove_done_callback(on_lost)
+
+    async def _watch_deadlines(self, loop: asyncio.AbstractEventLoop, port: CallbackPort) -> None:
         p = self.params
-        last_sample_s = loop.time()
-        bytes_since_sample = 0
         while True:
-            stale_at = last_sample_s + p.stale_after_s
-            reopen_at = last_sample_s + p.reopen_after_s
-            # Wake up when the stream goes stale, then again when it is time to reopen.
-            now = loop.time()
-            wait_s = (stale_at if now < stale_at - TIME_EPS_S else reopen_at) - now
-            data = await port.read_some(wait_s)
-            now = loop.time()
-            got_sample = False
-            if data:
-                bytes_since_sample += len(data)
-                for frame in self._decoder.feed(data):
-                    got_sample |= self._handle(frame, now)
-            self._note_garbage(now)
-            if got_sample:
-                last_sample_s = now
-                bytes_since_sample = 0
-                self._health.set_state(DeviceState.RUNNING, now)
-                self._backoff.reset()
-                continue
-            silent_s = now - last_sample_s
-            if now >= stale_at - TIME_EPS_S:
-                if bytes_since_sample > 0:
-                    self._health.set_state(
-                        DeviceState.DEVICE_ERROR,
-                        now,
-                        f"{bytes_since_sample} bytes but no valid sample for {silent_s:.3f} s "
-                        "(garbage: wrong baud rate or a damaged line?)",
-                    )
-                else:
-                    self._health.set_state(
-                        DeviceState.STALLED, now, f"no data for {silent_s:.3f} s"
-                    )
-            if now >= reopen_at - TIME_EPS_S:
+            if self._restart_due:
                 raise _Restart
+            if port.lost.done():
+                raise port.lost.result()
+            stale_at = self._last_sample_s + p.stale_after_s
+            if loop.time() < stale_at - TIME_EPS_S:
+                wake_at = stale_at
+            else:
+                wake_at = self._last_sample_s + p.reopen_after_s
+            timer = loop.call_at(wake_at, self._wake_up)
+            try:
+                await self._wake
+            finally:
+                timer.cancel()
+            self._wake = loop.create_future()
+            now = loop.time()
+            if port.lost.done() or self._restart_due:
+                continue
+            if now < self._last_sample_s + p.stale_after_s - TIME_EPS_S:
+                continue  # a sample came meanwhile: the deadline moved on
+            if self._check_silence(now):
+                raise _Restart
+
+    def _wake_up(self) -> None:
+        if not self._wake.done():
+            self._wake.set_result(None)
+
+    def _check_silence(self, now: float) -> bool:
+        """Mark the stream stale once ``stale_after_s`` has passed without a sample (garbage
+        or silence); True once ``reopen_after_s`` has."""
+        p = self.params
+        silent_s = now - self._last_sample_s
+        if now >= self._last_sample_s + p.stale_after_s - TIME_EPS_S:
+            if self._bytes_since_sample > 0:
+                self._health.set_state(
+                    DeviceState.DEVICE_ERROR,
+                    now,
+                    f"{self._bytes_since_sample} bytes but no valid sample for {silent_s:.3f} s "
+                    "(garbage: wrong baud rate or a damaged line?)",
+                )
+            else:
+                self._health.set_state(DeviceState.STALLED, now, f"no data for {silent_s:.3f} s")
+        return now >= self._last_sample_s + p.reopen_after_s - TIME_EPS_S
 
     def _handle(self, frame: wit.ImuFrame, now_s: float) -> bool:
         """Take one decoded frame; True if it completed a sample."""

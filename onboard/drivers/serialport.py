@@ -5,12 +5,19 @@ Shared by the LiDAR and IMU drivers. ``open_port`` wraps
 ``read_some`` turns the ways a vanished port shows itself (``SerialException``, ``OSError``,
 end of file) into one ``PortGone`` error; ``close_port`` never raises and never waits longer
 than its timeout. All times are seconds on the event loop's clock.
+
+``open_callback_port`` opens a port whose bytes go to a callback as they arrive, in the event
+loop's read callback, for a stream of many small chunks (the IMU's 200 a second): a reader
+task would be woken, and a read timeout armed and cancelled, for every chunk. Its ``lost``
+future holds the ``PortGone`` that ended it (or the callback's own exception).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+from collections.abc import Awaitable, Callable
+from typing import TypeVar
 
 import serial
 import serial_asyncio_fast
@@ -18,6 +25,8 @@ import serial_asyncio_fast
 from onboard.errors import DeviceError
 
 READ_CHUNK_BYTES = 4096
+
+T = TypeVar("T")
 
 
 class PortGone(DeviceError):
@@ -65,27 +74,108 @@ class SerialPort:
             return count
         return 0
 
+    def close(self) -> None:
+        self.writer.close()
 
-async def open_port(port: str, baudrate: int, timeout_s: float) -> SerialPort:
-    """Open ``port`` at ``baudrate`` within ``timeout_s`` seconds; ``PortGone`` if impossible."""
+    async def wait_closed(self) -> None:
+        await self.writer.wait_closed()
+
+
+class _CallbackProtocol(asyncio.Protocol):
+    """Hands every chunk received to ``on_data``; ends ``lost`` with what ended the port."""
+
+    def __init__(
+        self, on_data: Callable[[bytes], None], lost: asyncio.Future[BaseException]
+    ) -> None:
+        self._on_data = on_data
+        self.lost = lost
+        self.transport: asyncio.BaseTransport | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport
+
+    def data_received(self, data: bytes) -> None:
+        if self.lost.done():
+            return
+        try:
+            self._on_data(data)
+        except Exception as exc:  # the session ends with it, as a reader task's would
+            self._end(exc)
+            if self.transport is not None:
+                self.transport.close()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if exc is None:
+            self._end(PortGone("serial port reached end of file (device gone)"))
+        else:
+            self._end(PortGone(f"read failed: {exc}"))
+
+    def _end(self, exc: BaseException) -> None:
+        if not self.lost.done():
+            self.lost.set_result(exc)
+
+
+class CallbackPort:
+    """An open serial port whose received bytes go to a callback (``open_callback_port``)."""
+
+    def __init__(self, transport: asyncio.BaseTransport, protocol: _CallbackProtocol) -> None:
+        self.transport = transport
+        self._protocol = protocol
+
+    @property
+    def lost(self) -> asyncio.Future[BaseException]:
+        """Done once the port has gone: its result is the ``PortGone`` (or the callback's
+        exception) to end the session with."""
+        return self._protocol.lost
+
+    def close(self) -> None:
+        self.transport.close()
+
+    async def wait_closed(self) -> None:
+        await self._protocol.lost
+
+
+async def _opening(port: str, timeout_s: float, connect: Awaitable[T]) -> T:
     try:
         async with asyncio.timeout(timeout_s):
-            reader, writer = await serial_asyncio_fast.open_serial_connection(
-                url=port, baudrate=baudrate
-            )
+            return await connect
     except TimeoutError as exc:
         raise PortGone(f"opening {port} timed out after {timeout_s} s") from exc
     except (serial.SerialException, OSError, ValueError) as exc:
         raise PortGone(f"cannot open {port}: {exc}") from exc
+
+
+async def open_port(port: str, baudrate: int, timeout_s: float) -> SerialPort:
+    """Open ``port`` at ``baudrate`` within ``timeout_s`` seconds; ``PortGone`` if impossible."""
+    reader, writer = await _opening(
+        port, timeout_s, serial_asyncio_fast.open_serial_connection(url=port, baudrate=baudrate)
+    )
     return SerialPort(reader, writer)
 
 
-async def close_port(port: SerialPort | None, timeout_s: float) -> None:
+async def open_callback_port(
+    port: str, baudrate: int, timeout_s: float, on_data: Callable[[bytes], None]
+) -> CallbackPort:
+    """Open ``port`` as :func:`open_port` does; every chunk of bytes received then goes to
+    ``on_data`` as it arrives (an exception from it ends the port: see ``CallbackPort.lost``)."""
+    loop = asyncio.get_running_loop()
+    protocol = _CallbackProtocol(on_data, loop.create_future())
+    transport, _ = await _opening(
+        port,
+        timeout_s,
+        serial_asyncio_fast.create_serial_connection(
+            loop, lambda: protocol, port, baudrate=baudrate
+        ),
+    )
+    return CallbackPort(transport, protocol)
+
+
+async def close_port(port: SerialPort | CallbackPort | None, timeout_s: float) -> None:
     """Close ``port`` (``None`` allowed), waiting at most ``timeout_s``; never raises."""
     if port is None:
         return
     with contextlib.suppress(Exception):
-        port.writer.close()
+        port.close()
     with contextlib.suppress(Exception):
         async with asyncio.timeout(timeout_s):
-            await port.writer.wait_closed()
+            await port.wait_closed()

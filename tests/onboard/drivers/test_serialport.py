@@ -1,0 +1,78 @@
+"""The callback serial port (onboard.drivers.serialport.open_callback_port) on a pty."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from onboard.drivers.serialport import PortGone, close_port, open_callback_port
+from simbackend import simloop
+from tests.onboard.drivers.ptydev import PtyDevice
+
+
+def _run(tmp_path: Path, body: Callable[[PtyDevice], Coroutine[Any, Any, None]]) -> None:
+    dev = PtyDevice(tmp_path / "dev")
+    try:
+        simloop.run(body(dev))
+    finally:
+        dev.close()
+
+
+def test_bytes_reach_the_callback_in_order_and_close_ends_the_port(tmp_path: Path) -> None:
+    async def body(dev: PtyDevice) -> None:
+        got = bytearray()
+        port = await open_callback_port(dev.port, 115200, 1.0, got.extend)
+        for k in range(5):
+            dev.write(bytes([k]) * 100)
+            await asyncio.sleep(0.01)
+        assert bytes(got) == b"".join(bytes([k]) * 100 for k in range(5))
+        assert not port.lost.done()
+        await close_port(port, 0.5)
+        assert port.lost.done()  # a result (nobody need retrieve an exception)
+
+    _run(tmp_path, body)
+
+
+def test_unplug_ends_the_port_with_port_gone(tmp_path: Path) -> None:
+    async def body(dev: PtyDevice) -> None:
+        port = await open_callback_port(dev.port, 115200, 1.0, lambda data: None)
+        dev.write(b"x")
+        await asyncio.sleep(0.01)
+        dev.unplug()
+        ended = await asyncio.wait_for(asyncio.shield(port.lost), 1.0)
+        assert isinstance(ended, PortGone)
+        await close_port(port, 0.5)
+
+    _run(tmp_path, body)
+
+
+def test_an_exception_in_the_callback_ends_the_port_with_it(tmp_path: Path) -> None:
+    async def body(dev: PtyDevice) -> None:
+        calls: list[bytes] = []
+
+        def on_data(data: bytes) -> None:
+            calls.append(data)
+            raise ValueError("bad frame handler")
+
+        port = await open_callback_port(dev.port, 115200, 1.0, on_data)
+        dev.write(b"abc")
+        ended = await asyncio.wait_for(asyncio.shield(port.lost), 1.0)
+        assert isinstance(ended, ValueError) and "bad frame handler" in str(ended)
+        dev.write(b"more")
+        await asyncio.sleep(0.05)
+        assert len(calls) == 1  # nothing more is handed on once the port has ended
+        await close_port(port, 0.5)
+
+    _run(tmp_path, body)
+
+
+def test_opening_a_missing_port_is_port_gone(tmp_path: Path) -> None:
+    async def body() -> None:
+        with pytest.raises(PortGone, match="cannot open"):
+            await open_callback_port(str(tmp_path / "nothing"), 115200, 1.0, lambda data: None)
+
+    simloop.run(body())

@@ -7,7 +7,8 @@ eq. 5) in a shipped scene and prints, side by side, in the same run:
   plain Python loop (no devices, no event loop, no bytes);
 - ``SimRig`` on a ``SimEventLoop`` with host-side readers as the drivers have them: the LiDAR
   scanning (1600 beams, 10 Hz) read through serial_asyncio_fast and decoded with
-  ``protocol.rplidar``, the IMU's 200 Hz frames decoded with ``protocol.imu``, and the gait
+  ``protocol.rplidar``, the IMU's 200 Hz frames decoded with ``protocol.imu`` as they arrive
+  (a protocol's ``data_received``, as the driver reads them), and the gait
   sent to the FPGA at 50 Hz through pyusb on a single-thread executor (each JointTargets
   answered by a JointState);
 
@@ -99,23 +100,30 @@ def _rig(
                     isinstance(e, rplidar.Revolution) for e in decoder.feed(data)
                 )
 
-        async def imu_reader() -> None:
-            reader, _ = await serial_asyncio_fast.open_serial_connection(
-                url=rig.imu_port, baudrate=115200
-            )
-            decoder = wit.FrameDecoder()
-            while True:
-                counts["imu_frames"] += len(decoder.feed(await reader.read(4096)))
+        class ImuReader(asyncio.Protocol):
+            """Decodes each chunk as it arrives, as onboard's WitImuDriver does (its port's
+            bytes go to a callback: no reader task is woken per sample)."""
+
+            def __init__(self) -> None:
+                self.decoder = wit.FrameDecoder()
+
+            def data_received(self, data: bytes) -> None:
+                counts["imu_frames"] += len(self.decoder.feed(data))
+
+        decoder = proto.FrameDecoder()
 
         def exchange(dev: usb.core.Device, frame: proto.Frame) -> int:
+            """Send ``frame`` and read until its answer is decoded, as onboard's FpgaDriver
+            does (512-byte reads; it gives up after 4 empty ones); 1 if answered."""
             dev.write(proto.ENDPOINT_OUT, proto.encode(frame), timeout=100)
-            states = 0
-            while True:
+            for _ in range(4):
                 try:
-                    dev.read(proto.ENDPOINT_IN, 64, timeout=100)
-                    states += 1
+                    chunk = dev.read(proto.ENDPOINT_IN, 512, timeout=100)
                 except usb.core.USBTimeoutError:
-                    return states
+                    continue
+                if any(f.sequence == frame.sequence for f in decoder.feed(bytes(chunk))):
+                    return 1
+            return 0
 
         async def main() -> float:
             loop = asyncio.get_running_loop()
@@ -123,7 +131,10 @@ def _rig(
             dev = usb.core.find(idVendor=vid, idProduct=pid, backend=rig.usb_backend)
             dev.set_configuration()
             await loop.run_in_executor(pool, exchange, dev, proto.ClearFault(1))
-            tasks = [asyncio.create_task(lidar_reader()), asyncio.create_task(imu_reader())]
+            tasks = [asyncio.create_task(lidar_reader())]
+            imu, _ = await serial_asyncio_fast.create_serial_connection(
+                loop, ImuReader, rig.imu_port, baudrate=115200
+            )
             start, cpu0 = time.perf_counter(), time.process_time()
             for k in range(1, round(seconds * 50) + 1):
                 await asyncio.sleep(k * 0.02 - loop.time())
@@ -133,6 +144,7 @@ def _rig(
             counts["cpu_us"] = round((time.process_time() - cpu0) * 1e6)
             for task in tasks:
                 task.cancel()
+            imu.close()
             return seconds / wall
 
         try:

@@ -242,8 +242,12 @@ def _cluster_starts(
     return starts, wraps
 
 
-def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetection]:
-    """Every round target candidate in ``scan`` that passes the radius and residual tests."""
+def detect_targets(
+    scan: LaserScan, params: TargetParams, within: tuple[float, float, float] | None = None
+) -> list[TargetDetection]:
+    """Every round target candidate in ``scan`` that passes the radius and residual tests;
+    with ``within = (x, y, r)`` (m, the scan's frame) only those whose centre lies within
+    ``r`` of (x, y)."""
     valid = scan.valid_mask() & (np.nan_to_num(scan.ranges_m, nan=np.inf) <= params.max_range_m)
     if np.count_nonzero(valid) < params.min_points:
         return []
@@ -268,10 +272,19 @@ def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetectio
     # holds every point within r + sqrt(n) * RMS of its centre (no residual exceeds sqrt(n)
     # times the RMS), so a cluster wider than that on either axis (a wall, mostly) cannot
     # pass: only the others are fitted, the same answer at a fraction of the cost.
-    span = (hi - lo).max(axis=1)
-    widest = 2.0 * (params.max_radius_m + np.sqrt(counts) * params.max_residual_m) + 1e-9
+    reach = params.max_radius_m + np.sqrt(counts) * params.max_residual_m + 1e-9
+    fit_it = (counts >= params.min_points) & ((hi - lo).max(axis=1) <= 2.0 * reach)
+    if within is not None:
+        # For the same reason a cluster none of whose points lies within r + reach of
+        # (x, y) cannot hold an accepted centre within r of it: nor is it fitted.
+        x, y, r = within
+        gap = np.hypot(
+            np.maximum(np.maximum(lo[:, 0] - x, x - hi[:, 0]), 0.0),
+            np.maximum(np.maximum(lo[:, 1] - y, y - hi[:, 1]), 0.0),
+        )
+        fit_it &= gap <= r + reach
     found: list[TargetDetection] = []
-    for g in np.flatnonzero((counts >= params.min_points) & (span <= widest)).tolist():
+    for g in np.flatnonzero(fit_it).tolist():
         if g == 0 and wraps:
             group = np.vstack([xy[starts[-1] :], xy[: ends[0]]])
         else:
@@ -285,6 +298,8 @@ def detect_targets(scan: LaserScan, params: TargetParams) -> list[TargetDetectio
         # the visible arc faces the LiDAR: the centre is farther than the points
         if math.hypot(cx, cy) <= float(np.hypot(*group.T).mean()):
             continue
+        if within is not None and math.hypot(cx - within[0], cy - within[1]) > within[2]:
+            continue
         found.append(TargetDetection(scan.stamp_s, cx, cy, r, rms, int(group.shape[0])))
     return found
 
@@ -296,18 +311,15 @@ def detect_target(
     within the association gate, or None (the track is kept, never handed to another round
     object such as a pillar: the follower reports the target lost after its timeout); without
     one, the nearest candidate."""
-    found = detect_targets(scan, params)
-    if not found:
-        return None
     if previous is not None:
-        near = [
-            d
-            for d in found
-            if math.hypot(d.x_m - previous.x_m, d.y_m - previous.y_m) <= params.association_gate_m
-        ]
+        gate = (previous.x_m, previous.y_m, params.association_gate_m)
+        near = detect_targets(scan, params, gate)
         if not near:
             return None
         return min(near, key=lambda d: math.hypot(d.x_m - previous.x_m, d.y_m - previous.y_m))
+    found = detect_targets(scan, params)
+    if not found:
+        return None
     return min(found, key=lambda d: d.distance_m)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -346,3 +347,48 @@ def test_the_width_test_drops_no_detection() -> None:
         assert got == want
         if k == 0:  # the wrap-around target, found whole
             assert any(abs(x - 1.0) < 0.02 and abs(y) < 0.02 for x, y, _ in got)
+
+
+def test_candidates_within_a_gate_are_those_of_the_whole_scan_within_it() -> None:
+    """``within`` leaves unfitted only clusters that cannot hold a centre inside the gate:
+    on noisy random scans, with gates around true circles, random points and the origin, it
+    returns exactly the whole scan's candidates inside the gate."""
+    from onboard.control import target
+
+    params = TargetParams()
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        circles = [
+            (rng.uniform(-3.0, 3.0), rng.uniform(-3.0, 3.0), rng.uniform(0.02, 0.35))
+            for _ in range(int(rng.integers(1, 6)))
+        ]
+        ranges = _cast(circles, walls_x=float(rng.uniform(1.0, 4.0) * rng.choice([-1.0, 1.0])))
+        scan = _scan(0.0, ranges + rng.normal(0.0, 0.004, BEAMS.shape))
+        everything = target.detect_targets(scan, params)
+        centres = [(c[0], c[1]) for c in circles] + [tuple(rng.uniform(-3.0, 3.0, 2))]
+        for (x, y), gate in itertools.product([*centres, (0.0, 0.0)], (0.05, 0.3, 1.0)):
+            want = [d for d in everything if math.hypot(d.x_m - x, d.y_m - y) <= gate]
+            assert target.detect_targets(scan, params, (x, y, gate)) == want
+
+
+def test_a_tracked_target_fits_only_the_clusters_near_it(monkeypatch) -> None:
+    from onboard.control import target
+
+    fitted: list[int] = []
+    real = target.fit_circle
+
+    def counting(points: np.ndarray):
+        fitted.append(len(points))
+        return real(points)
+
+    params = TargetParams()
+    pillars = [(1.0, 0.3, 0.1), (-1.5, 1.0, 0.15), (0.5, -2.0, 0.1)]
+    scan = _scan(0.0, _cast(pillars, walls_x=3.0))
+    monkeypatch.setattr(target, "fit_circle", counting)
+    assert len(target.detect_targets(scan, params)) == 3
+    assert len(fitted) == 3
+    fitted.clear()
+    prev = target.TargetDetection(0.0, -1.45, 1.0, 0.15, 0.0, 20)
+    det = detect_target(scan, params, prev)
+    assert det is not None and (det.x_m, det.y_m) == pytest.approx((-1.5, 1.0), abs=0.01)
+    assert len(fitted) == 1  # the tracked pillar's arc alone

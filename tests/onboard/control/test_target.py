@@ -278,17 +278,23 @@ def test_the_track_is_not_handed_to_another_round_object() -> None:
     assert back.detection is not None and abs(back.detection.y_m) < 0.1
 
 
-def test_clusters_too_wide_for_any_accepted_circle_are_not_fitted(monkeypatch) -> None:
+@pytest.fixture
+def fitted(monkeypatch) -> list[int]:
+    """The size of every cluster ``onboard.control.target`` fits a circle to, in order."""
     from onboard.control import target
 
-    fitted: list[int] = []
+    sizes: list[int] = []
     real = target.fit_circle
 
     def counting(points: np.ndarray):
-        fitted.append(len(points))
+        sizes.append(len(points))
         return real(points)
 
     monkeypatch.setattr(target, "fit_circle", counting)
+    return sizes
+
+
+def test_clusters_too_wide_for_any_accepted_circle_are_not_fitted(fitted: list[int]) -> None:
     det = detect_target(_scan(0.0, _cast([(1.0, 0.3, 0.1)], walls_x=3.0)), TargetParams())
     assert det is not None and det.radius_m == pytest.approx(0.1, abs=0.01)
     assert len(fitted) == 1  # the target's arc; not the wall's long cluster
@@ -371,20 +377,12 @@ def test_candidates_within_a_gate_are_those_of_the_whole_scan_within_it() -> Non
             assert target.detect_targets(scan, params, (x, y, gate)) == want
 
 
-def test_a_tracked_target_fits_only_the_clusters_near_it(monkeypatch) -> None:
+def test_a_tracked_target_fits_only_the_clusters_near_it(fitted: list[int]) -> None:
     from onboard.control import target
-
-    fitted: list[int] = []
-    real = target.fit_circle
-
-    def counting(points: np.ndarray):
-        fitted.append(len(points))
-        return real(points)
 
     params = TargetParams()
     pillars = [(1.0, 0.3, 0.1), (-1.5, 1.0, 0.15), (0.5, -2.0, 0.1)]
     scan = _scan(0.0, _cast(pillars, walls_x=3.0))
-    monkeypatch.setattr(target, "fit_circle", counting)
     assert len(target.detect_targets(scan, params)) == 3
     assert len(fitted) == 3
     fitted.clear()

@@ -121,8 +121,10 @@ class NavigatorParams(BaseModel):
         description="when the first plan for a goal (from a standstill, the body straight) "
         "turns before the body has left an obstacle lying beside it on that turn's outer side "
         "(where the body swings out as it bends into the turn: within the planner's "
-        "turn_swing_m plus clearance), go straight first until it has, up to this far, and "
-        "plan the rest from there; only if the strip ahead is clear on the map. 0: never",
+        "turn_swing_m plus clearance) or beside the rear third of it on the inner side (where "
+        "the tail curls in: within the clearance), go straight first until it has, up to this "
+        "far, and plan the rest from there; only if the strip ahead is clear on the map. "
+        "0: never",
     )
     blocked_carry_on_m: float = Field(
         1.0,
@@ -728,9 +730,10 @@ class Navigator:
         if turn is None:
             return False
         turn_at_m, left = turn
-        behind_m = self._nearest_beside(s.view, pose, left)
-        if behind_m is None or turn_at_m >= p.body_length_m - behind_m:
+        beside = self._nearest_beside(s.view, pose, left)
+        if beside is None or turn_at_m >= p.body_length_m - beside[0]:
             return False  # nothing beside the body, or the body is past it by that turn
+        behind_m, where = beside
         length = p.body_length_m - behind_m + _LEAD_OUT_MARGIN_M
         if length > p.lead_out_max_m + 1e-9:
             return False
@@ -743,13 +746,12 @@ class Navigator:
         f = np.linspace(0.0, 1.0, steps)[:, None]
         line = np.array([pose.x_m, pose.y_m]) + f * np.array([length * c, length * sn])
         lead = Path(waypoints=line[[0, -1]], curve=line, curvature_per_m=np.zeros(steps))
-        side = "right" if left else "left"  # the outer side of the turn
         self._event(
             t_s,
             "info",
             f"the path found ({result.describe()}) turns {turn_at_m:.2f} m ahead, while an "
-            f"obstacle lies {behind_m:.2f} m behind the head on the body's {side}, where the "
-            f"body swings out in that turn: going {length:.2f} m straight ahead first",
+            f"obstacle lies {behind_m:.2f} m behind the head {where} in that turn: going "
+            f"{length:.2f} m straight ahead first",
         )
         rid = s.next_request_id
         s.next_request_id += 1
@@ -758,25 +760,41 @@ class Navigator:
         )
         return True
 
-    def _nearest_beside(self, view: OccupancyView, pose: Pose2D, left_turn: bool) -> float | None:
-        """How far behind the head (m) the nearest obstacle lies beside the straight body on
-        the outer side of a turn (left_turn: the right side), within the planner's clearance
-        of the body's axis moved ``turn_swing_m`` outwards; None if there is none."""
+    def _nearest_beside(
+        self, view: OccupancyView, pose: Pose2D, left_turn: bool
+    ) -> tuple[float, str] | None:
+        """How far behind the head (m) the nearest obstacle lies beside the straight body
+        where it moves sideways as it bends into a turn, and where that is; None if there is
+        none. The body's mid-section swings out: obstacles on the turn's outer side (the
+        right for a left turn) within the planner's clearance of the body's axis moved
+        ``turn_swing_m`` outwards count. Its rear curls in, as a trailer cuts a corner:
+        obstacles on the inner side within the clearance of the axis beside the rear
+        ``_REAR_CURL_SHARE`` of the body count too."""
         swing = self.planner_params.turn_swing_m
         length = self.params.body_length_m
         out = -1.0 if left_turn else 1.0  # the outer side's sign along the left normal
         c, sn = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
         moved = Pose2D(pose.x_m - out * swing * sn, pose.y_m + out * swing * c, pose.yaw_rad)
+        found: list[tuple[float, str]] = []
         cells = self._blocked_behind(view, moved, length, whole_strip=False)
-        if cells is None:
-            return None
-        along, side, near = cells
-        # only what lies on the outer side of the body's own axis: the inner side is where
-        # the body swings away from
-        near &= out * side + swing > 0.0
-        if not np.any(near):
-            return None
-        return float(np.min(np.clip(along[near], 0.0, length)))
+        if cells is not None:
+            along, side, near = cells
+            # only what lies on the outer side of the body's own axis: the mid-section
+            # swings away from the inner side
+            near &= out * side + swing > 0.0
+            if np.any(near):
+                outer = "right" if left_turn else "left"
+                where = f"on the body's {outer}, where the body swings out"
+                found.append((float(np.min(np.clip(along[near], 0.0, length))), where))
+        cells = self._blocked_behind(view, pose, length, whole_strip=False)
+        if cells is not None:
+            along, side, near = cells
+            near &= (out * side < 0.0) & (along >= (1.0 - _REAR_CURL_SHARE) * length)
+            if np.any(near):
+                inner = "left" if left_turn else "right"
+                where = f"beside the tail on the body's {inner}, where the tail curls in"
+                found.append((float(np.min(np.clip(along[near], 0.0, length))), where))
+        return min(found) if found else None
 
     # ------------------------------------------------------------- backing up
     def _squeezed(self, result: PlanResult) -> str:
@@ -1095,6 +1113,10 @@ _TAIL_MARGIN_M = 0.15
 # The body counts as straight (its strip behind the head as the body's own) within this bend.
 _STRAIGHT_BODY_RAD = math.radians(2.0)
 _LEAD_OUT_MARGIN_M = 0.1  # the lead-out goes this much past where the body clears
+# The rear share of the body that curls in towards a turn's inner side as the body bends into
+# it (random-29-5 of bench/random_scenes.py: a box beside the tail's last 0.35 m, on the
+# inner side of the first turn, was touched by the tail link as the robot left).
+_REAR_CURL_SHARE = 1.0 / 3.0
 _TURN_CURVATURE_PER_M = 0.05  # a curve bending more than this (20 m radius) turns
 
 

@@ -820,6 +820,30 @@ def test_a_first_turn_that_swings_the_body_into_an_obstacle_beside_it_waits_for_
     assert nav.take_plan_request() is None
 
 
+def test_a_first_turn_that_curls_the_tail_into_an_obstacle_beside_it_waits_for_a_lead_out() -> None:
+    # A post 0.075 m to the left of the body's axis, 1.275 m behind the head (a cell's
+    # centre), beside the rear third: the tail curls in towards a left turn's inner side.
+    # Going straight 1.65 - 1.275 + 0.1 m first leaves it behind the tail.
+    nav = make_nav()
+    nav.on_map(_room((-1.275, 0.075)), 0.0)
+    nav.set_goal(1.0, 1.0, None, 0.0)
+    _answer(nav, _arc_plan(), 0.1)
+    events = [e.message for e in nav.drain_events()]
+    assert any("beside the tail on the body's left, where the tail curls in" in m for m in events)
+    req = nav.take_plan_request()
+    assert req is not None and req.lead_out is not None
+    assert (req.start.x_m, req.start.y_m) == pytest.approx((0.475, 0.0))
+    # the same post beside the middle of the body (the inner side there: no lead-out), or
+    # beside the tail but farther out than the clearance
+    for post in ((-0.8, 0.075), (-1.275, 0.275)):
+        nav = make_nav()
+        nav.on_map(_room(post), 0.0)
+        nav.set_goal(1.0, 1.0, None, 0.0)
+        _answer(nav, _arc_plan(), 0.1)
+        assert nav.mode is Mode.TRACKING, post
+        assert nav.take_plan_request() is None
+
+
 @pytest.mark.parametrize(
     ("occupied", "why"),
     [

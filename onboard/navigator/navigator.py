@@ -710,7 +710,8 @@ class Navigator:
     # ------------------------------------------------------------- the lead-out
     def _lead_out(self, t_s: float, result: PlanResult) -> bool:
         """Before taking a first plan: if its first turn comes before the straight body has
-        left an obstacle beside it on that turn's outer side, queue a plan from the end of a
+        left an obstacle beside it where it moves sideways in that turn (the outer side, or
+        the inner side beside the tail: ``_nearest_beside``), queue a plan from the end of a
         straight lead-out instead (True); see ``NavigatorParams.lead_out_max_m``."""
         p = self.params
         s = self._s

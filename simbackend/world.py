@@ -61,9 +61,11 @@ class HeadState:
     specific_force_body_mps2: FloatArray
 
 
-# (step count, head position (3,), quaternion (4,), rotation (3, 3), its nine floats row-major,
-# LiDAR optical centre (3,)), all world frame
-_PoseCache = tuple[int, FloatArray, FloatArray, FloatArray, tuple[float, ...], FloatArray]
+# (step count, head position (x, y, z), quaternion (x, y, z, w) as pybullet gives them,
+# rotation (3, 3), its nine floats row-major, LiDAR optical centre (3,)), all world frame
+_PoseCache = tuple[
+    int, tuple[float, ...], tuple[float, ...], FloatArray, tuple[float, ...], FloatArray
+]
 
 
 class HeadMotion(NamedTuple):
@@ -149,7 +151,7 @@ class SimWorld:
         self._vel: tuple[float, float, float] = tuple(lin)
         self._vel_prev = self._vel
         self._ang_vel: tuple[float, float, float] = tuple(ang)
-        self._lidar_offset = np.array([params.lidar_forward_m, 0.0, params.lidar_height_m])
+        self._lidar_offset = (params.lidar_forward_m, 0.0, params.lidar_height_m)
         # Queries of the state after the last step, kept until the next one (step count, the
         # head's position, quaternion and rotation, the rotation's nine floats row-major, and
         # the LiDAR's optical centre).
@@ -302,8 +304,7 @@ class SimWorld:
         build; the target's moved with it) overlap a box that holds the whole robot: only they
         can touch it. Empty when none does. The answer may hold a body that has since moved
         apart (it is then asked for contacts in vain), never miss one that came near."""
-        pos, _, _ = self._head_pose()
-        x, y, z = pos.tolist()
+        x, y, z = self._pose()[1]
         tx, ty = self._target_xy if self._target_xy is not None else (0.0, 0.0)
         last = self._near_at
         if last is not None:
@@ -390,28 +391,34 @@ class SimWorld:
 
     # -- ground truth -------------------------------------------------------------------
 
-    def _head_pose(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Head centre (3,), quaternion (4,) and rotation (3, 3) after the last step; the
-        arrays are shared until the next step: callers copy before handing them out."""
-        cache = self._pose()
-        return cache[1], cache[2], cache[3]
-
     def _pose(self) -> _PoseCache:
-        """The head's pose after the last step, queried once per step (one pybullet command)."""
+        """The head's pose after the last step, queried once per step (one pybullet command).
+
+        The arrays are shared until the next step: callers copy before handing them out.
+        The LiDAR's centre is worked out on the nine floats: three numbers each, which
+        numpy's per-call overhead (a 3x3 matmul) would cost several times over.
+        """
         cache = self._pose_cache
         if cache is not None and cache[0] == self._steps:
             return cache
         pos, quat = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=self._client)
-        flat = pb.getMatrixFromQuaternion(quat)
-        position = np.array(pos, dtype=np.float64)
-        rot = np.array(flat, dtype=np.float64).reshape(3, 3)
+        r = pb.getMatrixFromQuaternion(quat)
+        ox, oy, oz = self._lidar_offset
+        origin = np.array(
+            (
+                pos[0] + (r[0] * ox + r[1] * oy + r[2] * oz),
+                pos[1] + (r[3] * ox + r[4] * oy + r[5] * oz),
+                pos[2] + (r[6] * ox + r[7] * oy + r[8] * oz),
+            ),
+            dtype=np.float64,
+        )
         cache = (
             self._steps,
-            position,
-            np.array(quat, dtype=np.float64),
-            rot,
-            tuple(flat),
-            position + rot @ self._lidar_offset,
+            tuple(pos),
+            tuple(quat),
+            np.array(r, dtype=np.float64).reshape(3, 3),
+            tuple(r),
+            origin,
         )
         self._pose_cache = cache
         return cache
@@ -448,12 +455,12 @@ class SimWorld:
     def head_state(self) -> HeadState:
         """Ground truth of the head link (see :class:`HeadState` for frames and units)."""
         self._check_open()
-        pos, quat, _ = self._head_pose()
+        _, pos, quat, *_ = self._pose()
         m = self.head_motion()
         return HeadState(
-            position_m=pos.copy(),
+            position_m=np.array(pos, dtype=np.float64),
             rpy_rad=np.array(m[0:3], dtype=np.float64),
-            quaternion_xyzw=quat.copy(),
+            quaternion_xyzw=np.array(quat, dtype=np.float64),
             linear_velocity_mps=np.array(self._vel, dtype=np.float64),
             angular_velocity_body_radps=np.array(m[3:6], dtype=np.float64),
             specific_force_body_mps2=np.array(m[6:9], dtype=np.float64),

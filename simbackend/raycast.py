@@ -33,11 +33,22 @@ import numpy.typing as npt
 
 from simbackend.scenes import BoxObstacle, Scene
 
-__all__ = ["LidarShot", "SceneCaster"]
+__all__ = ["LidarPose", "LidarShot", "SceneCaster"]
 
 FloatArray = npt.NDArray[np.float64]
 
 _TINY = 1e-300  # stands in for a zero direction component: 1/d stays finite, signs stay right
+
+
+@dataclass(frozen=True, slots=True)
+class LidarPose:
+    """Where the LiDAR was at one instant (``SimWorld.capture_lidar_pose``): ``origin_m``
+    (3,) and ``rotation`` (3, 3, LiDAR to world) its pose, ``target_xy_m`` the moving
+    target's centre then (None without one). The arrays are not to be changed."""
+
+    origin_m: FloatArray
+    rotation: FloatArray
+    target_xy_m: tuple[float, float] | None
 
 
 @dataclass(slots=True)

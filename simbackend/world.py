@@ -29,7 +29,7 @@ import pybullet as pb
 
 from onboard.datatypes import Pose2D
 from simbackend.body import ROBOT_COLLISION_GROUP, BodyParams, SnakeBody
-from simbackend.raycast import LidarShot, SceneCaster
+from simbackend.raycast import LidarPose, LidarShot, SceneCaster
 from simbackend.scenes import BoxObstacle, Scene, SceneError, layout_problems
 
 FloatArray = npt.NDArray[np.float64]
@@ -551,35 +551,89 @@ class SimWorld:
         todo = [shot for shot in shots if shot.ranges is None]
         if not todo:
             return
-        assert self._caster is not None  # only the analytic caster leaves shots to resolve
-        if len(todo) == 1:
-            shot = todo[0]
-            shot.ranges = self._caster.cast(
-                shot.origin_m,
-                _beam_dirs(shot.angles_rad, shot.rotation),
-                shot.max_range_m,
-                shot.target_xy_m,
-            )
-            return
         counts = [shot.angles_rad.size for shot in todo]
         angles = np.concatenate([shot.angles_rad for shot in todo])
-        # Each beam's shot, then per beam its shot's pose, gathered in the (3, N) layout the
-        # caster works in (handed over as transposed views: no copy on its side).
-        shot_of = np.repeat(np.arange(len(todo)), counts)
-        rot = np.stack([shot.rotation for shot in todo])  # (S, 3, 3)
-        x_axis = rot[:, :, 0].T[:, shot_of]
-        y_axis = rot[:, :, 1].T[:, shot_of]
-        origins = np.stack([shot.origin_m for shot in todo]).T[:, shot_of]
-        reach = np.array([shot.max_range_m for shot in todo])[shot_of]
-        target = None
-        if todo[0].target_xy_m is not None:
-            target = np.array([shot.target_xy_m for shot in todo])[shot_of]
-        dirs = np.cos(angles) * x_axis + np.sin(angles) * y_axis
-        ranges = self._caster.cast(origins.T, dirs.T, reach, target)
+        reach: float | FloatArray = todo[0].max_range_m
+        if any(shot.max_range_m != reach for shot in todo):
+            reach = np.repeat([shot.max_range_m for shot in todo], counts)
+        poses = [LidarPose(shot.origin_m, shot.rotation, shot.target_xy_m) for shot in todo]
+        ranges = self._cast_from(angles, poses, counts, reach)
         lo = 0
         for shot, n in zip(todo, counts, strict=True):
             shot.ranges = ranges[lo : lo + n]
             lo += n
+
+    @property
+    def casts_later(self) -> bool:
+        """Whether beams can be cast after their instant (the analytic caster: keep the pose
+        with :meth:`capture_lidar_pose`, cast with :meth:`cast_lidar_poses`) or only from the
+        pose of now (Bullet's, whose world moves on: :meth:`capture_lidar`)."""
+        return self._caster is not None
+
+    def capture_lidar_pose(self) -> LidarPose:
+        """The LiDAR's pose after the last step and where the target is, for
+        :meth:`cast_lidar_poses` (cheap: the pose is queried once per step anyway)."""
+        self._check_open()
+        origin, rot = self._lidar_origin()  # arrays of this step: replaced, never changed
+        return LidarPose(origin, rot, self._target_xy)
+
+    def cast_lidar_poses(
+        self,
+        angles_rad: npt.ArrayLike,
+        poses: Sequence[LidarPose],
+        counts: Sequence[int],
+        max_range_m: float = 25.0,
+    ) -> FloatArray:
+        """True ranges (m, ``inf`` for no hit within ``max_range_m``) of beams that left at
+        several instants, in one go: the first ``counts[0]`` angles (counter-clockwise, as
+        :meth:`cast_lidar`) from ``poses[0]``, the next ``counts[1]`` from ``poses[1]``, and
+        so on. Each beam gets the range :meth:`cast_lidar` gave it at its instant, bit for
+        bit. Only with the analytic caster (``casts_later``): Bullet's raises RuntimeError.
+        ValueError for non-finite angles, a non-positive range, or counts that do not match
+        the poses and the angles.
+        """
+        self._check_open()
+        if self._caster is None:
+            raise RuntimeError("Bullet's caster casts from the pose of now only: capture_lidar")
+        angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
+        if not (math.isfinite(max_range_m) and max_range_m > 0.0):
+            raise ValueError("max_range_m must be a positive finite number")
+        if not np.isfinite(angles).all():
+            raise ValueError("angles_rad must be finite")
+        if len(counts) != len(poses) or sum(counts) != angles.size or min(counts, default=0) < 0:
+            raise ValueError(
+                f"counts {list(counts)} do not split {angles.size} beams over {len(poses)} poses"
+            )
+        if angles.size == 0:
+            return np.full(0, np.inf)
+        return self._cast_from(angles, poses, counts, max_range_m)
+
+    def _cast_from(
+        self,
+        angles: FloatArray,
+        poses: Sequence[LidarPose],
+        counts: Sequence[int],
+        reach: float | FloatArray,
+    ) -> FloatArray:
+        """The analytic caster's ranges of ``counts[i]`` beams from each ``poses[i]``."""
+        assert self._caster is not None  # only the analytic caster casts past poses
+        if len(poses) == 1:
+            pose = poses[0]
+            return self._caster.cast(
+                pose.origin_m, _beam_dirs(angles, pose.rotation), reach, pose.target_xy_m
+            )
+        # Each beam's pose, gathered in the (3, N) layout the caster works in (handed over as
+        # transposed views: no copy on its side).
+        pose_of = np.repeat(np.arange(len(poses)), counts)
+        rot = np.stack([pose.rotation for pose in poses])  # (S, 3, 3)
+        x_axis = rot[:, :, 0].T[:, pose_of]
+        y_axis = rot[:, :, 1].T[:, pose_of]
+        origins = np.stack([pose.origin_m for pose in poses]).T[:, pose_of]
+        target = None
+        if poses[0].target_xy_m is not None:
+            target = np.array([pose.target_xy_m for pose in poses])[pose_of]
+        dirs = np.cos(angles) * x_axis + np.sin(angles) * y_axis
+        return self._caster.cast(origins.T, dirs.T, reach, target)
 
     def _cast(self, shot: LidarShot, hint: FloatArray | None) -> FloatArray:
         """Bullet's ranges for ``shot`` (cast now: its pose is the current one).

@@ -16,12 +16,14 @@ Measurement model (defaults: A3 datasheet, DESIGN §8):
   axis), ``a0`` the overshoot past 0° of the previous revolution; with a jitter of 0 the
   angles are exactly ``i · 360°/N``;
 * each physics step, the beams measured since the last one are cast from the LiDAR's pose
-  *at that step* (``world.capture_lidar`` at counter-clockwise angles ``-a``), so head motion
-  distorts a revolution as on the robot; a world may cast them then or keep the pose and
-  cast a whole chunk's steps in one go before the chunk is written (``resolve_lidar``: the
-  analytic caster does, for the same ranges); the range noise of held beams is drawn in one
-  go too, before the device's generator draws anything else (a revolution's speed, the
-  dropouts, a byte fault), so every beam gets the number it would get drawn at its step;
+  *at that step* (at counter-clockwise angles ``-a``), so head motion distorts a revolution
+  as on the robot: a world that casts later keeps each step's pose
+  (``world.capture_lidar_pose``) and the beams of a whole chunk are worked out and cast in
+  one go before it is written (``world.cast_lidar_poses``: the analytic caster, the same
+  ranges); another casts each step's beams at once (``world.capture_lidar``: Bullet's); the
+  range noise of held beams is drawn in one go too, before the device's generator draws
+  anything else (a revolution's speed, the dropouts, a byte fault), so every beam gets the
+  number it would get drawn at its step;
 * their nodes reach the host in chunks, as through a USB-serial adapter: the held nodes are
   written the step before a revolution's start node and again at the step that measures it
   (so the host reads a revolution complete at the same instant, and in the same loop
@@ -60,7 +62,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from protocol import rplidar
 from simbackend.devices.faults import FaultInjector
 from simbackend.devices.serialpty import SerialPty
-from simbackend.raycast import LidarShot
+from simbackend.raycast import LidarPose, LidarShot
 
 __all__ = ["LidarEmuParams", "LidarEmulator", "LidarWorld"]
 
@@ -68,12 +70,17 @@ FloatArray = npt.NDArray[np.float64]
 
 
 class LidarWorld(Protocol):
-    """What the LiDAR needs from the world (``SimWorld`` provides it): beams captured at the
-    pose of now (``capture_lidar``, as ``SimWorld.cast_lidar``), cast now or by a later
-    ``resolve_lidar`` of many at once; ``uses_range_hints`` whether hints save cost."""
+    """What the LiDAR needs from the world (``SimWorld`` provides it). A world that
+    ``casts_later`` keeps the pose of now (``capture_lidar_pose``) and casts the beams of many
+    instants in one go later (``cast_lidar_poses``); one that does not casts the beams of now
+    at once (``capture_lidar``, as ``SimWorld.cast_lidar``), where ``uses_range_hints`` says
+    whether hints save cost."""
 
     @property
     def uses_range_hints(self) -> bool: ...
+
+    @property
+    def casts_later(self) -> bool: ...
 
     def capture_lidar(
         self,
@@ -82,7 +89,15 @@ class LidarWorld(Protocol):
         range_hint_m: FloatArray | None = None,
     ) -> LidarShot: ...
 
-    def resolve_lidar(self, shots: Sequence[LidarShot]) -> None: ...
+    def capture_lidar_pose(self) -> LidarPose: ...
+
+    def cast_lidar_poses(
+        self,
+        angles_rad: FloatArray,
+        poses: Sequence[LidarPose],
+        counts: Sequence[int],
+        max_range_m: float = 25.0,
+    ) -> FloatArray: ...
 
 
 class LidarEmuParams(BaseModel):
@@ -182,9 +197,16 @@ class LidarEmulator:
 
     def _power_up(self, now_s: float) -> None:
         self._decoder = rplidar.RequestDecoder()
-        # Beams measured but not yet written: (cw angles, the step's shot and the slice of
-        # it, start flag); the shots are cast by the time they are sent.
-        self._pending: list[tuple[FloatArray, LidarShot, slice, bool]] = []
+        # Steps of the scan whose beams are still to work out (see _measure): first beam,
+        # end beam, the LiDAR's pose then (None where the world casts at once).
+        self._held: list[tuple[int, int, LidarPose | None]] = []
+        # Beams measured but not yet written, in order: runs of a revolution's beams (its cw
+        # angles, the slice of them, first is a start node), and per step either its pose and
+        # beam count (cast when sent) or its ranges (cast at its step).
+        self._runs: list[tuple[FloatArray, int, int, bool]] = []
+        self._poses: list[LidarPose] = []
+        self._counts: list[int] = []
+        self._cast: list[FloatArray] = []
         # Their range noise (m) in measurement order, drawn in batches (see _draw_noise), the
         # count of held beams whose noise is still to draw, and with dropouts on, which
         # returns survive them.
@@ -213,8 +235,10 @@ class LidarEmulator:
     def _unplug(self) -> None:
         self._pty.unplug()
         self._scanning = False
+        self._catch_up()  # the rotor's draws, in order
         self._draw_noise()  # drawn at the beams' steps, lost with them
-        self._pending = []  # the adapter's buffer dies with the power
+        self._runs = []  # the adapter's buffer dies with the power
+        self._poses, self._counts, self._cast = [], [], []
         self._noise = []
         self._kept = []
         self._pending_has_start = False
@@ -244,7 +268,7 @@ class LidarEmulator:
             out += _banner(self.params)
         if self._motor_pwm > 0:
             self._measure(now_s)
-        if self._pending and (
+        if (self._runs or self._held) and (
             self._pending_has_start
             or now_s >= self._pending_since_s + self.params.max_write_hold_s - 1e-9
             or self.faults.active
@@ -295,49 +319,87 @@ class LidarEmulator:
             self.unsupported_requests += 1
 
     def _measure(self, now_s: float) -> None:
-        """Cast the beams measured in (last step, now_s] and hold them for the next chunk;
-        nothing is held unless scanning (the rotor turns on regardless)."""
+        """The beams measured in (last step, now_s]; held for the next chunk while scanning
+        (the rotor turns regardless).
+
+        While scanning, a step only notes its beam span and, if the world ``casts_later``,
+        the LiDAR's pose: the beams are worked out (:meth:`_catch_up`) when the chunk is
+        sent, at a revolution's end or start, or at once if the world casts only the beams
+        of now. The held steps then lie within one revolution, so nothing the step decides
+        (a start node measured, when the next one comes) needs them worked out, and the
+        generator's draws (a revolution's speed, the noise, the dropouts) come in the same
+        order as if every step had been worked out at once.
+        """
         n = self.params.beams_per_revolution
         end = math.floor((now_s - self._origin_s) * self._beam_rate_hz + 1e-9) + 1
         start = max(self._next_beam, end - n)  # never more than one turn per step
         self._next_beam = max(self._next_beam, end)
-        # (cw angles, the same counter-clockwise, first is a start node) per revolution
-        segments: list[tuple[FloatArray, FloatArray, bool]] = []
+        if start >= end:
+            return
+        if not self._scanning:
+            self._catch_up()  # steps held while it scanned (a health ERROR stops it) first
+            self._measure_step(start, end, None, scanning=False)
+            return
+        if not self._runs and not self._held:
+            self._pending_since_s = now_s
+        later = self._world.casts_later
+        self._held.append((start, end, self._world.capture_lidar_pose() if later else None))
+        first = self._rev_first_beam
+        if not later or end >= first + self._rev_beams or start <= first < end:
+            self._catch_up()
+
+    def _catch_up(self) -> None:
+        """Work out the held steps' beams, in order."""
+        held, self._held = self._held, []
+        for start, end, pose in held:
+            self._measure_step(start, end, pose, scanning=True)
+
+    def _measure_step(
+        self, start: int, end: int, pose: LidarPose | None, *, scanning: bool
+    ) -> None:
+        """Beams ``start`` to ``end`` (exclusive) of one step: the revolutions they span, and
+        while ``scanning`` their runs, their pose or ranges and their draws."""
         k = start
+        parts: list[FloatArray] = []
         while k < end:
-            in_rev = self._beams_in_revolution()
-            rev_end = self._rev_first_beam + in_rev
+            first = self._rev_first_beam
+            rev_end = first + self._rev_beams
             if k >= rev_end:
-                self._next_revolution(in_rev)
+                self._next_revolution(self._rev_beams)
                 continue
             stop = min(end, rev_end)
-            lo, hi = k - self._rev_first_beam, stop - self._rev_first_beam
-            segments.append(
-                (
-                    self._rev_angles_rad[lo:hi],
-                    self._rev_angles_ccw[lo:hi],
-                    k == self._rev_first_beam,
-                )
-            )
+            if scanning:
+                angles = self._rev_angles_rad
+                lo, hi = k - first, stop - first
+                runs = self._runs
+                last = runs[-1] if runs else None
+                if k == first:
+                    runs.append((angles, lo, hi, True))
+                    self._pending_has_start = True
+                elif last is not None and last[0] is angles and last[2] == lo:
+                    runs[-1] = (angles, last[1], hi, last[3])  # the run goes on
+                else:
+                    runs.append((angles, lo, hi, False))
+                if pose is None:
+                    parts.append(angles[lo:hi])
             if stop == rev_end:
-                self._next_revolution(in_rev)
+                self._next_revolution(self._rev_beams)
             k = stop
-        if not segments or not self._scanning:
+        if not scanning:
             return
-        if len(segments) == 1:
-            angles_cw, angles_ccw = segments[0][0], segments[0][1]
+        count = end - start
+        if pose is not None:
+            self._poses.append(pose)
+            self._counts.append(count)
         else:
-            angles_cw = np.concatenate([seg[0] for seg in segments])
-            angles_ccw = np.concatenate([seg[1] for seg in segments])
-        shot = self._sample_ranges(angles_cw, angles_ccw)
-        if not self._pending:
-            self._pending_since_s = now_s
-        lo = 0
-        for seg, _, first_is_start in segments:
-            hi = lo + seg.size
-            self._pending.append((seg, shot, slice(lo, hi), first_is_start))
-            self._pending_has_start |= first_is_start
-            lo = hi
+            self._cast.append(
+                self._cast_now(parts[0] if len(parts) == 1 else np.concatenate(parts))
+            )
+        self._undrawn += count
+        p = self.params
+        if p.dropout_probability > 0.0:
+            self._draw_noise()
+            self._kept.append(self._rng.random(count) >= p.dropout_probability)
 
     def _start_next_step(self, now_s: float) -> bool:
         """Whether the next step (one step interval on) will measure a revolution's start.
@@ -355,35 +417,39 @@ class LidarEmulator:
 
     def _take_pending(self) -> bytes:
         """The held beams as standard scan nodes, in measurement order; empties the hold."""
-        pending, self._pending = self._pending, []
+        self._catch_up()
+        runs, self._runs = self._runs, []
         self._pending_has_start = False
-        if not pending:
+        if not runs:
             return b""
         self._draw_noise()
         noise, self._noise = self._noise, []
         kept_parts, self._kept = self._kept, []
-        shots: list[LidarShot] = []
-        for seg in pending:  # a step's shot holds one or two segments, in a row
-            if not shots or seg[1] is not shots[-1]:
-                shots.append(seg[1])
-        self._world.resolve_lidar(shots)
-        angles = np.concatenate([seg[0] for seg in pending])
-        true_m = np.concatenate([_ranges(seg[1])[seg[2]] for seg in pending])
+        slices = [angles[lo:hi] for angles, lo, hi, _ in runs]
+        angles = slices[0] if len(slices) == 1 else np.concatenate(slices)
+        if self._poses:
+            true_m = self._world.cast_lidar_poses(
+                -angles, self._poses, self._counts, self.params.range_max_m
+            )
+            self._poses, self._counts = [], []
+        else:
+            true_m = self._cast[0] if len(self._cast) == 1 else np.concatenate(self._cast)
+            self._cast = []
         noisy_m = true_m + (noise[0] if len(noise) == 1 else np.concatenate(noise))
         kept = np.concatenate(kept_parts) if kept_parts else None
         ranges, quality = self._finish_ranges(true_m, noisy_m, kept)
-        # One encode per run that starts with a start node (at most two per chunk normally).
-        bounds = [i for i, seg in enumerate(pending) if seg[3] and i > 0]
+        # One encode per run of runs that starts with a start node (at most two per chunk).
         out = bytearray()
-        lo_seg, lo = 0, 0
-        for hi_seg in [*bounds, len(pending)]:
-            hi = lo + sum(seg[0].size for seg in pending[lo_seg:hi_seg])
-            first_is_start = pending[lo_seg][3]
+        lo = 0
+        group = [i for i, run in enumerate(runs) if run[3] and i > 0]
+        for first_run, next_run in zip([0, *group], [*group, len(runs)], strict=True):
+            hi = lo + sum(run[2] - run[1] for run in runs[first_run:next_run])
+            first_is_start = runs[first_run][3]
             self.revolutions_started += int(first_is_start)
             out += rplidar.encode_scan_nodes(
                 angles[lo:hi], ranges[lo:hi], quality[lo:hi], first_is_start=first_is_start
             )
-            lo_seg, lo = hi_seg, hi
+            lo = hi
         self.beams_sent += angles.size
         return bytes(out)
 
@@ -401,7 +467,6 @@ class LidarEmulator:
         self._rev_angles_rad: FloatArray = (
             offset_rad + np.arange(self._rev_beams, dtype=np.float64) * step_rad
         )
-        self._rev_angles_ccw: FloatArray = -self._rev_angles_rad  # as the world casts them
 
     def _next_revolution(self, beams_in_rev: int) -> None:
         """The rotor passes 0°: the next revolution starts, at a (possibly) new speed."""
@@ -420,11 +485,9 @@ class LidarEmulator:
             speed += float(np.clip(self._rng.normal(0.0, jitter), -3 * jitter, 3 * jitter))
         return 2.0 * math.pi / self.params.beams_per_revolution * speed
 
-    def _sample_ranges(self, angles_cw_rad: FloatArray, angles_ccw_rad: FloatArray) -> LidarShot:
-        """The beams captured now (cast now or when sent: ``world.capture_lidar``; the same
-        angles clockwise and counter-clockwise), held for the next chunk; their range noise
-        is drawn with the chunk's (see :meth:`_draw_noise`), and with dropouts on, the
-        noise and which returns survive them are drawn here, at the beams' step."""
+    def _cast_now(self, angles_cw_rad: FloatArray) -> FloatArray:
+        """True ranges of beams cast from the pose of now (a world that does not cast
+        later); their noise is drawn with the chunk's (see :meth:`_draw_noise`)."""
         p = self.params
         hint = bins = None
         if self._world.uses_range_hints:
@@ -433,14 +496,11 @@ class LidarEmulator:
             n = p.beams_per_revolution
             bins = np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
             hint = self._range_memory_m[bins]
-        shot = self._world.capture_lidar(angles_ccw_rad, p.range_max_m, range_hint_m=hint)
-        if bins is not None and shot.ranges is not None:
-            self._range_memory_m[bins] = shot.ranges
-        self._undrawn += angles_cw_rad.size
-        if p.dropout_probability > 0.0:
-            self._draw_noise()
-            self._kept.append(self._rng.random(angles_cw_rad.shape) >= p.dropout_probability)
-        return shot
+        shot = self._world.capture_lidar(-angles_cw_rad, p.range_max_m, range_hint_m=hint)
+        ranges = _ranges(shot)
+        if bins is not None:
+            self._range_memory_m[bins] = ranges
+        return ranges
 
     def _draw_noise(self) -> None:
         """Draw the range noise of the held beams that have none yet, in one call.

@@ -179,37 +179,48 @@ def test_chunked_writes_deliver_the_same_bytes_and_revolution_times(dropout: flo
     assert chunked[2] <= per_step[2] / 4
 
 
-def test_held_noise_is_drawn_before_a_revolutions_speed_at_irregular_steps() -> None:
+@pytest.mark.parametrize("dropout", [0.0, 0.1])
+def test_held_noise_is_drawn_before_a_revolutions_speed_at_irregular_steps(dropout: float) -> None:
     """With steps of irregular length the device cannot always write the held nodes the step
     before a revolution starts, so the new revolution's speed may be drawn with noise still
-    held: the held noise is drawn first, and the bytes equal those of per-step writes."""
+    held: the held noise is drawn first, and the bytes equal those of per-step writes, whether
+    the world casts each step's beams at once or keeps the poses and casts a chunk later."""
     intervals = np.random.default_rng(5).choice([0.5, 1.0, 2.5], size=400) * DT_S
 
-    def run(hold_s: float) -> bytes:
+    def run(hold_s: float, casts_later: bool = True) -> tuple[bytes, list[int]]:
+        """What the host reads, and the bytes the device wrote at each step."""
         emu = LidarEmulator(
-            FakeLidarWorld(ramp),
-            LidarEmuParams(max_write_hold_s=hold_s),
+            FakeLidarWorld(ramp, casts_later=casts_later),
+            LidarEmuParams(max_write_hold_s=hold_s, dropout_probability=dropout),
             rng=np.random.default_rng(3),
         )
         host = serial.Serial(emu.port, 256000, timeout=0)
         try:
             host.write(rplidar.encode_request(rplidar.Command.SCAN))
             data = bytearray()
+            written = []
             now = 0.0
             for dt in intervals:
                 now += float(dt)
+                sent = emu.beams_sent
                 emu.on_step(now)
+                written.append(emu.beams_sent - sent)
                 data += host.read(65536)
-            return bytes(data)
+            return bytes(data), written
         finally:
             host.close()
             emu.close()
 
-    per_step, chunked = run(0.0), run(LidarEmuParams().max_write_hold_s)
-    # (the chunked stream ends with up to a hold's nodes unwritten)
-    common = min(len(per_step), len(chunked))
-    assert common > 10_000
-    assert per_step[:common] == chunked[:common]
+    hold_s = LidarEmuParams().max_write_hold_s
+    per_step = run(0.0, casts_later=False)[0]
+    cast_at_once = run(hold_s, casts_later=False)
+    # a world that keeps the poses gets the same bytes, written at the same steps
+    assert run(hold_s) == cast_at_once
+    for chunked in (run(0.0)[0], cast_at_once[0]):
+        # (the chunked stream ends with up to a hold's nodes unwritten)
+        common = min(len(per_step), len(chunked))
+        assert common > 10_000
+        assert per_step[:common] == chunked[:common]
 
 
 def test_rotation_jitter_varies_the_beams_per_revolution() -> None:
@@ -278,8 +289,12 @@ def test_measurement_model_noise_blind_zone_and_range() -> None:
     assert 0.018 < np.std(residual) < 0.022  # the configured 2 cm, quantised to 0.25 mm
 
 
-def test_beams_are_cast_at_their_own_step_so_motion_distorts_a_revolution() -> None:
-    world = FakeLidarWorld(lambda ccw, t: np.full(ccw.shape, 2.0 + t))
+@pytest.mark.parametrize("casts_later", [True, False])
+def test_beams_are_cast_at_their_own_step_so_motion_distorts_a_revolution(
+    casts_later: bool,
+) -> None:
+    # Whether the world keeps each step's pose for later or casts at once.
+    world = FakeLidarWorld(lambda ccw, t: np.full(ccw.shape, 2.0 + t), casts_later=casts_later)
     emu = LidarEmulator(world, LidarEmuParams(range_noise_std_m=0.0), rng=np.random.default_rng(0))
     stepper = Stepper(emu)
 

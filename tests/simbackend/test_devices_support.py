@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from simbackend.raycast import LidarShot
+from simbackend.raycast import LidarPose, LidarShot
 
 FloatArray = npt.NDArray[np.float64]
 DT_S = 1.0 / 240.0
@@ -44,15 +44,34 @@ class Stepper:
                 device.on_step(now)
 
 
-class FakeLidarWorld:
-    """Ranges from a function of the counter-clockwise beam angle (in [0, 2π)) and time."""
+@dataclass(frozen=True, slots=True)
+class _TimedPose(LidarPose):
+    time_s: float = 0.0
 
-    def __init__(self, ranges: Callable[[FloatArray, float], FloatArray]) -> None:
+
+class FakeLidarWorld:
+    """Ranges from a function of the counter-clockwise beam angle (in [0, 2π)) and time.
+
+    ``casts_later`` (default) keeps each step's time as its pose and casts when asked, as
+    SimWorld's analytic caster does; otherwise every capture is cast at once (Bullet's).
+    ``calls`` holds the angles cast from each instant.
+    """
+
+    def __init__(
+        self, ranges: Callable[[FloatArray, float], FloatArray], *, casts_later: bool = True
+    ) -> None:
         self.ranges = ranges
         self.time_s = 0.0
         self.calls: list[FloatArray] = []
+        self.casts_later = casts_later
 
     uses_range_hints = False
+
+    def _ranges_at(self, angles_rad: FloatArray, max_range_m: float, time_s: float) -> FloatArray:
+        ccw = np.mod(np.asarray(angles_rad, np.float64), 2.0 * math.pi)
+        self.calls.append(ccw)
+        out = np.asarray(self.ranges(ccw, time_s), np.float64)
+        return np.where(out <= max_range_m, out, np.inf)
 
     def capture_lidar(
         self,
@@ -60,16 +79,30 @@ class FakeLidarWorld:
         max_range_m: float = 25.0,
         range_hint_m: FloatArray | None = None,
     ) -> LidarShot:
-        """Cast at once (as SimWorld with Bullet's caster): the ranges of now."""
+        """Cast at once: the ranges of now."""
         ccw = np.mod(np.asarray(angles_rad, np.float64), 2.0 * math.pi)
-        self.calls.append(ccw)
-        out = np.asarray(self.ranges(ccw, self.time_s), np.float64)
         shot = LidarShot(ccw, np.zeros(3), np.eye(3), max_range_m, None)
-        shot.ranges = np.where(out <= max_range_m, out, np.inf)
+        shot.ranges = self._ranges_at(angles_rad, max_range_m, self.time_s)
         return shot
 
-    def resolve_lidar(self, shots: Sequence[LidarShot]) -> None:
-        assert all(shot.ranges is not None for shot in shots)
+    def capture_lidar_pose(self) -> LidarPose:
+        assert self.casts_later
+        return _TimedPose(np.zeros(3), np.eye(3), None, self.time_s)
+
+    def cast_lidar_poses(
+        self,
+        angles_rad: FloatArray,
+        poses: Sequence[LidarPose],
+        counts: Sequence[int],
+        max_range_m: float = 25.0,
+    ) -> FloatArray:
+        assert self.casts_later and sum(counts) == len(angles_rad) == np.size(angles_rad)
+        out, lo = [], 0
+        for pose, n in zip(poses, counts, strict=True):
+            assert isinstance(pose, _TimedPose)
+            out.append(self._ranges_at(angles_rad[lo : lo + n], max_range_m, pose.time_s))
+            lo += n
+        return np.concatenate(out)
 
 
 @dataclass

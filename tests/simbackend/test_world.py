@@ -97,6 +97,51 @@ def test_captured_beams_cast_later_in_one_go_equal_casts_at_each_step(caster: Li
         assert np.isfinite(np.concatenate(expected)).mean() > 0.9
 
 
+def test_beams_of_kept_poses_cast_in_one_go_equal_casts_at_each_step() -> None:
+    # What the LiDAR emulator does: keep each step's pose, cast the chunk when it is sent.
+    base = load_scene("target")
+    assert base.target is not None
+    fast = base.target.model_copy(update={"speed_mps": 0.5, "start_delay_s": 0.0})
+    scene = base.model_copy(update={"target": fast})
+    with SimWorld(scene) as now, SimWorld(scene) as later:
+        assert later.casts_later
+        expected, poses, counts, angles = [], [], [], []
+        for k in range(60):
+            for w in (now, later):
+                creep_step(w)
+            n = 66 + k % 3  # steps hold 66 to 68 beams
+            step_angles = np.arange(k * 67, k * 67 + n) * (2.0 * math.pi / 1600.0)
+            expected.append(now.cast_lidar(step_angles))
+            poses.append(later.capture_lidar_pose())
+            counts.append(n)
+            angles.append(step_angles)
+        ranges = later.cast_lidar_poses(np.concatenate(angles), poses, counts)
+        assert np.array_equal(ranges, np.concatenate(expected))
+        assert np.isfinite(ranges).mean() > 0.9
+        # one pose alone, and no beams at all
+        assert np.array_equal(
+            later.cast_lidar_poses(angles[-1], poses[-1:], counts[-1:]), ranges[-68:]
+        )
+        assert later.cast_lidar_poses(np.empty(0), [], []).shape == (0,)
+
+
+def test_casting_kept_poses_refuses_bad_input_and_bullets_caster() -> None:
+    with SimWorld(flat_scene()) as w:
+        pose = w.capture_lidar_pose()
+        with pytest.raises(ValueError, match="counts"):
+            w.cast_lidar_poses(np.zeros(3), [pose], [2])
+        with pytest.raises(ValueError, match="counts"):
+            w.cast_lidar_poses(np.zeros(3), [pose, pose], [3])
+        with pytest.raises(ValueError, match="finite"):
+            w.cast_lidar_poses(np.array([0.0, math.nan]), [pose], [2])
+        with pytest.raises(ValueError, match="max_range_m"):
+            w.cast_lidar_poses(np.zeros(2), [pose], [2], max_range_m=0.0)
+    with SimWorld(flat_scene(), lidar_caster="bullet") as w:
+        assert not w.casts_later
+        with pytest.raises(RuntimeError, match="pose of now"):
+            w.cast_lidar_poses(np.zeros(1), [w.capture_lidar_pose()], [1])
+
+
 def test_lidar_ranges_to_known_walls_are_exact(arena_world: SimWorld) -> None:
     origin, rot = arena_world.lidar_pose()
     angles = np.linspace(-math.pi, math.pi, 720, endpoint=False)

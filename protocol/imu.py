@@ -8,6 +8,9 @@ Public API::
     Quaternion(w, x, y, z)                                     frame type 0x59
     ImuFrame                  the union of the four
     encode(frame) -> bytes    one 11-byte frame; values are clamped to the int16 range
+    encode_sample(accel, rate, angles, temperature_c) -> bytes
+                              a 6-axis device's three frames of one sample (0x51, 0x52,
+                              0x53), the same bytes as encode() of each
     FrameDecoder().feed(data) -> list[ImuFrame]
         counters: frames, dropped_bytes, bad_checksums, unknown_types
 
@@ -56,6 +59,7 @@ __all__ = [
     "ImuFrame",
     "Quaternion",
     "encode",
+    "encode_sample",
 ]
 
 SYNC = 0x55
@@ -189,6 +193,53 @@ def encode(frame: ImuFrame) -> bytes:
             _quantise(frame.y, _QUAT_LSB),
             _quantise(frame.z, _QUAT_LSB),
         ),
+    )
+
+
+def encode_sample(
+    accel_mps2: tuple[float, float, float],
+    rate_radps: tuple[float, float, float],
+    angles_rad: tuple[float, float, float],
+    temperature_c: float,
+) -> bytes:
+    """The three frames a 6-axis device sends per sample, in its order: acceleration (x, y,
+    z), angular rate (x, y, z), roll, pitch and yaw, each with ``temperature_c`` (33 bytes).
+
+    The same bytes as ``encode`` of an ``Acceleration``, an ``AngularRate`` and an
+    ``Angles``, without building them: an emulated device sends 200 of these a second.
+    """
+    t = _quantise(temperature_c, _TEMPERATURE_LSB_C)
+    ax, ay, az = accel_mps2
+    wx, wy, wz = rate_radps
+    roll, pitch, yaw = angles_rad
+    return (
+        _frame(
+            TYPE_ACCELERATION,
+            (
+                _quantise(ax, _ACCEL_LSB_MPS2),
+                _quantise(ay, _ACCEL_LSB_MPS2),
+                _quantise(az, _ACCEL_LSB_MPS2),
+                t,
+            ),
+        )
+        + _frame(
+            TYPE_ANGULAR_RATE,
+            (
+                _quantise(wx, _RATE_LSB_RADPS),
+                _quantise(wy, _RATE_LSB_RADPS),
+                _quantise(wz, _RATE_LSB_RADPS),
+                t,
+            ),
+        )
+        + _frame(
+            TYPE_ANGLES,
+            (
+                _quantise(roll, _ANGLE_LSB_RAD),
+                _quantise(pitch, _ANGLE_LSB_RAD),
+                _quantise(yaw, _ANGLE_LSB_RAD),
+                t,
+            ),
+        )
     )
 
 

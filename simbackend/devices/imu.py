@@ -174,21 +174,17 @@ class ImuEmulator:
         b[0] += n[0]
         b[1] += n[1]
         b[2] += n[2]
-        gx, gy, gz = (w + bias + e for w, bias, e in zip(rate_true, b, n[3:6], strict=True))
+        wx, wy, wz = rate_true
+        gyro = (wx + b[0] + n[3], wy + b[1] + n[4], wz + b[2] + n[5])
         ab = self._accel_bias
-        ax, ay, az = fx + ab[0] + n[6], fy + ab[1] + n[7], fz + ab[2] + n[8]
+        accel = (fx + ab[0] + n[6], fy + ab[1] + n[7], fz + ab[2] + n[8])
         if self._yaw_origin_rad is None:
             self._yaw_origin_rad = yaw
         self._yaw_drift_rad += b[2] * dt
         roll_out = _wrap(roll + n[9])
         pitch_out = pitch + n[10]
         yaw_out = _wrap(yaw - self._yaw_origin_rad + self._yaw_drift_rad + n[11])
-        temp = p.temperature_c
-        data = (
-            wit.encode(wit.Acceleration(ax, ay, az, temp))
-            + wit.encode(wit.AngularRate(gx, gy, gz, temp))
-            + wit.encode(wit.Angles(roll_out, pitch_out, yaw_out, temp))
-        )
+        data = wit.encode_sample(accel, gyro, (roll_out, pitch_out, yaw_out), p.temperature_c)
         if p.send_quaternion:
             data += wit.encode(quaternion_from_rpy(roll_out, pitch_out, yaw_out))
         self.samples_sent += 1

@@ -201,3 +201,19 @@ def test_counters() -> None:
     assert decoder.frames == 1
     # The garbage and the whole bad frame are dropped (the bad frame holds no other 0x55).
     assert decoder.dropped_bytes == len(garbage) + imu.FRAME_LENGTH
+
+
+_any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(_any_float, min_size=10, max_size=10))
+def test_a_samples_frames_are_those_of_encode(values: list[float]) -> None:
+    # any float, out of range and nan included: the same bytes as the three frames encoded
+    ax, ay, az, wx, wy, wz, roll, pitch, yaw, temp = values
+    expected = (
+        encode(Acceleration(ax, ay, az, temp))
+        + encode(AngularRate(wx, wy, wz, temp))
+        + encode(Angles(roll, pitch, yaw, temp))
+    )
+    assert imu.encode_sample((ax, ay, az), (wx, wy, wz), (roll, pitch, yaw), temp) == expected

@@ -90,9 +90,14 @@ class SceneCaster:
         self._has_target = scene.target is not None
         if scene.target is not None:  # the last cylinder; its centre comes with each call
             cylinders.append((math.nan, math.nan, scene.target.radius, scene.target.height))
-        # Columns (M, 1): one row per solid, broadcast against the rays (1, N).
+        # Columns (M, 1): one row per solid, broadcast against the rays (1, N). Boxes whose
+        # yaw is exactly 0 (the walls, most obstacles) come first, as many as
+        # ``_aligned_count``: in their frame the rays need no rotation (a rotation by 0 is
+        # exact: x·1 + y·0 = x), which saves most of the arithmetic per box and ray.
+        boxes.sort(key=lambda b: b[2] != 0.0)
         box = np.array(boxes, dtype=np.float64).reshape(-1, 6).T[:, :, None]
         self._box_count = box.shape[1]
+        self._aligned_count = sum(1 for b in boxes if b[2] == 0.0)
         self._box_cx, self._box_cy = box[0], box[1]
         self._box_cos, self._box_sin = np.cos(box[2]), np.sin(box[2])
         self._box_hx, self._box_hy, self._box_h = box[3], box[4], box[5]
@@ -145,13 +150,42 @@ class SceneCaster:
     def _cast_boxes(
         self, o: FloatArray, d: FloatArray, inv_dz: FloatArray, t_floor: FloatArray
     ) -> FloatArray:
-        c, s = self._box_cos, self._box_sin
-        rx, ry = o[0] - self._box_cx, o[1] - self._box_cy
-        # The origin and the directions in each box's frame (M, N).
-        lx, ly = c * rx + s * ry, c * ry - s * rx
-        ldx, ldy = c * d[0] + s * d[1], c * d[1] - s * d[0]
-        t_in, t_out = _slab(o[2], self._box_h, inv_dz, t_floor)
-        for lo, ld, h in ((lx, ldx, self._box_hx), (ly, ldy, self._box_hy)):
+        k = self._aligned_count
+        best: FloatArray | None = None
+        if k:  # yaw 0: the box's frame is the world's, shifted
+            rays = (d[0].copy(), d[1].copy())  # one row for all boxes
+            best = self._box_slabs(o, slice(0, k), inv_dz, t_floor, None, rays)
+        if k < self._box_count:
+            rotated = slice(k, None)
+            c, s = self._box_cos[rotated], self._box_sin[rotated]
+            rays = (c * d[0] + s * d[1], c * d[1] - s * d[0])
+            hits = self._box_slabs(o, rotated, inv_dz, t_floor, (c, s), rays)
+            best = hits if best is None else np.minimum(best, hits, out=best)
+        assert best is not None
+        return best
+
+    def _box_slabs(
+        self,
+        o: FloatArray,
+        boxes: slice,
+        inv_dz: FloatArray,
+        t_floor: FloatArray,
+        rotation: tuple[FloatArray, FloatArray] | None,
+        rays: tuple[FloatArray, FloatArray],
+    ) -> FloatArray:
+        """First entries (N,) into ``boxes``; ``rotation`` their (cos, sin) of yaw (None for
+        yaw 0), ``rays`` the directions' x and y in their frames (overwritten here)."""
+        rx, ry = o[0] - self._box_cx[boxes], o[1] - self._box_cy[boxes]
+        if rotation is None:
+            lx, ly = rx, ry
+        else:
+            c, s = rotation
+            lx, ly = c * rx + s * ry, c * ry - s * rx  # the origin in each box's frame
+        t_in, t_out = _slab(o[2], self._box_h[boxes], inv_dz, t_floor)
+        for lo, ld, h in (
+            (lx, rays[0], self._box_hx[boxes]),
+            (ly, rays[1], self._box_hy[boxes]),
+        ):
             ld[ld == 0.0] = _TINY
             inv = np.divide(1.0, ld, out=ld)
             a = (-h - lo) * inv

@@ -45,9 +45,12 @@ def _linearise(
     """
     c, s = math.cos(pose[2]), math.sin(pose[2])
     inv_res = 1.0 / grid.resolution_m
-    # Map coordinates with cell centres at integers.
-    u = (c * px - s * py + (pose[0] - grid.origin_x_m)) * inv_res - 0.5
-    v = (s * px + c * py + (pose[1] - grid.origin_y_m)) * inv_res - 0.5
+    # The points rotated into the world (kept: the Jacobian's rotation column reuses them),
+    # then map coordinates with cell centres at integers.
+    rx = c * px - s * py
+    ry = s * px + c * py
+    u = (rx + (pose[0] - grid.origin_x_m)) * inv_res - 0.5
+    v = (ry + (pose[1] - grid.origin_y_m)) * inv_res - 0.5
     w, h = grid.width, grid.height
     u0 = np.floor(u)
     v0 = np.floor(v)
@@ -91,7 +94,8 @@ def _linearise(
     jac = np.empty((px.shape[0], 3), dtype=np.float64)
     jac[:, 0] = gu
     jac[:, 1] = gv
-    jac[:, 2] = gu * (-s * px - c * py) + gv * (c * px - s * py)
+    # ∂S/∂θ = (-ry, rx): gu·(-ry) + gv·rx, the same number to the bit (negation is exact)
+    jac[:, 2] = gv * rx - gu * ry
     hess = jac.T @ jac
     grad = jac.T @ resid
     return hess, grad, resid, int(np.count_nonzero(inside))

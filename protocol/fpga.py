@@ -143,7 +143,7 @@ class FaultFlags(IntFlag):
 
 
 def _angles_tuple(angles: tuple[float, ...]) -> tuple[float, ...]:
-    return tuple(float(a) for a in angles)
+    return tuple(map(float, angles))
 
 
 @dataclass(frozen=True, slots=True)
@@ -204,8 +204,12 @@ class JointState:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "angles_rad", _angles_tuple(self.angles_rad))
-        object.__setattr__(self, "status", StatusFlags(int(self.status) & 0xFFFF))
-        object.__setattr__(self, "faults", FaultFlags(int(self.faults) & 0xFFFF))
+        # (flags already in range, as decoded or built from the enums, are kept as they are)
+        status, faults = self.status, self.faults
+        if type(status) is not StatusFlags or not 0 <= status <= 0xFFFF:
+            object.__setattr__(self, "status", StatusFlags(int(status) & 0xFFFF))
+        if type(faults) is not FaultFlags or not 0 <= faults <= 0xFFFF:
+            object.__setattr__(self, "faults", FaultFlags(int(faults) & 0xFFFF))
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,7 +254,13 @@ Frame = JointTargets | EStop | ClearFault | SetGains | Ping | JointState | Info 
 def _centidegrees(angles_rad: tuple[float, ...]) -> list[int]:
     if len(angles_rad) > 0xFF:
         raise ValueError(f"{len(angles_rad)} joints; at most 255 fit the joint count byte")
-    out = []
+    try:  # the common case in one pass; round() refuses nan and inf
+        fast = [round(angle / _CENTIDEGREE_RAD) for angle in angles_rad]
+    except (ValueError, OverflowError):
+        fast = None
+    if fast is not None and (not fast or (min(fast) >= -32768 and max(fast) <= 32767)):
+        return fast
+    out = []  # find the first bad joint for the message
     for index, angle in enumerate(angles_rad, start=1):
         value = round(angle / _CENTIDEGREE_RAD) if math.isfinite(angle) else None
         if value is None or not -32768 <= value <= 32767:
@@ -345,7 +355,7 @@ def _length_fits(frame_type: int, length: int) -> bool:
 def _angles(payload: bytes, offset: int, count: int) -> tuple[float, ...] | None:
     if len(payload) != offset + 2 * count:
         return None
-    return tuple(v * _CENTIDEGREE_RAD for v in struct.unpack_from(f"<{count}h", payload, offset))
+    return tuple([v * _CENTIDEGREE_RAD for v in struct.unpack_from(f"<{count}h", payload, offset)])
 
 
 _SIMPLE: dict[int, type[EStop | ClearFault | Ping | Pong]] = {

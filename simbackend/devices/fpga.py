@@ -313,7 +313,10 @@ class FpgaEmulator:
         limit = self.params.joint_limit_rad
         now = self._now_s
         self._start = self._setpoint(now)
-        self._target = np.clip(np.asarray(frame.angles_rad, np.float64), -limit, limit).tolist()
+        # (plain floats: np.clip's per-call overhead costs more on 16 values; nan stays nan)
+        self._target = [
+            limit if a > limit else -limit if a < -limit else a for a in frame.angles_rad
+        ]
         self._t_start_s = now
         self._duration_s = frame.interpolation_s
         self._holding = False

@@ -305,3 +305,14 @@ def test_corrupt_length_does_not_stall() -> None:
     wire[6:8] = struct.pack("<H", 500)  # even payload length: impossible for JointTargets
     decoder = FrameDecoder()
     assert decoder.feed(bytes(wire) + encode(Ping(2))) == [Ping(2)]
+
+
+@pytest.mark.parametrize(
+    ("angles", "joint"),
+    [((0.0, math.radians(400.0), math.nan), 2), ((0.1, 0.2, math.inf), 3), ((math.nan,), 1)],
+)
+def test_an_unrepresentable_angle_is_named_by_its_joint(
+    angles: tuple[float, ...], joint: int
+) -> None:
+    with pytest.raises(ValueError, match=f"joint {joint} angle"):
+        encode(JointTargets(1, angles, 0.0))

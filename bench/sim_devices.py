@@ -6,9 +6,9 @@ eq. 5) in a shipped scene and prints, side by side, in the same run:
 - the peer: ``SimWorld.step`` plus the same LiDAR ray casts in per-step slices, called in a
   plain Python loop (no devices, no event loop, no bytes);
 - ``SimRig`` on a ``SimEventLoop`` with host-side readers as the drivers have them: the LiDAR
-  scanning (1600 beams, 10 Hz) read through serial_asyncio_fast and decoded with
-  ``protocol.rplidar``, the IMU's 200 Hz frames decoded with ``protocol.imu`` as they arrive
-  (a protocol's ``data_received``, as the driver reads them), and the gait
+  scanning (1600 beams, 10 Hz) read through the drivers' ``onboard.drivers.serialport`` ports
+  and decoded with ``protocol.rplidar``, the IMU's 200 Hz frames decoded with
+  ``protocol.imu`` as they arrive (a port's callback, as the driver reads them), and the gait
   sent to the FPGA at 50 Hz through pyusb on a single-thread executor (each JointTargets
   answered by a JointState);
 
@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import get_args
 
 import numpy as np
-import serial_asyncio_fast
 import usb.core
 
 # Run as a script, this file's folder comes first on sys.path and bench/protocol.py would
@@ -38,6 +37,7 @@ import usb.core
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
+from onboard.drivers import serialport  # noqa: E402
 from protocol import fpga as proto  # noqa: E402
 from protocol import imu as wit  # noqa: E402
 from protocol import rplidar  # noqa: E402
@@ -88,27 +88,23 @@ def _rig(
     with SimRig(scene, seed=1, lidar_caster=lidar_caster) as rig:
 
         async def lidar_reader() -> None:
-            reader, writer = await serial_asyncio_fast.open_serial_connection(
-                url=rig.lidar_port, baudrate=256000
-            )
+            """Reads as onboard's RplidarDriver does (its port and its timed reads)."""
+            port = await serialport.open_port(rig.lidar_port, 256000, 1.0)
             decoder = rplidar.ResponseDecoder()
-            writer.write(rplidar.encode_request(rplidar.Command.SCAN))
+            port.write(rplidar.encode_request(rplidar.Command.SCAN))
             while True:
-                data = await reader.read(65536)
+                data = await port.read_some(1.0)
                 counts["lidar_bytes"] += len(data)
                 counts["revolutions"] += sum(
                     isinstance(e, rplidar.Revolution) for e in decoder.feed(data)
                 )
 
-        class ImuReader(asyncio.Protocol):
+        imu_decoder = wit.FrameDecoder()
+
+        def imu_data(data: bytes) -> None:
             """Decodes each chunk as it arrives, as onboard's WitImuDriver does (its port's
             bytes go to a callback: no reader task is woken per sample)."""
-
-            def __init__(self) -> None:
-                self.decoder = wit.FrameDecoder()
-
-            def data_received(self, data: bytes) -> None:
-                counts["imu_frames"] += len(self.decoder.feed(data))
+            counts["imu_frames"] += len(imu_decoder.feed(data))
 
         decoder = proto.FrameDecoder()
 
@@ -132,9 +128,7 @@ def _rig(
             dev.set_configuration()
             await loop.run_in_executor(pool, exchange, dev, proto.ClearFault(1))
             tasks = [asyncio.create_task(lidar_reader())]
-            imu, _ = await serial_asyncio_fast.create_serial_connection(
-                loop, ImuReader, rig.imu_port, baudrate=115200
-            )
+            imu = await serialport.open_callback_port(rig.imu_port, 115200, 1.0, imu_data)
             start, cpu0 = time.perf_counter(), time.process_time()
             for k in range(1, round(seconds * 50) + 1):
                 await asyncio.sleep(k * 0.02 - loop.time())

@@ -10,6 +10,11 @@ than its timeout. All times are seconds on the event loop's clock.
 loop's read callback, for a stream of many small chunks (the IMU's 200 a second): a reader
 task would be woken, and a read timeout armed and cancelled, for every chunk. Its ``lost``
 future holds the ``PortGone`` that ended it (or the callback's own exception).
+
+Both take everything the port has buffered in one read callback (up to
+``TRANSPORT_READ_BYTES``): serial_asyncio_fast reads at most 1024 bytes per callback, so a
+LiDAR burst of 8 kB took eight turns of the event loop, each a poll, a read and a wake of the
+reader.
 """
 
 from __future__ import annotations
@@ -24,7 +29,9 @@ import serial_asyncio_fast
 
 from onboard.errors import DeviceError
 
-READ_CHUNK_BYTES = 4096
+READ_CHUNK_BYTES = 65536
+# What the transport reads per read callback (serial_asyncio_fast's own is 1024 bytes).
+TRANSPORT_READ_BYTES = 65536
 
 T = TypeVar("T")
 
@@ -135,6 +142,13 @@ class CallbackPort:
         await self._protocol.lost
 
 
+def _read_in_large_chunks(transport: asyncio.BaseTransport) -> None:
+    """Let ``transport`` (serial_asyncio_fast's) read up to ``TRANSPORT_READ_BYTES`` per
+    read callback; it keeps its 1024 if it has no such setting (another version)."""
+    if isinstance(getattr(transport, "_max_read_size", None), int):
+        transport._max_read_size = TRANSPORT_READ_BYTES  # type: ignore[attr-defined]
+
+
 async def _opening(port: str, timeout_s: float, connect: Awaitable[T]) -> T:
     try:
         async with asyncio.timeout(timeout_s):
@@ -150,6 +164,7 @@ async def open_port(port: str, baudrate: int, timeout_s: float) -> SerialPort:
     reader, writer = await _opening(
         port, timeout_s, serial_asyncio_fast.open_serial_connection(url=port, baudrate=baudrate)
     )
+    _read_in_large_chunks(writer.transport)
     return SerialPort(reader, writer)
 
 
@@ -167,6 +182,7 @@ async def open_callback_port(
             loop, lambda: protocol, port, baudrate=baudrate
         ),
     )
+    _read_in_large_chunks(transport)
     return CallbackPort(transport, protocol)
 
 

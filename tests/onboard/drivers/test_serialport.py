@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from onboard.drivers.serialport import PortGone, close_port, open_callback_port
+from onboard.drivers.serialport import PortGone, close_port, open_callback_port, open_port
 from simbackend import simloop
 from tests.onboard.drivers.ptydev import PtyDevice
 
@@ -76,3 +76,25 @@ def test_opening_a_missing_port_is_port_gone(tmp_path: Path) -> None:
             await open_callback_port(str(tmp_path / "nothing"), 115200, 1.0, lambda data: None)
 
     simloop.run(body())
+
+
+def test_a_burst_is_taken_in_a_few_reads_not_1024_bytes_at_a_time(tmp_path: Path) -> None:
+    # 8 kB at once (a LiDAR chunk): serial_asyncio_fast alone hands over 1024 bytes per turn
+    # of the event loop; the drivers' ports take what the pty holds (it passes 4 kB at a time).
+    burst = bytes(range(256)) * 32
+
+    async def body(dev: PtyDevice) -> None:
+        chunks: list[bytes] = []
+        port = await open_callback_port(dev.port, 115200, 1.0, chunks.append)
+        dev.write(burst)
+        await asyncio.sleep(0.01)
+        assert b"".join(chunks) == burst
+        assert len(chunks) <= 3
+        await close_port(port, 0.5)
+        stream = await open_port(dev.port, 256000, 1.0)
+        dev.write(burst)
+        got = await stream.read_some(0.5)
+        assert got == burst[: len(got)] and len(got) > 4000
+        await close_port(stream, 0.5)
+
+    _run(tmp_path, body)

@@ -42,12 +42,14 @@ _TINY = 1e-300  # stands in for a zero direction component: 1/d stays finite, si
 
 @dataclass(frozen=True, slots=True)
 class LidarPose:
-    """Where the LiDAR was at one instant (``SimWorld.capture_lidar_pose``): ``origin_m``
-    (3,) and ``rotation`` (3, 3, LiDAR to world) its pose, ``target_xy_m`` the moving
-    target's centre then (None without one). The arrays are not to be changed."""
+    """Where the LiDAR was at one instant (``SimWorld.capture_lidar_pose``), as the plain
+    floats the physics gave: ``head_m`` the head's centre (x, y, z), ``rotation`` its nine
+    entries row-major (head, and LiDAR, to world), ``target_xy_m`` the moving target's centre
+    then (None without one). The LiDAR sits at a fixed offset in the head's frame, which the
+    world applies when it casts."""
 
-    origin_m: FloatArray
-    rotation: FloatArray
+    head_m: tuple[float, ...]
+    rotation: tuple[float, ...]
     target_xy_m: tuple[float, float] | None
 
 

@@ -61,11 +61,9 @@ class HeadState:
     specific_force_body_mps2: FloatArray
 
 
-# (step count, head position (x, y, z), quaternion (x, y, z, w) as pybullet gives them,
-# rotation (3, 3), its nine floats row-major, LiDAR optical centre (3,)), all world frame
-_PoseCache = tuple[
-    int, tuple[float, ...], tuple[float, ...], FloatArray, tuple[float, ...], FloatArray
-]
+# (step count, head position (x, y, z), quaternion (x, y, z, w) and rotation (nine floats,
+# row-major) as pybullet gives them), world frame
+_PoseCache = tuple[int, tuple[float, ...], tuple[float, ...], tuple[float, ...]]
 
 
 class HeadMotion(NamedTuple):
@@ -156,6 +154,8 @@ class SimWorld:
         # head's position, quaternion and rotation, the rotation's nine floats row-major, and
         # the LiDAR's optical centre).
         self._pose_cache: _PoseCache | None = None
+        # The LiDAR's centre (3,) and rotation (3, 3) as arrays, made from it when asked.
+        self._origin_cache: tuple[int, FloatArray, FloatArray] | None = None
         self._motion_cache: tuple[int, HeadMotion] | None = None
         self._joint_cache: tuple[int, FloatArray, FloatArray] | None = None
         # Contacts need the full query only when a box around the body meets other bodies.
@@ -392,34 +392,14 @@ class SimWorld:
     # -- ground truth -------------------------------------------------------------------
 
     def _pose(self) -> _PoseCache:
-        """The head's pose after the last step, queried once per step (one pybullet command).
-
-        The arrays are shared until the next step: callers copy before handing them out.
-        The LiDAR's centre is worked out on the nine floats: three numbers each, which
-        numpy's per-call overhead (a 3x3 matmul) would cost several times over.
-        """
+        """The head's pose after the last step, queried once per step (one pybullet command),
+        as plain floats: what every step needs (the contact test, the IMU, the LiDAR's
+        pose) costs no numpy call."""
         cache = self._pose_cache
         if cache is not None and cache[0] == self._steps:
             return cache
         pos, quat = pb.getBasePositionAndOrientation(self.robot_id, physicsClientId=self._client)
-        r = pb.getMatrixFromQuaternion(quat)
-        ox, oy, oz = self._lidar_offset
-        origin = np.array(
-            (
-                pos[0] + (r[0] * ox + r[1] * oy + r[2] * oz),
-                pos[1] + (r[3] * ox + r[4] * oy + r[5] * oz),
-                pos[2] + (r[6] * ox + r[7] * oy + r[8] * oz),
-            ),
-            dtype=np.float64,
-        )
-        cache = (
-            self._steps,
-            tuple(pos),
-            tuple(quat),
-            np.array(r, dtype=np.float64).reshape(3, 3),
-            tuple(r),
-            origin,
-        )
+        cache = (self._steps, pos, quat, pb.getMatrixFromQuaternion(quat))
         self._pose_cache = cache
         return cache
 
@@ -430,7 +410,7 @@ class SimWorld:
         cached = self._motion_cache
         if cached is not None and cached[0] == self._steps:
             return cached[1]
-        r = self._pose()[4]
+        r = self._pose()[3]
         dt = self.dt_s
         v, v0 = self._vel, self._vel_prev
         # a - g in the world (finite differences over the last step), then R^T (world to head).
@@ -475,8 +455,25 @@ class SimWorld:
     def _lidar_origin(self) -> tuple[FloatArray, FloatArray]:
         """The LiDAR optical centre and rotation after the last step, shared until the next
         one (callers copy before handing them out)."""
-        cache = self._pose()
-        return cache[5], cache[3]
+        cache = self._origin_cache
+        if cache is None or cache[0] != self._steps:
+            _, pos, _, r = self._pose()
+            origins, rotations = self._lidar_frames(np.array([pos]), np.array([r]))
+            cache = (self._steps, origins[0], rotations[0])
+            self._origin_cache = cache
+        return cache[1], cache[2]
+
+    def _lidar_frames(self, head: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """The LiDAR's centres (S, 3) and rotations (S, 3, 3) of head poses: centres (S, 3)
+        and rotations (S, 9) row-major. Elementwise, in one order: a pose gives the same
+        numbers alone or among others."""
+        ox, oy, oz = self._lidar_offset
+        origins = np.empty(head.shape)
+        for i in range(3):
+            origins[:, i] = head[:, i] + (
+                r[:, 3 * i] * ox + r[:, 3 * i + 1] * oy + r[:, 3 * i + 2] * oz
+            )
+        return origins, r.reshape(-1, 3, 3)
 
     def head_pose_2d(self) -> Pose2D:
         """The LiDAR origin projected on the floor and the head's heading (rad, CCW from x)."""
@@ -556,8 +553,10 @@ class SimWorld:
         reach: float | FloatArray = todo[0].max_range_m
         if any(shot.max_range_m != reach for shot in todo):
             reach = np.repeat([shot.max_range_m for shot in todo], counts)
-        poses = [LidarPose(shot.origin_m, shot.rotation, shot.target_xy_m) for shot in todo]
-        ranges = self._cast_from(angles, poses, counts, reach)
+        origins = np.stack([shot.origin_m for shot in todo])
+        rotations = np.stack([shot.rotation for shot in todo])
+        targets = [shot.target_xy_m for shot in todo]
+        ranges = self._cast_from(angles, origins, rotations, targets, counts, reach)
         lo = 0
         for shot, n in zip(todo, counts, strict=True):
             shot.ranges = ranges[lo : lo + n]
@@ -574,8 +573,8 @@ class SimWorld:
         """The LiDAR's pose after the last step and where the target is, for
         :meth:`cast_lidar_poses` (cheap: the pose is queried once per step anyway)."""
         self._check_open()
-        origin, rot = self._lidar_origin()  # arrays of this step: replaced, never changed
-        return LidarPose(origin, rot, self._target_xy)
+        _, pos, _, r = self._pose()
+        return LidarPose(pos, r, self._target_xy)
 
     def cast_lidar_poses(
         self,
@@ -606,34 +605,41 @@ class SimWorld:
             )
         if angles.size == 0:
             return np.full(0, np.inf)
-        return self._cast_from(angles, poses, counts, max_range_m)
+        origins, rotations = self._lidar_frames(
+            np.array([pose.head_m for pose in poses], dtype=np.float64).reshape(-1, 3),
+            np.array([pose.rotation for pose in poses], dtype=np.float64).reshape(-1, 9),
+        )
+        targets = [pose.target_xy_m for pose in poses]
+        return self._cast_from(angles, origins, rotations, targets, counts, max_range_m)
 
     def _cast_from(
         self,
         angles: FloatArray,
-        poses: Sequence[LidarPose],
+        origins: FloatArray,
+        rotations: FloatArray,
+        targets: Sequence[tuple[float, float] | None],
         counts: Sequence[int],
         reach: float | FloatArray,
     ) -> FloatArray:
-        """The analytic caster's ranges of ``counts[i]`` beams from each ``poses[i]``."""
+        """The analytic caster's ranges of ``counts[i]`` beams from the LiDAR at
+        ``origins[i]`` (S, 3), turned by ``rotations[i]`` (S, 3, 3), the target at
+        ``targets[i]``."""
         assert self._caster is not None  # only the analytic caster casts past poses
-        if len(poses) == 1:
-            pose = poses[0]
+        if len(counts) == 1:
             return self._caster.cast(
-                pose.origin_m, _beam_dirs(angles, pose.rotation), reach, pose.target_xy_m
+                origins[0], _beam_dirs(angles, rotations[0]), reach, targets[0]
             )
         # Each beam's pose, gathered in the (3, N) layout the caster works in (handed over as
         # transposed views: no copy on its side).
-        pose_of = np.repeat(np.arange(len(poses)), counts)
-        rot = np.stack([pose.rotation for pose in poses])  # (S, 3, 3)
-        x_axis = rot[:, :, 0].T[:, pose_of]
-        y_axis = rot[:, :, 1].T[:, pose_of]
-        origins = np.stack([pose.origin_m for pose in poses]).T[:, pose_of]
+        pose_of = np.repeat(np.arange(len(counts)), counts)
+        x_axis = rotations[:, :, 0].T[:, pose_of]
+        y_axis = rotations[:, :, 1].T[:, pose_of]
+        origin = origins.T[:, pose_of]
         target = None
-        if poses[0].target_xy_m is not None:
-            target = np.array([pose.target_xy_m for pose in poses])[pose_of]
+        if targets[0] is not None:
+            target = np.array(targets)[pose_of]
         dirs = np.cos(angles) * x_axis + np.sin(angles) * y_axis
-        return self._caster.cast(origins.T, dirs.T, reach, target)
+        return self._caster.cast(origin.T, dirs.T, reach, target)
 
     def _cast(self, shot: LidarShot, hint: FloatArray | None) -> FloatArray:
         """Bullet's ranges for ``shot`` (cast now: its pose is the current one).

@@ -87,7 +87,9 @@ class FakeLidarWorld:
 
     def capture_lidar_pose(self) -> LidarPose:
         assert self.casts_later
-        return _TimedPose(np.zeros(3), np.eye(3), None, self.time_s)
+        return _TimedPose(
+            (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), None, self.time_s
+        )
 
     def cast_lidar_poses(
         self,

@@ -457,11 +457,25 @@ class SimWorld:
         one (callers copy before handing them out)."""
         cache = self._origin_cache
         if cache is None or cache[0] != self._steps:
-            _, pos, _, r = self._pose()
-            origins, rotations = self._lidar_frames(np.array([pos]), np.array([r]))
-            cache = (self._steps, origins[0], rotations[0])
+            r = self._pose()[3]
+            cache = (
+                self._steps,
+                np.array(self._lidar_centre(), dtype=np.float64),
+                np.array(r, dtype=np.float64).reshape(3, 3),
+            )
             self._origin_cache = cache
         return cache[1], cache[2]
+
+    def _lidar_centre(self) -> tuple[float, float, float]:
+        """The LiDAR optical centre after the last step, world, m, as floats: the numbers
+        :meth:`_lidar_frames` gives for this pose (the same operations in the same order)."""
+        _, pos, _, r = self._pose()
+        ox, oy, oz = self._lidar_offset
+        return (
+            pos[0] + (r[0] * ox + r[1] * oy + r[2] * oz),
+            pos[1] + (r[3] * ox + r[4] * oy + r[5] * oz),
+            pos[2] + (r[6] * ox + r[7] * oy + r[8] * oz),
+        )
 
     def _lidar_frames(self, head: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The LiDAR's centres (S, 3) and rotations (S, 3, 3) of head poses: centres (S, 3)
@@ -477,9 +491,10 @@ class SimWorld:
 
     def head_pose_2d(self) -> Pose2D:
         """The LiDAR origin projected on the floor and the head's heading (rad, CCW from x)."""
-        origin, rot = self.lidar_pose()
-        yaw = math.atan2(float(rot[1, 0]), float(rot[0, 0]))
-        return Pose2D(float(origin[0]), float(origin[1]), yaw)
+        self._check_open()
+        x, y, _ = self._lidar_centre()
+        r = self._pose()[3]
+        return Pose2D(x, y, math.atan2(r[3], r[0]))
 
     def cast_lidar(
         self,

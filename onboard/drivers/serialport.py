@@ -11,16 +11,20 @@ loop's read callback, for a stream of many small chunks (the IMU's 200 a second)
 task would be woken, and a read timeout armed and cancelled, for every chunk. Its ``lost``
 future holds the ``PortGone`` that ended it (or the callback's own exception).
 
-Both take everything the port has buffered in one read callback (up to
-``TRANSPORT_READ_BYTES``): serial_asyncio_fast reads at most 1024 bytes per callback, so a
-LiDAR burst of 8 kB took eight turns of the event loop, each a poll, a read and a wake of the
-reader.
+Both use serial_asyncio_fast's transport with its read callback replaced: one ``os.read`` of
+what the port holds (up to ``TRANSPORT_READ_BYTES``) where the library goes through pyserial's
+``Serial.read`` (a ``select`` before and after each read, timeout objects) for at most 1024
+bytes, so a LiDAR burst of 8 kB took eight turns of the event loop. A vanished device is
+reported as pyserial reports it (``serial.SerialException``: a read error, or readiness with no
+data), so the rest of the transport, and these helpers, see what they saw before.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
+import os
 from collections.abc import Awaitable, Callable
 from typing import TypeVar
 
@@ -30,7 +34,7 @@ import serial_asyncio_fast
 from onboard.errors import DeviceError
 
 READ_CHUNK_BYTES = 65536
-# What the transport reads per read callback (serial_asyncio_fast's own is 1024 bytes).
+# What the transport reads at most per read callback (serial_asyncio_fast's own: 1024 bytes).
 TRANSPORT_READ_BYTES = 65536
 
 T = TypeVar("T")
@@ -142,11 +146,52 @@ class CallbackPort:
         await self._protocol.lost
 
 
-def _read_in_large_chunks(transport: asyncio.BaseTransport) -> None:
-    """Let ``transport`` (serial_asyncio_fast's) read up to ``TRANSPORT_READ_BYTES`` per
-    read callback; it keeps its 1024 if it has no such setting (another version)."""
-    if isinstance(getattr(transport, "_max_read_size", None), int):
-        transport._max_read_size = TRANSPORT_READ_BYTES  # type: ignore[attr-defined]
+# pyserial's words for a port that polls readable but reads nothing (a vanished device).
+_NO_DATA = (
+    "device reports readiness to read but returned no data "
+    "(device disconnected or multiple access on port?)"
+)
+
+
+class _PortTransport(serial_asyncio_fast.SerialTransport):
+    """serial_asyncio_fast's transport reading with one ``os.read`` per read callback (see the
+    module docstring); everything else is the library's."""
+
+    def __init__(
+        self, loop: asyncio.AbstractEventLoop, protocol: asyncio.Protocol, port: serial.Serial
+    ) -> None:
+        super().__init__(loop, protocol, port)
+        self._fd = port.fileno()
+
+    def _read_ready(self) -> None:
+        try:
+            data = os.read(self._fd, TRANSPORT_READ_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return  # another reader took the bytes: nothing now
+        except OSError as exc:
+            self._close(exc=serial.SerialException(f"read failed: {exc}"))
+            return
+        if not data:
+            self._close(exc=serial.SerialException(_NO_DATA))
+            return
+        self._protocol.data_received(data)
+
+
+async def _connect(
+    port: str, baudrate: int, protocol_factory: Callable[[], asyncio.Protocol]
+) -> tuple[_PortTransport, asyncio.Protocol]:
+    """Open ``port`` as serial_asyncio_fast's ``create_serial_connection`` does (pyserial's
+    open in an executor), with :class:`_PortTransport`."""
+    loop = asyncio.get_running_loop()
+    opened: serial.Serial = await loop.run_in_executor(
+        None, functools.partial(serial.serial_for_url, port, baudrate=baudrate)
+    )
+    protocol = protocol_factory()
+    try:
+        return _PortTransport(loop, protocol, opened), protocol
+    except BaseException:
+        opened.close()
+        raise
 
 
 async def _opening(port: str, timeout_s: float, connect: Awaitable[T]) -> T:
@@ -161,11 +206,11 @@ async def _opening(port: str, timeout_s: float, connect: Awaitable[T]) -> T:
 
 async def open_port(port: str, baudrate: int, timeout_s: float) -> SerialPort:
     """Open ``port`` at ``baudrate`` within ``timeout_s`` seconds; ``PortGone`` if impossible."""
-    reader, writer = await _opening(
-        port, timeout_s, serial_asyncio_fast.open_serial_connection(url=port, baudrate=baudrate)
-    )
-    _read_in_large_chunks(writer.transport)
-    return SerialPort(reader, writer)
+    loop = asyncio.get_running_loop()
+    reader = asyncio.StreamReader(limit=2 * TRANSPORT_READ_BYTES, loop=loop)
+    stream = asyncio.StreamReaderProtocol(reader, loop=loop)
+    transport, _ = await _opening(port, timeout_s, _connect(port, baudrate, lambda: stream))
+    return SerialPort(reader, asyncio.StreamWriter(transport, stream, reader, loop))
 
 
 async def open_callback_port(
@@ -175,14 +220,7 @@ async def open_callback_port(
     ``on_data`` as it arrives (an exception from it ends the port: see ``CallbackPort.lost``)."""
     loop = asyncio.get_running_loop()
     protocol = _CallbackProtocol(on_data, loop.create_future())
-    transport, _ = await _opening(
-        port,
-        timeout_s,
-        serial_asyncio_fast.create_serial_connection(
-            loop, lambda: protocol, port, baudrate=baudrate
-        ),
-    )
-    _read_in_large_chunks(transport)
+    transport, _ = await _opening(port, timeout_s, _connect(port, baudrate, lambda: protocol))
     return CallbackPort(transport, protocol)
 
 

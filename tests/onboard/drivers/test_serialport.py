@@ -98,3 +98,18 @@ def test_a_burst_is_taken_in_a_few_reads_not_1024_bytes_at_a_time(tmp_path: Path
         await close_port(stream, 0.5)
 
     _run(tmp_path, body)
+
+
+def test_unplug_ends_a_stream_port_with_port_gone(tmp_path: Path) -> None:
+    async def body(dev: PtyDevice) -> None:
+        port = await open_port(dev.port, 256000, 1.0)
+        dev.write(b"abc")
+        assert await port.read_some(0.5) == b"abc"
+        assert await port.read_some(0.05) == b""  # nothing more: a timeout, not an error
+        dev.unplug()
+        with pytest.raises(PortGone):
+            for _ in range(10):
+                await port.read_some(0.1)
+        await close_port(port, 0.5)
+
+    _run(tmp_path, body)

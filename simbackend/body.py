@@ -192,26 +192,26 @@ class SnakeBody:
 
         Raises ``ValueError`` for a wrong count or a non-finite angle (the previous targets stay).
         """
-        # Called every physics step: a list or tuple of 16 Python floats (what the FPGA
-        # emulator passes) is checked and clamped in plain Python, which on 16 values is
-        # several times cheaper than numpy's per-call overhead; the results are the same.
-        values: Sequence[float]
+        # Called every physics step with the FPGA emulator's 16 Python floats: those already
+        # within the limit (nearly always) are checked in one plain-Python pass and taken as
+        # they are (within [lo, hi] means finite; clamping would change nothing), several
+        # times cheaper than numpy's per-call overhead. Anything else is checked and clamped.
+        hi = self.params.joint_limit_rad
+        lo = -hi
         if (
             isinstance(angles_rad, list | tuple)
             and len(angles_rad) == JOINT_COUNT
-            and all(type(a) is float for a in angles_rad)
+            and all(type(a) is float and lo <= a <= hi for a in angles_rad)
         ):
-            values = angles_rad
+            targets = list(angles_rad)
         else:
             array = np.asarray(angles_rad, dtype=np.float64)
             if array.shape != (JOINT_COUNT,):
                 raise ValueError(f"expected {JOINT_COUNT} joint targets, got {array.size}")
-            values = array.tolist()
-        if not all(map(math.isfinite, values)):
-            raise ValueError("joint targets must be finite")
-        hi = self.params.joint_limit_rad
-        lo = -hi
-        targets = [hi if a > hi else lo if a < lo else a for a in values]
+            values: list[float] = array.tolist()
+            if not all(map(math.isfinite, values)):
+                raise ValueError("joint targets must be finite")
+            targets = [hi if a > hi else lo if a < lo else a for a in values]
         if targets != self._targets:  # the motors keep their settings: same targets, no call
             self._targets = targets
             self._apply_targets()

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -40,13 +41,13 @@ FloatArray = npt.NDArray[np.float64]
 _TINY = 1e-300  # stands in for a zero direction component: 1/d stays finite, signs stay right
 
 
-@dataclass(frozen=True, slots=True)
-class LidarPose:
+class LidarPose(NamedTuple):
     """Where the LiDAR was at one instant (``SimWorld.capture_lidar_pose``), as the plain
     floats the physics gave: ``head_m`` the head's centre (x, y, z), ``rotation`` its nine
     entries row-major (head, and LiDAR, to world), ``target_xy_m`` the moving target's centre
     then (None without one). The LiDAR sits at a fixed offset in the head's frame, which the
-    world applies when it casts."""
+    world applies when it casts. (A named tuple: the emulated LiDAR makes one per physics
+    step.)"""
 
     head_m: tuple[float, ...]
     rotation: tuple[float, ...]

@@ -44,11 +44,6 @@ class Stepper:
                 device.on_step(now)
 
 
-@dataclass(frozen=True, slots=True)
-class _TimedPose(LidarPose):
-    time_s: float = 0.0
-
-
 class FakeLidarWorld:
     """Ranges from a function of the counter-clockwise beam angle (in [0, 2π)) and time.
 
@@ -87,8 +82,9 @@ class FakeLidarWorld:
 
     def capture_lidar_pose(self) -> LidarPose:
         assert self.casts_later
-        return _TimedPose(
-            (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), None, self.time_s
+        # (the fake keeps its time as the pose's x: the emulator only stores and hands back)
+        return LidarPose(
+            (self.time_s, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), None
         )
 
     def cast_lidar_poses(
@@ -101,8 +97,7 @@ class FakeLidarWorld:
         assert self.casts_later and sum(counts) == len(angles_rad) == np.size(angles_rad)
         out, lo = [], 0
         for pose, n in zip(poses, counts, strict=True):
-            assert isinstance(pose, _TimedPose)
-            out.append(self._ranges_at(angles_rad[lo : lo + n], max_range_m, pose.time_s))
+            out.append(self._ranges_at(angles_rad[lo : lo + n], max_range_m, pose.head_m[0]))
             lo += n
         return np.concatenate(out)
 

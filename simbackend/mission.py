@@ -74,6 +74,7 @@ class Recording:
     slam_est: list[tuple[float, float]] = field(default_factory=list)
     slam_true: list[tuple[float, float]] = field(default_factory=list)
     final_view: OccupancyView | None = None
+    until_s: float = math.inf  # the recorder takes no sample at or after this simulated time
 
 
 @dataclass(slots=True)
@@ -188,9 +189,15 @@ def build_config(
 async def _record(
     service: OnboardService, rig: SimRig, rec: Recording, leg: list[int], period_s: float
 ) -> None:
-    """Sample ground truth beside the service's state at the control rate."""
+    """Sample ground truth beside the service's state at the control rate, until ``rec.until_s``.
+
+    The samples fall half a period after the control loop's ticks: two timers due at the same
+    instant run in the timer heap's order, which other timers' comings and goings (a read's
+    timeout) can change, and a sample taken just before or just after a tick that changes the
+    mode would count differently. So the same run records the same samples every time.
+    """
     loop = asyncio.get_running_loop()
-    t0 = loop.time()
+    t0 = loop.time() - 0.5 * period_s
     k = 0
     world = rig.world
     last_path: Path | None = None
@@ -198,6 +205,8 @@ async def _record(
         k += 1
         await asyncio.sleep(max(0.0, t0 + k * period_s - loop.time()))
         t = loop.time()
+        if t >= rec.until_s:
+            return
         truth = world.head_pose_2d()
         head = world.head_state()
         nav = service.navigator
@@ -409,6 +418,8 @@ async def _mission(
                 reached, reason = await _drive(client, scene, leg, sim0 + time_limit, say, service)
             else:
                 reason = await _follow(client, scene, sim0 + time_limit, say, service)
+            # the recording ends half a second on, whatever closing the link then takes
+            rec.until_s = loop.time() + 0.5
             await asyncio.sleep(0.5)
         rec.final_view = service.view
         rec_task.cancel()

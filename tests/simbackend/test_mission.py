@@ -2,18 +2,24 @@
 
 from __future__ import annotations
 
+import asyncio
 import itertools
 import math
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from onboard.navigator import Mode
+from simbackend import simloop
 from simbackend.cli import main as sim_main
 from simbackend.cli import summary_lines
 from simbackend.mission import (
     CREEP_SPEED_MPS,
     MissionOptions,
+    Recording,
+    _record,
     follow_duration_s,
     judge_standoff,
     run_mission,
@@ -152,3 +158,27 @@ def test_the_stand_off_is_judged_once_the_robot_has_closed_in() -> None:
     assert err.max == pytest.approx(0.35) and "0.35 m off at worst" in why
     err, why = judge_standoff(np.zeros(0), 0.6, 0.05)
     assert err.n == 0 and why == "no distance to the target was measured"
+
+
+def test_the_recorder_samples_between_control_ticks_and_stops_by_its_own_clock() -> None:
+    # Samples due at a control tick's instant would run before or after the tick in the timer
+    # heap's order; the recorder samples half a period after the ticks and stops at until_s.
+    head = SimpleNamespace(rpy_rad=np.zeros(3))
+    world = SimpleNamespace(
+        head_pose_2d=lambda: SimpleNamespace(x_m=0.0, y_m=0.0),
+        head_state=lambda: head,
+        target_position=lambda: None,
+    )
+    service = SimpleNamespace(navigator=SimpleNamespace(mode=Mode.STOPPED, path=None))
+    rec = Recording()
+
+    async def main() -> None:
+        task = asyncio.create_task(_record(service, SimpleNamespace(world=world), rec, [0], 0.02))  # type: ignore[arg-type]
+        await asyncio.sleep(0.105)
+        rec.until_s = asyncio.get_running_loop().time() + 0.1  # 0.205 s
+        await asyncio.sleep(1.0)
+        assert task.done()  # it ended by itself
+
+    simloop.run(main())
+    assert rec.t_s == pytest.approx([0.01 + 0.02 * k for k in range(10)])
+    assert max(rec.t_s) < 0.205

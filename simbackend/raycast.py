@@ -42,14 +42,12 @@ _TINY = 1e-300  # stands in for a zero direction component: 1/d stays finite, si
 
 
 class LidarPose(NamedTuple):
-    """Where the LiDAR was at one instant (``SimWorld.capture_lidar_pose``), as the plain
-    floats the physics gave: ``head_m`` the head's centre (x, y, z), ``rotation`` its nine
-    entries row-major (head, and LiDAR, to world), ``target_xy_m`` the moving target's centre
-    then (None without one). The LiDAR sits at a fixed offset in the head's frame, which the
-    world applies when it casts. (A named tuple: the emulated LiDAR makes one per physics
-    step.)"""
+    """Where the LiDAR was at one instant (``SimWorld.capture_lidar_pose``), as plain floats:
+    ``origin_m`` its optical centre (x, y, z), ``rotation`` the nine entries of its rotation
+    row-major (LiDAR to world), ``target_xy_m`` the moving target's centre then (None without
+    one), all world frame. (A named tuple: the emulated LiDAR makes one per physics step.)"""
 
-    head_m: tuple[float, ...]
+    origin_m: tuple[float, ...]
     rotation: tuple[float, ...]
     target_xy_m: tuple[float, float] | None
 

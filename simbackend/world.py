@@ -150,9 +150,7 @@ class SimWorld:
         self._vel_prev = self._vel
         self._ang_vel: tuple[float, float, float] = tuple(ang)
         self._lidar_offset = (params.lidar_forward_m, 0.0, params.lidar_height_m)
-        # Queries of the state after the last step, kept until the next one (step count, the
-        # head's position, quaternion and rotation, the rotation's nine floats row-major, and
-        # the LiDAR's optical centre).
+        # The head's pose after the last step, kept until the next one (see _PoseCache).
         self._pose_cache: _PoseCache | None = None
         # The LiDAR's centre (3,) and rotation (3, 3) as arrays, made from it when asked.
         self._origin_cache: tuple[int, FloatArray, FloatArray] | None = None
@@ -467,8 +465,8 @@ class SimWorld:
         return cache[1], cache[2]
 
     def _lidar_centre(self) -> tuple[float, float, float]:
-        """The LiDAR optical centre after the last step, world, m, as floats: the numbers
-        :meth:`_lidar_frames` gives for this pose (the same operations in the same order)."""
+        """The LiDAR optical centre after the last step, world, m, as floats (three numbers:
+        numpy's per-call overhead would cost more than the arithmetic)."""
         _, pos, _, r = self._pose()
         ox, oy, oz = self._lidar_offset
         return (
@@ -476,18 +474,6 @@ class SimWorld:
             pos[1] + (r[3] * ox + r[4] * oy + r[5] * oz),
             pos[2] + (r[6] * ox + r[7] * oy + r[8] * oz),
         )
-
-    def _lidar_frames(self, head: FloatArray, r: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """The LiDAR's centres (S, 3) and rotations (S, 3, 3) of head poses: centres (S, 3)
-        and rotations (S, 9) row-major. Elementwise, in one order: a pose gives the same
-        numbers alone or among others."""
-        ox, oy, oz = self._lidar_offset
-        origins = np.empty(head.shape)
-        for i in range(3):
-            origins[:, i] = head[:, i] + (
-                r[:, 3 * i] * ox + r[:, 3 * i + 1] * oy + r[:, 3 * i + 2] * oz
-            )
-        return origins, r.reshape(-1, 3, 3)
 
     def head_pose_2d(self) -> Pose2D:
         """The LiDAR origin projected on the floor and the head's heading (rad, CCW from x)."""
@@ -588,8 +574,7 @@ class SimWorld:
         """The LiDAR's pose after the last step and where the target is, for
         :meth:`cast_lidar_poses` (cheap: the pose is queried once per step anyway)."""
         self._check_open()
-        _, pos, _, r = self._pose()
-        return LidarPose(pos, r, self._target_xy)
+        return LidarPose(self._lidar_centre(), self._pose()[3], self._target_xy)
 
     def cast_lidar_poses(
         self,
@@ -620,10 +605,8 @@ class SimWorld:
             )
         if angles.size == 0:
             return np.full(0, np.inf)
-        origins, rotations = self._lidar_frames(
-            np.array([pose.head_m for pose in poses], dtype=np.float64).reshape(-1, 3),
-            np.array([pose.rotation for pose in poses], dtype=np.float64).reshape(-1, 9),
-        )
+        origins = np.array([pose.origin_m for pose in poses], dtype=np.float64).reshape(-1, 3)
+        rotations = np.array([pose.rotation for pose in poses], dtype=np.float64).reshape(-1, 3, 3)
         targets = [pose.target_xy_m for pose in poses]
         return self._cast_from(angles, origins, rotations, targets, counts, max_range_m)
 

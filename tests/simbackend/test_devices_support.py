@@ -97,7 +97,7 @@ class FakeLidarWorld:
         assert self.casts_later and sum(counts) == len(angles_rad) == np.size(angles_rad)
         out, lo = [], 0
         for pose, n in zip(poses, counts, strict=True):
-            out.append(self._ranges_at(angles_rad[lo : lo + n], max_range_m, pose.head_m[0]))
+            out.append(self._ranges_at(angles_rad[lo : lo + n], max_range_m, pose.origin_m[0]))
             lo += n
         return np.concatenate(out)
 

@@ -149,50 +149,38 @@ def _frame(frame_type: int, words: tuple[int, int, int, int]) -> bytes:
     return body + _CHECKSUM_BYTES[sum(body) & 0xFF]
 
 
+def _vector_frame(frame_type: int, x: float, y: float, z: float, lsb: float, word3: int) -> bytes:
+    """A frame of three quantised components and a fourth word (the temperature's)."""
+    return _frame(frame_type, (_quantise(x, lsb), _quantise(y, lsb), _quantise(z, lsb), word3))
+
+
 def encode(frame: ImuFrame) -> bytes:
     """Encode one frame as the device sends it (11 bytes).
 
     Values outside a word's range are clamped to it and NaN is sent as 0, so this never raises
     for a float input.
     """
-    if isinstance(frame, Acceleration):
+    if isinstance(frame, Quaternion):
         return _frame(
-            TYPE_ACCELERATION,
+            TYPE_QUATERNION,
             (
-                _quantise(frame.ax_mps2, _ACCEL_LSB_MPS2),
-                _quantise(frame.ay_mps2, _ACCEL_LSB_MPS2),
-                _quantise(frame.az_mps2, _ACCEL_LSB_MPS2),
-                _quantise(frame.temperature_c, _TEMPERATURE_LSB_C),
+                _quantise(frame.w, _QUAT_LSB),
+                _quantise(frame.x, _QUAT_LSB),
+                _quantise(frame.y, _QUAT_LSB),
+                _quantise(frame.z, _QUAT_LSB),
             ),
+        )
+    t = _quantise(frame.temperature_c, _TEMPERATURE_LSB_C)
+    if isinstance(frame, Acceleration):
+        return _vector_frame(
+            TYPE_ACCELERATION, frame.ax_mps2, frame.ay_mps2, frame.az_mps2, _ACCEL_LSB_MPS2, t
         )
     if isinstance(frame, AngularRate):
-        return _frame(
-            TYPE_ANGULAR_RATE,
-            (
-                _quantise(frame.wx_radps, _RATE_LSB_RADPS),
-                _quantise(frame.wy_radps, _RATE_LSB_RADPS),
-                _quantise(frame.wz_radps, _RATE_LSB_RADPS),
-                _quantise(frame.temperature_c, _TEMPERATURE_LSB_C),
-            ),
+        return _vector_frame(
+            TYPE_ANGULAR_RATE, frame.wx_radps, frame.wy_radps, frame.wz_radps, _RATE_LSB_RADPS, t
         )
-    if isinstance(frame, Angles):
-        return _frame(
-            TYPE_ANGLES,
-            (
-                _quantise(frame.roll_rad, _ANGLE_LSB_RAD),
-                _quantise(frame.pitch_rad, _ANGLE_LSB_RAD),
-                _quantise(frame.yaw_rad, _ANGLE_LSB_RAD),
-                _quantise(frame.temperature_c, _TEMPERATURE_LSB_C),
-            ),
-        )
-    return _frame(
-        TYPE_QUATERNION,
-        (
-            _quantise(frame.w, _QUAT_LSB),
-            _quantise(frame.x, _QUAT_LSB),
-            _quantise(frame.y, _QUAT_LSB),
-            _quantise(frame.z, _QUAT_LSB),
-        ),
+    return _vector_frame(
+        TYPE_ANGLES, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, _ANGLE_LSB_RAD, t
     )
 
 
@@ -209,37 +197,10 @@ def encode_sample(
     ``Angles``, without building them: an emulated device sends 200 of these a second.
     """
     t = _quantise(temperature_c, _TEMPERATURE_LSB_C)
-    ax, ay, az = accel_mps2
-    wx, wy, wz = rate_radps
-    roll, pitch, yaw = angles_rad
     return (
-        _frame(
-            TYPE_ACCELERATION,
-            (
-                _quantise(ax, _ACCEL_LSB_MPS2),
-                _quantise(ay, _ACCEL_LSB_MPS2),
-                _quantise(az, _ACCEL_LSB_MPS2),
-                t,
-            ),
-        )
-        + _frame(
-            TYPE_ANGULAR_RATE,
-            (
-                _quantise(wx, _RATE_LSB_RADPS),
-                _quantise(wy, _RATE_LSB_RADPS),
-                _quantise(wz, _RATE_LSB_RADPS),
-                t,
-            ),
-        )
-        + _frame(
-            TYPE_ANGLES,
-            (
-                _quantise(roll, _ANGLE_LSB_RAD),
-                _quantise(pitch, _ANGLE_LSB_RAD),
-                _quantise(yaw, _ANGLE_LSB_RAD),
-                t,
-            ),
-        )
+        _vector_frame(TYPE_ACCELERATION, *accel_mps2, _ACCEL_LSB_MPS2, t)
+        + _vector_frame(TYPE_ANGULAR_RATE, *rate_radps, _RATE_LSB_RADPS, t)
+        + _vector_frame(TYPE_ANGLES, *angles_rad, _ANGLE_LSB_RAD, t)
     )
 
 

@@ -1,0 +1,366 @@
+"""Building-scale maps: what one map update costs on halls of 10, 25, 50 and 100 m.
+
+Run from the repository root:  .venv/bin/python bench/scale.py [--sizes 10 25 50 100]
+
+Each hall is an L × L m square with 0.4 m pillars every 10 m. The laser (1600 beams, 25 m, 1 cm
+range noise, the SLAM tests' exact caster) drives four lanes across it, one scan every 0.2 m,
+with the true motion between scans as the motion prior (as wheel odometry would give it), so
+every size runs the same matcher on the same kind of scans. Every size runs in a fresh process
+so that its resident memory is its own.
+
+Per size, the SLAM's figures over the whole run:
+- per scan (``process_scan``): median and worst wall time, and the worst scan on which the map
+  grew (the SLAM's stall at growth);
+- map memory: the process's resident memory added while the map was built (VmRSS after minus
+  before; the scans are made before), per m² of the map that was seen (cells not unknown);
+- matcher: median wall time of one ``match_scan`` on the final map (it must not depend on the
+  map's size).
+
+Then, on the final map, five more scans each make a new map version, and for each of them the
+service's per-update work is timed piece by piece, as the service does it (the planner's view
+at 0.05 m): the view, the costmap (``Planner.costmap`` over the known area), the path check
+(``Planner.check_path_at`` on a path across the hall), a full ``Planner.plan``, the uplink's map
+diff (``MapTiles.update``) and the size of the full map a client is sent.
+
+Last, the control loop's lateness while the 100 m map grows: an asyncio loop ticks at 50 Hz
+(period 20 ms, as the service's control loop) while the scans of the 100 m run go through the
+SLAM in a worker thread back to back (faster than the LiDAR's 10 Hz), every new map version is
+made into a view in the worker and handed to the uplink's ``MapTiles`` and one watching client's
+``build`` in the loop's thread, as ``UplinkServer.publish_map`` and the map ticker do. Peer in
+the same run: the ticker with nothing beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from onboard.datatypes import CELL_UNKNOWN, LaserScan, OccupancyView, Pose2D  # noqa: E402
+from onboard.planning import Planner, PlannerParams  # noqa: E402
+from onboard.slam import HectorSlam, SlamParams  # noqa: E402
+from onboard.slam.matcher import match_scan  # noqa: E402
+from onboard.uplink.maptiles import MapTiles  # noqa: E402
+from tests.onboard.slam.synthetic import World, box, make_scan  # noqa: E402
+
+VIEW_RESOLUTION_M = 0.05  # the service's map_view_resolution_m
+TILE_CELLS = 64  # the uplink's map_tile_cells
+SCAN_STEP_M = 0.2
+
+
+def hall(size_m: float) -> World:
+    segs = box(0.0, 0.0, size_m, size_m)
+    for x in np.arange(10.0, size_m - 1.0, 10.0):
+        for y in np.arange(10.0, size_m - 1.0, 10.0):
+            segs += box(x - 0.2, y - 0.2, x + 0.2, y + 0.2)
+    return World(np.array(segs, dtype=np.float64), np.zeros((0, 3)))
+
+
+def lanes(size_m: float, step_m: float) -> list[Pose2D]:
+    """Poses every ``step_m`` along four lanes across the hall, corners rounded."""
+    margin = 1.5
+    corners: list[tuple[float, float]] = []
+    for k in range(4):
+        y = size_m * (k + 0.5) / 4.0
+        xs = (margin, size_m - margin) if k % 2 == 0 else (size_m - margin, margin)
+        corners += [(xs[0], y), (xs[1], y)]
+    pts = np.array(corners)
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    s = np.arange(0.0, cum[-1], 0.05)
+    x, y = np.interp(s, cum, pts[:, 0]), np.interp(s, cum, pts[:, 1])
+    # Round the corners: average over ±1 m of path, which keeps the lanes straight.
+    kernel = np.ones(41) / 41.0
+    xs = np.convolve(np.pad(x, 20, mode="edge"), kernel, mode="valid")
+    ys = np.convolve(np.pad(y, 20, mode="edge"), kernel, mode="valid")
+    heading = np.arctan2(np.gradient(ys), np.gradient(xs))
+    every = round(step_m / 0.05)
+    return [Pose2D(float(xs[i]), float(ys[i]), float(heading[i])) for i in range(0, len(s), every)]
+
+
+def rss_kb() -> tuple[int, int]:
+    """(VmRSS, VmHWM) of this process, kB."""
+    fields = {}
+    for line in Path("/proc/self/status").read_text().splitlines():
+        key, _, value = line.partition(":")
+        fields[key] = value.strip()
+    return int(fields["VmRSS"].split()[0]), int(fields["VmHWM"].split()[0])
+
+
+def _ms(f: Callable[[], Any]) -> tuple[float, Any]:
+    t0 = time.perf_counter()
+    out = f()
+    return (time.perf_counter() - t0) * 1e3, out
+
+
+def _prior(a: Pose2D, b: Pose2D) -> Pose2D:
+    return a.inverse().compose(b)
+
+
+def _map_extent(slam: HectorSlam) -> tuple[int, int]:
+    g = slam._map.fine  # the benchmark peeks at the map's size to see growth
+    return g.width, g.height
+
+
+def _scans(size_m: float) -> tuple[list[Pose2D], list[LaserScan]]:
+    world = hall(size_m)
+    poses = lanes(size_m, SCAN_STEP_M)
+    rng = np.random.default_rng(1)
+    return poses, [make_scan(world, p, 0.1 * k, rng) for k, p in enumerate(poses)]
+
+
+def _seen_m2(view: OccupancyView) -> float:
+    return float(np.count_nonzero(np.asarray(view.cells) != CELL_UNKNOWN)) * view.resolution_m**2
+
+
+def run_size(size_m: float) -> dict[str, Any]:
+    poses, scans = _scans(size_m)
+    rss0, _ = rss_kb()
+    slam = HectorSlam(SlamParams(), poses[0])
+    per_scan: list[float] = []
+    growth: list[float] = []
+    prev = poses[0]
+    for pose, scan in zip(poses, scans, strict=True):
+        extent = _map_extent(slam)
+        prior = _prior(prev, pose)
+        ms, _ = _ms(lambda s=scan, p=prior: slam.process_scan(s, p))
+        per_scan.append(ms)
+        if _map_extent(slam) != extent:
+            growth.append(ms)
+        prev = pose
+    rss1, hwm1 = rss_kb()
+    fine_view = slam.occupancy_view()
+    seen = _seen_m2(fine_view)
+    final_error = math.dist((poses[-1].x_m, poses[-1].y_m), (slam.pose.x_m, slam.pose.y_m))
+    del fine_view
+
+    # Matcher on the final map, from the true pose's neighbourhood.
+    p = slam.params
+    levels = slam._map.levels
+    ok = np.isfinite(scans[-1].ranges_m)
+    r, a = scans[-1].ranges_m[ok], scans[-1].angles_rad[ok]
+    pts = np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
+    truth = poses[-1]
+    match_ms = []
+    for k in range(20):
+        start = np.array(
+            [truth.x_m + 0.02 * math.cos(k), truth.y_m + 0.02 * math.sin(k), truth.yaw_rad]
+        )
+        ms, _ = _ms(
+            lambda s=start: match_scan(
+                levels,
+                [pts] * len(levels),
+                s,
+                iterations_fine=p.iterations_fine,
+                iterations_coarse=p.iterations_coarse,
+                max_rotation_step_rad=p.max_rotation_step_rad,
+                converge_m=p.convergence_translation_m,
+                converge_rad=p.convergence_rotation_rad,
+            )
+        )
+        match_ms.append(ms)
+
+    planner = Planner(PlannerParams())
+    start_xy = (poses[0].x_m, poses[0].y_m)
+    goal_xy = (poses[-1].x_m, poses[-1].y_m)
+    view = slam.occupancy_view(VIEW_RESOLUTION_M)
+    plan = planner.plan(view, poses[0], goal_xy)
+    path = plan.path
+    tiles = MapTiles(TILE_CELLS)
+    tiles.update(view)
+    rows: dict[str, list[float]] = {
+        "view": [],
+        "costmap": [],
+        "check": [],
+        "plan": [],
+        "diff": [],
+    }
+    # Five more scans, driving back along the last lane, each a new map version.
+    back = poses[-1:-60:-12][1:6]
+    prev = poses[-1]
+    rng = np.random.default_rng(2)
+    world = hall(size_m)
+    for k, pose in enumerate(back):
+        turned = Pose2D(pose.x_m, pose.y_m, pose.yaw_rad + (0.3 if k % 2 else -0.3))
+        scan = make_scan(world, turned, 1000.0 + k, rng)
+        slam.process_scan(scan, _prior(prev, turned))
+        prev = turned
+        ms, view = _ms(lambda: slam.occupancy_view(VIEW_RESOLUTION_M))
+        rows["view"].append(ms)
+        ms, _ = _ms(lambda v=view: planner.costmap(v, [start_xy, goal_xy]))
+        rows["costmap"].append(ms)
+        if path is not None:
+            ms, _ = _ms(lambda v=view: planner.check_path_at(v, path, start_xy, 0))
+            rows["check"].append(ms)
+        ms, _ = _ms(lambda v=view: planner.plan(v, poses[0], goal_xy))
+        rows["plan"].append(ms)
+        ms, _ = _ms(lambda v=view: tiles.update(v))
+        rows["diff"].append(ms)
+    message, frames = tiles.build(None, 0.0)
+    full_bytes = len(message.model_dump_json()) + sum(len(f) for f in frames)
+    return {
+        "size_m": size_m,
+        "scans": len(scans),
+        "scan_median_ms": float(np.median(per_scan)),
+        "scan_max_ms": float(max(per_scan)),
+        "growths": len(growth),
+        "growth_max_ms": float(max(growth)) if growth else 0.0,
+        "rss_added_mib": (rss1 - rss0) / 1024.0,
+        "hwm_added_mib": (hwm1 - rss0) / 1024.0,
+        "seen_m2": seen,
+        "kb_per_seen_m2": (rss1 - rss0) * 1.024 / seen if seen else math.nan,
+        "final_error_m": final_error,
+        "match_median_ms": float(np.median(match_ms)),
+        "plan_status": plan.status.value,
+        **{f"{k}_median_ms": float(np.median(v)) if v else math.nan for k, v in rows.items()},
+        **{f"{k}_max_ms": float(max(v)) if v else math.nan for k, v in rows.items()},
+        "full_map_kb": full_bytes / 1000.0,
+    }
+
+
+async def _tick(period_s: float, until: asyncio.Event, late_ms: list[float]) -> None:
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    k = 1
+    while not until.is_set():
+        due = t0 + k * period_s
+        await asyncio.sleep(max(0.0, due - loop.time()))
+        late_ms.append(max(0.0, loop.time() - due) * 1e3)
+        k += 1
+
+
+async def _grow_and_watch(size_m: float, done: asyncio.Event) -> dict[str, float]:
+    loop = asyncio.get_running_loop()
+    poses, scans = _scans(size_m)
+    slam = HectorSlam(SlamParams(), poses[0])
+    tiles = MapTiles(TILE_CELLS)
+    client_version: int | None = None
+    pool = ThreadPoolExecutor(1)
+    publish_ms: list[float] = []
+    prev = poses[0]
+    for pose, scan in zip(poses, scans, strict=True):
+        update = await loop.run_in_executor(pool, slam.process_scan, scan, _prior(prev, pose))
+        prev = pose
+        if update.map_updated:
+            view = await loop.run_in_executor(pool, slam.occupancy_view, VIEW_RESOLUTION_M)
+            t0 = time.perf_counter()
+            if tiles.update(view):
+                _message, _frames = tiles.build(client_version, loop.time())
+                client_version = tiles.version
+            publish_ms.append((time.perf_counter() - t0) * 1e3)
+    done.set()
+    pool.shutdown()
+    return {
+        "publish_median_ms": float(np.median(publish_ms)),
+        "publish_max_ms": float(max(publish_ms)),
+    }
+
+
+async def lateness(size_m: float, with_map: bool) -> dict[str, float]:
+    done = asyncio.Event()
+    late: list[float] = []
+    ticker = asyncio.create_task(_tick(0.02, done, late))
+    extra: dict[str, float] = {}
+    if with_map:
+        extra = await _grow_and_watch(size_m, done)
+    else:
+        await asyncio.sleep(20.0)
+        done.set()
+    await ticker
+    return {
+        "ticks": float(len(late)),
+        "p99_ms": float(np.percentile(late, 99)),
+        "max_ms": float(max(late)),
+        **extra,
+    }
+
+
+def _child(args: list[str]) -> dict[str, Any]:
+    out = subprocess.run(
+        [sys.executable, __file__, *args], check=True, capture_output=True, text=True
+    ).stdout
+    result: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
+    return result
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=float, nargs="+", default=[10.0, 25.0, 50.0, 100.0])
+    ap.add_argument("--one", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--lateness", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--idle", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--skip-lateness", action="store_true")
+    args = ap.parse_args()
+    if args.one is not None:
+        print(json.dumps(run_size(args.one)))
+        return
+    if args.lateness is not None:
+        sys.setswitchinterval(0.001)  # the service's gil_switch_interval_ms
+        print(json.dumps(asyncio.run(lateness(args.lateness, not args.idle))))
+        return
+    results = [_child(["--one", str(s)]) for s in args.sizes]
+    head = "| per map update, hall of | " + " | ".join(f"{r['size_m']:g} m" for r in results)
+    print(head + " |")
+    print("|---" * (len(results) + 1) + "|")
+
+    def row(label: str, fmt: Callable[[dict[str, Any]], str]) -> None:
+        print(f"| {label} | " + " | ".join(fmt(r) for r in results) + " |")
+
+    row("scans (0.2 m apart)", lambda r: f"{r['scans']}")
+    row(
+        "process_scan median / worst",
+        lambda r: f"{r['scan_median_ms']:.1f} / {r['scan_max_ms']:.0f} ms",
+    )
+    row(
+        "worst scan that grew the map",
+        lambda r: f"{r['growth_max_ms']:.0f} ms ({r['growths']}x)" if r["growths"] else "-",
+    )
+    row("match_scan on the final map", lambda r: f"{r['match_median_ms']:.2f} ms")
+    row("map view at 0.05 m", lambda r: f"{r['view_median_ms']:.1f} ms")
+    row("costmap over the known area", lambda r: f"{r['costmap_median_ms']:.1f} ms")
+    row("path check on a new map version", lambda r: f"{r['check_median_ms']:.1f} ms")
+    row("full Planner.plan", lambda r: f"{r['plan_median_ms']:.0f} ms ({r['plan_status']})")
+    row(
+        "uplink map diff (MapTiles.update)",
+        lambda r: f"{r['diff_median_ms']:.2f} ms (max {r['diff_max_ms']:.2f})",
+    )
+    row("full map sent to a client", lambda r: f"{r['full_map_kb']:.0f} kB")
+    row(
+        "map memory (RSS added)",
+        lambda r: f"{r['rss_added_mib']:.0f} MiB (peak +{r['hwm_added_mib']:.0f})",
+    )
+    row("seen area", lambda r: f"{r['seen_m2']:.0f} m²")
+    row("map memory per seen m²", lambda r: f"{r['kb_per_seen_m2']:.1f} kB")
+    if args.skip_lateness:
+        return
+    big = max(args.sizes)
+    idle = _child(["--lateness", str(big), "--idle"])
+    busy = _child(["--lateness", str(big)])
+    print()
+    print(f"control loop (50 Hz asyncio ticker) while the {big:g} m map grows, a client watching:")
+    print(
+        f"  ours: p99 lateness {busy['p99_ms']:.2f} ms, worst {busy['max_ms']:.1f} ms over "
+        f"{busy['ticks']:.0f} ticks; map publish in the loop's thread median "
+        f"{busy['publish_median_ms']:.2f} ms, worst {busy['publish_max_ms']:.1f} ms"
+    )
+    print(
+        f"  peer, the ticker alone: p99 {idle['p99_ms']:.2f} ms, worst {idle['max_ms']:.1f} ms "
+        f"over {idle['ticks']:.0f} ticks"
+    )
+
+
+if __name__ == "__main__":
+    main()

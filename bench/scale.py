@@ -36,6 +36,7 @@ import argparse
 import asyncio
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -120,6 +121,17 @@ def _scans(size_m: float) -> tuple[list[Pose2D], list[LaserScan]]:
     poses = lanes(size_m, SCAN_STEP_M)
     rng = np.random.default_rng(1)
     return poses, [make_scan(world, p, 0.1 * k, rng) for k, p in enumerate(poses)]
+
+
+def _map_bytes(slam: HectorSlam) -> int:
+    """Bytes the SLAM's map holds (a dense map: its arrays; a tiled one says)."""
+    held = getattr(slam, "map_bytes", None)
+    if held is not None:
+        return int(held)
+    return sum(
+        g.log_odds.nbytes + g.prob.nbytes + g._mark.nbytes
+        for g in slam._map.levels  # the dense layout's arrays
+    )
 
 
 def _seen_m2(view: OccupancyView) -> float:
@@ -222,6 +234,7 @@ def run_size(size_m: float) -> dict[str, Any]:
         "hwm_added_mib": (hwm1 - rss0) / 1024.0,
         "seen_m2": seen,
         "kb_per_seen_m2": (rss1 - rss0) * 1.024 / seen if seen else math.nan,
+        "map_kb_per_seen_m2": _map_bytes(slam) / 1000.0 / seen if seen else math.nan,
         "final_error_m": final_error,
         "match_median_ms": float(np.median(match_ms)),
         "plan_status": plan.status.value,
@@ -288,9 +301,15 @@ async def lateness(size_m: float, with_map: bool) -> dict[str, float]:
     }
 
 
-def _child(args: list[str]) -> dict[str, Any]:
+def _child(args: list[str], root: Path = ROOT) -> dict[str, Any]:
+    """Run this benchmark's ``args`` in a fresh process on the code in ``root``."""
     out = subprocess.run(
-        [sys.executable, __file__, *args], check=True, capture_output=True, text=True
+        [sys.executable, str(root / "bench" / "scale.py"), *args],
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env={**os.environ, "PYTHONPATH": str(root)},
     ).stdout
     result: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
     return result
@@ -303,6 +322,12 @@ def main() -> None:
     ap.add_argument("--lateness", type=float, help=argparse.SUPPRESS)
     ap.add_argument("--idle", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--skip-lateness", action="store_true")
+    ap.add_argument(
+        "--baseline",
+        type=Path,
+        help="a checkout of the code to compare with (e.g. a git worktree of main), run "
+        "alternately with ours",
+    )
     args = ap.parse_args()
     if args.one is not None:
         print(json.dumps(run_size(args.one)))
@@ -311,13 +336,20 @@ def main() -> None:
         sys.setswitchinterval(0.001)  # the service's gil_switch_interval_ms
         print(json.dumps(asyncio.run(lateness(args.lateness, not args.idle))))
         return
-    results = [_child(["--one", str(s)]) for s in args.sizes]
-    head = "| per map update, hall of | " + " | ".join(f"{r['size_m']:g} m" for r in results)
+    base = args.baseline
+    runs: list[tuple[str, dict[str, Any]]] = []
+    for size in args.sizes:  # alternated, so that both see the machine's drift alike
+        if base is not None:
+            runs.append(("present", _child(["--one", str(size)], base)))
+        runs.append(("ours", _child(["--one", str(size)])))
+    head = "| per map update, hall of | " + " | ".join(
+        f"{r['size_m']:g} m{' (' + who + ')' if base is not None else ''}" for who, r in runs
+    )
     print(head + " |")
-    print("|---" * (len(results) + 1) + "|")
+    print("|---" * (len(runs) + 1) + "|")
 
     def row(label: str, fmt: Callable[[dict[str, Any]], str]) -> None:
-        print(f"| {label} | " + " | ".join(fmt(r) for r in results) + " |")
+        print(f"| {label} | " + " | ".join(fmt(r) for _, r in runs) + " |")
 
     row("scans (0.2 m apart)", lambda r: f"{r['scans']}")
     row(
@@ -339,23 +371,27 @@ def main() -> None:
     )
     row("full map sent to a client", lambda r: f"{r['full_map_kb']:.0f} kB")
     row(
-        "map memory (RSS added)",
+        "process memory added (RSS)",
         lambda r: f"{r['rss_added_mib']:.0f} MiB (peak +{r['hwm_added_mib']:.0f})",
     )
     row("seen area", lambda r: f"{r['seen_m2']:.0f} m²")
-    row("map memory per seen m²", lambda r: f"{r['kb_per_seen_m2']:.1f} kB")
+    row("RSS added per seen m²", lambda r: f"{r['kb_per_seen_m2']:.1f} kB")
+    row("map storage per seen m²", lambda r: f"{r.get('map_kb_per_seen_m2', math.nan):.1f} kB")
     if args.skip_lateness:
         return
     big = max(args.sizes)
     idle = _child(["--lateness", str(big), "--idle"])
-    busy = _child(["--lateness", str(big)])
     print()
     print(f"control loop (50 Hz asyncio ticker) while the {big:g} m map grows, a client watching:")
-    print(
-        f"  ours: p99 lateness {busy['p99_ms']:.2f} ms, worst {busy['max_ms']:.1f} ms over "
-        f"{busy['ticks']:.0f} ticks; map publish in the loop's thread median "
-        f"{busy['publish_median_ms']:.2f} ms, worst {busy['publish_max_ms']:.1f} ms"
-    )
+    for who, root in (("present", base), ("ours", ROOT)):
+        if root is None:
+            continue
+        busy = _child(["--lateness", str(big)], root)
+        print(
+            f"  {who}: p99 lateness {busy['p99_ms']:.2f} ms, worst {busy['max_ms']:.1f} ms over "
+            f"{busy['ticks']:.0f} ticks; map publish in the loop's thread median "
+            f"{busy['publish_median_ms']:.2f} ms, worst {busy['publish_max_ms']:.1f} ms"
+        )
     print(
         f"  peer, the ticker alone: p99 {idle['p99_ms']:.2f} ms, worst {idle['max_ms']:.1f} ms "
         f"over {idle['ticks']:.0f} ticks"

@@ -1,19 +1,37 @@
-"""One level of the log-odds occupancy grid.
+"""One level of the log-odds occupancy grid, stored in tiles allocated where scans reach.
 
 Cells are indexed ``[iy, ix]``; cell ``(ix, iy)`` covers world ``[ox + ix·r, ox + (ix+1)·r) ×
 [oy + iy·r, oy + (iy+1)·r)`` (r = resolution in metres, (ox, oy) the world position of the grid's
 lower-left corner), as in :class:`onboard.datatypes.OccupancyView`. A cell holds the log-odds of
-being occupied, 0 = unknown. Beside it the grid keeps the occupancy probability of every cell
-(float32), which the scan matcher interpolates, updated only where cells change.
-Coarser levels of the map are pooled from the finer ones (:meth:`LogOddsGrid.pool_from`) rather
-than ray-traced again, which costs a few percent of the tracing.
+being occupied, 0 = unknown. Coarser levels of the map are pooled from the finer ones
+(:meth:`LogOddsGrid.pool_from`) rather than ray-traced again, which costs a few percent of the
+tracing.
 
 Update rule (hector_slam's ``GridMapLogOdds``): within one scan a cell is updated at most once,
 as free (log-odds += l_free) or, taking priority, as occupied (+= l_occ); values are clamped to
 ±``limit`` so that a wall that moves can be cleared again.
+
+Storage. The grid (``width`` × ``height`` cells, the area the map spans) is cut into square
+tiles of ``tile_cells`` cells; a table holds, per tile, where its slot begins in a pool of tile
+storage, or 0, the start of slot 0, a tile that stays unknown, when no scan has reached it. A
+tile is allocated the first time one of its cells is written, so memory follows the seen area.
+The pool is one array reserved for the largest map (``capacity_tiles``) with ``np.zeros``: the
+operating system maps its pages only when a tile is first written, and growing the map moves no
+cell, it only re-indexes the small table. Each slot holds the tile's cells plus one column and
+one row of the tiles to its right and above (the *apron*, kept in step on every write), so the
+matcher's bilinear 2 × 2 neighbourhood always lies in one slot: one table look-up per point.
+
+A cell stores a 16-bit code of its log-odds value (:class:`LogOddsCodes`, shared by a map's
+levels): a map holds few distinct values (sums of l_free and l_occ, clamped), and a code's
+float32 log-odds, occupancy probability (which the matcher interpolates) and ROS class are looked
+up in small tables. So a cell costs 2 bytes instead of 8 for float32 log-odds and probability,
+and the numbers are the same float32 values, computed by the same operations, as on a dense
+float32 grid.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import numpy.typing as npt
@@ -22,6 +40,9 @@ from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN
 from onboard.slam.raycast import IntArray, trace_rays
 
 FloatArray = npt.NDArray[np.float64]
+Codes = npt.NDArray[np.uint16]
+
+MAX_CODES = 1 << 16
 
 
 def _rows_cols(flat: IntArray, width: int) -> tuple[IntArray, IntArray]:
@@ -40,6 +61,100 @@ def _probability(log_odds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     return p
 
 
+class LogOddsCodes:
+    """The distinct log-odds values of a map, each with a 16-bit code; code 0 is 0.0 (unknown).
+
+    ``values`` (float32), ``prob`` (float32 occupancy probability) and ``classes`` (int8 ROS
+    values) are indexed by code. The next code after a free or occupied update is kept per code,
+    so that an update maps codes to codes in one array look-up. Should a map ever hold 65,536
+    distinct values, a new value takes the code of the nearest known one (a change of less than
+    the spacing of the known values).
+    """
+
+    def __init__(self, log_odds_free: float, log_odds_occupied: float, limit: float) -> None:
+        self.log_odds_free = float(log_odds_free)
+        self.log_odds_occupied = float(log_odds_occupied)
+        self.limit = float(limit)
+        self.values = np.zeros(1, dtype=np.float32)
+        self.prob = _probability(self.values)
+        self.classes = np.array([CELL_UNKNOWN], dtype=np.int8)
+        self._index: dict[float, int] = {0.0: 0}
+        self._sorted_values = self.values.copy()
+        self._sorted_codes = np.zeros(1, dtype=np.uint16)
+        self._next = {
+            True: np.full(1, -1, dtype=np.int32),
+            False: np.full(1, -1, dtype=np.int32),
+        }
+
+    def __len__(self) -> int:
+        return int(self.values.shape[0])
+
+    def intern(self, values: npt.NDArray[np.float32]) -> Codes:
+        """The codes of float32 log-odds ``values`` (new values get new codes)."""
+        flat = np.asarray(values, dtype=np.float32).reshape(-1)
+        uniq, inverse = np.unique(flat, return_inverse=True)
+        codes = np.empty(uniq.shape[0], dtype=np.uint16)
+        new: list[float] = []
+        for k, v in enumerate(uniq.tolist()):
+            code = self._index.get(v)
+            if code is None:
+                if len(self) + len(new) >= MAX_CODES:
+                    code = self._nearest(v)
+                else:
+                    code = len(self) + len(new)
+                    self._index[v] = code
+                    new.append(v)
+            codes[k] = code
+        if new:
+            self._add(np.array(new, dtype=np.float32))
+        out: Codes = codes[inverse].reshape(np.shape(values))
+        return out
+
+    def lookup(self, values: npt.NDArray[np.float32]) -> Codes:
+        """The codes of values the map already holds (pooled cells copy a child's value)."""
+        pos = np.searchsorted(self._sorted_values, values)
+        np.minimum(pos, self._sorted_values.shape[0] - 1, out=pos)
+        out: Codes = self._sorted_codes.take(pos)
+        return out
+
+    def after(self, codes: Codes, occupied: bool) -> Codes:
+        """The codes after one free (``occupied`` False) or occupied update of cells ``codes``."""
+        table = self._next[occupied]
+        nxt = table.take(codes)
+        missing = nxt < 0
+        if missing.any():
+            todo = np.unique(codes[missing])
+            values = self.values.take(todo)
+            values += np.float32(self.log_odds_occupied if occupied else self.log_odds_free)
+            np.clip(values, np.float32(-self.limit), np.float32(self.limit), out=values)
+            new_codes = self.intern(values)
+            table = self._next[occupied]  # intern may have grown the tables
+            table[todo] = new_codes
+            nxt = table.take(codes)
+        out: Codes = nxt.astype(np.uint16)
+        return out
+
+    def _nearest(self, v: float) -> int:
+        pos = int(np.searchsorted(self._sorted_values, v))
+        lo, hi = max(0, pos - 1), min(pos, self._sorted_values.shape[0] - 1)
+        best = lo if abs(self._sorted_values[lo] - v) <= abs(self._sorted_values[hi] - v) else hi
+        return int(self._sorted_codes[best])
+
+    def _add(self, new: npt.NDArray[np.float32]) -> None:
+        self.values = np.concatenate([self.values, new])
+        self.prob = np.concatenate([self.prob, _probability(new)])
+        cls = np.full(new.shape[0], CELL_UNKNOWN, dtype=np.int8)
+        cls[new < 0.0] = CELL_FREE
+        cls[new > 0.0] = CELL_OCCUPIED
+        self.classes = np.concatenate([self.classes, cls])
+        order = np.argsort(self.values, kind="stable")
+        self._sorted_values = self.values[order]
+        self._sorted_codes = order.astype(np.uint16)
+        pad = np.full(new.shape[0], -1, dtype=np.int32)
+        for key in (True, False):
+            self._next[key] = np.concatenate([self._next[key], pad])
+
+
 class LogOddsGrid:
     """A log-odds occupancy grid of one resolution; see the module docstring for the frame."""
 
@@ -54,32 +169,160 @@ class LogOddsGrid:
         log_odds_free: float,
         log_odds_occupied: float,
         limit: float,
+        tile_cells: int = 64,
+        capacity_tiles: int | None = None,
+        codes: LogOddsCodes | None = None,
     ) -> None:
         if width < 2 or height < 2:
             raise ValueError("a grid needs at least 2 x 2 cells")
+        if tile_cells < 2 or tile_cells & (tile_cells - 1):
+            raise ValueError("tile_cells must be a power of two of at least 2")
         self.resolution_m = float(resolution_m)
         self.origin_x_m = float(origin_x_m)
         self.origin_y_m = float(origin_y_m)
-        self.log_odds_free = float(log_odds_free)
-        self.log_odds_occupied = float(log_odds_occupied)
-        self.limit = float(limit)
-        self.log_odds = np.zeros((height, width), dtype=np.float32)
-        self.prob = np.full((height, width), 0.5, dtype=np.float32)
-        self._mark = np.zeros((height, width), dtype=np.int32)  # scratch for _unique
+        self.codes = codes or LogOddsCodes(log_odds_free, log_odds_occupied, limit)
+        self.width = int(width)
+        self.height = int(height)
+        self.tile_cells = tile_cells
+        self.tile_shift = tile_cells.bit_length() - 1
+        self.stride = tile_cells + 1  # a slot's row length: the tile's cells and the apron
+        self.slot_cells = self.stride * self.stride
+        self.tiles_x = math.ceil(self.width / tile_cells)
+        self.tiles_y = math.ceil(self.height / tile_cells)
+        if capacity_tiles is None:
+            capacity_tiles = self.tiles_x * self.tiles_y
+        self.capacity_tiles = max(int(capacity_tiles), self.tiles_x * self.tiles_y)
+        # Slot 0 is the unknown tile every unallocated table entry points to; never written.
+        self.pool: Codes = np.zeros((self.capacity_tiles + 1) * self.slot_cells, dtype=np.uint16)
+        self.table = np.zeros(self.tiles_y * self.tiles_x, dtype=np.intp)
+        self.tiles_allocated = 0
+        self._scratch = np.zeros(0, dtype=np.int32)  # for _unique
 
     @property
-    def width(self) -> int:
-        return int(self.log_odds.shape[1])
+    def log_odds_free(self) -> float:
+        return self.codes.log_odds_free
 
     @property
-    def height(self) -> int:
-        return int(self.log_odds.shape[0])
+    def log_odds_occupied(self) -> float:
+        return self.codes.log_odds_occupied
+
+    @property
+    def limit(self) -> float:
+        return self.codes.limit
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of tile storage in use (allocated tiles, the table)."""
+        return int((self.tiles_allocated + 1) * self.slot_cells * 2 + self.table.nbytes)
+
+    # ----- addressing ----------------------------------------------------------------------
 
     def world_to_cell(self, xy_m: FloatArray) -> IntArray:
         """(n, 2) world points (metres) to (n, 2) integer (ix, iy) cells (may lie outside)."""
         ix = np.floor((xy_m[:, 0] - self.origin_x_m) / self.resolution_m)
         iy = np.floor((xy_m[:, 1] - self.origin_y_m) / self.resolution_m)
         return np.stack([ix, iy], axis=1).astype(np.int64)
+
+    def _addresses(self, rows: IntArray, cols: IntArray) -> IntArray:
+        """Pool positions of cells (inside the grid) in their own tiles (slot 0 if none)."""
+        sh, m = self.tile_shift, self.tile_cells - 1
+        tile = (rows >> sh) * self.tiles_x
+        tile += cols >> sh
+        addr: IntArray = self.table.take(tile)
+        addr += (rows & m) * self.stride
+        addr += cols & m
+        return addr
+
+    def codes_at(self, ix: IntArray, iy: IntArray) -> Codes:
+        """The codes of cells (ix, iy), which must lie inside the grid."""
+        out: Codes = self.pool.take(self._addresses(iy, ix))
+        return out
+
+    def log_odds_at(self, ix: IntArray, iy: IntArray) -> npt.NDArray[np.float32]:
+        """Log-odds of cells (ix, iy), which must lie inside the grid."""
+        out: npt.NDArray[np.float32] = self.codes.values.take(self.codes_at(ix, iy))
+        return out
+
+    def _allocate(self, tiles: IntArray) -> None:
+        """Give the tiles (table indices) slots, their aprons copied from their neighbours."""
+        tiles = np.unique(tiles)
+        n = tiles.shape[0]
+        if self.tiles_allocated + n > self.capacity_tiles:
+            raise ValueError("the map's tile storage is full")  # prevented by map_max_size_m
+        slots = np.arange(self.tiles_allocated + 1, self.tiles_allocated + 1 + n)
+        ss = self.slot_cells
+        self.table[tiles] = slots * ss
+        self.tiles_allocated += n
+        t, s = self.tile_cells, self.stride
+        view = self.pool.reshape(-1, s, s)
+        table = self.table
+        for tile, slot in zip(tiles.tolist(), slots.tolist(), strict=True):
+            ty, tx = divmod(tile, self.tiles_x)
+            right = tx + 1 < self.tiles_x
+            up = ty + 1 < self.tiles_y
+            if right and table[tile + 1]:
+                view[slot, :t, t] = view[table[tile + 1] // ss, :t, 0]
+            if up and table[tile + self.tiles_x]:
+                view[slot, t, :t] = view[table[tile + self.tiles_x] // ss, 0, :t]
+            if right and up and table[tile + self.tiles_x + 1]:
+                view[slot, t, t] = view[table[tile + self.tiles_x + 1] // ss, 0, 0]
+
+    def _write(
+        self,
+        flat: IntArray,
+        codes: Codes | None = None,
+        occupied: bool = False,
+        rows_cols: tuple[IntArray, IntArray] | None = None,
+    ) -> None:
+        """Set cells (flat ``iy * width + ix``, inside the grid, each once) to ``codes``, or
+        (``codes`` None) apply one free or occupied update to them; allocate their tiles and
+        keep the aprons of the tiles left of and below them in step. ``rows_cols``: the
+        cells' (iy, ix) if known (they are overwritten)."""
+        if flat.shape[0] == 0:
+            return
+        rows, cols = _rows_cols(flat, self.width) if rows_cols is None else rows_cols
+        sh, m, tw = self.tile_shift, self.tile_cells - 1, self.tiles_x
+        tile = rows >> sh
+        tile *= tw
+        tile += cols >> sh
+        rows &= m  # local row and column in the tile from here on
+        cols &= m
+        table = self.table
+        slots = table.take(tile)
+        if not slots.all():
+            self._allocate(tile[slots == 0])
+            slots = table.take(tile)
+        t, s = self.tile_cells, self.stride
+        addr = rows * s
+        addr += cols
+        addr += slots
+        pool = self.pool
+        if codes is None:
+            codes = self.codes.after(pool.take(addr), occupied)
+        pool[addr] = codes
+        # Cells on a tile's left or bottom edge are also the apron of the tile beside it.
+        left = np.flatnonzero(cols == 0)
+        left = left[tile.take(left) % tw > 0]
+        below = np.flatnonzero(rows == 0)
+        below = below[tile.take(below) >= tw]
+        if left.size == 0 and below.size == 0:
+            return
+        corner = np.intersect1d(left, below, assume_unique=True)
+        for idx, step, offset in (
+            (left, 1, rows.take(left) * s + t if left.size else None),
+            (below, tw, t * s + cols.take(below) if below.size else None),
+            (corner, tw + 1, np.full(corner.size, t * s + t)),
+        ):
+            if idx.size == 0 or offset is None:
+                continue
+            beside = tile.take(idx) - step
+            their = table.take(beside)
+            if not their.all():
+                self._allocate(beside[their == 0])
+                their = table.take(beside)
+            pool[their + offset] = codes.take(idx)
+
+    # ----- updates -------------------------------------------------------------------------
 
     def update_scan(self, origin_xy_m: tuple[float, float], ends_xy_m: FloatArray) -> IntArray:
         """Integrate the beams from ``origin_xy_m`` to every end point (world metres).
@@ -90,34 +333,81 @@ class LogOddsGrid:
         start = self.world_to_cell(np.array([origin_xy_m], dtype=np.float64))[0]
         ends = self.world_to_cell(ends_xy_m)
         free, occ = trace_rays((int(start[0]), int(start[1])), ends, self.width, self.height)
-        occ = self._unique(occ, exclude=None)
-        free = self._unique(free, exclude=occ)
-        lo = self.log_odds.reshape(-1)
-        prob = self.prob.reshape(-1)
-        for cells, add in ((free, self.log_odds_free), (occ, self.log_odds_occupied)):
-            values = lo.take(cells)
-            values += np.float32(add)
-            np.clip(values, np.float32(-self.limit), np.float32(self.limit), out=values)
-            lo[cells] = values
-            prob[cells] = _probability(values)
-        return np.concatenate([free, occ])
+        if free.size == 0 and occ.size == 0:
+            return np.concatenate([free, occ])
+        # The rays stay within the range of the scan's end points from the laser.
+        reach = np.concatenate([ends, start[None, :]])
+        lo = np.maximum(reach.min(axis=0), 0)
+        hi = np.minimum(reach.max(axis=0), (self.width - 1, self.height - 1))
+        box = (int(lo[1]), int(lo[0]), int(hi[1] - lo[1]) + 1, int(hi[0] - lo[0]) + 1)
+        r0, c0, _, bw = box
+        rows_o, cols_o = _rows_cols(occ, self.width)
+        rows_f, cols_f = _rows_cols(free, self.width)
+        pos_o = (rows_o - r0) * bw + (cols_o - c0)
+        pos_f = (rows_f - r0) * bw + (cols_f - c0)
+        keep = self._first_of_each(pos_o, box, None)
+        occ, rows_o, cols_o = occ[keep], rows_o[keep], cols_o[keep]
+        keep = self._first_of_each(pos_f, box, pos_o)
+        free, rows_f, cols_f = free[keep], rows_f[keep], cols_f[keep]
+        changed = np.concatenate([free, occ])
+        self._write(free, occupied=False, rows_cols=(rows_f, cols_f))
+        self._write(occ, occupied=True, rows_cols=(rows_o, cols_o))
+        return changed
 
-    def _unique(self, flat: IntArray, exclude: IntArray | None) -> IntArray:
-        """``flat`` without repeats and without the cells of ``exclude`` (order kept).
+    def _box(self, flat: IntArray) -> tuple[int, int, int, int]:
+        """(row0, col0, rows, cols) of the bounding box of cells ``flat``."""
+        lo, hi = int(flat.min()), int(flat.max())
+        r0, r1 = lo // self.width, hi // self.width
+        if r0 == r1:
+            return r0, lo - r0 * self.width, 1, hi - lo + 1
+        return r0, 0, r1 - r0 + 1, self.width
 
-        Each sample writes its position into the scratch grid; the sample that reads its own
-        position back is the one kept for its cell (last writer wins), in O(n) without sorting.
-        """
-        n = flat.shape[0]
-        if n == 0:
+    def _unique(
+        self, flat: IntArray, box: tuple[int, int, int, int], exclude: IntArray | None
+    ) -> IntArray:
+        """``flat`` without repeats and without the cells of ``exclude`` (order kept); all of
+        them lie in ``box`` (row0, col0, rows, cols)."""
+        if flat.shape[0] == 0:
             return flat
+        r0, c0, _, bw = box
+        base = r0 * self.width + c0
+
+        def local(cells: IntArray) -> IntArray:
+            if bw == self.width:
+                out: IntArray = cells - base
+                return out
+            r, c = _rows_cols(cells, self.width)
+            r -= r0
+            r *= bw
+            r += c
+            r -= c0
+            return r
+
+        ex = None if exclude is None or exclude.size == 0 else local(exclude)
+        kept: IntArray = flat[self._first_of_each(local(flat), box, ex)]
+        return kept
+
+    def _first_of_each(
+        self, pos: IntArray, box: tuple[int, int, int, int], exclude: IntArray | None
+    ) -> npt.NDArray[np.bool_]:
+        """Which of the positions ``pos`` (in ``box``, row-major) to keep so that each is kept
+        once and none of ``exclude`` is.
+
+        Each sample writes its index into a scratch array over the box; the sample that reads
+        its own index back is the one kept for its cell (last writer wins), in O(n) without
+        sorting. The scratch covers one scan's reach, not the map.
+        """
+        n = pos.shape[0]
+        size = box[2] * box[3]
+        if self._scratch.shape[0] < size:
+            self._scratch = np.empty(size, dtype=np.int32)
+        mark = self._scratch
         ids = np.arange(n, dtype=np.int32)
-        mark = self._mark.reshape(-1)
-        mark[flat] = ids
+        mark[pos] = ids
         if exclude is not None and exclude.size:
             mark[exclude] = -1
-        kept: IntArray = flat[mark.take(flat) == ids]
-        return kept
+        keep: npt.NDArray[np.bool_] = mark.take(pos) == ids
+        return keep
 
     def pool_from(self, finer: LogOddsGrid, fine_flat: IntArray) -> IntArray:
         """Recompute the cells above the changed cells ``fine_flat`` of the level below.
@@ -125,73 +415,113 @@ class LogOddsGrid:
         A cell holds the largest log-odds of its 2 × 2 finer cells if one of them is occupied
         (so a thin wall survives), else the smallest (free if any was seen free), the rule by
         which a loaded map's coarser levels are built. ``finer`` must have twice this grid's
-        width and height and the same origin. Returns this grid's changed cells, each once.
+        width and height, the same origin and the same codes. Returns this grid's changed
+        cells, each once.
         """
         if finer.width != 2 * self.width or finer.height != 2 * self.height:
             raise ValueError("the finer grid must have twice the cells on each side")
+        if fine_flat.size == 0:
+            return fine_flat
         fw, w = finer.width, self.width
         fy, fx = _rows_cols(fine_flat, fw)
         fy >>= 1
         fx >>= 1
         fy *= w
         fy += fx
-        parent = self._unique(fy, exclude=None)
+        parent = self._unique(fy, self._box(fy), exclude=None)
         py, px = _rows_cols(parent, w)
-        child = py * (2 * fw)
-        child += 2 * px
-        flo = finer.log_odds.reshape(-1)
-        a, b = flo.take(child), flo.take(child + 1)
-        child += fw
-        c, d = flo.take(child), flo.take(child + 1)
+        py <<= 1
+        px <<= 1
+        # A finer tile has an even side, so the 2 x 2 children lie in one slot.
+        addr = finer._addresses(py, px)
+        values, pool, stride = finer.codes.values, finer.pool, finer.stride
+        ca = pool.take(addr)
+        cb = pool.take(addr + 1)
+        addr += stride
+        cc = pool.take(addr)
+        cd = pool.take(addr + 1)
+        a, b, c, d = values.take(ca), values.take(cb), values.take(cc), values.take(cd)
         high = np.maximum(a, b)
         np.maximum(high, c, out=high)
         np.maximum(high, d, out=high)
         low = np.minimum(a, b)
         np.minimum(low, c, out=low)
         np.minimum(low, d, out=low)
-        values = np.where(high > 0.0, high, low)
-        self.log_odds.reshape(-1)[parent] = values
-        self.prob.reshape(-1)[parent] = _probability(values)
+        pooled = np.where(high > 0.0, high, low)
+        # The pooled value is one of the children's: take that child's code (one per value).
+        codes = np.where(pooled == a, ca, np.where(pooled == b, cb, np.where(pooled == c, cc, cd)))
+        self._write(parent, codes)
         return parent
 
-    def refresh_probability(self, flat_indices: IntArray | None = None) -> None:
-        """Recompute the probability cache from the log-odds (all cells when None)."""
-        if flat_indices is None:
-            self.prob[:] = 1.0 / (1.0 + np.exp(-self.log_odds))
-            return
-        values = self.log_odds.reshape(-1).take(flat_indices)
-        self.prob.reshape(-1)[flat_indices] = _probability(values)
+    # ----- whole-grid access ---------------------------------------------------------------
+
+    def dense_codes(self) -> Codes:
+        """Every cell's code as one ``[iy, ix]`` array (a new array; unknown tiles are 0)."""
+        t = self.tile_cells
+        th, tw = self.tiles_y, self.tiles_x
+        out = np.zeros((th * t, tw * t), dtype=np.uint16)
+        filled = np.flatnonzero(self.table)
+        if filled.size:
+            slots = self.pool.reshape(-1, self.stride, self.stride)
+            tiles = out.reshape(th, t, tw, t).transpose(0, 2, 1, 3)
+            ty, tx = np.divmod(filled, tw)
+            tiles[ty, tx] = slots[self.table[filled] // self.slot_cells, :t, :t]
+        dense: Codes = out[: self.height, : self.width]
+        return dense
+
+    @property
+    def log_odds(self) -> npt.NDArray[np.float32]:
+        """A dense copy of the log-odds, ``[iy, ix]`` (for tests and small maps)."""
+        out: npt.NDArray[np.float32] = self.codes.values.take(self.dense_codes())
+        return out
+
+    @property
+    def prob(self) -> npt.NDArray[np.float32]:
+        """A dense copy of the occupancy probabilities, ``[iy, ix]`` (0.5 = unknown)."""
+        out: npt.NDArray[np.float32] = self.codes.prob.take(self.dense_codes())
+        return out
 
     def classes(self) -> npt.NDArray[np.int8]:
         """The cells as ROS occupancy values: occupied (> 0), free (< 0) or unknown (0)."""
-        out = np.full(self.log_odds.shape, CELL_UNKNOWN, dtype=np.int8)
-        out[self.log_odds < 0.0] = CELL_FREE
-        out[self.log_odds > 0.0] = CELL_OCCUPIED
+        out: npt.NDArray[np.int8] = self.codes.classes.take(self.dense_codes())
         return out
 
     def set_classes(self, cells: npt.NDArray[np.int8], strength: float) -> None:
         """Overwrite the grid from ROS occupancy values, ± ``strength`` log-odds."""
-        if cells.shape != self.log_odds.shape:
+        if cells.shape != (self.height, self.width):
             raise ValueError("cells must have the grid's shape")
-        self.log_odds[:] = 0.0
-        self.log_odds[cells == CELL_FREE] = -strength
-        self.log_odds[cells == CELL_OCCUPIED] = strength
-        self.refresh_probability()
+        free_code, occ_code = self.codes.intern(np.array([-strength, strength], dtype=np.float32))
+        # Every allocated cell is rewritten (unknown ones back to 0), then the known ones set.
+        flat = np.flatnonzero(self.dense_codes() != 0)
+        self._write(flat, np.zeros(flat.shape[0], dtype=np.uint16))
+        for value, code in ((CELL_FREE, free_code), (CELL_OCCUPIED, occ_code)):
+            flat = np.flatnonzero(cells.reshape(-1) == value)
+            self._write(flat, np.full(flat.shape[0], code, dtype=np.uint16))
 
     def embed(self, offset_x: int, offset_y: int, width: int, height: int) -> None:
-        """Grow to ``width`` × ``height`` cells, the old cells moving to (offset_x, offset_y)."""
+        """Grow to ``width`` × ``height`` cells, the old cells moving to (offset_x, offset_y).
+
+        Offsets must be whole tiles: the tiles keep their slots, only the table is re-indexed.
+        """
         if offset_x < 0 or offset_y < 0:
             raise ValueError("offsets must be non-negative")
         if offset_x + self.width > width or offset_y + self.height > height:
             raise ValueError("the new grid must contain the old one")
-        rows = slice(offset_y, offset_y + self.height)
-        cols = slice(offset_x, offset_x + self.width)
-        lo = np.zeros((height, width), dtype=np.float32)
-        lo[rows, cols] = self.log_odds
-        prob = np.full((height, width), 0.5, dtype=np.float32)
-        prob[rows, cols] = self.prob
-        mark = np.zeros((height, width), dtype=np.int32)
-        mark[rows, cols] = self._mark
-        self.log_odds, self.prob, self._mark = lo, prob, mark
+        t = self.tile_cells
+        if offset_x % t or offset_y % t:
+            raise ValueError(f"offsets must be whole tiles of {t} cells")
+        if self.width % t or self.height % t:
+            raise ValueError(f"only a grid of whole tiles of {t} cells can grow")
+        tiles_x, tiles_y = math.ceil(width / t), math.ceil(height / t)
+        if tiles_x * tiles_y > self.capacity_tiles:
+            raise ValueError("the grown grid exceeds the tile storage reserved for it")
+        table = np.zeros((tiles_y, tiles_x), dtype=np.intp)
+        bx, by = offset_x // t, offset_y // t
+        table[by : by + self.tiles_y, bx : bx + self.tiles_x] = self.table.reshape(
+            self.tiles_y, self.tiles_x
+        )
+        self.table = table.reshape(-1)
+        self.tiles_x, self.tiles_y = tiles_x, tiles_y
+        self.width, self.height = int(width), int(height)
         self.origin_x_m -= offset_x * self.resolution_m
         self.origin_y_m -= offset_y * self.resolution_m

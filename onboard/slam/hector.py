@@ -157,6 +157,11 @@ class HectorSlam:
         """A copy of one level's occupancy probabilities (``[iy, ix]``, 0.5 = unknown)."""
         return self._map.levels[level].prob.astype(np.float64)
 
+    @property
+    def map_bytes(self) -> int:
+        """Bytes of the map's tile storage in use."""
+        return self._map.nbytes
+
     # ----- inputs --------------------------------------------------------------------------
 
     def add_imu(self, sample: ImuSample) -> None:
@@ -372,15 +377,14 @@ class HectorSlam:
         iy = np.floor((world[:, 1] - g.origin_y_m) / g.resolution_m).astype(np.intp)
         inside = (ix >= 1) & (ix < g.width - 1) & (iy >= 1) & (iy < g.height - 1)
         ix, iy = ix[inside], iy[inside]
-        lo = g.log_odds
-        known = lo[iy, ix] != 0.0
+        known = g.codes_at(ix, iy) != 0  # code 0 is log-odds 0 (unknown)
         n_known = int(np.count_nonzero(known))
         if n_known == 0:
             return 0.0, math.nan
         ix, iy = ix[known], iy[known]
         near = np.zeros(ix.shape[0], dtype=bool)
         for dx, dy in ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)):
-            near |= lo[iy + dy, ix + dx] > 0.0
+            near |= g.log_odds_at(ix + dx, iy + dy) > 0.0
         return n_known / points.shape[0], float(np.count_nonzero(near)) / n_known
 
     def _covariance(self, result: LevelResult, n: int) -> FloatArray:

@@ -21,8 +21,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from onboard.slam.grid import FloatArray, LogOddsGrid
+
+F32Array = npt.NDArray[np.float32]
+BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,15 +66,7 @@ def _linearise(
     iv = v0.astype(np.intp)
     inside = iu.view(np.uintp) < w - 1
     inside &= iv.view(np.uintp) < h - 1
-    lin = iv * w
-    lin += iu
-    lin *= inside  # outside points read cell 0, then count for nothing
-    flat = grid.prob.reshape(-1)
-    m00 = flat.take(lin)
-    m10 = flat.take(lin + 1)
-    lin += w
-    m01 = flat.take(lin)
-    m11 = flat.take(lin + 1)
+    m00, m10, m01, m11 = _corners(grid, iu, iv, inside)
     # the cell values are float32: their differences stay float32 as in the plain formulas
     a = m10 - m00
     d = m01 - m00
@@ -99,6 +95,31 @@ def _linearise(
     hess = jac.T @ jac
     grad = jac.T @ resid
     return hess, grad, resid, int(np.count_nonzero(inside))
+
+
+def _corners(
+    grid: LogOddsGrid, iu: npt.NDArray[np.intp], iv: npt.NDArray[np.intp], inside: BoolArray
+) -> tuple[F32Array, F32Array, F32Array, F32Array]:
+    """Occupancy probabilities of cells (iu, iv), (iu+1, iv), (iu, iv+1), (iu+1, iv+1).
+
+    One tile look-up per point: a tile's slot also holds the first column and row of the tiles
+    to its right and above (onboard.slam.grid). Points not ``inside`` read the unknown tile.
+    """
+    iu *= inside  # outside points read cell 0, then count for nothing
+    iv *= inside
+    sh, m, stride = grid.tile_shift, grid.tile_cells - 1, grid.stride
+    lin = iv >> sh
+    lin *= grid.tiles_x
+    lin += iu >> sh
+    lin = grid.table.take(lin)  # where the tile's slot begins in the pool
+    iv &= m
+    iv *= stride
+    lin += iv
+    iu &= m
+    lin += iu
+    quad = np.add.outer(np.array([0, 1, stride, stride + 1], dtype=np.intp), lin)
+    m00, m10, m01, m11 = grid.codes.prob.take(grid.pool.take(quad))
+    return m00, m10, m01, m11
 
 
 def match_level(
@@ -175,9 +196,8 @@ def occupancy_at(grid: LogOddsGrid, xy_m: FloatArray) -> FloatArray:
     inside = (u >= 0.0) & (u < w - 1) & (v >= 0.0) & (v < h - 1)
     u0, v0 = np.floor(u), np.floor(v)
     fu, fv = u - u0, v - v0
-    lin = np.where(inside, v0 * w + u0, 0.0).astype(np.intp)
-    flat = grid.prob.reshape(-1)
-    m00, m10 = flat.take(lin), flat.take(lin + 1)
-    m01, m11 = flat.take(lin + w), flat.take(lin + (w + 1))
+    iu = np.where(inside, u0, 0.0).astype(np.intp)
+    iv = np.where(inside, v0, 0.0).astype(np.intp)
+    m00, m10, m01, m11 = _corners(grid, iu, iv, inside)
     val = (1 - fv) * ((1 - fu) * m00 + fu * m10) + fv * ((1 - fu) * m01 + fu * m11)
     return np.where(inside, val, 0.5)

@@ -15,11 +15,14 @@ import numpy as np
 import numpy.typing as npt
 
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
-from onboard.slam.grid import FloatArray, LogOddsGrid
+from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid
 from onboard.slam.params import SlamParams
 
 BLOCK_CELLS = 16
 """Side of the change-tracking block, fine cells; tile sizes must be multiples of it."""
+
+STORAGE_TILE_CELLS = 64
+"""Side of a storage tile of the finest level, cells (level k: 64 / 2^k, at least 2)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,9 +71,17 @@ class MultiLevelMap:
         coarse = res * (1 << (params.levels - 1))
         ox = math.floor((center_x_m - width * res / 2.0) / coarse) * coarse
         oy = math.floor((center_y_m - height * res / 2.0) / coarse) * coarse
+        codes = LogOddsCodes(params.log_odds_free, params.log_odds_occupied, params.log_odds_limit)
+        # Tile storage is reserved for the largest map the SLAM may grow to (pages are only
+        # mapped when a tile is written; see onboard.slam.grid).
+        max_cells = max(width, height)
+        if params.map_grows:
+            max_cells = max(max_cells, math.floor(params.map_max_size_m / res + 1e-9))
         self.levels: list[LogOddsGrid] = []
         for k in range(params.levels):
             f = 1 << k
+            tile = max(2, STORAGE_TILE_CELLS >> k)
+            per_side = math.ceil(max_cells / f / tile)
             self.levels.append(
                 LogOddsGrid(
                     res * f,
@@ -81,6 +92,9 @@ class MultiLevelMap:
                     log_odds_free=params.log_odds_free,
                     log_odds_occupied=params.log_odds_occupied,
                     limit=params.log_odds_limit,
+                    tile_cells=tile,
+                    capacity_tiles=per_side * per_side,
+                    codes=codes,
                 )
             )
         self.version = 0
@@ -91,7 +105,12 @@ class MultiLevelMap:
 
     @staticmethod
     def _alignment_cells(levels: int) -> int:
-        return math.lcm(BLOCK_CELLS * 4, 1 << (levels - 1))
+        return math.lcm(BLOCK_CELLS * 4, STORAGE_TILE_CELLS, 1 << (levels - 1))
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes the map's levels hold in tiles (see :attr:`LogOddsGrid.nbytes`)."""
+        return sum(grid.nbytes for grid in self.levels) + int(self._block_version.nbytes)
 
     def _round_up(self, cells: int) -> int:
         return max(self._align, math.ceil(cells / self._align) * self._align)

@@ -17,16 +17,18 @@ L_FREE = math.log(0.4 / 0.6)
 L_OCC = math.log(0.9 / 0.1)
 
 
-def _grid() -> LogOddsGrid:
+def _grid(width: int = 50, tile_cells: int = 64, capacity_tiles: int | None = None) -> LogOddsGrid:
     return LogOddsGrid(
         0.1,
         origin_x_m=0.0,
         origin_y_m=0.0,
-        width=50,
+        width=width,
         height=20,
         log_odds_free=L_FREE,
         log_odds_occupied=L_OCC,
         limit=3.0,
+        tile_cells=tile_cells,
+        capacity_tiles=capacity_tiles,
     )
 
 
@@ -60,15 +62,53 @@ def test_end_points_outside_the_grid_are_dropped() -> None:
     assert np.count_nonzero(g.log_odds) > 0
 
 
-def test_embed_moves_cells_and_origin() -> None:
-    g = _grid()
+def test_embed_moves_cells_and_origin_without_moving_a_tile() -> None:
+    g = _grid(width=52, tile_cells=4, capacity_tiles=200)
     g.update_scan((0.05, 1.05), np.array([[2.05, 1.05]]))
     before = g.log_odds.copy()
+    allocated, pool = g.tiles_allocated, g.pool
     g.embed(8, 4, 80, 40)
     assert (g.width, g.height) == (80, 40)
     assert math.isclose(g.origin_x_m, -0.8) and math.isclose(g.origin_y_m, -0.4)
-    np.testing.assert_array_equal(g.log_odds[4:24, 8:58], before)
+    np.testing.assert_array_equal(g.log_odds[4:24, 8:60], before)
+    assert np.all(g.log_odds[:4] == 0.0) and np.all(g.log_odds[:, :8] == 0.0)
     assert g.world_to_cell(np.array([[2.05, 1.05]])).tolist() == [[28, 14]]
+    assert g.tiles_allocated == allocated and g.pool is pool  # nothing was copied
+    with pytest.raises(ValueError, match="whole tiles"):
+        g.embed(2, 0, 84, 40)
+
+
+def test_tiles_are_allocated_only_where_scans_reach() -> None:
+    g = _grid(width=64, tile_cells=8)
+    assert g.tiles_allocated == 0
+    g.update_scan((0.05, 0.05), np.array([[0.45, 0.05]]))  # cells 0..4 of row 0: one tile
+    assert g.tiles_allocated == 1
+    assert g.nbytes < 2 * 9 * 9 * 2 + g.table.nbytes + 1
+
+
+def test_the_apron_keeps_the_bilinear_neighbourhood_in_one_tile() -> None:
+    """A point whose 2 x 2 cells straddle four tiles reads the same values as a dense grid, in
+    whatever order the tiles were written."""
+    from onboard.slam.matcher import occupancy_at
+
+    rng = np.random.default_rng(7)
+    for order in range(3):
+        g = _grid(width=64, tile_cells=8)
+        origins = [(1.55, 1.55), (0.45, 0.45), (3.0, 1.0)]
+        for k in np.roll(np.arange(3), order):
+            ends = rng.uniform(0.0, [6.3, 1.9], size=(200, 2))
+            g.update_scan(origins[k], ends)
+        prob = g.prob.astype(np.float64)
+        xy = rng.uniform(0.0, [6.4, 2.0], size=(2000, 2))
+        u = xy[:, 0] / 0.1 - 0.5
+        v = xy[:, 1] / 0.1 - 0.5
+        inside = (u >= 0) & (u < 63) & (v >= 0) & (v < 19)
+        u0, v0 = np.floor(u[inside]).astype(int), np.floor(v[inside]).astype(int)
+        fu, fv = u[inside] - u0, v[inside] - v0
+        dense = (1 - fv) * ((1 - fu) * prob[v0, u0] + fu * prob[v0, u0 + 1]) + fv * (
+            (1 - fu) * prob[v0 + 1, u0] + fu * prob[v0 + 1, u0 + 1]
+        )
+        np.testing.assert_allclose(occupancy_at(g, xy)[inside], dense, rtol=1e-6)
 
 
 def _pooled(fine: np.ndarray) -> np.ndarray:
@@ -148,3 +188,40 @@ def test_coarse_views_are_the_finest_classes_downsampled() -> None:
     m = loaded
     check()
     assert np.count_nonzero(m.view(4 * res).cells == CELL_OCCUPIED) > 0
+
+
+def test_tiled_cells_equal_a_dense_float32_grid_to_the_bit() -> None:
+    """The codes stand for the very float32 values a dense grid computes, scan after scan."""
+    from onboard.slam.grid import _probability
+    from onboard.slam.raycast import trace_rays
+
+    g = _grid(width=64, tile_cells=8)
+    dense = np.zeros((20, 64), dtype=np.float32)
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        origin = (float(rng.uniform(0.5, 5.9)), float(rng.uniform(0.3, 1.7)))
+        ends = rng.uniform(-0.5, [6.9, 2.5], size=(150, 2))
+        start = g.world_to_cell(np.array([origin]))[0]
+        free, occ = trace_rays((int(start[0]), int(start[1])), g.world_to_cell(ends), 64, 20)
+        occ = np.unique(occ)
+        free = np.setdiff1d(np.unique(free), occ)
+        flat = dense.reshape(-1)
+        for cells, add in ((free, L_FREE), (occ, L_OCC)):
+            values = flat[cells]
+            values += np.float32(add)
+            np.clip(values, np.float32(-3.0), np.float32(3.0), out=values)
+            flat[cells] = values
+        g.update_scan(origin, ends)
+        np.testing.assert_array_equal(g.log_odds, dense)
+    np.testing.assert_array_equal(g.prob, _probability(dense))
+
+
+def test_a_full_code_book_takes_the_nearest_known_value(monkeypatch: pytest.MonkeyPatch) -> None:
+    from onboard.slam import grid as grid_module
+
+    codes = grid_module.LogOddsCodes(L_FREE, L_OCC, 3.0)
+    monkeypatch.setattr(grid_module, "MAX_CODES", 3)
+    known = codes.intern(np.array([-1.0, 2.0], dtype=np.float32))
+    assert len(codes) == 3 and known.tolist() == [1, 2]
+    assert codes.intern(np.array([1.9, -0.8, 0.1], dtype=np.float32)).tolist() == [2, 1, 0]
+    assert len(codes) == 3

@@ -25,9 +25,14 @@ diff (``MapTiles.update``) and the size of the full map a client is sent.
 Last, the control loop's lateness while the 100 m map grows: an asyncio loop ticks at 50 Hz
 (period 20 ms, as the service's control loop) while the scans of the 100 m run go through the
 SLAM in a worker thread back to back (faster than the LiDAR's 10 Hz), every new map version is
-made into a view in the worker and handed to the uplink's ``MapTiles`` and one watching client's
-``build`` in the loop's thread, as ``UplinkServer.publish_map`` and the map ticker do. Peer in
-the same run: the ticker with nothing beside it.
+made into a view in the worker and handed to the uplink's ``MapTiles`` as the service does it
+(the diff in the worker, ``MapTiles.diff``, applied in the loop's thread; code without
+``diff`` runs ``MapTiles.update`` in the loop's thread), and one watching client's ``build``
+runs in the loop's thread, as the uplink's map ticker does. Peer in the same run: the ticker
+with nothing beside it.
+
+``--baseline DIR`` runs every figure also on the code in DIR (a git worktree of another
+commit), alternated with ours, so both columns see the machine's drift alike.
 """
 
 from __future__ import annotations
@@ -144,14 +149,18 @@ def run_size(size_m: float) -> dict[str, Any]:
     slam = HectorSlam(SlamParams(), poses[0])
     per_scan: list[float] = []
     growth: list[float] = []
+    growth_cpu: list[float] = []
     prev = poses[0]
     for pose, scan in zip(poses, scans, strict=True):
         extent = _map_extent(slam)
         prior = _prior(prev, pose)
+        cpu0 = time.thread_time()
         ms, _ = _ms(lambda s=scan, p=prior: slam.process_scan(s, p))
+        cpu_ms = (time.thread_time() - cpu0) * 1e3
         per_scan.append(ms)
         if _map_extent(slam) != extent:
             growth.append(ms)
+            growth_cpu.append(cpu_ms)
         prev = pose
     rss1, hwm1 = rss_kb()
     fine_view = slam.occupancy_view()
@@ -230,6 +239,7 @@ def run_size(size_m: float) -> dict[str, Any]:
         "scan_max_ms": float(max(per_scan)),
         "growths": len(growth),
         "growth_max_ms": float(max(growth)) if growth else 0.0,
+        "growth_max_cpu_ms": float(max(growth_cpu)) if growth_cpu else 0.0,
         "rss_added_mib": (rss1 - rss0) / 1024.0,
         "hwm_added_mib": (hwm1 - rss0) / 1024.0,
         "seen_m2": seen,
@@ -269,8 +279,12 @@ async def _grow_and_watch(size_m: float, done: asyncio.Event) -> dict[str, float
         prev = pose
         if update.map_updated:
             view = await loop.run_in_executor(pool, slam.occupancy_view, VIEW_RESOLUTION_M)
+            # As the service: the diff in the worker where the uplink has one (ours), else in
+            # the loop's thread (the present code's MapTiles.update).
+            diff = getattr(tiles, "diff", None)
+            change = None if diff is None else await loop.run_in_executor(pool, diff, view)
             t0 = time.perf_counter()
-            if tiles.update(view):
+            if tiles.update(view) if change is None else tiles.apply(change):
                 _message, _frames = tiles.build(client_version, loop.time())
                 client_version = tiles.version
             publish_ms.append((time.perf_counter() - t0) * 1e3)
@@ -358,7 +372,12 @@ def main() -> None:
     )
     row(
         "worst scan that grew the map",
-        lambda r: f"{r['growth_max_ms']:.0f} ms ({r['growths']}x)" if r["growths"] else "-",
+        lambda r: (
+            f"{r['growth_max_ms']:.0f} ms, CPU {r.get('growth_max_cpu_ms', math.nan):.0f} ms "
+            f"({r['growths']}x)"
+            if r["growths"]
+            else "-"
+        ),
     )
     row("match_scan on the final map", lambda r: f"{r['match_median_ms']:.2f} ms")
     row("map view at 0.05 m", lambda r: f"{r['view_median_ms']:.1f} ms")

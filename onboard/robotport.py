@@ -19,6 +19,7 @@ from onboard.datatypes import LaserScan, OccupancyView, Path, Pose2D
 from onboard.errors import InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode
 from onboard.uplink import ClientInfo, joints_message, path_message, pose_message, scan_message
+from onboard.uplink.maptiles import MapChange
 from onboard.uplink.server import CommandResult
 from protocol.uplink import (
     Cancel,
@@ -179,8 +180,8 @@ class RobotAdapter:
         if svc.uplink.wants(TelemetryKind.SCAN):
             svc.uplink.publish(scan_message(scan, pose, svc.config.uplink.scan_max_beams))
 
-    def on_map(self, view: OccupancyView) -> None:
-        self._svc.uplink.publish_map(view)
+    def on_map(self, view: OccupancyView, change: MapChange | None = None) -> None:
+        self._svc.uplink.publish_map(view, change)
 
     def speed_mps(self) -> float | None:
         if len(self._poses) < 2:

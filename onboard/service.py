@@ -386,13 +386,13 @@ class OnboardService:
             self.robot.on_scan(scan, update.pose)
             if update.map_updated or self.view is None:
                 check = self.navigator.needs_path_check()
-                view, verdict, blocked = await loop.run_in_executor(
+                view, verdict, blocked, change = await loop.run_in_executor(
                     self._slam_pool, self._map_job, check
                 )
                 self.view = view
                 checked = check[0] if check is not None else None
                 self.navigator.on_map(view, loop.time(), verdict, blocked, checked)
-                self.robot.on_map(view)
+                self.robot.on_map(view, change)
             self._plan_wakeup.set()
 
     def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
@@ -407,13 +407,14 @@ class OnboardService:
         factor = max(1, round(coarse / fine)) if coarse is not None else 1
         return self.slam.occupancy_view(fine * factor if factor > 1 else None)
 
-    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None, int | None]:
+    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None, int | None, Any]:
         view = self._working_view()
         verdict = blocked = None
         if check is not None:
             path, robot_xy, progress = check
             verdict, blocked = self.planner.check_path_at(view, path, robot_xy, progress)
-        return view, verdict, blocked
+        # The uplink's map diff, here in the worker rather than in the control loop's thread.
+        return view, verdict, blocked, self.uplink.prepare_map(view)
 
     async def _plan_loop(self) -> None:
         loop = asyncio.get_running_loop()

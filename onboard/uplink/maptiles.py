@@ -1,13 +1,22 @@
 """The map as the uplink sends it: tiles, which changed since a client's version, their frames.
 
 The grid is cut into square tiles of ``tile_cells`` cells numbered row by row from the origin
-(``protocol.uplink.tile_bounds``). Each ``update`` with a changed map bumps the version and
-records, per tile, the version at which it last changed; a client that has version ``v`` gets
-the tiles changed after ``v``. A change of size, origin or resolution makes every client take a
-full map. Cells are ROS values (-1 unknown, 0 free, 100 occupied), ``[iy, ix]``.
+(``protocol.uplink.tile_bounds``). Each map change bumps the version and records, per tile, the
+version at which it last changed; a client that has version ``v`` gets the tiles changed after
+``v``. A change of size, origin or resolution makes every client take a full map. Cells are ROS
+values (-1 unknown, 0 free, 100 occupied), ``[iy, ix]``.
+
+A change is found in two halves so that the costly one stays off the event loop:
+:meth:`MapTiles.diff` compares a new map with the last one it was given (a pass over the cells;
+the service runs it in its SLAM worker, beside the view it comes from) and answers a
+:class:`MapChange`; :meth:`MapTiles.apply` takes that change in the event loop's thread, which
+costs a pass over the tile versions only. Each half keeps its own state, so a diff in a worker
+may run while the loop builds messages from the applied map. :meth:`MapTiles.update` does both.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -18,17 +27,35 @@ from protocol.uplink import MapMessage, MapTile, encode_map_tile, tile_bounds, t
 _Geometry = tuple[int, int, float, float, float]  # width, height, resolution_m, origin x, y
 
 
+@dataclass(frozen=True, slots=True)
+class MapChange:
+    """What a new map changed, from :meth:`MapTiles.diff`: its cells (not to be written to
+    afterwards), its geometry, and the tiles that changed (None: a new geometry, all of them)."""
+
+    cells: npt.NDArray[np.int8]
+    geometry: _Geometry
+    changed: npt.NDArray[np.bool_] | None
+
+    @property
+    def empty(self) -> bool:
+        return self.changed is not None and not bool(self.changed.any())
+
+
 class MapTiles:
     """The latest map, cut into tiles with per-tile change versions."""
 
     def __init__(self, tile_cells: int) -> None:
         self._tile = tile_cells
+        # The applied map (the event loop's side).
         self._cells: npt.NDArray[np.int8] | None = None
         self._geometry: _Geometry | None = None
         self._tile_version: npt.NDArray[np.int64] = np.zeros((0, 0), dtype=np.int64)
         self._geometry_version = 0
         self.version = 0
         """0 before the first map; increases by one at every change."""
+        # The last map handed to diff (the worker's side).
+        self._diffed: npt.NDArray[np.int8] | None = None
+        self._diffed_geometry: _Geometry | None = None
 
     @property
     def available(self) -> bool:
@@ -36,25 +63,41 @@ class MapTiles:
 
     def update(self, view: OccupancyView) -> bool:
         """Take a new map snapshot; returns whether anything changed."""
-        cells = np.asarray(view.cells, dtype=np.int8)
+        return self.apply(self.diff(view))
+
+    def diff(self, view: OccupancyView) -> MapChange:
+        """Compare ``view`` with the map the previous call was given (any thread, one at a
+        time). Raises ValueError for a map the uplink cannot send."""
+        cells = np.array(view.cells, dtype=np.int8)  # a copy: the caller's array may change
         rows, cols = cells.shape
         if rows == 0 or cols == 0 or rows > 65535 or cols > 65535:
             raise ValueError(f"map of {cols} x {rows} cells cannot be sent (1..65535 a side)")
         geometry = (cols, rows, view.resolution_m, view.origin_x_m, view.origin_y_m)
+        old = self._diffed
+        self._diffed, same = cells, old is not None and geometry == self._diffed_geometry
+        self._diffed_geometry = geometry
+        if old is None or not same:
+            return MapChange(cells, geometry, None)
         tiles_x, tiles_y = tile_grid_shape(cols, rows, self._tile)
-        if self._cells is None or geometry != self._geometry:
+        return MapChange(cells, geometry, self._changed_tiles(old, cells, tiles_x, tiles_y))
+
+    def apply(self, change: MapChange) -> bool:
+        """Take a change from :meth:`diff` (in the thread that builds messages); returns
+        whether anything changed."""
+        if change.changed is None or self._cells is None or change.geometry != self._geometry:
+            cols, rows = change.geometry[0], change.geometry[1]
+            tiles_x, tiles_y = tile_grid_shape(cols, rows, self._tile)
             self.version += 1
-            self._geometry = geometry
+            self._geometry = change.geometry
             self._geometry_version = self.version
             self._tile_version = np.full((tiles_y, tiles_x), self.version, dtype=np.int64)
-            self._cells = cells.copy()
+            self._cells = change.cells
             return True
-        changed = self._changed_tiles(self._cells, cells, tiles_x, tiles_y)
-        if not changed.any():
+        if change.empty:
             return False
         self.version += 1
-        self._tile_version[changed] = self.version
-        self._cells = cells.copy()
+        self._tile_version[change.changed] = self.version
+        self._cells = change.cells
         return True
 
     def _changed_tiles(

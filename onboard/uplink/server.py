@@ -44,7 +44,7 @@ from onboard.errors import (
     NotOperator,
 )
 from onboard.uplink.flow import QueueItem, RateGate, TelemetryQueue, TokenBucket
-from onboard.uplink.maptiles import MapTiles
+from onboard.uplink.maptiles import MapChange, MapTiles
 from onboard.uplink.params import UplinkParams, load_tokens
 from protocol.uplink import (
     Ack,
@@ -234,12 +234,28 @@ class UplinkServer:
             client.queue.push(QueueItem(kind, text, droppable))
             client.wake.set()
 
-    def publish_map(self, view: OccupancyView) -> None:
-        """Take the latest map; changed tiles go out at ``map_rate_hz``. Non-blocking."""
+    def publish_map(self, view: OccupancyView, change: MapChange | None = None) -> None:
+        """Take the latest map; changed tiles go out at ``map_rate_hz``. Non-blocking.
+
+        ``change``, from :meth:`prepare_map` on the same view, saves comparing the map here.
+        """
         try:
-            self._map.update(view)
+            if change is not None:
+                self._map.apply(change)
+            else:
+                self._map.update(view)
         except ValueError as exc:
             log.warning("map not published: %s", exc)
+
+    def prepare_map(self, view: OccupancyView) -> MapChange | None:
+        """Compare a new map with the last one (for a worker thread, one call at a time; the
+        answer goes to :meth:`publish_map` in the loop's thread, every one in order). None for
+        a map the uplink cannot send (logged)."""
+        try:
+            return self._map.diff(view)
+        except ValueError as exc:
+            log.warning("map not published: %s", exc)
+            return None
 
     async def serve(self, started: Callable[[int], None] | None = None) -> None:
         """Listen until cancelled; ``started(port)`` is called once bound (port 0: any free).

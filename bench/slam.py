@@ -37,7 +37,8 @@ from onboard.slam.matcher import occupancy_at  # noqa: E402
 from onboard.slam_replay import replay  # noqa: E402
 from tests.onboard.slam.synthetic import loop_path, make_scan, office_world  # noqa: E402
 
-DATA = Path("/work/shared/data")
+# ../shared beside the checkout (as CI lays it out).
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
 
 def _stats(ms: list[float]) -> str:

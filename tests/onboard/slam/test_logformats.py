@@ -11,7 +11,8 @@ import pytest
 
 from onboard.logformats import LogFormatError, LogStats, iter_carmen, iter_mines, read_log
 
-DATA = Path("/work/shared/data")
+# ../shared beside the checkout (as CI lays it out).
+DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 
 
 def test_carmen_flaser_beams_span_180_degrees_and_30_m_is_invalid() -> None:

@@ -10,7 +10,8 @@ import pytest
 from onboard.mapstore import load_map
 from onboard.slam_replay import main
 
-DATA = Path("/work/shared/data")
+# ../shared beside the checkout (as CI lays it out).
+DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"
 pytestmark = pytest.mark.skipif(not DATA.exists(), reason="shared data folder not present")
 
 

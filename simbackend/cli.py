@@ -4,7 +4,7 @@
 
     snake-sim run [SCENE] [--seed N] [--realtime] [--port P] [--token-file F]
                   [--time-limit S] [--report REPORT.json] [--plot PREFIX]
-    snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR]
+    snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR] [--markdown]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
@@ -187,6 +187,35 @@ def suite_table(reports: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def suite_markdown(reports: Sequence[dict[str, Any]]) -> list[str]:
+    """The suite's figures as a Markdown table (the README's results table is this, pasted)."""
+
+    def cm3(d: dict[str, float | None], keys: Sequence[str]) -> str:
+        values = (d[k] for k in keys)
+        return " / ".join("–" if v is None else f"{100 * v:.2f}" for v in values)
+
+    lines = [
+        "| scene | success | goals | collisions | cross-track mean / p95 / max (cm) "
+        "| SLAM ATE rmse / max (cm) | head pitch p95 (°) | sim s | × real time |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in reports:
+        follow = r.get("follow")
+        if follow:
+            goals = "–"
+            track = "stand-off error " + cm3(follow["standoff_error_m"], ("mean", "p95", "max"))
+        else:
+            goals = f"{r['reached_goals']}/{r['goals']}"
+            track = cm3(r["tracking_error_m"], ("mean", "p95", "max"))
+        lines.append(
+            f"| {r['scene']} | {'yes' if r['success'] else 'no'} | {goals} | {r['collisions']} "
+            f"| {track} | {cm3(r['slam_ate_m'], ('rmse', 'max'))} "
+            f"| {r['head_pitch_deg']['p95']:.2f} | {r['sim_time_s']:.0f} "
+            f"| {r['realtime_factor'] or 0:.2f} |"
+        )
+    return lines
+
+
 def _cmd_suite(args: argparse.Namespace) -> int:
     from simbackend.scenes import SceneError, list_scenes
 
@@ -211,7 +240,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
                 continue
             reports.append(rep)
             print(f"  {rep['scene']}: {'ok' if rep['success'] else 'FAILED'}", flush=True)
-    for line in suite_table(reports):
+    for line in suite_markdown(reports) if args.markdown else suite_table(reports):
         print(line)
     print(f"wall time {time.perf_counter() - t0:.0f} s; reports and plots in {args.out}")
     ok = len(reports) == len(scenes) and all(r["success"] for r in reports)
@@ -246,6 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     suite.add_argument("--jobs", type=int, default=None)
     suite.add_argument("--seed", type=int, default=1)
     suite.add_argument("--out", default="out/suite")
+    suite.add_argument(
+        "--markdown", action="store_true", help="print the table as Markdown (for the README)"
+    )
     suite.set_defaults(func=_cmd_suite)
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)

@@ -5,6 +5,8 @@
     snake-sim run [SCENE] [--seed N] [--realtime] [--port P] [--token-file F]
                   [--time-limit S] [--report REPORT.json] [--plot PREFIX]
     snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR] [--markdown]
+    snake-sim sweep SWEEP.toml [--jobs N | --ray [ADDRESS]] [--out DIR] [--markdown]
+                   [--no-plots]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
@@ -247,6 +249,82 @@ def _cmd_suite(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from simbackend.randomscenes import to_toml
+    from simbackend.sweep.executors import Executor, LocalPool, RayExecutor
+    from simbackend.sweep.results import summary_markdown, write_results
+    from simbackend.sweep.runner import SweepProgress, load_records, run_sweep
+    from simbackend.sweep.spec import SweepError, expand, load_sweep
+
+    if args.jobs is not None and args.jobs < 1:
+        print(f"snake-sim: --jobs must be at least 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    try:
+        sweep = load_sweep(args.sweep)
+    except SweepError as exc:
+        print(f"snake-sim: {exc}", file=sys.stderr)
+        return 2
+    specs = expand(sweep)
+    out = Path(args.out) if args.out else Path("out") / "sweeps" / sweep.name
+    out.mkdir(parents=True, exist_ok=True)
+    scenes_dir = out / "scenes"
+    for scene in sweep.scenes:
+        if scene.name in sweep.generated:
+            scenes_dir.mkdir(exist_ok=True)
+            (scenes_dir / f"{scene.name}.toml").write_text(
+                to_toml(scene.model_dump(mode="json", exclude_defaults=True)), encoding="utf-8"
+            )
+    ids = {s.run_id for s in specs}
+    done = sum(1 for run_id in load_records(out) if run_id in ids)
+    executor: Executor
+    try:
+        if args.ray is not None:
+            executor = RayExecutor(args.jobs, None if args.ray == "local" else args.ray)
+        else:
+            executor = LocalPool(args.jobs or os.cpu_count() or 1)
+    except (RuntimeError, ConnectionError, ValueError) as exc:
+        print(f"snake-sim: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"snake-sim sweep {sweep.name}: {len(specs)} runs ({len(sweep.scenes)} scenes x "
+        f"{len(sweep.seeds)} seeds x {max(1, len(sweep.combinations))} combinations), "
+        f"{done} already done, on {executor.name} with {executor.workers} worker(s); out {out}",
+        flush=True,
+    )
+    progress = SweepProgress(total=len(specs), done=done)
+    t0 = time.perf_counter()
+    try:
+        records = run_sweep(specs, executor, out, progress=progress)
+    finally:
+        progress.close()
+        executor.close()
+    wall = time.perf_counter() - t0
+    ran = len(specs) - done
+    mine = [records[s.run_id] for s in specs if s.run_id in records]
+    summary, written = write_results(mine, sweep.keys, out, plots=not args.no_plots)
+    if args.markdown:
+        for line in summary_markdown(summary, sweep.keys):
+            print(line)
+    else:
+        for row in summary:
+            combo = ", ".join(f"{k}={row[k]}" for k in sweep.keys) or "all runs"
+            te = row["te_max_cm_mean"]
+            print(
+                f"  {combo}: {row['runs']} runs, success {100 * row['success_rate']:.0f} %, "
+                f"cross-track max {'n/a' if te is None else f'{te:.2f}'} cm (mean)"
+            )
+    rate = f", {3600 * ran / wall:.0f} missions/hour" if ran and wall > 0 else ""
+    print(f"{ran} runs in {wall:.0f} s on {executor.workers} worker(s){rate}")
+    print("results: " + ", ".join(str(p) for p in written))
+    failed = [r for r in mine if r.status != "ok"]
+    for rec in failed:
+        print(
+            f"snake-sim: run {rec.run_id} ({rec.scene} seed {rec.seed}) failed: {rec.error}",
+            file=sys.stderr,
+        )
+    return 1 if failed or len(mine) < len(specs) else 0
+
+
 def _cmd_scenes(_: argparse.Namespace) -> int:
     from simbackend.scenes import list_scenes, load_scene
 
@@ -279,6 +357,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--markdown", action="store_true", help="print the table as Markdown (for the README)"
     )
     suite.set_defaults(func=_cmd_suite)
+    sweep = sub.add_parser("sweep", help="run scenes x seeds x parameters (docs/sweeps.md)")
+    sweep.add_argument("sweep", help="the sweep file (TOML)")
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=int, default=None, help="local worker processes")
+    where.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Ray: a local instance, or the cluster at ADDRESS ('auto', 'ray://h:10001')",
+    )
+    sweep.add_argument("--out", default=None, help="results directory (out/sweeps/NAME)")
+    sweep.add_argument("--markdown", action="store_true", help="print the summary as Markdown")
+    sweep.add_argument("--no-plots", action="store_true", help="skip the plots")
+    sweep.set_defaults(func=_cmd_sweep)
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)
     return parser

@@ -1,0 +1,266 @@
+"""Frontiers on the SLAM map, and the choice of the next one to explore.
+
+Frontier-based exploration (B. Yamauchi, "A frontier-based approach for autonomous
+exploration", CIRA 1997; as ROS's explore_lite does it): a frontier is a connected run of known
+free cells next to unknown ones; driving to it reveals what lies beyond. For a slow, long robot
+that turns with a metre's radius the choice weighs three things:
+
+* **what it would reveal**: the unknown area within the LiDAR's useful range of the frontier
+  (m², an upper bound: walls are not traced);
+* **what it costs to get there**: the geodesic length (m) over known free cells that keep the
+  body's clearance, from the robot to the frontier's goal point, plus the turn the robot must
+  make first (the direction of that route's first ``turn_lookahead_m`` against the heading),
+  counted as the arc a turn of ``turn_radius_m`` drives;
+* **whether it can get there at all**: only frontiers whose goal lies in the robot's own
+  connected region of clear cells count, and goals the planner failed on are put aside
+  (``excluded``) by the caller.
+
+The utility is ``gain_weight · gain − cost`` and the best frontier wins. Everything here is pure
+numpy/scipy over an :class:`~onboard.datatypes.OccupancyView`, on a grid coarsened to
+``cell_m`` so that a 50 m × 50 m map costs tens of milliseconds (``bench/exploration.py``).
+Frames: world metres; the view's cells ``[iy, ix]``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from pydantic import BaseModel, ConfigDict, Field
+from scipy import ndimage
+from scipy.sparse import csgraph, csr_matrix
+
+from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView, wrap_angle
+
+__all__ = ["ExploreParams", "Frontier", "FrontierChoice", "find_frontiers"]
+
+BoolArray = npt.NDArray[np.bool_]
+
+
+class ExploreParams(BaseModel):
+    """How frontiers are found and weighed (units in the names)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    cell_m: float = Field(0.1, gt=0.0, le=1.0, description="the coarse grid the search runs on")
+    clearance_m: float = Field(
+        0.3, ge=0.0, le=2.0, description="a goal and the route to it keep this from walls"
+    )
+    min_frontier_m: float = Field(
+        0.4, gt=0.0, description="frontiers shorter than this are ignored (gaps, noise)"
+    )
+    sensor_range_m: float = Field(
+        4.0, gt=0.0, le=25.0, description="the range within which a frontier's gain is counted"
+    )
+    gain_weight: float = Field(
+        0.5, ge=0.0, description="metres of route one m² of unknown area is worth"
+    )
+    turn_radius_m: float = Field(1.0, gt=0.0, description="the robot's turning radius")
+    turn_lookahead_m: float = Field(1.0, gt=0.0, description="the route's first stretch")
+    exclusion_radius_m: float = Field(
+        0.6, gt=0.0, description="an excluded goal puts aside frontiers within this of it"
+    )
+    max_route_m: float = Field(
+        500.0, gt=0.0, description="frontiers farther than this along the route are ignored"
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Frontier:
+    """A frontier: its cells' centroid and extent, the point to drive to, and its figures."""
+
+    centroid: tuple[float, float]  # world m
+    goal: tuple[float, float]  # the reachable clear point nearest the frontier, world m
+    length_m: float  # cells × cell size
+    gain_m2: float  # unknown area within sensor_range_m of the centroid
+    route_m: float  # geodesic length from the robot to the goal
+    turn_rad: float  # the first turn: route direction against the heading, absolute
+    utility: float
+
+
+@dataclass(frozen=True, slots=True)
+class FrontierChoice:
+    """The frontiers found (best first) and the reason when there is none to go to."""
+
+    frontiers: tuple[Frontier, ...]
+    reason: str  # "" when frontiers is not empty: "no_frontier", "unreachable", "robot_blocked"
+
+    @property
+    def best(self) -> Frontier | None:
+        return self.frontiers[0] if self.frontiers else None
+
+
+def _coarsen(view: OccupancyView, cell_m: float) -> tuple[npt.NDArray[np.int8], float]:
+    """The view on cells of about ``cell_m``: a coarse cell is occupied if any fine cell is,
+    else free if any is free, else unknown."""
+    k = max(1, round(cell_m / view.resolution_m))
+    if k == 1:
+        return view.cells, view.resolution_m
+    rows, cols = view.shape
+    r, c = -(-rows // k) * k, -(-cols // k) * k
+    padded = np.full((r, c), CELL_UNKNOWN, dtype=np.int8)
+    padded[:rows, :cols] = view.cells
+    blocks = padded.reshape(r // k, k, c // k, k)
+    occ = (blocks == CELL_OCCUPIED).any(axis=(1, 3))
+    free = (blocks == CELL_FREE).any(axis=(1, 3))
+    out = np.full(occ.shape, CELL_UNKNOWN, dtype=np.int8)
+    out[free] = CELL_FREE
+    out[occ] = CELL_OCCUPIED
+    return out, view.resolution_m * k
+
+
+def _grid_graph(
+    mask: BoolArray, res: float
+) -> tuple[csr_matrix, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """An 8-connected graph over the True cells of ``mask``, edges weighted by length (m).
+    Returns it, the node of each cell (-1 outside the mask) and the flat cell of each node."""
+    index = np.full(mask.shape, -1, dtype=np.int64)
+    nodes = np.flatnonzero(mask)
+    index.flat[nodes] = np.arange(nodes.size)
+    rows, cols = mask.shape
+    src, dst, wts = [], [], []
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        ya, yb = slice(0, rows - dy), slice(dy, rows)
+        xa, xb = slice(max(0, -dx), cols - max(0, dx)), slice(max(0, dx), cols + min(0, dx))
+        both = mask[ya, xa] & mask[yb, xb]
+        src.append(index[ya, xa][both])
+        dst.append(index[yb, xb][both])
+        wts.append(np.full(int(both.sum()), res * math.hypot(dx, dy)))
+    s, d, w = np.concatenate(src), np.concatenate(dst), np.concatenate(wts)
+    graph = csr_matrix(
+        (np.concatenate([w, w]), (np.concatenate([s, d]), np.concatenate([d, s]))),
+        shape=(nodes.size, nodes.size),
+    )
+    return graph, index, nodes
+
+
+def find_frontiers(
+    view: OccupancyView,
+    robot_xy: tuple[float, float],
+    robot_yaw_rad: float,
+    params: ExploreParams,
+    excluded: Sequence[tuple[float, float]] = (),
+) -> FrontierChoice:
+    """Every frontier the robot can reach, best first (see the module docstring)."""
+    cells, res = _coarsen(view, params.cell_m)
+    free = cells == CELL_FREE
+    unknown = cells == CELL_UNKNOWN
+    occupied = cells == CELL_OCCUPIED
+    # Free cells with an unknown 4-neighbour (the grid's edge counts as unknown).
+    cross = ndimage.generate_binary_structure(2, 1)
+    frontier = free & ndimage.binary_dilation(unknown, cross, border_value=1)
+    labels, count = ndimage.label(frontier, ndimage.generate_binary_structure(2, 2))
+    if count == 0:
+        return FrontierChoice((), "no_frontier")
+    sizes = np.bincount(labels.ravel(), minlength=count + 1)
+    min_cells = max(1, math.ceil(params.min_frontier_m / res))
+    keep = np.flatnonzero(sizes >= min_cells)
+    keep = keep[keep > 0]
+    if keep.size == 0:
+        return FrontierChoice((), "no_frontier")
+    # Where the body fits: known free cells at least clearance_m from any occupied cell.
+    dist_occ = ndimage.distance_transform_edt(~occupied) * res
+    clear = free & (dist_occ >= params.clearance_m)
+    ox, oy = view.origin_x_m, view.origin_y_m
+    rx = math.floor((robot_xy[0] - ox) / res)
+    ry = math.floor((robot_xy[1] - oy) / res)
+    rows, cols = cells.shape
+    if not (0 <= rx < cols and 0 <= ry < rows):
+        return FrontierChoice((), "robot_blocked")
+    start = _nearest_true(clear, rx, ry, max_cells=max(2, math.ceil(0.5 / res)))
+    if start is None:
+        return FrontierChoice((), "robot_blocked")
+    region, _ = ndimage.label(clear, ndimage.generate_binary_structure(2, 2))
+    mine = region == region[start[1], start[0]]
+    graph, index, nodes = _grid_graph(mine, res)
+    dist, pred = csgraph.dijkstra(
+        graph, directed=False, indices=int(index[start[1], start[0]]), return_predecessors=True
+    )
+    # Gain: unknown cells within the sensor's range of each frontier centroid (a disc sum).
+    r_cells = max(1, int(params.sensor_range_m / res))
+    yy, xx = np.mgrid[-r_cells : r_cells + 1, -r_cells : r_cells + 1]
+    disc = (xx * xx + yy * yy <= r_cells * r_cells).astype(np.float64)
+    centroids = ndimage.center_of_mass(frontier, labels, keep)
+    # The goal of a frontier: the reachable cell nearest to any of its cells (one EDT).
+    reach_dist, (iy_near, ix_near) = ndimage.distance_transform_edt(~mine, return_indices=True)
+    out: list[Frontier] = []
+    for lab, (cy, cx) in zip(keep, centroids, strict=True):
+        ys, xs = np.nonzero(labels == lab)
+        # the frontier cell nearest the centroid stands for the frontier
+        k = int(np.argmin((ys - cy) ** 2 + (xs - cx) ** 2))
+        fy, fx = int(ys[k]), int(xs[k])
+        gy, gx = int(iy_near[fy, fx]), int(ix_near[fy, fx])
+        if reach_dist[fy, fx] * res > params.clearance_m + 2.0 * res + params.min_frontier_m:
+            continue  # the frontier lies beyond a gap the body does not fit through
+        node = int(index[gy, gx])
+        route = float(dist[node]) if node >= 0 else math.inf
+        if not math.isfinite(route) or route > params.max_route_m:
+            continue
+        goal = (ox + (gx + 0.5) * res, oy + (gy + 0.5) * res)
+        if any(math.dist(goal, e) <= params.exclusion_radius_m for e in excluded):
+            continue
+        y0, y1 = max(0, fy - r_cells), min(rows, fy + r_cells + 1)
+        x0, x1 = max(0, fx - r_cells), min(cols, fx + r_cells + 1)
+        window = disc[y0 - fy + r_cells : y1 - fy + r_cells, x0 - fx + r_cells : x1 - fx + r_cells]
+        gain = float((unknown[y0:y1, x0:x1] * window).sum()) * res * res
+        turn = _first_turn(
+            pred, node, nodes, cols, res, start, robot_yaw_rad, params.turn_lookahead_m
+        )
+        cost = route + params.turn_radius_m * turn
+        out.append(
+            Frontier(
+                centroid=(ox + (cx + 0.5) * res, oy + (cy + 0.5) * res),
+                goal=goal,
+                length_m=float(sizes[lab]) * res,
+                gain_m2=gain,
+                route_m=route,
+                turn_rad=turn,
+                utility=params.gain_weight * gain - cost,
+            )
+        )
+    if not out:
+        return FrontierChoice((), "unreachable")
+    out.sort(key=lambda f: -f.utility)
+    return FrontierChoice(tuple(out), "")
+
+
+def _nearest_true(mask: BoolArray, x: int, y: int, max_cells: int) -> tuple[int, int] | None:
+    """The True cell of ``mask`` nearest (x, y) within ``max_cells``, or None."""
+    rows, cols = mask.shape
+    y0, y1 = max(0, y - max_cells), min(rows, y + max_cells + 1)
+    x0, x1 = max(0, x - max_cells), min(cols, x + max_cells + 1)
+    ys, xs = np.nonzero(mask[y0:y1, x0:x1])
+    if ys.size == 0:
+        return None
+    k = int(np.argmin((ys + y0 - y) ** 2 + (xs + x0 - x) ** 2))
+    return int(xs[k] + x0), int(ys[k] + y0)
+
+
+def _first_turn(
+    pred: npt.NDArray[np.int32],
+    node: int,
+    nodes: npt.NDArray[np.int64],
+    cols: int,
+    res: float,
+    start: tuple[int, int],
+    yaw_rad: float,
+    lookahead_m: float,
+) -> float:
+    """|heading change| to the point of the route ``lookahead_m`` from the start (rad)."""
+    chain = [node]
+    while chain[-1] >= 0 and pred[chain[-1]] >= 0:
+        chain.append(int(pred[chain[-1]]))
+    if len(chain) < 2:
+        return 0.0
+    sx, sy = start
+    cx, cy = sx, sy
+    for n in reversed(chain[:-1]):
+        cell = int(nodes[n])
+        cy, cx = divmod(cell, cols)
+        if math.hypot(cx - sx, cy - sy) * res >= lookahead_m:
+            break
+    heading = math.atan2(cy - sy, cx - sx)
+    return abs(wrap_angle(heading - yaw_rad))

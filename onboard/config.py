@@ -32,7 +32,9 @@ from onboard.control.target import TargetParams
 from onboard.drivers import FpgaParams, ImuParams, LidarParams
 from onboard.errors import ConfigError
 from onboard.navigator import NavigatorParams
+from onboard.navigator.explore import ExplorerParams
 from onboard.planning import PlannerParams
+from onboard.planning.frontiers import ExploreParams
 from onboard.slam import SlamParams
 from onboard.uplink import UplinkParams
 
@@ -129,6 +131,8 @@ class OnboardConfig(_Section):
     steering: SteeringParams = SteeringParams()
     head: HeadParams = HeadParams()
     target: TargetParams = TargetParams()
+    explore: ExplorerParams = ExplorerParams()
+    frontiers: ExploreParams = ExploreParams()
     uplink: UplinkParams = UplinkParams()
 
 

@@ -92,7 +92,7 @@ class RobotAdapter:
                 nav.resume(t)
                 svc.wake_planner()
             case SetMode():
-                self._set_mode(command.mode, t)
+                self._set_mode(command.mode, t, command.return_home)
             case SetGait():
                 params = _updated(
                     nav.gait_params,
@@ -129,12 +129,15 @@ class RobotAdapter:
         self.event(self._svc.now(), "map_saved", f"map saved to {path}")
         return {"path": str(path)}
 
-    def _set_mode(self, mode: CommandMode, t: float) -> None:
+    def _set_mode(self, mode: CommandMode, t: float, return_home: bool | None = None) -> None:
         nav = self._svc.navigator
         if mode is CommandMode.IDLE:
             nav.idle(t)
         elif mode is CommandMode.FOLLOW:
             nav.follow(t)
+        elif mode is CommandMode.EXPLORE:
+            nav.explore(t, return_home)
+            self._svc.wake_planner()
         else:
             goal = nav.goal
             if goal is None:

@@ -48,11 +48,14 @@ import numpy as np
 
 from onboard.aio import wait_for
 from onboard.config import OnboardConfig
-from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
+from onboard.datatypes import CELL_UNKNOWN, ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
+from onboard.navigator.explore import Explorer
+from onboard.navigator.navigator import ExploreRequest
 from onboard.planning import Planner
+from onboard.planning.frontiers import FrontierChoice, find_frontiers
 from onboard.robotport import RobotAdapter
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
@@ -160,6 +163,8 @@ class OnboardService:
             target=config.target,
             planner=config.planner,
             start_pose=start,
+            explore=config.frontiers,
+            explorer=config.explore,
         )
         self.lidar = RplidarDriver(config.devices.lidar)
         self.imu = WitImuDriver(config.devices.imu)
@@ -191,6 +196,8 @@ class OnboardService:
         # The last plans' times (bounded: the robot may replan for hours); plans_done counts all.
         self.planning_times_s: deque[float] = deque(maxlen=10_000)
         self.plans_done = 0
+        self.explorations = 0  # explorations finished (each one's map is saved)
+        self._explore_saved: Explorer | None = None
         # (scan stamp, SLAM pose) of recent updates, for evaluation against ground truth
         self.slam_history: deque[tuple[float, Pose2D]] = deque(maxlen=200_000)
         self.pose_covariance: list[float] = [0.0] * 9
@@ -420,6 +427,7 @@ class OnboardService:
         while True:
             await self._plan_wakeup.wait()
             self._plan_wakeup.clear()
+            await self._explore_step(loop)
             req = self.navigator.take_plan_request()
             if req is None:
                 continue
@@ -434,6 +442,22 @@ class OnboardService:
             self.plans_done += 1
             self.navigator.on_plan_result(req.request_id, result, loop.time())
             self._plan_wakeup.set()
+
+    async def _explore_step(self, loop: asyncio.AbstractEventLoop) -> None:
+        """A frontier decision when the exploration wants one, and the map saved once it is
+        done (``onboard.navigator.explore``)."""
+        nav = self.navigator
+        ereq = nav.take_explore_request(loop.time())
+        if ereq is not None:
+            choice, known_m2 = await loop.run_in_executor(self._plan_pool, _frontier_job, ereq)
+            nav.on_explore_result(ereq.request_id, choice, known_m2, loop.time())
+            self._plan_wakeup.set()
+        done = nav.exploration
+        if done is not None and done.done_s is not None and done is not self._explore_saved:
+            self._explore_saved = done
+            self.explorations += 1
+            path = await self.save_map(f"explore-{self.explorations}")
+            self.robot.event(loop.time(), "map_saved", f"exploration map saved to {path}")
 
     def wake_planner(self) -> None:
         self._plan_wakeup.set()
@@ -551,6 +575,15 @@ class OnboardService:
         if self.scheduling.refused:
             parts.append(f"control loop at {self.scheduling.describe()}")
         return ", ".join(parts)
+
+
+def _frontier_job(req: ExploreRequest) -> tuple[FrontierChoice, float]:
+    """The worker's half of a frontier decision: the frontiers, and the area the map knows."""
+    view = req.view
+    known_m2 = float(np.count_nonzero(view.cells != CELL_UNKNOWN)) * view.resolution_m**2
+    pose = req.pose
+    choice = find_frontiers(view, (pose.x_m, pose.y_m), pose.yaw_rad, req.params, req.excluded)
+    return choice, known_m2
 
 
 def _or_inf(t: float) -> float:

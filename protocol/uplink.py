@@ -144,6 +144,7 @@ class CommandMode(StrEnum):
     IDLE = "idle"
     NAVIGATE = "navigate"
     FOLLOW = "follow"
+    EXPLORE = "explore"
 
 
 class RobotMode(StrEnum):
@@ -178,6 +179,8 @@ class EventKind(StrEnum):
     OPERATOR_CHANGED = "operator_changed"
     LINK_LOST = "link_lost"
     MAP_SAVED = "map_saved"
+    FRONTIER_CHOSEN = "frontier_chosen"
+    EXPLORATION_DONE = "exploration_done"
     INFO = "info"
 
 
@@ -307,10 +310,19 @@ class ReleaseEstop(_Command):
 
 
 class SetMode(_Command):
-    """Switch mode: idle, navigate (to the current goal) or follow (the round target)."""
+    """Switch mode: idle, navigate (to the current goal), follow (the round target) or explore
+    (frontier after frontier on its own; ``return_home`` overrides the robot's setting of
+    whether it drives back to its start when done, and is refused with any other mode)."""
 
     type: Literal["set_mode"] = "set_mode"
     mode: CommandMode
+    return_home: Annotated[bool, Strict()] | None = None
+
+    @model_validator(mode="after")
+    def _home_only_when_exploring(self) -> SetMode:
+        if self.return_home is not None and self.mode is not CommandMode.EXPLORE:
+            raise ValueError("return_home goes only with mode explore")
+        return self
 
 
 class SetGait(_Command):

@@ -40,8 +40,10 @@ from onboard.datatypes import (
     wrap_angle,
 )
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
+from onboard.navigator.explore import ExploreAction, ExplorePhase, Explorer, ExplorerParams
 from onboard.navigator.modes import GAIT_MODES, HOLD_MODES, Mode, Trigger, next_mode
 from onboard.planning import PlannerParams, PlanResult, PlanStatus, ReplanReason
+from onboard.planning.frontiers import ExploreParams, FrontierChoice
 
 
 class Fault(Flag):
@@ -156,6 +158,18 @@ class PlanRequest:
 
 
 @dataclass(frozen=True, slots=True)
+class ExploreRequest:
+    """A frontier decision for the service's worker: ``onboard.planning.frontiers.
+    find_frontiers(view, (pose.x_m, pose.y_m), pose.yaw_rad, params, excluded)``."""
+
+    request_id: int
+    pose: Pose2D
+    view: OccupancyView
+    params: ExploreParams
+    excluded: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True, slots=True)
 class NavEvent:
     """Something the operator should hear about (goal reached, planning failed, fault, ...).
 
@@ -243,9 +257,15 @@ class Navigator:
         target: TargetParams,
         planner: PlannerParams,
         start_pose: Pose2D,
+        explore: ExploreParams | None = None,
+        explorer: ExplorerParams | None = None,
     ) -> None:
         self.params = params
         self.planner_params = planner
+        self.explore_params = explore if explore is not None else ExploreParams()
+        self.explorer_params = explorer if explorer is not None else ExplorerParams()
+        self._explorer: Explorer | None = None
+        self._explore_in_flight: int | None = None
         self._gait = CreepingGait(gait)
         self._tracker = PathTracker(los, steering)
         self._head = HeadStabiliser(head)
@@ -306,6 +326,11 @@ class Navigator:
     @property
     def steering_params(self) -> SteeringParams:
         return self._tracker.steering_params
+
+    @property
+    def exploration(self) -> Explorer | None:
+        """The exploration task under way or last run (None: never explored)."""
+        return self._explorer
 
     def drain_events(self) -> list[NavEvent]:
         events, self._s.events = self._s.events, []
@@ -464,6 +489,7 @@ class Navigator:
         view = self._s.view
         if view is not None:
             self._check_goal_cell(view, x_m, y_m)
+        self._end_exploration(t_s, "the operator gave a goal")
         self._s.goal = _Goal(x_m, y_m, yaw_rad)
         self._s.path = None
         self._s.backed_m = 0.0
@@ -485,6 +511,7 @@ class Navigator:
             )
 
     def cancel(self, t_s: float) -> None:
+        self._end_exploration(t_s, "cancelled")
         self._s.goal = None
         self._s.path = None
         self._s.pending_request = None
@@ -495,11 +522,13 @@ class Navigator:
         """Stop moving (the gait ramps down); the goal is kept for a later resume."""
         if self._mode in HOLD_MODES:
             return  # already holding still
+        self._end_exploration(t_s, f"stopped ({reason})")
         self._s.pending_request = None
         self._fire(Trigger.STOP, t_s)
         self._event(t_s, "stopped", reason)
 
     def idle(self, t_s: float) -> None:
+        self._end_exploration(t_s, "set to idle")
         self._s.goal = None
         self._s.path = None
         self._s.pending_request = None
@@ -508,6 +537,7 @@ class Navigator:
     def estop(self, t_s: float, reason: str = "operator e-stop") -> None:
         """E-stop: the FPGA's e-stop goes out on this tick and the posture is frozen."""
         self._s.pending_request = None
+        self._end_exploration(t_s, "e-stop")
         if self._mode is not Mode.ESTOP:
             self._fire(Trigger.ESTOP, t_s)
             self._event(t_s, "estop", reason)
@@ -545,6 +575,7 @@ class Navigator:
     def follow(self, t_s: float) -> None:
         if self._mode in HOLD_MODES:
             raise InvalidState(f"cannot follow in mode {self._mode.value}")
+        self._end_exploration(t_s, "following a target")
         self._follower.reset(t_s)
         self._s.goal = None
         self._s.path = None
@@ -562,6 +593,95 @@ class Navigator:
     def set_steering(self, los: LosParams, steering: SteeringParams) -> None:
         self._tracker.set_params(los, steering)
         self._follower.set_steering(steering)
+
+    # ------------------------------------------------------------- exploration
+    def explore(self, t_s: float, return_home: bool | None = None) -> None:
+        """Explore on its own (``onboard.navigator.explore``): frontier after frontier until
+        none is reachable or a limit is reached, then (``return_home``, the configured default
+        when None) back to where it started; the robot plans first (PLANNING)."""
+        if self._mode in HOLD_MODES:
+            raise InvalidState(f"cannot explore in mode {self._mode.value}")
+        if self._mode is Mode.FOLLOWING:
+            self._follower.reset(t_s)
+        params = self.explorer_params
+        if return_home is not None:
+            params = params.model_copy(update={"return_home": return_home})
+        self._end_exploration(t_s, "a new exploration started")
+        here = self.pose
+        self._explorer = Explorer(params, (here.x_m, here.y_m), t_s)
+        s = self._s
+        s.goal = None
+        s.path = None
+        s.pending_request = None
+        s.backed_m = 0.0
+        self._fire(Trigger.GOAL, t_s)
+        self._event(
+            t_s,
+            "info",
+            f"exploring from ({here.x_m:.2f}, {here.y_m:.2f})"
+            + ("; back to the start when done" if params.return_home else ""),
+        )
+
+    def _exploring(self) -> bool:
+        e = self._explorer
+        return e is not None and e.phase is not ExplorePhase.DONE
+
+    def _explorer_now(self) -> Explorer:
+        assert self._explorer is not None
+        return self._explorer
+
+    def _end_exploration(self, t_s: float, why: str) -> None:
+        if self._exploring():
+            self._apply_explore(self._explorer_now().end(why, t_s), t_s)
+        self._explore_in_flight = None
+
+    def take_explore_request(self, t_s: float) -> ExploreRequest | None:
+        """The frontier decision to compute now, if the exploration wants one."""
+        e = self._explorer
+        s = self._s
+        if (
+            e is None
+            or self._explore_in_flight is not None
+            or s.view is None
+            or self._mode not in (Mode.PLANNING, Mode.TRACKING, Mode.ARRIVED, Mode.STOPPED)
+            or not e.wants_decision(t_s)
+        ):
+            return None
+        e.taken(t_s)
+        rid = s.next_request_id
+        s.next_request_id += 1
+        self._explore_in_flight = rid
+        return ExploreRequest(rid, self.pose, s.view, self.explore_params, tuple(e.excluded))
+
+    def on_explore_result(
+        self, request_id: int, choice: FrontierChoice, known_area_m2: float, t_s: float
+    ) -> None:
+        """The worker's frontiers for ``take_explore_request``'s job; stale ones dropped."""
+        if self._explore_in_flight != request_id:
+            return
+        self._explore_in_flight = None
+        if not self._exploring() or self._mode in HOLD_MODES:
+            return
+        self._apply_explore(self._explorer_now().on_choice(choice, t_s, known_area_m2), t_s)
+
+    def _apply_explore(self, action: ExploreAction | None, t_s: float) -> None:
+        if action is None:
+            return
+        if action.done:
+            self._event(t_s, "exploration_done", action.message)
+            return
+        if action.goal is None:
+            return
+        if action.message:
+            self._event(t_s, "frontier_chosen", action.message)
+        x, y = action.goal
+        s = self._s
+        s.goal = _Goal(x, y, None)
+        s.path = None
+        s.backed_m = 0.0
+        if self._mode is not Mode.PLANNING:
+            self._fire(Trigger.GOAL, t_s)
+        self._queue_plan(t_s, "exploring")
 
     # --------------------------------------------------------------- planning
     def _queue_plan(self, t_s: float, reason: str, commit: bool = False) -> None:
@@ -706,6 +826,8 @@ class Navigator:
             self._event(t_s, "planning_failed", result.describe())
             s.path = None
             self._fire(Trigger.PLAN_FAILED, t_s)
+            if self._exploring():
+                self._apply_explore(self._explorer_now().on_plan_failed(t_s), t_s)
 
     # ------------------------------------------------------------- the lead-out
     def _lead_out(self, t_s: float, result: PlanResult) -> bool:
@@ -1000,12 +1122,20 @@ class Navigator:
             return False
         if t_s - ref[0] < timeout:
             return False
-        self.stop(
-            t_s,
+        why = (
             f"no progress: {ref[1] - los.remaining_m:+.2f} m along the path in the last "
             f"{t_s - ref[0]:.0f} s (less than {self.params.stall_min_progress_m} m); the robot "
-            f"may be stuck or its pose lost, {los.remaining_m:.2f} m to go",
+            f"may be stuck or its pose lost, {los.remaining_m:.2f} m to go"
         )
+        if self._exploring():
+            self._event(t_s, "stopped", why)
+            s.path = None
+            s.goal = None
+            s.pending_request = None
+            self._fire(Trigger.STOP, t_s)
+            self._apply_explore(self._explorer_now().on_plan_failed(t_s), t_s)
+            return True
+        self.stop(t_s, why)
         return True
 
     # ------------------------------------------------------------------- tick
@@ -1031,10 +1161,14 @@ class Navigator:
                 s.carrying_on = False
                 self._fire(Trigger.PLAN_FAILED, t_s)
                 u = s.steering_rad
+                if self._exploring():
+                    self._apply_explore(self._explorer_now().on_plan_failed(t_s), t_s)
             elif los.arrived:
                 self._fire(Trigger.ARRIVE, t_s)
                 self._event(t_s, "goal_reached", f"goal ({pose.x_m:.2f}, {pose.y_m:.2f}) reached")
                 s.goal = None
+                if self._exploring():
+                    self._apply_explore(self._explorer_now().on_arrived(t_s), t_s)
             elif self._stalled(t_s, los):
                 u = s.steering_rad
         elif self._mode is Mode.BACKING:

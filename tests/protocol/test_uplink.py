@@ -334,3 +334,14 @@ def test_tile_bounds_cover_the_grid_exactly() -> None:
     assert np.all(covered == 1)
     with pytest.raises(ValueError):
         u.tile_bounds(6, width, height, size)
+
+
+def test_set_mode_explore_takes_return_home_and_no_other_mode_does() -> None:
+    msg = u.parse_client_message(
+        '{"type": "set_mode", "id": 1, "mode": "explore", "return_home": false}'
+    )
+    assert isinstance(msg, u.SetMode) and msg.return_home is False
+    plain = u.parse_client_message('{"type": "set_mode", "id": 2, "mode": "explore"}')
+    assert isinstance(plain, u.SetMode) and plain.return_home is None
+    with pytest.raises(u.UplinkError, match="return_home"):
+        u.parse_client_message('{"type": "set_mode", "id": 3, "mode": "idle", "return_home": true}')

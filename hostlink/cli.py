@@ -7,6 +7,8 @@
       watch [--duration S]            live view: mode, pose, speed, cross-track, battery,
                                       faults, link (message rate, ping latency)
       goal X Y [--yaw DEG] [--wait]   send a goal; --wait prints progress until arrival
+      explore [--no-home] [--wait]    explore on its own (back to the start unless
+                                      --no-home); --wait prints each frontier until done
       follow | stop | estop | cancel | release | resume | release-estop
       gait [--amplitude-deg A] [--temporal-freq W] [--spatial-freq K]
       steering [--kp K] [--kd K] [--u-lim-deg U] [--r-los R] [--r-ac R]
@@ -49,8 +51,8 @@ from protocol.uplink import (
     encode_message,
 )
 
-_OPERATOR_COMMANDS = {"goal", "follow", "stop", "cancel", "release", "resume", "release-estop",
-                      "gait", "steering"}  # fmt: skip
+_OPERATOR_COMMANDS = {"goal", "explore", "follow", "stop", "cancel", "release", "resume",
+                      "release-estop", "gait", "steering"}  # fmt: skip
 _GOAL_FAILURES = {
     EventKind.PLANNING_FAILED,
     EventKind.GOAL_CANCELLED,
@@ -80,6 +82,9 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("y", type=float)
     g.add_argument("--yaw", type=float, default=None, help="final heading, degrees")
     g.add_argument("--wait", action="store_true", help="print progress until the robot arrives")
+    ex = sub.add_parser("explore", help="explore on its own, frontier after frontier")
+    ex.add_argument("--no-home", action="store_true", help="stay where it ends")
+    ex.add_argument("--wait", action="store_true", help="print each frontier until done")
     for name in ("follow", "stop", "estop", "cancel", "release", "resume", "release-estop"):
         sub.add_parser(name)
     gait = sub.add_parser("gait", help="creeping gait parameters")
@@ -227,6 +232,24 @@ async def _goal(client: RobotClient, args: argparse.Namespace, out: TextIO) -> i
     raise CliError("the link to the robot closed before the goal was reached")
 
 
+async def _explore(client: RobotClient, args: argparse.Namespace, out: TextIO) -> int:
+    events = client.telemetry(kinds=[TelemetryKind.EVENT]) if args.wait else None
+    result = await client.set_mode(CommandMode.EXPLORE, return_home=not args.no_home)
+    print(f"exploring{_result(result)}", file=out)
+    if events is None:
+        return 0
+    async for msg in events:
+        if not isinstance(msg, Event):
+            continue
+        if msg.kind in (EventKind.FRONTIER_CHOSEN, EventKind.EXPLORATION_DONE, EventKind.MAP_SAVED):
+            print(f"  {msg.kind.value}: {msg.message}", file=out)
+        if msg.kind is EventKind.MAP_SAVED and "exploration" in msg.message:
+            return 0
+        if msg.kind in (EventKind.ESTOP, EventKind.FAULT_RAISED):
+            raise CliError(f"exploration interrupted: {msg.kind.value}: {msg.message}")
+    raise CliError("the link to the robot closed before the exploration was done")
+
+
 def _result(result: object) -> str:
     return f": {json.dumps(result)}" if result else ""
 
@@ -319,6 +342,7 @@ _COMMANDS: dict[str, Callable[[RobotClient, argparse.Namespace, TextIO], Awaitab
     "status": _status,
     "watch": _watch,
     "goal": _goal,
+    "explore": _explore,
     "follow": _simple(lambda c: c.set_mode(CommandMode.FOLLOW), "following the target"),
     "stop": _simple(lambda c: c.stop(), "stopped"),
     "estop": _simple(lambda c: c.estop(), "E-STOP sent"),

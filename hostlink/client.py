@@ -417,8 +417,11 @@ class RobotClient:
     async def release_estop(self) -> Result:
         return await self.send_command(ReleaseEstop(id=0))
 
-    async def set_mode(self, mode: CommandMode | str) -> Result:
-        return await self.send_command(SetMode(id=0, mode=CommandMode(mode)))
+    async def set_mode(self, mode: CommandMode | str, *, return_home: bool | None = None) -> Result:
+        """Switch mode; ``return_home`` only with ``explore`` (back to the start when done)."""
+        return await self.send_command(
+            SetMode(id=0, mode=CommandMode(mode), return_home=return_home)
+        )
 
     async def set_gait(
         self,

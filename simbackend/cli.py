@@ -38,13 +38,13 @@ def _load(scene_arg: str) -> Any:
 def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
     import numpy as np
 
-    from simbackend.plots import plot_map, plot_tracking_error
+    from simbackend.plots import plot_coverage, plot_map, plot_tracking_error
 
     rec = result.recording
     base = Path(prefix)
     paths = []
     curves = [p.curve for p in rec.planned]
-    goals = [(g.x, g.y) for g in scene.goals]
+    goals = [(g.x, g.y) for g in scene.goals] or [(x, y) for _, x, y in rec.frontiers]
     true_xy = np.array(rec.true_xy) if rec.true_xy else np.zeros((0, 2))
     slam_xy = np.array(rec.slam_est) if rec.slam_est else None
     rep = result.report
@@ -53,6 +53,19 @@ def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
         f"{scene.name}: {rep['reached_goals']}/{rep['goals']} goals, "
         f"tracking mean {100 * (te['mean'] or 0):.2f} cm"
     )
+    exploration = rep.get("exploration")
+    if exploration:
+        title = (
+            f"{scene.name}: coverage {100 * (exploration['coverage'] or 0):.1f} %, "
+            f"map accuracy {100 * (exploration['map_accuracy'] or 0):.1f} %"
+        )
+        paths.append(
+            plot_coverage(
+                Path(f"{base}_coverage.png"),
+                rec.coverage,
+                title=f"{scene.name}: coverage of the reachable area over time",
+            )
+        )
     paths.append(
         plot_map(
             Path(f"{base}_map.png"),
@@ -62,6 +75,7 @@ def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
             slam_xy=slam_xy,
             goals=goals,
             title=title,
+            goal_label="goal" if scene.goals else "frontier chosen",
         )
     )
     tr = rec.tracking
@@ -112,6 +126,22 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
             f"  following       stand-off {follow['standoff_m']:.2f} m, {held}, "
             f"{follow['target_contacts']} target contacts"
         )
+    ex = rep.get("exploration")
+    if ex:
+        home = (
+            f", home {'yes' if ex['came_home'] else 'NO'} ({ex['home_distance_m']:.2f} m)"
+            if ex["return_home"] and ex["home_distance_m"] is not None
+            else ""
+        )
+        t90 = "never" if ex["time_to_90_s"] is None else f"{ex['time_to_90_s']:.0f} s"
+        lines.append(
+            f"  exploration     coverage {100 * (ex['coverage'] or 0):.1f} %, map accuracy "
+            f"{100 * (ex['map_accuracy'] or 0):.1f} %, 90 % at {t90}, done at "
+            f"{ex['time_s'] if ex['time_s'] is not None else 'n/a'} s, "
+            f"{ex['frontiers_chosen']} frontiers{home}"
+        )
+        if ex["done_reason"]:
+            lines.append(f"  explorer        {ex['done_reason']}")
     if rep.get("reason"):
         lines.append(f"  reason: {rep['reason']}")
     return lines
@@ -203,9 +233,16 @@ def suite_markdown(reports: Sequence[dict[str, Any]]) -> list[str]:
     ]
     for r in reports:
         follow = r.get("follow")
+        explored = r.get("exploration")
         if follow:
             goals = "–"
             track = "stand-off error " + cm3(follow["standoff_error_m"], ("mean", "p95", "max"))
+        elif explored:
+            goals = (
+                f"explored: coverage {100 * (explored['coverage'] or 0):.1f} %, "
+                f"map {100 * (explored['map_accuracy'] or 0):.1f} %"
+            )
+            track = cm3(r["tracking_error_m"], ("mean", "p95", "max"))
         else:
             goals = f"{r['reached_goals']}/{r['goals']}"
             track = cm3(r["tracking_error_m"], ("mean", "p95", "max"))

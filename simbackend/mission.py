@@ -37,6 +37,7 @@ from onboard.datatypes import OccupancyView, Path
 from onboard.navigator import GAIT_MODES, Mode
 from onboard.service import OnboardService
 from protocol.uplink import Event, EventKind, Role, TelemetryKind
+from simbackend.exploration import ExplorationTruth, coverage_and_accuracy
 from simbackend.metrics import Summary, TrackingRecorder, ate, path_length
 from simbackend.rig import SimRig
 from simbackend.scenes import Scene
@@ -75,6 +76,10 @@ class Recording:
     slam_true: list[tuple[float, float]] = field(default_factory=list)
     final_view: OccupancyView | None = None
     until_s: float = math.inf  # the recorder takes no sample at or after this simulated time
+    # exploring: (simulated s from the start, coverage, map accuracy) every COVERAGE_EVERY_S
+    coverage: list[tuple[float, float, float]] = field(default_factory=list)
+    explore_done_s: float | None = None  # when the exploration said it was done
+    frontiers: list[tuple[float, float, float]] = field(default_factory=list)  # (t, x, y) chosen
 
 
 @dataclass(slots=True)
@@ -86,6 +91,7 @@ class MissionResult:
 
 
 PROGRESS_EVERY_S = 20.0  # simulated seconds between progress lines
+COVERAGE_EVERY_S = 10.0  # simulated seconds between an exploration's coverage samples
 
 QUIET_TELEMETRY: dict[str, Any] = {
     "uplink.status_rate_hz": 1.0,
@@ -110,7 +116,10 @@ time the robot has closed in to within the follower's own band (``standoff_band_
 
 
 def default_time_limit_s(scene: Scene) -> float:
-    """Room for the snake at ~3 cm/s over 3× the straight-line legs, plus start-up."""
+    """Room for the snake at ~3 cm/s over 3× the straight-line legs, plus start-up; an hour
+    for an exploration (its scene's ``time_limit_s`` says otherwise)."""
+    if scene.explore is not None:
+        return 3600.0
     legs = 0.0
     x, y = scene.start.x, scene.start.y
     for g in scene.goals:
@@ -374,6 +383,62 @@ async def _follow(
             return f"{msg.kind.value}: {msg.message}"
 
 
+async def _explore(
+    client: RobotClient,
+    scene: Scene,
+    deadline_s: float,
+    say: Callable[[str], None],
+    service: OnboardService,
+    rec: Recording,
+) -> str:
+    """Explore until the robot says it is done; returns a failure reason or ''."""
+    spec = scene.explore
+    assert spec is not None
+    loop = asyncio.get_running_loop()
+    events = client.telemetry(kinds={TelemetryKind.EVENT})
+    try:
+        await client.set_mode("explore", return_home=spec.return_home)
+    except CommandError as exc:
+        return f"explore refused: {exc.message}"
+    say("exploring" + (", then back to the start" if spec.return_home else ""))
+    while True:
+        remaining = deadline_s - loop.time()
+        if remaining <= 1e-3:
+            return f"time limit reached while exploring, mode {service.navigator.mode.value}"
+        try:
+            msg = await wait_for(anext(events), min(remaining, PROGRESS_EVERY_S))
+        except TimeoutError:
+            pose = service.navigator.pose
+            cov = f", coverage {100 * rec.coverage[-1][1]:.0f} %" if rec.coverage else ""
+            say(
+                f"t={loop.time():7.1f}s exploring, mode={service.navigator.mode.value} "
+                f"pose=({pose.x_m:.2f}, {pose.y_m:.2f}){cov}"
+            )
+            continue
+        if not isinstance(msg, Event):
+            continue
+        if msg.kind in (EventKind.FRONTIER_CHOSEN, EventKind.EXPLORATION_DONE):
+            say(f"t={loop.time():7.1f}s {msg.kind.value}: {msg.message}")
+        if msg.kind is EventKind.EXPLORATION_DONE:
+            rec.explore_done_s = loop.time()
+            return ""
+        if msg.kind in (EventKind.FAULT_RAISED, EventKind.ESTOP):
+            return f"{msg.kind.value}: {msg.message}"
+
+
+async def _sample_coverage(
+    service: OnboardService, truth: ExplorationTruth, rec: Recording, t0: float
+) -> None:
+    """The exploration's coverage and map accuracy every COVERAGE_EVERY_S (simulated)."""
+    loop = asyncio.get_running_loop()
+    k = 0
+    while loop.time() < rec.until_s:
+        cov, acc = coverage_and_accuracy(service.view, truth)
+        rec.coverage.append((round(loop.time() - t0, 3), cov, acc))
+        k += 1
+        await asyncio.sleep(max(0.0, t0 + k * COVERAGE_EVERY_S - loop.time()))
+
+
 async def _mission(
     scene: Scene, rig: SimRig, opts: MissionOptions, workdir: FsPath
 ) -> MissionResult:
@@ -411,21 +476,32 @@ async def _mission(
             _record(service, rig, rec, leg, 1.0 / config.service.control_rate_hz)
         )
         await asyncio.sleep(opts.startup_s)
+        cov_task = None
+        if scene.explore is not None:
+            truth = ExplorationTruth.of(scene, config.planner.inflation_m)
+            cov_task = tg.create_task(_sample_coverage(service, truth, rec, sim0))
         async with RobotClient(
             url, token, Role.OPERATOR, name="snake-sim", ping_interval_s=None, open_timeout_s=60.0
         ) as client:
             if scene.goals:
                 reached, reason = await _drive(client, scene, leg, sim0 + time_limit, say, service)
+            elif scene.explore is not None:
+                reason = await _explore(client, scene, sim0 + time_limit, say, service, rec)
             else:
                 reason = await _follow(client, scene, sim0 + time_limit, say, service)
             # the recording ends half a second on, whatever closing the link then takes
             rec.until_s = loop.time() + 0.5
             await asyncio.sleep(0.5)
         rec.final_view = service.view
+        if cov_task is not None:
+            cov_task.cancel()
         rec_task.cancel()
         service.request_shutdown()
         await svc_task
     _slam_against_truth(service, rig, rec)
+    explorer = service.navigator.exploration
+    if explorer is not None:
+        rec.frontiers = [(t - sim0, f.goal[0], f.goal[1]) for t, f in explorer.chosen]
     sim_time = loop.time() - sim0
     wall = time.perf_counter() - wall0
     report = _report(scene, opts, rig, service, rec, reached, reason, sim_time, wall)
@@ -455,7 +531,12 @@ def _report(
     target_contacts = rig.world.target_contact_count()
     follow: dict[str, Any] | None = None
     standoff_ok = True
-    if not scene.goals:
+    exploration: dict[str, Any] | None = None
+    if scene.explore is not None:
+        exploration, why = _exploration_report(scene, service, rec)
+        if not reason and why:
+            reason = why
+    elif not scene.goals:
         standoff = service.config.target.standoff_m
         # judged once the robot has closed in: from its first time within the band
         band = service.config.target.standoff_band_m
@@ -503,11 +584,55 @@ def _report(
         "plans": service.plans_done,
         "planning_time_s": {"median": _r(float(np.median(times)) if times else 0.0)},
         "follow": follow,
+        "exploration": exploration,
         "control_lateness_ms": {
             "p50": _r(service.stats.p50_lateness_ms()),
             "p99": _r(service.stats.p99_lateness_ms()),
         },
     }
+
+
+def _exploration_report(
+    scene: Scene, service: OnboardService, rec: Recording
+) -> tuple[dict[str, Any], str]:
+    """The report's ``exploration`` block (docs/report.md) and why it fails ('' if not)."""
+    spec = scene.explore
+    assert spec is not None
+    truth = ExplorationTruth.of(scene, service.config.planner.inflation_m)
+    coverage, accuracy = coverage_and_accuracy(rec.final_view, truth)
+    t90 = next((t for t, c, _ in rec.coverage if c >= 0.9), None)
+    explorer = service.navigator.exploration
+    home_m = None
+    if rec.true_xy:
+        x, y = rec.true_xy[-1]
+        home_m = math.hypot(x - scene.start.x, y - scene.start.y)
+    done = explorer is not None and explorer.done_s is not None
+    came_home = bool(spec.return_home and home_m is not None and home_m <= spec.home_tolerance_m)
+    block = {
+        "coverage": _r(coverage),
+        "map_accuracy": _r(accuracy),
+        "reachable_m2": _r(truth.reachable_m2),
+        "time_to_90_s": None if t90 is None else round(t90, 1),
+        "time_s": None if rec.explore_done_s is None else round(rec.explore_done_s, 1),
+        "travelled_m": _r(path_length(np.array(rec.true_xy))),
+        "return_home": spec.return_home,
+        "came_home": came_home,
+        "home_distance_m": None if home_m is None else _r(home_m),
+        "frontiers_chosen": 0 if explorer is None else len(explorer.chosen),
+        "frontiers_put_aside": 0 if explorer is None else len(explorer.excluded),
+        "done_reason": "" if explorer is None else explorer.done_reason,
+        "coverage_over_time": [[t, _r(c), _r(a)] for t, c, a in rec.coverage],
+    }
+    why = ""
+    if not done:
+        why = "the exploration did not finish"
+    elif spec.return_home and not came_home:
+        why = f"not back home: {home_m if home_m is not None else math.nan:.2f} m from the start"
+    elif not coverage >= spec.min_coverage:
+        why = f"coverage {100 * coverage:.1f} % below {100 * spec.min_coverage:.0f} %"
+    elif not accuracy >= spec.min_accuracy:
+        why = f"map accuracy {100 * accuracy:.1f} % below {100 * spec.min_accuracy:.0f} %"
+    return block, why
 
 
 def _r(v: float) -> float | None:

@@ -34,6 +34,7 @@ def plot_map(
     goals: Sequence[tuple[float, float]] = (),
     obstacles_outline: Sequence[FloatArray] = (),
     title: str = "",
+    goal_label: str = "goal",
 ) -> Path:
     """Map (grey unknown, white free, black occupied), planned paths, true and SLAM head paths."""
     plt = _pyplot()
@@ -69,7 +70,9 @@ def plot_map(
             slam_xy[:, 0], slam_xy[:, 1], color="tab:green", lw=0.8, alpha=0.8, label="SLAM pose"
         )
     for j, (gx, gy) in enumerate(goals):
-        ax.plot(gx, gy, marker="*", ms=12, color="gold", mec="k", label="goal" if j == 0 else None)
+        ax.plot(
+            gx, gy, marker="*", ms=12, color="gold", mec="k", label=goal_label if j == 0 else None
+        )
     if true_xy.size:
         ax.plot(true_xy[0, 0], true_xy[0, 1], "o", color="tab:red", ms=5, label="start")
     xs = [true_xy[:, 0]] if true_xy.size else []
@@ -93,6 +96,33 @@ def plot_map(
     ax.set_ylabel("y (m)")
     ax.set_title(title)
     ax.legend(loc="best", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def plot_coverage(
+    out: Path,
+    coverage: Sequence[tuple[float, float, float]],
+    *,
+    title: str = "",
+) -> Path:
+    """An exploration's coverage and map accuracy (%) against simulated time."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 3.5), dpi=120)
+    if coverage:
+        t = [c[0] for c in coverage]
+        ax.plot(t, [100 * c[1] for c in coverage], color="tab:blue", label="coverage")
+        ax.plot(t, [100 * c[2] for c in coverage], color="tab:orange", label="map accuracy")
+    ax.axhline(95.0, color="k", lw=0.6, ls=":")
+    ax.set_ylim(0, 102)
+    ax.set_xlabel("simulated time (s)")
+    ax.set_ylabel("%")
+    ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)

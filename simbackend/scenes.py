@@ -141,6 +141,23 @@ class CylinderObstacle(_Frozen):
 Obstacle = Annotated[BoxObstacle | CylinderObstacle, Field(discriminator="shape")]
 
 
+class ExploreSpec(_Frozen):
+    """``[explore]``: the robot explores on its own instead of visiting goals.
+
+    ``return_home`` asks it back to its start when done; ``max_duration_s`` (0: none) is the
+    explorer's own time limit. The run succeeds when the exploration ends by itself (or at its
+    limit), with no collision, back within ``home_tolerance_m`` of the start when asked, with
+    at least ``min_coverage`` of the reachable area known free and ``min_accuracy`` of the walls
+    within reach mapped (``simbackend.exploration``).
+    """
+
+    return_home: bool = True
+    max_duration_s: float = Field(default=0.0, ge=0.0, le=1e6)
+    home_tolerance_m: float = Field(default=0.3, gt=0.0, le=10.0)
+    min_coverage: float = Field(default=0.95, ge=0.0, le=1.0)
+    min_accuracy: float = Field(default=0.95, ge=0.0, le=1.0)
+
+
 class TargetSpec(_Frozen):
     """A round target (upright cylinder) moving along ``waypoints`` (m, world) at ``speed_mps``.
 
@@ -207,6 +224,7 @@ class Scene(_Frozen):
     goals: list[Goal] = Field(default_factory=list)
     obstacles: list[Obstacle] = Field(default_factory=list)
     target: TargetSpec | None = None
+    explore: ExploreSpec | None = None
     time_limit_s: float | None = Field(default=None, gt=0.0)
     body: BodyParams = Field(default_factory=BodyParams)
 
@@ -252,8 +270,10 @@ def layout_problems(scene: Scene) -> list[str]:
         for i, (x, y) in enumerate(scene.target.waypoints):
             if not arena.contains(x, y, r):
                 problems.append(f"target.waypoints[{i}]: ({x}, {y}) is outside the arena")
-    if not scene.goals and scene.target is None:
-        problems.append("goals: a scene needs at least one goal or a target")
+    if not scene.goals and scene.target is None and scene.explore is None:
+        problems.append("goals: a scene needs at least one goal, a target or [explore]")
+    if scene.explore is not None and (scene.goals or scene.target is not None):
+        problems.append("explore: an exploring scene has no goals and no target")
     return problems
 
 

@@ -673,7 +673,8 @@ class Navigator:
         if action.goal is None:
             return
         if action.message:
-            self._event(t_s, "frontier_chosen", action.message)
+            kind = "frontier_chosen" if action.frontier is not None else "info"
+            self._event(t_s, kind, action.message)
         x, y = action.goal
         s = self._s
         s.goal = _Goal(x, y, None)

@@ -103,13 +103,31 @@ def _coarsen(view: OccupancyView, cell_m: float) -> tuple[npt.NDArray[np.int8], 
     r, c = -(-rows // k) * k, -(-cols // k) * k
     padded = np.full((r, c), CELL_UNKNOWN, dtype=np.int8)
     padded[:rows, :cols] = view.cells
-    blocks = padded.reshape(r // k, k, c // k, k)
-    occ = (blocks == CELL_OCCUPIED).any(axis=(1, 3))
-    free = (blocks == CELL_FREE).any(axis=(1, 3))
-    out = np.full(occ.shape, CELL_UNKNOWN, dtype=np.int8)
-    out[free] = CELL_FREE
-    out[occ] = CELL_OCCUPIED
-    return out, view.resolution_m * k
+    # CELL_OCCUPIED > CELL_FREE > CELL_UNKNOWN: the block's maximum is the rule above.
+    assert CELL_OCCUPIED > CELL_FREE > CELL_UNKNOWN
+    return padded.reshape(r // k, k, c // k, k).max(axis=(1, 3)), view.resolution_m * k
+
+
+def _known_crop(view: OccupancyView) -> OccupancyView:
+    """The view cut to the box of its known cells (and two cells round it): unknown space
+    far from anything known plays no part, and a SLAM grid is mostly that."""
+    known_rows = np.flatnonzero((view.cells != CELL_UNKNOWN).any(axis=1))
+    if known_rows.size == 0:
+        return view
+    known_cols = np.flatnonzero((view.cells != CELL_UNKNOWN).any(axis=0))
+    rows, cols = view.shape
+    y0, y1 = max(0, int(known_rows[0]) - 2), min(rows, int(known_rows[-1]) + 3)
+    x0, x1 = max(0, int(known_cols[0]) - 2), min(cols, int(known_cols[-1]) + 3)
+    if (y0, x0, y1, x1) == (0, 0, rows, cols):
+        return view
+    res = view.resolution_m
+    return OccupancyView(
+        cells=view.cells[y0:y1, x0:x1],
+        resolution_m=res,
+        origin_x_m=view.origin_x_m + x0 * res,
+        origin_y_m=view.origin_y_m + y0 * res,
+        version=view.version,
+    )
 
 
 def _grid_graph(
@@ -145,6 +163,7 @@ def find_frontiers(
     excluded: Sequence[tuple[float, float]] = (),
 ) -> FrontierChoice:
     """Every frontier the robot can reach, best first (see the module docstring)."""
+    view = _known_crop(view)
     cells, res = _coarsen(view, params.cell_m)
     free = cells == CELL_FREE
     unknown = cells == CELL_UNKNOWN
@@ -162,8 +181,10 @@ def find_frontiers(
     if keep.size == 0:
         return FrontierChoice((), "no_frontier")
     # Where the body fits: known free cells at least clearance_m from any occupied cell.
-    dist_occ = ndimage.distance_transform_edt(~occupied) * res
-    clear = free & (dist_occ >= params.clearance_m)
+    r = math.ceil(params.clearance_m / res - 1e-9)
+    dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+    reach = (dx * dx + dy * dy) * res * res < params.clearance_m**2
+    clear = free & ~ndimage.binary_dilation(occupied, reach)
     ox, oy = view.origin_x_m, view.origin_y_m
     rx = math.floor((robot_xy[0] - ox) / res)
     ry = math.floor((robot_xy[1] - oy) / res)
@@ -176,6 +197,7 @@ def find_frontiers(
     region, _ = ndimage.label(clear, ndimage.generate_binary_structure(2, 2))
     mine = region == region[start[1], start[0]]
     graph, index, nodes = _grid_graph(mine, res)
+    boxes = ndimage.find_objects(labels)
     dist, pred = csgraph.dijkstra(
         graph, directed=False, indices=int(index[start[1], start[0]]), return_predecessors=True
     )
@@ -183,18 +205,24 @@ def find_frontiers(
     r_cells = max(1, int(params.sensor_range_m / res))
     yy, xx = np.mgrid[-r_cells : r_cells + 1, -r_cells : r_cells + 1]
     disc = (xx * xx + yy * yy <= r_cells * r_cells).astype(np.float64)
-    centroids = ndimage.center_of_mass(frontier, labels, keep)
-    # The goal of a frontier: the reachable cell nearest to any of its cells (one EDT).
-    reach_dist, (iy_near, ix_near) = ndimage.distance_transform_edt(~mine, return_indices=True)
+    disc_cells = float(disc.sum())
+    # The goal of a frontier: the reachable cell nearest to it, within the clearance and the
+    # frontier's least length (farther, it lies beyond a gap the body does not fit through).
+    near_cells = math.ceil((params.clearance_m + params.min_frontier_m) / res) + 2
     out: list[Frontier] = []
-    for lab, (cy, cx) in zip(keep, centroids, strict=True):
-        ys, xs = np.nonzero(labels == lab)
+    for lab in keep:
+        box = boxes[lab - 1]
+        assert box is not None
+        ys, xs = np.nonzero(labels[box] == lab)
+        ys, xs = ys + box[0].start, xs + box[1].start
+        cy, cx = float(ys.mean()), float(xs.mean())
         # the frontier cell nearest the centroid stands for the frontier
         k = int(np.argmin((ys - cy) ** 2 + (xs - cx) ** 2))
         fy, fx = int(ys[k]), int(xs[k])
-        gy, gx = int(iy_near[fy, fx]), int(ix_near[fy, fx])
-        if reach_dist[fy, fx] * res > params.clearance_m + 2.0 * res + params.min_frontier_m:
-            continue  # the frontier lies beyond a gap the body does not fit through
+        nearest = _nearest_true(mine, fx, fy, near_cells)
+        if nearest is None:
+            continue
+        gx, gy = nearest
         node = int(index[gy, gx])
         route = float(dist[node]) if node >= 0 else math.inf
         if not math.isfinite(route) or route > params.max_route_m:
@@ -205,7 +233,8 @@ def find_frontiers(
         y0, y1 = max(0, fy - r_cells), min(rows, fy + r_cells + 1)
         x0, x1 = max(0, fx - r_cells), min(cols, fx + r_cells + 1)
         window = disc[y0 - fy + r_cells : y1 - fy + r_cells, x0 - fx + r_cells : x1 - fx + r_cells]
-        gain = float((unknown[y0:y1, x0:x1] * window).sum()) * res * res
+        # beyond the map is unknown too: the disc's area less the known cells in it
+        gain = (disc_cells - float((~unknown[y0:y1, x0:x1] * window).sum())) * res * res
         turn = _first_turn(
             pred, node, nodes, cols, res, start, robot_yaw_rad, params.turn_lookahead_m
         )

@@ -63,6 +63,12 @@ def test_every_shipped_scene_loads_and_is_sized_for_the_snake(name: str) -> None
     assert scene.description
     assert all(o.height_m >= 0.4 for o in scene.obstacles)  # above the LiDAR plane
     assert scene.arena.wall_height_m >= 0.4
+    if scene.explore is not None:
+        # an exploring scene: a place to map in tens of minutes of creeping, not hours
+        from simbackend.exploration import ExplorationTruth
+
+        assert 8.0 <= ExplorationTruth.of(scene, clearance_m=0.2).reachable_m2 <= 60.0
+        return
     points = [(scene.start.x, scene.start.y), *scene.goals_or_start()]
     if scene.target is not None:
         points.extend(scene.target.waypoints)

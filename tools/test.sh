@@ -4,6 +4,14 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
+# tests/deploy checks the unit with systemd-analyze (verify, and the exposure score offline);
+# on a Debian CI machine without it, install systemd (a few seconds; no daemon is started).
+if ! command -v systemd-analyze >/dev/null && command -v apt-get >/dev/null \
+        && [ "$(id -u)" = 0 ]; then
+    echo "== installing systemd for systemd-analyze"
+    apt-get update -qq && apt-get install -y -qq --no-install-recommends systemd >/dev/null \
+        || echo "(systemd not installable: the unit's systemd-analyze tests will skip)"
+fi
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 import sys
@@ -82,3 +83,35 @@ def test_systemd_analyze_verify_is_clean(tmp_path: Path) -> None:
     )
     complaints = [line for line in (proc.stdout + proc.stderr).splitlines() if UNIT.name in line]
     assert proc.returncode == 0 and not complaints, proc.stdout + proc.stderr
+
+
+#: The exposure the unit must not exceed (issue 26); deploy/README.md gives the current figure.
+MAX_EXPOSURE = 2.0
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="no systemd-analyze")
+def test_the_unit_exposure_score_is_at_most_two() -> None:
+    proc = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", "--no-pager", str(UNIT)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    match = re.search(r"Overall exposure level for \S+: (\d+(?:\.\d+)?)", proc.stdout)
+    assert match, proc.stdout + proc.stderr
+    assert float(match.group(1)) <= MAX_EXPOSURE, proc.stdout
+
+
+def test_the_system_call_filter_keeps_the_realtime_control_loop() -> None:
+    """onboard.scheduling calls sched_setscheduler (SCHED_FIFO for the loop, SCHED_OTHER for
+    the workers): the filter drops @resources but allows that call back, after the deny line."""
+    d = directives()
+    filters = d["SystemCallFilter"]
+    assert filters[0] == "@system-service"
+    deny = next(i for i, f in enumerate(filters) if f.startswith("~"))
+    assert "@resources" in filters[deny].split()
+    assert any("sched_setscheduler" in f.split() for f in filters[deny + 1 :])
+    assert d["SystemCallErrorNumber"] == ["EPERM"], "a refused call must not kill the service"
+    assert "PrivateUsers" not in d, "PrivateUsers hides the dialout and plugdev groups"
+    assert d["UMask"] == ["0077"]

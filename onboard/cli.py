@@ -4,6 +4,8 @@
 
     snake-onboard run [--config FILE]        the service (systemd runs this)
     snake-onboard check-config FILE          every problem with its key path; exit 1 if any
+                                             (also the token and map files it names,
+                                             unless --no-files)
     snake-onboard default-config             the complete configuration with its defaults (TOML)
     snake-onboard slam-replay LOG ...        the SLAM over a recorded log (see --help)
 
@@ -22,7 +24,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, load_config
+from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, check_files, load_config
 from onboard.errors import ConfigError
 
 
@@ -69,7 +71,9 @@ def config_to_toml(config: BaseModel) -> str:
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
     try:
-        load_config(args.file)
+        config = load_config(args.file)
+        if not args.no_files:
+            check_files(config, str(args.file))
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 1
@@ -90,6 +94,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         path = DEFAULT_CONFIG_PATH
     try:
         config = load_config(path)
+        check_files(config, str(path) if path is not None else "<defaults>")
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 1
@@ -149,6 +154,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
     check = sub.add_parser("check-config", help="validate a configuration file")
     check.add_argument("file", type=Path)
+    check.add_argument(
+        "--no-files",
+        action="store_true",
+        help="check the configuration only, not the token and map files it names",
+    )
     check.set_defaults(func=_cmd_check_config)
     default = sub.add_parser("default-config", help="print the defaults as TOML")
     default.set_defaults(func=_cmd_default_config)

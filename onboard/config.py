@@ -11,18 +11,24 @@ values when they can be (numbers, booleans, arrays), else taken as strings.
 ``SNAKE_ONBOARD_STATE_DIRECTORY`` (set by the systemd unit) sets ``service.state_directory``.
 
 Errors: :func:`load_config` raises :class:`onboard.errors.ConfigError` whose message lists every
-problem as ``file: key.path: problem``.
+problem as ``file: key.path: problem``, one a line (at most :data:`MAX_PROBLEMS`). The file is
+read within the limits of :mod:`protocol.userfiles` (:data:`MAX_CONFIG_BYTES`, nesting, value
+count). Beyond each key's own range the model refuses any number that is not finite, any path or
+text with a NUL or control character, and inconsistent sections (:func:`cross_field_problems`).
+:func:`check_files` opens what the service would open at start (the map file, the token file)
+and refuses what it would refuse; ``check-config`` and ``run`` both call it.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
-from collections.abc import Mapping
-from pathlib import Path
-from typing import Any, Literal
+from collections.abc import Iterator, Mapping
+from pathlib import Path, PurePath
+from typing import Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from onboard.control.gait import GaitParams
 from onboard.control.head import HeadParams
@@ -35,10 +41,22 @@ from onboard.navigator import NavigatorParams
 from onboard.planning import PlannerParams
 from onboard.slam import SlamParams
 from onboard.uplink import UplinkParams
+from protocol.userfiles import (
+    MAX_TOKEN_FILE_BYTES,
+    InputFileError,
+    load_toml,
+    parse_tokens,
+    read_limited,
+    secret_mode_problem,
+)
 
 ENV_PREFIX = "SNAKE_ONBOARD__"
 STATE_DIRECTORY_ENV = "SNAKE_ONBOARD_STATE_DIRECTORY"
 DEFAULT_CONFIG_PATH = Path("/etc/snake-onboard/config.toml")
+#: The largest configuration file read (the complete default configuration is about 8 kB).
+MAX_CONFIG_BYTES = 256 * 1024
+#: The most problems one error lists; the rest are counted.
+MAX_PROBLEMS = 20
 
 
 class _Section(BaseModel):
@@ -131,6 +149,87 @@ class OnboardConfig(_Section):
     target: TargetParams = TargetParams()
     uplink: UplinkParams = UplinkParams()
 
+    @model_validator(mode="after")
+    def _consistent(self) -> Self:
+        problems = [*value_problems(self), *cross_field_problems(self)]
+        if problems:
+            raise ValueError("\n".join(problems))
+        return self
+
+
+def _leaves(model: BaseModel, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """Every leaf value of a model with its key path (sequences' items as ``key[i]``)."""
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        key = f"{prefix}.{name}" if prefix else name
+        if isinstance(value, BaseModel):
+            yield from _leaves(value, key)
+        elif isinstance(value, list | tuple):
+            for i, item in enumerate(value):
+                yield f"{key}[{i}]", item
+        else:
+            yield key, value
+
+
+def value_problems(config: BaseModel) -> list[str]:
+    """Numbers that are not finite (``inf`` would turn a limit or a staleness rule off, ``nan``
+    every comparison), and paths or names with a NUL or control character (the OS refuses
+    them when the file is opened, long after start), each as ``key: problem``."""
+    problems = []
+    for key, value in _leaves(config):
+        if isinstance(value, float) and not math.isfinite(value):
+            problems.append(f"{key}: must be a finite number, not {value}")
+        elif isinstance(value, str | PurePath) and any(
+            ord(c) < 0x20 or ord(c) == 0x7F for c in str(value)
+        ):
+            problems.append(f"{key}: holds a control character (NUL, newline, ...)")
+    return problems
+
+
+def _is_multiple(value: float, unit: float) -> bool:
+    factor = round(value / unit)
+    return factor >= 1 and abs(factor * unit - value) <= 1e-6 * value
+
+
+def cross_field_problems(config: OnboardConfig) -> list[str]:
+    """Sections that each pass alone but contradict each other, each as ``key: problem``."""
+    problems = []
+    counts = {
+        "gait.joint_count": config.gait.joint_count,
+        "devices.fpga.joint_count": config.devices.fpga.joint_count,
+        "uplink.joint_count": config.uplink.joint_count,
+    }
+    if len(set(counts.values())) > 1:
+        listed = ", ".join(f"{k} = {v}" for k, v in counts.items())
+        problems.append(f"gait.joint_count: the joint counts disagree ({listed})")
+    service = config.service
+    if service.battery_cutoff_v > service.battery_warn_v:
+        problems.append(
+            f"service.battery_cutoff_v: {service.battery_cutoff_v} V is above "
+            f"service.battery_warn_v = {service.battery_warn_v} V (the warning comes first)"
+        )
+    view = service.map_view_resolution_m
+    fine = config.slam.map_resolution_m
+    if view is not None and not _is_multiple(view, fine):
+        problems.append(
+            f"service.map_view_resolution_m: {view} m is not a whole multiple of "
+            f"slam.map_resolution_m = {fine} m"
+        )
+    period_s = 1.0 / service.control_rate_hz
+    if service.imu_stale_s < period_s:
+        problems.append(
+            f"service.imu_stale_s: {service.imu_stale_s} s is shorter than one control period "
+            f"({period_s:g} s at service.control_rate_hz): the IMU would always be stale"
+        )
+    scan_period_s = 1.0 / config.devices.lidar.nominal_rate_hz
+    if service.lidar_stale_s < scan_period_s:
+        problems.append(
+            f"service.lidar_stale_s: {service.lidar_stale_s} s is shorter than one scan "
+            f"({scan_period_s:g} s at devices.lidar.nominal_rate_hz): the LiDAR would always "
+            f"be stale"
+        )
+    return problems
+
 
 def _parse_env_value(raw: str) -> Any:
     try:
@@ -163,14 +262,26 @@ def _apply_env(data: dict[str, Any], env: Mapping[str, str]) -> dict[str, Any]:
 
 
 def format_validation_error(source: str, exc: ValidationError) -> str:
-    """One line per problem: ``source: key.path: message``."""
+    """One line per problem: ``source: key.path: message``; at most :data:`MAX_PROBLEMS`."""
     lines = []
-    for err in exc.errors():
-        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        msg = err["msg"]
+    for err in exc.errors(include_url=False, include_input=False):
+        loc = ".".join(str(p) for p in err["loc"])
+        msg = " ".join(str(err["msg"]).split("\n")[0].split()) if loc else str(err["msg"])
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
-        lines.append(f"{source}: {loc}: {msg}")
+        if loc:
+            lines.append(f"{source}: {loc}: {msg}")
+        else:
+            # A model validator's problems already carry their key, one a line.
+            text = msg.removeprefix("Value error, ")
+            lines.extend(f"{source}: {line}" for line in text.splitlines() if line.strip())
+    return _capped(lines)
+
+
+def _capped(lines: list[str]) -> str:
+    if len(lines) > MAX_PROBLEMS:
+        rest = len(lines) - MAX_PROBLEMS
+        lines = [*lines[:MAX_PROBLEMS], f"... and {rest} more problem(s)"]
     return "\n".join(lines)
 
 
@@ -194,11 +305,88 @@ def load_config(
         return config_from_mapping({}, source="<defaults>", env=environ)
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        with p.open("rb") as fp:
+            data = load_toml(fp, str(p), max_bytes=MAX_CONFIG_BYTES)
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    except (InputFileError, ValueError) as exc:
+        # ValueError: a path the OS cannot take (an embedded NUL)
+        raise ConfigError(
+            str(exc) if isinstance(exc, InputFileError) else f"{p!r}: {exc}"
+        ) from None
     return config_from_mapping(data, source=str(p), env=environ)
+
+
+def check_files(config: OnboardConfig, source: str = "<config>") -> None:
+    """Open what the service opens at start and refuse what it would refuse, as
+    :class:`ConfigError` lines ``source: key: problem``: the token file (present, a regular
+    file readable by its owner only, at most 64 KiB of tokens of at least 16 printable
+    characters, :mod:`protocol.userfiles`) and ``slam_map_file`` (a readable, valid map whose
+    cell size divides the planner's view)."""
+    problems = []
+    token_problem = token_file_problem(config.uplink.token_file)
+    if token_problem is not None:
+        problems.append(f"{source}: uplink.token_file: {token_problem}")
+    if config.slam_map_file is not None:
+        map_problem = map_file_problem(config)
+        if map_problem is not None:
+            problems.append(f"{source}: slam_map_file: {map_problem}")
+    if problems:
+        raise ConfigError("\n".join(problems))
+
+
+def token_file_problem(path: Path) -> str | None:
+    """Why the uplink could not use the token file at ``path`` (None: it can)."""
+    try:
+        with path.open("rb") as fp:
+            mode_problem = secret_mode_problem(os.fstat(fp.fileno()).st_mode, str(path))
+            if mode_problem is not None:
+                return mode_problem
+            parse_tokens(read_limited(fp, str(path), MAX_TOKEN_FILE_BYTES), str(path))
+    except OSError as exc:
+        return f"{path}: {exc.strerror or exc}"
+    except InputFileError as exc:
+        return str(exc)
+    return None
+
+
+def map_file_problem(config: OnboardConfig) -> str | None:
+    """Why the service could not localise in ``config.slam_map_file`` (None: it can)."""
+    from onboard.mapstore import load_map
+    from onboard.slam import HectorSlam
+    from protocol.mapfile import MapFileError
+
+    assert config.slam_map_file is not None
+    try:
+        view = load_map(config.slam_map_file)
+    except (MapFileError, OSError, ValueError) as exc:
+        return " ".join(str(exc).split())
+    if view.resolution_m <= 0.0 or not math.isfinite(view.resolution_m):
+        return f"{config.slam_map_file}: the map's resolution {view.resolution_m} m is not usable"
+    size_m = max(view.cells.shape) * view.resolution_m
+    if size_m > config.slam.map_max_size_m:
+        return (
+            f"{config.slam_map_file}: the map is {size_m:g} m across, more than "
+            f"slam.map_max_size_m = {config.slam.map_max_size_m} m"
+        )
+    wanted = config.service.map_view_resolution_m
+    if wanted is not None:
+        fine = config.slam.map_resolution_m
+        asked = fine * max(1, round(wanted / fine))  # what the service asks the SLAM for
+        if not _is_multiple(asked, view.resolution_m):
+            return (
+                f"{config.slam_map_file}: its cell size {view.resolution_m} m does not divide "
+                f"the view's {asked:g} m (service.map_view_resolution_m)"
+            )
+    try:
+        HectorSlam.from_map(view, config.slam, _start_pose(config))
+    except ValueError as exc:
+        return f"{config.slam_map_file}: {' '.join(str(exc).split())}"
+    return None
+
+
+def _start_pose(config: OnboardConfig) -> Any:
+    from onboard.datatypes import Pose2D
+
+    nav = config.navigator
+    return Pose2D(nav.start_x_m, nav.start_y_m, math.radians(nav.start_yaw_deg))

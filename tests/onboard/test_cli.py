@@ -29,8 +29,15 @@ def test_default_config_prints_a_file_that_loads_as_the_defaults(
 def test_check_config_accepts_a_good_file(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    token = tmp_path / "token"
+    token.write_text("t" * 32 + "\n", encoding="utf-8")
+    token.chmod(0o600)
     path = tmp_path / "ok.toml"
-    path.write_text(config_to_toml(OnboardConfig()), encoding="utf-8")
+    text = config_to_toml(OnboardConfig()).replace(
+        'token_file = "/etc/snake-onboard/uplink.token"', f'token_file = "{token}"'
+    )
+    assert str(token) in text
+    path.write_text(text, encoding="utf-8")
     assert main(["check-config", str(path)]) == 0
     assert capsys.readouterr().out.strip() == f"{path}: OK"
 
@@ -102,9 +109,14 @@ def test_run_fails_in_one_line_when_the_uplink_cannot_start(
         assert main(["run", "--config", str(path)]) == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err
+    if problem == "token readable by others":
+        # refused at the configuration stage, before the service starts (check_files)
+        lines = err.splitlines()
+        assert lines == [line for line in lines if line.startswith(f"{path}: uplink.token_file")]
+        assert len(lines) == 1 and "chmod 600" in lines[0], err
+        return
     lines = [line for line in err.splitlines() if line.startswith("snake-onboard: ")]
-    expected = "chmod 600" if problem == "token readable by others" else "address already in use"
-    assert len(lines) == 1 and expected in lines[0].lower(), err
+    assert len(lines) == 1 and "address already in use" in lines[0].lower(), err
 
 
 def test_the_installed_entry_point_exits_non_zero(tmp_path: Path) -> None:

@@ -4,7 +4,10 @@ A scene is a TOML file (format in ``docs/scenes.md``) parsed with ``tomllib`` an
 the frozen pydantic model :class:`Scene`. Shipped scenes live in ``simbackend/scenes/*.toml``
 and are loaded by name (``load_scene("corridor")``); any other file by its path. A bad file
 raises :class:`SceneError` naming the file, the key and the problem, e.g.
-``scenes/x.toml: obstacles[2].radius: Input should be greater than 0``.
+``scenes/x.toml: obstacles[2].radius: Input should be greater than 0``. The file is read within
+the limits of :mod:`protocol.userfiles` (:data:`MAX_SCENE_BYTES`, nesting, value count); every
+number must be finite, lengths and coordinates within :data:`MAX_ARENA_M`, the time limit within
+:data:`MAX_TIME_LIMIT_S`.
 
 Frames and units: world frame, x/y in metres with the arena spanning (0, 0) to ``size_m``,
 z up; angles in degrees in the file (``yaw_deg``, counter-clockwise from world x).
@@ -16,19 +19,27 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from protocol.userfiles import InputFileError, load_toml
 from simbackend.body import BodyParams
 
 SCENE_DIR = Path(__file__).with_name("scenes")
+#: The largest scene file read.
+MAX_SCENE_BYTES = 1024 * 1024
+#: The longest arena side, obstacle size and farthest coordinate, m (the LiDAR sees 25 m; the
+#: simulated walls and the SLAM's map must stay of a size the machine can hold).
+MAX_ARENA_M = 100.0
+#: The longest time limit, simulated seconds (one day).
+MAX_TIME_LIMIT_S = 86_400.0
 
-PositiveFloat = Annotated[float, Field(gt=0.0)]
-Point2 = tuple[float, float]
+PositiveFloat = Annotated[float, Field(gt=0.0, le=MAX_ARENA_M)]
+Coordinate = Annotated[float, Field(ge=-MAX_ARENA_M, le=2.0 * MAX_ARENA_M)]
+Point2 = tuple[Coordinate, Coordinate]
 
 
 class SceneError(ValueError):
@@ -36,7 +47,8 @@ class SceneError(ValueError):
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # allow_inf_nan: a NaN centre or an infinite arena is an error, not a scene
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class Arena(_Frozen):
@@ -79,8 +91,8 @@ class Arena(_Frozen):
 class StartPose(_Frozen):
     """The head centre's start position (m, world) and heading (degrees, CCW from x)."""
 
-    x: float
-    y: float
+    x: Coordinate
+    y: Coordinate
     yaw_deg: float = 0.0
 
     @property
@@ -91,10 +103,10 @@ class StartPose(_Frozen):
 class Goal(_Frozen):
     """A goal for the head: position (m, world), optional heading (deg), arrival radius (m)."""
 
-    x: float
-    y: float
+    x: Coordinate
+    y: Coordinate
     yaw_deg: float | None = None
-    tolerance_m: float = Field(default=0.3, gt=0.0)
+    tolerance_m: float = Field(default=0.3, gt=0.0, le=MAX_ARENA_M)
 
 
 class BoxObstacle(_Frozen):
@@ -154,7 +166,7 @@ class TargetSpec(_Frozen):
     speed_mps: float = Field(default=0.02, ge=0.0, le=2.0)
     waypoints: list[Point2] = Field(min_length=1)
     mode: Literal["stop", "loop", "pingpong"] = "stop"
-    start_delay_s: float = Field(default=0.0, ge=0.0)
+    start_delay_s: float = Field(default=0.0, ge=0.0, le=MAX_TIME_LIMIT_S)
 
     def route(self) -> TargetRoute:
         """The route worked out (legs and their lengths), for many :meth:`position_at` calls."""
@@ -200,18 +212,26 @@ class TargetRoute:
 class Scene(_Frozen):
     """A whole scene; see ``docs/scenes.md``. ``body`` overrides :class:`BodyParams` fields."""
 
-    name: str = Field(min_length=1)
-    description: str = ""
+    # The name makes the suite's file names (NAME.json, NAME_map.png): no path in it.
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    description: str = Field(default="", max_length=4096)
     arena: Arena
     start: StartPose
     goals: list[Goal] = Field(default_factory=list)
     obstacles: list[Obstacle] = Field(default_factory=list)
     target: TargetSpec | None = None
-    time_limit_s: float | None = Field(default=None, gt=0.0)
+    time_limit_s: float | None = Field(default=None, gt=0.0, le=MAX_TIME_LIMIT_S)
     body: BodyParams = Field(default_factory=BodyParams)
 
     @model_validator(mode="after")
     def _check_layout(self) -> Scene:
+        problems = [
+            f"body.{name}: must be a finite number, not {value}"
+            for name, value in self.body.model_dump().items()
+            if isinstance(value, float) and not math.isfinite(value)
+        ]
+        if problems:  # the layout is computed from the body: no sense checking it
+            raise ValueError("\n".join(problems))
         problems = layout_problems(self)
         if problems:
             raise ValueError("\n".join(problems))
@@ -291,13 +311,14 @@ def load_scene(name_or_path: str | os.PathLike[str]) -> Scene:
         if not candidate.is_file():
             raise SceneError(f"{text}: no such scene; shipped scenes: {', '.join(list_scenes())}")
     try:
-        raw = candidate.read_bytes()
+        with candidate.open("rb") as fp:
+            data = load_toml(fp, str(candidate), max_bytes=MAX_SCENE_BYTES)
     except OSError as exc:
-        raise SceneError(f"{candidate}: cannot read: {exc.strerror or exc}") from exc
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SceneError(f"{candidate}: not valid TOML: {exc}") from exc
+        raise SceneError(f"{candidate}: cannot read: {exc.strerror or exc}") from None
+    except InputFileError as exc:
+        raise SceneError(str(exc)) from None
+    except ValueError as exc:  # a name the OS cannot take (an embedded NUL)
+        raise SceneError(f"{text!r}: cannot read: {exc}") from None
     return parse_scene(data, source=str(candidate))
 
 

@@ -14,6 +14,10 @@
       map show FILE.png               map, path and pose drawn with matplotlib
       record FILE.jsonl [--duration S]   every telemetry message, one JSON object a line
 
+``--timeout S`` is the deadline of the whole command: every connection attempt and the reply
+together (``watch``, ``record`` and ``goal --wait``: of the connection only, then of each ping
+or reply). Numbers are checked before anything is sent: finite, within their range.
+
 Every failure is one line on stderr and a non-zero exit code (1: the robot or the link,
 2: usage); never a traceback.
 """
@@ -37,6 +41,7 @@ from hostlink.client import CommandError, HostlinkError, RobotClient
 from hostlink.config import HostConfigError, read_token, resolve
 from hostlink.render import RenderUnavailable, render_png, save_map_files
 from hostlink.watch import LinkMeter, format_status
+from protocol.cliargs import OneLineParser, finite_float
 from protocol.uplink import (
     CommandMode,
     Event,
@@ -64,41 +69,51 @@ class CliError(Exception):
     """A failure to report as one line."""
 
 
+#: The longest --timeout, --duration and --interval, seconds (a week).
+_MAX_SECONDS = 7 * 86_400.0
+_seconds = finite_float(0.0, _MAX_SECONDS, low_open=True, unit="s")
+_number = finite_float()
+_metres = finite_float(-1e6, 1e6, unit="m")
+_degrees = finite_float(-360.0, 360.0, unit="deg")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="snake-host", description="Talk to the snake robot.")
+    p = OneLineParser(prog="snake-host", description="Talk to the snake robot.")
     p.add_argument("--url", help="robot URL (default: $SNAKE_HOST_URL, config, ws://robot:8765/)")
     p.add_argument("--token-file", help="file holding the uplink token ($SNAKE_HOST_TOKEN_FILE)")
     p.add_argument("--config", help="TOML config file (default ~/.config/snake-host.toml)")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the robot")
+    p.add_argument(
+        "--timeout", type=_seconds, default=10.0, help="deadline of the command, seconds"
+    )
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("status", help="print one status report")
     w = sub.add_parser("watch", help="live view refreshing in place")
-    w.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    w.add_argument("--interval", type=float, default=0.5, help="refresh period, seconds")
+    w.add_argument("--duration", type=_seconds, default=None, help="stop after this many seconds")
+    w.add_argument("--interval", type=_seconds, default=0.5, help="refresh period, seconds")
     g = sub.add_parser("goal", help="navigate to X Y (metres, world frame)")
-    g.add_argument("x", type=float)
-    g.add_argument("y", type=float)
-    g.add_argument("--yaw", type=float, default=None, help="final heading, degrees")
+    g.add_argument("x", type=_metres)
+    g.add_argument("y", type=_metres)
+    g.add_argument("--yaw", type=_degrees, default=None, help="final heading, degrees")
     g.add_argument("--wait", action="store_true", help="print progress until the robot arrives")
     for name in ("follow", "stop", "estop", "cancel", "release", "resume", "release-estop"):
         sub.add_parser(name)
     gait = sub.add_parser("gait", help="creeping gait parameters")
-    gait.add_argument("--amplitude-deg", type=float)
-    gait.add_argument("--temporal-freq", type=float, help="rad/s")
-    gait.add_argument("--spatial-freq", type=float, help="rad")
+    gait.add_argument("--amplitude-deg", type=_number)
+    gait.add_argument("--temporal-freq", type=_number, help="rad/s")
+    gait.add_argument("--spatial-freq", type=_number, help="rad")
     st = sub.add_parser("steering", help="LOS guidance and PD steering parameters")
-    st.add_argument("--kp", type=float)
-    st.add_argument("--kd", type=float, help="seconds")
-    st.add_argument("--u-lim-deg", type=float)
-    st.add_argument("--r-los", type=float, help="metres")
-    st.add_argument("--r-ac", type=float, help="metres")
+    st.add_argument("--kp", type=_number)
+    st.add_argument("--kd", type=_number, help="seconds")
+    st.add_argument("--u-lim-deg", type=_number)
+    st.add_argument("--r-los", type=_number, help="metres")
+    st.add_argument("--r-ac", type=_number, help="metres")
     m = sub.add_parser("map", help="save or show the robot's map")
     msub = m.add_subparsers(dest="map_command", required=True)
     msub.add_parser("save", help="write FILE.yaml + FILE.pgm").add_argument("file", type=Path)
     msub.add_parser("show", help="draw the map into FILE.png").add_argument("file", type=Path)
     r = sub.add_parser("record", help="append telemetry to FILE.jsonl")
     r.add_argument("file", type=Path)
-    r.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    r.add_argument("--duration", type=_seconds, default=None, help="stop after this many seconds")
     return p
 
 
@@ -127,6 +142,7 @@ async def _run(args: argparse.Namespace) -> int:
     config = resolve(args.url, args.token_file, args.config)
     token = read_token(config.token_file)
     role = Role.OPERATOR if args.command in _OPERATOR_COMMANDS else Role.OBSERVER
+    streaming = args.command in ("watch", "record") or (args.command == "goal" and args.wait)
     client = RobotClient(
         config.url,
         token,
@@ -135,8 +151,28 @@ async def _run(args: argparse.Namespace) -> int:
         command_timeout_s=args.timeout,
         reconnect=args.command in ("watch", "record"),
     )
-    async with client:
-        return await _COMMANDS[args.command](client, args, sys.stdout)
+    # One deadline for every connection attempt together (each attempt's own timeout alone
+    # made --timeout 3 take 9.8 s over three attempts), and for the reply of a one-shot command.
+    deadline = asyncio.get_running_loop().time() + args.timeout
+    try:
+        try:
+            async with asyncio.timeout_at(deadline):
+                await client.connect()
+        except TimeoutError:
+            raise CliError(
+                f"cannot reach the robot at {config.url} within --timeout {args.timeout:g} s"
+            ) from None
+        if streaming:
+            return await _COMMANDS[args.command](client, args, sys.stdout)
+        try:
+            async with asyncio.timeout_at(deadline):
+                return await _COMMANDS[args.command](client, args, sys.stdout)
+        except TimeoutError:
+            raise CliError(
+                f"{args.command}: no answer from the robot within --timeout {args.timeout:g} s"
+            ) from None
+    finally:
+        await client.close()
 
 
 async def _wait_for(client: RobotClient, kind: TelemetryKind, timeout_s: float) -> BaseModel:

@@ -26,6 +26,7 @@ from pydantic import BaseModel
 
 from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, check_files, load_config
 from onboard.errors import ConfigError
+from protocol.cliargs import OneLineParser
 
 
 def _toml_value(value: Any) -> str:
@@ -146,7 +147,7 @@ def _cmd_slam_replay(argv: Sequence[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snake-onboard", description=__doc__.split("\n")[0])
+    parser = OneLineParser(prog="snake-onboard", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the onboard service")
     run.add_argument("--config", type=Path, default=None, help=f"default {DEFAULT_CONFIG_PATH}")

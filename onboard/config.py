@@ -338,10 +338,11 @@ def check_files(config: OnboardConfig, source: str = "<config>") -> None:
 def token_file_problem(path: Path) -> str | None:
     """Why the uplink could not use the token file at ``path`` (None: it can)."""
     try:
+        # stat before open: opening a FIFO would wait for a writer
+        mode_problem = secret_mode_problem(path.stat().st_mode, str(path))
+        if mode_problem is not None:
+            return f"{path}: {mode_problem}"
         with path.open("rb") as fp:
-            mode_problem = secret_mode_problem(os.fstat(fp.fileno()).st_mode, str(path))
-            if mode_problem is not None:
-                return mode_problem
             parse_tokens(read_limited(fp, str(path), MAX_TOKEN_FILE_BYTES), str(path))
     except OSError as exc:
         return f"{path}: {exc.strerror or exc}"

@@ -26,11 +26,17 @@ from onboard.logformats import FORMATS, LogFormatError, LogRecord, LogStats, rea
 from onboard.mapstore import atomic_write_bytes, save_map
 from onboard.slam import HectorSlam, SlamParams, SlamUpdate
 from onboard.slam.consistency import endpoint_consistency
+from protocol.cliargs import OneLineParser, bounded_int, finite_float
 from protocol.mapfile import MapFileError
+
+#: The finest and coarsest --resolution, m: a 1 mm cell would make a map of a 25 m LiDAR's
+#: reach 50,000 cells a side; the SLAM takes cells up to 1 m (SlamParams.map_resolution_m).
+MIN_RESOLUTION_M = 0.005
+MAX_RESOLUTION_M = 1.0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="snake-onboard slam-replay",
         description="Run the grid SLAM over a recorded LiDAR log and save the map and trajectory.",
     )
@@ -47,8 +53,18 @@ def build_parser() -> argparse.ArgumentParser:
         default=False,
         help="seed the matcher with the log's wheel odometry (default: no)",
     )
-    parser.add_argument("--resolution", type=float, default=0.05, help="map cell size, metres")
-    parser.add_argument("--max-scans", type=int, default=0, help="stop after N scans (0 = all)")
+    parser.add_argument(
+        "--resolution",
+        type=finite_float(MIN_RESOLUTION_M, MAX_RESOLUTION_M, unit="m"),
+        default=0.05,
+        help="map cell size, metres",
+    )
+    parser.add_argument(
+        "--max-scans",
+        type=bounded_int(0, 10**9),
+        default=0,
+        help="stop after N scans (0 = all)",
+    )
     return parser
 
 
@@ -134,9 +150,6 @@ def plot_map(view: OccupancyView, updates: Sequence[SlamUpdate], path: Path, tit
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if not (math.isfinite(args.resolution) and args.resolution > 0.0):
-        print("error: --resolution must be a positive number of metres", file=sys.stderr)
-        return 2
     stats = LogStats()
     try:
         records = read_log(args.log, args.format, stats)

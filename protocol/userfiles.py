@@ -121,16 +121,16 @@ def parse_tokens(raw: bytes, source: str) -> tuple[str, ...]:
     return tuple(tokens)
 
 
-def secret_mode_problem(st_mode: int, source: str) -> str | None:
-    """Why a file with this ``st_mode`` cannot hold a secret (None: it can): it must be a
-    regular file that neither its group nor others may read, write or run."""
+def secret_mode_problem(st_mode: int, path: str) -> str | None:
+    """Why a file at ``path`` with this ``st_mode`` cannot hold a secret (None: it can): it must
+    be a regular file that neither its group nor others may read, write or run."""
     if not stat.S_ISREG(st_mode):
-        return f"{source}: not a regular file"
+        return "not a regular file"
     mode = stat.S_IMODE(st_mode)
     if mode & 0o077:
         return (
-            f"{source}: accessible by group or others (mode {mode:04o}); a token must be "
-            f"secret: run `chmod 600 {source}`"
+            f"accessible by group or others (mode {mode:04o}); a token must be secret: "
+            f"run `chmod 600 {path}`"
         )
     return None
 

@@ -24,7 +24,11 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from protocol.cliargs import OneLineParser, bounded_int, finite_float
+
 DEFAULT_SCENE = "open"
+#: The longest --time-limit, simulated seconds (as a scene's time_limit_s).
+MAX_TIME_LIMIT_S = 86_400.0
 
 
 def _load(scene_arg: str) -> Any:
@@ -122,8 +126,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         scene = _load(args.scene)
     except (SceneError, OSError) as exc:
-        print(f"snake-sim: {exc}", file=sys.stderr)
+        _error(exc)
         return 2
+    if args.token_file is not None:
+        from onboard.config import token_file_problem
+
+        problem = token_file_problem(args.token_file)
+        if problem is not None:
+            print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
+            return 2
 
     def progress(msg: str) -> None:
         print(msg, flush=True)
@@ -149,6 +160,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         for p in _write_plots(args.plot, result, scene):
             print(f"  plot: {p}")
     return 0 if result.report["success"] else 1
+
+
+def _error(exc: BaseException) -> None:
+    """A scene's problems, one a line, each naming the file and the key."""
+    for line in str(exc).splitlines():
+        print(f"snake-sim: {line}", file=sys.stderr)
 
 
 def _suite_job(scene_arg: str, seed: int, out_dir: str) -> dict[str, Any]:
@@ -195,7 +212,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         try:
             _load(s)
         except (SceneError, OSError) as exc:
-            print(f"snake-sim: {exc}", file=sys.stderr)
+            _error(exc)
             return 2
     jobs = max(1, args.jobs or (os.cpu_count() or 1))
     t0 = time.perf_counter()
@@ -228,23 +245,31 @@ def _cmd_scenes(_: argparse.Namespace) -> int:
     return 0
 
 
+_seed = bounded_int(0, 2**32 - 1)  # numpy's seed range
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snake-sim", description="the mission in simulation")
+    parser = OneLineParser(prog="snake-sim", description="the mission in simulation")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one scene")
     run.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
-    run.add_argument("--seed", type=int, default=1)
+    run.add_argument("--seed", type=_seed, default=1)
     run.add_argument("--realtime", action="store_true", help="pace to the wall clock")
-    run.add_argument("--port", type=int, default=0, help="uplink port (0: any free one)")
-    run.add_argument("--token-file", type=Path, default=None)
-    run.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
+    run.add_argument("--port", type=bounded_int(0, 65535), default=0, help="uplink port (0: any)")
+    run.add_argument("--token-file", type=Path, default=None, help="mode 0600, tokens >= 16 chars")
+    run.add_argument(
+        "--time-limit",
+        type=finite_float(0.0, MAX_TIME_LIMIT_S, low_open=True, unit="s"),
+        default=None,
+        help="simulated seconds",
+    )
     run.add_argument("--report", default=None, help="write the JSON report here")
     run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
     run.set_defaults(func=_cmd_run)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")
-    suite.add_argument("--jobs", type=int, default=None)
-    suite.add_argument("--seed", type=int, default=1)
+    suite.add_argument("--jobs", type=bounded_int(1, 64), default=None)
+    suite.add_argument("--seed", type=_seed, default=1)
     suite.add_argument("--out", default="out/suite")
     suite.set_defaults(func=_cmd_suite)
     scenes = sub.add_parser("scenes", help="list the shipped scenes")

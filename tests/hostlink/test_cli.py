@@ -207,7 +207,8 @@ def test_configuration_sources(
     assert main(["--config", str(tmp_path / "missing.toml"), "status"]) == 1
     assert "missing.toml" in capsys.readouterr().err
     bad_token = write_token(
-        tmp_path / "sub" if (tmp_path / "sub").mkdir() is None else tmp_path, token="wrong"
+        tmp_path / "sub" if (tmp_path / "sub").mkdir() is None else tmp_path,
+        token="wrong-but-long-enough",
     )
     assert main(["--token-file", str(bad_token), "status"]) == 1
     assert "auth_failed" in capsys.readouterr().err

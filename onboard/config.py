@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
 from collections.abc import Iterator, Mapping
 from pathlib import Path, PurePath
 from typing import Any, Literal, Self
@@ -46,6 +45,7 @@ from protocol.userfiles import (
     InputFileError,
     load_toml,
     parse_tokens,
+    parse_toml,
     read_limited,
     secret_mode_problem,
 )
@@ -232,9 +232,10 @@ def cross_field_problems(config: OnboardConfig) -> list[str]:
 
 
 def _parse_env_value(raw: str) -> Any:
+    # Through the bounded reader: "[" * 100000 in a variable is a string, not a RecursionError.
     try:
-        return tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
+        return parse_toml(f"v = {raw}".encode("utf-8", "surrogateescape"), "environment")["v"]
+    except InputFileError:
         return raw
 
 

@@ -69,8 +69,16 @@ class LogStats:
 _ORIGIN = Pose2D(0.0, 0.0, 0.0)
 
 
+#: The largest magnitude of any number in a log (metres, radians, ticks, microseconds): beyond
+#: it a line is malformed, so that inf, nan or 1e300 never reach the SLAM's pose arithmetic.
+MAX_LOG_VALUE = 1e12
+
+
 def _floats(tokens: list[str]) -> list[float]:
-    return [float(t) for t in tokens]
+    values = [float(t) for t in tokens]
+    if not all(abs(v) <= MAX_LOG_VALUE for v in values):  # also false for nan
+        raise ValueError(f"a number is not finite or beyond {MAX_LOG_VALUE:g}")
+    return values
 
 
 def _scan(
@@ -108,7 +116,7 @@ def _carmen_line(tokens: list[str], state: _CarmenState) -> LogRecord | None:
             raise ValueError(f"{kind} with {n} beams needs {n + 9} fields, has {len(tokens)}")
         ranges = np.array(_floats(tokens[2 : 2 + n]))
         x, y, th = _floats(tokens[2 + n : 5 + n])
-        stamp = float(tokens[8 + n])
+        stamp = _floats([tokens[8 + n]])[0]
         angles = -math.pi / 2 + np.arange(n) * (math.pi / (n - 1))
         if kind == "RLASER":
             angles = angles + math.pi  # the rear laser looks backwards
@@ -127,14 +135,14 @@ def _carmen_line(tokens: list[str], state: _CarmenState) -> LogRecord | None:
             if len(rest) < 12:
                 raise ValueError("ROBOTLASER1 is truncated")
             lx, ly, lth, rx, ry, rth = _floats(rest[:6])
-            stamp = float(rest[11])
+            stamp = _floats([rest[11]])[0]
             robot = Pose2D(rx, ry, rth)
             offset = robot.inverse().compose(Pose2D(lx, ly, lth))
             scan = _scan(stamp, angles, ranges, max_range, 0.0)
             return LogRecord(scan=scan, odometry=robot, laser_offset=offset)
         if len(rest) < 1:
             raise ValueError(f"{kind} lacks its timestamp")
-        scan = _scan(float(rest[0]), angles, ranges, max_range, 0.0)
+        scan = _scan(_floats(rest[:1])[0], angles, ranges, max_range, 0.0)
         return LogRecord(scan=scan, odometry=state.odom, laser_offset=_ORIGIN)
     return None
 

@@ -46,6 +46,7 @@ from protocol.userfiles import (
     load_toml,
     parse_tokens,
     parse_toml,
+    printable,
     read_limited,
     secret_mode_problem,
 )
@@ -266,16 +267,16 @@ def format_validation_error(source: str, exc: ValidationError) -> str:
     """One line per problem: ``source: key.path: message``; at most :data:`MAX_PROBLEMS`."""
     lines = []
     for err in exc.errors(include_url=False, include_input=False):
-        loc = ".".join(str(p) for p in err["loc"])
-        msg = " ".join(str(err["msg"]).split("\n")[0].split()) if loc else str(err["msg"])
+        loc = ".".join(printable(str(p)) for p in err["loc"])
+        msg = str(err["msg"]).removeprefix("Value error, ")
+        msg = " ".join(msg.split()) if loc else msg
         if err["type"] == "extra_forbidden":
             msg = "unknown key"
         if loc:
             lines.append(f"{source}: {loc}: {msg}")
         else:
             # A model validator's problems already carry their key, one a line.
-            text = msg.removeprefix("Value error, ")
-            lines.extend(f"{source}: {line}" for line in text.splitlines() if line.strip())
+            lines.extend(f"{source}: {line}" for line in msg.splitlines() if line.strip())
     return _capped(lines)
 
 
@@ -305,9 +306,10 @@ def load_config(
     if path is None:
         return config_from_mapping({}, source="<defaults>", env=environ)
     p = Path(path)
+    name = printable(str(p))
     try:
         with p.open("rb") as fp:
-            data = load_toml(fp, str(p), max_bytes=MAX_CONFIG_BYTES)
+            data = load_toml(fp, name, max_bytes=MAX_CONFIG_BYTES)
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
     except (InputFileError, ValueError) as exc:

@@ -44,6 +44,14 @@ class InputFileError(ValueError):
     """A user's file is too large, not UTF-8, not TOML, or too deep; one line, names the file."""
 
 
+def printable(text: str) -> str:
+    """``text`` as it may appear in a one-line message: itself when printable, else escaped
+    (a key or file name with a newline, a NUL, an escape sequence)."""
+    if text.isprintable():
+        return text
+    return text.encode("unicode_escape", "backslashreplace").decode("ascii")
+
+
 def read_limited(fp: BinaryIO, source: str, max_bytes: int) -> bytes:
     """At most ``max_bytes`` from ``fp``; a longer stream is refused without reading it all."""
     raw = fp.read(max_bytes + 1)

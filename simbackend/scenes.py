@@ -25,7 +25,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from protocol.userfiles import InputFileError, load_toml
+from protocol.userfiles import InputFileError, load_toml, printable
 from simbackend.body import BodyParams
 
 SCENE_DIR = Path(__file__).with_name("scenes")
@@ -309,17 +309,19 @@ def load_scene(name_or_path: str | os.PathLike[str]) -> Scene:
     if candidate.suffix != ".toml" and os.sep not in text and not candidate.exists():
         candidate = SCENE_DIR / f"{text}.toml"
         if not candidate.is_file():
-            raise SceneError(f"{text}: no such scene; shipped scenes: {', '.join(list_scenes())}")
+            shipped = ", ".join(list_scenes())
+            raise SceneError(f"{printable(text)}: no such scene; shipped scenes: {shipped}")
+    name = printable(str(candidate))
     try:
         with candidate.open("rb") as fp:
-            data = load_toml(fp, str(candidate), max_bytes=MAX_SCENE_BYTES)
+            data = load_toml(fp, name, max_bytes=MAX_SCENE_BYTES)
     except OSError as exc:
-        raise SceneError(f"{candidate}: cannot read: {exc.strerror or exc}") from None
+        raise SceneError(f"{name}: cannot read: {exc.strerror or exc}") from None
     except InputFileError as exc:
         raise SceneError(str(exc)) from None
     except ValueError as exc:  # a name the OS cannot take (an embedded NUL)
-        raise SceneError(f"{text!r}: cannot read: {exc}") from None
-    return parse_scene(data, source=str(candidate))
+        raise SceneError(f"{name}: cannot read: {exc}") from None
+    return parse_scene(data, source=name)
 
 
 def parse_scene(data: dict[str, Any], source: str = "<scene>") -> Scene:
@@ -342,7 +344,7 @@ def _format_error(err: Any) -> list[str]:
         elif i > 0 and isinstance(loc[i - 1], int) and item in ("box", "cylinder"):
             continue  # the discriminated union's tag, not a key of the file
         else:
-            parts.append(str(item))
+            parts.append(printable(str(item)))
     key = ".".join(parts)
     if not key:
         # Layout problems already carry their key ("goals[1]: ..."), one per line.

@@ -252,3 +252,39 @@ def test_the_installed_entry_points_print_no_traceback(tmp_path: Path) -> None:
         assert proc.returncode == code, (args, proc.stderr)
         assert "Traceback" not in proc.stderr, proc.stderr
         assert proc.stderr.strip(), args
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["run", "--seed", "-1"],
+        ["run", "--seed", "4294967296"],
+        ["run", "--port", "70000"],
+        ["run", "--time-limit", "inf"],
+        ["run", "--time-limit", "0"],
+        ["run", "--time-limit", "1e300"],
+        ["suite", "--jobs", "0"],
+        ["run", "no-such-scene"],
+        ["run", "a\x00b"],
+    ],
+)
+def test_snake_sim_refuses_bad_arguments_in_one_line(
+    argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    try:
+        code = sim_main(argv)
+    except SystemExit as exc:  # argparse's usage error, as the entry point exits with it
+        code = int(exc.code or 0)
+    assert code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize(("content", "mode"), [(b"x\n", 0o600), (GOOD_TOKEN.encode(), 0o644)])
+def test_snake_sim_holds_its_token_file_to_the_robots_rules(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes, mode: int
+) -> None:
+    token = _token(tmp_path, content, mode)
+    assert sim_main(["run", "open", "--token-file", str(token)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--token-file" in err and str(token) in err, err

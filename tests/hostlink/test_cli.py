@@ -216,3 +216,81 @@ def test_configuration_sources(
 
 def test_usage_error_exit_code(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["goal", "x"]) == 2
+
+
+def test_timeout_is_the_deadline_of_every_attempt_together(
+    token_file: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A robot that accepts TCP but never answers the websocket handshake: with a per-attempt
+    timeout the client made three attempts of --timeout each; with one deadline the first
+    attempt uses it all and no second connection is made (counted, not timed)."""
+    accepted: list[socket.socket] = []
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(16)
+        listener.settimeout(0.05)
+        port = listener.getsockname()[1]
+        done = threading.Event()
+
+        def accept() -> None:
+            while not done.is_set():
+                try:
+                    accepted.append(listener.accept()[0])
+                except TimeoutError:
+                    continue
+
+        thread = threading.Thread(target=accept)
+        thread.start()
+        try:
+            url = f"ws://127.0.0.1:{port}/"
+            code = main(["--url", url, "--token-file", str(token_file), "--timeout", "0.5",
+                         "status"])  # fmt: skip
+        finally:
+            done.set()
+            thread.join()
+            for conn in accepted:
+                conn.close()
+    assert code == 1
+    err = capsys.readouterr().err
+    assert (
+        err.strip() == f"snake-host: error: cannot reach the robot at {url} within --timeout 0.5 s"
+    )
+    assert len(accepted) == 1
+
+
+@pytest.mark.parametrize(
+    ("content", "mode", "text"),
+    [
+        ("abc\n", 0o600, "minimum is 16"),
+        ("correct-horse-battery-staple\n", 0o644, "chmod 600"),
+        ("# nothing\n", 0o600, "holds no token"),
+    ],
+)
+def test_the_host_holds_its_token_file_to_the_robots_rules(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str, mode: int, text: str
+) -> None:
+    token = tmp_path / "token"
+    token.write_text(content, encoding="utf-8")
+    token.chmod(mode)
+    assert main(["--url", "ws://127.0.0.1:9/", "--token-file", str(token), "status"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and text in err and str(token) in err, err
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--timeout", "inf", "status"],
+        ["--timeout", "0", "status"],
+        ["goal", "nan", "1"],
+        ["goal", "1", "2", "--yaw", "1e400"],
+        ["watch", "--interval", "-1"],
+        ["steering", "--kp", "inf"],
+    ],
+)
+def test_bad_numbers_are_one_usage_line(
+    argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("snake-host") and ": error: " in err, err

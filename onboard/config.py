@@ -324,12 +324,16 @@ def check_files(config: OnboardConfig, source: str = "<config>") -> None:
     """Open what the service opens at start and refuse what it would refuse, as
     :class:`ConfigError` lines ``source: key: problem``: the token file (present, a regular
     file readable by its owner only, at most 64 KiB of tokens of at least 16 printable
-    characters, :mod:`protocol.userfiles`) and ``slam_map_file`` (a readable, valid map whose
-    cell size divides the planner's view)."""
+    characters, :mod:`protocol.userfiles`), the TLS certificate and key when set (loadable, the
+    key not encrypted) and ``slam_map_file`` (a readable, valid map whose cell size divides the
+    planner's view)."""
     problems = []
     token_problem = token_file_problem(config.uplink.token_file)
     if token_problem is not None:
         problems.append(f"{source}: uplink.token_file: {token_problem}")
+    tls_problem = tls_problem_of(config.uplink)
+    if tls_problem is not None:
+        problems.append(f"{source}: uplink.tls_cert_file: {tls_problem}")
     if config.slam_map_file is not None:
         map_problem = map_file_problem(config)
         if map_problem is not None:
@@ -351,6 +355,25 @@ def token_file_problem(path: Path) -> str | None:
         return f"{path}: {exc.strerror or exc}"
     except InputFileError as exc:
         return str(exc)
+    return None
+
+
+def tls_problem_of(uplink: UplinkParams) -> str | None:
+    """Why the uplink could not load its TLS certificate and key (None: it can, or no TLS)."""
+    import ssl
+
+    if uplink.tls_cert_file is None or uplink.tls_key_file is None:
+        return None
+
+    def no_password() -> bytes:
+        # the service has no terminal to ask on: an encrypted key cannot be used
+        raise ValueError("the key is encrypted; the service cannot ask for its password")
+
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:
+        context.load_cert_chain(uplink.tls_cert_file, uplink.tls_key_file, password=no_password)
+    except (OSError, ssl.SSLError, ValueError) as exc:
+        return f"certificate or key unusable: {' '.join(str(exc).split())}"
     return None
 
 

@@ -9,6 +9,7 @@ Cases too large to keep in the repository (a 10 MB file) or that need a file sys
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -288,3 +289,44 @@ def test_snake_sim_holds_its_token_file_to_the_robots_rules(
     assert sim_main(["run", "open", "--token-file", str(token)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--token-file" in err and str(token) in err, err
+
+
+@pytest.mark.parametrize("kind", ["missing", "garbage"])
+def test_check_config_refuses_tls_files_the_uplink_could_not_load(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str
+) -> None:
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    if kind == "garbage":
+        cert.write_bytes(b"-----BEGIN CERTIFICATE-----\nnot base64 at all\n")
+        key.write_bytes(os.urandom(300))
+    token = _token(tmp_path, f"{GOOD_TOKEN}\n".encode())
+    path = tmp_path / "config.toml"
+    path.write_text(
+        f'[uplink]\ntoken_file = "{token}"\ntls_cert_file = "{cert}"\ntls_key_file = "{key}"\n',
+        encoding="utf-8",
+    )
+    assert onboard_main(["check-config", str(path)]) == 1
+    assert_refused(capsys.readouterr().err, path, "uplink.tls_cert_file: certificate or key")
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="no openssl to make a certificate")
+@pytest.mark.parametrize("encrypted", [False, True])
+def test_a_tls_pair_passes_unless_its_key_is_encrypted(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], encrypted: bool
+) -> None:
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    cmd = ["openssl", "req", "-x509", "-newkey", "rsa:2048", "-days", "1", "-subj", "/CN=snake",
+           "-keyout", str(key), "-out", str(cert)]  # fmt: skip
+    cmd += ["-passout", "pass:secret"] if encrypted else ["-nodes"]
+    subprocess.run(cmd, capture_output=True, check=True, timeout=60)
+    token = _token(tmp_path, f"{GOOD_TOKEN}\n".encode())
+    path = tmp_path / "config.toml"
+    path.write_text(
+        f'[uplink]\ntoken_file = "{token}"\ntls_cert_file = "{cert}"\ntls_key_file = "{key}"\n',
+        encoding="utf-8",
+    )
+    if not encrypted:
+        assert onboard_main(["check-config", str(path)]) == 0, capsys.readouterr().err
+        return
+    assert onboard_main(["check-config", str(path)]) == 1
+    assert_refused(capsys.readouterr().err, path, "encrypted")

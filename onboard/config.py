@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from collections.abc import Iterator, Mapping
 from pathlib import Path, PurePath
 from typing import Any, Literal, Self
@@ -308,6 +309,8 @@ def load_config(
     p = Path(path)
     name = printable(str(p))
     try:
+        if not stat.S_ISREG(p.stat().st_mode):  # a FIFO would block the open, a device not end
+            raise ConfigError(f"{name}: cannot read: not a regular file")
         with p.open("rb") as fp:
             data = load_toml(fp, name, max_bytes=MAX_CONFIG_BYTES)
     except OSError as exc:

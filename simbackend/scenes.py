@@ -19,6 +19,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -313,6 +314,8 @@ def load_scene(name_or_path: str | os.PathLike[str]) -> Scene:
             raise SceneError(f"{printable(text)}: no such scene; shipped scenes: {shipped}")
     name = printable(str(candidate))
     try:
+        if not stat.S_ISREG(candidate.stat().st_mode):  # a FIFO would block the open
+            raise SceneError(f"{name}: cannot read: not a regular file")
         with candidate.open("rb") as fp:
             data = load_toml(fp, name, max_bytes=MAX_SCENE_BYTES)
     except OSError as exc:

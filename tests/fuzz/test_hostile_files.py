@@ -330,3 +330,22 @@ def test_a_tls_pair_passes_unless_its_key_is_encrypted(
         return
     assert onboard_main(["check-config", str(path)]) == 1
     assert_refused(capsys.readouterr().err, path, "encrypted")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "directory", "device"])
+def test_a_config_or_scene_path_that_is_no_file_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], kind: str
+) -> None:
+    path = tmp_path / "x.toml"
+    if kind == "fifo":
+        os.mkfifo(path)  # opening it would wait for a writer: never opened
+    elif kind == "directory":
+        path.mkdir()
+    else:
+        path = Path("/dev/zero")
+    assert onboard_main(["check-config", str(path)]) == 1
+    assert_refused(
+        capsys.readouterr().err, path, "not a regular file" if kind != "directory" else ""
+    )
+    assert sim_main(["run", str(path)]) == 2
+    assert_refused(capsys.readouterr().err, path, "")

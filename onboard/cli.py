@@ -9,7 +9,10 @@
     snake-onboard default-config             the complete configuration with its defaults (TOML)
     snake-onboard slam-replay LOG ...        the SLAM over a recorded log (see --help)
 
-Errors are one line on stderr and a non-zero exit status, never a traceback.
+Errors are one line on stderr and a non-zero exit status, never a traceback. ``run`` exits
+with :data:`EXIT_CONFIG` (78, sysexits' EX_CONFIG) when the configuration or a file it names is
+refused, so that systemd does not restart it in a loop (``RestartPreventExitStatus=78`` in the
+unit); with 1 for anything else that stops it.
 """
 
 from __future__ import annotations
@@ -27,6 +30,9 @@ from pydantic import BaseModel
 from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, check_files, load_config
 from onboard.errors import ConfigError
 from protocol.cliargs import OneLineParser
+
+#: ``run``'s exit status for a refused configuration (sysexits.h EX_CONFIG).
+EXIT_CONFIG = 78
 
 
 def _toml_value(value: Any) -> str:
@@ -98,7 +104,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         check_files(config, str(path) if path is not None else "<defaults>")
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
-        return 1
+        return EXIT_CONFIG
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",

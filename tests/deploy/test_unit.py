@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from onboard.cli import EXIT_CONFIG
 from onboard.config import DEFAULT_CONFIG_PATH, STATE_DIRECTORY_ENV, ServiceConfig, load_config
 
 UNIT = Path(__file__).resolve().parents[2] / "deploy" / "snake-onboard.service"
@@ -32,6 +33,8 @@ def test_the_unit_is_a_notify_service_with_a_watchdog() -> None:
     assert d["WatchdogSec"] and d["NotifyAccess"] == ["main"]
     assert d["ExecStart"][0].endswith(f"snake-onboard run --config {DEFAULT_CONFIG_PATH}")
     assert d["Restart"] == ["on-failure"]
+    # a refused configuration is not restarted in a loop
+    assert d["RestartPreventExitStatus"] == [str(EXIT_CONFIG)]
 
 
 def test_hardening_still_allows_serial_and_usb() -> None:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from onboard.cli import EXIT_CONFIG
 from onboard.cli import main as onboard_main
 from onboard.config import MAX_PROBLEMS
 from simbackend.cli import main as sim_main
@@ -63,7 +64,7 @@ def test_check_config_refuses_each_hostile_config_in_lines_naming_it(
 def test_run_refuses_the_same_configs_before_starting(
     path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert onboard_main(["run", "--config", str(path)]) == 1
+    assert onboard_main(["run", "--config", str(path)]) == EXIT_CONFIG
     assert_refused(capsys.readouterr().err, path, expected(path))
 
 
@@ -162,7 +163,7 @@ def test_check_config_refuses_a_bad_token_file(
     assert_refused(err, path, text)
     assert "uplink.token_file" in err
     # run refuses it too, before the service starts
-    assert onboard_main(["run", "--config", str(path)]) == 1
+    assert onboard_main(["run", "--config", str(path)]) == EXIT_CONFIG
     assert_refused(capsys.readouterr().err, path, text)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from onboard.cli import config_to_toml, main
+from onboard.cli import EXIT_CONFIG, config_to_toml, main
 from onboard.config import OnboardConfig, load_config
 
 
@@ -82,7 +82,7 @@ def test_run_refuses_a_bad_configuration_before_starting(
 ) -> None:
     path = tmp_path / "bad.toml"
     path.write_text("[uplink]\nport = -1\n", encoding="utf-8")
-    assert main(["run", "--config", str(path)]) == 1
+    assert main(["run", "--config", str(path)]) == EXIT_CONFIG
     assert "uplink.port" in capsys.readouterr().err
 
 
@@ -106,7 +106,8 @@ def test_run_fails_in_one_line_when_the_uplink_cannot_start(
             f'[uplink]\nhost = "127.0.0.1"\nport = {port}\ntoken_file = "{token}"\n',
             encoding="utf-8",
         )
-        assert main(["run", "--config", str(path)]) == 1
+        expected_code = EXIT_CONFIG if problem == "token readable by others" else 1
+        assert main(["run", "--config", str(path)]) == expected_code
     err = capsys.readouterr().err
     assert "Traceback" not in err
     if problem == "token readable by others":

@@ -128,7 +128,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (SceneError, OSError) as exc:
         _error(exc)
         return 2
-    if args.token_file is not None:
+    if args.token_file is not None and os.path.lexists(args.token_file):
+        # a file that does not exist yet is made with a fresh token (simbackend.mission)
         from onboard.config import token_file_problem
 
         problem = token_file_problem(args.token_file)
@@ -285,7 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=_seed, default=1)
     run.add_argument("--realtime", action="store_true", help="pace to the wall clock")
     run.add_argument("--port", type=bounded_int(0, 65535), default=0, help="uplink port (0: any)")
-    run.add_argument("--token-file", type=Path, default=None, help="mode 0600, tokens >= 16 chars")
+    run.add_argument(
+        "--token-file",
+        type=Path,
+        default=None,
+        help="made if missing; else mode 0600, tokens >= 16 chars",
+    )
     run.add_argument(
         "--time-limit",
         type=finite_float(0.0, MAX_TIME_LIMIT_S, low_open=True, unit="s"),

@@ -391,7 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = sub.add_parser("sweep", help="run scenes x seeds x parameters (docs/sweeps.md)")
     sweep.add_argument("sweep", help="the sweep file (TOML)")
     where = sweep.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, default=None, help="local worker processes")
+    where.add_argument(
+        "--jobs", type=bounded_int(1, 64), default=None, help="local worker processes"
+    )
     where.add_argument(
         "--ray",
         nargs="?",

@@ -266,6 +266,7 @@ def test_the_installed_entry_points_print_no_traceback(tmp_path: Path) -> None:
         ["run", "--time-limit", "0"],
         ["run", "--time-limit", "1e300"],
         ["suite", "--jobs", "0"],
+        ["sweep", "x.toml", "--jobs", "-3"],
         ["run", "no-such-scene"],
         ["run", "a\x00b"],
     ],

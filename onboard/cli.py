@@ -4,10 +4,15 @@
 
     snake-onboard run [--config FILE]        the service (systemd runs this)
     snake-onboard check-config FILE          every problem with its key path; exit 1 if any
+                                             (also the token and map files it names,
+                                             unless --no-files)
     snake-onboard default-config             the complete configuration with its defaults (TOML)
     snake-onboard slam-replay LOG ...        the SLAM over a recorded log (see --help)
 
-Errors are one line on stderr and a non-zero exit status, never a traceback.
+Errors are one line on stderr and a non-zero exit status, never a traceback. ``run`` exits
+with :data:`EXIT_CONFIG` (78, sysexits' EX_CONFIG) when the configuration or a file it names is
+refused, so that systemd does not restart it in a loop (``RestartPreventExitStatus=78`` in the
+unit); with 1 for anything else that stops it.
 """
 
 from __future__ import annotations
@@ -22,8 +27,12 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, load_config
+from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, check_files, load_config
 from onboard.errors import ConfigError
+from protocol.cliargs import OneLineParser
+
+#: ``run``'s exit status for a refused configuration (sysexits.h EX_CONFIG).
+EXIT_CONFIG = 78
 
 
 def _toml_value(value: Any) -> str:
@@ -69,7 +78,9 @@ def config_to_toml(config: BaseModel) -> str:
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
     try:
-        load_config(args.file)
+        config = load_config(args.file)
+        if not args.no_files:
+            check_files(config, str(args.file))
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 1
@@ -90,9 +101,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         path = DEFAULT_CONFIG_PATH
     try:
         config = load_config(path)
+        check_files(config, str(path) if path is not None else "<defaults>")
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
-        return 1
+        return EXIT_CONFIG
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO,
         format="%(levelname)s %(name)s: %(message)s",
@@ -141,7 +153,7 @@ def _cmd_slam_replay(argv: Sequence[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snake-onboard", description=__doc__.split("\n")[0])
+    parser = OneLineParser(prog="snake-onboard", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the onboard service")
     run.add_argument("--config", type=Path, default=None, help=f"default {DEFAULT_CONFIG_PATH}")
@@ -149,6 +161,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
     check = sub.add_parser("check-config", help="validate a configuration file")
     check.add_argument("file", type=Path)
+    check.add_argument(
+        "--no-files",
+        action="store_true",
+        help="check the configuration only, not the token and map files it names",
+    )
     check.set_defaults(func=_cmd_check_config)
     default = sub.add_parser("default-config", help="print the defaults as TOML")
     default.set_defaults(func=_cmd_default_config)

@@ -1,13 +1,15 @@
-"""The FPGA USB link, protocol version 1 (ours; the full reference is docs/protocol-fpga.md).
+"""The FPGA USB link, protocol version 2 (ours; the full reference is docs/protocol-fpga.md).
 
 Public API::
 
-    PROTOCOL_VERSION = 1, USB_VENDOR_ID, USB_PRODUCT_ID, ENDPOINT_OUT, ENDPOINT_IN
+    PROTOCOL_VERSION = 2, FROZEN_VERSION = 1, USB_VENDOR_ID, USB_PRODUCT_ID, ENDPOINT_OUT,
+    ENDPOINT_IN
     StatusFlags, FaultFlags                        IntFlag bit sets of JointState
     host -> FPGA:  JointTargets(sequence, angles_rad, interpolation_s), EStop(sequence),
                    ClearFault(sequence), SetGains(sequence, kp, kd, torque_limit_nm),
                    Ping(sequence)
-    FPGA -> host:  JointState(sequence, angles_rad, status, faults, battery_v),
+    FPGA -> host:  JointState(sequence, angles_rad, status, faults, battery_v,
+                              device_time_us=0),
                    Info(firmware_major, firmware_minor, joint_count, protocol_version,
                         sequence=0), Fault(sequence, code, detail), Pong(sequence)
     Frame                                          the union of all nine
@@ -15,12 +17,13 @@ Public API::
     FrameDecoder().feed(data) -> list[Frame]
         counters: frames, dropped_bytes, crc_errors, unknown_versions, unknown_types,
         bad_payloads
+    device_time_delta_us(newer, older) -> int      difference of two wrapping device clocks
 
 Frame layout (integers little-endian)::
 
     offset  type     field
     0       u8[2]    sync AA 55
-    2       u8       protocol version (1)
+    2       u8       frame version (2; 1 for Ping and Info, see below)
     3       u8       frame type
     4       u16      sequence
     6       u16      payload length N (at most MAX_PAYLOAD)
@@ -33,18 +36,23 @@ Frame layout (integers little-endian)::
     0x03  ClearFault    none
     0x04  SetGains      kp u32 (0.001 N·m/rad), kd u32 (0.001 N·m·s/rad),
                         torque limit u32 (0.001 N·m)
-    0x05  Ping          none
+    0x05  Ping          none                                   (always frame version 1)
     0x81  JointState    status u16, faults u16, battery u16 mV (0xFFFF unknown),
-                        joint count u8 J, J x int16 angle (0.01°)
-    0x82  Info          protocol version u8, firmware major u8, firmware minor u8, joint count u8
+                        device time u32 µs, joint count u8 J, J x int16 angle (0.01°)
+    0x82  Info          protocol version u8, firmware major u8, firmware minor u8,
+                        joint count u8                         (always frame version 1)
     0x83  Fault         code u16 (the FaultFlags bit that latched), detail u16
     0x84  Pong          none
 
-Angles are joint angles in radians at the API (joint 1, the neck, first), 0.01° on the wire.
-The header and CRC are the same in every protocol version, so the decoder skips a frame of
-another version with a valid CRC (counted in ``unknown_versions``); a version-1 header whose
-length cannot belong to its type is treated as a false sync (only its first byte is dropped),
-so a corrupted length never stalls the stream.
+The frozen part, the same in every protocol version: the header and CRC layout, and the
+Ping/Info exchange, which is always sent in frame version ``FROZEN_VERSION`` (1) with the
+payloads above, so any host learns any device's protocol version (the version a device
+speaks is the first byte of its Info, not the frame's version byte). Every other frame
+carries ``PROTOCOL_VERSION``. Angles are joint angles in radians at the API (joint 1, the
+neck, first), 0.01° on the wire. The decoder skips a frame of another version with a valid
+CRC (counted in ``unknown_versions``); a header whose length cannot belong to its type is
+treated as a false sync (only its first byte is dropped), so a corrupted length never stalls
+the stream.
 """
 
 from __future__ import annotations
@@ -57,8 +65,10 @@ from enum import IntFlag
 from protocol.crc import crc16_ccitt_false
 
 __all__ = [
+    "DEVICE_TIME_MODULUS_US",
     "ENDPOINT_IN",
     "ENDPOINT_OUT",
+    "FROZEN_VERSION",
     "HEADER_LENGTH",
     "MAX_PAYLOAD",
     "PROTOCOL_VERSION",
@@ -79,15 +89,20 @@ __all__ = [
     "Pong",
     "SetGains",
     "StatusFlags",
+    "device_time_delta_us",
     "encode",
 ]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+#: The frame version of Ping and Info in every protocol version (the frozen exchange).
+FROZEN_VERSION = 1
+#: JointState's device time is a u32 of microseconds: it wraps after about 71.6 minutes.
+DEVICE_TIME_MODULUS_US = 1 << 32
 SYNC = b"\xaa\x55"
 HEADER_LENGTH = 8
 CRC_LENGTH = 2
-#: Enough for 255 joints; bounds how long a false header can delay the stream.
-MAX_PAYLOAD = 520
+#: JointState for 255 joints (11 + 2 x 255); bounds how long a false header can delay the stream.
+MAX_PAYLOAD = 521
 #: pid.codes open-source vendor id and its test product id (replace before distribution).
 USB_VENDOR_ID = 0x1209
 USB_PRODUCT_ID = 0x0001
@@ -109,7 +124,7 @@ TYPE_PONG = 0x84
 _HEADER = struct.Struct("<2sBBHH")
 _CRC = struct.Struct("<H")
 _TARGETS_HEAD = struct.Struct("<HB")
-_STATE_HEAD = struct.Struct("<HHHB")
+_STATE_HEAD = struct.Struct("<HHHIB")
 _GAINS = struct.Struct("<III")
 _INFO = struct.Struct("<BBBB")
 _FAULT = struct.Struct("<HH")
@@ -186,7 +201,8 @@ class SetGains:
 
 @dataclass(frozen=True, slots=True)
 class Ping:
-    """Ask for Info (also keeps the watchdog fed)."""
+    """Ask for Info (also keeps the watchdog fed). Frozen: the same frame in every protocol
+    version, which every device answers."""
 
     sequence: int
 
@@ -194,13 +210,16 @@ class Ping:
 @dataclass(frozen=True, slots=True)
 class JointState:
     """Measured joint angles, radians, joint 1 first; ``sequence`` echoes the host frame this
-    answers; ``battery_v`` in volts, ``nan`` when the FPGA does not know it."""
+    answers; ``battery_v`` in volts, ``nan`` when the FPGA does not know it;
+    ``device_time_us`` the FPGA's free-running clock (µs, wraps at 2**32) when it processed
+    that host frame."""
 
     sequence: int
     angles_rad: tuple[float, ...]
     status: StatusFlags
     faults: FaultFlags
     battery_v: float
+    device_time_us: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "angles_rad", _angles_tuple(self.angles_rad))
@@ -214,8 +233,8 @@ class JointState:
 
 @dataclass(frozen=True, slots=True)
 class Info:
-    """The FPGA's firmware version, joint count and protocol version; ``sequence`` echoes
-    the Ping."""
+    """The FPGA's firmware version, joint count and the protocol version it speaks;
+    ``sequence`` echoes the Ping. Frozen: the same frame in every protocol version."""
 
     firmware_major: int
     firmware_minor: int
@@ -240,7 +259,7 @@ class Fault:
 
 @dataclass(frozen=True, slots=True)
 class Pong:
-    """Reserved in version 1 (the FPGA answers Ping with Info); hosts accept and ignore it."""
+    """Reserved (the FPGA answers Ping with Info); hosts accept and ignore it."""
 
     sequence: int
 
@@ -296,8 +315,14 @@ def _payload(frame: Frame) -> tuple[int, bytes]:
         return TYPE_JOINT_TARGETS, head + struct.pack(f"<{len(angles)}h", *angles)
     if isinstance(frame, JointState):
         angles = _centidegrees(frame.angles_rad)
+        if not 0 <= frame.device_time_us < DEVICE_TIME_MODULUS_US:
+            raise ValueError(f"device_time_us {frame.device_time_us} is outside 0..2**32-1")
         head = _STATE_HEAD.pack(
-            int(frame.status), int(frame.faults), _battery_mv(frame.battery_v), len(angles)
+            int(frame.status),
+            int(frame.faults),
+            _battery_mv(frame.battery_v),
+            frame.device_time_us,
+            len(angles),
         )
         return TYPE_JOINT_STATE, head + struct.pack(f"<{len(angles)}h", *angles)
     if isinstance(frame, SetGains):
@@ -325,11 +350,13 @@ def _payload(frame: Frame) -> tuple[int, bytes]:
 
 
 def encode(frame: Frame) -> bytes:
-    """The bytes of one frame. The sequence is taken modulo 65536; raises ValueError for an
-    angle beyond ±327.67°, a negative or over-long interpolation time, negative or
-    non-finite gains, or more than 255 joints."""
+    """The bytes of one frame (Ping and Info in frame version 1, the others in 2). The
+    sequence is taken modulo 65536; raises ValueError for an angle beyond ±327.67°, a negative
+    or over-long interpolation time, negative or non-finite gains, more than 255 joints, or a
+    device time outside the u32."""
     frame_type, payload = _payload(frame)
-    body = _HEADER.pack(SYNC, PROTOCOL_VERSION, frame_type, frame.sequence & 0xFFFF, len(payload))
+    version = FROZEN_VERSION if frame_type in _FROZEN_TYPES else PROTOCOL_VERSION
+    body = _HEADER.pack(SYNC, version, frame_type, frame.sequence & 0xFFFF, len(payload))
     body += payload
     return body + _CRC.pack(crc16_ccitt_false(memoryview(body)[2:]))
 
@@ -337,8 +364,15 @@ def encode(frame: Frame) -> bytes:
 # ----------------------------------------------------------------------------- decoding
 
 
+def device_time_delta_us(newer: int, older: int) -> int:
+    """``newer - older`` of two JointState device times (µs), across the u32's wrap: the
+    result lies in [-2**31, 2**31)."""
+    half = DEVICE_TIME_MODULUS_US // 2
+    return (newer - older + half) % DEVICE_TIME_MODULUS_US - half
+
+
 def _length_fits(frame_type: int, length: int) -> bool:
-    """Whether a version-1 payload length can belong to ``frame_type`` (unknown types: yes)."""
+    """Whether a payload length can belong to ``frame_type`` (unknown types: yes)."""
     if frame_type in (TYPE_ESTOP, TYPE_CLEAR_FAULT, TYPE_PING, TYPE_PONG):
         return length == 0
     if frame_type == TYPE_SET_GAINS:
@@ -364,9 +398,22 @@ _SIMPLE: dict[int, type[EStop | ClearFault | Ping | Pong]] = {
     TYPE_PING: Ping,
     TYPE_PONG: Pong,
 }
+_FROZEN_TYPES = frozenset({TYPE_PING, TYPE_INFO})
 _KNOWN_TYPES = frozenset(
-    {TYPE_JOINT_TARGETS, TYPE_JOINT_STATE, TYPE_SET_GAINS, TYPE_INFO, TYPE_FAULT, *_SIMPLE}
+    {TYPE_JOINT_TARGETS, TYPE_JOINT_STATE, TYPE_SET_GAINS, TYPE_FAULT, TYPE_ESTOP}
+    | {TYPE_CLEAR_FAULT, TYPE_PONG}
 )
+
+
+def _frame_version(version: int, frame_type: int) -> str:
+    """``"ours"`` if this decoder parses the frame (a known type of this protocol version,
+    or the frozen Ping/Info in version 1), ``"unknown_type"`` for an undefined type of this
+    version, else ``"other"`` (another version: its length cannot be checked)."""
+    if version == FROZEN_VERSION and frame_type in _FROZEN_TYPES:
+        return "ours"
+    if version != PROTOCOL_VERSION:
+        return "other"
+    return "ours" if frame_type in _KNOWN_TYPES else "unknown_type"
 
 
 def _parse(frame_type: int, sequence: int, payload: bytes) -> Frame | None:
@@ -378,12 +425,14 @@ def _parse(frame_type: int, sequence: int, payload: bytes) -> Frame | None:
             return None
         return JointTargets(sequence, angles, interpolation_ms / 1000.0)
     if frame_type == TYPE_JOINT_STATE:
-        status, faults, battery_mv, count = _STATE_HEAD.unpack_from(payload)
+        status, faults, battery_mv, device_us, count = _STATE_HEAD.unpack_from(payload)
         angles = _angles(payload, _STATE_HEAD.size, count)
         if angles is None:
             return None
         battery_v = math.nan if battery_mv == _BATTERY_UNKNOWN else battery_mv / 1000.0
-        return JointState(sequence, angles, StatusFlags(status), FaultFlags(faults), battery_v)
+        return JointState(
+            sequence, angles, StatusFlags(status), FaultFlags(faults), battery_v, device_us
+        )
     if frame_type == TYPE_SET_GAINS:
         kp, kd, torque = _GAINS.unpack(payload)
         return SetGains(sequence, kp * _MILLI, kd * _MILLI, torque * _MILLI)
@@ -403,7 +452,8 @@ class FrameDecoder:
     of each frame with a bad CRC); ``crc_errors``; ``unknown_versions``, ``unknown_types``
     and ``bad_payloads`` (frames with a valid CRC that are skipped whole: another protocol
     version, a type this version does not define, a payload inconsistent with its joint
-    count).
+    count). Ping and Info are parsed in frame version 1 (the frozen exchange), every other
+    type in version 2; a version-2 frame of type Ping or Info is an unknown type.
     """
 
     def __init__(self) -> None:
@@ -434,8 +484,9 @@ class FrameDecoder:
             if end - pos < HEADER_LENGTH:
                 break
             _, version, frame_type, sequence, length = _HEADER.unpack_from(buffer, pos)
+            kind = _frame_version(version, frame_type)
             plausible = length <= MAX_PAYLOAD and (
-                version != PROTOCOL_VERSION or _length_fits(frame_type, length)
+                kind != "ours" or _length_fits(frame_type, length)
             )
             if not plausible:
                 self.dropped_bytes += 1
@@ -452,10 +503,10 @@ class FrameDecoder:
                 pos += 1
                 continue
             pos += total
-            if version != PROTOCOL_VERSION:
+            if kind == "other":
                 self.unknown_versions += 1
                 continue
-            if frame_type not in _KNOWN_TYPES:
+            if kind == "unknown_type":
                 self.unknown_types += 1
                 continue
             parsed = _parse(frame_type, sequence, bytes(buffer[crc_end - length : crc_end]))

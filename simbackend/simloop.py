@@ -26,6 +26,14 @@ for the loop (e.g. ``run_coroutine_threadsafe(...).result()``); pass ``inline_jo
 such programs: jobs then run in their executors' threads and the loop blocks on the real
 selector, in short slices, until they return.
 
+Jobs that wait in simulated time: a job can call ``job_clock()`` (``None`` outside a job of a
+``SimEventLoop``) for the simulated instant it runs at (``now_s()``) and ``wait(seconds)`` to
+take that much simulated time, as a blocking call in a worker thread does (the emulated USB
+backend's read that finds nothing waits out its timeout so). The job still returns at once
+in wall time; its result reaches the program ``waited`` simulated seconds after the job
+started, while the simulation and the other tasks run on, and every other job is delivered
+as before.
+
 Why PollSelector: epoll sometimes misses pty data written just before a zero-timeout poll;
 ``poll`` runs the tty's buffer flush, so data a simulated device wrote is always seen in the same
 iteration (measured, DESIGN §4).
@@ -81,15 +89,18 @@ import contextvars
 import heapq
 import math
 import selectors
+import threading
 import time
 from collections.abc import Callable, Coroutine
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
 __all__ = [
+    "JobClock",
     "SimClockSource",
     "SimEventLoop",
     "SimEventLoopPolicy",
     "current_sim_loop",
+    "job_clock",
     "run",
 ]
 
@@ -98,6 +109,47 @@ T = TypeVar("T")
 # Real-time slice (s) while waiting for executor jobs; the job's completion wakes the loop
 # earlier through the self-pipe, so this only bounds how often the loop re-checks.
 _JOB_WAIT_SLICE_S = 0.05
+
+
+class JobClock:
+    """Simulated time as one executor job sees it (see the module docstring)."""
+
+    __slots__ = ("_start_s", "waited_s")
+
+    def __init__(self, start_s: float) -> None:
+        self._start_s = start_s
+        self.waited_s = 0.0
+
+    def now_s(self) -> float:
+        """The simulated instant (s) the job has reached: its start plus what it waited."""
+        return self._start_s + self.waited_s
+
+    def wait(self, seconds: float) -> None:
+        """Take ``seconds`` of simulated time (the result reaches the program that much later)."""
+        if seconds > 0.0:
+            self.waited_s += seconds
+
+
+_job_state = threading.local()
+
+
+def job_clock() -> JobClock | None:
+    """The clock of the executor job running in this thread, or None outside a job of a
+    ``SimEventLoop``."""
+    clock: JobClock | None = getattr(_job_state, "clock", None)
+    return clock
+
+
+def _clocked(clock: JobClock, func: Callable[..., T]) -> Callable[..., T]:
+    def job(*args: Any) -> T:
+        previous = getattr(_job_state, "clock", None)
+        _job_state.clock = clock
+        try:
+            return func(*args)
+        finally:
+            _job_state.clock = previous
+
+    return job
 
 
 @runtime_checkable
@@ -154,8 +206,8 @@ class SimEventLoop(asyncio.SelectorEventLoop):
         selector.loop = self
         self._sim_time_s = 0.0
         self._source: SimClockSource | None = None
-        # (inner, outer) per executor job in submission order; see run_in_executor
-        self._jobs: list[tuple[asyncio.Future[Any], asyncio.Future[Any]]] = []
+        # (inner, outer, clock) per executor job in submission order; see run_in_executor
+        self._jobs: list[tuple[asyncio.Future[Any], asyncio.Future[Any], JobClock]] = []
         try:
             if not math.isfinite(start_time_s):
                 raise ValueError(f"start_time_s must be finite, got {start_time_s!r}")
@@ -217,7 +269,7 @@ class SimEventLoop(asyncio.SelectorEventLoop):
     @property
     def jobs_in_flight(self) -> bool:
         """True while an executor job started with ``run_in_executor`` has not returned."""
-        return any(not inner.done() for inner, _ in self._jobs)
+        return any(not inner.done() for inner, _, _ in self._jobs)
 
     # -- executor jobs -----------------------------------------------------------------------
 
@@ -235,15 +287,18 @@ class SimEventLoop(asyncio.SelectorEventLoop):
         cannot change what the program sees. Cancelling the returned future does not stop the
         job (a thread cannot be stopped; a queued job still runs): its result is dropped.
         With ``inline_jobs`` the job has already run when this returns (``executor`` is then
-        not used, but the default executor must not have been shut down).
+        not used, but the default executor must not have been shut down). A job that waited
+        in simulated time (``job_clock().wait``) is delivered that much later.
         """
+        clock = JobClock(self._sim_time_s)
+        job = _clocked(clock, func)
         inner = (
-            self._run_inline(executor, func, *args)
+            self._run_inline(executor, job, *args)
             if self._inline_jobs
-            else super().run_in_executor(executor, func, *args)
+            else super().run_in_executor(executor, job, *args)
         )
         outer: asyncio.Future[T] = self.create_future()
-        self._jobs.append((inner, outer))
+        self._jobs.append((inner, outer, clock))
         return outer
 
     def _run_inline(
@@ -273,18 +328,25 @@ class SimEventLoop(asyncio.SelectorEventLoop):
 
     def _deliver_jobs(self) -> None:
         jobs, self._jobs = self._jobs, []
-        for inner, outer in jobs:
-            if inner.cancelled():  # the executor dropped it (shutdown with cancel_futures)
-                if not outer.done():
-                    outer.cancel()
-                continue
-            exc = inner.exception()  # always retrieve it, even when nobody waits any more
-            if outer.done():
-                continue
-            if exc is not None:
-                outer.set_exception(exc)
+        for inner, outer, clock in jobs:
+            if clock.waited_s > 0.0 and not inner.cancelled():
+                self.call_at(clock.now_s(), self._deliver_job, inner, outer)
             else:
-                outer.set_result(inner.result())
+                self._deliver_job(inner, outer)
+
+    @staticmethod
+    def _deliver_job(inner: asyncio.Future[Any], outer: asyncio.Future[Any]) -> None:
+        if inner.cancelled():  # the executor dropped it (shutdown with cancel_futures)
+            if not outer.done():
+                outer.cancel()
+            return
+        exc = inner.exception()  # always retrieve it, even when nobody waits any more
+        if outer.done():
+            return
+        if exc is not None:
+            outer.set_exception(exc)
+        else:
+            outer.set_result(inner.result())
 
     async def shutdown_default_executor(self, *args: Any) -> None:
         """Detach the simulation, then shut the default executor down."""

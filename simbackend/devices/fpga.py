@@ -1,4 +1,4 @@
-"""The emulated joint FPGA: protocol v1 (docs/protocol-fpga.md) behind a pyusb backend.
+"""The emulated joint FPGA: protocol v2 (docs/protocol-fpga.md) behind a pyusb backend.
 
 The host finds it with ``usb.core.find(idVendor=0x1209, idProduct=0x0001,
 backend=fpga.usb_backend)`` and exchanges ``protocol.fpga`` frames on bulk OUT 0x01 / IN 0x81
@@ -7,7 +7,12 @@ the document's §4:
 
 * every valid host frame is answered by one frame with its sequence (JointState after the
   command; Info for Ping), queued at once on the IN endpoint (one transfer per frame, split
-  into 64-byte packets); invalid frames are not answered and do not feed the watchdog;
+  into 64-byte packets); invalid frames are not answered and do not feed the watchdog; the
+  frozen Ping (frame version 1) is answered by the frozen Info, so a host of any version
+  learns that this device speaks version 2;
+* JointState carries the device clock (µs, u32, wrapping): the simulated instant the host's
+  frame arrived (the USB transfer's time, :func:`usbbackend.transfer_time_s`, else the last
+  physics step) scaled by ``1 + clock_drift_ppm · 1e-6`` plus ``clock_offset_us``;
 * JointTargets move each joint's setpoint linearly from the current setpoint to the target
   (clamped to ``joint_limit_rad``) over the interpolation time; every physics step the
   setpoints go to ``world.set_joint_targets``; rejected (COMMAND_REJECTED) under e-stop or a
@@ -56,7 +61,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from protocol import fpga as proto
 from simbackend.devices.faults import FaultInjector
-from simbackend.devices.usbbackend import SimUsbBackend, UsbIdentity
+from simbackend.devices.usbbackend import SimUsbBackend, UsbIdentity, transfer_time_s
 
 __all__ = ["FpgaEmuParams", "FpgaEmulator", "FpgaWorld", "lipo_ocv_per_cell_v"]
 
@@ -120,6 +125,8 @@ class FpgaEmuParams(BaseModel):
     undervoltage_v_per_cell: float = Field(default=3.3, ge=2.5, le=4.2)
     undervoltage_hysteresis_v_per_cell: float = Field(default=0.1, ge=0.0, le=1.0)
     monitor_rate_hz: float = Field(default=100.0, gt=0.0, le=10000.0)
+    clock_offset_us: int = Field(default=0, ge=0, lt=proto.DEVICE_TIME_MODULUS_US)
+    clock_drift_ppm: float = Field(default=0.0, ge=-1000.0, le=1000.0)
 
 
 class FpgaEmulator:
@@ -251,10 +258,12 @@ class FpgaEmulator:
     def receive(self, data: bytes) -> None:
         """One OUT transfer: decode, act on and answer every valid host frame in it."""
         with self._lock:
+            at = transfer_time_s()
+            now = self._now_s if at is None else max(at, self._now_s)
             for frame in self._decoder.feed(data):
-                self._last_rx_s = self._now_s
+                self._last_rx_s = now
                 self._last_sequence = frame.sequence
-                answer = self._handle(frame)
+                answer = self._handle(frame, now)
                 if answer is not None:
                     self._send(answer)
 
@@ -276,7 +285,13 @@ class FpgaEmulator:
 
     # -- protocol ---------------------------------------------------------------------------
 
-    def _handle(self, frame: proto.Frame) -> proto.Frame | None:
+    def device_time_us(self, now_s: float) -> int:
+        """The FPGA's clock (µs, wrapping u32) at simulated time ``now_s``."""
+        p = self.params
+        ticks = round(now_s * 1e6 * (1.0 + p.clock_drift_ppm * 1e-6)) + p.clock_offset_us
+        return ticks % proto.DEVICE_TIME_MODULUS_US
+
+    def _handle(self, frame: proto.Frame, now_s: float) -> proto.Frame | None:
         if isinstance(frame, proto.Ping):
             p = self.params
             return proto.Info(
@@ -304,7 +319,7 @@ class FpgaEmulator:
             )
         else:
             return None  # an FPGA -> host frame sent to the FPGA: valid but meaningless
-        return self._state(frame.sequence, rejected)
+        return self._state(frame.sequence, rejected, now_s)
 
     def _accept_targets(self, frame: proto.JointTargets) -> bool:
         """Start interpolating to the targets; True if rejected."""
@@ -343,7 +358,7 @@ class FpgaEmulator:
         self._hold_measured()
         self._send(proto.Fault(self._last_sequence, code, detail))
 
-    def _state(self, sequence: int, rejected: bool) -> proto.JointState:
+    def _state(self, sequence: int, rejected: bool, now_s: float) -> proto.JointState:
         status = proto.StatusFlags(0)
         if self._estop:
             status |= proto.StatusFlags.ESTOP
@@ -357,7 +372,12 @@ class FpgaEmulator:
             status |= proto.StatusFlags.COMMAND_REJECTED
         volts = self._terminal_v() + float(self._rng.normal(0.0, self.params.battery_noise_std_v))
         return proto.JointState(
-            sequence, tuple(self._measured().tolist()), status, self._faults, max(volts, 0.0)
+            sequence,
+            tuple(self._measured().tolist()),
+            status,
+            self._faults,
+            max(volts, 0.0),
+            self.device_time_us(now_s),
         )
 
     # -- setpoints --------------------------------------------------------------------------

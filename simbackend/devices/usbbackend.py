@@ -9,8 +9,8 @@ error code and errno):
 situation                              exception                                      errno
 =====================================  =============================================  =======
 read with nothing to send              ``USBTimeoutError`` "Operation timed out"       110
-                                       (at once: no real waiting, so the simulation
-                                       stays deterministic)
+                                       after the read's timeout of simulated time
+                                       (see "Time" below)
 any call on a handle of an unplugged   ``USBError`` "No such device (it may have       19
 or replugged device; open while gone   been disconnected)"
 transfer on a halted endpoint          ``USBError`` "Pipe error"                       32
@@ -29,6 +29,20 @@ so ``dev.serial_number`` works. Unplug makes the device vanish from ``find`` and
 handle fail with ENODEV; replug enumerates it again with a new address (the host must call
 ``find`` again, as with real hardware).
 
+Time: the host calls pyusb from an executor job (``run_in_executor``); on a
+``SimEventLoop`` simulated time stands still while a job runs, and the job's clock
+(``simloop.job_clock()``) lets a call take simulated time. A read that finds nothing to send
+waits its whole timeout there, as libusb blocks, and then raises the timeout: the exchange
+that contains it returns that much later in simulated time while the simulation runs on (the
+device's IN data only appears at physics steps, which cannot run inside a job, so the wait
+cannot end early). A read with timeout 0 (libusb: no limit) and nothing to send would wait
+forever and raises ``ValueError``. Outside a simulated-loop job (a test calling pyusb
+directly) a timed-out read returns at once. :func:`transfer_time_s` gives a function the
+simulated instant of the transfer it is serving.
+
+The backend records what the host did: ``configurations_set`` (``set_configuration`` calls)
+and ``reads_timed_out``.
+
 All methods are thread-safe: the driver calls them from its USB thread.
 """
 
@@ -44,7 +58,9 @@ from typing import Any, Protocol
 import usb.backend
 import usb.core
 
-__all__ = ["BulkFunction", "SimUsbBackend", "UsbIdentity"]
+from simbackend import simloop
+
+__all__ = ["BulkFunction", "SimUsbBackend", "UsbIdentity", "transfer_time_s"]
 
 # libusb error codes (libusb.h) and pyusb's libusb1 messages for them.
 _LIBUSB_ERRORS: dict[str, tuple[int, str, int | None]] = {
@@ -63,6 +79,13 @@ _FEATURE_ENDPOINT_HALT = 0
 _LANGID_EN_US = 0x0409
 _SPEED_FULL = 2  # LIBUSB_SPEED_FULL
 _MAX_PACKET = 64
+
+
+def transfer_time_s() -> float | None:
+    """The simulated instant (s) of the transfer being served, when the host calls from an
+    executor job of a ``SimEventLoop`` (its start plus what it waited); else None."""
+    clock = simloop.job_clock()
+    return None if clock is None else clock.now_s()
 
 
 def _error(name: str) -> usb.core.USBError:
@@ -143,6 +166,8 @@ class SimUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
         self._halted: set[int] = set()
         self._claims: dict[int, _Handle] = {}
         self.overflows = 0
+        self.configurations_set = 0
+        self.reads_timed_out = 0
 
     # -- plug (driven by the fault injector) --------------------------------------------------
 
@@ -301,6 +326,7 @@ class SimUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
             if self._claims and config_value != self._configuration:
                 raise _error("BUSY")
             self._configuration = max(config_value, 0)
+            self.configurations_set += 1
             self._halted.clear()
             self._function.usb_reset()  # (re)configuration resets the endpoints
 
@@ -374,11 +400,16 @@ class SimUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
     def bulk_read(
         self, dev_handle: _Handle, ep: int, intf: int, buff: array.array[int], timeout: int
     ) -> int:
-        del timeout
         with self._lock:
             self._check_transfer(dev_handle, ep, intf, self.identity.in_endpoint)
             data = self._function.transmit()
             if data is None:
+                if timeout <= 0:
+                    raise ValueError("the emulated device cannot wait without a read timeout")
+                clock = simloop.job_clock()
+                if clock is not None:
+                    clock.wait(timeout / 1000.0)
+                self.reads_timed_out += 1
                 raise _error("TIMEOUT")
             if len(data) > len(buff) * buff.itemsize:
                 self.overflows += 1

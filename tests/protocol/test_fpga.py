@@ -33,8 +33,16 @@ CENTIDEGREE = math.radians(0.01)
 # The worked examples of docs/protocol-fpga.md.
 PING_1_HEX = "aa 55 01 05 01 00 00 00 53 1e"
 TARGETS_EXAMPLE_HEX = (
-    "aa 55 01 01 07 00 23 00 14 00 10 e8 03 da fd" + " 00" * 28 + " e7 5b"
+    "aa 55 02 01 07 00 23 00 14 00 10 e8 03 da fd" + " 00" * 28 + " e6 82"
 )  # JointTargets(7, (10°, -5.5°, 0 x 14), 0.02 s)
+STATE_EXAMPLE_HEX = (
+    "aa 55 02 81 07 00 2b 00 04 00 00 00 e8 1c 40 42 0f 00 10 e8 03 da fd"
+    + " 00" * 28
+    + " 43 cd"
+)  # JointState(7, the same angles, INTERPOLATING, 7.4 V, device time 1 s)
+INFO_EXAMPLE_HEX = "aa 55 01 82 01 00 04 00 02 01 00 10 b2 7e"
+FAULT_EXAMPLE_HEX = "aa 55 02 83 07 00 04 00 01 00 00 00 48 1a"
+GAINS_EXAMPLE_HEX = "aa 55 02 04 03 00 0c 00 88 13 00 00 64 00 00 00 10 27 00 00 09 0e"
 
 
 def _crc_bitwise(data: bytes) -> int:
@@ -66,6 +74,47 @@ def test_worked_examples() -> None:
     wire = encode(JointTargets(7, angles, 0.02))
     assert wire == bytes.fromhex(TARGETS_EXAMPLE_HEX)
     assert struct.unpack_from("<H", wire, len(wire) - 2)[0] == _crc_bitwise(wire[2:-2])
+    state = JointState(7, angles, StatusFlags.INTERPOLATING, FaultFlags(0), 7.4, 1_000_000)
+    assert encode(state) == bytes.fromhex(STATE_EXAMPLE_HEX)
+    assert encode(Info(1, 0, 16, 2, 1)) == bytes.fromhex(INFO_EXAMPLE_HEX)
+    assert encode(Fault(7, FaultFlags.WATCHDOG, 0)) == bytes.fromhex(FAULT_EXAMPLE_HEX)
+    assert encode(SetGains(3, 5.0, 0.1, 10.0)) == bytes.fromhex(GAINS_EXAMPLE_HEX)
+
+
+# The frozen exchange as protocol version 1 sent it (docs/protocol-fpga.md §6): these bytes
+# must decode, and encode, the same in every later version.
+V1_PING_HEX = "aa 55 01 05 01 00 00 00 53 1e"
+V1_INFO_HEX = "aa 55 01 82 01 00 04 00 01 01 00 10 6e e5"  # protocol 1, firmware 1.0, 16 joints
+
+
+def test_the_frozen_ping_info_exchange_is_version_1_bytes() -> None:
+    decoder = FrameDecoder()
+    assert decoder.feed(bytes.fromhex(V1_PING_HEX)) == [Ping(1)]
+    (info,) = decoder.feed(bytes.fromhex(V1_INFO_HEX))
+    assert info == Info(1, 0, 16, 1, 1)  # a version-1 device tells its version
+    assert encode(Ping(1)) == bytes.fromhex(V1_PING_HEX)
+    assert encode(Info(1, 0, 16, 1, 1)) == bytes.fromhex(V1_INFO_HEX)
+    assert encode(Ping(1))[2] == fpga.FROZEN_VERSION == 1
+    assert encode(EStop(1))[2] == fpga.PROTOCOL_VERSION == 2
+
+
+def test_other_frames_of_version_1_are_skipped() -> None:
+    """A version-1 host's JointTargets or a version-1 device's JointState is not acted on."""
+    old_state = _raw_frame(1, 0x81, struct.pack("<HHHB", 0, 0, 7400, 1) + bytes(2))
+    old_targets = _raw_frame(1, 0x01, struct.pack("<HB", 20, 1) + bytes(2))
+    v2_ping = _raw_frame(2, 0x05, b"")  # Ping and Info exist only in frame version 1
+    decoder = FrameDecoder()
+    assert decoder.feed(old_state + old_targets + v2_ping + encode(EStop(3))) == [EStop(3)]
+    assert decoder.unknown_versions == 2
+    assert decoder.unknown_types == 1
+
+
+@pytest.mark.parametrize(
+    ("newer", "older", "delta"),
+    [(10, 3, 7), (3, 10, -7), (5, (1 << 32) - 5, 10), ((1 << 32) - 5, 5, -10), (0, 0, 0)],
+)
+def test_device_time_delta_wraps(newer: int, older: int, delta: int) -> None:
+    assert fpga.device_time_delta_us(newer, older) == delta
 
 
 def _angles(max_joints: int = 40) -> st.SearchStrategy[tuple[float, ...]]:
@@ -91,6 +140,7 @@ frames_st: st.SearchStrategy[Frame] = st.one_of(
         _u16.map(StatusFlags),
         _u16.map(FaultFlags),
         st.one_of(st.just(math.nan), st.integers(0, 0xFFFE).map(lambda mv: mv / 1000.0)),
+        st.integers(0, 0xFFFFFFFF),
     ),
     st.builds(
         Info,
@@ -109,11 +159,12 @@ def _same(a: Frame, b: Frame) -> bool:
     """Equality that treats two nan batteries as equal."""
     if isinstance(a, JointState) and isinstance(b, JointState):
         both_nan = math.isnan(a.battery_v) and math.isnan(b.battery_v)
-        return (a.sequence, a.angles_rad, a.status, a.faults) == (
+        return (a.sequence, a.angles_rad, a.status, a.faults, a.device_time_us) == (
             b.sequence,
             b.angles_rad,
             b.status,
             b.faults,
+            b.device_time_us,
         ) and (both_nan or math.isclose(a.battery_v, b.battery_v))
     if isinstance(a, JointTargets) and isinstance(b, JointTargets):
         return (
@@ -191,6 +242,8 @@ def test_quantisation_and_conventions() -> None:
         Info(1, 0, 256, 1),
         Fault(1, FaultFlags.WATCHDOG, 70000),
         JointState(1, (math.inf,), StatusFlags(0), FaultFlags(0), 7.0),
+        JointState(1, (0.0,), StatusFlags(0), FaultFlags(0), 7.0, 1 << 32),
+        JointState(1, (0.0,), StatusFlags(0), FaultFlags(0), 7.0, -1),
     ],
 )
 def test_unrepresentable_values_raise_value_error(frame: Frame) -> None:
@@ -205,7 +258,7 @@ def _session() -> list[Frame]:
         Info(1, 2, 16, 1, 1),
         SetGains(2, 5.0, 0.1, 10.0),
         JointTargets(3, angles, 0.02),
-        JointState(3, angles, StatusFlags.INTERPOLATING, FaultFlags(0), 7.4),
+        JointState(3, angles, StatusFlags.INTERPOLATING, FaultFlags(0), 7.4, 0xFFFFFFFF),
         EStop(4),
         Fault(4, FaultFlags.WATCHDOG, 0),
         ClearFault(5),
@@ -284,10 +337,10 @@ def test_counters() -> None:
     stream = (
         b"\x00\x01\xaa"  # garbage, ending in half a sync
         + bytes(bad_crc)
-        + _raw_frame(2, 0x01, b"whatever a later version says")
-        + _raw_frame(1, 0x7E, b"")
-        + _raw_frame(1, 0x01, struct.pack("<HB", 20, 16) + bytes(4))  # 16 joints, 2 sent
-        + _raw_frame(1, 0x02, b"\x00")  # EStop with a payload: a false header
+        + _raw_frame(3, 0x01, b"whatever a later version says")
+        + _raw_frame(2, 0x7E, b"")
+        + _raw_frame(2, 0x01, struct.pack("<HB", 20, 16) + bytes(4))  # 16 joints, 2 sent
+        + _raw_frame(2, 0x02, b"\x00")  # EStop with a payload: a false header
         + encode(Ping(5))
     )
     decoder = FrameDecoder()

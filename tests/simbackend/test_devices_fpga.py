@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import errno
 import math
 from collections.abc import Iterator
@@ -12,6 +13,7 @@ import usb.core
 import usb.util
 
 from protocol import fpga as proto
+from simbackend import simloop
 from simbackend.devices.fpga import FpgaEmulator, FpgaEmuParams, lipo_ocv_per_cell_v
 from tests.simbackend.test_devices_support import DT_S, FakeJointWorld
 
@@ -90,7 +92,7 @@ def test_descriptors_and_strings_through_pyusb(link: Link) -> None:
     assert not dev.is_kernel_driver_active(0)
 
 
-def test_ping_answers_info_and_empty_read_times_out_at_once(link: Link) -> None:
+def test_ping_answers_info_and_empty_read_times_out_outside_a_loop(link: Link) -> None:
     info = link.exchange(proto.Ping)
     assert info == proto.Info(1, 0, J, proto.PROTOCOL_VERSION, sequence=1)
     with pytest.raises(usb.core.USBTimeoutError) as exc:
@@ -275,7 +277,7 @@ def test_byte_faults_on_the_in_endpoint(link: Link) -> None:
     link.send(proto.Ping(2))
     assert link.read_all() == []
     link.step(12)
-    assert link.read_all() == [proto.Info(1, 0, J, 1, sequence=2)]
+    assert link.read_all() == [proto.Info(1, 0, J, proto.PROTOCOL_VERSION, sequence=2)]
     link.fpga.faults.clear()
     link.fpga.faults.stall()
     link.send(proto.Ping(3))
@@ -294,4 +296,114 @@ def test_halted_endpoint_and_overflow(link: Link) -> None:
         link.dev.read(proto.ENDPOINT_IN, 8)  # a 14-byte Info does not fit
     assert exc.value.errno == errno.EOVERFLOW
     link.send(proto.Ping(2))
-    assert link.read_all() == [proto.Info(1, 0, J, 1, sequence=2)]
+    assert link.read_all() == [proto.Info(1, 0, J, proto.PROTOCOL_VERSION, sequence=2)]
+
+
+class _Steps:
+    """A SimClockSource that steps the link's FPGA at DT_S, as the rig does."""
+
+    def __init__(self, link: Link) -> None:
+        self.link = link
+
+    def next_event_time(self) -> float:
+        return (self.link.steps + 1) * DT_S
+
+    def advance_to(self, time_s: float) -> None:
+        while self.next_event_time() <= time_s:
+            self.link.step()
+
+
+def _read_or_timeout(link: Link, timeout_ms: int) -> str:
+    try:
+        link.dev.read(proto.ENDPOINT_IN, 64, timeout=timeout_ms)
+    except usb.core.USBTimeoutError:
+        return "timeout"
+    return "data"
+
+
+@pytest.mark.parametrize("inline_jobs", [True, False])
+def test_an_empty_read_blocks_for_its_timeout_in_simulated_time(
+    link: Link, inline_jobs: bool
+) -> None:
+    """As libusb blocks: the job's answer comes back after the timeout, while the simulation
+    (physics steps, other tasks) runs on; a read with data returns at once."""
+    ticks: list[float] = []
+
+    async def ticker() -> None:
+        loop = asyncio.get_running_loop()
+        for k in range(1, 10):
+            await asyncio.sleep(k * 0.01 - loop.time())
+            ticks.append(loop.time())
+
+    async def main() -> list[tuple[str, float, int]]:
+        loop = asyncio.get_running_loop()
+        tick_task = asyncio.create_task(ticker())
+        out = []
+        for timeout_ms in (30, 45):
+            start, steps = loop.time(), link.steps
+            result = await loop.run_in_executor(None, _read_or_timeout, link, timeout_ms)
+            out.append((result, loop.time() - start, link.steps - steps))
+        link.send(proto.Ping(1))
+        start = loop.time()
+        result = await loop.run_in_executor(None, _read_or_timeout, link, 30)
+        out.append((result, loop.time() - start, 0))
+        await tick_task
+        return out
+
+    out = simloop.run(main(), source=_Steps(link), inline_jobs=inline_jobs)
+    (r1, dt1, steps1), (r2, dt2, _), (r3, dt3, _) = out
+    assert (r1, r2, r3) == ("timeout", "timeout", "data")
+    assert dt1 == pytest.approx(0.030, abs=1e-9) and dt2 == pytest.approx(0.045, abs=1e-9)
+    assert dt3 == 0.0
+    assert steps1 == 7  # 240 Hz physics went on during the 30 ms read
+    assert len(ticks) == 9  # and so did the other task, on time
+    assert ticks[0] == pytest.approx(0.01)
+    assert link.fpga.usb_backend.reads_timed_out == 2
+    with pytest.raises(ValueError, match="without a read timeout"):
+        link.dev.read(proto.ENDPOINT_IN, 64, timeout=0)
+
+
+def test_joint_state_carries_the_device_clock_at_the_transfer() -> None:
+    world = FakeJointWorld()
+    offset = (1 << 32) - 30_000  # wraps 30 ms after power-up
+    fpga = FpgaEmulator(
+        world,
+        FpgaEmuParams(clock_offset_us=offset, clock_drift_ppm=50.0),
+        rng=np.random.default_rng(0),
+    )
+    link = Link(fpga, world)
+
+    def exchange(seq: int) -> proto.Frame:
+        link.send(proto.ClearFault(seq))
+        (answer,) = link.read_all()
+        return answer
+
+    async def main() -> list[tuple[float, int]]:
+        loop = asyncio.get_running_loop()
+        out = []
+        for k, at_s in enumerate((0.0123, 0.1751, 0.3007), start=1):
+            await asyncio.sleep(at_s - loop.time())  # between physics steps (read_all waits 0.1 s)
+            state = await loop.run_in_executor(None, exchange, k)
+            assert isinstance(state, proto.JointState) and state.sequence == k
+            out.append((at_s, state.device_time_us))
+        return out
+
+    for at_s, device_us in simloop.run(main(), source=_Steps(link)):
+        expected = (round(at_s * 1e6 * (1 + 50e-6)) + offset) % (1 << 32)
+        assert device_us == expected
+    assert fpga.device_time_us(0.03) == 2  # 30 001.5 µs (50 ppm fast) rounds to 30 002: wrapped
+
+
+def test_a_version_1_host_learns_the_version_and_is_not_obeyed(link: Link) -> None:
+    """The frozen exchange: a v1 host's Ping bytes get the frozen Info (protocol 2); its
+    version-1 JointTargets is not a valid frame here, so it is neither answered nor obeyed."""
+    link.dev.write(proto.ENDPOINT_OUT, bytes.fromhex("aa 55 01 05 01 00 00 00 53 1e"), timeout=100)
+    raw = bytes(link.dev.read(proto.ENDPOINT_IN, 64, timeout=100))
+    assert raw == bytes.fromhex("aa 55 01 82 01 00 04 00 02 01 00 10 b2 7e")
+    v1_targets = bytes.fromhex(
+        "aa 55 01 01 07 00 23 00 14 00 10 e8 03 da fd" + " 00" * 28 + " e7 5b"
+    )
+    link.dev.write(proto.ENDPOINT_OUT, v1_targets, timeout=100)
+    link.step(30)
+    assert link.read_all() == []
+    assert np.all(link.world.targets == 0.0)

@@ -186,7 +186,7 @@ def test_joint_command_through_pyusb_moves_the_joints(rig: SimRig) -> None:
         hello, state, _ = rig.run(main())
     finally:
         pool.shutdown()
-    assert hello == [proto.Info(1, 0, 16, 1, sequence=1)]
+    assert hello == [proto.Info(1, 0, 16, proto.PROTOCOL_VERSION, sequence=1)]
     measured = rig.world.joint_angles()
     np.testing.assert_allclose(measured, targets, atol=math.radians(2.0))
     # the state frame reports the world's angles (to the wire's 0.01°, one step earlier)

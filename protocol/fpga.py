@@ -14,7 +14,7 @@ Public API::
                         sequence=0), Fault(sequence, code, detail), Pong(sequence)
     Frame                                          the union of all nine
     encode(frame) -> bytes                         raises ValueError for unrepresentable values
-    FrameDecoder().feed(data) -> list[Frame]
+    FrameDecoder().feed(data) -> list[Frame], .discard() drops a partial frame
         counters: frames, dropped_bytes, crc_errors, unknown_versions, unknown_types,
         bad_payloads
     device_time_delta_us(newer, older) -> int      difference of two wrapping device clocks
@@ -464,6 +464,12 @@ class FrameDecoder:
         self.unknown_versions = 0
         self.unknown_types = 0
         self.bad_payloads = 0
+
+    def discard(self) -> None:
+        """Forget buffered input (a partial frame), counting it in ``dropped_bytes``: for a
+        host that drained the link and starts afresh."""
+        self.dropped_bytes += len(self._buffer)
+        self._buffer.clear()
 
     def feed(self, data: bytes) -> list[Frame]:
         """Add received bytes; return the frames completed by them, in stream order."""

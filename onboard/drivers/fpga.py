@@ -3,8 +3,10 @@
 Public API::
 
     FpgaParams(vendor_id=0x1209, product_id=0x0001, joint_count=16, kp_nm_per_rad=..., ...)
-    FpgaDriver(params, *, backend=None)        backend: a pyusb IBackend (default: libusb from
-                                               the libusb-package wheel)
+    FpgaDriver(params, *, backend=None, rng=None)
+                                               backend: a pyusb IBackend (default:
+                                               default_usb_backend()); rng: a random.Random
+                                               for the sequence start (default: the OS's)
         .run()                                 long-running task: find, configure, exchange,
                                                reconnect with backoff; cancel to stop
         .send_targets(angles_rad, interpolation_s) -> JointReading | None
@@ -13,7 +15,10 @@ Public API::
         .ping() -> protocol.fpga.Info | None
         .latest: JointReading | None           the newest measured joint state
         .info: protocol.fpga.Info | None       what the FPGA reported at connect
-        .health() -> DeviceHealth              counters: exchanges, lost_frames, crc_errors, ...
+        .health() -> DeviceHealth              counters: exchanges, lost_frames, crc_errors,
+                                               link_rtt_us, link_jitter_us, ...
+        .link: LinkTiming                      round-trip time and jitter of the link
+    default_usb_backend()                      libusb-package's libusb, else the system's
 
 Threading: every USB call runs on ONE dedicated thread through
 ``loop.run_in_executor(self._executor, ...)`` (a single-thread ``ThreadPoolExecutor``), so a
@@ -26,14 +31,30 @@ other commands (clear fault, gains, ping) in order, then joint targets, of which
 newest waits (a superseded ``send_targets`` returns ``None``). So an e-stop is sent as soon as
 the exchange in flight ends, even when targets are queued, and the queued targets are dropped.
 
-Connect sequence (docs/protocol-fpga.md §4): Ping -> Info (refuse a protocol version or joint
-count other than expected: DEVICE_ERROR, retried with backoff); SetGains -> JointState (the
-measured angles); then EStop if an e-stop was requested while the device was away, else
-ClearFault when the only latched fault is WATCHDOG (our own absence caused it) and finally
-JointTargets with the measured angles: the first command after every (re)connect holds the
-current posture, so no joint jumps. Other latched faults are left for the operator.
+Connect sequence (docs/protocol-fpga.md §4): set configuration 1 only if it is not already
+the active one (setting it again resets the device's endpoints, and on Linux fails while
+another driver holds the interface); claim interface 0; drain the IN endpoint (reads with
+``drain_timeout_ms`` until one times out: whatever a previous run left there) and start the
+sequence at a random value, so no stale answer can carry the sequence of a new request (a
+JointState or Info with another sequence is counted in ``stale_replies`` and never taken as
+an answer); Ping -> Info, the frozen exchange every protocol version answers (refuse a
+protocol version or joint count other than expected: DEVICE_ERROR, retried with backoff);
+SetGains -> JointState (the measured angles); then EStop if an e-stop was requested while
+the device was away, else ClearFault when the only latched fault is WATCHDOG (our own
+absence caused it) and finally JointTargets with the measured angles: the first command
+after every (re)connect holds the current posture, so no joint jumps. Other latched faults
+are left for the operator.
 
-Failures: USBError errno 19 (ENODEV) or a vanished device -> UNPLUGGED, ``find`` again with
+Link timing (``link``, and the counters ``link_rtt_us``, ``link_rtt_max_us``,
+``link_jitter_us``): the round-trip time of each answered exchange on the loop clock (write
+to answer, smoothed with gain 1/16 as RFC 3550 smooths jitter, and its maximum), and the
+interarrival jitter of the host -> FPGA path from the FPGA's clock in JointState (RFC 3550
+§6.4.1: D = (device time difference) - (send time difference) of consecutive answered
+exchanges, J += (|D| - J) / 16), which needs no synchronised clocks. Both start afresh at
+each connect.
+
+Failures (the retry loop is ``health.run_sessions``, shared with the LiDAR and IMU drivers):
+USBError errno 19 (ENODEV) or a vanished device -> UNPLUGGED, ``find`` again with
 backoff; ``max_missed_replies`` exchanges in a row without an answer -> STALLED, reconnect;
 a halted endpoint (EPIPE) is cleared and the exchange counted as lost. Cancellation sends the
 stop frame (hold posture by default, or EStop) before releasing the device, then re-raises.
@@ -47,22 +68,32 @@ import collections
 import contextlib
 import errno
 import math
+import random
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import usb.backend.libusb1
 import usb.core
 import usb.util
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from onboard.aio import wait_for
 from onboard.datatypes import JointReading
-from onboard.drivers.health import Backoff, DeviceHealth, DeviceState, HealthTracker
+from onboard.drivers.health import (
+    Backoff,
+    DeviceHealth,
+    DeviceState,
+    HealthTracker,
+    run_sessions,
+)
 from onboard.scheduling import normal_scheduling
 from protocol import fpga as link
 
-_READ_SIZE_BYTES = 512  # one high-speed bulk packet: every v1 frame fits
+_READ_SIZE_BYTES = 512  # one high-speed bulk packet: every frame for 16 joints fits
+_CONFIGURATION = 1  # docs/protocol-fpga.md §1
+_SMOOTHING = 1.0 / 16.0  # RFC 3550's jitter gain, also used for the round-trip time
 _MAX_ANGLE_RAD = math.radians(327.0)  # the wire's int16 of 0.01 degrees
 _MAX_GAIN = 1.0e6  # the wire's u32 of 0.001 units
 # Health counters of the driver itself (the decoder's are added to them).
@@ -76,6 +107,7 @@ _COUNTERS = (
     "usb_errors",
     "halts_cleared",
     "bad_joint_counts",
+    "drained_bytes",
 )
 
 
@@ -92,8 +124,12 @@ class FpgaParams(BaseModel):
     kd_nms_per_rad: float = Field(default=0.5, ge=0.0)
     torque_limit_nm: float = Field(default=14.0, ge=0.0)
     write_timeout_ms: int = Field(default=20, ge=1)
-    read_timeout_ms: int = Field(default=20, ge=1)
-    max_reads_per_exchange: int = Field(default=4, ge=1)
+    # An unanswered exchange waits max_reads_per_exchange x read_timeout_ms (libusb blocks
+    # for each read's timeout): at most one control period (20 ms at 50 Hz) by default.
+    read_timeout_ms: int = Field(default=10, ge=1)
+    drain_timeout_ms: int = Field(default=5, ge=1)
+    max_drain_reads: int = Field(default=64, ge=1)
+    max_reads_per_exchange: int = Field(default=2, ge=1)
     exchange_timeout_s: float = Field(default=1.0, gt=0.0)
     max_missed_replies: int = Field(default=5, ge=1)
     idle_ping_s: float = Field(default=1.0, gt=0.0)
@@ -118,6 +154,70 @@ class _Stalled(Exception):
 
 class _Refused(Exception):
     """The device answers but must not be driven (version or joint count mismatch)."""
+
+
+class _UsbFailure(Exception):
+    """A USB error other than the device's absence (the message says which)."""
+
+
+class NoUsbBackend(RuntimeError):
+    """Neither libusb-package's libusb nor the system's libusb-1.0 could be loaded."""
+
+
+def default_usb_backend() -> Any:
+    """pyusb's libusb1 backend on the libusb that the libusb-package wheel ships, else on the
+    system's libusb-1.0 (for a platform without a wheel); raises NoUsbBackend if neither
+    loads."""
+    try:
+        import libusb_package
+    except ImportError:
+        backend = None
+    else:
+        backend = libusb_package.get_libusb1_backend()
+    if backend is None:
+        backend = usb.backend.libusb1.get_backend()
+    if backend is None:
+        raise NoUsbBackend(
+            "no libusb-1.0: neither libusb-package's nor the system's (install libusb-1.0-0)"
+        )
+    return backend
+
+
+@dataclass(slots=True)
+class LinkTiming:
+    """Round-trip time (s, loop clock) and host -> FPGA jitter (s, RFC 3550) of the link;
+    ``nan`` until measured (see the module docstring)."""
+
+    rtt_s: float = math.nan
+    rtt_max_s: float = math.nan
+    jitter_s: float = math.nan
+    samples: int = 0
+    _last: tuple[float, int] | None = None  # (send time s, device time µs)
+
+    def restart(self) -> None:
+        """A new connection: the device clock may have restarted."""
+        self.rtt_s = self.rtt_max_s = self.jitter_s = math.nan
+        self.samples = 0
+        self._last = None
+
+    def add(self, sent_s: float, answered_s: float, device_time_us: int) -> None:
+        """One exchange answered by a JointState."""
+        rtt = answered_s - sent_s
+        self.rtt_s = rtt if math.isnan(self.rtt_s) else self.rtt_s + _SMOOTHING * (rtt - self.rtt_s)
+        self.rtt_max_s = rtt if math.isnan(self.rtt_max_s) else max(self.rtt_max_s, rtt)
+        if self._last is not None:
+            last_sent_s, last_device_us = self._last
+            device_s = link.device_time_delta_us(device_time_us, last_device_us) * 1e-6
+            d = abs(device_s - (sent_s - last_sent_s))
+            self.jitter_s = (
+                d if math.isnan(self.jitter_s) else self.jitter_s + _SMOOTHING * (d - self.jitter_s)
+            )
+        self._last = (sent_s, device_time_us)
+        self.samples += 1
+
+
+def _us(seconds: float) -> int:
+    return -1 if math.isnan(seconds) else round(seconds * 1e6)
 
 
 _Answer = JointReading | link.Info | None
@@ -146,12 +246,31 @@ def _is_enodev(exc: BaseException) -> bool:
     return isinstance(exc, usb.core.USBError) and getattr(exc, "errno", None) == errno.ENODEV
 
 
+def _active_configuration(dev: Any) -> int | None:
+    """The device's active configuration value, or None while it is unconfigured."""
+    try:
+        value: int = dev.get_active_configuration().bConfigurationValue
+    except usb.core.USBError as exc:  # "Configuration not set" (errno None)
+        if _is_enodev(exc):
+            raise
+        return None
+    return value
+
+
 class FpgaDriver:
     """Drives the joints through the FPGA; see the module docstring."""
 
-    def __init__(self, params: FpgaParams | None = None, *, backend: Any | None = None) -> None:
+    def __init__(
+        self,
+        params: FpgaParams | None = None,
+        *,
+        backend: Any | None = None,
+        rng: random.Random | None = None,
+    ) -> None:
         self.params = params if params is not None else FpgaParams()
         self._backend = backend
+        self._rng = rng if rng is not None else random.SystemRandom()
+        self.link = LinkTiming()
         self._decoder = link.FrameDecoder()
         self._health = HealthTracker("fpga")
         self._backoff = Backoff(self.params.backoff_initial_s, self.params.backoff_max_s)
@@ -188,6 +307,9 @@ class FpgaDriver:
             unknown_versions=d.unknown_versions,
             unknown_types=d.unknown_types,
             bad_payloads=d.bad_payloads,
+            link_rtt_us=_us(self.link.rtt_s),
+            link_rtt_max_us=_us(self.link.rtt_max_s),
+            link_jitter_us=_us(self.link.jitter_s),
         )
         return self._health.snapshot(counters)
 
@@ -261,34 +383,36 @@ class FpgaDriver:
         self._executor = ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="fpga-usb", initializer=normal_scheduling
         )
-        first = True
         try:
-            while True:
-                if not first:
-                    self._health.restarts += 1
-                first = False
-                self._health.set_state(DeviceState.STARTING, loop.time())
-                try:
-                    await self._session(loop)
-                except _Unplugged as exc:
-                    self._health.set_state(DeviceState.UNPLUGGED, loop.time(), str(exc))
-                except _Stalled as exc:
-                    self._health.set_state(DeviceState.STALLED, loop.time(), str(exc))
-                except _Refused as exc:
-                    self._health.set_state(DeviceState.DEVICE_ERROR, loop.time(), str(exc))
-                except usb.core.USBError as exc:
-                    self._health.set_state(
-                        DeviceState.DEVICE_ERROR, loop.time(), f"USB error: {exc}"
-                    )
-                await asyncio.sleep(self._backoff.next_delay_s())
+            await run_sessions(
+                self._health,
+                self._backoff,
+                lambda: self._session(loop),
+                {
+                    _Unplugged: DeviceState.UNPLUGGED,
+                    _Stalled: DeviceState.STALLED,
+                    _Refused: DeviceState.DEVICE_ERROR,
+                    _UsbFailure: DeviceState.DEVICE_ERROR,
+                },
+            )
         finally:
             self._fail_pending()
             self._executor.shutdown(wait=False)
-            self._health.set_state(DeviceState.STOPPED, loop.time())
 
     async def _session(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._health.set_state(DeviceState.STARTING, loop.time())
+        try:
+            await self._connected_session(loop)
+        except usb.core.USBError as exc:
+            raise _UsbFailure(f"USB error: {exc}") from exc
+
+    async def _connected_session(self, loop: asyncio.AbstractEventLoop) -> None:
         self._device = await self._usb(loop, self._open_sync)
         try:
+            self._counts["drained_bytes"] += await self._usb(loop, self._drain_sync)
+            self._decoder.discard()
+            self._sequence = self._rng.randrange(0x10000)
+            self.link.restart()
             await self._handshake(loop)
             self._connected = True
             self._health.set_state(DeviceState.RUNNING, loop.time())
@@ -315,8 +439,8 @@ class FpgaDriver:
         self.info = info
         if info.protocol_version != link.PROTOCOL_VERSION:
             raise _Refused(
-                f"FPGA speaks protocol version {info.protocol_version}, "
-                f"this driver version {link.PROTOCOL_VERSION}"
+                f"FPGA firmware {info.firmware_major}.{info.firmware_minor} speaks protocol "
+                f"version {info.protocol_version}, this driver version {link.PROTOCOL_VERSION}"
             )
         if info.joint_count != p.joint_count:
             raise _Refused(
@@ -389,6 +513,7 @@ class FpgaDriver:
         frame = build(self._sequence)
         data = link.encode(frame)
         expect_info = isinstance(frame, link.Ping)
+        sent_s = loop.time()
         try:
             result = await wait_for(
                 loop.run_in_executor(
@@ -419,6 +544,7 @@ class FpgaDriver:
             return None
         self._missed_in_row = 0
         if isinstance(reply, link.JointState):
+            self.link.add(sent_s, now, reply.device_time_us)
             self._take_state(reply, now)
         return reply
 
@@ -452,12 +578,10 @@ class FpgaDriver:
         p = self.params
         backend = self._backend
         if backend is None:
-            import libusb_package
-
-            backend = libusb_package.get_libusb1_backend()
-            if backend is None:
-                raise _Refused("no libusb backend available (libusb-package)")
-            self._backend = backend
+            try:
+                backend = self._backend = default_usb_backend()
+            except NoUsbBackend as exc:
+                raise _Refused(str(exc)) from exc
         dev = usb.core.find(idVendor=p.vendor_id, idProduct=p.product_id, backend=backend)
         if dev is None:
             raise _Unplugged(f"no USB device {p.vendor_id:04x}:{p.product_id:04x}")
@@ -465,7 +589,8 @@ class FpgaDriver:
             with contextlib.suppress(NotImplementedError, usb.core.USBError):
                 if dev.is_kernel_driver_active(p.interface):
                     dev.detach_kernel_driver(p.interface)
-            dev.set_configuration()
+            if _active_configuration(dev) != _CONFIGURATION:
+                dev.set_configuration(_CONFIGURATION)
             usb.util.claim_interface(dev, p.interface)
         except usb.core.USBError as exc:
             with contextlib.suppress(Exception):
@@ -474,6 +599,26 @@ class FpgaDriver:
                 raise _Unplugged(f"USB device gone while configuring: {exc}") from exc
             raise
         return dev
+
+    def _drain_sync(self) -> int:
+        """Read the IN endpoint until a read times out; the number of bytes thrown away."""
+        dev = self._device
+        p = self.params
+        drained = 0
+        if dev is None:
+            return drained
+        for _ in range(p.max_drain_reads):
+            try:
+                chunk = dev.read(link.ENDPOINT_IN, _READ_SIZE_BYTES, timeout=p.drain_timeout_ms)
+            except usb.core.USBTimeoutError:
+                break
+            except usb.core.USBError as exc:
+                if exc.errno != errno.EPIPE:
+                    raise
+                self._clear_halt_sync(dev, link.ENDPOINT_IN)
+                continue
+            drained += len(chunk)
+        return drained
 
     def _release_sync(self, dev: Any) -> None:
         if dev is None:

@@ -36,9 +36,7 @@ TARGETS_EXAMPLE_HEX = (
     "aa 55 02 01 07 00 23 00 14 00 10 e8 03 da fd" + " 00" * 28 + " e6 82"
 )  # JointTargets(7, (10°, -5.5°, 0 x 14), 0.02 s)
 STATE_EXAMPLE_HEX = (
-    "aa 55 02 81 07 00 2b 00 04 00 00 00 e8 1c 40 42 0f 00 10 e8 03 da fd"
-    + " 00" * 28
-    + " 43 cd"
+    "aa 55 02 81 07 00 2b 00 04 00 00 00 e8 1c 40 42 0f 00 10 e8 03 da fd" + " 00" * 28 + " 43 cd"
 )  # JointState(7, the same angles, INTERPOLATING, 7.4 V, device time 1 s)
 INFO_EXAMPLE_HEX = "aa 55 01 82 01 00 04 00 02 01 00 10 b2 7e"
 FAULT_EXAMPLE_HEX = "aa 55 02 83 07 00 04 00 01 00 00 00 48 1a"

@@ -90,11 +90,8 @@ def test_imu_pitch_and_roll_match_the_ground_truth(rig: SimRig) -> None:
 
     def usb_command(dev: usb.core.Device, frame: proto.Frame) -> None:
         dev.write(proto.ENDPOINT_OUT, proto.encode(frame))
-        while True:
-            try:
-                dev.read(proto.ENDPOINT_IN, 64)
-            except usb.core.USBTimeoutError:
-                return
+        # The answer is one packet; reading on until a timeout would wait it out (1 s).
+        dev.read(proto.ENDPOINT_IN, 64, timeout=100)
 
     async def main() -> np.ndarray:
         loop = asyncio.get_running_loop()
@@ -146,13 +143,10 @@ def test_joint_command_through_pyusb_moves_the_joints(rig: SimRig) -> None:
     decoder = proto.FrameDecoder()
 
     def exchange(dev: usb.core.Device, frame: proto.Frame) -> list[proto.Frame]:
+        """Write, then read the answer (one packet); reading on until a read timed out
+        would wait out its timeout in simulated time, as libusb does."""
         dev.write(proto.ENDPOINT_OUT, proto.encode(frame), timeout=100)
-        out: list[proto.Frame] = []
-        while True:
-            try:
-                out += decoder.feed(bytes(dev.read(proto.ENDPOINT_IN, 64, timeout=100)))
-            except usb.core.USBTimeoutError:
-                return out
+        return decoder.feed(bytes(dev.read(proto.ENDPOINT_IN, 64, timeout=100)))
 
     targets = [0.0] * 16
     targets[1], targets[3], targets[5] = math.radians(20), math.radians(-15), math.radians(10)

@@ -2,15 +2,20 @@
 
 Measured angles jump to the targets at once (no physics); faults are injected by tests:
 ``corrupt_replies`` (flip a byte of the next N answers), ``silent`` (answer nothing),
-``latch(fault)`` and the backend's unplug/replug.
+``latch(fault)`` and the backend's unplug/replug; ``stale`` (bytes queued ahead of the next
+answer, as a previous run's late reply), ``slow_reads`` (the next N reads that would find
+data find nothing, so the host's read waits its timeout), ``set_delays(delays_us)`` (added
+in turn to the device clock of each JointState: a varying host -> FPGA delay). The device
+clock is the simulated instant of the transfer (µs), ``protocol_version`` what Info reports.
 """
 
 from __future__ import annotations
 
+import itertools
 import threading
 
 from protocol import fpga as link
-from simbackend.devices.usbbackend import SimUsbBackend, UsbIdentity
+from simbackend.devices.usbbackend import SimUsbBackend, UsbIdentity, transfer_time_s
 
 
 class KinematicFpga:
@@ -22,6 +27,11 @@ class KinematicFpga:
         self.received: list[link.Frame] = []
         self.corrupt_replies = 0
         self.silent = False
+        self.stale: list[bytes] = []
+        self.slow_reads = 0
+        self._delays = itertools.cycle([0])
+        self.protocol_version = link.PROTOCOL_VERSION
+        self._now_us = 0
         self._decoder = link.FrameDecoder()
         self._out: list[bytes] = []
         self._lock = threading.Lock()
@@ -29,13 +39,24 @@ class KinematicFpga:
     # -- BulkFunction ----------------------------------------------------------------------
     def receive(self, data: bytes) -> None:
         with self._lock:
+            at = transfer_time_s()
+            self._now_us = 0 if at is None else round(at * 1e6)
             for frame in self._decoder.feed(data):
                 self.received.append(frame)
                 if not self.silent:
+                    self._out.extend(self.stale)
+                    self.stale.clear()
                     self._answer(frame)
+
+    def set_delays(self, delays_us: list[int]) -> None:
+        with self._lock:
+            self._delays = itertools.cycle(delays_us)
 
     def transmit(self) -> bytes | None:
         with self._lock:
+            if self.slow_reads > 0 and self._out:
+                self.slow_reads -= 1
+                return None
             return self._out.pop(0) if self._out else None
 
     def usb_reset(self) -> None:
@@ -62,11 +83,12 @@ class KinematicFpga:
 
     def _state(self, sequence: int, rejected: bool = False) -> link.JointState:
         status = self.status | (link.StatusFlags.COMMAND_REJECTED if rejected else 0)
-        return link.JointState(sequence, self.angles, status, self.faults, 7.4)
+        stamp = (self._now_us + next(self._delays)) % link.DEVICE_TIME_MODULUS_US
+        return link.JointState(sequence, self.angles, status, self.faults, 7.4, stamp)
 
     def _answer(self, frame: link.Frame) -> None:
         if isinstance(frame, link.Ping):
-            self._send(link.Info(1, 2, self.joint_count, link.PROTOCOL_VERSION, frame.sequence))
+            self._send(link.Info(1, 2, self.joint_count, self.protocol_version, frame.sequence))
         elif isinstance(frame, link.JointTargets):
             blocked = self.faults or self.status & link.StatusFlags.ESTOP
             if blocked or len(frame.angles_rad) != self.joint_count:

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import random
 from collections.abc import Callable, Coroutine
 from typing import Any
 
 import pytest
+import usb.core
+import usb.util
 
 from onboard.drivers.fpga import FpgaDriver, FpgaParams
 from onboard.drivers.health import DeviceState
@@ -30,10 +33,16 @@ async def wait_until(pred: Callable[[], bool], timeout_s: float = 5.0) -> None:
 Body = Callable[[FpgaDriver, KinematicFpga, SimUsbBackend], Coroutine[Any, Any, None]]
 
 
-def _run(body: Body, fpga: KinematicFpga | None = None, **params: Any) -> FpgaDriver:
+def _run(
+    body: Body,
+    fpga: KinematicFpga | None = None,
+    rng: random.Random | None = None,
+    backend: SimUsbBackend | None = None,
+    **params: Any,
+) -> FpgaDriver:
     fpga = fpga if fpga is not None else KinematicFpga()
-    backend = make_backend(fpga)
-    driver = FpgaDriver(FpgaParams(backoff_initial_s=0.05, **params), backend=backend)
+    backend = backend if backend is not None else make_backend(fpga)
+    driver = FpgaDriver(FpgaParams(backoff_initial_s=0.05, **params), backend=backend, rng=rng)
 
     async def main() -> None:
         task = asyncio.create_task(driver.run())
@@ -244,3 +253,137 @@ def test_bad_arguments_raise_clear_errors() -> None:
         assert info is not None and info.firmware_major == 1
 
     _run(body)
+
+
+def _first_sequence(seed: int) -> int:
+    return (random.Random(seed).randrange(0x10000) + 1) & 0xFFFF
+
+
+def test_a_previous_runs_reply_left_in_the_endpoint_is_drained() -> None:
+    """A stale Info with exactly the sequence the new run starts with (and the wrong joint
+    count) sits in the IN endpoint: the drain throws it away, so it answers nothing."""
+    fpga = KinematicFpga()
+    backend = make_backend(fpga)
+    previous = usb.core.find(idVendor=0x1209, idProduct=0x0001, backend=backend)
+    previous.set_configuration()  # a previous run configured the device, then died
+    usb.util.dispose_resources(previous)
+    seq = _first_sequence(7)
+    stale = link.encode(link.Info(9, 9, 12, link.PROTOCOL_VERSION, seq))
+    fpga._out.append(stale)  # its answer, never read, in the device's IN FIFO
+
+    async def body(driver: FpgaDriver, fpga: KinematicFpga, backend: SimUsbBackend) -> None:
+        await wait_until(lambda: driver.connected)
+        assert driver.info is not None and driver.info.joint_count == 16
+        assert fpga.received[0] == link.Ping(seq)
+        assert driver.health().counters["drained_bytes"] == len(stale)
+
+    _run(body, fpga, rng=random.Random(7), backend=backend)
+
+
+def test_a_late_reply_of_another_sequence_never_answers() -> None:
+    """After the drain a previous run's JointState turns up ahead of the answer: its sequence
+    is not the request's, so it is counted as stale and the real answer is taken."""
+
+    async def body(driver: FpgaDriver, fpga: KinematicFpga, backend: SimUsbBackend) -> None:
+        await wait_until(lambda: driver.connected)
+        old = link.JointState(
+            (_first_sequence(3) + 100) & 0xFFFF,
+            (0.5,) * 16,
+            link.StatusFlags(0),
+            link.FaultFlags(0),
+            7.4,
+        )
+        fpga.stale.append(link.encode(old))
+        reading = await driver.send_targets(TARGETS, 0.02)
+        assert reading is not None
+        assert reading.angles_rad == pytest.approx(TARGETS, abs=2e-4)
+        assert driver.health().counters["stale_replies"] == 1
+
+    _run(body, rng=random.Random(3))
+
+
+def test_the_sequence_starts_at_a_random_value_each_connect() -> None:
+    starts: list[int] = []
+
+    async def body(driver: FpgaDriver, fpga: KinematicFpga, backend: SimUsbBackend) -> None:
+        await wait_until(lambda: driver.connected)
+        backend.unplug()
+        await wait_until(lambda: not driver.connected)
+        backend.replug()
+        await wait_until(lambda: driver.connected)
+        starts.extend(f.sequence for f in fpga.host_frames(link.Ping))
+
+    _run(body, rng=random.Random(11))
+    rng = random.Random(11)
+    assert starts[:2] == [(rng.randrange(0x10000) + 1) & 0xFFFF for _ in range(2)]
+    assert starts[0] != starts[1]
+
+
+def test_the_configuration_is_set_only_when_not_active() -> None:
+    fpga = KinematicFpga()
+    backend = make_backend(fpga)
+
+    async def main() -> list[int]:
+        counts = []
+        for _ in range(2):  # the second run finds configuration 1 active and keeps it
+            driver = FpgaDriver(FpgaParams(backoff_initial_s=0.05), backend=backend)
+            task = asyncio.create_task(driver.run())
+            await wait_until(lambda d=driver: d.connected)  # type: ignore[misc]
+            counts.append(backend.configurations_set)
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+        return counts
+
+    assert simloop.run(main()) == [1, 1]
+
+
+def test_a_device_of_another_protocol_version_is_refused_by_its_info() -> None:
+    """The frozen Ping/Info exchange tells a v2 host that the FPGA speaks version 1."""
+    fpga = KinematicFpga()
+    fpga.protocol_version = 1
+
+    async def body(driver: FpgaDriver, fpga: KinematicFpga, _: SimUsbBackend) -> None:
+        await wait_until(lambda: driver.health().state is DeviceState.DEVICE_ERROR)
+        assert "speaks protocol version 1, this driver version 2" in (
+            driver.health().last_error or ""
+        )
+        assert not fpga.host_frames(link.SetGains)
+
+    _run(body, fpga)
+
+
+def test_link_round_trip_and_jitter_from_the_device_clock() -> None:
+    async def body(driver: FpgaDriver, fpga: KinematicFpga, _: SimUsbBackend) -> None:
+        loop = asyncio.get_running_loop()
+        await wait_until(lambda: driver.connected)
+        assert driver.link.jitter_s == 0.0  # answered at once, stamped at the transfer
+        assert driver.link.rtt_s == 0.0
+        fpga.set_delays([0, 1000])  # the host -> FPGA delay alternates 0 and 1 ms
+        fpga.slow_reads = 1  # and one answer needs a second read
+        t0 = loop.time()
+        for k in range(1, 121):  # J converges with gain 1/16: 1 - (15/16)^119 = 0.9995
+            await asyncio.sleep(t0 + 0.02 * k - loop.time())
+            assert await driver.send_targets(TARGETS, 0.02) is not None
+        timing = driver.link
+        assert timing.rtt_max_s == pytest.approx(0.010, abs=1e-9)  # one read timeout
+        assert timing.jitter_s == pytest.approx(0.001, rel=0.002)
+        c = driver.health().counters
+        assert c["link_rtt_max_us"] == 10000
+        assert c["link_jitter_us"] in (999, 1000)
+
+    _run(body)
+
+
+def test_the_system_libusb_is_the_fallback(monkeypatch: pytest.MonkeyPatch) -> None:
+    import libusb_package
+    import usb.backend.libusb1
+
+    from onboard.drivers import fpga as driver_module
+
+    system = object()
+    monkeypatch.setattr(libusb_package, "get_libusb1_backend", lambda: None)
+    monkeypatch.setattr(usb.backend.libusb1, "get_backend", lambda: system)
+    assert driver_module.default_usb_backend() is system
+    monkeypatch.setattr(usb.backend.libusb1, "get_backend", lambda: None)
+    with pytest.raises(driver_module.NoUsbBackend, match=r"libusb-1\.0-0"):
+        driver_module.default_usb_backend()

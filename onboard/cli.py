@@ -6,6 +6,8 @@
     snake-onboard check-config FILE          every problem with its key path; exit 1 if any
     snake-onboard default-config             the complete configuration with its defaults (TOML)
     snake-onboard slam-replay LOG ...        the SLAM over a recorded log (see --help)
+    snake-onboard probe [--config FILE]      open each device and say what it is; exit 1
+                                             with one line per device that does not answer
 
 Errors are one line on stderr and a non-zero exit status, never a traceback.
 """
@@ -140,6 +142,39 @@ def _cmd_slam_replay(argv: Sequence[str]) -> int:
     return replay_main(list(argv))
 
 
+def _cmd_probe(args: argparse.Namespace) -> int:
+    from onboard.probe import format_report, probe_devices
+    from onboard.service import new_event_loop
+
+    path = args.config
+    if path is None and DEFAULT_CONFIG_PATH.exists():
+        path = DEFAULT_CONFIG_PATH
+    try:
+        config = load_config(path)
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return 1
+    if not args.timeout > 0.0:
+        print(
+            f"snake-onboard probe: --timeout must be positive, got {args.timeout}", file=sys.stderr
+        )
+        return 2
+    try:
+        with asyncio.Runner(
+            loop_factory=lambda: new_event_loop(config.service.event_loop_selector)
+        ) as runner:
+            reports = runner.run(probe_devices(config.devices, args.timeout))
+    except KeyboardInterrupt:
+        return 130
+    for report in reports:
+        text = format_report(report)
+        if report.ok:
+            sys.stdout.write(text)
+        else:
+            sys.stderr.write(f"snake-onboard probe: {text}")
+    return 0 if all(r.ok for r in reports) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="snake-onboard", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -153,6 +188,12 @@ def build_parser() -> argparse.ArgumentParser:
     default = sub.add_parser("default-config", help="print the defaults as TOML")
     default.set_defaults(func=_cmd_default_config)
     sub.add_parser("slam-replay", help="run the SLAM over a recorded LiDAR log", add_help=False)
+    probe = sub.add_parser("probe", help="open each device and say what it is")
+    probe.add_argument("--config", type=Path, default=None, help=f"default {DEFAULT_CONFIG_PATH}")
+    probe.add_argument(
+        "--timeout", type=float, default=10.0, help="seconds each device has to answer"
+    )
+    probe.set_defaults(func=_cmd_probe)
     return parser
 
 

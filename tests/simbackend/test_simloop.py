@@ -114,6 +114,38 @@ def test_executor_job_freezes_simulated_time(executor_kind: str, inline_jobs: bo
     assert n_end == 12
 
 
+@pytest.mark.parametrize("inline_jobs", [True, False])
+def test_a_job_can_wait_in_simulated_time(inline_jobs: bool) -> None:
+    """job_clock().wait(s): the job's result arrives s later while timers run on; a job
+    that waits not is delivered at once; outside a job there is no clock."""
+
+    def waiting(seconds: float) -> tuple[float, float]:
+        clock = simloop.job_clock()
+        assert clock is not None
+        start = clock.now_s()
+        clock.wait(seconds)
+        return start, clock.now_s()
+
+    async def main() -> list[tuple[str, float]]:
+        loop = asyncio.get_running_loop()
+        seen: list[tuple[str, float]] = []
+        loop.call_at(0.05, lambda: seen.append(("timer", loop.time())))
+        await asyncio.sleep(0.01)
+        start, end = await loop.run_in_executor(None, waiting, 0.1)
+        seen.append((f"job {start:.2f}-{end:.2f}", loop.time()))
+        await loop.run_in_executor(None, waiting, 0.0)
+        seen.append(("no wait", loop.time()))
+        return seen
+
+    assert simloop.job_clock() is None
+    seen = simloop.run(main(), inline_jobs=inline_jobs)
+    assert seen == [
+        ("timer", pytest.approx(0.05)),
+        ("job 0.01-0.11", pytest.approx(0.11)),
+        ("no wait", pytest.approx(0.11)),
+    ]
+
+
 def test_inline_jobs_run_like_threads_that_finish_at_once() -> None:
     """Inline jobs: in the loop's thread, in a fresh context, with no running loop; errors and
     results reach their awaiters in submission order at the next quiescent point."""

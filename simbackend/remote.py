@@ -66,6 +66,7 @@ __all__ = [
     "UsbBackendServer",
 ]
 
+_READ_POLL_S = 0.001  # how often a served read that found nothing looks again (wall s)
 _NO_DEVICE = ("No such device (it may have been disconnected)", -4, errno.ENODEV)
 # Exceptions other than USBError that a backend may raise and the client raises again as such
 # (pyusb itself raises IndexError for descriptor indices out of range).
@@ -214,12 +215,29 @@ class UsbBackendServer(threading.Thread):
             buf = array.array(
                 typecode, bytes(data * array.array(typecode).itemsize) if reading else data
             )
-            count = getattr(backend, method)(*args[:-1], buf, args[-1])
+            count = self._transfer(method, args, buf, reading)
             return count, buf.tobytes()[:count] if reading else b""
         result = getattr(backend, method)(*args)
         if method == "open_device":
             return self._token(result)
         return result
+
+    def _transfer(self, method: str, args: tuple[Any, ...], buf: Any, reading: bool) -> int:
+        """One transfer. A read that finds nothing is retried until its timeout has passed
+        on the wall clock (the rig here is paced to it), as libusb blocks until data comes
+        or the timeout ends; the simulated backend itself answers at once outside a
+        simulated loop's job."""
+        call = getattr(self.backend, method)
+        timeout_ms = args[-1]
+        deadline = time.monotonic() + timeout_ms / 1000.0
+        while True:
+            try:
+                count: int = call(*args[:-1], buf, timeout_ms)
+                return count
+            except usb.core.USBTimeoutError:
+                if not reading or time.monotonic() >= deadline or self._closed.is_set():
+                    raise
+                time.sleep(_READ_POLL_S)
 
     def close(self) -> None:
         """Stop serving: end the session in progress and stop accepting; idempotent."""
@@ -293,7 +311,11 @@ class RemoteUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
                 self._conn.close()
             self._conn = None
 
-    def _request(self, method: str, args: tuple[Any, ...], buffer: Any = None) -> Any:
+    def _request(
+        self, method: str, args: tuple[Any, ...], buffer: Any = None, wait_s: float = 0.0
+    ) -> Any:
+        """One call; the answer is awaited ``call_timeout_s`` plus ``wait_s`` (a read's own
+        timeout, which the server waits out)."""
         wire_args = tuple(("ref", a.token) if isinstance(a, _Ref) else a for a in args)
         with self._lock:
             try:
@@ -304,8 +326,8 @@ class RemoteUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
                     self._conn = mpc.Client(self.address, family="AF_UNIX")
                     self._conn.send_bytes(self._authkey)
                 self._conn.send((method, wire_args, buffer))
-                if not self._conn.poll(self._timeout_s):
-                    raise TimeoutError(f"no answer to {method} in {self._timeout_s:g} s")
+                if not self._conn.poll(self._timeout_s + wait_s):
+                    raise TimeoutError(f"no answer to {method} in {self._timeout_s + wait_s:g} s")
                 reply = self._conn.recv()
             except (OSError, EOFError, TimeoutError) as exc:
                 self._drop()
@@ -400,7 +422,8 @@ class RemoteUsbBackend(usb.backend.IBackend):  # type: ignore[misc]
     ) -> int:
         """Out: the buffer's bytes go over. In: only its size, and the bytes read come back."""
         payload = (buff.typecode, len(buff) if reading else buff.tobytes())
-        count, data = self._request(method, (*args, timeout), buffer=payload)
+        wait_s = max(timeout, 0) / 1000.0 if reading else 0.0
+        count, data = self._request(method, (*args, timeout), buffer=payload, wait_s=wait_s)
         if reading:
             memoryview(buff).cast("B")[: len(data)] = data
         return int(count)

@@ -87,6 +87,32 @@ def test_pyusb_runs_unchanged_over_the_socket(
     assert server.requests > 0
 
 
+def test_a_served_read_waits_for_data_until_its_timeout(
+    served: tuple[SimUsbBackend, UsbBackendServer, RemoteUsbBackend],
+) -> None:
+    """As libusb: a read that finds nothing blocks until data comes or its timeout passes
+    (here on the wall clock, to which the rig in its own process is paced)."""
+    local, _, remote = served
+    dev = _open(remote)
+    start = time.monotonic()
+    with pytest.raises(usb.core.USBTimeoutError):
+        dev.read(0x81, 64, timeout=150)
+    assert time.monotonic() - start >= 0.15
+    # Data that arrives while the read waits is returned by it.
+    later = threading.Timer(0.05, lambda: local.bulk_write(*_claimed(local), b"abc", 100))
+    later.start()
+    try:
+        assert bytes(dev.read(0x81, 64, timeout=3000)) == b"cba"
+    finally:
+        later.join()
+
+
+def _claimed(local: SimUsbBackend) -> tuple[object, int, int]:
+    """The handle that claimed interface 0 (the remote client's), OUT endpoint, interface."""
+    handle = local._claims[0]  # the device's own bookkeeping: who holds interface 0
+    return handle, 0x01, 0
+
+
 def test_device_errors_cross_as_the_same_usb_errors(
     served: tuple[SimUsbBackend, UsbBackendServer, RemoteUsbBackend],
 ) -> None:

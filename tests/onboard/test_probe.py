@@ -36,14 +36,14 @@ def _devices(rig: SimRig | RigProcess, **changes: object) -> DevicesConfig:
 
 
 def _probe(rig: SimRig, devices: DevicesConfig) -> list[DeviceReport]:
-    return rig.run(probe_devices(devices, TIMEOUT_S, usb_backend=rig.usb_backend))
+    reports = rig.run(probe_devices(devices, TIMEOUT_S, usb_backend=rig.usb_backend))
+    print("".join(format_report(r) for r in reports))  # what the lab sees (pytest -s)
+    return reports
 
 
 def test_probe_reports_every_emulated_device(rig: SimRig) -> None:
     lidar, imu, fpga = _probe(rig, _devices(rig))
     assert all(r.ok for r in (lidar, imu, fpga)), (lidar, imu, fpga)
-    text = "".join(format_report(r) for r in (lidar, imu, fpga))
-    print(text)  # what the lab sees (pytest -s)
     assert lidar.lines[0].startswith("RPLIDAR A3 (model 0x31), firmware 1.29, hardware 6")
     assert lidar.lines[1] == "health GOOD (code 0x0000)"
     beams = int(lidar.lines[2].split(": ")[1].split()[0])

@@ -229,7 +229,7 @@ def _fpga_lines(driver: FpgaDriver) -> tuple[str, ...]:
     info, reading = driver.info, driver.latest
     assert info is not None and reading is not None  # ready() waited for both
     battery = "unknown" if math.isnan(reading.battery_v) else f"{reading.battery_v:.2f} V"
-    timing = driver.link
+    timing = driver.link_timing
     rtt = "n/a" if math.isnan(timing.rtt_s) else f"{timing.rtt_s * 1e3:.2f} ms"
     return (
         f"firmware {info.firmware_major}.{info.firmware_minor}, protocol version "

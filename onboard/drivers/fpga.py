@@ -17,7 +17,7 @@ Public API::
         .info: protocol.fpga.Info | None       what the FPGA reported at connect
         .health() -> DeviceHealth              counters: exchanges, lost_frames, crc_errors,
                                                link_rtt_us, link_jitter_us, ...
-        .link: LinkTiming                      round-trip time and jitter of the link
+        .link_timing: LinkTiming               round-trip time and jitter of the link
     default_usb_backend()                      libusb-package's libusb, else the system's
 
 Threading: every USB call runs on ONE dedicated thread through
@@ -45,7 +45,7 @@ absence caused it) and finally JointTargets with the measured angles: the first 
 after every (re)connect holds the current posture, so no joint jumps. Other latched faults
 are left for the operator.
 
-Link timing (``link``, and the counters ``link_rtt_us``, ``link_rtt_max_us``,
+Link timing (``link_timing``, and the counters ``link_rtt_us``, ``link_rtt_max_us``,
 ``link_jitter_us``): the round-trip time of each answered exchange on the loop clock (write
 to answer, smoothed with gain 1/16 as RFC 3550 smooths jitter, and its maximum), and the
 interarrival jitter of the host -> FPGA path from the FPGA's clock in JointState (RFC 3550
@@ -270,7 +270,7 @@ class FpgaDriver:
         self.params = params if params is not None else FpgaParams()
         self._backend = backend
         self._rng = rng if rng is not None else random.SystemRandom()
-        self.link = LinkTiming()
+        self.link_timing = LinkTiming()
         self._decoder = link.FrameDecoder()
         self._health = HealthTracker("fpga")
         self._backoff = Backoff(self.params.backoff_initial_s, self.params.backoff_max_s)
@@ -307,9 +307,9 @@ class FpgaDriver:
             unknown_versions=d.unknown_versions,
             unknown_types=d.unknown_types,
             bad_payloads=d.bad_payloads,
-            link_rtt_us=_us(self.link.rtt_s),
-            link_rtt_max_us=_us(self.link.rtt_max_s),
-            link_jitter_us=_us(self.link.jitter_s),
+            link_rtt_us=_us(self.link_timing.rtt_s),
+            link_rtt_max_us=_us(self.link_timing.rtt_max_s),
+            link_jitter_us=_us(self.link_timing.jitter_s),
         )
         return self._health.snapshot(counters)
 
@@ -412,7 +412,7 @@ class FpgaDriver:
             self._counts["drained_bytes"] += await self._usb(loop, self._drain_sync)
             self._decoder.discard()
             self._sequence = self._rng.randrange(0x10000)
-            self.link.restart()
+            self.link_timing.restart()
             await self._handshake(loop)
             self._connected = True
             self._health.set_state(DeviceState.RUNNING, loop.time())
@@ -544,7 +544,7 @@ class FpgaDriver:
             return None
         self._missed_in_row = 0
         if isinstance(reply, link.JointState):
-            self.link.add(sent_s, now, reply.device_time_us)
+            self.link_timing.add(sent_s, now, reply.device_time_us)
             self._take_state(reply, now)
         return reply
 

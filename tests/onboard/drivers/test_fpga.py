@@ -356,15 +356,15 @@ def test_link_round_trip_and_jitter_from_the_device_clock() -> None:
     async def body(driver: FpgaDriver, fpga: KinematicFpga, _: SimUsbBackend) -> None:
         loop = asyncio.get_running_loop()
         await wait_until(lambda: driver.connected)
-        assert driver.link.jitter_s == 0.0  # answered at once, stamped at the transfer
-        assert driver.link.rtt_s == 0.0
+        assert driver.link_timing.jitter_s == 0.0  # answered at once, stamped at the transfer
+        assert driver.link_timing.rtt_s == 0.0
         fpga.set_delays([0, 1000])  # the host -> FPGA delay alternates 0 and 1 ms
         fpga.slow_reads = 1  # and one answer needs a second read
         t0 = loop.time()
         for k in range(1, 121):  # J converges with gain 1/16: 1 - (15/16)^119 = 0.9995
             await asyncio.sleep(t0 + 0.02 * k - loop.time())
             assert await driver.send_targets(TARGETS, 0.02) is not None
-        timing = driver.link
+        timing = driver.link_timing
         assert timing.rtt_max_s == pytest.approx(0.010, abs=1e-9)  # one read timeout
         assert timing.jitter_s == pytest.approx(0.001, rel=0.002)
         c = driver.health().counters

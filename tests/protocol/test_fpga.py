@@ -367,3 +367,39 @@ def test_an_unrepresentable_angle_is_named_by_its_joint(
 ) -> None:
     with pytest.raises(ValueError, match=f"joint {joint} angle"):
         encode(JointTargets(1, angles, 0.0))
+
+
+def _v1_frame(frame_type: int, sequence: int, payload: bytes) -> bytes:
+    """A version-1 frame of a type other than Ping/Info (as a version-1 peer sends it)."""
+    body = struct.pack("<2sBBHH", fpga.SYNC, 1, frame_type, sequence, len(payload)) + payload
+    return body + struct.pack("<H", crc16_ccitt_false(body[2:]))
+
+
+_v1_frames_st = st.one_of(
+    st.builds(  # a v1 JointState: 7 + 2J bytes, no device time
+        lambda seq, j: _v1_frame(0x81, seq, struct.pack("<HHHB", 0, 0, 7400, j) + bytes(2 * j)),
+        _u16,
+        st.integers(0, 20),
+    ),
+    st.builds(lambda seq: _v1_frame(0x02, seq, b""), _u16),  # a v1 EStop
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(st.one_of(frames_st.map(lambda f: (f, encode(f))), _v1_frames_st), max_size=10),
+    st.data(),
+)
+def test_mixed_versions_at_every_split(
+    items: list[tuple[Frame, bytes] | bytes], data: st.DataObject
+) -> None:
+    """A stream of version-2 frames, the frozen Ping/Info and a version-1 peer's other frames,
+    cut anywhere: exactly the frames of this version come out, the others are counted."""
+    stream = b"".join(i[1] if isinstance(i, tuple) else i for i in items)
+    expected = [i[0] for i in items if isinstance(i, tuple)]
+    cut = data.draw(st.integers(0, len(stream)))
+    decoder = FrameDecoder()
+    out = decoder.feed(stream[:cut]) + decoder.feed(stream[cut:])
+    assert _all_same(out, expected)
+    assert decoder.unknown_versions == sum(not isinstance(i, tuple) for i in items)
+    assert decoder.dropped_bytes == decoder.crc_errors == 0

@@ -37,8 +37,10 @@ that contains it returns that much later in simulated time while the simulation 
 device's IN data only appears at physics steps, which cannot run inside a job, so the wait
 cannot end early). A read with timeout 0 (libusb: no limit) and nothing to send would wait
 forever and raises ``ValueError``. Outside a simulated-loop job (a test calling pyusb
-directly) a timed-out read returns at once. :func:`transfer_time_s` gives a function the
-simulated instant of the transfer it is serving.
+directly) a timed-out read returns at once; with the rig in a process of its own,
+``simbackend.remote``'s server waits the read out on the wall clock, to which that rig is
+paced. :func:`transfer_time_s` gives a function the simulated instant of the transfer it is
+serving.
 
 The backend records what the host did: ``configurations_set`` (``set_configuration`` calls)
 and ``reads_timed_out``.

@@ -110,11 +110,12 @@ def _rig(
 
         def exchange(dev: usb.core.Device, frame: proto.Frame) -> int:
             """Send ``frame`` and read until its answer is decoded, as onboard's FpgaDriver
-            does (512-byte reads; it gives up after 4 empty ones); 1 if answered."""
-            dev.write(proto.ENDPOINT_OUT, proto.encode(frame), timeout=100)
-            for _ in range(4):
+            does (512-byte reads of 10 ms; it gives up after 2 empty ones, each waiting out
+            its timeout in simulated time); 1 if answered."""
+            dev.write(proto.ENDPOINT_OUT, proto.encode(frame), timeout=20)
+            for _ in range(2):
                 try:
-                    chunk = dev.read(proto.ENDPOINT_IN, 512, timeout=100)
+                    chunk = dev.read(proto.ENDPOINT_IN, 512, timeout=10)
                 except usb.core.USBTimeoutError:
                     continue
                 if any(f.sequence == frame.sequence for f in decoder.feed(bytes(chunk))):

@@ -404,6 +404,8 @@ class FpgaDriver:
         try:
             await self._connected_session(loop)
         except usb.core.USBError as exc:
+            if _is_enodev(exc):  # gone while draining or releasing
+                raise _Unplugged(f"USB device gone: {exc}") from exc
             raise _UsbFailure(f"USB error: {exc}") from exc
 
     async def _connected_session(self, loop: asyncio.AbstractEventLoop) -> None:

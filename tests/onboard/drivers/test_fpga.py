@@ -387,3 +387,24 @@ def test_the_system_libusb_is_the_fallback(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(usb.backend.libusb1, "get_backend", lambda: None)
     with pytest.raises(driver_module.NoUsbBackend, match=r"libusb-1\.0-0"):
         driver_module.default_usb_backend()
+
+
+def test_a_device_gone_during_the_drain_is_unplugged() -> None:
+    class GoneOnRead(KinematicFpga):
+        backend: SimUsbBackend | None = None
+
+        def transmit(self) -> bytes | None:
+            if self.backend is not None and not self.received:  # the drain, before any Ping
+                self.backend.unplug()  # this read still gets a packet, the next one ENODEV
+                return b"left over"
+            return super().transmit()
+
+    fpga = GoneOnRead()
+    backend = make_backend(fpga)
+    fpga.backend = backend
+
+    async def body(driver: FpgaDriver, fpga: KinematicFpga, backend: SimUsbBackend) -> None:
+        await wait_until(lambda: driver.health().state is DeviceState.UNPLUGGED)
+        assert "USB device gone" in (driver.health().last_error or "")
+
+    _run(body, fpga, backend=backend)

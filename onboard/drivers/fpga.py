@@ -37,8 +37,9 @@ another driver holds the interface); claim interface 0; drain the IN endpoint (r
 ``drain_timeout_ms`` until one times out: whatever a previous run left there) and start the
 sequence at a random value, so a stale answer the drain missed matches a new request only
 by a 1 in 65 536 chance (a JointState or Info with another sequence is counted in
-``stale_replies`` and never taken as an answer); Ping -> Info, the frozen exchange every protocol version answers (refuse a
-protocol version or joint count other than expected: DEVICE_ERROR, retried with backoff);
+``stale_replies`` and never taken as an answer); Ping -> Info, the frozen exchange every
+protocol version answers (refuse a protocol version or joint count other than expected:
+DEVICE_ERROR, retried with backoff);
 SetGains -> JointState (the measured angles); then EStop if an e-stop was requested while
 the device was away, else ClearFault when the only latched fault is WATCHDOG (our own
 absence caused it) and finally JointTargets with the measured angles: the first command

@@ -26,6 +26,12 @@ START = Pose2D(4.6, LANE / 2.0, 0.0)
 GOAL = (1.0, LANE + 0.12 + LANE / 2.0)
 
 
+def _params(**changes: object) -> PlannerParams:
+    """The planner's parameters with a wall-clock budget no loaded machine reaches: the budget
+    is a safety net that cuts a search short, and these tests assert what the search finds."""
+    return PlannerParams.model_validate({"time_budget_s": 60.0, **changes})
+
+
 def _search(
     checker: GridChecker,
     start: tuple[float, float],
@@ -52,7 +58,7 @@ def _search(
 
 
 def _plan(expansions: int = 20000):
-    params = PlannerParams(curvature_search_expansions=expansions)
+    params = _params(curvature_search_expansions=expansions)
     return params, Planner(params).plan(folded_lanes(LANE), START, GOAL)
 
 
@@ -91,7 +97,7 @@ def test_the_curvature_search_prefers_wider_arcs_where_they_fit(lane: float) -> 
     # The first curve found turns at 0.42 m; looking on a little finds one at 0.56 m (the
     # lanes allow up to ~0.7 m: 2 * lane + 0.12 - 2 * 0.2 across). With no outer room kept:
     # with it, 0.42 m is as wide as fits in 0.8 m lanes.
-    r = Planner(PlannerParams(turn_swing_m=0.0)).plan(
+    r = Planner(_params(turn_swing_m=0.0)).plan(
         folded_lanes(lane), Pose2D(4.6, lane / 2.0, 0.0), (1.0, lane + 0.12 + lane / 2.0)
     )
     assert r.ok and r.stats.min_radius_m >= 0.56 - 1e-6, r.describe()
@@ -109,7 +115,7 @@ def test_no_curve_where_no_turn_of_the_floor_radius_fits() -> None:
     # lanes 0.45 m wide: the head's centre keeps 0.2 m from the walls, so a U-turn from one
     # lane to the other spans at most 0.45 - 0.2 + 0.12 + 0.45 - 0.2 = 0.62 m, a radius of
     # 0.31 m, under the 0.35 m floor
-    params = PlannerParams()
+    params = _params()
     view = folded_lanes(0.45)
     r = Planner(params).plan(view, Pose2D(4.0, 0.225, 0.0), (1.0, 0.45 + 0.12 + 0.225))
     assert r.status is PlanStatus.CANNOT_SMOOTH, r.describe()
@@ -192,7 +198,7 @@ def test_a_turn_round_that_keeps_no_outer_room_is_searched_for_one_that_does(yaw
     # 2 contacts); the search finds a turn round that keeps the outer room.
     view = fin_beside_wall()
     start, goal = Pose2D(0.85, 1.8, math.radians(yaw_deg)), (2.2, 0.7)
-    tiers = PlannerParams(curvature_search_expansions=0)
+    tiers = _params(curvature_search_expansions=0)
     before = Planner(tiers).plan(view, start, goal)
     assert before.ok and before.stats.turn_swing_m == 0.0
     hits = _outer_room_hit_at(view, tiers, before.path)
@@ -201,7 +207,7 @@ def test_a_turn_round_that_keeps_no_outer_room_is_searched_for_one_that_does(yaw
     # first turn without it)
     assert before.stats.outer_room_lost_m == pytest.approx(hits[0], abs=0.15)
     assert before.stats.outer_room_lost_m < 1.65
-    params = PlannerParams()
+    params = _params()
     r = Planner(params).plan(view, start, goal)
     assert r.ok and r.path is not None, r.describe()
     assert r.stats.turn_swing_m == params.turn_swing_m and r.stats.heading_aligned
@@ -217,8 +223,8 @@ def test_a_search_for_the_outer_room_that_finds_none_keeps_the_tiers_curve_and_c
     # keeps it; the answer is the tiers' curve, its statistics counting the search too.
     view = fin_beside_wall()
     start, goal = Pose2D(0.6, 1.4, math.pi), (2.2, 0.7)
-    before = Planner(PlannerParams(curvature_search_expansions=0)).plan(view, start, goal)
-    r = Planner(PlannerParams()).plan(view, start, goal)
+    before = Planner(_params(curvature_search_expansions=0)).plan(view, start, goal)
+    r = Planner(_params()).plan(view, start, goal)
     assert before.ok and r.ok and before.path is not None and r.path is not None
     assert r.stats.turn_swing_m == 0.0 and r.stats.heading_aligned
     np.testing.assert_array_equal(r.path.curve, before.path.curve)

@@ -10,6 +10,12 @@ from tests.onboard.planning.exact import polyline_hits
 from tests.onboard.planning.maps import boxes, enclosed_goal, two_walls
 
 
+def _params(**changes: object) -> PlannerParams:
+    """The planner's parameters with a wall-clock budget no loaded machine reaches: the budget
+    is a safety net that cuts a search short, and these tests assert what the search finds."""
+    return PlannerParams.model_validate({"time_budget_s": 60.0, **changes})
+
+
 def _cells(view: OccupancyView, pts: np.ndarray) -> list[tuple[float, float]]:
     c = (pts - np.array([view.origin_x_m, view.origin_y_m])) / view.resolution_m
     return [(float(u), float(v)) for u, v in c]
@@ -52,7 +58,7 @@ def _inflated_with_carves(
 @pytest.mark.parametrize("algorithm", ["lattice", "rrt_connect", "rrt"])
 @pytest.mark.parametrize("yaw", [0.0, math.pi / 2, -2.5])
 def test_paths_are_free_smooth_and_keep_clearance(algorithm, yaw):
-    params = PlannerParams(algorithm=algorithm)
+    params = _params(algorithm=algorithm)
     view = two_walls()
     start, goal = Pose2D(-1.0, 2.0, yaw), (12.0, 10.0)
     r = Planner(params).plan(view, start, goal)
@@ -77,9 +83,9 @@ def test_paths_are_free_smooth_and_keep_clearance(algorithm, yaw):
 
 def test_the_same_seed_gives_the_same_path_and_seeds_differ():
     view = boxes(3)
-    planner = Planner(PlannerParams())
+    planner = Planner(_params())
     a = planner.plan(view, Pose2D(0.2, 0.2, 0.0), (7.8, 7.8), seed=5)
-    b = Planner(PlannerParams()).plan(view, Pose2D(0.2, 0.2, 0.0), (7.8, 7.8), seed=5)
+    b = Planner(_params()).plan(view, Pose2D(0.2, 0.2, 0.0), (7.8, 7.8), seed=5)
     assert a.ok and b.ok and a.path is not None and b.path is not None
     np.testing.assert_array_equal(a.path.curve, b.path.curve)
     assert a.stats.iterations == b.stats.iterations
@@ -88,7 +94,7 @@ def test_the_same_seed_gives_the_same_path_and_seeds_differ():
 @pytest.mark.parametrize("seed", range(6))
 def test_random_boxes_paths_are_collision_free(seed):
     view = boxes(seed)
-    params = PlannerParams()
+    params = _params()
     r = Planner(params).plan(view, Pose2D(0.3, 0.3, 0.7), (7.7, 7.7), seed=seed)
     assert r.ok, r.describe()
     assert r.path is not None
@@ -100,7 +106,7 @@ def test_random_boxes_paths_are_collision_free(seed):
 
 
 def test_failure_cases_are_typed():
-    planner = Planner(PlannerParams())
+    planner = Planner(_params())
     view = two_walls()
     on_wall = (-2.0 + 101 * 0.05, 3.0)
     cases = {
@@ -117,14 +123,14 @@ def test_failure_cases_are_typed():
 
 
 def test_no_route_when_the_goal_is_walled_in():
-    params = PlannerParams(max_iterations=300)
+    params = _params(max_iterations=300)
     r = Planner(params).plan(enclosed_goal(), Pose2D(0.5, 0.5, 0.0), (3.75, 3.75))
     assert r.status is PlanStatus.NO_ROUTE
     assert r.stats.iterations >= 300 and not r.stats.timed_out
 
 
 def test_time_budget_is_a_safety_net():
-    params = PlannerParams(max_iterations=10_000_000, time_budget_s=0.05)
+    params = _params(max_iterations=10_000_000, time_budget_s=0.05)
     r = Planner(params).plan(enclosed_goal(), Pose2D(0.5, 0.5, 0.0), (3.75, 3.75))
     assert r.status is PlanStatus.NO_ROUTE and r.stats.timed_out
 
@@ -135,7 +141,7 @@ def test_cannot_smooth_when_no_arc_fits():
     cells[10:20, 10:110] = 0
     cells[10:110, 100:110] = 0
     view = OccupancyView(cells, 0.05)
-    params = PlannerParams(
+    params = _params(
         body_half_width_m=0.02,
         margin_m=0.0,
         min_turning_radius_m=3.0,
@@ -155,14 +161,14 @@ def test_unknown_space_is_free_or_not_by_configuration():
     cells[:, 70:90] = CELL_UNKNOWN
     view = OccupancyView(cells, 0.05)
     start, goal = Pose2D(1.0, 2.0, 0.0), (7.0, 2.0)
-    assert Planner(PlannerParams()).plan(view, start, goal).ok
-    r = Planner(PlannerParams(unknown_is_free=False, max_iterations=200)).plan(view, start, goal)
+    assert Planner(_params()).plan(view, start, goal).ok
+    r = Planner(_params(unknown_is_free=False, max_iterations=200)).plan(view, start, goal)
     assert r.status is PlanStatus.NO_ROUTE
 
 
 def test_check_path_blocked_deviated_new_goal():
     view = two_walls()
-    planner = Planner(PlannerParams())
+    planner = Planner(_params())
     r = planner.plan(view, Pose2D(-1.0, 2.0, 0.0), (12.0, 10.0))
     assert r.path is not None
     path: Path = r.path
@@ -183,7 +189,7 @@ def test_check_path_blocked_deviated_new_goal():
     assert verdict is ReplanReason.BLOCKED and at is not None and i < at < j
     assert at == planner.first_blocked(new, path, i)
     dist = float(np.hypot(*(path.curve[at] - path.curve[j])))
-    assert dist < PlannerParams().inflation_m + 0.1
+    assert dist < _params().inflation_m + 0.1
     assert planner.check_path_at(view, path, here, i) == (None, None)
     # ... but not once the robot is past it
     assert planner.check_path(new, path, tuple(path.curve[-5]), path.curve.shape[0] - 5) is None
@@ -200,7 +206,7 @@ def test_start_inside_the_inflation_band_can_leave_it():
     cells[60:, 40:42] = 0
     view = OccupancyView(cells, 0.05)
     start = Pose2D(40 * 0.05 - 0.08, 1.0, math.pi)  # 8 cm from the wall, inflation is 20 cm
-    r = Planner(PlannerParams()).plan(view, start, (0.5, 1.0))
+    r = Planner(_params()).plan(view, start, (0.5, 1.0))
     assert r.ok, r.describe()
 
 
@@ -212,7 +218,7 @@ def test_a_start_facing_away_with_room_keeps_the_configured_radius(yaw):
     cells = np.zeros((200, 200), dtype=np.int8)
     cells[72:108, 44:48] = CELL_OCCUPIED  # x 2.2-2.4 m, y 3.6-5.4 m
     view = OccupancyView(cells, 0.05)
-    params = PlannerParams()
+    params = _params()
     start, goal = Pose2D(3.0, 5.0, yaw), (1.0, 5.0)
     r = Planner(params).plan(view, start, goal)
     assert r.ok, r.describe()
@@ -234,7 +240,7 @@ def test_no_room_for_a_wide_lead_in_runs_straight_first():
     cells = np.zeros((200, 200), dtype=np.int8)
     cells[72:108, 44:48] = CELL_OCCUPIED
     view = OccupancyView(cells, 0.05)
-    params = PlannerParams()
+    params = _params()
     r = Planner(params).plan(view, Pose2D(3.0, 5.0, math.pi / 2), (1.0, 5.0))
     assert r.ok and r.stats.heading_aligned, r.describe()
     assert r.path is not None and r.path.curvature_per_m is not None
@@ -260,7 +266,7 @@ def test_arcs_keep_room_on_their_outer_side_for_the_body():
     # wall, and the body runs up to 0.2 m outside the head's path there (a 4 cm gap in
     # pybullet without this room: four contacts). The arc keeps turn_swing_m beyond the
     # inflation between its outer side and the wall.
-    params = PlannerParams()
+    params = _params()
     assert params.turn_swing_m > 0.0
     view = _facing_a_wall(4.8)
     r = Planner(params).plan(view, Pose2D(4.0, 2.0, 0.0), (1.0, 2.4))
@@ -282,7 +288,7 @@ def test_the_floor_radius_itself_is_tried_for_a_turn_around(wall_x_m: float):
     # 0.5-0.55 m to the wall: 0.42 m (the radius before the floor in the 1 m, 0.75, 0.56, ...
     # shrink) plus the inflation does not fit, the 0.35 m floor does. The robot, which cannot
     # turn on the spot, must not be handed a curve that leaves along its first edge.
-    params = PlannerParams()
+    params = _params()
     view = _facing_a_wall(wall_x_m)
     r = Planner(params).plan(view, Pose2D(4.0, 2.0, 0.0), (1.0, 2.4))
     assert r.ok and r.stats.heading_aligned, r.describe()
@@ -301,7 +307,7 @@ def test_half_the_margin_is_given_up_before_the_heading():
     cells[:, [0, -1]] = CELL_OCCUPIED
     cells[30:50, 50:70] = CELL_OCCUPIED  # a 1 x 1 m box, its south face at y = 1.5 m
     view = OccupancyView(cells, 0.05)
-    params = PlannerParams()
+    params = _params()
     r = Planner(params).plan(view, Pose2D(2.983, 1.142, 1.2066), (0.461, 1.016))
     assert r.ok and r.stats.heading_aligned, r.describe()
     assert r.stats.clearance_margin_m == pytest.approx(-params.margin_m / 2.0)
@@ -313,7 +319,7 @@ def test_half_the_margin_is_given_up_before_the_heading():
 def test_where_no_arc_has_the_room_it_is_given_up_not_the_turn():
     # 0.62 m to the wall: the floor radius (0.35 m) plus the inflation fits, the swing does not.
     # The plan still leaves along the heading, without the outer room.
-    params = PlannerParams()
+    params = _params()
     view = _facing_a_wall(4.62)
     r = Planner(params).plan(view, Pose2D(4.0, 2.0, 0.0), (1.0, 2.4))
     assert r.ok and r.stats.heading_aligned, r.describe()

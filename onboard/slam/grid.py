@@ -32,6 +32,7 @@ float32 grid.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -457,17 +458,24 @@ class LogOddsGrid:
 
     def dense_codes(self) -> Codes:
         """Every cell's code as one ``[iy, ix]`` array (a new array; unknown tiles are 0)."""
+        return self._dense(None, np.dtype(np.uint16), 0)
+
+    def _dense(
+        self, table: npt.NDArray[Any] | None, dtype: np.dtype[Any], fill: int
+    ) -> npt.NDArray[Any]:
+        """Every cell's code, or ``table[code]`` when a table is given, as one ``[iy, ix]``
+        array; cells of unallocated tiles are ``fill``. Only allocated tiles are looked up."""
         t = self.tile_cells
         th, tw = self.tiles_y, self.tiles_x
-        out = np.zeros((th * t, tw * t), dtype=np.uint16)
+        out = np.full((th * t, tw * t), fill, dtype=dtype)
         filled = np.flatnonzero(self.table)
         if filled.size:
             slots = self.pool.reshape(-1, self.stride, self.stride)
             tiles = out.reshape(th, t, tw, t).transpose(0, 2, 1, 3)
             ty, tx = np.divmod(filled, tw)
-            tiles[ty, tx] = slots[self.table[filled] // self.slot_cells, :t, :t]
-        dense: Codes = out[: self.height, : self.width]
-        return dense
+            data = slots[self.table[filled] // self.slot_cells, :t, :t]
+            tiles[ty, tx] = data if table is None else table.take(data)
+        return out[: self.height, : self.width]
 
     @property
     def log_odds(self) -> npt.NDArray[np.float32]:
@@ -483,7 +491,7 @@ class LogOddsGrid:
 
     def classes(self) -> npt.NDArray[np.int8]:
         """The cells as ROS occupancy values: occupied (> 0), free (< 0) or unknown (0)."""
-        out: npt.NDArray[np.int8] = self.codes.classes.take(self.dense_codes())
+        out: npt.NDArray[np.int8] = self._dense(self.codes.classes, np.dtype(np.int8), CELL_UNKNOWN)
         return out
 
     def set_classes(self, cells: npt.NDArray[np.int8], strength: float) -> None:

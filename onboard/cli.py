@@ -6,6 +6,7 @@
     snake-onboard check-config FILE          every problem with its key path; exit 1 if any
     snake-onboard default-config             the complete configuration with its defaults (TOML)
     snake-onboard slam-replay LOG ...        the SLAM over a recorded log (see --help)
+    snake-onboard replay FILE.mcap ...       the SLAM over a flight recording (see --help)
 
 Errors are one line on stderr and a non-zero exit status, never a traceback.
 """
@@ -140,6 +141,12 @@ def _cmd_slam_replay(argv: Sequence[str]) -> int:
     return replay_main(list(argv))
 
 
+def _cmd_replay(argv: Sequence[str]) -> int:
+    from onboard.recorder.replay import main as recording_replay_main
+
+    return recording_replay_main(list(argv))
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="snake-onboard", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -153,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     default = sub.add_parser("default-config", help="print the defaults as TOML")
     default.set_defaults(func=_cmd_default_config)
     sub.add_parser("slam-replay", help="run the SLAM over a recorded LiDAR log", add_help=False)
+    sub.add_parser("replay", help="run the SLAM over a flight recording (MCAP)", add_help=False)
     return parser
 
 
@@ -160,6 +168,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list and args_list[0] == "slam-replay":
         return _cmd_slam_replay(args_list[1:])
+    if args_list and args_list[0] == "replay":
+        return _cmd_replay(args_list[1:])
     parser = build_parser()
     args = parser.parse_args(args_list)
     result: int = args.func(args)

@@ -33,6 +33,7 @@ from onboard.drivers import FpgaParams, ImuParams, LidarParams
 from onboard.errors import ConfigError
 from onboard.navigator import NavigatorParams
 from onboard.planning import PlannerParams
+from onboard.recorder.params import RecorderParams
 from onboard.slam import SlamParams
 from onboard.uplink import UplinkParams
 
@@ -130,6 +131,7 @@ class OnboardConfig(_Section):
     head: HeadParams = HeadParams()
     target: TargetParams = TargetParams()
     uplink: UplinkParams = UplinkParams()
+    recorder: RecorderParams = RecorderParams()
 
 
 def _parse_env_value(raw: str) -> Any:

@@ -153,6 +153,8 @@ class RobotAdapter:
         except ValueError:
             k = EventKind.INFO
         self._svc.uplink.publish(Event(stamp_s=max(0.0, t_s), kind=k, message=message[:1000]))
+        if self._svc.recorder is not None:
+            self._svc.recorder.on_event(t_s, kind, message)
 
     def publish_tick(self, t_s: float, targets_rad: list[float]) -> None:
         """Each control tick: pose and joints, built only when the uplink's rate gates will

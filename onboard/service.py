@@ -53,6 +53,7 @@ from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.planning import Planner
+from onboard.recorder import ServiceRecorder, open_service_recorder
 from onboard.robotport import RobotAdapter
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
@@ -200,6 +201,8 @@ class OnboardService:
         self._last_tick_s = -math.inf
         self._fpga_was_connected = False
         self._announced_status: str | None = None  # the STATUS= systemd last heard
+        # the flight recorder (onboard.recorder): its own thread, started in run()
+        self.recorder: ServiceRecorder | None = None
 
     # ------------------------------------------------------------------ control
     def set_on_started(self, callback: Callable[[int], None]) -> None:
@@ -223,6 +226,7 @@ class OnboardService:
         # a refusal does); restored on the way out, as the loop's thread is the caller's.
         self.scheduling, restore_scheduling = enter_realtime(self.config.service.realtime_priority)
         log.info("control loop thread: %s", self.scheduling.describe())
+        self.recorder = open_service_recorder(self)
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.lidar.run(), name="lidar")
@@ -244,6 +248,8 @@ class OnboardService:
         finally:
             self._slam_pool.shutdown(wait=True)
             self._plan_pool.shutdown(wait=True)
+            if self.recorder is not None:
+                self.recorder.recorder.stop()
             restore_scheduling()
             sys.setswitchinterval(switch_interval)
 
@@ -294,6 +300,8 @@ class OnboardService:
             self.stats.ticks += 1
             self._rebase_after_reconnect(now)
             out = self.navigator.tick(now)
+            if self.recorder is not None:
+                self.recorder.on_tick(now, out)
             self._want_estop = out.estop
             self._pending_targets = (out.joint_targets_rad, period)
             self._targets_ready.set()
@@ -366,6 +374,8 @@ class OnboardService:
         while True:
             sample = await self.imu.samples.get()
             self.navigator.on_imu(sample)
+            if self.recorder is not None:
+                self.recorder.on_imu(sample)
             self._imu_yaw_history.append((sample.stamp_s, sample.yaw_rad))
             self._imu_for_slam.append(sample)
             if len(self._imu_for_slam) > 2000:
@@ -376,6 +386,7 @@ class OnboardService:
         while True:
             scan = await self.lidar.scans.get()
             imu, self._imu_for_slam = self._imu_for_slam, []
+            imu_span = self._imu_span(len(imu))
             update = await loop.run_in_executor(self._slam_pool, self._slam_job, scan, imu)
             self.slam_updates += 1
             self.slam_history.append((update.stamp_s, update.pose))
@@ -384,6 +395,10 @@ class OnboardService:
             self.navigator.on_pose(update.pose, update.stamp_s, self._imu_yaw_at(update.stamp_s))
             self.navigator.on_scan(scan, loop.time())
             self.robot.on_scan(scan, update.pose)
+            if self.recorder is not None:
+                self.recorder.on_slam(
+                    loop.time(), scan, update, imu_span, self.navigator.target_detection
+                )
             if update.map_updated or self.view is None:
                 check = self.navigator.needs_path_check()
                 view, verdict, blocked = await loop.run_in_executor(
@@ -393,7 +408,17 @@ class OnboardService:
                 checked = check[0] if check is not None else None
                 self.navigator.on_map(view, loop.time(), verdict, blocked, checked)
                 self.robot.on_map(view)
+                if self.recorder is not None:
+                    self.recorder.on_map(loop.time(), view)
             self._plan_wakeup.set()
+
+    def _imu_span(self, count: int) -> tuple[int, int]:
+        """The recorder's seq numbers of the ``count`` IMU samples going to the SLAM now (the
+        newest ``count`` received: older ones may have been trimmed): what a replay feeds."""
+        if self.recorder is None:
+            return (0, 0)
+        end = self.recorder.imu_seq
+        return (end - count, end)
 
     def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
         for sample in imu:
@@ -486,6 +511,8 @@ class OnboardService:
                     self._announced_status = status
                     self.notifier.status(status)
             self.robot.publish_status(now)
+            if self.recorder is not None:
+                self.recorder.on_status(now)
 
     def _control_healthy(self, now: float) -> bool:
         """True while the control loop keeps its deadline: p99 lateness below

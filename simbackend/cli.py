@@ -135,6 +135,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         token_file=args.token_file,
         time_limit_s=args.time_limit,
         progress=progress,
+        record=args.record,
     )
     print(f"snake-sim: scene {scene.name}, seed {args.seed}, {len(scene.goals)} goal(s)")
     result = run_mission(scene, opts)
@@ -240,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
     run.add_argument("--report", default=None, help="write the JSON report here")
     run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
+    run.add_argument(
+        "--record", type=Path, default=None, help="write the flight recording (MCAP) here"
+    )
     run.set_defaults(func=_cmd_run)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")

@@ -38,6 +38,7 @@ from onboard.navigator import GAIT_MODES, Mode
 from onboard.service import OnboardService
 from protocol.uplink import Event, EventKind, Role, TelemetryKind
 from simbackend.metrics import Summary, TrackingRecorder, ate, path_length
+from simbackend.recording import record_overrides, record_truth
 from simbackend.rig import SimRig
 from simbackend.scenes import Scene
 
@@ -56,6 +57,7 @@ class MissionOptions:
     progress: Callable[[str], None] | None = None
     config_overrides: dict[str, Any] = field(default_factory=dict)
     startup_s: float = 2.0  # simulated seconds for the devices to start and the first map
+    record: FsPath | None = None  # the flight recording with ground truth (simbackend.recording)
 
 
 @dataclass(slots=True)
@@ -379,6 +381,9 @@ async def _mission(
 ) -> MissionResult:
     say = opts.progress or (lambda _m: None)
     token_file, token = _make_token_file(opts.token_file, workdir)
+    opts = replace(
+        opts, config_overrides={**record_overrides(opts.record), **opts.config_overrides}
+    )
     if not opts.realtime:
         overrides = {**QUIET_TELEMETRY, **opts.config_overrides}
         opts = replace(opts, config_overrides=overrides)
@@ -410,6 +415,7 @@ async def _mission(
         rec_task = tg.create_task(
             _record(service, rig, rec, leg, 1.0 / config.service.control_rate_hz)
         )
+        truth_task = tg.create_task(record_truth(service, rig.world))
         await asyncio.sleep(opts.startup_s)
         async with RobotClient(
             url, token, Role.OPERATOR, name="snake-sim", ping_interval_s=None, open_timeout_s=60.0
@@ -423,6 +429,7 @@ async def _mission(
             await asyncio.sleep(0.5)
         rec.final_view = service.view
         rec_task.cancel()
+        truth_task.cancel()
         service.request_shutdown()
         await svc_task
     _slam_against_truth(service, rig, rec)

@@ -26,7 +26,13 @@ from onboard.control.gait import CreepingGait, GaitParams
 from onboard.control.head import HeadParams, HeadStabiliser
 from onboard.control.los import LosOutput, LosParams
 from onboard.control.steering import SteeringParams
-from onboard.control.target import FollowOutput, Speed, TargetFollower, TargetParams
+from onboard.control.target import (
+    FollowOutput,
+    Speed,
+    TargetDetection,
+    TargetFollower,
+    TargetParams,
+)
 from onboard.control.tracker import PathTracker
 from onboard.datatypes import (
     CELL_OCCUPIED,
@@ -271,6 +277,11 @@ class Navigator:
     @property
     def path(self) -> Path | None:
         return self._s.path
+
+    @property
+    def target_detection(self) -> TargetDetection | None:
+        """The target follower's last fitted circle (laser frame; None: none yet)."""
+        return self._follower.last_detection
 
     @property
     def goal(self) -> tuple[float, float] | None:

@@ -1,0 +1,52 @@
+"""The flight recorder: the service's state as MCAP files that Foxglove opens (docs/recording.md).
+
+::
+
+    RecorderParams                      the ``[recorder]`` configuration section
+    Recorder                            the bounded queue and the writer thread (writer.py)
+    ServiceRecorder                     what the service's loops hand over, at which rate (hook.py)
+    open_service_recorder(service)      the service's recorder, started; None when disabled
+    read_messages(path) -> Recording    every complete message of a file, cut or whole (reader.py)
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from onboard.recorder.hook import ServiceRecorder, recording_directory
+from onboard.recorder.params import RecorderParams
+from onboard.recorder.reader import RecordedMessage, Recording, read_messages
+from onboard.recorder.writer import Recorder
+
+METADATA_NAME = "snake-onboard"  # the metadata record holding the service's configuration
+
+if TYPE_CHECKING:
+    from onboard.service import OnboardService
+
+__all__ = [
+    "RecordedMessage",
+    "Recorder",
+    "RecorderParams",
+    "Recording",
+    "ServiceRecorder",
+    "open_service_recorder",
+    "read_messages",
+]
+
+
+def open_service_recorder(service: OnboardService) -> ServiceRecorder | None:
+    """The service's recorder per ``config.recorder``, its thread started (None: disabled)."""
+    params = service.config.recorder
+    if not params.enabled:
+        return None
+    directory = recording_directory(params, service.config.service.state_directory)
+    config = service.config
+    metadata = {
+        METADATA_NAME: {
+            "robot_name": config.robot_name,
+            "config": config.model_dump_json(),
+        }
+    }
+    recorder = Recorder(params, directory, metadata)
+    recorder.start()
+    return ServiceRecorder(params, recorder, service)

@@ -12,7 +12,9 @@
       steering [--kp K] [--kd K] [--u-lim-deg U] [--r-los R] [--r-ac R]
       map save FILE.yaml              ROS map_server PGM + YAML (FILE.pgm beside it)
       map show FILE.png               map, path and pose drawn with matplotlib
-      record FILE.jsonl [--duration S]   every telemetry message, one JSON object a line
+      record FILE.mcap [--duration S]    telemetry as MCAP (Foxglove's schemas; docs/recording.md)
+      record FILE.jsonl [--duration S]   every uplink message verbatim, one JSON object a line
+      foxglove [--port 8765]          a Foxglove WebSocket server with the robot's channels
 
 Every failure is one line on stderr and a non-zero exit code (1: the robot or the link,
 2: usage); never a traceback.
@@ -96,9 +98,15 @@ def _parser() -> argparse.ArgumentParser:
     msub = m.add_subparsers(dest="map_command", required=True)
     msub.add_parser("save", help="write FILE.yaml + FILE.pgm").add_argument("file", type=Path)
     msub.add_parser("show", help="draw the map into FILE.png").add_argument("file", type=Path)
-    r = sub.add_parser("record", help="append telemetry to FILE.jsonl")
+    r = sub.add_parser(
+        "record", help="write telemetry to FILE.mcap (or append the raw messages to FILE.jsonl)"
+    )
     r.add_argument("file", type=Path)
     r.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    fox = sub.add_parser("foxglove", help="serve the robot live to Foxglove (WebSocket)")
+    fox.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    fox.add_argument("--port", type=int, default=8765, help="port (0: any free one)")
+    fox.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     return p
 
 
@@ -133,7 +141,7 @@ async def _run(args: argparse.Namespace) -> int:
         role,
         open_timeout_s=args.timeout,
         command_timeout_s=args.timeout,
-        reconnect=args.command in ("watch", "record"),
+        reconnect=args.command in ("watch", "record", "foxglove"),
     )
     async with client:
         return await _COMMANDS[args.command](client, args, sys.stdout)
@@ -300,6 +308,8 @@ async def _map(client: RobotClient, args: argparse.Namespace, out: TextIO) -> in
 
 
 async def _record(client: RobotClient, args: argparse.Namespace, out: TextIO) -> int:
+    if args.file.suffix != ".jsonl":
+        return await _record_mcap(client, args, out)
     count = 0
     with args.file.open("a", encoding="utf-8") as f:
         try:
@@ -312,6 +322,42 @@ async def _record(client: RobotClient, args: argparse.Namespace, out: TextIO) ->
         except TimeoutError:
             pass
     print(f"recorded {count} messages to {args.file}", file=out)
+    return 0
+
+
+async def _record_mcap(client: RobotClient, args: argparse.Namespace, out: TextIO) -> int:
+    from hostlink.channels import TelemetryChannels
+    from hostlink.mcaprecord import McapTelemetryFile
+
+    channels = TelemetryChannels(client.map_snapshot)
+    with McapTelemetryFile(args.file) as f:
+        try:
+            async with asyncio.timeout(args.duration):
+                async for msg in client.telemetry():
+                    for topic, stamp, data in channels.convert(msg) + channels.map_update():
+                        f.write(topic, stamp, data)
+        except TimeoutError:
+            pass
+    print(f"recorded {f.count} messages to {args.file}", file=out)
+    return 0
+
+
+async def _foxglove(client: RobotClient, args: argparse.Namespace, out: TextIO) -> int:
+    from hostlink.foxglove_bridge import FoxgloveBridge
+
+    try:
+        bridge = FoxgloveBridge(client, host=args.host, port=args.port)
+    except ImportError:
+        raise CliError("foxglove needs the host extra: pip install 'snake-onboard[host]'") from None
+    print(f"Foxglove WebSocket on ws://{args.host}:{bridge.port}/", file=out, flush=True)
+    try:
+        async with asyncio.timeout(args.duration):
+            await bridge.run()
+    except TimeoutError:
+        pass
+    finally:
+        bridge.stop()
+    print(f"served {bridge.count} messages", file=out)
     return 0
 
 
@@ -330,6 +376,7 @@ _COMMANDS: dict[str, Callable[[RobotClient, argparse.Namespace, TextIO], Awaitab
     "steering": _steering,
     "map": _map,
     "record": _record,
+    "foxglove": _foxglove,
 }
 
 __all__ = ["CommandError", "main"]

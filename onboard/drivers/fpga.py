@@ -59,6 +59,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from onboard.aio import wait_for
 from onboard.datatypes import JointReading
 from onboard.drivers.health import Backoff, DeviceHealth, DeviceState, HealthTracker
+from onboard.drivers.interfaces import RawTap
 from onboard.scheduling import normal_scheduling
 from protocol import fpga as link
 
@@ -140,6 +141,7 @@ class _Exchange:
     reply: link.Frame | None = None
     others: list[link.Frame] = field(default_factory=list)
     halted: bool = False
+    received: list[bytes] = field(default_factory=list)  # the bytes read, for raw_tap
 
 
 def _is_enodev(exc: BaseException) -> bool:
@@ -158,6 +160,7 @@ class FpgaDriver:
         self._executor: ThreadPoolExecutor | None = None
         self._device: Any | None = None
         self._connected = False
+        self.raw_tap: RawTap | None = None  # the frames' bytes both ways (the flight recorder)
         self._sequence = 0
         self._urgent: collections.deque[_Command] = collections.deque()
         self._targets: _Command | None = None
@@ -389,6 +392,8 @@ class FpgaDriver:
         frame = build(self._sequence)
         data = link.encode(frame)
         expect_info = isinstance(frame, link.Ping)
+        if self.raw_tap is not None:
+            self.raw_tap("tx", data)
         try:
             result = await wait_for(
                 loop.run_in_executor(
@@ -406,6 +411,9 @@ class FpgaDriver:
             result = _Exchange()
         self._counts["exchanges"] += 1
         now = loop.time()
+        if self.raw_tap is not None:
+            for chunk in result.received:
+                self.raw_tap("rx", chunk)
         for other in result.others:
             self._note_other(other, now)
         if result.halted:
@@ -513,7 +521,9 @@ class FpgaDriver:
                 result.halted = True
                 empty_reads += 1
                 continue
-            for frame in self._decoder.feed(bytes(chunk)):
+            received = bytes(chunk)
+            result.received.append(received)
+            for frame in self._decoder.feed(received):
                 if result.reply is None and self._answers(frame, sequence, expect_info):
                     result.reply = frame
                 else:

@@ -40,6 +40,7 @@ from onboard.drivers.health import (
     HealthTracker,
     run_sessions,
 )
+from onboard.drivers.interfaces import RawTap
 from onboard.drivers.mailbox import Mailbox
 from onboard.drivers.serialport import CallbackPort, PortGone, close_port, open_callback_port
 from protocol import imu as wit
@@ -93,6 +94,7 @@ class WitImuDriver:
         self._bytes_since_sample = 0
         self._restart_due = False
         self._wake: asyncio.Future[None]
+        self.raw_tap: RawTap | None = None  # every byte received (the flight recorder)
 
     @property
     def samples(self) -> Mailbox[ImuSample]:
@@ -143,6 +145,8 @@ class WitImuDriver:
     def _on_data(self, loop: asyncio.AbstractEventLoop, data: bytes) -> None:
         """Bytes from the port, as they arrive (the port's callback: no task is woken)."""
         now = loop.time()
+        if self.raw_tap is not None:
+            self.raw_tap("rx", data)
         self._bytes_since_sample += len(data)
         got_sample = False
         for frame in self._decoder.feed(data):

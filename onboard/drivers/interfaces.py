@@ -14,12 +14,16 @@ plus ``Mailbox.latest`` for consumers that only want the current value.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Protocol, runtime_checkable
 
 from onboard.datatypes import ImuSample, JointReading, LaserScan
 from onboard.drivers.health import DeviceHealth
 from onboard.drivers.mailbox import Mailbox
+
+RawTap = Callable[[str, bytes], None]
+"""A driver's ``raw_tap``: called with ``"rx"`` or ``"tx"`` and the bytes, as they pass (the
+flight recorder's raw device channels); None: nobody listens."""
 
 
 @runtime_checkable

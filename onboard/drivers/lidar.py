@@ -50,6 +50,7 @@ from onboard.drivers.health import (
     HealthTracker,
     run_sessions,
 )
+from onboard.drivers.interfaces import RawTap
 from onboard.drivers.mailbox import Mailbox
 from onboard.drivers.serialport import PortGone, SerialPort, close_port, open_port
 from protocol import rplidar
@@ -113,6 +114,7 @@ class RplidarDriver:
         self._revolutions = 0
         self._stalls = 0
         self._empty_revolutions = 0
+        self.raw_tap: RawTap | None = None  # the port's bytes both ways (the flight recorder)
 
     @property
     def scans(self) -> Mailbox[LaserScan]:
@@ -156,6 +158,7 @@ class RplidarDriver:
         port: SerialPort | None = None
         try:
             port = await open_port(p.port, p.baudrate, p.open_timeout_s)
+            port.tap = self.raw_tap
             await self._start(loop, port)
             await self._stream(loop, port)
         finally:

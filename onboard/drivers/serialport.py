@@ -50,11 +50,14 @@ class SerialPort:
     def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self.reader = reader
         self.writer = writer
+        self.tap: Callable[[str, bytes], None] | None = None  # the bytes as they pass
 
     def write(self, data: bytes) -> None:
         """Queue ``data`` for sending; raises ``PortGone`` if the port has closed."""
         if self.writer.is_closing():
             raise PortGone("serial port closed")
+        if self.tap is not None:
+            self.tap("tx", data)
         try:
             self.writer.write(data)
         except (serial.SerialException, OSError) as exc:
@@ -74,6 +77,8 @@ class SerialPort:
             raise PortGone(f"read failed: {exc}") from exc
         if not data:
             raise PortGone("serial port reached end of file (device gone)")
+        if self.tap is not None:
+            self.tap("rx", data)
         return data
 
     def discard_input(self) -> int:

@@ -49,4 +49,7 @@ def open_service_recorder(service: OnboardService) -> ServiceRecorder | None:
     }
     recorder = Recorder(params, directory, metadata)
     recorder.start()
-    return ServiceRecorder(params, recorder, service)
+    hook = ServiceRecorder(params, recorder, service)
+    if params.raw_devices:
+        hook.tap_devices()
+    return hook

@@ -8,12 +8,15 @@ on the writer thread from those values (:mod:`protocol.foxglove` for the message
 Channels (docs/recording.md): ``/pose`` ``/tf`` at ``pose_rate_hz``, ``/joints``,
 ``/steering``, ``/status`` at theirs; ``/imu`` every sample, ``/scan`` and ``/slam`` every scan
 (the replay needs each), ``/target`` each scan a target was fitted in, ``/map`` on change at
-most ``map_rate_hz``, ``/path`` on change, ``/events`` each event. Rate gates are due at
-t0 + k·period on the robot's clock, so a recording of N seconds holds about N·rate messages.
+most ``map_rate_hz``, ``/path`` on change, ``/events`` each event; with ``raw_devices``
+``/raw/lidar``, ``/raw/imu``, ``/raw/fpga``: the drivers' bytes both ways as they pass.
+Rate gates are due at t0 + k·period on the robot's clock, so a recording of N seconds holds
+about N·rate messages.
 """
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import math
 from pathlib import Path as FsPath
@@ -22,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Path
+from onboard.drivers.interfaces import RawTap
 from onboard.recorder.params import RecorderParams
 from onboard.recorder.writer import Recorder
 from protocol import foxglove as fg
@@ -80,6 +84,27 @@ class ServiceRecorder:
     def imu_seq(self) -> int:
         """IMU samples seen so far (the next sample's seq)."""
         return self._imu_seq
+
+    def tap_devices(self) -> None:
+        """Record the devices' bytes (``raw_devices``): each driver's ``raw_tap``, stamped
+        with the event loop's time when they pass (call from the running loop)."""
+        loop = asyncio.get_running_loop()
+        svc = self._svc
+        for topic, driver in (
+            ("/raw/lidar", svc.lidar),
+            ("/raw/imu", svc.imu),
+            ("/raw/fpga", svc.fpga),
+        ):
+            driver.raw_tap = self._tap(loop, topic)
+
+    def _tap(self, loop: asyncio.AbstractEventLoop, topic: str) -> RawTap:
+        offer = self.recorder.offer
+
+        def tap(direction: str, data: bytes) -> None:
+            t = loop.time()
+            offer(topic, t, _raw, (t, direction, data))
+
+        return tap
 
     def on_tick(self, t_s: float, out: TickOutput) -> None:
         svc = self._svc
@@ -311,6 +336,15 @@ def _grid(v: tuple[float, OccupancyView]) -> dict[str, Any]:
     msg = fg.grid(t, view.origin_x_m, view.origin_y_m, view.resolution_m, cols, cells)
     msg["map_version"] = view.version  # ours: which SLAM step's map this is (the replay's check)
     return msg
+
+
+def _raw(v: tuple[float, str, bytes]) -> dict[str, Any]:
+    t, direction, data = v
+    return {
+        "timestamp": fg.timestamp(t),
+        "direction": direction,
+        "data": base64.b64encode(data).decode("ascii"),
+    }
 
 
 def _log(v: tuple[float, str, str]) -> dict[str, Any]:

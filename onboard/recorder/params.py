@@ -44,6 +44,11 @@ class RecorderParams(BaseModel):
     steering_rate_hz: float = Field(25.0, gt=0.0, description="/steering")
     status_rate_hz: float = Field(2.0, gt=0.0, description="/status")
     map_rate_hz: float = Field(1.0, gt=0.0, le=10.0, description="/map, on change")
+    raw_devices: bool = Field(
+        False,
+        description="also the devices' bytes both ways with their receive times (/raw/lidar, "
+        "/raw/imu, /raw/fpga), so the drivers can be replayed",
+    )
     scan_exact: bool = Field(
         True, description="each /scan carries the exact beams (angles, times) the replay needs"
     )

@@ -3,6 +3,7 @@ power cut leaves it, and replayed through the SLAM (``snake-onboard replay``).""
 
 from __future__ import annotations
 
+import base64
 import csv
 import itertools
 import json
@@ -20,6 +21,8 @@ from onboard.cli import main as onboard_main
 from onboard.recorder import read_messages
 from onboard.recorder.reader import Recording
 from onboard.recorder.replay import recorded_config, replay_recording
+from protocol import fpga, rplidar
+from protocol import imu as wit
 from protocol.foxglove import CHANNELS, schema
 from simbackend.mission import MissionOptions, MissionResult, run_mission
 from simbackend.scenes import load_scene
@@ -51,6 +54,7 @@ RATES = {
     "recorder.joints_rate_hz": 10.0,
     "recorder.steering_rate_hz": 5.0,
     "recorder.status_rate_hz": 4.0,
+    "recorder.raw_devices": True,
 }
 EXPECTED_SCHEMAS = {
     "/scan": "foxglove.LaserScan",
@@ -65,6 +69,9 @@ EXPECTED_SCHEMAS = {
     "/status": "snake.Status",
     "/slam": "snake.SlamStep",
     "/truth/pose": "foxglove.PoseInFrame",
+    "/raw/lidar": "snake.RawBytes",
+    "/raw/imu": "snake.RawBytes",
+    "/raw/fpga": "snake.RawBytes",
 }
 
 
@@ -228,3 +235,29 @@ def test_replay_gives_the_runs_trajectory_and_map(
     assert mine.cells.shape == final.cells.shape
     assert np.array_equal(mine.cells, final.cells)
     assert math.isclose(mine.origin_x_m, final.origin_x_m)
+
+
+def test_the_raw_device_bytes_decode_to_what_the_drivers_delivered(recording: Recording) -> None:
+    def rx(topic: str) -> bytes:
+        return b"".join(
+            base64.b64decode(m.data["data"])
+            for m in recording.topic(topic)
+            if m.data["direction"] == "rx"
+        )
+
+    # the LiDAR's bytes through the RPLIDAR decoder: every revolution the driver turned
+    # into a /scan (the decoder may hold the last, unfinished one)
+    events = rplidar.ResponseDecoder().feed(rx("/raw/lidar"))
+    revolutions = [e for e in events if isinstance(e, rplidar.Revolution)]
+    scans = recording.topic("/scan")
+    assert len(scans) <= len(revolutions) <= len(scans) + 2
+    # the IMU's bytes through the WIT decoder: an angle frame for each /imu sample
+    frames = wit.FrameDecoder().feed(rx("/raw/imu"))
+    angles = [f for f in frames if isinstance(f, wit.Angles)]
+    assert abs(len(angles) - len(recording.topic("/imu"))) <= 2
+    # the FPGA: the joint targets sent (tx) and the states answered (rx), frame for frame
+    tx = [m for m in recording.topic("/raw/fpga") if m.data["direction"] == "tx"]
+    replies = fpga.FrameDecoder().feed(rx("/raw/fpga"))
+    assert len(tx) > 100 and len(replies) >= len(tx) - 5
+    times = [m.log_time_ns for m in recording.topic("/raw/lidar")]
+    assert times == sorted(times)

@@ -24,6 +24,13 @@ The service runs with the deployed configuration's ``service.realtime_priority``
 (``deploy/config.example.toml``: the loop's thread at SCHED_FIFO, its workers at normal
 priority, ``onboard.scheduling``); ``--realtime-priority 0`` runs it at normal priority.
 
+The flight recorder's cost (issue 28): ``--recorder both`` (the default) alternates runs with
+the recorder at its default settings and without it, and prints them side by side: control
+lateness, event-loop lag, the CPU this process used (user + system, % of one core: the
+service, its worker threads and the recorder's thread; the simulation is another process
+unless ``--sim thread``), and the recorder's bytes on disk per minute and the messages it
+dropped. ``--recorder on`` / ``off`` runs one kind only.
+
 Goals (DESIGN §12, issue 7): p99 lateness <= 2 ms, lag <= 5 ms, onboard memory < 300 MB.
 Absolute times drift with the load of this shared machine: read ours beside the peer's.
 
@@ -31,6 +38,7 @@ Absolute times drift with the load of this shared machine: read ours beside the 
     .venv/bin/python bench/service.py --duration 20   # shorter while developing
     .venv/bin/python bench/service.py --sim thread    # the rig in a thread of this process
     .venv/bin/python bench/service.py --realtime-priority 0   # the loop at normal priority
+    .venv/bin/python bench/service.py --duration 30 --runs 2  # recorder on/off, twice each
 """
 
 from __future__ import annotations
@@ -191,6 +199,7 @@ async def _run_service(
             port_ready.set_result(port)
 
     service.set_on_started(started)
+    cpu0 = _cpu_s()
     peer = await asyncio.create_subprocess_exec(
         sys.executable,
         "-c",
@@ -210,7 +219,9 @@ async def _run_service(
             await asyncio.sleep(duration_s - 2.0)
         service.request_shutdown()
         await svc_task
+    cpu_s = _cpu_s() - cpu0
     peer_out, _ = await peer.communicate()
+    recording = _recording_figures(service, duration_s)
     stats = service.stats
     t0 = lateness.times[0] if lateness.times else 0.0
     worst = sorted(zip(lateness.everything, lateness.times, strict=True), reverse=True)[:5]
@@ -237,6 +248,30 @@ async def _run_service(
         },
         "moved_m": math.hypot(pose.x_m - scene.start.x, pose.y_m - scene.start.y),
         "peer": json.loads(peer_out.decode() or "{}"),
+        "cpu_pct": 100.0 * cpu_s / duration_s,
+        "recorder": recording,
+    }
+
+
+def _cpu_s() -> float:
+    """User + system CPU seconds of this process (every thread) so far."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _recording_figures(service: OnboardService, duration_s: float) -> dict[str, Any] | None:
+    """The recorder's files (bytes per minute of run), messages written and dropped."""
+    hook = service.recorder
+    if hook is None:
+        return None
+    rec = hook.recorder
+    size = sum(p.stat().st_size for p in rec.files.files if p.exists())
+    return {
+        "bytes_per_min": size * 60.0 / duration_s,
+        "files": len(rec.files.files),
+        "written": sum(rec.written.values()),
+        "dropped": rec.dropped,
+        "failed": rec.failed,
     }
 
 
@@ -302,6 +337,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="service.event_loop_selector for the service and the peer (default: the config's)",
     )
+    parser.add_argument(
+        "--recorder",
+        choices=("both", "on", "off"),
+        default="both",
+        help="the flight recorder at its defaults, without it, or both alternated (default)",
+    )
     args = parser.parse_args(argv)
     overrides: dict[str, Any] = {}
     if args.switch_interval_ms is not None:
@@ -318,14 +359,19 @@ def main(argv: list[str] | None = None) -> int:
     if args.runs < 1:
         parser.error("--runs must be at least 1")
     runs = []
+    kinds = {"both": [True, False], "on": [True], "off": [False]}[args.recorder]
     for k in range(args.runs):
-        run = _one_run(args, selector, overrides)
-        runs.append(run)
-        if args.runs > 1:
-            print(f"run {k + 1} of {args.runs}")
-        _print_run(run, args)
-    if args.runs > 1:
+        # alternate which goes first, so a drift of the machine's load is shared out
+        for recording in kinds if k % 2 == 0 else kinds[::-1]:
+            run = _one_run(args, selector, {**overrides, "recorder.enabled": recording})
+            run["recording"] = recording
+            runs.append(run)
+            print(f"run {k + 1} of {args.runs}, recorder {'on' if recording else 'off'}")
+            _print_run(run, args)
+    if len(runs) > 1:
         _print_spread(runs)
+    if args.recorder == "both":
+        _print_recorder_cost(runs)
     mem = _onboard_memory()
     if "error" in mem:
         print(f"onboard-only memory: failed: {mem['error']}")
@@ -415,6 +461,36 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
     )
     inside = " (pybullet and the rig inside)" if args.sim == "thread" else ""
     print(f"peak RSS of this process{inside}: {run['peak_rss_mb']:.0f} MB")
+    print(f"CPU of this process: {run['cpu_pct']:.1f} % of one core")
+    rec = run["recorder"]
+    if rec is not None:
+        print(
+            f"recorder: {rec['bytes_per_min'] / 1e6:.1f} MB per minute in {rec['files']} "
+            f"file(s), {rec['written']} messages written, {rec['dropped']} dropped"
+            + (f", FAILED: {rec['failed']}" if rec["failed"] else "")
+        )
+
+
+def _print_recorder_cost(runs: list[dict[str, Any]]) -> None:
+    """The recorder on beside off: every run's figure, then the medians."""
+    on = [r for r in runs if r["recording"]]
+    off = [r for r in runs if not r["recording"]]
+    print("the flight recorder's cost (each run's figure; median):")
+    print(f"  {'':28s}{'recorder on':>24s}{'recorder off':>24s}")
+    for label, key in (
+        ("control lateness p50 (ms)", "lateness_p50_ms"),
+        ("control lateness p99 (ms)", "lateness_p99_ms"),
+        ("event-loop lag p99 (ms)", "lag_p99_ms"),
+        ("CPU (% of one core)", "cpu_pct"),
+    ):
+        cells = []
+        for group in (on, off):
+            values = [r[key] for r in group]
+            cells.append(" ".join(f"{v:.2f}" for v in values) + f"; {np.median(values):.2f}")
+        print(f"  {label:28s}{cells[0]:>24s}{cells[1]:>24s}")
+    per_min = [r["recorder"]["bytes_per_min"] / 1e6 for r in on if r["recorder"]]
+    dropped = [r["recorder"]["dropped"] for r in on if r["recorder"]]
+    print(f"  disk: {' '.join(f'{v:.1f}' for v in per_min)} MB per minute; dropped {dropped}")
 
 
 def _print_spread(runs: list[dict[str, Any]]) -> None:

@@ -329,8 +329,32 @@ def _target(d: TargetDetection) -> dict[str, Any]:
     }
 
 
+def crop_known(view: OccupancyView) -> OccupancyView:
+    """The smallest part of ``view`` holding every known cell (one unknown cell if none):
+    what ``/map`` carries. The SLAM's grid is sized for the largest map (50 m x 50 m, 1 M
+    cells at 5 cm); a run knows a small part of it, and a 2 MB base64 string a second would
+    cost the writer thread milliseconds of the interpreter lock and the disk megabytes."""
+    known = view.cells != -1
+    rows = np.flatnonzero(known.any(axis=1))
+    cols = np.flatnonzero(known.any(axis=0))
+    if rows.size == 0:
+        r0 = c0 = 0
+        r1 = c1 = 1
+    else:
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    res = view.resolution_m
+    return OccupancyView(
+        cells=view.cells[r0:r1, c0:c1],
+        resolution_m=res,
+        origin_x_m=view.origin_x_m + c0 * res,
+        origin_y_m=view.origin_y_m + r0 * res,
+        version=view.version,
+    )
+
+
 def _grid(v: tuple[float, OccupancyView]) -> dict[str, Any]:
     t, view = v
+    view = crop_known(view)
     cols = view.shape[1]
     cells = np.ascontiguousarray(view.cells, dtype=np.int8).tobytes()
     msg = fg.grid(t, view.origin_x_m, view.origin_y_m, view.resolution_m, cols, cells)

@@ -8,8 +8,8 @@ handed over with it (``/imu`` by seq), then the scan (``/scan``, exact beams). S
 the robot becomes a regression test:
 
 - every replayed pose is compared with the pose the robot's SLAM gave (``/slam``);
-- every recorded map (``/map``, the planner's view) is compared cell for cell with the
-  replayed map at the same map version and resolution.
+- every recorded map (``/map``, the planner's view, cropped to its known cells) is compared
+  cell for cell with the replayed map at the same map version, resolution and crop.
 
 Writes the map (ROS map_server YAML + PGM), the trajectory CSV and the plot as
 ``slam-replay`` does (:mod:`onboard.slam_replay`'s writers). Exit status 0 when the replay
@@ -30,6 +30,7 @@ from onboard.config import OnboardConfig
 from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.mapstore import atomic_write_bytes, save_map
 from onboard.recorder import METADATA_NAME
+from onboard.recorder.hook import crop_known
 from onboard.recorder.reader import (
     RecordedMessage,
     Recording,
@@ -121,7 +122,6 @@ def replay_recording(recording: Recording, config: OnboardConfig) -> ReplayResul
         elif m.topic == "/map" and "map_version" in m.data:
             view = _grid_view(m)
             maps.setdefault(view.version, []).append(view)
-    coarse = config.service.map_view_resolution_m
     fine = config.slam.map_resolution_m
     for step in steps:
         d = step.data
@@ -146,15 +146,13 @@ def replay_recording(recording: Recording, config: OnboardConfig) -> ReplayResul
         dyaw = math.remainder(update.pose.yaw_rad - recorded.yaw_rad, math.tau)
         result.yaw_error_rad = max(result.yaw_error_rad, abs(dyaw))
         for view in maps.pop(update.map_version, []):
-            _compare(result, slam, view, fine, coarse)
+            _compare(result, slam, view, fine)
     return result
 
 
-def _compare(
-    result: ReplayResult, slam: HectorSlam, view: OccupancyView, fine: float, coarse: float | None
-) -> None:
+def _compare(result: ReplayResult, slam: HectorSlam, view: OccupancyView, fine: float) -> None:
     factor = max(1, round(view.resolution_m / fine))
-    mine = slam.occupancy_view(fine * factor if factor > 1 else None)
+    mine = crop_known(slam.occupancy_view(fine * factor if factor > 1 else None))
     result.maps_compared += 1
     if mine.cells.shape != view.cells.shape or (
         (mine.origin_x_m, mine.origin_y_m) != (view.origin_x_m, view.origin_y_m)

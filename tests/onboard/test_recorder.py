@@ -3,6 +3,7 @@ fails, and a file read while still being written (what a SIGKILL leaves)."""
 
 from __future__ import annotations
 
+import base64
 import json
 import threading
 import time
@@ -153,8 +154,16 @@ def test_each_builder_fits_its_schema_and_the_scan_round_trips() -> None:
     assert np.array_equal(back.valid_mask(), scan.valid_mask())
     assert np.array_equal(back.ranges_m[back.valid_mask()], ranges[scan.valid_mask()])
     assert msg["end_angle"] - msg["start_angle"] == pytest.approx(-2 * np.pi * 399 / 400)
-    view = OccupancyView(np.array([[-1, 0], [100, 0]], dtype=np.int8), 0.05, 1.0, 2.0, 7)
-    _validate("foxglove.Grid", hook._grid((3.0, view)))
+    cells = np.full((6, 8), -1, dtype=np.int8)
+    cells[2, 3], cells[4, 5] = 0, 100
+    view = OccupancyView(cells, 0.05, 1.0, 2.0, 7)
+    grid = hook._grid((3.0, view))
+    _validate("foxglove.Grid", grid)
+    # cropped to the known cells: rows 2-4, columns 3-5, the origin moved with them
+    assert grid["column_count"] == 3 and len(base64.b64decode(grid["data"])) == 9
+    assert grid["pose"]["position"]["x"] == pytest.approx(1.15)
+    assert grid["pose"]["position"]["y"] == pytest.approx(2.10)
+    assert grid["map_version"] == 7
     target = TargetDetection(3.0, 0.5, 0.1, 0.1, 0.002, 12)
     _validate("snake.Target", hook._target(target))
     _validate("snake.Steering", hook._steering((3.0, "tracking", 0.1, 0.2, 0.1, float("nan"), 1.0)))

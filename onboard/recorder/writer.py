@@ -16,6 +16,7 @@ Files are named ``snake-<UTC wall time>-<n>.mcap`` so that names sort in recordi
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue
@@ -220,7 +221,8 @@ class Recorder:
         thread = self._thread
         if thread is None:
             return
-        self._queue.put(_STOP)  # blocks only while the (draining) queue is full
+        with contextlib.suppress(queue.Full):  # blocks only while the draining queue is full
+            self._queue.put(_STOP, timeout=timeout_s)
         thread.join(timeout_s)
         self._thread = None
 
@@ -232,15 +234,17 @@ class Recorder:
             if self.failed is not None:
                 continue
             try:
+                if topic not in CHANNELS:
+                    raise ValueError(f"no channel {topic!r}")
                 data = encode(build(value))
-            except (ValueError, TypeError) as exc:  # a bad value: drop this one only
+            except Exception as exc:  # a bad value: drop this one only, never the thread
                 self.errors += 1
                 log.warning("recorder: %s message not recorded: %s", topic, exc)
                 continue
             try:
                 self.files.write(topic, log_ns, data)
                 self.written[topic] += 1
-            except OSError as exc:
+            except Exception as exc:  # the disk (OSError), or a bug: stop recording, not the robot
                 self._fail(f"recording stopped: {exc}")
         try:
             self.files.close()

@@ -98,6 +98,22 @@ def test_a_failing_disk_stops_the_recording_not_the_caller(tmp_path: Path) -> No
     assert not rec.written
 
 
+def test_a_message_that_cannot_be_built_is_dropped_alone(tmp_path: Path) -> None:
+    def broken(_: object) -> dict[str, Any]:
+        raise KeyError("a bug in a builder")
+
+    rec = Recorder(RecorderParams(fsync=False, file=tmp_path / "one.mcap"), tmp_path)
+    rec.start()
+    rec.offer("/events", 0.0, _log, (0.0, "before"))
+    rec.offer("/events", 0.1, broken, None)
+    rec.offer("/no/such/topic", 0.2, _log, (0.2, "unknown topic"))
+    rec.offer("/events", 0.3, _log, (0.3, "after"))
+    rec.stop()
+    assert rec.errors == 2 and rec.failed is None
+    got = read_messages(tmp_path / "one.mcap")
+    assert [m.data["message"] for m in got.messages] == ["[info] before", "[info] after"]
+
+
 def test_an_open_file_reads_up_to_its_last_chunk(tmp_path: Path) -> None:
     """What a SIGKILL leaves: no summary, no footer; every chunk flushed a second apart."""
     path = tmp_path / "live.mcap"

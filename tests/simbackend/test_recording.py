@@ -261,3 +261,24 @@ def test_the_raw_device_bytes_decode_to_what_the_drivers_delivered(recording: Re
     assert len(tx) > 100 and len(replies) >= len(tx) - 5
     times = [m.log_time_ns for m in recording.topic("/raw/lidar")]
     assert times == sorted(times)
+
+
+def test_a_follow_run_records_the_fitted_target_beside_the_truth(tmp_path: Path) -> None:
+    path = tmp_path / "follow.mcap"
+    run_mission(load_scene("target"), MissionOptions(seed=1, record=path, time_limit_s=12.0))
+    rec = read_messages(path)
+    assert rec.schemas()["/target"] == "snake.Target"
+    assert rec.schemas()["/truth/target"] == "foxglove.PoseInFrame"
+    fits = rec.topic("/target")
+    assert len(fits) >= 0.5 * len(rec.topic("/scan"))
+    truth_pose = rec.topic("/truth/pose")
+    truth_target = rec.topic("/truth/target")
+    for fit in fits[::10]:  # the fitted distance against the true one at that moment
+        k = min(
+            range(len(truth_pose)), key=lambda i: abs(truth_pose[i].log_time_ns - fit.log_time_ns)
+        )
+        lidar = truth_pose[k].data["pose"]["position"]
+        target = truth_target[k].data["pose"]["position"]
+        true_m = math.hypot(target["x"] - lidar["x"], target["y"] - lidar["y"])
+        assert fit.data["distance"] == pytest.approx(true_m, abs=0.05)
+        jsonschema.Draft7Validator(schema("snake.Target")).validate(fit.data)

@@ -12,7 +12,9 @@ One ``asyncio.TaskGroup`` owns every long-running loop (STYLE §3):
 - the planner worker: planning jobs the navigator asks for, in a worker thread;
 - telemetry to the uplink's subscribers; a health supervisor (staleness, battery, link
   loss); the systemd notifier (READY, WATCHDOG while the loop keeps its deadline, STOPPING);
-  an event-loop lag monitor.
+  an event-loop lag monitor;
+- the flight recorder (``onboard.recorder``, docs/recording.md): not a task but a thread of
+  its own, handed each loop's results in one guarded line; it never makes a loop wait.
 
 Time comes only from the event loop (``loop.time()``, ``asyncio.sleep``), so the same service
 runs in simulated time against the simulation backend. Safety rules, each with its reason:

@@ -282,3 +282,16 @@ def test_a_follow_run_records_the_fitted_target_beside_the_truth(tmp_path: Path)
         true_m = math.hypot(target["x"] - lidar["x"], target["y"] - lidar["y"])
         assert fit.data["distance"] == pytest.approx(true_m, abs=0.05)
         jsonschema.Draft7Validator(schema("snake.Target")).validate(fit.data)
+
+
+def test_a_cut_recording_replays_up_to_its_last_chunk(
+    mission: tuple[MissionResult, Path], recording: Recording, tmp_path: Path
+) -> None:
+    data = mission[1].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3 + 17])
+    got = read_messages(cut)
+    replay = replay_recording(got, recorded_config(got))
+    steps = len(recording.topic("/slam"))
+    assert 0.5 * steps < len(replay.updates) < steps
+    assert replay.agrees and replay.imu_missing == 0 and replay.scans_missing == 0

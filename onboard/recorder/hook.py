@@ -277,8 +277,8 @@ def _scan(v: tuple[LaserScan, bool]) -> dict[str, Any]:
     ``range_min``: the replay reads them as NaN), the intensities are the device's quality
     values. JSON numbers round-trip a float64 exactly, so the ranges are the scan's own.
     Foxglove draws the beams at equal steps from the first beam's angle over the
-    revolution's (unwrapped) span; with ``exact`` the beams' own angles and times follow as
-    base64 of little-endian float64 arrays, so the replay sees the very scan the SLAM saw."""
+    revolution's (unwrapped) span; with ``exact`` the beams' own angles and times follow
+    (:func:`delta_bits`), so the replay sees the very scan the SLAM saw."""
     scan, exact = v
     r = np.where(np.isfinite(scan.ranges_m), scan.ranges_m, 0.0)
     a = scan.angles_rad
@@ -290,14 +290,21 @@ def _scan(v: tuple[LaserScan, bool]) -> dict[str, Any]:
     extra: dict[str, Any] = {"range_min": scan.range_min_m, "range_max": scan.range_max_m}
     if exact:
         extra["stamp_s"] = scan.stamp_s
-        extra["angles_f64"] = _b64(a.astype("<f8"))
+        extra["angles_delta_bits"] = delta_bits(a)
         if scan.point_times_s is not None:
-            extra["point_times_f64"] = _b64(scan.point_times_s.astype("<f8"))
+            extra["point_times_delta_bits"] = delta_bits(scan.point_times_s)
     return fg.laser_scan(scan.stamp_s, r.tolist(), start, end, intensities, extra=extra)
 
 
-def _b64(a: np.ndarray[Any, Any]) -> str:
-    return base64.b64encode(np.ascontiguousarray(a).tobytes()).decode("ascii")
+def delta_bits(values: np.ndarray[Any, Any]) -> str:
+    """float64 values exactly, and small: base64 of the differences between consecutive values'
+    IEEE-754 bit patterns as little-endian uint64 (modulo 2**64; the first against 0). A
+    revolution's angles and times step evenly, so the differences repeat and zstd packs them
+    7-25 times smaller than the values themselves (1.1 kB and 0.5 kB a scan, not 7.5 and 12).
+    :func:`onboard.recorder.reader.undelta_bits` reverses it bit for bit."""
+    bits = np.ascontiguousarray(values, dtype="<f8").view("<u8")
+    steps = np.diff(bits, prepend=np.zeros(1, dtype="<u8"))
+    return base64.b64encode(steps.astype("<u8").tobytes()).decode("ascii")
 
 
 def _slam(v: tuple[float, float, tuple[int, int], SlamUpdate]) -> dict[str, Any]:

@@ -93,8 +93,10 @@ def read_messages(path: Path) -> Recording:
     return out
 
 
-def _array(text: str, dtype: str) -> np.ndarray[Any, Any]:
-    return np.frombuffer(base64.b64decode(text), dtype=dtype).copy()
+def undelta_bits(text: str) -> np.ndarray[Any, Any]:
+    """The float64 values ``onboard.recorder.hook.delta_bits`` wrote, bit for bit."""
+    steps = np.frombuffer(base64.b64decode(text), dtype="<u8")
+    return np.cumsum(steps, dtype="<u8").view("<f8").astype(np.float64)
 
 
 def scan_from_message(data: dict[str, Any]) -> LaserScan:
@@ -104,9 +106,10 @@ def scan_from_message(data: dict[str, Any]) -> LaserScan:
     ranges[~(ranges > 0.0)] = np.nan
     intensities = data.get("intensities") or []
     quality = np.asarray(intensities, dtype=np.uint8) if len(intensities) else None
-    if "angles_f64" in data:
-        angles = _array(data["angles_f64"], "<f8")
-        times = _array(data["point_times_f64"], "<f8") if "point_times_f64" in data else None
+    if "angles_delta_bits" in data:
+        angles = undelta_bits(data["angles_delta_bits"])
+        packed = data.get("point_times_delta_bits")
+        times = undelta_bits(packed) if packed is not None else None
         stamp = float(data["stamp_s"])
     else:
         angles = np.linspace(data["start_angle"], data["end_angle"], ranges.size)

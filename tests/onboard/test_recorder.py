@@ -10,15 +10,18 @@ import time
 from pathlib import Path
 from typing import Any
 
+import hypothesis.extra.numpy as hnp
 import jsonschema
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from onboard.control.target import TargetDetection
 from onboard.datatypes import LaserScan, OccupancyView
 from onboard.recorder import Recorder, RecorderParams, hook, read_messages
 from onboard.recorder.hook import RateGate
-from onboard.recorder.reader import RecordingError, scan_from_message
+from onboard.recorder.reader import RecordingError, scan_from_message, undelta_bits
 from protocol import foxglove as fg
 
 
@@ -188,3 +191,16 @@ def test_each_builder_fits_its_schema_and_the_scan_round_trips() -> None:
     assert fg.log(3.0, "fault_raised", "x")["level"] == fg.LOG_ERROR
     _validate("foxglove.PosesInFrame", fg.poses_in_frame(3.0, [(0.0, 0.0), (1.0, 1.0)]))
     _validate("foxglove.FrameTransform", hook._tf_head((3.0, 1.0, 2.0, 0.1, -0.1, 1.5)))
+
+
+@given(
+    hnp.arrays(
+        np.float64,
+        st.integers(0, 300),
+        elements=st.floats(allow_nan=True, allow_infinity=True, width=64),
+    )
+)
+def test_delta_bits_round_trips_every_float64_bit_for_bit(values: np.ndarray[Any, Any]) -> None:
+    back = undelta_bits(hook.delta_bits(values))
+    assert back.dtype == np.float64
+    assert back.view(np.uint64).tolist() == values.view(np.uint64).tolist()

@@ -4,7 +4,10 @@ A scene is a TOML file (format in ``docs/scenes.md``) parsed with ``tomllib`` an
 the frozen pydantic model :class:`Scene`. Shipped scenes live in ``simbackend/scenes/*.toml``
 and are loaded by name (``load_scene("corridor")``); any other file by its path. A bad file
 raises :class:`SceneError` naming the file, the key and the problem, e.g.
-``scenes/x.toml: obstacles[2].radius: Input should be greater than 0``.
+``scenes/x.toml: obstacles[2].radius: Input should be greater than 0``. The file is read within
+the limits of :mod:`protocol.userfiles` (:data:`MAX_SCENE_BYTES`, nesting, value count); every
+number must be finite, lengths and coordinates within :data:`MAX_ARENA_M`, the time limit within
+:data:`MAX_TIME_LIMIT_S`.
 
 Frames and units: world frame, x/y in metres with the arena spanning (0, 0) to ``size_m``,
 z up; angles in degrees in the file (``yaw_deg``, counter-clockwise from world x).
@@ -16,19 +19,28 @@ from __future__ import annotations
 import itertools
 import math
 import os
-import tomllib
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from protocol.userfiles import InputFileError, load_toml, printable
 from simbackend.body import BodyParams
 
 SCENE_DIR = Path(__file__).with_name("scenes")
+#: The largest scene file read.
+MAX_SCENE_BYTES = 1024 * 1024
+#: The longest arena side, obstacle size and farthest coordinate, m (the LiDAR sees 25 m; the
+#: simulated walls and the SLAM's map must stay of a size the machine can hold).
+MAX_ARENA_M = 100.0
+#: The longest time limit, simulated seconds (one day).
+MAX_TIME_LIMIT_S = 86_400.0
 
-PositiveFloat = Annotated[float, Field(gt=0.0)]
-Point2 = tuple[float, float]
+PositiveFloat = Annotated[float, Field(gt=0.0, le=MAX_ARENA_M)]
+Coordinate = Annotated[float, Field(ge=-MAX_ARENA_M, le=2.0 * MAX_ARENA_M)]
+Point2 = tuple[Coordinate, Coordinate]
 
 
 class SceneError(ValueError):
@@ -36,7 +48,8 @@ class SceneError(ValueError):
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    # allow_inf_nan: a NaN centre or an infinite arena is an error, not a scene
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
 class Arena(_Frozen):
@@ -79,8 +92,8 @@ class Arena(_Frozen):
 class StartPose(_Frozen):
     """The head centre's start position (m, world) and heading (degrees, CCW from x)."""
 
-    x: float
-    y: float
+    x: Coordinate
+    y: Coordinate
     yaw_deg: float = 0.0
 
     @property
@@ -91,10 +104,10 @@ class StartPose(_Frozen):
 class Goal(_Frozen):
     """A goal for the head: position (m, world), optional heading (deg), arrival radius (m)."""
 
-    x: float
-    y: float
+    x: Coordinate
+    y: Coordinate
     yaw_deg: float | None = None
-    tolerance_m: float = Field(default=0.3, gt=0.0)
+    tolerance_m: float = Field(default=0.3, gt=0.0, le=MAX_ARENA_M)
 
 
 class BoxObstacle(_Frozen):
@@ -141,6 +154,23 @@ class CylinderObstacle(_Frozen):
 Obstacle = Annotated[BoxObstacle | CylinderObstacle, Field(discriminator="shape")]
 
 
+class ExploreSpec(_Frozen):
+    """``[explore]``: the robot explores on its own instead of visiting goals.
+
+    ``return_home`` asks it back to its start when done; ``max_duration_s`` (0: none) is the
+    explorer's own time limit. The run succeeds when the exploration ends by itself (or at its
+    limit), with no collision, back within ``home_tolerance_m`` of the start when asked, with
+    at least ``min_coverage`` of the reachable area known free and ``min_accuracy`` of the walls
+    within reach mapped (``simbackend.exploration``).
+    """
+
+    return_home: bool = True
+    max_duration_s: float = Field(default=0.0, ge=0.0, le=1e6)
+    home_tolerance_m: float = Field(default=0.3, gt=0.0, le=10.0)
+    min_coverage: float = Field(default=0.95, ge=0.0, le=1.0)
+    min_accuracy: float = Field(default=0.95, ge=0.0, le=1.0)
+
+
 class TargetSpec(_Frozen):
     """A round target (upright cylinder) moving along ``waypoints`` (m, world) at ``speed_mps``.
 
@@ -154,7 +184,7 @@ class TargetSpec(_Frozen):
     speed_mps: float = Field(default=0.02, ge=0.0, le=2.0)
     waypoints: list[Point2] = Field(min_length=1)
     mode: Literal["stop", "loop", "pingpong"] = "stop"
-    start_delay_s: float = Field(default=0.0, ge=0.0)
+    start_delay_s: float = Field(default=0.0, ge=0.0, le=MAX_TIME_LIMIT_S)
 
     def route(self) -> TargetRoute:
         """The route worked out (legs and their lengths), for many :meth:`position_at` calls."""
@@ -200,18 +230,27 @@ class TargetRoute:
 class Scene(_Frozen):
     """A whole scene; see ``docs/scenes.md``. ``body`` overrides :class:`BodyParams` fields."""
 
-    name: str = Field(min_length=1)
-    description: str = ""
+    # The name makes the suite's file names (NAME.json, NAME_map.png): no path in it.
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    description: str = Field(default="", max_length=4096)
     arena: Arena
     start: StartPose
     goals: list[Goal] = Field(default_factory=list)
     obstacles: list[Obstacle] = Field(default_factory=list)
     target: TargetSpec | None = None
-    time_limit_s: float | None = Field(default=None, gt=0.0)
+    explore: ExploreSpec | None = None
+    time_limit_s: float | None = Field(default=None, gt=0.0, le=MAX_TIME_LIMIT_S)
     body: BodyParams = Field(default_factory=BodyParams)
 
     @model_validator(mode="after")
     def _check_layout(self) -> Scene:
+        problems = [
+            f"body.{name}: must be a finite number, not {value}"
+            for name, value in self.body.model_dump().items()
+            if isinstance(value, float) and not math.isfinite(value)
+        ]
+        if problems:  # the layout is computed from the body: no sense checking it
+            raise ValueError("\n".join(problems))
         problems = layout_problems(self)
         if problems:
             raise ValueError("\n".join(problems))
@@ -252,8 +291,10 @@ def layout_problems(scene: Scene) -> list[str]:
         for i, (x, y) in enumerate(scene.target.waypoints):
             if not arena.contains(x, y, r):
                 problems.append(f"target.waypoints[{i}]: ({x}, {y}) is outside the arena")
-    if not scene.goals and scene.target is None:
-        problems.append("goals: a scene needs at least one goal or a target")
+    if not scene.goals and scene.target is None and scene.explore is None:
+        problems.append("goals: a scene needs at least one goal, a target or [explore]")
+    if scene.explore is not None and (scene.goals or scene.target is not None):
+        problems.append("explore: an exploring scene has no goals and no target")
     return problems
 
 
@@ -289,16 +330,21 @@ def load_scene(name_or_path: str | os.PathLike[str]) -> Scene:
     if candidate.suffix != ".toml" and os.sep not in text and not candidate.exists():
         candidate = SCENE_DIR / f"{text}.toml"
         if not candidate.is_file():
-            raise SceneError(f"{text}: no such scene; shipped scenes: {', '.join(list_scenes())}")
+            shipped = ", ".join(list_scenes())
+            raise SceneError(f"{printable(text)}: no such scene; shipped scenes: {shipped}")
+    name = printable(str(candidate))
     try:
-        raw = candidate.read_bytes()
+        if not stat.S_ISREG(candidate.stat().st_mode):  # a FIFO would block the open
+            raise SceneError(f"{name}: cannot read: not a regular file")
+        with candidate.open("rb") as fp:
+            data = load_toml(fp, name, max_bytes=MAX_SCENE_BYTES)
     except OSError as exc:
-        raise SceneError(f"{candidate}: cannot read: {exc.strerror or exc}") from exc
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SceneError(f"{candidate}: not valid TOML: {exc}") from exc
-    return parse_scene(data, source=str(candidate))
+        raise SceneError(f"{name}: cannot read: {exc.strerror or exc}") from None
+    except InputFileError as exc:
+        raise SceneError(str(exc)) from None
+    except ValueError as exc:  # a name the OS cannot take (an embedded NUL)
+        raise SceneError(f"{name}: cannot read: {exc}") from None
+    return parse_scene(data, source=name)
 
 
 def parse_scene(data: dict[str, Any], source: str = "<scene>") -> Scene:
@@ -321,7 +367,7 @@ def _format_error(err: Any) -> list[str]:
         elif i > 0 and isinstance(loc[i - 1], int) and item in ("box", "cylinder"):
             continue  # the discriminated union's tag, not a key of the file
         else:
-            parts.append(str(item))
+            parts.append(printable(str(item)))
     key = ".".join(parts)
     if not key:
         # Layout problems already carry their key ("goals[1]: ..."), one per line.

@@ -6,7 +6,7 @@
                   [--time-limit S] [--report REPORT.json] [--plot PREFIX]
     snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR] [--markdown]
     snake-sim sweep SWEEP.toml [--jobs N | --ray [ADDRESS]] [--out DIR] [--markdown]
-                   [--no-plots]
+                   [--no-plots] [--results-only]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
@@ -331,6 +331,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             )
     ids = {s.run_id for s in specs}
     done = sum(1 for run_id in load_records(out) if run_id in ids)
+    if args.results_only:
+        finished = load_records(out)
+        mine = [finished[s.run_id] for s in specs if s.run_id in finished]
+        summary, written = write_results(mine, sweep.keys, out, plots=not args.no_plots)
+        if args.markdown:
+            for line in summary_markdown(summary, sweep.keys):
+                print(line)
+        print(
+            f"{len(mine)} of {len(specs)} runs finished; results: "
+            + ", ".join(str(p) for p in written)
+        )
+        return 0
     executor: Executor
     try:
         if args.ray is not None:
@@ -442,6 +454,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default=None, help="results directory (out/sweeps/NAME)")
     sweep.add_argument("--markdown", action="store_true", help="print the summary as Markdown")
     sweep.add_argument("--no-plots", action="store_true", help="skip the plots")
+    sweep.add_argument(
+        "--results-only",
+        action="store_true",
+        help="write the results of the runs finished so far, run nothing",
+    )
     sweep.set_defaults(func=_cmd_sweep)
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)

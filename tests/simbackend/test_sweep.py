@@ -336,3 +336,24 @@ def test_results_table_summary_and_plots(
     md = (tmp_path / "summary.md").read_text().splitlines()
     assert md[0].startswith("| gait.amplitude_deg | arena.friction | runs | success |")
     assert len(md) == 4
+
+
+def test_results_only_writes_what_has_finished_and_runs_nothing(
+    tiny_local: tuple[Path, dict[str, Any]], tmp_path: Path
+) -> None:
+    out, _ = tiny_local
+    copy = tmp_path / "partial"
+    (copy / "runs").mkdir(parents=True)
+    for path in sorted((out / "runs").glob("*.json"))[:3]:
+        (copy / "runs" / path.name).write_text(path.read_text())
+    sweep_file = _write(tmp_path, TINY)
+    proc = subprocess.run(
+        [sys.executable, "-m", "simbackend.cli", "sweep", str(sweep_file), "--out", str(copy),
+         "--results-only", "--no-plots"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "3 of 4 runs finished" in proc.stdout
+    assert not (copy / "journal.jsonl").exists()  # nothing was submitted
+    with open(copy / "results.csv", encoding="utf-8") as f:
+        assert len(list(csv.DictReader(f))) == 3

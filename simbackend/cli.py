@@ -6,7 +6,7 @@
                   [--time-limit S] [--report REPORT.json] [--plot PREFIX]
     snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR] [--markdown]
     snake-sim sweep SWEEP.toml [--jobs N | --ray [ADDRESS]] [--out DIR] [--markdown]
-                   [--no-plots]
+                   [--no-plots] [--results-only]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
@@ -179,6 +179,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         token_file=args.token_file,
         time_limit_s=args.time_limit,
         progress=progress,
+        record=args.record,
     )
     print(f"snake-sim: scene {scene.name}, seed {args.seed}, {len(scene.goals)} goal(s)")
     result = run_mission(scene, opts)
@@ -331,6 +332,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             )
     ids = {s.run_id for s in specs}
     done = sum(1 for run_id in load_records(out) if run_id in ids)
+    if args.results_only:
+        finished = load_records(out)
+        mine = [finished[s.run_id] for s in specs if s.run_id in finished]
+        summary, written = write_results(mine, sweep.keys, out, plots=not args.no_plots)
+        if args.markdown:
+            for line in summary_markdown(summary, sweep.keys):
+                print(line)
+        print(
+            f"{len(mine)} of {len(specs)} runs finished; results: "
+            + ", ".join(str(p) for p in written)
+        )
+        return 0
     executor: Executor
     try:
         if args.ray is not None:
@@ -415,6 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--report", default=None, help="write the JSON report here")
     run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
+    run.add_argument(
+        "--record", type=Path, default=None, help="write the flight recording (MCAP) here"
+    )
     run.set_defaults(func=_cmd_run)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")
@@ -442,6 +458,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default=None, help="results directory (out/sweeps/NAME)")
     sweep.add_argument("--markdown", action="store_true", help="print the summary as Markdown")
     sweep.add_argument("--no-plots", action="store_true", help="skip the plots")
+    sweep.add_argument(
+        "--results-only",
+        action="store_true",
+        help="write the results of the runs finished so far, run nothing",
+    )
     sweep.set_defaults(func=_cmd_sweep)
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)

@@ -11,10 +11,12 @@ connection", Foxglove WebSocket) and load ``docs/foxglove-layout.json``.
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import foxglove
 from foxglove import Channel, Schema
+from foxglove.websocket import ChannelView, Client, ServerListener
 
 from hostlink.channels import TelemetryChannels
 from hostlink.client import RobotClient
@@ -23,6 +25,32 @@ from protocol.foxglove import schema_text as _schema_text
 
 # what the uplink carries (hostlink.channels)
 BRIDGED = ("/scan", "/map", "/tf", "/pose", "/path", "/events", "/joints", "/status")
+# Sent when they change, which can be minutes apart: a client that subscribes later gets the
+# latest message at once (as a latched ROS topic would), or it would see no map until the
+# robot's next map update.
+LATCHED = frozenset({"/map", "/path"})
+
+
+class _Latch(ServerListener):
+    """Keeps the latest message of each latched topic and sends it to each new subscriber
+    (the SDK calls on_subscribe from its own thread)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._latest: dict[str, tuple[bytes, int]] = {}
+        self.channels: dict[str, Any] = {}
+
+    def keep(self, topic: str, data: bytes, log_time: int) -> None:
+        if topic in LATCHED:
+            with self._lock:
+                self._latest[topic] = (data, log_time)
+
+    def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        with self._lock:
+            latest = self._latest.get(channel.topic)
+        target = self.channels.get(channel.topic)
+        if latest is not None and target is not None:
+            target.log(latest[0], log_time=latest[1], sink_id=client.id)
 
 
 class FoxgloveBridge:
@@ -31,8 +59,13 @@ class FoxgloveBridge:
     def __init__(self, client: RobotClient, *, host: str = "127.0.0.1", port: int = 8765) -> None:
         self._client = client
         self._context = foxglove.Context()
+        self._latch = _Latch()
         self._server = foxglove.start_server(
-            name="snake-onboard", host=host, port=port, context=self._context
+            name="snake-onboard",
+            host=host,
+            port=port,
+            context=self._context,
+            server_listener=self._latch,
         )
         self._channels: dict[str, Any] = {}
         for topic in BRIDGED:
@@ -41,6 +74,7 @@ class FoxgloveBridge:
             self._channels[topic] = Channel(
                 topic, schema=schema, message_encoding=MESSAGE_ENCODING, context=self._context
             )
+        self._latch.channels = self._channels
         self._convert = TelemetryChannels(client.map_snapshot)
         self.count = 0
 
@@ -52,7 +86,9 @@ class FoxgloveBridge:
         """Serve until cancelled (or the client's telemetry ends)."""
         async for msg in self._client.telemetry():
             for topic, stamp, data in self._convert.convert(msg) + self._convert.map_update():
-                self._channels[topic].log(encode(data), log_time=nanoseconds(stamp))
+                payload, log_time = encode(data), nanoseconds(stamp)
+                self._latch.keep(topic, payload, log_time)
+                self._channels[topic].log(payload, log_time=log_time)
                 self.count += 1
 
     def stop(self) -> None:

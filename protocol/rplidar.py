@@ -68,6 +68,8 @@ from enum import IntEnum
 import numpy as np
 import numpy.typing as npt
 
+from protocol import rplidar_capsules as caps
+
 __all__ = [
     "MAX_REVOLUTION_NODES",
     "RESYNC_NODES",
@@ -125,6 +127,7 @@ class Command(IntEnum):
     EXPRESS_SCAN = 0x82
     GET_LIDAR_CONF = 0x84
     SET_MOTOR_PWM = 0xF0
+    GET_ACC_BOARD_FLAG = 0xFF
 
 
 class DataType(IntEnum):
@@ -136,6 +139,37 @@ class DataType(IntEnum):
     LIDAR_CONF = 0x20
     SCAN = 0x81
     EXPRESS_CAPSULE = 0x82
+    HQ = 0x83
+    ULTRA_CAPSULE = 0x84
+    DENSE_CAPSULE = 0x85
+    ULTRA_DENSE_CAPSULE = 0x86
+    ACC_BOARD_FLAG = 0xFF
+
+
+class ConfType(IntEnum):
+    """GET_LIDAR_CONF entries (``SL_LIDAR_CONF_*``); those marked per mode take a u16 mode id.
+
+    Answers: DESIRED_ROT_FREQ u16 rpm + u16 reference PWM; SCAN_MODE_COUNT u16;
+    SCAN_MODE_US_PER_SAMPLE u32 µs * 256 (per mode); SCAN_MODE_MAX_DISTANCE u32 m * 256 (per
+    mode); SCAN_MODE_ANS_TYPE u8 (per mode); SCAN_MODE_TYPICAL u16; SCAN_MODE_NAME a
+    NUL-terminated string (per mode).
+    """
+
+    DESIRED_ROT_FREQ = 0x01
+    SCAN_MODE_COUNT = 0x70
+    SCAN_MODE_US_PER_SAMPLE = 0x71
+    SCAN_MODE_MAX_DISTANCE = 0x74
+    SCAN_MODE_ANS_TYPE = 0x75
+    SCAN_MODE_TYPICAL = 0x7C
+    SCAN_MODE_NAME = 0x7F
+    MODEL_NAME_ALIAS = 0x81
+
+
+#: ACC_BOARD_FLAG bit: the adapter drives the motor by SET_MOTOR_PWM.
+ACC_BOARD_MOTOR_CTRL = 0x1
+#: The SDK's EXPRESS_SCAN working flags (ultra capsule modes).
+EXPRESS_FLAG_BOOST = 0x0001
+EXPRESS_FLAG_SUNLIGHT_REJECTION = 0x0002
 
 
 class SendMode(IntEnum):
@@ -161,6 +195,10 @@ _DESCRIPTOR_SHAPES: dict[int, tuple[int, int]] = {
     DataType.SAMPLERATE: (4, SendMode.SINGLE),
     DataType.SCAN: (5, SendMode.MULTIPLE),
     DataType.EXPRESS_CAPSULE: (84, SendMode.MULTIPLE),
+    DataType.ULTRA_CAPSULE: (132, SendMode.MULTIPLE),
+    DataType.DENSE_CAPSULE: (84, SendMode.MULTIPLE),
+    DataType.ULTRA_DENSE_CAPSULE: (170, SendMode.MULTIPLE),
+    DataType.ACC_BOARD_FLAG: (4, SendMode.SINGLE),
 }
 
 
@@ -202,9 +240,24 @@ def encode_set_motor_pwm(pwm: int) -> bytes:
     return encode_request(Command.SET_MOTOR_PWM, struct.pack("<H", max(0, min(1023, pwm))))
 
 
-def encode_express_scan(working_mode: int = 0) -> bytes:
-    """EXPRESS_SCAN in ``working_mode`` (0 = legacy express), reserved bytes zero."""
-    return encode_request(Command.EXPRESS_SCAN, bytes((working_mode & 0xFF, 0, 0, 0, 0)))
+def encode_express_scan(working_mode: int = 0, working_flags: int = 0, param: int = 0) -> bytes:
+    """EXPRESS_SCAN in scan mode ``working_mode`` (the id from GET_LIDAR_CONF; 0 on a device
+    without it means legacy express), payload ``u8 mode, u16 working flags, u16 param``."""
+    payload = struct.pack("<BHH", working_mode & 0xFF, working_flags & 0xFFFF, param & 0xFFFF)
+    return encode_request(Command.EXPRESS_SCAN, payload)
+
+
+def encode_get_lidar_conf(conf_type: int, mode_id: int | None = None) -> bytes:
+    """GET_LIDAR_CONF for ``conf_type`` (u32), with a u16 ``mode_id`` for per-mode entries."""
+    payload = struct.pack("<I", conf_type & 0xFFFFFFFF)
+    if mode_id is not None:
+        payload += struct.pack("<H", mode_id & 0xFFFF)
+    return encode_request(Command.GET_LIDAR_CONF, payload)
+
+
+def encode_get_acc_board_flag() -> bytes:
+    """GET_ACC_BOARD_FLAG with its reserved u32 (0), as the SDK sends it."""
+    return encode_request(Command.GET_ACC_BOARD_FLAG, bytes(4))
 
 
 class RequestDecoder:
@@ -310,6 +363,61 @@ class SampleRate:
 
 
 @dataclass(frozen=True, slots=True)
+class LidarConf:
+    """GET_LIDAR_CONF answer: the entry's ``conf_type`` and its ``data`` (see ConfType)."""
+
+    conf_type: int
+    data: bytes
+
+    def u16(self) -> int | None:
+        return struct.unpack_from("<H", self.data)[0] if len(self.data) >= 2 else None
+
+    def u32(self) -> int | None:
+        return struct.unpack_from("<I", self.data)[0] if len(self.data) >= 4 else None
+
+    def text(self) -> str:
+        return self.data.split(b"\0", 1)[0].decode("ascii", "replace")
+
+
+@dataclass(frozen=True, slots=True)
+class AccBoardFlag:
+    """GET_ACC_BOARD_FLAG answer; bit 0 (ACC_BOARD_MOTOR_CTRL): motor control by PWM."""
+
+    support_flags: int
+
+    @property
+    def motor_pwm(self) -> bool:
+        return bool(self.support_flags & ACC_BOARD_MOTOR_CTRL)
+
+
+@dataclass(frozen=True, slots=True)
+class ScanMode:
+    """One scan mode as GET_LIDAR_CONF describes it: ``mode_id``, ``name``, µs per sample,
+    maximum distance (m) and the answer type of its stream (0x81 standard scan nodes, 0x82
+    express, 0x84 ultra, 0x85 dense, 0x86 ultra-dense capsules)."""
+
+    mode_id: int
+    name: str
+    us_per_sample: float
+    max_distance_m: float
+    answer_type: int
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return 1e6 / self.us_per_sample if self.us_per_sample > 0 else 0.0
+
+
+def scan_mode_conf(mode: ScanMode) -> dict[int, bytes]:
+    """The GET_LIDAR_CONF answers (data after the type) that describe ``mode``."""
+    return {
+        ConfType.SCAN_MODE_US_PER_SAMPLE: struct.pack("<I", round(mode.us_per_sample * 256)),
+        ConfType.SCAN_MODE_MAX_DISTANCE: struct.pack("<I", round(mode.max_distance_m * 256)),
+        ConfType.SCAN_MODE_ANS_TYPE: bytes((mode.answer_type & 0xFF,)),
+        ConfType.SCAN_MODE_NAME: mode.name.encode("ascii") + b"\0",
+    }
+
+
+@dataclass(frozen=True, slots=True)
 class RawResponse:
     """A single response of a data type this module does not decode (e.g. LIDAR_CONF)."""
 
@@ -331,7 +439,17 @@ class Revolution:
     qualities: npt.NDArray[np.uint8]
 
 
-ResponseEvent = Descriptor | DeviceInfo | DeviceHealth | SampleRate | RawResponse | Revolution
+ResponseEvent = (
+    Descriptor
+    | DeviceInfo
+    | DeviceHealth
+    | SampleRate
+    | LidarConf
+    | AccBoardFlag
+    | RawResponse
+    | Revolution
+)
+SingleResponse = DeviceInfo | DeviceHealth | SampleRate | LidarConf | AccBoardFlag | RawResponse
 
 
 def encode_descriptor(descriptor: Descriptor) -> bytes:
@@ -342,7 +460,7 @@ def encode_descriptor(descriptor: Descriptor) -> bytes:
     return SYNC_RESPONSE + struct.pack("<IB", word, descriptor.data_type & 0xFF)
 
 
-def encode_response(message: DeviceInfo | DeviceHealth | SampleRate | RawResponse) -> bytes:
+def encode_response(message: SingleResponse) -> bytes:
     """Descriptor and payload of a single response; raises ValueError for a serial number
     that is not 16 bytes."""
     if isinstance(message, DeviceInfo):
@@ -366,6 +484,12 @@ def encode_response(message: DeviceInfo | DeviceHealth | SampleRate | RawRespons
     elif isinstance(message, SampleRate):
         payload = struct.pack("<HH", message.standard_us & 0xFFFF, message.express_us & 0xFFFF)
         data_type = int(DataType.SAMPLERATE)
+    elif isinstance(message, LidarConf):
+        payload = struct.pack("<I", message.conf_type & 0xFFFFFFFF) + message.data
+        data_type = int(DataType.LIDAR_CONF)
+    elif isinstance(message, AccBoardFlag):
+        payload = struct.pack("<I", message.support_flags & 0xFFFFFFFF)
+        data_type = int(DataType.ACC_BOARD_FLAG)
     else:
         payload = message.payload
         data_type = message.data_type
@@ -417,7 +541,40 @@ def _node_ok(buffer: bytearray, pos: int) -> bool:
     return bool(((b0 ^ (b0 >> 1)) & 1) and buffer[pos + 1] & 1)
 
 
-_IDLE, _PAYLOAD, _SCAN, _OTHER_STREAM = range(4)
+_IDLE, _PAYLOAD, _SCAN, _OTHER_STREAM, _CAPSULES = range(5)
+_Q14_TO_RAD = math.pi / 2.0 / 16384.0
+_HqPart = tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.uint8]]
+
+
+@dataclass(slots=True)
+class _HqRevolution:
+    """Samples of the capsule revolution in progress (already in SI units)."""
+
+    started: bool = False
+    count: int = 0
+    parts: list[_HqPart] = field(default_factory=list)
+
+    def add(self, nodes: caps.HqNodes, lo: int, hi: int) -> None:
+        angles = nodes.angle_q14[lo:hi].astype(np.float64) * _Q14_TO_RAD
+        dist = nodes.dist_q2[lo:hi]
+        distances = dist.astype(np.float64) * _Q2_TO_M
+        distances[dist == 0] = np.nan
+        self.parts.append((angles, distances, (nodes.quality[lo:hi] >> 2).astype(np.uint8)))
+        self.count += hi - lo
+
+    def take(self) -> Revolution:
+        parts = self.parts
+        rev = Revolution(
+            np.concatenate([p[0] for p in parts]),
+            np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]),
+        )
+        self.clear()
+        return rev
+
+    def clear(self) -> None:
+        self.parts = []
+        self.count = 0
 
 
 @dataclass(slots=True)
@@ -460,7 +617,10 @@ class ResponseDecoder:
     Counters: ``dropped_bytes`` (bytes that belong to no descriptor, payload or node),
     ``bad_descriptors`` (A5 5A followed by an impossible descriptor), ``nodes`` decoded,
     ``bad_nodes`` (resynchronisations started by a node failing its checks),
-    ``dropped_nodes`` (valid nodes outside a complete revolution), ``revolutions``.
+    ``dropped_nodes`` (valid nodes outside a complete revolution), ``revolutions``;
+    capsule streams: ``capsules`` that passed their checks, ``bad_capsules``
+    (resynchronisations started by a capsule failing its sync nibbles or checksum),
+    ``dropped_capsules`` (valid capsules never decoded: kept back when the chain broke).
     """
 
     def __init__(self) -> None:
@@ -469,6 +629,14 @@ class ResponseDecoder:
         self._descriptor: Descriptor | None = None
         self._synced = True
         self._revolution = _RevolutionBuilder()
+        self._hq = _HqRevolution()
+        self._unpacker: caps.CapsuleUnpacker | None = None
+        #: µs per sample of the scan mode being started (the SDK's plausibility check of
+        #: dense and ultra-dense capsules uses it; 0 skips that check).
+        self.sample_duration_us = 0.0
+        self.capsules = 0
+        self.bad_capsules = 0
+        self._dropped_capsules = 0
         self.dropped_bytes = 0
         self.bad_descriptors = 0
         self.nodes = 0
@@ -482,13 +650,20 @@ class ResponseDecoder:
         self.dropped_bytes += len(self._buffer)
         self._buffer.clear()
         self._drop_revolution()
+        self._end_unpacker()
         self._state = _IDLE
         self._descriptor = None
 
     @property
     def scanning(self) -> bool:
-        """True while in a standard scan stream."""
-        return self._state == _SCAN
+        """True while in a standard scan or capsule stream."""
+        return self._state in (_SCAN, _CAPSULES)
+
+    @property
+    def dropped_capsules(self) -> int:
+        return self._dropped_capsules + (
+            self._unpacker.dropped_capsules if self._unpacker is not None else 0
+        )
 
     def feed(self, data: bytes) -> list[ResponseEvent]:
         """Add received bytes; return the events completed by them, in stream order."""
@@ -498,6 +673,8 @@ class ResponseDecoder:
         while True:
             if self._state == _SCAN:
                 new_pos = self._scan(pos, out)
+            elif self._state == _CAPSULES:
+                new_pos = self._capsule_stream(pos, out)
             elif self._state == _PAYLOAD:
                 new_pos = self._payload(pos, out)
             else:
@@ -534,6 +711,11 @@ class ResponseDecoder:
         elif data_type == DataType.SCAN:
             self._state = _SCAN
             self._synced = True
+        elif data_type in caps.CAPSULE_LENGTH:
+            self._state = _CAPSULES
+            self._synced = True
+            self._end_unpacker()
+            self._unpacker = caps.CapsuleUnpacker(data_type, self.sample_duration_us)
         else:
             self._state = _OTHER_STREAM
         return pos + DESCRIPTOR_LENGTH
@@ -570,6 +752,10 @@ class ResponseDecoder:
         elif descriptor.data_type == DataType.SAMPLERATE:
             standard_us, express_us = struct.unpack("<HH", payload)
             out.append(SampleRate(standard_us, express_us))
+        elif descriptor.data_type == DataType.LIDAR_CONF and len(payload) >= 4:
+            out.append(LidarConf(struct.unpack_from("<I", payload)[0], payload[4:]))
+        elif descriptor.data_type == DataType.ACC_BOARD_FLAG:
+            out.append(AccBoardFlag(struct.unpack("<I", payload)[0]))
         else:
             out.append(RawResponse(descriptor.data_type, payload))
         self._state = _IDLE
@@ -641,6 +827,96 @@ class ResponseDecoder:
             revolution.started = False
 
     def _drop_revolution(self) -> None:
-        self.dropped_nodes += self._revolution.count
+        self.dropped_nodes += self._revolution.count + self._hq.count
         self._revolution.clear()
         self._revolution.started = False
+        self._hq.clear()
+        self._hq.started = False
+
+    # -- capsule streams (EXPRESS_SCAN answers)
+
+    def _end_unpacker(self) -> None:
+        if self._unpacker is not None:
+            self._unpacker.break_chain()
+            self._dropped_capsules += self._unpacker.dropped_capsules
+            self._unpacker = None
+
+    def _capsule_stream(self, pos: int, out: list[ResponseEvent]) -> int:
+        unpacker = self._unpacker
+        assert unpacker is not None
+        buffer = self._buffer
+        length = unpacker.length
+        fmt = unpacker.fmt
+        end = len(buffer)
+        while True:
+            if self._synced:
+                count = (end - pos) // length
+                if count == 0:
+                    return pos
+                rows = np.frombuffer(buffer, np.uint8, count * length, pos).reshape(count, length)
+                ok = caps.capsules_ok(rows, fmt)
+                good = count if ok.all() else int(np.argmin(ok))
+                if good:
+                    self.capsules += good
+                    self._accept_capsules(unpacker.push(rows[:good]), out)
+                    pos += good * length
+                if good < count:
+                    self._synced = False
+                    self.bad_capsules += 1
+                    unpacker.break_chain()
+                continue
+            # Resynchronising: the next byte pair that can start a capsule (sync nibbles A, 5)
+            # or a descriptor (A5 5A, whose nibbles are the same).
+            if end - pos < 2:
+                return pos
+            window = np.frombuffer(buffer, np.uint8, end - pos, pos)
+            starts = np.flatnonzero(((window[:-1] >> 4) == 0xA) & ((window[1:] >> 4) == 0x5))
+            if starts.size == 0:
+                keep = 1 if (window[-1] >> 4) == 0xA else 0
+                self.dropped_bytes += end - pos - keep
+                return end - keep
+            self.dropped_bytes += int(starts[0])
+            pos += int(starts[0])
+            if buffer[pos] == 0xA5 and buffer[pos + 1] == 0x5A:
+                after = self._try_descriptor(pos, out)
+                if after is not None:
+                    return after
+            if end - pos < length:
+                return pos
+            row = np.frombuffer(buffer, np.uint8, length, pos).reshape(1, length)
+            if caps.capsules_ok(row, fmt)[0]:
+                self._synced = True
+                continue
+            self.dropped_bytes += 1
+            pos += 1
+
+    def _accept_capsules(
+        self, runs: list[tuple[caps.HqNodes, bool]], out: list[ResponseEvent]
+    ) -> None:
+        hq = self._hq
+        for nodes, reset in runs:
+            if reset:  # a new scan (the device's encoder reset): the revolution is lost
+                self.dropped_nodes += hq.count
+                hq.clear()
+                hq.started = False
+                continue
+            n = nodes.size
+            self.nodes += n
+            begin = 0
+            for start in [*np.flatnonzero(nodes.sync).tolist(), n]:
+                if start > begin:
+                    if hq.started:
+                        hq.add(nodes, begin, start)
+                    else:
+                        self.dropped_nodes += start - begin
+                if start == n:
+                    break
+                if hq.started and hq.count:
+                    out.append(hq.take())
+                    self.revolutions += 1
+                hq.started = True
+                begin = start
+            if hq.count > MAX_REVOLUTION_NODES:
+                self.dropped_nodes += hq.count
+                hq.clear()
+                hq.started = False

@@ -52,19 +52,22 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 from collections.abc import Sequence
-from typing import Protocol
+from dataclasses import dataclass
+from typing import Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
 from protocol import rplidar
+from protocol import rplidar_capsules as caps
 from simbackend.devices.faults import FaultInjector
 from simbackend.devices.serialpty import SerialPty
 from simbackend.raycast import LidarPose, LidarShot
 
-__all__ = ["LidarEmuParams", "LidarEmulator", "LidarWorld"]
+__all__ = ["PROFILES", "LidarEmuParams", "LidarEmulator", "LidarProfile", "LidarWorld"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -100,12 +103,94 @@ class LidarWorld(Protocol):
     ) -> FloatArray: ...
 
 
+@dataclass(frozen=True, slots=True)
+class LidarProfile:
+    """What a unit reports and supports (see PROFILES)."""
+
+    description: str
+    model: int
+    firmware_major: int
+    firmware_minor: int
+    hardware: int
+    baud: int
+    modes: tuple[rplidar.ScanMode, ...]
+    typical_mode: int
+    #: GET_SAMPLERATE answer: standard and legacy express µs per sample.
+    samplerate_us: tuple[int, int]
+    #: GET_LIDAR_CONF answered (firmware 1.24 and later).
+    lidar_conf: bool
+    #: The adapter drives the motor by SET_MOTOR_PWM (GET_ACC_BOARD_FLAG bit 0); otherwise
+    #: by DTR, which a pty cannot carry: the motor then always runs.
+    motor_pwm: bool
+    #: DESIRED_ROT_FREQ: rpm and the reference PWM.
+    desired_rpm: int
+    pwm_ref: int
+
+
+def _mode(mode_id: int, name: str, us: float, max_m: float, answer: int) -> rplidar.ScanMode:
+    return rplidar.ScanMode(mode_id, name, us, max_m, answer)
+
+
+#: The units the emulator can be. ``A3``: an RPLIDAR A3M1, firmware 1.29, with the mode table
+#: it reports (ids, names, µs per sample, max distance, answer type; typical Sensitivity) and
+#: a USB adapter that controls the motor by PWM. ``A1``: an older A-series unit (A1M8,
+#: firmware 1.20): standard and legacy express scan only, no GET_LIDAR_CONF, no
+#: GET_ACC_BOARD_FLAG, its motor on the adapter's DTR line.
+PROFILES: dict[str, LidarProfile] = {
+    "A3": LidarProfile(
+        description="RPLIDAR A3M1",
+        model=0x31,
+        firmware_major=1,
+        firmware_minor=29,
+        hardware=6,
+        baud=256000,
+        modes=(
+            _mode(0, "Standard", 250.0, 25.0, rplidar.DataType.SCAN),
+            _mode(1, "Express", 126.0, 25.0, rplidar.DataType.EXPRESS_CAPSULE),
+            _mode(2, "Boost", 63.0, 25.0, rplidar.DataType.ULTRA_CAPSULE),
+            _mode(3, "Sensitivity", 63.0, 25.0, rplidar.DataType.ULTRA_CAPSULE),
+            _mode(4, "Stability", 100.0, 25.0, rplidar.DataType.ULTRA_CAPSULE),
+        ),
+        typical_mode=3,
+        samplerate_us=(250, 126),
+        lidar_conf=True,
+        motor_pwm=True,
+        desired_rpm=600,
+        pwm_ref=660,
+    ),
+    "A1": LidarProfile(
+        description="RPLIDAR A1M8 (firmware 1.20)",
+        model=0x18,
+        firmware_major=1,
+        firmware_minor=20,
+        hardware=0,
+        baud=115200,
+        modes=(
+            _mode(0, "Standard", 500.0, 12.0, rplidar.DataType.SCAN),
+            _mode(1, "Express", 250.0, 12.0, rplidar.DataType.EXPRESS_CAPSULE),
+        ),
+        typical_mode=1,
+        samplerate_us=(500, 250),
+        lidar_conf=False,
+        motor_pwm=False,
+        desired_rpm=0,
+        pwm_ref=0,
+    ),
+}
+
+
 class LidarEmuParams(BaseModel):
-    """Parameters of the emulated LiDAR (units in the names; angles of the device clockwise)."""
+    """Parameters of the emulated LiDAR (units in the names; angles of the device clockwise).
+
+    ``profile`` is the unit (PROFILES); ``model``, ``firmware_*`` and ``hardware`` override
+    what it reports (None: the profile's). ``paced``: the pty carries bytes at the
+    profile's baud rate (8N1), as the real link does.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    beams_per_revolution: int = Field(default=1600, ge=8, le=16384)
+    profile: Literal["A3", "A1"] = "A3"
+    paced: bool = True
     rotation_hz: float = Field(default=10.0, ge=5.0, le=15.0)
     blind_zone_m: float = Field(default=0.2, ge=0.0, le=5.0)
     range_max_m: float = Field(default=25.0, gt=0.0, le=100.0)
@@ -117,17 +202,32 @@ class LidarEmuParams(BaseModel):
     motor_pwm_default: int = Field(default=660, ge=0, le=1023)
     reset_time_s: float = Field(default=0.2, ge=0.0, le=5.0)
     max_write_hold_s: float = Field(default=0.1, ge=0.0, le=0.5)
-    model: int = Field(default=0x31, ge=0, le=255)  # major 3 (A3), sub 1
-    firmware_major: int = Field(default=1, ge=0, le=255)
-    firmware_minor: int = Field(default=29, ge=0, le=255)
-    hardware: int = Field(default=6, ge=0, le=255)
+    model: int | None = Field(default=None, ge=0, le=255)
+    firmware_major: int | None = Field(default=None, ge=0, le=255)
+    firmware_minor: int | None = Field(default=None, ge=0, le=255)
+    hardware: int | None = Field(default=None, ge=0, le=255)
     serial_number: bytes = Field(default=b"SNAKE-SIM-LIDAR\x00", min_length=16, max_length=16)
 
 
-def _banner(params: LidarEmuParams) -> bytes:
+def _info(params: LidarEmuParams) -> rplidar.DeviceInfo:
+    prof = PROFILES[params.profile]
+
+    def pick(value: int | None, default: int) -> int:
+        return default if value is None else value
+
+    return rplidar.DeviceInfo(
+        pick(params.model, prof.model),
+        pick(params.firmware_major, prof.firmware_major),
+        pick(params.firmware_minor, prof.firmware_minor),
+        pick(params.hardware, prof.hardware),
+        params.serial_number,
+    )
+
+
+def _banner(info: rplidar.DeviceInfo) -> bytes:
     return (
-        f"RP LIDAR System.\r\nFirmware Ver {params.firmware_major}.{params.firmware_minor:02d}"
-        f" - rc, HW Ver {params.hardware}\r\nModel: {params.model:02X}\r\n"
+        f"RP LIDAR System.\r\nFirmware Ver {info.firmware_major}.{info.firmware_minor:02d}"
+        f" - rc, HW Ver {info.hardware}\r\nModel: {info.model:02X}\r\n"
     ).encode("ascii")
 
 
@@ -150,16 +250,23 @@ class LidarEmulator:
         self.params = params if params is not None else LidarEmuParams()
         self._world = world
         self._rng = rng
-        self._pty = SerialPty(name, link_dir)
+        self.profile = PROFILES[self.params.profile]
+        self.info = _info(self.params)
+        self._pty = SerialPty(name, link_dir, baud=self.profile.baud if self.params.paced else None)
         self.faults = FaultInjector(rng, self._unplug, self._replug)
-        n = self.params.beams_per_revolution
-        self._beam_rate_hz = n * self.params.rotation_hz
+        n = _MEMORY_BINS
+        typical = self.profile.modes[self.profile.typical_mode]
+        self._idle_mode = typical
+        self._mode = typical
+        self._beam_rate_hz = typical.sample_rate_hz
         self.unsupported_requests = 0
+        self.requests: list[rplidar.Request] = []
         self.revolutions_started = 0
         self.beams_sent = 0
         self._now_s = 0.0
         self._step_s = 0.0  # the last interval between on_step calls, s
         self._range_memory_m = np.full(n, np.inf)  # last true range per angle bin, m
+        self._offset_memory_m = np.full(n, np.inf)  # the same, for the ultra compensation
         self._power_up(0.0)
 
     # -- public state ------------------------------------------------------------------------
@@ -178,6 +285,16 @@ class LidarEmulator:
     def lost_bytes(self) -> int:
         """Bytes written while no host had the port open, or that overran its buffer."""
         return self._pty.lost_bytes
+
+    @property
+    def overflow_bytes(self) -> int:
+        """Bytes the paced line could not take in time (the device's TX buffer overran)."""
+        return self._pty.overflow_bytes
+
+    @property
+    def mode(self) -> rplidar.ScanMode:
+        """The scan mode of the current (or last) scan."""
+        return self._mode
 
     @property
     def scanning(self) -> bool:
@@ -216,11 +333,29 @@ class LidarEmulator:
         self._pending_has_start = False
         self._pending_since_s = now_s
         self._scanning = False
+        # Capsule streams: the answer type of the scan (None: standard nodes), samples
+        # measured but not yet in a sent capsule (cw angles, ranges m), and whether the next
+        # capsule is the first of the scan (its sync bit set).
+        self._capsule_fmt: int | None = None
+        self._carry: tuple[FloatArray, FloatArray, FloatArray] = (
+            np.empty(0),
+            np.empty(0),
+            np.empty(0),
+        )
+        self._capsule_first = False
+        # Beams held per measuring step, and that step's time: a chunk goes onto a paced
+        # line as the device produced it (each step's bytes at that step's time).
+        self._marks: list[tuple[int, float]] = []
         self._busy_until_s = -math.inf
         self._banner_due = False
         self._health = rplidar.DeviceHealth(int(rplidar.HealthStatus.GOOD), 0)
         self._motor_pwm = 0
-        self._set_motor(self.params.motor_pwm_default, now_s)
+        self._mode = self._idle_mode
+        if self._beam_rate_hz != self._idle_mode.sample_rate_hz:
+            self._beam_rate_hz = self._idle_mode.sample_rate_hz
+        # A DTR-driven motor runs whenever the adapter is powered (a pty carries no DTR).
+        pwm = self.params.motor_pwm_default if self.profile.motor_pwm else 1023
+        self._set_motor(pwm, now_s)
 
     def _set_motor(self, pwm: int, now_s: float) -> None:
         was_on = self._motor_pwm > 0
@@ -238,10 +373,12 @@ class LidarEmulator:
         self._catch_up()  # the rotor's draws, in order
         self._draw_noise()  # drawn at the beams' steps, lost with them
         self._runs = []  # the adapter's buffer dies with the power
+        self._marks = []
         self._poses, self._counts, self._cast = [], [], []
         self._noise = []
         self._kept = []
         self._pending_has_start = False
+        self._carry = (np.empty(0), np.empty(0), np.empty(0))
 
     def _replug(self) -> None:
         self._pty.replug()
@@ -257,15 +394,18 @@ class LidarEmulator:
         self._now_s = now_s
         if not self.faults.plugged:
             return
-        data = self._pty.read()
+        data = self._pty.read(now_s)
         requests = self._decoder.feed(data) if data else []
         # Nodes measured before a request were on the wire before the device answered it.
-        out = bytearray(self._take_pending()) if requests else bytearray()
+        pieces = self._take_pending() if requests else []
+        out = bytearray()
         for request in requests:
             self._handle(request, now_s, out)
         if self._banner_due and now_s >= self._busy_until_s:
             self._banner_due = False
-            out += _banner(self.params)
+            out += _banner(self.info)
+        if out:
+            pieces.append((now_s, bytes(out)))
         if self._motor_pwm > 0:
             self._measure(now_s)
         if (self._runs or self._held) and (
@@ -275,16 +415,24 @@ class LidarEmulator:
             or self._start_next_step(now_s)
             or not self._pty.host_open()  # lost now, as unheld bytes would be
         ):
-            out += self._take_pending()
-        if out or self.faults.active:
-            self._pty.write(self.faults.process(bytes(out), now_s))
+            pieces += self._take_pending()
+        if pieces or self.faults.active:
+            if self._pty.device_baud is None or self.faults.active or len(pieces) < 2:
+                # unpaced (or faults, which see each step's bytes): one write of it all
+                pieces = [(now_s, b"".join(data for _, data in pieces))]
+            for time_s, data in pieces:
+                self._pty.write(self.faults.process(data, time_s), time_s)
+        if self._pty.tx_pending:
+            self._pty.pump(now_s)
 
     def _handle(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
         cmd = request.command
         if now_s < self._busy_until_s:
             return  # still rebooting after RESET
+        self.requests.append(request)
+        prof = self.profile
         if cmd == rplidar.Command.SET_MOTOR_PWM:
-            if len(request.payload) == 2:
+            if prof.motor_pwm and len(request.payload) == 2:
                 self._set_motor(int.from_bytes(request.payload, "little"), now_s)
             return
         if cmd == rplidar.Command.STOP:
@@ -298,25 +446,101 @@ class LidarEmulator:
         if cmd in (rplidar.Command.SCAN, rplidar.Command.FORCE_SCAN):
             if self._health.status == rplidar.HealthStatus.ERROR:
                 return
-            out += rplidar.encode_descriptor(rplidar.SCAN_DESCRIPTOR)
-            self._scanning = True
+            self._start_scan(prof.modes[0], now_s, out)
+            return
+        if cmd == rplidar.Command.EXPRESS_SCAN:
+            mode = self._express_mode(request.payload)
+            if mode is None or self._health.status == rplidar.HealthStatus.ERROR:
+                self.unsupported_requests += mode is None
+                return
+            self._start_scan(mode, now_s, out)
             return
         if self._scanning:
             return  # the device does not answer queries while it streams
-        p = self.params
         if cmd == rplidar.Command.GET_INFO:
-            out += rplidar.encode_response(
-                rplidar.DeviceInfo(
-                    p.model, p.firmware_major, p.firmware_minor, p.hardware, p.serial_number
-                )
-            )
+            out += rplidar.encode_response(self.info)
         elif cmd == rplidar.Command.GET_HEALTH:
             out += rplidar.encode_response(self._health)
         elif cmd == rplidar.Command.GET_SAMPLERATE:
-            sample_us = round(1e6 / self._beam_rate_hz)
-            out += rplidar.encode_response(rplidar.SampleRate(sample_us, sample_us))
+            out += rplidar.encode_response(rplidar.SampleRate(*prof.samplerate_us))
+        elif cmd == rplidar.Command.GET_LIDAR_CONF and prof.lidar_conf:
+            answer = self._lidar_conf(request.payload)
+            if answer is not None:
+                out += rplidar.encode_response(answer)
+        elif cmd == rplidar.Command.GET_ACC_BOARD_FLAG and prof.motor_pwm:
+            flags = rplidar.ACC_BOARD_MOTOR_CTRL
+            out += rplidar.encode_response(rplidar.AccBoardFlag(flags))
         else:
             self.unsupported_requests += 1
+
+    def _express_mode(self, payload: bytes) -> rplidar.ScanMode | None:
+        """The mode an EXPRESS_SCAN payload asks for, None if the unit has no such mode.
+        Working mode 0 is the legacy express scan on every A-series unit; a unit without
+        GET_LIDAR_CONF knows no other."""
+        if len(payload) != 5:
+            return None
+        modes = self.profile.modes
+        legacy = next((m for m in modes if m.answer_type == rplidar.DataType.EXPRESS_CAPSULE), None)
+        mode_id = payload[0]
+        if mode_id == 0:
+            return legacy
+        if not self.profile.lidar_conf or mode_id >= len(modes):
+            return None
+        return modes[mode_id]
+
+    def _lidar_conf(self, payload: bytes) -> rplidar.LidarConf | None:
+        """The answer to GET_LIDAR_CONF (None for a payload too short to hold the type). An
+        entry the unit does not have, or a mode id it does not know, is answered with the
+        type alone (the SDK reads that as invalid data)."""
+        if len(payload) < 4:
+            return None
+        (conf_type,) = struct.unpack_from("<I", payload)
+        prof = self.profile
+        data = b""
+        if conf_type == rplidar.ConfType.SCAN_MODE_COUNT:
+            data = struct.pack("<H", len(prof.modes))
+        elif conf_type == rplidar.ConfType.SCAN_MODE_TYPICAL:
+            data = struct.pack("<H", prof.typical_mode)
+        elif conf_type == rplidar.ConfType.DESIRED_ROT_FREQ:
+            data = struct.pack("<HH", prof.desired_rpm, prof.pwm_ref)
+        elif len(payload) >= 6:
+            (mode_id,) = struct.unpack_from("<H", payload, 4)
+            if mode_id < len(prof.modes):
+                data = rplidar.scan_mode_conf(prof.modes[mode_id]).get(conf_type, b"")
+        return rplidar.LidarConf(conf_type, data)
+
+    def _start_scan(self, mode: rplidar.ScanMode, now_s: float, out: bytearray) -> None:
+        """Answer a scan request with the mode's descriptor; the samples follow at its rate."""
+        fmt = int(mode.answer_type)
+        if fmt == rplidar.DataType.SCAN:
+            out += rplidar.encode_descriptor(rplidar.SCAN_DESCRIPTOR)
+            self._capsule_fmt = None
+        else:
+            descriptor = rplidar.Descriptor(
+                caps.CAPSULE_LENGTH[fmt], rplidar.SendMode.MULTIPLE, fmt
+            )
+            out += rplidar.encode_descriptor(descriptor)
+            self._capsule_fmt = fmt
+        self._carry = (np.empty(0), np.empty(0), np.empty(0))
+        self._capsule_first = True
+        if mode.sample_rate_hz != self._beam_rate_hz and self._motor_pwm > 0:
+            self._rebase(mode.sample_rate_hz, now_s)
+        self._beam_rate_hz = mode.sample_rate_hz
+        self._mode = mode
+        self._scanning = True
+
+    def _rebase(self, rate_hz: float, now_s: float) -> None:
+        """The device samples at ``rate_hz`` from now on; the rotor keeps its angle and
+        speed (the revolution in progress goes on with the new beam spacing)."""
+        self._catch_up()
+        done = self._next_beam - self._rev_first_beam
+        angle = self._rev_offset_rad + done * self._rev_step_rad
+        speed = self._rev_step_rad / self._nominal_step_rad()
+        self._beam_rate_hz = rate_hz
+        self._origin_s = now_s + 1.0 / rate_hz  # the next sample, one interval on
+        self._next_beam = 0
+        self._rev_first_beam = 0
+        self._set_revolution(angle, self._nominal_step_rad() * speed)
 
     def _measure(self, now_s: float) -> None:
         """The beams measured in (last step, now_s]; held for the next chunk while scanning
@@ -330,7 +554,7 @@ class LidarEmulator:
         generator's draws (a revolution's speed, the noise, the dropouts) come in the same
         order as if every step had been worked out at once.
         """
-        n = self.params.beams_per_revolution
+        n = math.floor(self._beam_rate_hz / self.params.rotation_hz)
         end = math.floor((now_s - self._origin_s) * self._beam_rate_hz + 1e-9) + 1
         start = max(self._next_beam, end - n)  # never more than one turn per step
         self._next_beam = max(self._next_beam, end)
@@ -344,6 +568,7 @@ class LidarEmulator:
             self._pending_since_s = now_s
         later = self._world.casts_later
         self._held.append((start, end, self._world.capture_lidar_pose() if later else None))
+        self._marks.append((end - start, now_s))
         first = self._rev_first_beam
         if not later or end >= first + self._rev_beams or start <= first < end:
             self._catch_up()
@@ -415,22 +640,26 @@ class LidarEmulator:
             next_start += self._beams_in_revolution()
         return end > next_start
 
-    def _take_pending(self) -> bytes:
-        """The held beams as standard scan nodes, in measurement order; empties the hold."""
+    def _take_pending(self) -> list[tuple[float, bytes]]:
+        """The held beams as standard scan nodes or capsules, in measurement order, each
+        step's bytes with the time they were complete; empties the hold."""
         self._catch_up()
         runs, self._runs = self._runs, []
+        marks, self._marks = self._marks, []
         self._pending_has_start = False
         if not runs:
-            return b""
+            return []
         self._draw_noise()
         noise, self._noise = self._noise, []
         kept_parts, self._kept = self._kept, []
         slices = [angles[lo:hi] for angles, lo, hi, _ in runs]
         angles = slices[0] if len(slices) == 1 else np.concatenate(slices)
         if self._poses:
+            cast = self._cast_angles(angles)
             true_m = self._world.cast_lidar_poses(
-                -angles, self._poses, self._counts, self.params.range_max_m
+                -cast, self._poses, self._counts, self.params.range_max_m
             )
+            self._remember(cast, true_m)
             self._poses, self._counts = [], []
         else:
             true_m = self._cast[0] if len(self._cast) == 1 else np.concatenate(self._cast)
@@ -438,6 +667,12 @@ class LidarEmulator:
         noisy_m = true_m + (noise[0] if len(noise) == 1 else np.concatenate(noise))
         kept = np.concatenate(kept_parts) if kept_parts else None
         ranges, quality = self._finish_ranges(true_m, noisy_m, kept)
+        if self._capsule_fmt is not None:
+            self.revolutions_started += sum(run[3] for run in runs)
+            self.beams_sent += angles.size
+            counts = np.array([c for c, _ in marks], dtype=np.intp)
+            times = np.repeat(np.array([t for _, t in marks]), counts)
+            return self._capsules(angles, ranges, times)
         # One encode per run of runs that starts with a start node (at most two per chunk).
         out = bytearray()
         lo = 0
@@ -451,7 +686,69 @@ class LidarEmulator:
             )
             lo = hi
         self.beams_sent += angles.size
-        return bytes(out)
+        wire = bytes(out)
+        pieces, begin = [], 0
+        for count, time_s in marks:
+            end = begin + count * rplidar.NODE_LENGTH
+            pieces.append((time_s, wire[begin:end]))
+            begin = end
+        return pieces
+
+    def _capsules(
+        self, angles_cw: FloatArray, ranges_m: FloatArray, times_s: FloatArray
+    ) -> list[tuple[float, bytes]]:
+        """The complete capsules of the samples measured so far (with those carried from the
+        last chunk); a capsule goes out once the sample after it is measured (an ultra
+        capsule's last cabin predicts from it). The rest is carried."""
+        fmt = self._capsule_fmt
+        assert fmt is not None
+        carry_a, carry_r, carry_t = self._carry
+        a = np.concatenate((carry_a, angles_cw)) if carry_a.size else angles_cw
+        r = np.concatenate((carry_r, ranges_m)) if carry_r.size else ranges_m
+        t = np.concatenate((carry_t, times_s)) if carry_t.size else times_s
+        per = caps.SAMPLES_PER_CAPSULE[fmt]
+        n = (a.size - 1) // per if a.size else 0
+        if n <= 0:
+            self._carry = (a, r, t)
+            return []
+        use = n * per
+        with np.errstate(invalid="ignore"):
+            mm = np.where(np.isfinite(r) & (r > 0.0), np.rint(r * 1000.0), 0.0).astype(np.int64)
+        starts = np.rint(a[0:use:per] * (180.0 / math.pi * 64.0)).astype(np.int64)
+        wire = caps.encode_capsules(
+            fmt,
+            starts,
+            mm[:use].reshape(n, per),
+            first_is_reset=self._capsule_first,
+            next_first_mm=int(mm[use]),
+        )
+        self._capsule_first = False
+        self._carry = (a[use:], r[use:], t[use:])
+        # capsule j is complete when the sample after it is measured
+        done_s = t[per : use + 1 : per]
+        length = caps.CAPSULE_LENGTH[fmt]
+        pieces: list[tuple[float, bytes]] = []
+        for j, time_s in enumerate(done_s.tolist()):
+            if pieces and pieces[-1][0] == time_s:
+                pieces[-1] = (time_s, pieces[-1][1] + wire[j * length : (j + 1) * length])
+            else:
+                pieces.append((time_s, wire[j * length : (j + 1) * length]))
+        return pieces
+
+    def _cast_angles(self, angles_cw: FloatArray) -> FloatArray:
+        """Where beams at these rotor angles look (cw, rad). In ultra capsules the host
+        subtracts the SDK's distance-dependent angle compensation from the rotor angle, so a
+        sample looks there: the compensation is taken from the range last seen at that
+        angle (it changes by 0.014° per cm at 1 m, far less farther out)."""
+        if self._capsule_fmt != caps.CapsuleFormat.ULTRA:
+            return angles_cw
+        bins = _memory_bins(angles_cw)
+        mm = np.nan_to_num(self._offset_memory_m[bins] * 1000.0, nan=0.0, posinf=1e9)
+        return angles_cw - caps.ultra_angle_offset_rad(mm)
+
+    def _remember(self, cast_cw: FloatArray, true_m: FloatArray) -> None:
+        if self._capsule_fmt == caps.CapsuleFormat.ULTRA:
+            self._offset_memory_m[_memory_bins(cast_cw)] = true_m
 
     def _beams_in_revolution(self) -> int:
         """Beams of the current revolution: those whose angle stays below 360°."""
@@ -483,23 +780,28 @@ class LidarEmulator:
         if jitter > 0.0:
             self._draw_noise()  # the held beams' draws came first
             speed += float(np.clip(self._rng.normal(0.0, jitter), -3 * jitter, 3 * jitter))
-        return 2.0 * math.pi / self.params.beams_per_revolution * speed
+        return self._nominal_step_rad() * speed
+
+    def _nominal_step_rad(self) -> float:
+        """Angle between samples at the nominal rotor speed, rad."""
+        return 2.0 * math.pi * self.params.rotation_hz / self._beam_rate_hz
 
     def _cast_now(self, angles_cw_rad: FloatArray) -> FloatArray:
         """True ranges of beams cast from the pose of now (a world that does not cast
         later); their noise is drawn with the chunk's (see :meth:`_draw_noise`)."""
         p = self.params
         hint = bins = None
+        angles_cw_rad = self._cast_angles(angles_cw_rad)
         if self._world.uses_range_hints:
             # The last range seen at each angle (0.225° bins) tells the world how far to
             # cast first; it changes the cost only, never which beams hit.
-            n = p.beams_per_revolution
-            bins = np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
+            bins = _memory_bins(angles_cw_rad)
             hint = self._range_memory_m[bins]
         shot = self._world.capture_lidar(-angles_cw_rad, p.range_max_m, range_hint_m=hint)
         ranges = _ranges(shot)
         if bins is not None:
             self._range_memory_m[bins] = ranges
+        self._remember(angles_cw_rad, ranges)
         return ranges
 
     def _draw_noise(self) -> None:
@@ -520,10 +822,11 @@ class LidarEmulator:
     ) -> tuple[FloatArray, npt.NDArray[np.uint8]]:
         """Reported ranges (m, nan for no return) and qualities of sampled beams."""
         p = self.params
-        valid = np.isfinite(true_m) & (true_m >= p.blind_zone_m) & (noisy < p.range_max_m)
+        range_max_m = min(p.range_max_m, self._mode.max_distance_m)
+        valid = np.isfinite(true_m) & (true_m >= p.blind_zone_m) & (noisy < range_max_m)
         if kept is not None:
             valid &= kept
-        span = max(p.range_max_m - p.blind_zone_m, 1e-9)
+        span = max(range_max_m - p.blind_zone_m, 1e-9)
         frac = np.clip((np.where(valid, noisy, 0.0) - p.blind_zone_m) / span, 0.0, 1.0)
         quality = np.rint(p.quality_max + frac * (p.quality_min - p.quality_max))
         ranges = np.where(valid, np.maximum(noisy, 0.0), np.nan)
@@ -532,6 +835,14 @@ class LidarEmulator:
     def close(self) -> None:
         """Remove the port for good. Idempotent."""
         self._pty.close()
+
+
+_MEMORY_BINS = 1600  # 0.225° angle bins of the range memories
+
+
+def _memory_bins(angles_cw_rad: FloatArray) -> npt.NDArray[np.intp]:
+    n = _MEMORY_BINS
+    return np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
 
 
 def _ranges(shot: LidarShot) -> FloatArray:

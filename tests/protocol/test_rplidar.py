@@ -174,16 +174,18 @@ def test_descriptor_bytes() -> None:
 
 
 def test_single_responses_round_trip() -> None:
-    messages: list[DeviceInfo | DeviceHealth | SampleRate | RawResponse] = [
+    messages: list[rplidar.SingleResponse] = [
         DeviceInfo(0x61, 1, 29, 6, bytes(range(16))),
         DeviceHealth(2, 0x8001),
         SampleRate(250, 63),
-        RawResponse(DataType.LIDAR_CONF, bytes([0x70, 0, 0, 0, 4, 0, 0, 0])),
+        rplidar.LidarConf(0x70, bytes([4, 0])),
+        rplidar.AccBoardFlag(1),
+        RawResponse(0x21, bytes([0x70, 0, 0, 0, 4, 0, 0, 0])),
     ]
     stream = b"".join(encode_response(m) for m in messages)
     events = ResponseDecoder().feed(stream)
     assert events[1::2] == messages
-    assert [type(e) for e in events[0::2]] == [Descriptor] * 4
+    assert [type(e) for e in events[0::2]] == [Descriptor] * 6
     assert events[0] == Descriptor(20, SendMode.SINGLE, DataType.INFO)
 
 

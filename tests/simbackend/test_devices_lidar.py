@@ -17,6 +17,9 @@ from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
 from tests.simbackend.test_devices_support import DT_S, FakeLidarWorld, FloatArray, Stepper
 
 SCAN = rplidar.encode_request(rplidar.Command.SCAN)
+# The A3's standard scan: 250 µs a sample, 400 a revolution at 10 Hz, 5 bytes each.
+RATE_HZ = 4000
+BEAMS = 400
 STOP = rplidar.encode_request(rplidar.Command.STOP)
 
 
@@ -92,14 +95,11 @@ def test_queries_are_answered(lidar: LidarEmulator) -> None:
 
     events = simloop.run(main(), source=Stepper(lidar))
     answers = [e for e in events if not isinstance(e, rplidar.Descriptor)]
-    p = lidar.params
-    info = rplidar.DeviceInfo(
-        p.model, p.firmware_major, p.firmware_minor, p.hardware, p.serial_number
-    )
+    info = rplidar.DeviceInfo(0x31, 1, 29, 6, lidar.params.serial_number)
     assert answers == [
         info,
         rplidar.DeviceHealth(int(rplidar.HealthStatus.GOOD), 0),
-        rplidar.SampleRate(62, 62),  # 1 / 16 kHz, rounded to whole µs
+        rplidar.SampleRate(250, 126),  # the A3's standard and legacy express µs per sample
     ]
 
 
@@ -114,12 +114,12 @@ def test_scan_is_clockwise_full_revolutions_at_the_rotation_rate(lidar: LidarEmu
     assert events[0][1] == rplidar.SCAN_DESCRIPTOR
     revs = [(t, e) for t, e in events if isinstance(e, rplidar.Revolution)]
     assert len(revs) >= 2
-    step_deg = 360.0 / 1600
+    step_deg = 360.0 / BEAMS
     for _, rev in revs:
-        assert rev.angles_rad.shape == (1600,)
-        # 0.225° steps, quantised to the wire's 1/64°
+        assert rev.angles_rad.shape == (BEAMS,)
+        # 0.9° steps, quantised to the wire's 1/64°
         np.testing.assert_allclose(
-            np.degrees(rev.angles_rad), np.arange(1600) * step_deg, atol=1 / 128 + 1e-9
+            np.degrees(rev.angles_rad), np.arange(BEAMS) * step_deg, atol=1 / 128 + 1e-9
         )
         # device angle a clockwise = -a counter-clockwise: the ramp seen backwards
         expected = ramp(np.mod(-rev.angles_rad, 2 * math.pi), 0.0)
@@ -130,17 +130,20 @@ def test_scan_is_clockwise_full_revolutions_at_the_rotation_rate(lidar: LidarEmu
     np.testing.assert_allclose(gaps, 0.1, atol=1.0 / 240 + 1e-9)
 
 
-@pytest.mark.parametrize("dropout", [0.0, 0.1])
-def test_chunked_writes_deliver_the_same_bytes_and_revolution_times(dropout: float) -> None:
-    """Holding nodes for a chunk changes how often the pty is written, not what the host
-    reads nor when it reads a revolution complete: a chunk's range noise, drawn in one go,
-    is what each step would have drawn, with the revolutions' speed jitter and dropouts
-    drawn from the same generator in between."""
+@pytest.mark.parametrize(("dropout", "paced"), [(0.0, False), (0.1, False), (0.1, True)])
+def test_chunked_writes_deliver_the_same_bytes_and_revolution_times(
+    dropout: float, paced: bool
+) -> None:
+    """Holding nodes for a chunk changes how often the pty is written (unpaced) or the
+    beams are cast, not what the host reads nor when it reads a revolution complete: a
+    chunk's range noise, drawn in one go, is what each step would have drawn, with the
+    revolutions' speed jitter and dropouts drawn from the same generator in between; on a
+    paced line each step's bytes enter the line at that step's time."""
 
     def run(hold_s: float) -> tuple[bytes, list[float], int]:
         emu = LidarEmulator(
             FakeLidarWorld(ramp),
-            LidarEmuParams(max_write_hold_s=hold_s, dropout_probability=dropout),
+            LidarEmuParams(max_write_hold_s=hold_s, dropout_probability=dropout, paced=paced),
             rng=np.random.default_rng(3),
         )
 
@@ -173,10 +176,11 @@ def test_chunked_writes_deliver_the_same_bytes_and_revolution_times(dropout: flo
     assert len(per_step[1]) >= 3
     # the same bytes, but for the nodes still held at the end (at most the hold + a step)
     assert per_step[0].startswith(chunked[0])
-    assert len(per_step[0]) - len(chunked[0]) <= (hold_s + DT_S) * 16000 * 5
+    assert len(per_step[0]) - len(chunked[0]) <= (hold_s + DT_S) * RATE_HZ * 5
     assert chunked[1] == per_step[1]
     assert per_step[2] >= 0.4 * 240  # a write per step
-    assert chunked[2] <= per_step[2] / 4
+    if not paced:  # (a paced line writes the pty at every step it carries bytes)
+        assert chunked[2] <= per_step[2] / 4
 
 
 @pytest.mark.parametrize("dropout", [0.0, 0.1])
@@ -241,8 +245,8 @@ def test_rotation_jitter_varies_the_beams_per_revolution() -> None:
         emu.close()
     counts = [r.angles_rad.size for r in revs]
     assert len(counts) >= 9 and len(set(counts)) > 1
-    assert all(abs(c - 1600) <= 3 * 0.004 * 1600 + 1 for c in counts)
-    assert sum(counts) == pytest.approx(len(counts) * 1600, rel=0.004)
+    assert all(abs(c - BEAMS) <= 3 * 0.004 * BEAMS + 1 for c in counts)
+    assert sum(counts) == pytest.approx(len(counts) * BEAMS, rel=0.004)
     for rev in revs:
         step = 2 * math.pi / rev.angles_rad.size
         assert 0.0 <= rev.angles_rad[0] < 1.1 * step
@@ -316,9 +320,9 @@ def test_beams_are_cast_at_their_own_step_so_motion_distorts_a_revolution(
     # ranges grow with the time each beam was measured: 0.1 m over the 0.1 s revolution
     assert np.all(np.diff(rev.distances_m) >= 0.0)
     assert rev.distances_m[-1] - rev.distances_m[0] == pytest.approx(0.1, abs=2.0 / 240)
-    # about 1600 / 24 beams were cast per physics step, from that step's pose
+    # about 400 / 24 beams were cast per physics step, from that step's pose
     sizes = {c.size for c in world.calls}
-    assert sizes <= {66, 67, 68}
+    assert sizes <= {16, 17, 18}
 
 
 def test_motor_pwm_stop_reset_and_health(lidar: LidarEmulator) -> None:
@@ -437,11 +441,11 @@ def test_bytes_sent_while_the_port_is_closed_are_lost(lidar: LidarEmulator) -> N
         return lost, reads
 
     lost, reads = simloop.run(main(), source=Stepper(lidar))
-    assert lost >= 0.19 * 16000 * 5  # 0.2 s of 5-byte nodes at 16 kHz, give or take a step
+    assert lost >= 0.19 * RATE_HZ * 5  # 0.2 s of 5-byte nodes at 4 kHz, give or take a step
     # nothing stale on reopening: by any instant the host has at most the nodes measured
-    # since it opened the port (16 kHz x 5 bytes, plus one step)
+    # since it opened the port (4 kHz x 5 bytes, plus one step)
     total = 0
     for since_open_s, size in reads:
         total += size
-        assert total <= (since_open_s + DT_S) * 16000 * 5
-    assert total >= 0.15 * 16000 * 5
+        assert total <= (since_open_s + DT_S) * RATE_HZ * 5
+    assert total >= 0.15 * RATE_HZ * 5

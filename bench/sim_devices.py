@@ -91,7 +91,7 @@ def _rig(
             """Reads as onboard's RplidarDriver does (its port and its timed reads)."""
             port = await serialport.open_port(rig.lidar_port, 256000, 1.0)
             decoder = rplidar.ResponseDecoder()
-            port.write(rplidar.encode_request(rplidar.Command.SCAN))
+            port.write(rplidar.encode_express_scan(3))  # the A3's typical mode
             while True:
                 data = await port.read_some(1.0)
                 counts["lidar_bytes"] += len(data)

@@ -851,8 +851,22 @@ class ResponseDecoder:
         while True:
             if self._synced:
                 count = (end - pos) // length
-                if count == 0:
+                if pos == end:
                     return pos
+                if count == 0:
+                    # Too short for a capsule: a descriptor (a short answer after the
+                    # stream ended) is taken; a capsule starting A5 5A whose next bytes
+                    # also read as a descriptor is the price (below 1 in 10^6 capsules).
+                    if end - pos >= DESCRIPTOR_LENGTH and buffer[pos : pos + 2] == SYNC_RESPONSE:
+                        after = self._try_descriptor(pos, out)
+                        if after is not None:
+                            return after
+                    if (buffer[pos] >> 4 == 0xA) and (end - pos < 2 or buffer[pos + 1] >> 4 == 5):
+                        return pos  # may be a capsule: wait for the rest
+                    self._synced = False  # no capsule starts here
+                    self.bad_capsules += 1
+                    unpacker.break_chain()
+                    continue
                 rows = np.frombuffer(buffer, np.uint8, count * length, pos).reshape(count, length)
                 ok = caps.capsules_ok(rows, fmt)
                 good = count if ok.all() else int(np.argmin(ok))

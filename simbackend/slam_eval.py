@@ -207,7 +207,8 @@ class _Host:
         self.cpu_ms: list[float] = []
         self.map_updates = 0
         self._record_truth()
-        self._lidar_port.write(rplidar.encode_request(rplidar.Command.SCAN))
+        # the A3's typical mode (Sensitivity: ultra capsules, 63 µs a sample)
+        self._lidar_port.write(rplidar.encode_express_scan(3))
 
     def close(self) -> None:
         self._lidar_port.close()

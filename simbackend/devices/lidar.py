@@ -264,6 +264,7 @@ class LidarEmulator:
         self.revolutions_started = 0
         self.beams_sent = 0
         self._now_s = 0.0
+        self._prev_step_s = 0.0
         self._step_s = 0.0  # the last interval between on_step calls, s
         self._range_memory_m = np.full(n, np.inf)  # last true range per angle bin, m
         self._offset_memory_m = np.full(n, np.inf)  # the same, for the ultra compensation
@@ -417,13 +418,23 @@ class LidarEmulator:
         ):
             pieces += self._take_pending()
         if pieces or self.faults.active:
-            if self._pty.device_baud is None or self.faults.active or len(pieces) < 2:
-                # unpaced (or faults, which see each step's bytes): one write of it all
-                pieces = [(now_s, b"".join(data for _, data in pieces))]
-            for time_s, data in pieces:
-                self._pty.write(self.faults.process(data, time_s), time_s)
+            data = b"".join(piece for _, piece in pieces)
+            self._pty.write(self.faults.process(data, now_s), self._line_start(pieces, now_s))
         if self._pty.tx_pending:
             self._pty.pump(now_s)
+        self._prev_step_s = now_s
+
+    def _line_start(self, pieces: list[tuple[float, bytes]], now_s: float) -> float:
+        """When a chunk's bytes enter a paced line: as late as lets its last byte out by the
+        time it was complete, no earlier than its first byte was, and no later than the last
+        step (so the step's one pty write carries the chunk: several writes a step would let
+        the host see part of them, as the kernel flushes each on its own)."""
+        baud = self._pty.device_baud
+        if baud is None or not pieces:
+            return now_s
+        size = sum(len(piece) for _, piece in pieces)
+        start = max(pieces[0][0], pieces[-1][0] - size * 10.0 / baud)
+        return min(start, self._prev_step_s)
 
     def _handle(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
         cmd = request.command

@@ -57,7 +57,7 @@ def test_scan_read_through_pyserial_matches_the_walls(rig: SimRig) -> None:
             url=rig.lidar_port, baudrate=256000
         )
         decoder = rplidar.ResponseDecoder()
-        writer.write(rplidar.encode_request(rplidar.Command.SCAN))
+        writer.write(rplidar.encode_express_scan(3))  # the A3's typical mode, Sensitivity
         revs: list[rplidar.Revolution] = []
         while len(revs) < 2:
             data = await asyncio.wait_for(reader.read(65536), timeout=1.0)
@@ -69,7 +69,8 @@ def test_scan_read_through_pyserial_matches_the_walls(rig: SimRig) -> None:
     rev = revs[-1]
     origin, rot = rig.world.lidar_pose()  # the snake lies still: one pose for the scan
     expected = wall_ranges(origin, rot, rev.angles_rad)
-    assert abs(rev.angles_rad.size - 1600) <= 24  # the rotor speed jitters by 0.5 %
+    # 15.87 kHz at 10 Hz; the rotor speed jitters by 0.5 %
+    assert abs(rev.angles_rad.size - 1587) <= 24
     valid = ~np.isnan(rev.distances_m)
     assert valid.mean() > 0.99  # every beam hits a wall within 16 m
     err = rev.distances_m[valid] - expected[valid]
@@ -82,7 +83,8 @@ def test_scan_read_through_pyserial_matches_the_walls(rig: SimRig) -> None:
     c, s = math.cos(math.radians(30)), math.sin(math.radians(30))
     flat = min((SIZE_X_M - origin[0]) / c, (SIZE_Y_M - origin[1]) / s)
     assert ahead == pytest.approx(flat, rel=0.01)
-    assert rev.distances_m[0] == pytest.approx(flat, abs=6 * sigma + 0.01)
+    first = int(np.argmin(np.abs(np.angle(np.exp(1j * rev.angles_rad)))))  # nearest 0°
+    assert rev.distances_m[first] == pytest.approx(expected[first], abs=6 * sigma)
 
 
 def test_imu_pitch_and_roll_match_the_ground_truth(rig: SimRig) -> None:
@@ -234,7 +236,7 @@ def test_two_rigs_with_the_same_seed_are_identical() -> None:
                     writer.close()
                     return data
 
-                scan = rplidar.encode_request(rplidar.Command.SCAN)
+                scan = rplidar.encode_express_scan(3)
                 lidar, imu = await asyncio.gather(
                     record(rig.lidar_port, scan), record(rig.imu_port, b"")
                 )
@@ -244,7 +246,7 @@ def test_two_rigs_with_the_same_seed_are_identical() -> None:
             return data, rig.world.joint_angles()
 
     first, second = run_once(3), run_once(3)
-    assert len(first[0]) > 10_000
+    assert len(first[0]) > 5_000  # 0.3 s of a 256000-baud line and the IMU's
     assert first[0] == second[0]
     np.testing.assert_array_equal(first[1], second[1])
     assert run_once(4)[0] != first[0]

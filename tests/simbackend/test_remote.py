@@ -166,7 +166,7 @@ def test_a_server_that_never_answers_times_out_as_enodev(tmp_path: Path) -> None
 def _revolution(port: str, deadline_s: float) -> rplidar.Revolution:
     decoder = rplidar.ResponseDecoder()
     with serial.Serial(port, 256000, timeout=0.2) as ser:
-        ser.write(rplidar.encode_request(rplidar.Command.SCAN))
+        ser.write(rplidar.encode_express_scan(3))  # the A3's typical mode
         end = time.monotonic() + deadline_s
         while time.monotonic() < end:
             for event in decoder.feed(ser.read(4096)):

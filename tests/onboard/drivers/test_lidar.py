@@ -68,8 +68,11 @@ def _run(
     return driver, emu
 
 
-def _expected(ccw_rad: FloatArray) -> FloatArray:
-    return ramp(np.mod(ccw_rad, 2.0 * math.pi), 0.0)
+def _errors(scan: Any) -> FloatArray:
+    """|range - scene| of the beams with a return, away from the ramp's step at 0°."""
+    valid = np.isfinite(scan.ranges_m) & (np.abs(scan.angles_rad) > 0.01)
+    expected = ramp(np.mod(scan.angles_rad[valid], 2.0 * math.pi), 0.0)
+    return np.asarray(np.abs(scan.ranges_m[valid] - expected))
 
 
 async def _error_seen(driver: RplidarDriver, within_s: float) -> str | None:
@@ -100,10 +103,8 @@ def test_typical_mode_through_the_paced_link_gives_1600_beams_at_10_hz(tmp_path:
         assert all(1560 <= c <= 1615 for c in counts), counts
         assert np.mean(counts) == pytest.approx(1e6 / 63 / 10, rel=0.01)
         for scan in scans:
-            valid = np.isfinite(scan.ranges_m)
-            assert valid.mean() > 0.99
-            err = np.abs(scan.ranges_m[valid] - _expected(scan.angles_rad[valid]))
-            assert np.median(err) < 0.002
+            assert np.isfinite(scan.ranges_m).mean() > 0.99
+            assert np.median(_errors(scan)) < 0.002
             assert scan.range_max_m == 25.0
         h = driver.health()
         assert h.state is DeviceState.RUNNING
@@ -139,9 +140,7 @@ def test_standard_mode_gets_what_the_line_carries_and_health_says_so(tmp_path: P
         assert 390 <= h.counters["beams_per_revolution"] <= 410
         assert h.rate_hz == pytest.approx(10.0, rel=0.05)
         for scan in scans:
-            valid = np.isfinite(scan.ranges_m)
-            err = np.abs(scan.ranges_m[valid] - _expected(scan.angles_rad[valid]))
-            assert np.max(err) < 1e-3
+            assert np.max(_errors(scan)) < 1e-3
 
     _, emu = _run(tmp_path, body, scan_mode="standard")
     assert C.SCAN in _commands(emu) and C.EXPRESS_SCAN not in _commands(emu)
@@ -167,9 +166,7 @@ def test_the_older_unit_scans_legacy_express_with_a_dtr_motor(tmp_path: Path) ->
         scans = [await driver.scans.get(timeout_s=1.0) for _ in range(5)]
         assert all(390 <= s.beam_count <= 410 for s in scans)
         for scan in scans:
-            valid = np.isfinite(scan.ranges_m)
-            err = np.abs(scan.ranges_m[valid] - _expected(scan.angles_rad[valid]))
-            assert np.max(err) < 1e-3
+            assert np.max(_errors(scan)) < 1e-3
         probe = driver.probe
         assert probe is not None and probe.motor_control == "dtr"
         assert [m.name for m in probe.modes] == ["Standard", "Express"]
@@ -213,9 +210,7 @@ def test_corrupted_capsules_are_dropped_and_the_rest_is_right(tmp_path: Path) ->
         assert h.state is DeviceState.RUNNING
         assert h.counters["bad_capsules"] > 0
         for scan in scans:
-            valid = np.isfinite(scan.ranges_m)
-            err = np.abs(scan.ranges_m[valid] - _expected(scan.angles_rad[valid]))
-            assert np.median(err) < 0.002
+            assert np.median(_errors(scan)) < 0.002
 
     _run(tmp_path, body)
 

@@ -25,8 +25,20 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from protocol import fpga, imu, rplidar  # noqa: E402
+from protocol import rplidar_capsules as caps  # noqa: E402
 
-RPLIDAR_NODES_PER_S = 16_000.0
+# The A3's standard scan: 250 µs a sample (it fits a 256000-baud line: 5 bytes a node).
+RPLIDAR_NODES_PER_S = 4_000.0
+# The A3's modes (samples/s): Express 126 µs (0x82), Sensitivity/Boost 63 µs (0x84). Dense and
+# ultra-dense capsules are not the A3's: their rate is what a 256000-baud line carries in them.
+LINE_BYTES_PER_S = 256_000 / 10
+CAPSULE_DEVICE_RATE = {
+    0x82: 1e6 / 126,
+    0x84: 1e6 / 63,
+    0x85: LINE_BYTES_PER_S / 84 * 40,
+    0x86: LINE_BYTES_PER_S / 170 * 64,
+}
+CAPSULE_NAMES = {0x82: "express", 0x84: "ultra", 0x85: "dense", 0x86: "ultra-dense"}
 IMU_FRAMES_PER_S = 200.0
 FPGA_FRAMES_PER_S = 100.0
 NODES_PER_REVOLUTION = 1600
@@ -76,6 +88,62 @@ def _lidar_stream(revolutions: int) -> bytes:
     return b"".join(parts)
 
 
+def _capsule_stream(fmt: int, revolutions: int) -> tuple[bytes, int]:
+    """A descriptor and ``revolutions`` turns of capsules at 10 Hz; (wire, samples)."""
+    rng = np.random.default_rng(2)
+    per = caps.SAMPLES_PER_CAPSULE[fmt]
+    rate = CAPSULE_DEVICE_RATE[fmt]
+    n = int(revolutions * rate / 10 / per)
+    deg = (np.arange(n * per + 1) * 3600.0 / rate) % 360.0
+    dist = rng.integers(200, 16000, n * per + 1)
+    dist[rng.random(n * per + 1) < 0.1] = 0
+    wire = caps.encode_capsules(
+        fmt,
+        np.rint(deg[: n * per : per] * 64).astype(np.int64),
+        dist[: n * per].reshape(n, per),
+        first_is_reset=True,
+        next_first_mm=int(dist[n * per]),
+    )
+    descriptor = rplidar.Descriptor(caps.CAPSULE_LENGTH[fmt], rplidar.SendMode.MULTIPLE, fmt)
+    return rplidar.encode_descriptor(descriptor) + wire, n * per
+
+
+def _capsule_rows(revolutions: int, repeats: int) -> None:
+    for fmt in (0x82, 0x84, 0x85, 0x86):
+        wire, samples = _capsule_stream(fmt, revolutions)
+
+        def decoder(fmt: int = fmt) -> rplidar.ResponseDecoder:
+            d = rplidar.ResponseDecoder()
+            d.sample_duration_us = 1e6 / CAPSULE_DEVICE_RATE[fmt]
+            return d
+
+        rate = _best_rate(samples, _feed_all(decoder, _chunks(wire, 4096)), repeats)
+        name = f"rplidar {CAPSULE_NAMES[fmt]} capsules (0x{fmt:02X}), 4096-byte reads"
+        _row(name, rate, "samples/s", CAPSULE_DEVICE_RATE[fmt])
+    wire, samples = _capsule_stream(0x84, revolutions)
+    step = 50 * caps.CAPSULE_LENGTH[0x84]
+    body = wire[7:]
+    noisy = wire[:7] + b"".join(body[i : i + step] + b"\x00" for i in range(0, len(body), step))
+    rate = _best_rate(samples, _feed_all(rplidar.ResponseDecoder, _chunks(noisy, 4096)), repeats)
+    _row("rplidar ultra capsules, 1 garbage byte per 50", rate, "samples/s", 1e6 / 63)
+
+
+def _capsule_encoder_rows(revolutions: int, repeats: int) -> None:
+    rng = np.random.default_rng(3)
+    for fmt in (0x82, 0x84):
+        per = caps.SAMPLES_PER_CAPSULE[fmt]
+        n = int(CAPSULE_DEVICE_RATE[fmt] / 10 / per)  # one revolution's capsules
+        starts = np.arange(n) * (360 * 64 // n)
+        dist = rng.integers(200, 16000, (n, per))
+
+        def encode(fmt: int = fmt, starts: object = starts, dist: object = dist) -> object:
+            return [caps.encode_capsules(fmt, starts, dist) for _ in range(revolutions)]  # type: ignore[arg-type]
+
+        rate = _best_rate(revolutions * n * per, encode, repeats)
+        name = f"rplidar encode_capsules {CAPSULE_NAMES[fmt]} (0x{fmt:02X})"
+        _row(name, rate, "samples/s", CAPSULE_DEVICE_RATE[fmt])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller streams, one repeat")
@@ -98,6 +166,7 @@ def main() -> None:
     _row(
         "rplidar ResponseDecoder, 1 garbage byte per 50 nodes", rate, "nodes/s", RPLIDAR_NODES_PER_S
     )
+    _capsule_rows(revolutions, repeats)
 
     imu_frames: list[imu.ImuFrame] = [
         imu.Acceleration(0.1, -0.2, 9.8, 25.0),
@@ -137,6 +206,7 @@ def main() -> None:
 
     rate = _best_rate(nodes, encode_revolutions, repeats)
     _row("rplidar encode_scan_nodes, 1600-node revolutions", rate, "nodes/s", RPLIDAR_NODES_PER_S)
+    _capsule_encoder_rows(revolutions, repeats)
     rate = _best_rate(len(imu_frames), lambda: [imu.encode(f) for f in imu_frames], repeats)
     _row("imu encode", rate, "frames/s", IMU_FRAMES_PER_S)
     state_frame = fpga.JointState(1, angles, fpga.StatusFlags(0), fpga.FaultFlags(0), 7.4)

@@ -20,6 +20,7 @@ from onboard.errors import InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode
 from onboard.uplink import ClientInfo, joints_message, path_message, pose_message, scan_message
 from onboard.uplink.server import CommandResult
+from protocol import rplidar
 from protocol.uplink import (
     Cancel,
     Command,
@@ -27,6 +28,7 @@ from protocol.uplink import (
     Estop,
     Event,
     EventKind,
+    LidarScanStatus,
     ReleaseEstop,
     Resume,
     RobotMode,
@@ -224,5 +226,23 @@ class RobotAdapter:
                 else None
             ),
             goal=goal,
+            lidar=_lidar_scan_status(svc.lidar),
         )
         svc.uplink.publish(status)
+
+
+def _lidar_scan_status(lidar: object) -> LidarScanStatus | None:
+    """The LiDAR's mode, sample rate and beams per revolution, from its health counters (and
+    its mode's name where the driver has one)."""
+    health = getattr(lidar, "health", None)
+    if health is None:
+        return None
+    counters = health().counters
+    if counters.get("scan_mode_id", -1) < 0:
+        return None
+    mode = getattr(lidar, "scan_mode", None)
+    return LidarScanStatus(
+        mode=mode.name[:64] if isinstance(mode, rplidar.ScanMode) and mode.name else None,
+        sample_rate_hz=float(counters.get("sample_rate_hz", 0)),
+        beams_per_revolution=int(counters.get("beams_per_revolution", 0)),
+    )

@@ -447,6 +447,15 @@ class Error(_Model):
     field: Annotated[str, Strict(), Field(max_length=200)] | None = None
 
 
+class LidarScanStatus(_Model):
+    """The LiDAR's scan: its mode's ``name`` (null before the device named it), the mode's
+    ``sample_rate_hz`` and the beams of the last revolution."""
+
+    mode: Name | None = None
+    sample_rate_hz: Annotated[float, Strict(), Field(ge=0.0, le=1e6)] = 0.0
+    beams_per_revolution: Annotated[int, Strict(), Field(ge=0, le=1_000_000)] = 0
+
+
 class Status(_Model):
     """Robot health at ``stamp_s``: mode, battery, faults, loop health, link and progress.
 
@@ -469,6 +478,7 @@ class Status(_Model):
     speed_mps: Annotated[float, Strict(), Field(ge=0.0, le=100.0)] | None = None
     cross_track_m: Annotated[float, Strict(), Field(ge=-1e5, le=1e5)] | None = None
     goal: Point | None = None
+    lidar: LidarScanStatus | None = None
 
 
 class Pose(_Model):

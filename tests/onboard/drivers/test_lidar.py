@@ -21,6 +21,7 @@ from onboard.drivers.lidar import (
     revolution_to_scan,
 )
 from onboard.errors import DeviceError
+from onboard.robotport import _lidar_scan_status
 from protocol import rplidar
 from simbackend import simloop
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
@@ -115,6 +116,9 @@ def test_typical_mode_through_the_paced_link_gives_1600_beams_at_10_hz(tmp_path:
         assert h.counters["bad_capsules"] == 0
         assert emu.overflow_bytes == 0
         assert driver.scan_mode is not None and driver.scan_mode.name == "Sensitivity"
+        status = _lidar_scan_status(driver)  # what the uplink's status message carries
+        assert status is not None and status.mode == "Sensitivity"
+        assert status.sample_rate_hz == 15873.0 and status.beams_per_revolution == counts[-1]
 
     _, emu = _run(tmp_path, body)
     commands = _commands(emu)

@@ -37,6 +37,7 @@ from onboard.datatypes import OccupancyView, Path
 from onboard.navigator import GAIT_MODES, Mode
 from onboard.service import OnboardService
 from protocol.uplink import Event, EventKind, Role, TelemetryKind
+from simbackend.devices.lidar import PROFILES
 from simbackend.metrics import Summary, TrackingRecorder, ate, path_length
 from simbackend.rig import SimRig
 from simbackend.scenes import Scene
@@ -158,7 +159,7 @@ def build_config(
     data: dict[str, Any] = {
         "robot_name": f"sim-{scene.name}",
         "devices": {
-            "lidar": {"port": str(rig.lidar_port)},
+            "lidar": {"port": str(rig.lidar_port), "baudrate": PROFILES[scene.lidar_profile].baud},
             "imu": {"port": str(rig.imu_port)},
             "fpga": {"vendor_id": vid, "product_id": pid},
         },

@@ -115,6 +115,8 @@ class SimRig:
         )
         self.world = SimWorld(self.scene, body=body, seed=seed, lidar_caster=lidar_caster)
         try:
+            if lidar is None:  # the scene's unit (the A3 unless it names another)
+                lidar = LidarEmuParams(profile=self.scene.lidar_profile)
             self.lidar = LidarEmulator(self.world, lidar, rng=lidar_rng, link_dir=self._dir)
             self.imu = ImuEmulator(self.world, imu, rng=imu_rng, link_dir=self._dir)
             self.fpga = FpgaEmulator(self.world, fpga, rng=fpga_rng)

@@ -209,6 +209,8 @@ class Scene(_Frozen):
     target: TargetSpec | None = None
     time_limit_s: float | None = Field(default=None, gt=0.0)
     body: BodyParams = Field(default_factory=BodyParams)
+    #: The emulated LiDAR unit (simbackend.devices.lidar.PROFILES): "A3" or the older "A1".
+    lidar_profile: Literal["A3", "A1"] = "A3"
 
     @model_validator(mode="after")
     def _check_layout(self) -> Scene:

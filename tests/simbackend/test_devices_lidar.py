@@ -32,14 +32,15 @@ def ramp(ccw: FloatArray, time_s: float) -> FloatArray:
 class Host:
     """The driver side: a pyserial asyncio connection and a response decoder."""
 
-    def __init__(self, port: str) -> None:
+    def __init__(self, port: str, baud: int = 256000) -> None:
         self.port = port
+        self.baud = baud
         self.decoder = rplidar.ResponseDecoder()
         self.events: list[tuple[float, rplidar.ResponseEvent]] = []
 
     async def __aenter__(self) -> Host:
         self.reader, self.writer = await serial_asyncio_fast.open_serial_connection(
-            url=self.port, baudrate=256000
+            url=self.port, baudrate=self.baud
         )
         return self
 
@@ -449,3 +450,172 @@ def test_bytes_sent_while_the_port_is_closed_are_lost(lidar: LidarEmulator) -> N
         total += size
         assert total <= (since_open_s + DT_S) * RATE_HZ * 5
     assert total >= 0.15 * RATE_HZ * 5
+
+
+# ----------------------------------------------------------------------------- scan modes
+
+
+def _conf(entry: int, mode_id: int | None = None) -> bytes:
+    return rplidar.encode_get_lidar_conf(entry, mode_id)
+
+
+def _answers(emu: LidarEmulator, requests: list[bytes], seconds: float = 0.1) -> list[object]:
+    async def main() -> list[rplidar.ResponseEvent]:
+        async with Host(emu.port, emu.profile.baud) as host:
+            for request in requests:
+                host.send(request)
+            return await host.collect(seconds)
+
+    events = simloop.run(main(), source=Stepper(emu))
+    return [e for e in events if not isinstance(e, rplidar.Descriptor)]
+
+
+def test_the_a3_reports_its_mode_table_and_adapter(lidar: LidarEmulator) -> None:
+    Conf = rplidar.ConfType
+    requests = [
+        rplidar.encode_get_acc_board_flag(),
+        _conf(Conf.SCAN_MODE_COUNT),
+        _conf(Conf.SCAN_MODE_TYPICAL),
+        _conf(Conf.DESIRED_ROT_FREQ),
+    ]
+    for mode_id in range(5):
+        for entry in (
+            Conf.SCAN_MODE_US_PER_SAMPLE,
+            Conf.SCAN_MODE_MAX_DISTANCE,
+            Conf.SCAN_MODE_ANS_TYPE,
+            Conf.SCAN_MODE_NAME,
+        ):
+            requests.append(_conf(entry, mode_id))
+    requests += [_conf(Conf.SCAN_MODE_NAME, 7), _conf(0x12345)]
+    answers = _answers(lidar, requests)
+    assert answers[0] == rplidar.AccBoardFlag(1)
+    confs = [a for a in answers[1:] if isinstance(a, rplidar.LidarConf)]
+    assert len(confs) == 3 + 20 + 2
+    assert confs[0].u16() == 5 and confs[1].u16() == 3
+    assert confs[2].data == (600).to_bytes(2, "little") + (660).to_bytes(2, "little")
+    table = []
+    for mode_id in range(5):
+        us, dist, ans, name = confs[3 + 4 * mode_id : 7 + 4 * mode_id]
+        assert us.u32() is not None and dist.u32() is not None
+        table.append((name.text(), us.u32() / 256, dist.u32() / 256, ans.data[0]))
+    assert table == [
+        ("Standard", 250.0, 25.0, 0x81),
+        ("Express", 126.0, 25.0, 0x82),
+        ("Boost", 63.0, 25.0, 0x84),
+        ("Sensitivity", 63.0, 25.0, 0x84),
+        ("Stability", 100.0, 25.0, 0x84),
+    ]
+    # a mode it does not have, an entry it does not know: the type alone
+    assert confs[-2:] == [
+        rplidar.LidarConf(Conf.SCAN_MODE_NAME, b""),
+        rplidar.LidarConf(0x12345, b""),
+    ]
+
+
+@pytest.mark.parametrize(
+    ("mode_id", "answer", "beams"),
+    [(0, 0x82, 794), (1, 0x82, 794), (2, 0x84, 1587), (3, 0x84, 1587), (4, 0x84, 1000)],
+)
+def test_express_scan_streams_the_modes_capsules(
+    lidar: LidarEmulator, mode_id: int, answer: int, beams: int
+) -> None:
+    async def main() -> list[rplidar.ResponseEvent]:
+        async with Host(lidar.port) as host:
+            host.decoder.sample_duration_us = lidar.profile.modes[max(mode_id, 1)].us_per_sample
+            host.send(rplidar.encode_express_scan(mode_id))
+            return await host.collect(0.65)
+
+    events = simloop.run(main(), source=Stepper(lidar))
+    assert events[0] == rplidar.Descriptor(
+        {0x82: 84, 0x84: 132}[answer], rplidar.SendMode.MULTIPLE, answer
+    )
+    revs = revolutions(events)
+    assert len(revs) >= 3
+    for rev in revs:
+        assert abs(rev.angles_rad.size - beams) <= 1
+        ccw = np.mod(-rev.angles_rad, 2 * math.pi)
+        away = np.abs(np.angle(np.exp(1j * ccw))) > 0.02  # off the ramp's step at 0°
+        err = np.abs(rev.distances_m - ramp(ccw, 0.0))[away]
+        assert np.median(err) < 0.012  # 1 cm noise, quantised
+    assert lidar.mode.mode_id == max(mode_id, 1)
+
+
+def test_unknown_commands_and_modes_are_ignored(lidar: LidarEmulator) -> None:
+    requests = [
+        rplidar.encode_request(0x83, bytes(33)),  # HQ_SCAN: not an A3 command here
+        rplidar.encode_express_scan(9),  # no mode 9
+        b"\xa5\x77",  # no command 0x77
+        rplidar.encode_request(rplidar.Command.GET_HEALTH),
+    ]
+    answers = _answers(lidar, requests, 0.2)
+    assert answers == [rplidar.DeviceHealth(0, 0)]
+    assert not lidar.scanning
+    assert lidar.unsupported_requests == 1
+
+
+def test_the_older_unit_answers_only_the_legacy_commands() -> None:
+    emu = LidarEmulator(
+        FakeLidarWorld(ramp), LidarEmuParams(profile="A1"), rng=np.random.default_rng(1)
+    )
+    try:
+        answers = _answers(
+            emu,
+            [
+                rplidar.encode_get_acc_board_flag(),
+                _conf(rplidar.ConfType.SCAN_MODE_COUNT),
+                rplidar.encode_set_motor_pwm(0),  # its motor is on DTR: ignored
+                rplidar.encode_request(rplidar.Command.GET_INFO),
+                rplidar.encode_request(rplidar.Command.GET_SAMPLERATE),
+            ],
+        )
+        assert answers == [
+            rplidar.DeviceInfo(0x18, 1, 20, 0, emu.params.serial_number),
+            rplidar.SampleRate(500, 250),
+        ]
+        assert emu.motor_pwm > 0
+        assert emu.profile.baud == 115200
+    finally:
+        emu.close()
+
+
+def test_capsule_streams_are_deterministic() -> None:
+    def run() -> bytes:
+        emu = LidarEmulator(FakeLidarWorld(ramp), rng=np.random.default_rng(7))
+        try:
+            host = serial.Serial(emu.port, 256000, timeout=0)
+            host.write(rplidar.encode_express_scan(3))
+            data = bytearray()
+            for k in range(1, 120):
+                emu.on_step(k * DT_S)
+                data += host.read(65536)
+            host.close()
+            return bytes(data)
+        finally:
+            emu.close()
+
+    first = run()
+    assert len(first) > 8000
+    assert first == run()
+
+
+def test_a_host_at_the_wrong_baud_reads_garbage(lidar: LidarEmulator) -> None:
+    async def main() -> rplidar.ResponseDecoder:
+        reader, writer = await serial_asyncio_fast.open_serial_connection(
+            url=lidar.port, baudrate=115200
+        )
+        decoder = rplidar.ResponseDecoder()
+        writer.write(rplidar.encode_request(rplidar.Command.GET_HEALTH))
+        loop = asyncio.get_running_loop()
+        end = loop.time() + 0.2
+        events: list[rplidar.ResponseEvent] = []
+        while (left := end - loop.time()) > 0:
+            try:
+                events += decoder.feed(await asyncio.wait_for(reader.read(4096), left))
+            except TimeoutError:
+                break
+        writer.close()
+        assert not any(isinstance(e, rplidar.DeviceHealth) for e in events)
+        return decoder
+
+    simloop.run(main(), source=Stepper(lidar))
+    assert rplidar.Command.GET_HEALTH not in [r.command for r in lidar.requests]

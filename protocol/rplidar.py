@@ -1,15 +1,21 @@
-"""The RPLIDAR serial protocol (A1/A2/A3 class, Slamtec's public protocol), standard scan.
+"""The RPLIDAR serial protocol (A1/A2/A3 class, Slamtec's public protocol as its rplidar_sdk
+speaks it): requests, single answers, standard scan nodes, and the framing of the capsule
+streams whose formats ``protocol.rplidar_capsules`` decodes.
 
 Public API::
 
-    Command, DataType, SendMode, HealthStatus           the protocol's numbers (IntEnum)
+    Command, DataType, SendMode, HealthStatus, ConfType  the protocol's numbers (IntEnum)
     Request(command, payload)                            a host -> device request
     encode_request(command, payload=b"") -> bytes
     encode_set_motor_pwm(pwm) -> bytes                   SET_MOTOR_PWM with its u16 payload
-    encode_express_scan(working_mode=0) -> bytes         EXPRESS_SCAN with its 5-byte payload
+    encode_express_scan(mode=0, flags=0, param=0)        EXPRESS_SCAN with its 5-byte payload
+    encode_get_lidar_conf(conf_type, mode_id=None)       GET_LIDAR_CONF (u32 entry, u16 mode)
+    encode_get_acc_board_flag() -> bytes                 GET_ACC_BOARD_FLAG (u32 reserved)
     RequestDecoder().feed(data) -> list[Request]         device side (the simulator)
     Descriptor(length, send_mode, data_type)             the 7-byte response descriptor
     DeviceInfo, DeviceHealth, SampleRate                 single responses
+    LidarConf(conf_type, data), AccBoardFlag(flags)      GET_LIDAR_CONF / ACC_BOARD_FLAG answers
+    ScanMode(mode_id, name, us_per_sample, max_distance_m, answer_type), scan_mode_conf(mode)
     RawResponse(data_type, payload)                      a single response of another type
     Revolution(angles_rad, distances_m, qualities)       one complete 360° scan
     SCAN_DESCRIPTOR                                      the descriptor that starts a scan
@@ -24,8 +30,9 @@ Requests (host -> device)::
     A5 cmd size payload[size] checksum      commands with bit 7 set; checksum = XOR of all
                                             bytes before it, A5 included
     STOP 0x25, RESET 0x40, SCAN 0x20, FORCE_SCAN 0x21, GET_INFO 0x50, GET_HEALTH 0x52,
-    GET_SAMPLERATE 0x59, EXPRESS_SCAN 0x82 (payload: working mode u8, 4 reserved bytes),
-    GET_LIDAR_CONF 0x84 (payload: u32 LE config type, ...), SET_MOTOR_PWM 0xF0 (payload: u16 LE)
+    GET_SAMPLERATE 0x59, EXPRESS_SCAN 0x82 (payload: mode u8, working flags u16, param u16),
+    GET_LIDAR_CONF 0x84 (payload: u32 entry [, u16 mode id]), SET_MOTOR_PWM 0xF0 (payload:
+    u16 PWM), GET_ACC_BOARD_FLAG 0xFF (payload: u32 reserved)
 
 Responses (device -> host), integers little-endian::
 
@@ -35,6 +42,10 @@ Responses (device -> host), integers little-endian::
                 hardware u8, serial number 16 bytes
     HEALTH      type 0x06, length 3: status u8 (0 good, 1 warning, 2 error), error code u16
     SAMPLERATE  type 0x15, length 4: standard scan µs per sample u16, express µs u16
+    LIDAR_CONF  type 0x20: u32 entry, then its data (ConfType)
+    ACC_BOARD   type 0xFF, length 4: u32 flags (bit 0: the adapter drives the motor by PWM)
+    CAPSULES    type 0x82 / 0x84 / 0x85 / 0x86, length 84 / 132 / 84 / 170, send mode 1:
+                express, ultra, dense, ultra-dense capsules (protocol.rplidar_capsules)
     SCAN        type 0x81, length 5, send mode 1, then nodes until STOP:
                 b0    quality << 2 | !S << 1 | S      (S = 1 on the first node of a revolution)
                 b1-2  u16: angle_q6 << 1 | 1          (degrees = angle_q6 / 64, check bit = 1)
@@ -53,9 +64,13 @@ its checks (a descriptor's A5 5A never passes them). Nodes are decoded with nump
 5-byte chunks; after a node fails (S == !S or check bit 0) the decoder resynchronises byte by
 byte and accepts an alignment only when ``RESYNC_NODES`` consecutive nodes pass. Nodes before
 the first start flag after a descriptor, and the unfinished revolution when a new descriptor
-arrives, are dropped (counted in ``dropped_nodes``). Streams of other types (express
-capsules) are skipped as dropped bytes until the next descriptor. Call ``reset()`` after
-sending STOP or RESET so that leftover bytes cannot hide the next descriptor.
+arrives, are dropped (counted in ``dropped_nodes``). Capsule streams are checked (sync
+nibbles, checksum) on aligned capsules with numpy; a capsule that fails starts a search for
+the next byte pair with the sync nibbles (a descriptor's A5 5A has them too) whose capsule
+passes, or a descriptor; the samples become revolutions where the SDK's sync flag falls.
+Streams of other types (HQ nodes, not sent by A-series units) are skipped as dropped bytes
+until the next descriptor. Call ``reset()`` after sending STOP or RESET so that leftover bytes
+cannot hide the next descriptor.
 """
 
 from __future__ import annotations
@@ -71,15 +86,19 @@ import numpy.typing as npt
 from protocol import rplidar_capsules as caps
 
 __all__ = [
+    "ACC_BOARD_MOTOR_CTRL",
     "MAX_REVOLUTION_NODES",
     "RESYNC_NODES",
     "SCAN_DESCRIPTOR",
+    "AccBoardFlag",
     "Command",
+    "ConfType",
     "DataType",
     "Descriptor",
     "DeviceHealth",
     "DeviceInfo",
     "HealthStatus",
+    "LidarConf",
     "RawResponse",
     "Request",
     "RequestDecoder",
@@ -87,13 +106,18 @@ __all__ = [
     "ResponseEvent",
     "Revolution",
     "SampleRate",
+    "ScanMode",
     "SendMode",
+    "SingleResponse",
     "encode_descriptor",
     "encode_express_scan",
+    "encode_get_acc_board_flag",
+    "encode_get_lidar_conf",
     "encode_request",
     "encode_response",
     "encode_scan_nodes",
     "encode_set_motor_pwm",
+    "scan_mode_conf",
 ]
 
 SYNC_REQUEST = 0xA5

@@ -2,7 +2,7 @@
 
 ::
 
-    RplidarDriver(LidarParams)   RPLIDAR A3 standard scan over pyserial-asyncio -> LaserScan
+    RplidarDriver(LidarParams)   RPLIDAR A-series scan mode over pyserial-asyncio -> LaserScan
     WitImuDriver(ImuParams)      WIT-motion IMU frames over pyserial-asyncio   -> ImuSample
     FpgaDriver(FpgaParams, backend=None)  the joint FPGA over pyusb            -> JointReading
 

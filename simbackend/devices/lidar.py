@@ -1,20 +1,34 @@
-"""An emulated RPLIDAR (A3 class) on a pty, speaking the standard protocol (DESIGN §8).
+"""An emulated RPLIDAR on a pty: an A3M1, or an older A-series unit (DESIGN §8).
 
-The host opens :attr:`LidarEmulator.port` with pyserial (any baud rate; 256000 on the robot)
-and talks ``protocol.rplidar``: GET_INFO, GET_HEALTH, GET_SAMPLERATE, SCAN, FORCE_SCAN, STOP,
-RESET and SET_MOTOR_PWM are answered as the device does; EXPRESS_SCAN and GET_LIDAR_CONF are
-not supported (ignored and counted in ``unsupported_requests``). GET_* requests during a scan
-are ignored, as the device does not answer them while streaming; STOP ends a scan.
+The unit is ``LidarEmuParams.profile`` (``PROFILES``): ``"A3"`` (firmware 1.29, 256000
+baud, the mode table it reports: Standard, Express, Boost, Sensitivity (typical), Stability)
+or ``"A1"`` (firmware 1.20, 115200 baud, Standard and legacy Express only). The pty is paced
+at the profile's baud (``paced``; simbackend/devices/serialpty.py): a host at another rate
+reads framing garbage. The host talks ``protocol.rplidar`` as Slamtec's SDK does: GET_INFO,
+GET_HEALTH, GET_SAMPLERATE, SCAN, FORCE_SCAN, EXPRESS_SCAN (a mode id; 0 is legacy express),
+STOP, RESET and, on the A3, GET_LIDAR_CONF, GET_ACC_BOARD_FLAG and SET_MOTOR_PWM are
+answered as the device does; the A1 ignores those three (its motor runs on the adapter's DTR
+line, which a pty cannot carry: it always runs). Unknown commands and modes are ignored
+(``unsupported_requests``); GET_* requests during a scan are ignored, as the device does not
+answer them while streaming; STOP ends a scan. ``requests`` lists what the device received.
 
 Measurement model (defaults: A3 datasheet, DESIGN §8):
 
-* the device samples at a fixed rate ``N · f`` (``beams_per_revolution`` × ``rotation_hz``),
-  beam ``k`` at ``t0 + k / (N · f)``, while the motor runs (PWM > 0); its rotor speed varies
-  from revolution to revolution by ``rotation_jitter_fraction`` (Gaussian, 1 sigma, clipped
-  at 3 sigma), so a revolution holds about N beams (1600 ± 8 at the default 0.5 %) at angles
-  ``a0 + i · 360°/N · speed``, **clockwise** from the device's forward mark (the head's x
-  axis), ``a0`` the overshoot past 0° of the previous revolution; with a jitter of 0 the
-  angles are exactly ``i · 360°/N``;
+* the device samples at its scan mode's rate (``1 / µs per sample``: 15,873/s in the A3's
+  Sensitivity mode, 4,000/s in Standard; the typical mode's while idle), beam ``k`` at
+  ``t0 + k / rate``, while the motor runs (PWM > 0); a scan in a mode of another rate goes on
+  from the current rotor angle at the new spacing; the rotor turns at ``rotation_hz`` and its
+  speed varies from revolution to revolution by ``rotation_jitter_fraction`` (Gaussian, 1
+  sigma, clipped at 3 sigma), so a revolution holds about ``N = rate / rotation_hz`` beams
+  (1587 ± 8 at the default 0.5 % in Sensitivity) at angles ``a0 + i · 360°/N · speed``,
+  **clockwise** from the device's forward mark (the head's x axis), ``a0`` the overshoot past
+  0° of the previous revolution;
+* the stream is the mode's: standard nodes (0x81), or capsules (express 0x82, ultra 0x84;
+  protocol.rplidar_capsules) whose start angles are the rotor's at their first sample; a
+  capsule is sent once the sample after it is measured. In ultra capsules the host subtracts
+  the SDK's distance-dependent angle compensation from the interpolated rotor angle, so a
+  sample is cast where the host will place it: at the rotor angle less the compensation of
+  the range last seen there;
 * each physics step, the beams measured since the last one are cast from the LiDAR's pose
   *at that step* (at counter-clockwise angles ``-a``), so head motion distorts a revolution
   as on the robot: a world that casts later keeps each step's pose
@@ -32,12 +46,16 @@ Measurement model (defaults: A3 datasheet, DESIGN §8):
   request, and at every step while a byte fault is active (faults see bytes at their
   production time) or no host holds the port open (the bytes are lost, as unheld ones
   would be); ``max_write_hold_s = 0`` writes every step. Chunking saves pty writes (each
-  costs a kernel flush and a host read), not accuracy: the bytes are the same;
+  costs a kernel flush and a host read) and casts, not accuracy: the bytes are the same. On a
+  paced line a chunk enters the device's TX FIFO at the time its bytes were produced (as late
+  as lets its last byte out when it was complete), so the host reads them when the line
+  would have carried them; one pty write a step keeps what the host reads deterministic;
 * a true range below ``blind_zone_m``, beyond ``range_max_m`` or without a hit gives no return
   (distance 0, quality 0); others get Gaussian noise of ``range_noise_std_m`` and a quality
   falling from ``quality_max`` (at the blind zone) to ``quality_min`` (at ``range_max_m``);
-  ``dropout_probability`` loses returns at random. The standard node format cannot carry more
-  than 16.38 m, so farther returns reach the host as "no return" (protocol.rplidar);
+  ``dropout_probability`` loses returns at random. Beyond the mode's max distance, or what
+  the format carries (16.38 m in a standard node or express capsule), a return reaches the
+  host as "no return";
 * SCAN starts at the current rotor angle: the first revolution is partial, and the start
   flag is set on the node at 0°;
 * the motor starts at ``motor_pwm_default`` on power-up; SET_MOTOR_PWM 0 stops it (no scan

@@ -71,7 +71,7 @@ from __future__ import annotations
 import math
 import os
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -684,10 +684,19 @@ class LidarEmulator:
         slices = [angles[lo:hi] for angles, lo, hi, _ in runs]
         angles = slices[0] if len(slices) == 1 else np.concatenate(slices)
         if self._poses:
+            poses, counts = self._poses, self._counts
+            max_m = self.params.range_max_m
             cast = self._cast_angles(angles)
-            true_m = self._world.cast_lidar_poses(
-                -cast, self._poses, self._counts, self.params.range_max_m
-            )
+            true_m = self._world.cast_lidar_poses(-cast, poses, counts, max_m)
+
+            def recast(cw: FloatArray, redo: npt.NDArray[np.bool_]) -> FloatArray:
+                ends = np.cumsum(counts)
+                sub = np.add.reduceat(redo.astype(np.intp), ends - np.asarray(counts))
+                keep = [i for i, n in enumerate(sub.tolist()) if n]
+                picked = [poses[i] for i in keep]
+                return self._world.cast_lidar_poses(-cw, picked, [int(sub[i]) for i in keep], max_m)
+
+            cast, true_m = self._refine(angles, cast, true_m, recast)
             self._remember(cast, true_m)
             self._poses, self._counts = [], []
         else:
@@ -699,8 +708,8 @@ class LidarEmulator:
         if self._capsule_fmt is not None:
             self.revolutions_started += sum(run[3] for run in runs)
             self.beams_sent += angles.size
-            counts = np.array([c for c, _ in marks], dtype=np.intp)
-            times = np.repeat(np.array([t for _, t in marks]), counts)
+            per_step = np.array([c for c, _ in marks], dtype=np.intp)
+            times = np.repeat(np.array([t for _, t in marks]), per_step)
             return self._capsules(angles, ranges, times)
         # One encode per run of runs that starts with a start node (at most two per chunk).
         out = bytearray()
@@ -775,6 +784,27 @@ class LidarEmulator:
         mm = np.nan_to_num(self._offset_memory_m[bins] * 1000.0, nan=0.0, posinf=1e9)
         return angles_cw - caps.ultra_angle_offset_rad(mm)
 
+    def _refine(
+        self,
+        rotor_cw: FloatArray,
+        cast_cw: FloatArray,
+        true_m: FloatArray,
+        recast: Callable[[FloatArray, npt.NDArray[np.bool_]], FloatArray],
+    ) -> tuple[FloatArray, FloatArray]:
+        """Ultra capsules: where the compensation of the range just found differs from the
+        one the beam was cast with (a range new at that angle: the first turn, an edge), cast
+        those beams again where the host will place them (``recast(angles, which)``)."""
+        if self._capsule_fmt != caps.CapsuleFormat.ULTRA:
+            return cast_cw, true_m
+        hit = np.isfinite(true_m)
+        fixed = rotor_cw - caps.ultra_angle_offset_rad(np.where(hit, true_m * 1000.0, 0.0))
+        redo = hit & (np.abs(fixed - cast_cw) > _RECAST_RAD)
+        if not redo.any():
+            return cast_cw, true_m
+        true_m = true_m.copy()
+        true_m[redo] = recast(fixed[redo], redo)
+        return np.where(redo, fixed, cast_cw), true_m
+
     def _remember(self, cast_cw: FloatArray, true_m: FloatArray) -> None:
         if self._capsule_fmt == caps.CapsuleFormat.ULTRA:
             self._offset_memory_m[_memory_bins(cast_cw)] = true_m
@@ -820,17 +850,22 @@ class LidarEmulator:
         later); their noise is drawn with the chunk's (see :meth:`_draw_noise`)."""
         p = self.params
         hint = bins = None
-        angles_cw_rad = self._cast_angles(angles_cw_rad)
+        cast_cw = self._cast_angles(angles_cw_rad)
         if self._world.uses_range_hints:
             # The last range seen at each angle (0.225° bins) tells the world how far to
             # cast first; it changes the cost only, never which beams hit.
-            bins = _memory_bins(angles_cw_rad)
+            bins = _memory_bins(cast_cw)
             hint = self._range_memory_m[bins]
-        shot = self._world.capture_lidar(-angles_cw_rad, p.range_max_m, range_hint_m=hint)
+        shot = self._world.capture_lidar(-cast_cw, p.range_max_m, range_hint_m=hint)
         ranges = _ranges(shot)
         if bins is not None:
             self._range_memory_m[bins] = ranges
-        self._remember(angles_cw_rad, ranges)
+
+        def recast(cw: FloatArray, redo: npt.NDArray[np.bool_]) -> FloatArray:
+            return _ranges(self._world.capture_lidar(-cw, p.range_max_m))
+
+        cast_cw, ranges = self._refine(angles_cw_rad, cast_cw, ranges, recast)
+        self._remember(cast_cw, ranges)
         return ranges
 
     def _draw_noise(self) -> None:
@@ -867,6 +902,9 @@ class LidarEmulator:
 
 
 _MEMORY_BINS = 1600  # 0.225° angle bins of the range memories
+# An ultra sample is cast again when its compensation moved by more than this (rad; 0.01°,
+# 1 mm at 5 m).
+_RECAST_RAD = 2e-4
 
 
 def _memory_bins(angles_cw_rad: FloatArray) -> npt.NDArray[np.intp]:

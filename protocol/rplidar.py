@@ -455,12 +455,18 @@ class Revolution:
 
     ``angles_rad`` clockwise from the device's forward direction, in [0, 2π) (float64);
     ``distances_m`` in metres, ``nan`` where there was no return (float64);
-    ``qualities`` the device's 6-bit quality values (uint8).
+    ``qualities`` the device's 6-bit quality values (uint8);
+    ``trailing_samples``: samples measured after this revolution's last one that the decoder
+    had already received when it emitted it (the next revolution's first nodes; for capsules
+    also the capsule kept back to interpolate the next): with the mode's µs per sample and
+    the line's time for the last capsule or node, how long before its emission the
+    revolution ended.
     """
 
     angles_rad: npt.NDArray[np.float64]
     distances_m: npt.NDArray[np.float64]
     qualities: npt.NDArray[np.uint8]
+    trailing_samples: int = 0
 
 
 ResponseEvent = (
@@ -586,12 +592,13 @@ class _HqRevolution:
         self.parts.append((angles, distances, (nodes.quality[lo:hi] >> 2).astype(np.uint8)))
         self.count += hi - lo
 
-    def take(self) -> Revolution:
+    def take(self, trailing: int) -> Revolution:
         parts = self.parts
         rev = Revolution(
             np.concatenate([p[0] for p in parts]),
             np.concatenate([p[1] for p in parts]),
             np.concatenate([p[2] for p in parts]),
+            trailing,
         )
         self.clear()
         return rev
@@ -619,14 +626,14 @@ class _RevolutionBuilder:
         self.quality.append(q)
         self.count += angle.shape[0]
 
-    def take(self) -> Revolution:
+    def take(self, trailing: int) -> Revolution:
         angle = np.concatenate(self.angle_q6) if self.angle_q6 else np.empty(0, np.uint16)
         dist = np.concatenate(self.distance_q2) if self.distance_q2 else np.empty(0, np.uint16)
         quality = np.concatenate(self.quality) if self.quality else np.empty(0, np.uint8)
         self.clear()
         distances = dist.astype(np.float64) * _Q2_TO_M
         distances[dist == 0] = np.nan
-        return Revolution(angle.astype(np.float64) * _Q6_TO_RAD, distances, quality)
+        return Revolution(angle.astype(np.float64) * _Q6_TO_RAD, distances, quality, trailing)
 
     def clear(self) -> None:
         self.angle_q6.clear()
@@ -841,7 +848,7 @@ class ResponseDecoder:
             if start == nodes.shape[0]:
                 break
             if revolution.started and revolution.count:
-                out.append(revolution.take())
+                out.append(revolution.take(nodes.shape[0] - start))
                 self.revolutions += 1
             revolution.started = True
             begin = start
@@ -932,6 +939,9 @@ class ResponseDecoder:
         self, runs: list[tuple[caps.HqNodes, bool]], out: list[ResponseEvent]
     ) -> None:
         hq = self._hq
+        assert self._unpacker is not None
+        # samples received after each point: those of the later runs and the capsule kept back
+        after = sum(nodes.size for nodes, _ in runs) + self._unpacker.samples
         for nodes, reset in runs:
             if reset:  # a new scan (the device's encoder reset): the revolution is lost
                 self.dropped_nodes += hq.count
@@ -940,6 +950,7 @@ class ResponseDecoder:
                 continue
             n = nodes.size
             self.nodes += n
+            after -= n
             begin = 0
             for start in [*np.flatnonzero(nodes.sync).tolist(), n]:
                 if start > begin:
@@ -950,7 +961,7 @@ class ResponseDecoder:
                 if start == n:
                     break
                 if hq.started and hq.count:
-                    out.append(hq.take())
+                    out.append(hq.take(n - start + after))
                     self.revolutions += 1
                 hq.started = True
                 begin = start

@@ -34,7 +34,7 @@ from onboard.control.gait import GaitParams
 from onboard.control.tracker import PathTracker
 from onboard.datatypes import FloatArray, ImuSample, Pose2D, wrap_angle
 from onboard.drivers.health import RateMeter
-from onboard.drivers.lidar import LidarParams, revolution_to_scan
+from onboard.drivers.lidar import LidarParams, revolution_end_s, revolution_to_scan
 from onboard.slam import HectorSlam, SlamParams
 from protocol import imu as wit
 from protocol import rplidar
@@ -252,7 +252,8 @@ class _Host:
         period_s = self._rate.interval_s
         if not (0.25 * nominal_s <= period_s <= 4.0 * nominal_s):
             period_s = nominal_s
-        scan = revolution_to_scan(rev, now_s, period_s, self._lidar_params)
+        end_s = revolution_end_s(rev, now_s, self._lidar.mode, 256000)
+        scan = revolution_to_scan(rev, end_s, period_s, self._lidar_params)
         c0 = time.thread_time()
         update = self.slam.process_scan(scan)
         self.cpu_ms.append((time.thread_time() - c0) * 1e3)

@@ -33,7 +33,9 @@ the mode id (0 on legacy firmware). Every request waits at most ``request_timeou
 Each revolution becomes a ``LaserScan`` in the laser frame (``onboard.datatypes``): the
 device's clockwise angles ``a`` become counter-clockwise ``wrap(mount_yaw_rad - a)``; a
 distance of 0 (no return) is ``nan``; beams keep the order they were measured in. Times: the
-revolution is complete when the next one's start node is read, at loop time ``t_arr``; with
+revolution is decoded when the next one's first sample is read, at loop time ``t_read``; it
+ended ``t_arr = t_read - trailing samples x µs per sample - the last node's or capsule's
+line time`` (``revolution_end_s``: in capsule modes the decoder holds one capsule back); with
 the measured revolution period ``T`` (smoothed interval between arrivals; ``1 /
 nominal_rate_hz`` until measured) beam ``i`` at clockwise angle progress ``f_i`` in [0, 1)
 from the first beam was measured at ``t_arr - T (1 - f_i)``; ``stamp_s`` is the last beam's.
@@ -73,6 +75,7 @@ from onboard.drivers.mailbox import Mailbox
 from onboard.drivers.serialport import PortGone, SerialPort, close_port, open_port
 from onboard.errors import DeviceError
 from protocol import rplidar
+from protocol import rplidar_capsules as caps
 
 _TWO_PI = 2.0 * math.pi
 _E = TypeVar(
@@ -434,7 +437,8 @@ class RplidarDriver:
         self._beams_last = int(rev.angles_rad.size)
         mode = self.scan_mode
         range_max_m = min(p.range_max_m, mode.max_distance_m) if mode else p.range_max_m
-        scan = revolution_to_scan(rev, arrival_s, period_s, p, range_max_m=range_max_m)
+        end_s = revolution_end_s(rev, arrival_s, mode, p.baudrate)
+        scan = revolution_to_scan(rev, end_s, period_s, p, range_max_m=range_max_m)
         self._scans.put(scan)
 
     def _stop_device(self, port: SerialPort) -> None:
@@ -448,6 +452,22 @@ class RplidarDriver:
         except PortGone:
             pass
         self._motor_pwm_on = False
+
+
+def revolution_end_s(
+    rev: rplidar.Revolution,
+    arrival_s: float,
+    mode: rplidar.ScanMode | None,
+    baudrate: int,
+) -> float:
+    """When ``rev``'s last beam was measured, for a revolution decoded at ``arrival_s``: the
+    samples the decoder had received after it (``trailing_samples``: the next revolution's
+    first ones, a capsule kept back) took their sample periods, and the last node or capsule
+    its time on the line (8N1). Without a known mode, ``arrival_s``."""
+    if mode is None or mode.us_per_sample <= 0:
+        return arrival_s
+    wire_bytes = caps.CAPSULE_LENGTH.get(int(mode.answer_type), rplidar.NODE_LENGTH)
+    return arrival_s - rev.trailing_samples * mode.us_per_sample * 1e-6 - wire_bytes * 10 / baudrate
 
 
 def revolution_to_scan(

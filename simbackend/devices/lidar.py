@@ -362,6 +362,7 @@ class LidarEmulator:
             np.empty(0),
         )
         self._capsule_first = False
+        self._flush_until_s = -math.inf
         # Beams held per measuring step, and that step's time: a chunk goes onto a paced
         # line as the device produced it (each step's bytes at that step's time).
         self._marks: list[tuple[int, float]] = []
@@ -427,8 +428,17 @@ class LidarEmulator:
             pieces.append((now_s, bytes(out)))
         if self._motor_pwm > 0:
             self._measure(now_s)
+        fmt = self._capsule_fmt
+        if fmt is not None and self._pending_has_start:
+            # The host sees a revolution end once the capsule holding the start and the one
+            # after it (needed to decode it) are out: write every step until then.
+            # (the start was measured within the last step; a capsule boundary comes at most
+            # one capsule after it, the next capsule's end one more after that)
+            samples = 2 * caps.SAMPLES_PER_CAPSULE[fmt] + 2
+            self._flush_until_s = now_s + samples / self._beam_rate_hz + self._step_s
         if (self._runs or self._held) and (
             self._pending_has_start
+            or now_s <= self._flush_until_s
             or now_s >= self._pending_since_s + self.params.max_write_hold_s - 1e-9
             or self.faults.active
             or self._start_next_step(now_s)

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import serial
 
 from onboard.drivers.health import DeviceState
 from onboard.drivers.lidar import (
@@ -18,6 +19,7 @@ from onboard.drivers.lidar import (
     RplidarDriver,
     _unwrap,
     probe_lidar,
+    revolution_end_s,
     revolution_to_scan,
 )
 from onboard.errors import DeviceError
@@ -328,3 +330,35 @@ def test_unwrap_shortcut_is_numpys_unwrap() -> None:
     cases.append(rng.uniform(0.0, 7.0, 50))  # out of order: many steps beyond pi
     for cw in cases:
         np.testing.assert_array_equal(_unwrap(cw), np.unwrap(cw))
+
+
+@pytest.mark.parametrize("mode_id", [None, 1, 3])
+def test_beam_times_match_when_the_device_measured_them(mode_id: int | None) -> None:
+    """A scene whose range is 2 m + the time it is seen: every revolution's beam times, from
+    the decoder's trailing samples, the mode's sample period and the line, are those of the
+    physics steps that cast them (within a step), in standard, express and ultra modes."""
+    world = FakeLidarWorld(lambda ccw, t: np.full(ccw.shape, 2.0 + t))
+    emu = LidarEmulator(world, LidarEmuParams(range_noise_std_m=0.0), rng=np.random.default_rng(4))
+    host = serial.Serial(emu.port, 256000, timeout=0)
+    decoder = rplidar.ResponseDecoder()
+    host.write(
+        rplidar.encode_request(C.SCAN) if mode_id is None else rplidar.encode_express_scan(mode_id)
+    )
+    offsets = []
+    try:
+        for k in range(1, 400):
+            now = k / 240
+            world.time_s = now
+            emu.on_step(now)
+            for event in decoder.feed(host.read(65536)):
+                if isinstance(event, rplidar.Revolution):
+                    end_s = revolution_end_s(event, now, emu.mode, 256000)
+                    scan = revolution_to_scan(event, end_s, 0.1, LidarParams())
+                    assert scan.point_times_s is not None
+                    offsets.append(float(np.median(scan.point_times_s - (scan.ranges_m - 2.0))))
+    finally:
+        host.close()
+        emu.close()
+    assert len(offsets) >= 12
+    # (the emulator casts a step's beams at the step's end: up to a step after they were due)
+    assert all(-1.5 / 240 < off < 0.5 / 240 for off in offsets[1:]), offsets

@@ -361,12 +361,15 @@ class RplidarDriver:
         mode_id: int | None = None,
     ) -> rplidar.LidarConf:
         wire = rplidar.encode_get_lidar_conf(conf_type, mode_id)
-        while True:
+        for _ in range(2):  # (a late answer to an earlier query is skipped once)
             answer = await self._request(
                 loop, port, rplidar.Command.GET_LIDAR_CONF, rplidar.LidarConf, wire
             )
-            if answer.conf_type == conf_type:  # (a late answer to an earlier query: skip)
+            if answer.conf_type == conf_type:
                 return answer
+        raise _HealthError(
+            f"LiDAR answers GET_LIDAR_CONF 0x{conf_type:02X} with entry 0x{answer.conf_type:X}"
+        )
 
     async def _mode_conf(
         self, loop: asyncio.AbstractEventLoop, port: SerialPort, mode_id: int

@@ -71,6 +71,7 @@ from __future__ import annotations
 import math
 import os
 import struct
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -278,7 +279,8 @@ class LidarEmulator:
         self._mode = typical
         self._beam_rate_hz = typical.sample_rate_hz
         self.unsupported_requests = 0
-        self.requests: list[rplidar.Request] = []
+        #: What the device received (the newest 4096), for tests and tools.
+        self.requests: deque[rplidar.Request] = deque(maxlen=4096)
         self.revolutions_started = 0
         self.beams_sent = 0
         self._now_s = 0.0

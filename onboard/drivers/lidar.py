@@ -431,16 +431,18 @@ class RplidarDriver:
             self._empty_revolutions += 1
             return
         nominal_s = 1.0 / p.nominal_rate_hz
-        self._health.data(arrival_s)
+        mode = self.scan_mode
+        # the rate and period from the revolutions' ends: their arrival varies with where
+        # the end falls in a capsule
+        end_s = revolution_end_s(rev, arrival_s, mode, p.baudrate)
+        self._health.data(end_s)
         period_s = self._health.rate.interval_s
         if not (0.25 * nominal_s <= period_s <= 4.0 * nominal_s):  # also nan: not measured
             period_s = nominal_s
         self._health.set_state(DeviceState.RUNNING, arrival_s)
         self._backoff.reset()
         self._beams_last = int(rev.angles_rad.size)
-        mode = self.scan_mode
         range_max_m = min(p.range_max_m, mode.max_distance_m) if mode else p.range_max_m
-        end_s = revolution_end_s(rev, arrival_s, mode, p.baudrate)
         scan = revolution_to_scan(rev, end_s, period_s, p, range_max_m=range_max_m)
         self._scans.put(scan)
 

@@ -241,6 +241,8 @@ class Scene(_Frozen):
     explore: ExploreSpec | None = None
     time_limit_s: float | None = Field(default=None, gt=0.0, le=MAX_TIME_LIMIT_S)
     body: BodyParams = Field(default_factory=BodyParams)
+    #: The emulated LiDAR unit (simbackend.devices.lidar.PROFILES): "A3" or the older "A1".
+    lidar_profile: Literal["A3", "A1"] = "A3"
 
     @model_validator(mode="after")
     def _check_layout(self) -> Scene:

@@ -47,7 +47,15 @@ def test_probe_reports_every_emulated_device(rig: SimRig) -> None:
     assert lidar.lines[0].startswith("RPLIDAR A3 (model 0x31), firmware 1.29, hardware 6")
     assert lidar.lines[1] == "health GOOD (code 0x0000)"
     beams = int(lidar.lines[2].split(": ")[1].split()[0])
-    assert 1590 <= beams <= 1610 and lidar.lines[2].endswith("10.0 Hz")
+    # the A3's typical mode: 15.87 kHz, 1587 beams at 10 Hz (the rotor jitters by 0.5 %)
+    assert lidar.lines[2].startswith("Sensitivity scan (15.9 kHz): ")
+    assert 1560 <= beams <= 1615 and lidar.lines[2].endswith(" Hz")
+    rate_hz = float(lidar.lines[2].rsplit(", ", 1)[1].split()[0])
+    assert rate_hz == pytest.approx(10.0, abs=0.2)  # one revolution's rotor speed, 0.5 % sigma
+    assert lidar.lines[3] == (
+        "scan modes: 0 Standard 4.0 kHz 25 m, 1 Express 7.9 kHz 25 m, 2 Boost 15.9 kHz 25 m, "
+        "3 Sensitivity 15.9 kHz 25 m (typical), 4 Stability 10.0 kHz 25 m; motor by pwm"
+    )
     baud, rate, content = imu.lines[0].split(", ")[:3]
     assert baud == "115200 baud" and 195 <= int(rate.split()[0]) <= 205  # 200 Hz, 240 Hz steps
     assert content.startswith("3.0 frames a sample")

@@ -7,11 +7,20 @@ awaited future completes: it returns the result and the task runs on as if never
 USB jobs in its worker thread this way all the time, so a ``TaskGroup`` that cancelled the
 driver (the uplink failing at start, SIGTERM) could wait for it for ever: the service hung
 instead of exiting. ``asyncio.timeout`` has no such window.
+
+:class:`PreciseEpollSelector` is the selector of the robot's event loop: epoll, which scales
+to any number of descriptors (select() fails above 1023, and a peer can open that many
+connections), with select()'s microsecond timeouts. epoll takes whole milliseconds and
+Python rounds up, so a 50 Hz tick would wake 0-1 ms late every time; instead the timeout is
+waited with select() on the epoll descriptor itself, which is readable exactly when epoll
+has events (epoll(7)), and the events are then taken with a zero timeout.
 """
 
 from __future__ import annotations
 
 import asyncio
+import select
+import selectors
 from collections.abc import Awaitable
 from typing import TypeVar
 
@@ -23,3 +32,17 @@ async def wait_for(aw: Awaitable[T], timeout_s: float | None) -> T:
     (``aw`` cancelled) when it runs out. A cancellation of the caller is never lost."""
     async with asyncio.timeout(timeout_s):
         return await aw
+
+
+class PreciseEpollSelector(selectors.EpollSelector):
+    """epoll with microsecond timeouts (see the module's docstring). Linux only, as the
+    service is."""
+
+    def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
+        if timeout is None or timeout <= 0:
+            return super().select(timeout)
+        try:
+            select.select([self.fileno()], [], [], timeout)
+        except (ValueError, OSError):  # the epoll fd above select()'s range: ms timeouts
+            return super().select(timeout)
+        return super().select(0)

@@ -94,10 +94,11 @@ class ServiceConfig(_Section):
         "None: normal priority. A refused priority (no LimitRTPRIO) is logged, not fatal",
     )
     event_loop_selector: Literal["select", "poll", "epoll"] = Field(
-        "select",
-        description="the event loop's I/O selector: select() wakes the control loop to the "
-        "microsecond, poll() and epoll() round every timeout up to a whole millisecond (~0.75 ms "
-        "of lateness per tick); select() takes file descriptors below 1024 only",
+        "epoll",
+        description="the event loop's I/O selector: epoll (the default) takes any number of "
+        "descriptors and wakes the control loop to the microsecond (onboard.aio); select() "
+        "wakes to the microsecond but takes descriptors below 1024 only (a peer opening ~1,000 "
+        "connections kills it); poll() rounds every timeout up to a whole millisecond",
     )
     state_directory: Path = Path("/var/lib/snake-onboard")
     save_map_on_exit: bool = True

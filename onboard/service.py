@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from onboard.aio import wait_for
+from onboard.aio import PreciseEpollSelector, wait_for
 from onboard.config import OnboardConfig
 from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
@@ -101,19 +101,18 @@ def _percentile_ms(values: deque[float], q: float) -> float:
 _SELECTORS: dict[str, Callable[[], selectors.BaseSelector]] = {
     "select": selectors.SelectSelector,
     "poll": selectors.PollSelector,
-    "epoll": selectors.EpollSelector
-    if hasattr(selectors, "EpollSelector")
-    else selectors.PollSelector,
+    "epoll": PreciseEpollSelector,
 }
 
 
-def new_event_loop(selector: str = "select") -> asyncio.AbstractEventLoop:
+def new_event_loop(selector: str = "epoll") -> asyncio.AbstractEventLoop:
     """The event loop the service runs on (``service.event_loop_selector``).
 
-    asyncio's default selector on Linux, epoll, and poll take their timeout in whole
-    milliseconds and round it up, so every 50 Hz tick wakes 0-1 ms late (0.76 ms median,
-    1.27 ms p99 for a bare loop here); select() takes microseconds (0.27 / 0.37 ms). select()
-    only takes file descriptors below 1024: the service opens a few dozen.
+    ``epoll`` (the default, asyncio's own choice on Linux) is ``onboard.aio``'s
+    ``PreciseEpollSelector``: any number of descriptors, timeouts to the microsecond. Plain
+    poll takes whole milliseconds and rounds up, so every 50 Hz tick wakes 0-1 ms late
+    (0.76 ms median, 1.27 ms p99 for a bare loop here); select() takes microseconds but only
+    descriptors below 1024, and a peer opening ~1,000 connections then kills the loop.
     """
     try:
         factory = _SELECTORS[selector]

@@ -28,6 +28,12 @@ class TokenBucket:
             return True
         return False
 
+    def seconds_to_token(self, now_s: float) -> float:
+        """How long from ``now_s`` until :meth:`take` would succeed (0 if it would now)."""
+        elapsed = max(0.0, now_s - self._last_s)
+        tokens = min(self._burst, self._tokens + elapsed * self._rate_hz)
+        return max(0.0, (1.0 - tokens) / self._rate_hz)
+
 
 class RateGate:
     """Lets messages through at most ``rate_hz`` on average.

@@ -27,6 +27,14 @@ class UplinkParams(BaseModel):
     (an ``estop`` is never rate limited). ``queue_depth`` is the per-client telemetry queue;
     when it is full the oldest telemetry is dropped. ``ping_interval_s`` None turns websocket
     keepalive off (needed in simulated time, DESIGN §4).
+
+    Limits against hostile or broken peers (``onboard.uplink.guard``): ``max_connections``
+    TCP connections at once and ``max_unauthenticated`` of them before ``hello`` (the oldest
+    is dropped for a new one), lowered to keep ``fd_reserve`` descriptors of the open-file
+    limit free; ``hello_timeout_s`` counts from the accept; each socket read takes at most
+    ``read_chunk_bytes``. ``receive_rate_hz`` and ``receive_burst`` bound how many messages
+    of one client are handled a second (beyond it the client waits, its bytes stay in its
+    socket): a flood costs the loop at most that many replies, whatever the client sends.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -38,7 +46,7 @@ class UplinkParams(BaseModel):
     tls_key_file: Path | None = None
     robot_name: str = Field(default="snake", min_length=1, max_length=64)
     joint_count: int = Field(default=16, ge=1, le=64)
-    hello_timeout_s: float = Field(default=5.0, gt=0.0)
+    hello_timeout_s: float = Field(default=3.0, gt=0.0)
     command_timeout_s: float = Field(default=5.0, gt=0.0)
     max_message_bytes: int = Field(default=MAX_MESSAGE_BYTES, ge=256)
     max_frame_bytes: int = Field(default=1024 * 1024, ge=256)
@@ -57,6 +65,12 @@ class UplinkParams(BaseModel):
     open_timeout_s: float = Field(default=10.0, gt=0.0)
     close_timeout_s: float = Field(default=5.0, gt=0.0)
     permessage_deflate: bool = False
+    max_connections: int = Field(default=64, ge=1, le=100_000)
+    max_unauthenticated: int = Field(default=16, ge=1, le=100_000)
+    fd_reserve: int = Field(default=160, ge=16)
+    read_chunk_bytes: int = Field(default=4096, ge=512, le=1024 * 1024)
+    receive_rate_hz: float = Field(default=200.0, gt=0.0)
+    receive_burst: int = Field(default=100, ge=1)
 
     @model_validator(mode="after")
     def _tls_pair(self) -> Self:

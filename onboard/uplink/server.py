@@ -15,6 +15,10 @@ Invariants:
    closes an authenticated connection. Only the handshake closes with the application codes.
 4. Domain errors (``onboard.errors.CommandRejected``) become wire codes in ``_wire_code`` only.
 5. Time is the event loop's clock (``loop.time()``) everywhere.
+6. What one peer may hold or cost is bounded (``onboard.uplink.guard``): connections and
+   unauthenticated ones are capped, ``hello`` is due ``hello_timeout_s`` after the accept,
+   each socket read is small, and each client's messages are handled at most at
+   ``receive_rate_hz``: a flood from one client slows that client only.
 """
 
 from __future__ import annotations
@@ -44,6 +48,13 @@ from onboard.errors import (
     NotOperator,
 )
 from onboard.uplink.flow import QueueItem, RateGate, TelemetryQueue, TokenBucket
+from onboard.uplink.guard import (
+    ConnectionGuard,
+    GuardedConnection,
+    connection_class,
+    effective_connection_cap,
+    install_accept_handler,
+)
 from onboard.uplink.maptiles import MapTiles
 from onboard.uplink.params import UplinkParams, load_tokens
 from protocol.uplink import (
@@ -144,6 +155,7 @@ class _Client:
     queue: TelemetryQueue
     gates: dict[TelemetryKind, RateGate]
     bucket: TokenBucket
+    intake: TokenBucket
     wake: asyncio.Event = field(default_factory=asyncio.Event)
     send_lock: asyncio.Lock = field(default_factory=asyncio.Lock)
     map_version: int | None = None  # the map version this client holds; None: none
@@ -173,6 +185,8 @@ class UplinkServer:
         self._refused = 0
         self._sent = 0
         self._dropped_closed = 0
+        self.guard: ConnectionGuard | None = None
+        """The connection limits while serving (their counters: refused, evicted, ...)."""
 
     # ------------------------------------------------------------------ public API
 
@@ -250,11 +264,47 @@ class UplinkServer:
         ssl_context = self._ssl_context()
         self._loop = asyncio.get_running_loop()
         self._started_s = self._loop.time()
+        guard, restore_handler = self._start_guard(self._loop)
+        try:
+            await self._serve_guarded(guard, ssl_context, started)
+        finally:
+            restore_handler()
+
+    def _start_guard(
+        self, loop: asyncio.AbstractEventLoop
+    ) -> tuple[ConnectionGuard, Callable[[], None]]:
+        """The connection limits for this server (``onboard.uplink.guard``)."""
+        p = self.params
+        cap = effective_connection_cap(p.max_connections, p.fd_reserve)
+        if cap < p.max_connections:
+            log.warning(
+                "uplink: at most %d connections (not %d): the open-file limit leaves %d "
+                "descriptors in reserve",
+                cap,
+                p.max_connections,
+                p.fd_reserve,
+            )
+        self.guard = ConnectionGuard(
+            max_connections=cap,
+            max_unauthenticated=min(cap, p.max_unauthenticated),
+            hello_timeout_s=p.hello_timeout_s,
+            read_chunk_bytes=p.read_chunk_bytes,
+            loop=loop,
+        )
+        return self.guard, install_accept_handler(loop, self.guard)
+
+    async def _serve_guarded(
+        self,
+        guard: ConnectionGuard,
+        ssl_context: ssl.SSLContext | None,
+        started: Callable[[int], None] | None,
+    ) -> None:
         p = self.params
         async with serve(
             self._connection,
             p.host,
             p.port,
+            create_connection=connection_class(guard),
             ssl=ssl_context,
             max_size=p.max_frame_bytes,
             max_queue=16,
@@ -314,8 +364,10 @@ class UplinkServer:
 
     async def _handshake(self, ws: ServerConnection) -> _Client | None:
         p = self.params
+        # hello is due hello_timeout_s after the accept (the upgrade counts against it)
+        due_s = ws.hello_deadline_s() if isinstance(ws, GuardedConnection) else p.hello_timeout_s
         try:
-            raw = await wait_for(ws.recv(), p.hello_timeout_s)
+            raw = await wait_for(ws.recv(), due_s)
         except TimeoutError:
             self._handshake_failures += 1
             await ws.close(CloseCode.HELLO_TIMEOUT, f"no hello within {p.hello_timeout_s:g} s")
@@ -404,6 +456,7 @@ class UplinkServer:
             queue=TelemetryQueue(p.queue_depth),
             gates=gates,
             bucket=TokenBucket(p.command_rate_limit_hz, p.command_burst, now),
+            intake=TokenBucket(p.receive_rate_hz, p.receive_burst, now),
         )
         welcome = Welcome(
             robot_name=p.robot_name,
@@ -421,6 +474,8 @@ class UplinkServer:
             ),
         )
         self._clients.append(client)
+        if self.guard is not None:
+            self.guard.authenticated(ws)
         if hello.role is Role.OPERATOR:
             self._operator = client
             self.operator_last_seen_s = now
@@ -469,10 +524,20 @@ class UplinkServer:
                     self._refused += 1
                 async with client.send_lock:
                     await client.ws.send(encode_message(reply))
-                # A flood of buffered messages must not hold the loop: yield after each one.
-                await asyncio.sleep(0)
+                await self._pace_intake(client)
         except ConnectionClosed:
             pass
+
+    async def _pace_intake(self, client: _Client) -> None:
+        """Yield after each message (a flood of buffered messages must not hold the loop),
+        and wait for the client's intake bucket (``receive_rate_hz``): a client that sends
+        faster waits, its messages stay in its socket, and the loop spends no more on it."""
+        assert self._loop is not None
+        await asyncio.sleep(0)
+        now = self._loop.time()
+        if not client.intake.take(now):
+            await asyncio.sleep(client.intake.seconds_to_token(now))
+            client.intake.take(self._loop.time())
 
     async def _reply(self, client: _Client, raw: str | bytes, now: float) -> Ack | Error:
         try:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from onboard.aio import PreciseEpollSelector
 from onboard.config import ConfigError, OnboardConfig, config_from_mapping
 from onboard.service import new_event_loop
 from tests.onboard.test_service_harness import Harness, run_service
@@ -88,7 +89,7 @@ def test_the_service_loop_uses_the_configured_selector(name: str) -> None:
         expected = {
             "select": selectors.SelectSelector,
             "poll": selectors.PollSelector,
-            "epoll": getattr(selectors, "EpollSelector", selectors.PollSelector),
+            "epoll": PreciseEpollSelector,
         }[name]
         assert type(selector) is expected
         assert loop.run_until_complete(asyncio.sleep(0.001, result="ran")) == "ran"

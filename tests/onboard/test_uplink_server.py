@@ -329,8 +329,10 @@ async def test_path_is_sent_to_late_joiners(token_file: Path) -> None:
 
 
 async def test_flood_is_answered_and_the_control_loop_keeps_its_ticks(token_file: Path) -> None:
-    n_messages = 10_000
-    async with running_server(token_file, command_rate_limit_hz=50.0, command_burst=50) as run:
+    n_messages = 2_000
+    async with running_server(
+        token_file, command_rate_limit_hz=50.0, command_burst=50, receive_rate_hz=1000.0
+    ) as run:
         loop = asyncio.get_running_loop()
         period_s = 0.02
         ticks = 0

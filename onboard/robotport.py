@@ -86,6 +86,7 @@ class RobotAdapter:
                 nav.stop(t, f"stop from {client.name or client.remote}")
             case Estop():
                 nav.estop(t, f"e-stop from {client.name or client.remote}")
+                svc.estop_now()
             case ReleaseEstop():
                 nav.release_estop(t)
             case Resume():

@@ -21,7 +21,7 @@ runs in simulated time against the simulation backend. Safety rules, each with i
   posture (FAULT): without them the robot is blind or its head is no longer levelled;
 - battery below ``battery_warn_v`` is reported; below ``battery_cutoff_v`` the robot stops
   (FAULT): a LiPo run flat is damaged and the joints lose torque mid-stride;
-- e-stop sends the FPGA's e-stop on the same control tick;
+- e-stop sends the FPGA's e-stop when the command arrives (``estop_now``), not at the next tick;
 - losing the operator's link for ``link_loss_timeout_s`` stops the robot (or lets it finish,
   by configuration): nobody would be watching it;
 - SIGTERM stops the gait, saves the map atomically and closes the devices;
@@ -436,6 +436,15 @@ class OnboardService:
 
     def wake_planner(self) -> None:
         self._plan_wakeup.set()
+
+    def estop_now(self) -> None:
+        """Send the FPGA's e-stop as soon as the command arrives, not at the next control
+        tick (up to a period later): the FPGA sender wakes now and sends it first. Call after
+        ``navigator.estop``; the next ticks keep repeating it."""
+        if self.navigator.mode is Mode.ESTOP:
+            self._want_estop = True
+            self._pending_targets = None
+            self._targets_ready.set()
 
     async def _supervisor(self) -> None:
         """Device staleness, battery and link loss -> navigator faults and stops (10 Hz)."""

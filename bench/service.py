@@ -24,13 +24,21 @@ The service runs with the deployed configuration's ``service.realtime_priority``
 (``deploy/config.example.toml``: the loop's thread at SCHED_FIFO, its workers at normal
 priority, ``onboard.scheduling``); ``--realtime-priority 0`` runs it at normal priority.
 
-Goals (DESIGN §12, issue 7): p99 lateness <= 2 ms, lag <= 5 ms, onboard memory < 300 MB.
+``--flood`` runs each scene twice, without and then with a hostile client: an authenticated
+observer that sends pings as fast as its socket takes them for the whole run (issue 26); a
+second observer counts its pose telemetry, and the two runs print side by side. Every run
+ends with e-stops (each released before the next): the wall-clock time from the command's
+arrival at the service to the FPGA driver's completed e-stop exchange.
+
+Goals (DESIGN §12, issues 7 and 26): p99 lateness <= 2 ms (with the flood too), lag <= 5 ms,
+onboard memory < 300 MB, e-stop arrival to FPGA a few ms.
 Absolute times drift with the load of this shared machine: read ours beside the peer's.
 
     .venv/bin/python bench/service.py                 # 60 s, scene "open"
     .venv/bin/python bench/service.py --duration 20   # shorter while developing
     .venv/bin/python bench/service.py --sim thread    # the rig in a thread of this process
     .venv/bin/python bench/service.py --realtime-priority 0   # the loop at normal priority
+    .venv/bin/python bench/service.py --flood --duration 20   # with and without a ping flood
 """
 
 from __future__ import annotations
@@ -58,7 +66,7 @@ import numpy as np
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from hostlink.client import RobotClient  # noqa: E402
+from hostlink.client import CommandError, RobotClient  # noqa: E402
 from onboard.config import OnboardConfig, load_config  # noqa: E402
 from onboard.service import LoopStats, OnboardService, new_event_loop  # noqa: E402
 from protocol.uplink import Role  # noqa: E402
@@ -142,6 +150,41 @@ print(json.dumps({
 """
 
 
+FLOOD_CODE = r"""
+import asyncio, json, sys, time
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
+
+async def main(url, token, duration_s):
+    sent = replies = 0
+    ws = await connect(url, ping_interval=None, compression=None, proxy=None)
+    await ws.send(json.dumps({"type": "hello", "protocol": 1, "token": token, "role": "observer"}))
+    await ws.recv()
+    t0 = time.monotonic()
+    async def read():
+        nonlocal replies
+        async for raw in ws:
+            if isinstance(raw, str) and ('"ack"' in raw or '"error"' in raw):
+                replies += 1
+    reader = asyncio.create_task(read())
+    try:
+        async with asyncio.timeout(duration_s):  # a send waits while the robot paces us
+            while True:
+                await ws.send(json.dumps({"type": "ping", "id": sent}))
+                sent += 1
+                if sent % 100 == 0:
+                    await asyncio.sleep(0)
+    except (TimeoutError, ConnectionClosed):
+        pass
+    elapsed = time.monotonic() - t0
+    reader.cancel()
+    ws.transport.abort()  # its backlog is queued before any close frame
+    print(json.dumps({"sent_per_s": sent / elapsed, "replies_per_s": replies / elapsed}))
+
+asyncio.run(main(sys.argv[1], sys.argv[2], float(sys.argv[3])))
+"""
+
+
 class _Recorded(collections.deque[float]):
     """A bounded deque that also keeps every value appended to it (``everything``) and the
     monotonic time it was appended at (``times``)."""
@@ -168,6 +211,7 @@ async def _run_service(
     duration_s: float,
     tmp: Path,
     overrides: dict[str, Any],
+    flood: bool = False,
 ) -> dict[str, Any]:
     scene = rig.scene
     token = secrets.token_urlsafe(24)
@@ -191,6 +235,7 @@ async def _run_service(
             port_ready.set_result(port)
 
     service.set_on_started(started)
+    estop_arrivals, estop_done = _instrument_estop(service)
     peer = await asyncio.create_subprocess_exec(
         sys.executable,
         "-c",
@@ -203,11 +248,30 @@ async def _run_service(
     async with asyncio.TaskGroup() as tg:
         svc_task = tg.create_task(service.run())
         port = await asyncio.wait_for(port_ready, 10.0)
-        async with RobotClient(f"ws://127.0.0.1:{port}/", token, Role.OPERATOR) as client:
+        url = f"ws://127.0.0.1:{port}/"
+        async with (
+            RobotClient(url, token, Role.OPERATOR) as client,
+            RobotClient(url, token, Role.OBSERVER, name="watcher") as watcher,
+        ):
+            poses: list[float] = []
+            counter = tg.create_task(_count_poses(watcher, poses))
+            flooder = await _start_flood(url, token, duration_s - 1.0) if flood else None
             await asyncio.sleep(2.0)
             goal = scene.goals[0]
-            await client.set_goal(goal.x, goal.y)
+            goal_refused = None
+            try:
+                await client.set_goal(goal.x, goal.y)
+            except CommandError as exc:  # e.g. a device fault while the rig starts up
+                goal_refused = str(exc)
             await asyncio.sleep(duration_s - 2.0)
+            flood_stats = await _stop_flood(flooder)
+            counter.cancel()
+            for _ in range(5):
+                await client.estop()
+                await asyncio.sleep(0.2)
+                with contextlib.suppress(CommandError):
+                    await client.release_estop()
+                await asyncio.sleep(0.1)
         service.request_shutdown()
         await svc_task
     peer_out, _ = await peer.communicate()
@@ -236,8 +300,80 @@ async def _run_service(
             for k in ("exchanges", "lost_frames", "crc_errors", "usb_errors")
         },
         "moved_m": math.hypot(pose.x_m - scene.start.x, pose.y_m - scene.start.y),
+        "flood": flood_stats,
+        "goal_refused": goal_refused,
+        "watcher_pose_hz": _rate_hz(poses, 2.0),
+        "estop_ms": _estop_latencies_ms(estop_arrivals, estop_done),
         "peer": json.loads(peer_out.decode() or "{}"),
     }
+
+
+def _instrument_estop(service: OnboardService) -> tuple[list[float], list[float]]:
+    """Record the loop time of each e-stop's arrival (``estop_now``) and of each e-stop
+    exchange the FPGA driver completes (the sender repeats it every tick while e-stopped)."""
+    arrivals: list[float] = []
+    done: list[float] = []
+    estop_now = service.estop_now
+    fpga_estop = service.fpga.estop
+
+    def recording_estop_now() -> None:
+        arrivals.append(time.monotonic())
+        estop_now()
+
+    async def recording_fpga_estop() -> Any:
+        reading = await fpga_estop()
+        done.append(time.monotonic())
+        return reading
+
+    service.estop_now = recording_estop_now  # type: ignore[method-assign]
+    service.fpga.estop = recording_fpga_estop  # type: ignore[method-assign]
+    return arrivals, done
+
+
+def _estop_latencies_ms(arrivals: list[float], done: list[float]) -> list[float]:
+    out = []
+    for t in arrivals:
+        after = [d for d in done if d >= t]
+        if after:
+            out.append((min(after) - t) * 1e3)
+    return out
+
+
+async def _count_poses(client: RobotClient, stamps: list[float]) -> None:
+    async for _ in client.telemetry(kinds=["pose"]):
+        stamps.append(time.monotonic())
+
+
+def _rate_hz(stamps: list[float], skip_s: float) -> float:
+    """Messages per second over ``stamps`` after the first ``skip_s`` seconds."""
+    if len(stamps) < 2:
+        return math.nan
+    kept = [t for t in stamps if t >= stamps[0] + skip_s]
+    if len(kept) < 2:
+        return math.nan
+    return (len(kept) - 1) / (kept[-1] - kept[0])
+
+
+async def _start_flood(url: str, token: str, duration_s: float) -> asyncio.subprocess.Process:
+    """The hostile client, in its own process (as it would be on another machine): its own
+    sending must not be charged to the service's event loop."""
+    return await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-c",
+        FLOOD_CODE,
+        url,
+        token,
+        str(duration_s),
+        stdout=asyncio.subprocess.PIPE,
+    )
+
+
+async def _stop_flood(proc: asyncio.subprocess.Process | None) -> dict[str, float] | None:
+    if proc is None:
+        return None
+    out, _ = await proc.communicate()
+    result: dict[str, float] = json.loads(out.decode() or "{}")
+    return result
 
 
 def _peak_rss_mb() -> float:
@@ -302,6 +438,12 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="service.event_loop_selector for the service and the peer (default: the config's)",
     )
+    parser.add_argument(
+        "--flood",
+        action="store_true",
+        help="run each scene twice, without and with a client flooding the uplink with pings, "
+        "and print the two side by side",
+    )
     args = parser.parse_args(argv)
     overrides: dict[str, Any] = {}
     if args.switch_interval_ms is not None:
@@ -324,6 +466,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.runs > 1:
             print(f"run {k + 1} of {args.runs}")
         _print_run(run, args)
+        if args.flood:
+            flooded = _one_run(args, selector, overrides, flood=True)
+            run["with_flood"] = flooded
+            _print_run(flooded, args)
+            _print_flood(run, flooded)
     if args.runs > 1:
         _print_spread(runs)
     mem = _onboard_memory()
@@ -339,14 +486,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _one_run(args: argparse.Namespace, selector: str, overrides: dict[str, Any]) -> dict[str, Any]:
+def _one_run(
+    args: argparse.Namespace, selector: str, overrides: dict[str, Any], flood: bool = False
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="snake-bench-") as tmp:
 
         def measure(rig: SimRig | RigProcess) -> dict[str, Any]:
             with asyncio.Runner(loop_factory=lambda: new_event_loop(selector)) as runner:
                 return runner.run(
                     asyncio.wait_for(
-                        _run_service(rig, args.scene, args.duration, Path(tmp), overrides),
+                        _run_service(rig, args.scene, args.duration, Path(tmp), overrides, flood),
                         args.duration + 60.0,
                     )
                 )
@@ -396,6 +545,8 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
         f"{peer.get('lag_p99_ms', math.nan):12.3f}{'<= 5':>8s}"
     )
     print(f"control lateness max {run['lateness_max_ms']:.1f} ms, overruns {run['overruns']}")
+    if run.get("goal_refused"):
+        print(f"the goal was refused: {run['goal_refused']}")
     print(
         "worst ticks (s into the run: ms late): "
         + ", ".join(f"{t:.1f}: {ms:.1f}" for t, ms in run["worst_ticks"])
@@ -415,6 +566,31 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
     )
     inside = " (pybullet and the rig inside)" if args.sim == "thread" else ""
     print(f"peak RSS of this process{inside}: {run['peak_rss_mb']:.0f} MB")
+
+
+def _print_flood(calm: dict[str, Any], flooded: dict[str, Any]) -> None:
+    """The control loop, an observer's telemetry and e-stop latency without and with the flood."""
+    flood = flooded.get("flood") or {}
+    print(
+        f"ping flood from one authenticated client: {flood.get('sent_per_s', math.nan):.0f} "
+        f"messages/s sent, {flood.get('replies_per_s', math.nan):.0f} replies/s"
+    )
+    print(f"{'':30s}{'no flood':>10s}{'flood':>10s}{'goal':>8s}")
+    rows = (
+        ("control lateness p50 (ms)", "lateness_p50_ms", ""),
+        ("control lateness p99 (ms)", "lateness_p99_ms", "<= 2"),
+        ("control lateness max (ms)", "lateness_max_ms", ""),
+        ("event-loop lag p99 (ms)", "lag_p99_ms", "<= 5"),
+        ("observer pose rate (Hz)", "watcher_pose_hz", "20"),
+    )
+    for label, key, goal in rows:
+        print(f"{label:30s}{calm[key]:10.3f}{flooded[key]:10.3f}{goal:>8s}")
+    for label, run in (("no flood", calm), ("flood", flooded)):
+        ms = run["estop_ms"]
+        print(
+            f"e-stop arrival to FPGA ({label}, {len(ms)} e-stops, ms): "
+            + ", ".join(f"{m:.2f}" for m in ms)
+        )
 
 
 def _print_spread(runs: list[dict[str, Any]]) -> None:

@@ -102,6 +102,13 @@ class ServiceConfig(_Section):
     )
     state_directory: Path = Path("/var/lib/snake-onboard")
     save_map_on_exit: bool = True
+    map_quota_mb: float = Field(
+        200.0,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="the most the maps folder under state_directory may hold (MB); a save_map "
+        "that would exceed it is refused",
+    )
 
 
 class StartConfig(_Section):

@@ -8,7 +8,8 @@
     │   ├── NotOperator             the sender does not hold control
     │   ├── InvalidState            not allowed in the current mission state
     │   ├── GoalRejected            goal inside an obstacle, outside the map, unreachable
-    │   └── InvalidParameter        a parameter value is out of range
+    │   ├── InvalidParameter        a parameter value is out of range
+    │   └── MapQuotaExceeded        saving the map would exceed the maps folder's quota
     └── DeviceError                 a device failed (the service reports it, never crashes)
 
 The uplink turns these into wire error codes in exactly one place (``onboard.uplink``).
@@ -47,6 +48,10 @@ class GoalRejected(CommandRejected):
 
 class InvalidParameter(CommandRejected):
     """A parameter is out of its allowed range."""
+
+
+class MapQuotaExceeded(CommandRejected):
+    """Saving the map would take the maps folder above its quota (``service.map_quota_mb``)."""
 
 
 class DeviceError(OnboardError):

@@ -2,18 +2,27 @@
 
 A file is written to a temporary file in the same folder, flushed to disk (fsync), renamed over
 the target and the folder fsynced, so a reader or a power cut sees either the old file or the new
-one, never half of one. The image is written before the YAML that names it. Errors (unreadable,
-malformed or inconsistent files) raise :class:`protocol.mapfile.MapFileError` naming the path.
+one, never half of one. Errors (unreadable, malformed or inconsistent files) raise
+:class:`protocol.mapfile.MapFileError` naming the path.
+
+The pair is atomic too: the YAML is the manifest, written last, and each save writes a new image
+``NAME.N.pgm`` (N one more than the image the current YAML names) that no YAML names yet. Until
+the YAML's rename a reader gets the old YAML and the old image, both intact; after it, the new
+pair; the old image is removed only then. :func:`clean_map_directory` (at the service's start)
+removes what a crash can leave: temporary files and versioned images that no YAML names.
+:func:`check_quota` refuses a save that would take the folder above its quota.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from pathlib import Path
 
 from onboard.datatypes import OccupancyView
+from onboard.errors import MapQuotaExceeded
 from protocol.mapfile import (
     FREE,
     OCCUPIED,
@@ -49,19 +58,97 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 
 def save_map(view: OccupancyView, yaml_path: Path, image_name: str | None = None) -> Path:
-    """Write ``view`` as ``yaml_path`` plus its PGM (default: the YAML's name with .pgm).
+    """Write ``view`` as ``yaml_path`` plus its PGM; returns the image's path.
 
-    Returns the image's path. Occupied, free and unknown cells survive a save/load round trip.
+    By default the image is ``STEM.N.pgm``, a new name each save, and the pair is replaced
+    atomically (the module's docstring); an explicit ``image_name`` is written in place, then
+    the YAML. Occupied, free and unknown cells survive a save/load round trip.
     """
     yaml_path = Path(yaml_path)
-    name = image_name if image_name is not None else yaml_path.with_suffix(".pgm").name
+    previous = _named_image(yaml_path)
+    if image_name is None:
+        name = f"{yaml_path.stem}.{_next_version(yaml_path, previous)}.pgm"
+    else:
+        name = image_name
     if not name or Path(name).name != name:
         raise MapFileError(f"image_name must be a plain file name, got {name!r}")
     pgm, text = encode_map(view.cells, view.resolution_m, view.origin_x_m, view.origin_y_m, name)
     image_path = yaml_path.parent / name
     atomic_write_bytes(image_path, pgm)
     atomic_write_bytes(yaml_path, text.encode("utf-8"))
+    if previous is not None and previous != name and _VERSIONED.fullmatch(previous):
+        with contextlib.suppress(OSError):
+            (yaml_path.parent / previous).unlink()
     return image_path
+
+
+_VERSIONED = re.compile(r"(?P<stem>.+)\.(?P<n>[0-9]+)\.pgm")
+
+
+def _named_image(yaml_path: Path) -> str | None:
+    """The image file name the YAML at ``yaml_path`` names (None: no readable YAML)."""
+    try:
+        meta = decode_yaml(yaml_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, MapFileError):
+        return None
+    return Path(meta.image).name
+
+
+def _next_version(yaml_path: Path, previous: str | None) -> int:
+    match = _VERSIONED.fullmatch(previous or "")
+    n = int(match["n"]) + 1 if match and match["stem"] == yaml_path.stem else 1
+    while (yaml_path.parent / f"{yaml_path.stem}.{n}.pgm").exists():
+        n += 1  # an orphan from a crash: never overwrite a file
+    return n
+
+
+def clean_map_directory(directory: Path) -> list[Path]:
+    """Remove what an interrupted save leaves in ``directory``: temporary files and versioned
+    images (``NAME.N.pgm``) that no YAML there names. Returns the removed paths."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    named = {_named_image(p) for p in directory.glob("*.yaml")}
+    removed = []
+    for path in directory.iterdir():
+        stale = path.name.startswith(".") and path.name.endswith(".tmp")
+        orphan = _VERSIONED.fullmatch(path.name) is not None and path.name not in named
+        if (stale or orphan) and path.is_file():
+            with contextlib.suppress(OSError):
+                path.unlink()
+                removed.append(path)
+    return removed
+
+
+def map_directory_bytes(directory: Path) -> int:
+    """Bytes of the regular files in ``directory`` (0 if it does not exist)."""
+    total = 0
+    with contextlib.suppress(OSError):
+        for entry in os.scandir(directory):
+            if entry.is_file(follow_symlinks=False):
+                total += entry.stat(follow_symlinks=False).st_size
+    return total
+
+
+def check_quota(view: OccupancyView, yaml_path: Path, quota_bytes: int) -> None:
+    """Raise :class:`onboard.errors.MapQuotaExceeded` if saving ``view`` as ``yaml_path``
+    would leave its folder above ``quota_bytes`` (the pair it replaces is counted as freed)."""
+    yaml_path = Path(yaml_path)
+    rows, cols = view.cells.shape
+    needed = rows * cols + 64 + 512  # P5 image: one byte a cell, its header; the YAML
+    freed = 0
+    previous = _named_image(yaml_path)
+    for old in (yaml_path, yaml_path.parent / previous if previous else None):
+        if old is not None:
+            with contextlib.suppress(OSError):
+                freed += old.stat().st_size
+    used = map_directory_bytes(yaml_path.parent)
+    if used - freed + needed > quota_bytes:
+        raise MapQuotaExceeded(
+            f"saving {yaml_path.stem!r} needs {needed / 1e6:.1f} MB; the maps folder holds "
+            f"{used / 1e6:.1f} MB of its {quota_bytes / 1e6:.1f} MB quota: delete old maps "
+            "or raise service.map_quota_mb"
+        )
 
 
 def load_map(yaml_path: Path) -> OccupancyView:

@@ -222,6 +222,7 @@ class OnboardService:
         # a refusal does); restored on the way out, as the loop's thread is the caller's.
         self.scheduling, restore_scheduling = enter_realtime(self.config.service.realtime_priority)
         log.info("control loop thread: %s", self.scheduling.describe())
+        self._clean_maps()
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self.lidar.run(), name="lidar")
@@ -247,9 +248,26 @@ class OnboardService:
             sys.setswitchinterval(switch_interval)
 
     def install_signals(self) -> None:
+        """SIGTERM, SIGINT and SIGHUP stop the service cleanly (joints held, map saved).
+
+        Call before ``run`` (which opens the devices), so a signal at any moment of the start
+        finds its handler. SIGHUP stops rather than reloads: a new configuration may change
+        devices, rates and limits mid-mission, and a restart applies it from a known state
+        (deploy/README.md)."""
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(sig, self.request_shutdown)
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            loop.add_signal_handler(sig, self._on_signal, sig)
+
+    def _on_signal(self, sig: signal.Signals) -> None:
+        log.warning("%s: stopping (joints held, map saved)", sig.name)
+        self.request_shutdown()
+
+    def _clean_maps(self) -> None:
+        """Remove what an interrupted map save left (temporary files, unnamed images)."""
+        from onboard.mapstore import clean_map_directory
+
+        for path in clean_map_directory(self.config.service.state_directory / "maps"):
+            log.warning("removed %s, left by an interrupted map save", path)
 
     async def _shutdown_sequence(self) -> None:
         """SIGTERM: stop the gait, save the map atomically, leave the joints held."""
@@ -265,6 +283,22 @@ class OnboardService:
         if self._last_targets_rad:
             with contextlib.suppress(Exception):
                 await wait_for(self.fpga.send_targets(self._last_targets_rad, 0.1), 0.3)
+        else:
+            await self._hold_measured_posture()
+
+    async def _hold_measured_posture(self) -> None:
+        """A stop before the first control tick: hold the joints where the FPGA measures them
+        (waiting up to 0.5 s for it to report), so the unit never leaves a joint driven."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 0.5
+        while self.fpga.latest is None and loop.time() < deadline:  # noqa: ASYNC110
+            await asyncio.sleep(0.01)  # the driver has no "first reading" event to await
+        reading = self.fpga.latest
+        if reading is None:
+            log.warning("stopped before the FPGA reported: no hold frame sent")
+            return
+        with contextlib.suppress(Exception):
+            await wait_for(self.fpga.send_targets(list(reading.angles_rad), 0.1), 0.3)
 
     def _uplink_started(self, port: int) -> None:
         self.bound_port = port
@@ -529,13 +563,14 @@ class OnboardService:
 
         Returns the YAML's path: what ``load_map`` and ``slam_map_file`` take.
         """
-        from onboard.mapstore import save_map
+        from onboard.mapstore import check_quota, save_map
 
         loop = asyncio.get_running_loop()
         view = await loop.run_in_executor(self._slam_pool, self.slam.occupancy_view)
         directory = self.config.service.state_directory / "maps"
         directory.mkdir(parents=True, exist_ok=True)
         yaml_path = directory / f"{name or 'map'}.yaml"
+        check_quota(view, yaml_path, int(self.config.service.map_quota_mb * 1e6))
         await loop.run_in_executor(self._slam_pool, save_map, view, yaml_path)
         return yaml_path
 

@@ -235,7 +235,7 @@ async def _run_service(
             port_ready.set_result(port)
 
     service.set_on_started(started)
-    estop_arrivals, estop_done = _instrument_estop(service)
+    estop_arrivals, estop_started, estop_done = _instrument_estop(service)
     peer = await asyncio.create_subprocess_exec(
         sys.executable,
         "-c",
@@ -303,15 +303,21 @@ async def _run_service(
         "flood": flood_stats,
         "goal_refused": goal_refused,
         "watcher_pose_hz": _rate_hz(poses, 2.0),
+        "estop_to_driver_ms": _estop_latencies_ms(estop_arrivals, estop_started),
         "estop_ms": _estop_latencies_ms(estop_arrivals, estop_done),
         "peer": json.loads(peer_out.decode() or "{}"),
     }
 
 
-def _instrument_estop(service: OnboardService) -> tuple[list[float], list[float]]:
-    """Record the loop time of each e-stop's arrival (``estop_now``) and of each e-stop
-    exchange the FPGA driver completes (the sender repeats it every tick while e-stopped)."""
+def _instrument_estop(
+    service: OnboardService,
+) -> tuple[list[float], list[float], list[float]]:
+    """Record the wall time of each e-stop's arrival (``estop_now``), of each e-stop handed to
+    the FPGA driver (which queues it ahead of everything and writes it to USB at once) and of
+    each e-stop exchange it completes, the FPGA's answer read back (the sender repeats the
+    e-stop every tick while e-stopped)."""
     arrivals: list[float] = []
+    started: list[float] = []
     done: list[float] = []
     estop_now = service.estop_now
     fpga_estop = service.fpga.estop
@@ -321,13 +327,14 @@ def _instrument_estop(service: OnboardService) -> tuple[list[float], list[float]
         estop_now()
 
     async def recording_fpga_estop() -> Any:
+        started.append(time.monotonic())
         reading = await fpga_estop()
         done.append(time.monotonic())
         return reading
 
     service.estop_now = recording_estop_now  # type: ignore[method-assign]
     service.fpga.estop = recording_fpga_estop  # type: ignore[method-assign]
-    return arrivals, done
+    return arrivals, started, done
 
 
 def _estop_latencies_ms(arrivals: list[float], done: list[float]) -> list[float]:
@@ -586,11 +593,12 @@ def _print_flood(calm: dict[str, Any], flooded: dict[str, Any]) -> None:
     for label, key, goal in rows:
         print(f"{label:30s}{calm[key]:10.3f}{flooded[key]:10.3f}{goal:>8s}")
     for label, run in (("no flood", calm), ("flood", flooded)):
-        ms = run["estop_ms"]
-        print(
-            f"e-stop arrival to FPGA ({label}, {len(ms)} e-stops, ms): "
-            + ", ".join(f"{m:.2f}" for m in ms)
-        )
+        for what, key in (("the FPGA driver", "estop_to_driver_ms"), ("its answer", "estop_ms")):
+            ms = run[key]
+            print(
+                f"e-stop arrival to {what} ({label}, {len(ms)} e-stops, ms): "
+                + ", ".join(f"{m:.2f}" for m in ms)
+            )
 
 
 def _print_spread(runs: list[dict[str, Any]]) -> None:

@@ -8,6 +8,7 @@ configured rate per client, so publishing is cheap and never waits.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from collections.abc import Awaitable
@@ -56,6 +57,26 @@ def _updated(model: M, changes: dict[str, object]) -> M:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
         raise InvalidParameter(f"{where}: {first['msg']}") from None
+
+
+_journal = logging.getLogger("onboard.events")
+_WARNING_EVENTS = frozenset(
+    {
+        EventKind.FAULT_RAISED,
+        EventKind.ESTOP,
+        EventKind.LINK_LOST,
+    }
+)
+_WARNING_NAMES = frozenset({"battery_low", "device_degraded"})
+
+
+def _journal_event(t_s: float, name: str, kind: EventKind, message: str, mode: Mode) -> None:
+    """Every event the uplink hears also goes to the journal (onboard.journal), with fields;
+    ``name`` is the service's own name for it (``battery_low`` travels as ``info``)."""
+    warn = kind in _WARNING_EVENTS or name in _WARNING_NAMES
+    level = logging.WARNING if warn else logging.INFO
+    fields = {"event": name, "mode": mode.value, "t_s": f"{t_s:.3f}"}
+    _journal.log(level, "%s", message, extra={"fields": fields})
 
 
 class RobotAdapter:
@@ -153,6 +174,7 @@ class RobotAdapter:
             k = EventKind(kind)
         except ValueError:
             k = EventKind.INFO
+        _journal_event(t_s, kind, k, message, self._svc.navigator.mode)
         self._svc.uplink.publish(Event(stamp_s=max(0.0, t_s), kind=k, message=message[:1000]))
 
     def publish_tick(self, t_s: float, targets_rad: list[float]) -> None:

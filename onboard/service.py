@@ -199,6 +199,7 @@ class OnboardService:
         self._last_tick_s = -math.inf
         self._fpga_was_connected = False
         self._announced_status: str | None = None  # the STATUS= systemd last heard
+        self._device_states: dict[str, DeviceState] = {}  # as last written to the journal
 
     # ------------------------------------------------------------------ control
     def set_on_started(self, callback: Callable[[int], None]) -> None:
@@ -515,6 +516,7 @@ class OnboardService:
                     self._battery_warned = True
                     self.robot.event(now, "battery_low", f"battery at {reading.battery_v:.2f} V")
             self.navigator.set_faults(faults, now)
+            self._journal_device_states()
             self._check_link(now)
             for ev in self.navigator.drain_events():
                 self.robot.event(ev.stamp_s, ev.kind, ev.message)
@@ -528,6 +530,20 @@ class OnboardService:
                     self._announced_status = status
                     self.notifier.status(status)
             self.robot.publish_status(now)
+
+    def _journal_device_states(self) -> None:
+        """Each device's state change (opening, ok, failed, reconnecting...) to the journal."""
+        for h in (self.lidar.health(), self.imu.health(), self.fpga.health()):
+            before = self._device_states.get(h.device)
+            if before is h.state:
+                continue
+            self._device_states[h.device] = h.state
+            level = logging.INFO if h.ok or before is None else logging.WARNING
+            fields = {"event": "device_state", "device": h.device, "state": h.state.value}
+            if before is not None:
+                fields["was"] = before.value
+            detail = f" ({h.last_error})" if h.last_error and not h.ok else ""
+            log.log(level, "%s %s%s", h.device, h.state.value, detail, extra={"fields": fields})
 
     def _control_healthy(self, now: float) -> bool:
         """True while the control loop keeps its deadline: p99 lateness below

@@ -522,11 +522,24 @@ class UplinkServer:
                     self._acked += 1
                 else:
                     self._refused += 1
+                    self._journal_refusal(client, reply)
                 async with client.send_lock:
                     await client.ws.send(encode_message(reply))
                 await self._pace_intake(client)
         except ConnectionClosed:
             pass
+
+    def _journal_refusal(self, client: _Client, reply: Error) -> None:
+        """Every refused command goes to the journal (rate-limited there, onboard.journal)."""
+        info = client.info
+        fields = {
+            "event": "refusal",
+            "code": reply.code.value,
+            "client": info.client_id,
+            "remote": info.remote,
+            "role": info.role.value,
+        }
+        log.warning("uplink refused a message: %s", reply.message, extra={"fields": fields})
 
     async def _pace_intake(self, client: _Client) -> None:
         """Yield after each message (a flood of buffered messages must not hold the loop),

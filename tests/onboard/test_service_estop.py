@@ -8,7 +8,10 @@ the next tick would take most of a period (20 ms at 50 Hz) to send it.
 from __future__ import annotations
 
 import asyncio
+import logging
 from pathlib import Path
+
+import pytest
 
 from protocol import fpga as proto
 from protocol.uplink import EventKind
@@ -19,7 +22,10 @@ from tests.onboard.test_service_harness import Harness, run_service
 LATENCY_GOAL_S = 0.002
 
 
-def test_estop_reaches_the_fpga_when_the_command_arrives(tmp_path: Path) -> None:
+def test_estop_reaches_the_fpga_when_the_command_arrives(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="onboard")
     seen: list[float] = []
     ticks: list[float] = []
 
@@ -55,3 +61,9 @@ def test_estop_reaches_the_fpga_when_the_command_arrives(tmp_path: Path) -> None
     assert seen, "no e-stop frame reached the FPGA"
     latency = seen[0] - arrived
     assert 0.0 <= latency <= LATENCY_GOAL_S, f"e-stop took {latency * 1e3:.2f} ms"
+    # the journal heard the e-stop and every device coming up, with their fields
+    fields = [getattr(r, "fields", {}) for r in caplog.records]
+    estops = [r for r, f in zip(caplog.records, fields, strict=True) if f.get("event") == "estop"]
+    assert estops and estops[0].levelno == logging.WARNING
+    states = {(f["device"], f["state"]) for f in fields if f.get("event") == "device_state"}
+    assert {("lidar", "running"), ("imu", "running"), ("fpga", "running")} <= states

@@ -200,6 +200,7 @@ class OnboardService:
         self._fpga_was_connected = False
         self._announced_status: str | None = None  # the STATUS= systemd last heard
         self._device_states: dict[str, DeviceState] = {}  # as last written to the journal
+        self._tg: asyncio.TaskGroup | None = None  # run()'s, for the e-stop's own task
 
     # ------------------------------------------------------------------ control
     def set_on_started(self, callback: Callable[[int], None]) -> None:
@@ -226,6 +227,7 @@ class OnboardService:
         self._clean_maps()
         try:
             async with asyncio.TaskGroup() as tg:
+                self._tg = tg
                 tg.create_task(self.lidar.run(), name="lidar")
                 tg.create_task(self.imu.run(), name="imu")
                 tg.create_task(self.fpga.run(), name="fpga")
@@ -480,6 +482,10 @@ class OnboardService:
             self._want_estop = True
             self._pending_targets = None
             self._targets_ready.set()
+            # the sender may be in a USB exchange of targets: the driver puts an e-stop ahead
+            # of everything, so hand it over now rather than after that exchange
+            if self._tg is not None:
+                self._tg.create_task(self._to_fpga(self.fpga.estop()), name="estop")
 
     async def _supervisor(self) -> None:
         """Device staleness, battery and link loss -> navigator faults and stops (10 Hz)."""

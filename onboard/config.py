@@ -30,6 +30,7 @@ from onboard.control.los import LosParams
 from onboard.control.steering import SteeringParams
 from onboard.control.target import TargetParams
 from onboard.drivers import FpgaParams, ImuParams, LidarParams
+from onboard.drivers.quality import DetectionParams
 from onboard.errors import ConfigError
 from onboard.navigator import NavigatorParams
 from onboard.planning import PlannerParams
@@ -102,6 +103,7 @@ class ServiceConfig(_Section):
     )
     state_directory: Path = Path("/var/lib/snake-onboard")
     save_map_on_exit: bool = True
+    detection: DetectionParams = DetectionParams()
     map_quota_mb: float = Field(
         200.0,
         gt=0.0,

@@ -50,6 +50,7 @@ from onboard.aio import PreciseEpollSelector, wait_for
 from onboard.config import OnboardConfig
 from onboard.datatypes import ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
+from onboard.drivers.quality import Corruption, ScanQuality
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.planning import Planner
@@ -201,6 +202,9 @@ class OnboardService:
         self._announced_status: str | None = None  # the STATUS= systemd last heard
         self._device_states: dict[str, DeviceState] = {}  # as last written to the journal
         self._tg: asyncio.TaskGroup | None = None  # run()'s, for the e-stop's own task
+        detection = config.service.detection
+        self.scan_quality = ScanQuality(detection)
+        self.corruption = {d: Corruption(d, detection) for d in ("lidar", "imu", "fpga")}
 
     # ------------------------------------------------------------------ control
     def set_on_started(self, callback: Callable[[int], None]) -> None:
@@ -411,11 +415,18 @@ class OnboardService:
         loop = asyncio.get_running_loop()
         while True:
             scan = await self.lidar.scans.get()
+            if self._lidar_suspect():
+                # blind or corrupted scans would move the pose and write the map wrongly while
+                # the robot holds: they are judged (blind or not) but not matched
+                self.scan_quality.observe(scan.stamp_s, _usable_returns(scan), True)
+                continue
+            self._guard_map_while_mismatched()
             imu, self._imu_for_slam = self._imu_for_slam, []
             update = await loop.run_in_executor(self._slam_pool, self._slam_job, scan, imu)
             self.slam_updates += 1
             self.slam_history.append((update.stamp_s, update.pose))
             self.last_slam_update = update
+            self.scan_quality.observe(update.stamp_s, _usable_returns(scan), update.match_ok)
             self.pose_covariance = [float(c) for c in np.asarray(update.covariance).ravel()]
             self.navigator.on_pose(update.pose, update.stamp_s, self._imu_yaw_at(update.stamp_s))
             self.navigator.on_scan(scan, loop.time())
@@ -430,6 +441,23 @@ class OnboardService:
                 self.navigator.on_map(view, loop.time(), verdict, blocked, checked)
                 self.robot.on_map(view)
             self._plan_wakeup.set()
+
+    def _lidar_suspect(self) -> bool:
+        """The LiDAR's data is known bad: its stream corrupted (degraded already), or the
+        robot holds for a blind or corrupted LiDAR."""
+        if self.corruption["lidar"].degraded:
+            return True
+        bad = Fault.LIDAR_BLIND | Fault.LIDAR_CORRUPT
+        return bool(self.navigator.faults & bad) and self.navigator.mode in HOLD_MODES
+
+    def _guard_map_while_mismatched(self) -> None:
+        """Scans that no longer match are still matched (the fault clears when they match
+        again) but not written into the map, unless the map is fixed anyway."""
+        if self.config.slam_map_file is not None:
+            return
+        mismatched = bool(self.navigator.faults & Fault.LIDAR_MISMATCH)
+        if self.slam.localisation_only != mismatched:
+            self.slam.set_localisation_only(enabled=mismatched)
 
     def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
         for sample in imu:
@@ -515,6 +543,8 @@ class OnboardService:
                 faults |= Fault.FPGA_LINK
             if reading is not None and reading.faults:
                 faults |= Fault.FPGA_FAULT
+            if not grace:
+                faults |= self._data_quality_faults(now)
             if reading is not None and math.isfinite(reading.battery_v):
                 if reading.battery_v < cfg.battery_cutoff_v:
                     faults |= Fault.BATTERY_CUTOFF
@@ -536,6 +566,30 @@ class OnboardService:
                     self._announced_status = status
                     self.notifier.status(status)
             self.robot.publish_status(now)
+
+    def _data_quality_faults(self, now: float) -> Fault:
+        """Faults of data that arrives but is no use (onboard.drivers.quality): a blind or
+        mismatched LiDAR, corrupted streams; a degraded stream is an event (once a spell)."""
+        faults = Fault.NONE
+        q = self.scan_quality
+        if q.blind(now):
+            faults |= Fault.LIDAR_BLIND
+        elif q.mismatched(now):
+            faults |= Fault.LIDAR_MISMATCH
+        flags = {"lidar": Fault.LIDAR_CORRUPT, "imu": Fault.IMU_CORRUPT, "fpga": Fault.FPGA_CORRUPT}
+        for h in (self.lidar.health(), self.imu.health(), self.fpga.health()):
+            monitor = self.corruption[h.device]
+            was_degraded = monitor.degraded
+            monitor.observe(now, h.counters)
+            if monitor.faulted:
+                faults |= flags[h.device]
+            if monitor.degraded and not was_degraded:
+                self.robot.event(
+                    now,
+                    "device_degraded",
+                    f"{h.device} stream degraded: {monitor.share:.1%} corrupted",
+                )
+        return faults
 
     def _journal_device_states(self) -> None:
         """Each device's state change (opening, ok, failed, reconnecting...) to the journal."""
@@ -616,6 +670,13 @@ class OnboardService:
         if self.scheduling.refused:
             parts.append(f"control loop at {self.scheduling.describe()}")
         return ", ".join(parts)
+
+
+def _usable_returns(scan: LaserScan) -> int:
+    """Beams with a finite range inside the device's range (what the SLAM can use)."""
+    r = scan.ranges_m
+    with np.errstate(invalid="ignore"):
+        return int(np.count_nonzero((r >= scan.range_min_m) & (r < scan.range_max_m)))
 
 
 def _or_inf(t: float) -> float:

@@ -39,7 +39,7 @@ from onboard.service import OnboardService
 from protocol.uplink import Event, EventKind, Role, TelemetryKind
 from simbackend.metrics import Summary, TrackingRecorder, ate, path_length
 from simbackend.rig import SimRig
-from simbackend.scenes import Scene
+from simbackend.scenes import FaultSpec, Scene
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -59,6 +59,22 @@ class MissionOptions:
 
 
 @dataclass(slots=True)
+class FaultRecord:
+    """One scripted fault as it went (simulated seconds on the service's clock): injected at
+    ``start_s``, lifted at ``end_s``; the robot reported it at ``detected_s`` (its first
+    ``fault_raised`` from ``start_s`` on, with ``message``), was resumed at ``resumed_s`` and
+    crept again at ``moving_s``."""
+
+    spec: FaultSpec
+    start_s: float
+    end_s: float
+    detected_s: float | None = None
+    message: str = ""
+    resumed_s: float | None = None
+    moving_s: float | None = None
+
+
+@dataclass(slots=True)
 class Recording:
     """What the recorder sampled (control rate) and what the service reported."""
 
@@ -74,6 +90,7 @@ class Recording:
     slam_est: list[tuple[float, float]] = field(default_factory=list)
     slam_true: list[tuple[float, float]] = field(default_factory=list)
     final_view: OccupancyView | None = None
+    faults: list[FaultRecord] = field(default_factory=list)  # the scene's, as they went
     until_s: float = math.inf  # the recorder takes no sample at or after this simulated time
 
 
@@ -215,6 +232,9 @@ async def _record(
         rec.roll_deg.append(math.degrees(float(head.rpy_rad[0])))
         rec.pitch_deg.append(math.degrees(float(head.rpy_rad[1])))
         rec.moving.append(nav.mode in GAIT_MODES)
+        for fault in rec.faults:
+            if fault.resumed_s is not None and fault.moving_s is None and rec.moving[-1]:
+                fault.moving_s = t
         path = nav.path
         if path is not None and path is not last_path:
             rec.planned.append(path)
@@ -248,8 +268,12 @@ async def _drive(
     deadline_s: float,
     say: Callable[[str], None],
     service: OnboardService,
+    faults: list[FaultRecord],
 ) -> tuple[int, str]:
-    """Send the goals in order; wait for each arrival. Returns (goals reached, failure reason)."""
+    """Send the goals in order; wait for each arrival. Returns (goals reached, failure reason).
+
+    A fault holds the robot; once every fault has cleared the runner resumes, as an operator
+    would, and the robot goes on to its goal (the time limit still counts)."""
     loop = asyncio.get_running_loop()
     reached = 0
     events = client.telemetry(kinds={TelemetryKind.EVENT})
@@ -287,12 +311,130 @@ async def _drive(
             if kind is EventKind.PLANNING_FAILED and service.navigator.mode is Mode.STOPPED:
                 return reached, f"goal {i + 1}: planning failed: {msg.message}"
             if kind is EventKind.FAULT_RAISED:
-                return reached, f"goal {i + 1}: fault: {msg.message}"
+                _fault_seen(faults, loop.time(), msg.message)
+                continue
+            if kind is EventKind.FAULT_CLEARED:
+                await _resume_when_clear(client, service, faults, loop.time(), say)
+                continue
             if kind is EventKind.STOPPED:
                 return reached, f"goal {i + 1}: stopped: {msg.message}"
             if kind is EventKind.ESTOP:
                 return reached, f"goal {i + 1}: e-stopped: {msg.message}"
     return reached, ""
+
+
+async def _inject_faults(
+    rig: SimRig,
+    specs: list[FaultSpec],
+    sim0: float,
+    records: list[FaultRecord],
+    say: Callable[[str], None],
+) -> None:
+    """Apply the scene's faults at their times (simulated seconds after ``sim0``) and lift
+    them when they end."""
+    loop = asyncio.get_running_loop()
+    timeline: list[tuple[float, int, FaultSpec, bool]] = []
+    for n, spec in enumerate(specs):
+        timeline.append((sim0 + spec.start_s, n, spec, True))
+        timeline.append((sim0 + spec.end_s, n, spec, False))
+    timeline.sort(key=lambda e: (e[0], e[1], e[3]))
+    active: dict[int, FaultRecord] = {}
+    for at_s, n, spec, begin in timeline:
+        await asyncio.sleep(max(0.0, at_s - loop.time()))
+        if begin:
+            _apply_fault(rig, spec, True)
+            active[n] = FaultRecord(spec, loop.time(), sim0 + spec.end_s)
+            records.append(active[n])
+            say(f"t={loop.time():7.1f}s fault injected: {spec.device} {spec.kind}")
+        else:
+            _apply_fault(rig, spec, False)
+            active[n].end_s = loop.time()
+            say(f"t={loop.time():7.1f}s fault lifted: {spec.device} {spec.kind}")
+
+
+def _apply_fault(rig: SimRig, spec: FaultSpec, on: bool) -> None:
+    """Switch one scripted fault on or off through the rig's fault injection."""
+    injector = getattr(rig.faults, spec.device)
+    if spec.kind == "blind":
+        lidar = rig.lidar
+        if on:
+            _BLIND_SAVED[id(lidar)] = lidar.params
+            lidar.params = lidar.params.model_copy(update={"range_max_m": spec.range_m})
+        elif id(lidar) in _BLIND_SAVED:
+            lidar.params = _BLIND_SAVED.pop(id(lidar))
+    elif not on:
+        {"stall": injector.resume, "unplug": injector.replug}.get(spec.kind, injector.clear)()
+    elif spec.kind == "drop":
+        injector.drop_bytes(spec.probability)
+    elif spec.kind == "corrupt":
+        injector.corrupt_bytes(spec.probability)
+    elif spec.kind == "delay":
+        injector.delay_bytes(spec.delay_s)
+    elif spec.kind == "stall":
+        injector.stall()
+    else:
+        injector.unplug()
+
+
+_BLIND_SAVED: dict[int, Any] = {}
+"""A blinded LiDAR's own parameters, until the fault is lifted."""
+
+
+def _fault_seen(records: list[FaultRecord], t_s: float, message: str) -> None:
+    """The robot reported a fault: the detection of each active scripted fault not yet seen."""
+    for fault in records:
+        if fault.detected_s is None and fault.start_s <= t_s:
+            fault.detected_s = t_s
+            fault.message = message
+
+
+async def _resume_when_clear(
+    client: RobotClient,
+    service: OnboardService,
+    records: list[FaultRecord],
+    t_s: float,
+    say: Callable[[str], None],
+) -> None:
+    """Once the robot holds in FAULT with every fault cleared, resume as an operator would."""
+    nav = service.navigator
+    if nav.mode is not Mode.FAULT or nav.faults:
+        return
+    try:
+        await client.resume()
+    except CommandError as exc:
+        say(f"t={t_s:7.1f}s resume refused: {exc.message}")
+        return
+    say(f"t={t_s:7.1f}s faults cleared: resumed")
+    for fault in records:
+        if fault.detected_s is not None and fault.resumed_s is None:
+            fault.resumed_s = t_s
+
+
+def _fault_report(rec: Recording) -> list[dict[str, Any]]:
+    """Each scripted fault: when it came and went, how soon the robot reported it, when it
+    went on, and how closely it tracked its path in the 20 s after the resume."""
+    out = []
+    times = np.asarray(rec.tracking.times_s)
+    errors = np.asarray(rec.tracking.errors_m)
+    for f in rec.faults:
+        after = None
+        if f.moving_s is not None and times.size:
+            window = errors[(times >= f.moving_s) & (times < f.moving_s + 20.0)]
+            after = _rounded(Summary.of(window)) if window.size else None
+        out.append(
+            {
+                "device": f.spec.device,
+                "kind": f.spec.kind,
+                "start_s": _r(f.start_s),
+                "end_s": _r(f.end_s),
+                "detected_after_s": _r(f.detected_s - f.start_s) if f.detected_s else None,
+                "fault": f.message,
+                "resumed_after_end_s": _r(f.resumed_s - f.end_s) if f.resumed_s else None,
+                "moving_after_end_s": _r(f.moving_s - f.end_s) if f.moving_s else None,
+                "tracking_after_resume_m": after,
+            }
+        )
+    return out
 
 
 def follow_duration_s(scene: Scene) -> float:
@@ -410,12 +552,19 @@ async def _mission(
         rec_task = tg.create_task(
             _record(service, rig, rec, leg, 1.0 / config.service.control_rate_hz)
         )
+        fault_task = (
+            tg.create_task(_inject_faults(rig, scene.faults, sim0, rec.faults, say))
+            if scene.faults
+            else None
+        )
         await asyncio.sleep(opts.startup_s)
         async with RobotClient(
             url, token, Role.OPERATOR, name="snake-sim", ping_interval_s=None, open_timeout_s=60.0
         ) as client:
             if scene.goals:
-                reached, reason = await _drive(client, scene, leg, sim0 + time_limit, say, service)
+                reached, reason = await _drive(
+                    client, scene, leg, sim0 + time_limit, say, service, rec.faults
+                )
             else:
                 reason = await _follow(client, scene, sim0 + time_limit, say, service)
             # the recording ends half a second on, whatever closing the link then takes
@@ -423,6 +572,8 @@ async def _mission(
             await asyncio.sleep(0.5)
         rec.final_view = service.view
         rec_task.cancel()
+        if fault_task is not None:
+            fault_task.cancel()
         service.request_shutdown()
         await svc_task
     _slam_against_truth(service, rig, rec)
@@ -503,6 +654,7 @@ def _report(
         "plans": service.plans_done,
         "planning_time_s": {"median": _r(float(np.median(times)) if times else 0.0)},
         "follow": follow,
+        "faults": _fault_report(rec),
         "control_lateness_ms": {
             "p50": _r(service.stats.p50_lateness_ms()),
             "p99": _r(service.stats.p99_lateness_ms()),

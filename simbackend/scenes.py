@@ -197,6 +197,39 @@ class TargetRoute:
         return pts[-1]
 
 
+# ---------------------------------------------------------------------------- faults
+# A scene may script device faults, as the rig's fault injection offers them
+# (simbackend/devices/faults.py), plus a blind LiDAR; docs/scenes.md, "Faults".
+
+FaultDevice = Literal["lidar", "imu", "fpga"]
+FaultKind = Literal["drop", "corrupt", "delay", "stall", "unplug", "blind"]
+
+
+class FaultSpec(_Frozen):
+    """One scripted fault: ``device`` suffers ``kind`` from ``start_s`` (simulated seconds
+    after the service starts) for ``duration_s``. ``probability`` is the share of outgoing
+    bytes hit (drop, corrupt); ``delay_s`` how long bytes are held back (delay); ``blind``
+    (LiDAR only) leaves ``range_m`` of range, so the scans hold almost no returns."""
+
+    device: FaultDevice
+    kind: FaultKind
+    start_s: float = Field(ge=0.0, allow_inf_nan=False)
+    duration_s: float = Field(gt=0.0, le=3600.0, allow_inf_nan=False)
+    probability: float = Field(default=1.0, gt=0.0, le=1.0)
+    delay_s: float = Field(default=0.2, gt=0.0, le=60.0, allow_inf_nan=False)
+    range_m: float = Field(default=0.3, gt=0.0, le=100.0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _blind_is_the_lidars(self) -> FaultSpec:
+        if self.kind == "blind" and self.device != "lidar":
+            raise ValueError("only the lidar can be blind")
+        return self
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+
 class Scene(_Frozen):
     """A whole scene; see ``docs/scenes.md``. ``body`` overrides :class:`BodyParams` fields."""
 
@@ -209,6 +242,7 @@ class Scene(_Frozen):
     target: TargetSpec | None = None
     time_limit_s: float | None = Field(default=None, gt=0.0)
     body: BodyParams = Field(default_factory=BodyParams)
+    faults: list[FaultSpec] = Field(default_factory=list, max_length=100)
 
     @model_validator(mode="after")
     def _check_layout(self) -> Scene:

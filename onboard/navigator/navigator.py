@@ -53,6 +53,12 @@ class Fault(Flag):
     FPGA_LINK = auto()
     FPGA_FAULT = auto()
     BATTERY_CUTOFF = auto()
+    # the data arrives but is no use (onboard.drivers.quality)
+    LIDAR_BLIND = auto()
+    LIDAR_MISMATCH = auto()
+    LIDAR_CORRUPT = auto()
+    IMU_CORRUPT = auto()
+    FPGA_CORRUPT = auto()
 
 
 class NavigatorParams(BaseModel):

@@ -415,18 +415,19 @@ class OnboardService:
         loop = asyncio.get_running_loop()
         while True:
             scan = await self.lidar.scans.get()
-            if self._lidar_suspect():
-                # blind or corrupted scans would move the pose and write the map wrongly while
-                # the robot holds: they are judged (blind or not) but not matched
-                self.scan_quality.observe(scan.stamp_s, _usable_returns(scan), True)
+            usable = _usable_returns(scan)
+            if usable < self.config.service.detection.lidar_min_returns or self._lidar_suspect():
+                # blind or corrupted scans would move the pose (dead reckoning, false matches)
+                # and write the map wrongly: they are judged (blind or not) but not matched
+                self.scan_quality.observe(scan.stamp_s, usable, True)
                 continue
-            self._guard_map_while_mismatched()
+            self._guard_map()
             imu, self._imu_for_slam = self._imu_for_slam, []
             update = await loop.run_in_executor(self._slam_pool, self._slam_job, scan, imu)
             self.slam_updates += 1
             self.slam_history.append((update.stamp_s, update.pose))
             self.last_slam_update = update
-            self.scan_quality.observe(update.stamp_s, _usable_returns(scan), update.match_ok)
+            self.scan_quality.observe(update.stamp_s, usable, update.match_ok)
             self.pose_covariance = [float(c) for c in np.asarray(update.covariance).ravel()]
             self.navigator.on_pose(update.pose, update.stamp_s, self._imu_yaw_at(update.stamp_s))
             self.navigator.on_scan(scan, loop.time())
@@ -443,21 +444,24 @@ class OnboardService:
             self._plan_wakeup.set()
 
     def _lidar_suspect(self) -> bool:
-        """The LiDAR's data is known bad: its stream corrupted (degraded already), or the
-        robot holds for a blind or corrupted LiDAR."""
+        """The LiDAR's data is known bad: its stream degraded by corruption (a bit flip that
+        passes the checks is a wrong point, and matched it moves the pose), or the robot holds
+        for a blind or corrupted LiDAR. The corrupted share falls below the degraded level
+        about as soon as below the fault's once the stream is clean: a resumed robot soon has
+        its scans again."""
         if self.corruption["lidar"].degraded:
             return True
         bad = Fault.LIDAR_BLIND | Fault.LIDAR_CORRUPT
         return bool(self.navigator.faults & bad) and self.navigator.mode in HOLD_MODES
 
-    def _guard_map_while_mismatched(self) -> None:
+    def _guard_map(self) -> None:
         """Scans that no longer match are still matched (the fault clears when they match
         again) but not written into the map, unless the map is fixed anyway."""
         if self.config.slam_map_file is not None:
             return
-        mismatched = bool(self.navigator.faults & Fault.LIDAR_MISMATCH)
-        if self.slam.localisation_only != mismatched:
-            self.slam.set_localisation_only(enabled=mismatched)
+        fixed = bool(self.navigator.faults & Fault.LIDAR_MISMATCH)
+        if self.slam.localisation_only != fixed:
+            self.slam.set_localisation_only(enabled=fixed)
 
     def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
         for sample in imu:

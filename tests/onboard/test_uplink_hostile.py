@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import logging
 import resource
 from collections.abc import Callable
 from pathlib import Path
@@ -216,3 +217,35 @@ def test_the_cap_leaves_descriptors_in_reserve() -> None:
         pytest.skip("no open-file limit")
     assert effective_connection_cap(10**6, 100) == soft - 100
     assert effective_connection_cap(5, 100) == min(5, soft - 100)
+
+
+async def test_a_refused_accept_is_one_warning_not_a_traceback_each(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    import errno
+
+    from onboard.uplink.guard import ConnectionGuard, install_accept_handler
+
+    loop = asyncio.get_running_loop()
+    guard = ConnectionGuard(
+        max_connections=4,
+        max_unauthenticated=2,
+        hello_timeout_s=1.0,
+        read_chunk_bytes=4096,
+        loop=loop,
+    )
+    restore = install_accept_handler(loop, guard)
+    try:
+        exc = OSError(errno.EMFILE, "Too many open files")
+        with caplog.at_level(logging.WARNING):
+            for _ in range(50):  # what asyncio reports on each refused accept
+                loop.call_exception_handler(
+                    {"message": "socket.accept() out of system resource", "exception": exc}
+                )
+        records = [r for r in caplog.records if "accept() refused" in r.getMessage()]
+        assert len(records) == 1 and records[0].exc_info is None
+        assert "Too many open files" in records[0].getMessage()
+        assert guard.accept_failures == 50
+    finally:
+        restore()
+    assert loop.get_exception_handler() is None

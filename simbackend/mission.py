@@ -410,17 +410,32 @@ async def _resume_when_clear(
             fault.resumed_s = t_s
 
 
+REJOINED_M = 0.03
+"""After a resume the robot has rejoined its path once the cross-track error is under this
+(the paper's mean on the real robot is 2.54 cm)."""
+
+
 def _fault_report(rec: Recording) -> list[dict[str, Any]]:
     """Each scripted fault: when it came and went, how soon the robot reported it, when it
-    went on, and how closely it tracked its path in the 20 s after the resume."""
+    went on, how closely it tracked its path in the 20 s after the resume, how soon it was
+    back on its path (``REJOINED_M``) and how closely it tracked in the 20 s after that."""
     out = []
     times = np.asarray(rec.tracking.times_s)
     errors = np.asarray(rec.tracking.errors_m)
+
+    def window(t0: float) -> dict[str, float | None] | None:
+        inside = errors[(times >= t0) & (times < t0 + 20.0)]
+        return _rounded(Summary.of(inside)) if inside.size else None
+
     for f in rec.faults:
-        after = None
+        after = rejoined = None
+        rejoined_s: float | None = None
         if f.moving_s is not None and times.size:
-            window = errors[(times >= f.moving_s) & (times < f.moving_s + 20.0)]
-            after = _rounded(Summary.of(window)) if window.size else None
+            after = window(f.moving_s)
+            back = np.flatnonzero((times >= f.moving_s) & (errors < REJOINED_M))
+            if back.size:
+                rejoined_s = float(times[back[0]])
+                rejoined = window(rejoined_s)
         out.append(
             {
                 "device": f.spec.device,
@@ -432,6 +447,10 @@ def _fault_report(rec: Recording) -> list[dict[str, Any]]:
                 "resumed_after_end_s": _r(f.resumed_s - f.end_s) if f.resumed_s else None,
                 "moving_after_end_s": _r(f.moving_s - f.end_s) if f.moving_s else None,
                 "tracking_after_resume_m": after,
+                "rejoined_after_s": _r(rejoined_s - f.moving_s)
+                if rejoined_s is not None and f.moving_s is not None
+                else None,
+                "tracking_after_rejoin_m": rejoined,
             }
         )
     return out

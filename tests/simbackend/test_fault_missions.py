@@ -83,6 +83,9 @@ def test_every_fault_is_seen_held_resumed_and_the_goal_reached(report: dict[str,
         assert f["moving_after_end_s"] is not None and f["moving_after_end_s"] <= 2.0, what
         after = f["tracking_after_resume_m"]
         assert after is not None and after["max"] < 0.06, (what, after)
+        # back on its path (under 3 cm) soon, and it stays within the tracking goal
+        assert f["rejoined_after_s"] is not None and f["rejoined_after_s"] <= 3.0, what
+        assert f["tracking_after_rejoin_m"]["max"] < 0.06, what
     # the SLAM kept its pose through the blind and the corrupted spells
     assert report["slam_ate_m"]["rmse"] < 0.03
 

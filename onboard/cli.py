@@ -4,10 +4,17 @@
 
     snake-onboard run [--config FILE]        the service (systemd runs this)
     snake-onboard check-config FILE          every problem with its key path; exit 1 if any
+                                             (also the token and map files it names,
+                                             unless --no-files)
     snake-onboard default-config             the complete configuration with its defaults (TOML)
     snake-onboard slam-replay LOG ...        the SLAM over a recorded log (see --help)
+    snake-onboard probe [--config FILE]      open each device and say what it is; exit 1
+                                             with one line per device that does not answer
 
-Errors are one line on stderr and a non-zero exit status, never a traceback.
+Errors are one line on stderr and a non-zero exit status, never a traceback. ``run`` exits
+with :data:`EXIT_CONFIG` (78, sysexits' EX_CONFIG) when the configuration or a file it names is
+refused, so that systemd does not restart it in a loop (``RestartPreventExitStatus=78`` in the
+unit); with 1 for anything else that stops it.
 """
 
 from __future__ import annotations
@@ -21,8 +28,12 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, load_config
+from onboard.config import DEFAULT_CONFIG_PATH, OnboardConfig, check_files, load_config
 from onboard.errors import ConfigError
+from protocol.cliargs import OneLineParser
+
+#: ``run``'s exit status for a refused configuration (sysexits.h EX_CONFIG).
+EXIT_CONFIG = 78
 
 
 def _toml_value(value: Any) -> str:
@@ -68,7 +79,9 @@ def config_to_toml(config: BaseModel) -> str:
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
     try:
-        load_config(args.file)
+        config = load_config(args.file)
+        if not args.no_files:
+            check_files(config, str(args.file))
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 1
@@ -89,9 +102,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         path = DEFAULT_CONFIG_PATH
     try:
         config = load_config(path)
+        check_files(config, str(path) if path is not None else "<defaults>")
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
-        return 1
+        return EXIT_CONFIG
     from onboard.journal import configure_logging
 
     configure_logging(args.verbose)  # the journal's priorities and fields, rate-limited
@@ -138,8 +152,41 @@ def _cmd_slam_replay(argv: Sequence[str]) -> int:
     return replay_main(list(argv))
 
 
+def _cmd_probe(args: argparse.Namespace) -> int:
+    from onboard.probe import format_report, probe_devices
+    from onboard.service import new_event_loop
+
+    path = args.config
+    if path is None and DEFAULT_CONFIG_PATH.exists():
+        path = DEFAULT_CONFIG_PATH
+    try:
+        config = load_config(path)
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return 1
+    if not args.timeout > 0.0:
+        print(
+            f"snake-onboard probe: --timeout must be positive, got {args.timeout}", file=sys.stderr
+        )
+        return 2
+    try:
+        with asyncio.Runner(
+            loop_factory=lambda: new_event_loop(config.service.event_loop_selector)
+        ) as runner:
+            reports = runner.run(probe_devices(config.devices, args.timeout))
+    except KeyboardInterrupt:
+        return 130
+    for report in reports:
+        text = format_report(report)
+        if report.ok:
+            sys.stdout.write(text)
+        else:
+            sys.stderr.write(f"snake-onboard probe: {text}")
+    return 0 if all(r.ok for r in reports) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snake-onboard", description=__doc__.split("\n")[0])
+    parser = OneLineParser(prog="snake-onboard", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run the onboard service")
     run.add_argument("--config", type=Path, default=None, help=f"default {DEFAULT_CONFIG_PATH}")
@@ -147,10 +194,21 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_cmd_run)
     check = sub.add_parser("check-config", help="validate a configuration file")
     check.add_argument("file", type=Path)
+    check.add_argument(
+        "--no-files",
+        action="store_true",
+        help="check the configuration only, not the token and map files it names",
+    )
     check.set_defaults(func=_cmd_check_config)
     default = sub.add_parser("default-config", help="print the defaults as TOML")
     default.set_defaults(func=_cmd_default_config)
     sub.add_parser("slam-replay", help="run the SLAM over a recorded LiDAR log", add_help=False)
+    probe = sub.add_parser("probe", help="open each device and say what it is")
+    probe.add_argument("--config", type=Path, default=None, help=f"default {DEFAULT_CONFIG_PATH}")
+    probe.add_argument(
+        "--timeout", type=float, default=10.0, help="seconds each device has to answer"
+    )
+    probe.set_defaults(func=_cmd_probe)
     return parser
 
 

@@ -26,7 +26,11 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from protocol.cliargs import OneLineParser, bounded_int, finite_float
+
 DEFAULT_SCENE = "open"
+#: The longest --time-limit, simulated seconds (as a scene's time_limit_s).
+MAX_TIME_LIMIT_S = 86_400.0
 
 
 def _load(scene_arg: str) -> Any:
@@ -38,13 +42,13 @@ def _load(scene_arg: str) -> Any:
 def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
     import numpy as np
 
-    from simbackend.plots import plot_map, plot_tracking_error
+    from simbackend.plots import plot_coverage, plot_map, plot_tracking_error
 
     rec = result.recording
     base = Path(prefix)
     paths = []
     curves = [p.curve for p in rec.planned]
-    goals = [(g.x, g.y) for g in scene.goals]
+    goals = [(g.x, g.y) for g in scene.goals] or [(x, y) for _, x, y in rec.frontiers]
     true_xy = np.array(rec.true_xy) if rec.true_xy else np.zeros((0, 2))
     slam_xy = np.array(rec.slam_est) if rec.slam_est else None
     rep = result.report
@@ -53,6 +57,19 @@ def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
         f"{scene.name}: {rep['reached_goals']}/{rep['goals']} goals, "
         f"tracking mean {100 * (te['mean'] or 0):.2f} cm"
     )
+    exploration = rep.get("exploration")
+    if exploration:
+        title = (
+            f"{scene.name}: coverage {100 * (exploration['coverage'] or 0):.1f} %, "
+            f"map accuracy {100 * (exploration['map_accuracy'] or 0):.1f} %"
+        )
+        paths.append(
+            plot_coverage(
+                Path(f"{base}_coverage.png"),
+                rec.coverage,
+                title=f"{scene.name}: coverage of the reachable area over time",
+            )
+        )
     paths.append(
         plot_map(
             Path(f"{base}_map.png"),
@@ -62,6 +79,7 @@ def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
             slam_xy=slam_xy,
             goals=goals,
             title=title,
+            goal_label="goal" if scene.goals else "frontier chosen",
         )
     )
     tr = rec.tracking
@@ -112,6 +130,22 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
             f"  following       stand-off {follow['standoff_m']:.2f} m, {held}, "
             f"{follow['target_contacts']} target contacts"
         )
+    ex = rep.get("exploration")
+    if ex:
+        home = (
+            f", home {'yes' if ex['came_home'] else 'NO'} ({ex['home_distance_m']:.2f} m)"
+            if ex["return_home"] and ex["home_distance_m"] is not None
+            else ""
+        )
+        t90 = "never" if ex["time_to_90_s"] is None else f"{ex['time_to_90_s']:.0f} s"
+        lines.append(
+            f"  exploration     coverage {100 * (ex['coverage'] or 0):.1f} %, map accuracy "
+            f"{100 * (ex['map_accuracy'] or 0):.1f} %, 90 % at {t90}, done at "
+            f"{ex['time_s'] if ex['time_s'] is not None else 'n/a'} s, "
+            f"{ex['frontiers_chosen']} frontiers{home}"
+        )
+        if ex["done_reason"]:
+            lines.append(f"  explorer        {ex['done_reason']}")
     if rep.get("reason"):
         lines.append(f"  reason: {rep['reason']}")
     return lines
@@ -124,8 +158,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         scene = _load(args.scene)
     except (SceneError, OSError) as exc:
-        print(f"snake-sim: {exc}", file=sys.stderr)
+        _error(exc)
         return 2
+    if args.token_file is not None and os.path.lexists(args.token_file):
+        # a file that does not exist yet is made with a fresh token (simbackend.mission)
+        from onboard.config import token_file_problem
+
+        problem = token_file_problem(args.token_file)
+        if problem is not None:
+            print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
+            return 2
 
     def progress(msg: str) -> None:
         print(msg, flush=True)
@@ -151,6 +193,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         for p in _write_plots(args.plot, result, scene):
             print(f"  plot: {p}")
     return 0 if result.report["success"] else 1
+
+
+def _error(exc: BaseException) -> None:
+    """A scene's problems, one a line, each naming the file and the key."""
+    for line in str(exc).splitlines():
+        print(f"snake-sim: {line}", file=sys.stderr)
 
 
 def _suite_job(scene_arg: str, seed: int, out_dir: str) -> dict[str, Any]:
@@ -203,9 +251,16 @@ def suite_markdown(reports: Sequence[dict[str, Any]]) -> list[str]:
     ]
     for r in reports:
         follow = r.get("follow")
+        explored = r.get("exploration")
         if follow:
             goals = "–"
             track = "stand-off error " + cm3(follow["standoff_error_m"], ("mean", "p95", "max"))
+        elif explored:
+            goals = (
+                f"explored: coverage {100 * (explored['coverage'] or 0):.1f} %, "
+                f"map {100 * (explored['map_accuracy'] or 0):.1f} %"
+            )
+            track = cm3(r["tracking_error_m"], ("mean", "p95", "max"))
         else:
             goals = f"{r['reached_goals']}/{r['goals']}"
             track = cm3(r["tracking_error_m"], ("mean", "p95", "max"))
@@ -226,7 +281,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         try:
             _load(s)
         except (SceneError, OSError) as exc:
-            print(f"snake-sim: {exc}", file=sys.stderr)
+            _error(exc)
             return 2
     jobs = max(1, args.jobs or (os.cpu_count() or 1))
     t0 = time.perf_counter()
@@ -335,23 +390,36 @@ def _cmd_scenes(_: argparse.Namespace) -> int:
     return 0
 
 
+_seed = bounded_int(0, 2**32 - 1)  # numpy's seed range
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snake-sim", description="the mission in simulation")
+    parser = OneLineParser(prog="snake-sim", description="the mission in simulation")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one scene")
     run.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
-    run.add_argument("--seed", type=int, default=1)
+    run.add_argument("--seed", type=_seed, default=1)
     run.add_argument("--realtime", action="store_true", help="pace to the wall clock")
-    run.add_argument("--port", type=int, default=0, help="uplink port (0: any free one)")
-    run.add_argument("--token-file", type=Path, default=None)
-    run.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
+    run.add_argument("--port", type=bounded_int(0, 65535), default=0, help="uplink port (0: any)")
+    run.add_argument(
+        "--token-file",
+        type=Path,
+        default=None,
+        help="made if missing; else mode 0600, tokens >= 16 chars",
+    )
+    run.add_argument(
+        "--time-limit",
+        type=finite_float(0.0, MAX_TIME_LIMIT_S, low_open=True, unit="s"),
+        default=None,
+        help="simulated seconds",
+    )
     run.add_argument("--report", default=None, help="write the JSON report here")
     run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
     run.set_defaults(func=_cmd_run)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")
-    suite.add_argument("--jobs", type=int, default=None)
-    suite.add_argument("--seed", type=int, default=1)
+    suite.add_argument("--jobs", type=bounded_int(1, 64), default=None)
+    suite.add_argument("--seed", type=_seed, default=1)
     suite.add_argument("--out", default="out/suite")
     suite.add_argument(
         "--markdown", action="store_true", help="print the table as Markdown (for the README)"
@@ -360,7 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = sub.add_parser("sweep", help="run scenes x seeds x parameters (docs/sweeps.md)")
     sweep.add_argument("sweep", help="the sweep file (TOML)")
     where = sweep.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, default=None, help="local worker processes")
+    where.add_argument(
+        "--jobs", type=bounded_int(1, 64), default=None, help="local worker processes"
+    )
     where.add_argument(
         "--ray",
         nargs="?",

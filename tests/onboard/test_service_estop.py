@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -34,10 +35,10 @@ def test_estop_reaches_the_fpga_when_the_command_arrives(
         handle = fpga._handle
         loop = asyncio.get_running_loop()
 
-        def recording(frame: proto.Frame) -> proto.Frame | None:
+        def recording(frame: proto.Frame, *rest: Any) -> Any:
             if isinstance(frame, proto.EStop):
                 seen.append(loop.time())
-            return handle(frame)
+            return handle(frame, *rest)
 
         fpga._handle = recording  # type: ignore[method-assign]
         await h.until(lambda: h.service.view is not None, 5.0, "a first map")

@@ -4,8 +4,9 @@
   body's clearance (the planner's inflation, body half-width plus margin) and that are connected
   to the start: where the robot's centre could go.
 * **Coverage**: the share of the reachable area that the SLAM map marks known and free.
-* **Walls within reach**: the true occupied cells within the clearance plus two cells of the
-  reachable area: the obstacle faces the robot could have seen up close.
+* **Walls within reach**: the faces of the true obstacles (occupied cells beside a free one)
+  within the clearance plus two cells of the reachable area: what the robot could have seen
+  up close.
 * **Map accuracy**: the share of those that the SLAM map marks occupied within one cell.
 
 The SLAM map's frame is the world's (the service starts at the scene's start pose), so cells
@@ -54,7 +55,12 @@ class ExplorationTruth:
             if near.size:
                 reachable = labels == np.bincount(near).argmax()
         reach_m = ndimage.distance_transform_edt(~reachable) * resolution_m
-        walls = occupied & (reach_m <= clearance_m + 2.0 * resolution_m)
+        # the faces: occupied cells beside a free one (a LiDAR sees a wall's face, not its
+        # depth; which side of a cell border a hit lands on is up to the beam's noise)
+        face = occupied & ndimage.binary_dilation(
+            ~occupied, ndimage.generate_binary_structure(2, 1)
+        )
+        walls = face & (reach_m <= clearance_m + 2.0 * resolution_m)
         return cls(grid, reachable, walls)
 
     @property

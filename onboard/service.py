@@ -476,6 +476,7 @@ class OnboardService:
             return (0, 0)
         end = self.recorder.imu_seq
         return (end - count, end)
+
     def _lidar_suspect(self) -> bool:
         """The LiDAR's data is known bad: its stream degraded by corruption (a bit flip that
         passes the checks is a wrong point, and matched it moves the pose), or the robot holds

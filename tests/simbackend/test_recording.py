@@ -18,6 +18,7 @@ import pytest
 from mcap.reader import make_reader
 
 from onboard.cli import main as onboard_main
+from onboard.mapstore import load_map
 from onboard.recorder import read_messages
 from onboard.recorder.reader import Recording
 from onboard.recorder.replay import recorded_config, replay_recording
@@ -216,7 +217,8 @@ def test_replay_gives_the_runs_trajectory_and_map(
         ["replay", str(path), "--map-out", str(map_out), "--trajectory-out", str(traj_out)]
     )
     assert code == 0
-    assert map_out.exists() and map_out.with_suffix(".pgm").exists()
+    assert map_out.exists()
+    assert load_map(map_out).cells.size > 0  # the YAML names its image (mapstore: NAME.N.pgm)
     with traj_out.open() as f:
         rows = list(csv.DictReader(f))
     steps = recording.topic("/slam")

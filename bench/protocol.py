@@ -102,7 +102,7 @@ def main() -> None:
     imu_frames: list[imu.ImuFrame] = [
         imu.Acceleration(0.1, -0.2, 9.8, 25.0),
         imu.AngularRate(0.01, 0.02, -0.03, 25.0),
-        imu.Angles(0.1, -0.1, 3.0, 25.0),
+        imu.Angles(0.1, -0.1, 3.0, 0x2E0C),
         imu.Quaternion(0.9, 0.1, 0.1, 0.1),
     ] * max(1, int(5000 * scale))
     imu_stream = b"".join(imu.encode(f) for f in imu_frames)

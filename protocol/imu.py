@@ -1,18 +1,37 @@
-"""WIT-motion IMU serial frames (JY901 / HWT901 class, 115200 baud).
+"""WIT-motion IMU serial protocol (JY901 / HWT901 class, WIT standard protocol).
 
 Public API::
 
     Acceleration(ax_mps2, ay_mps2, az_mps2, temperature_c)     frame type 0x51
     AngularRate(wx_radps, wy_radps, wz_radps, temperature_c)   frame type 0x52
-    Angles(roll_rad, pitch_rad, yaw_rad, temperature_c)        frame type 0x53
+    Angles(roll_rad, pitch_rad, yaw_rad, version)              frame type 0x53
     Quaternion(w, x, y, z)                                     frame type 0x59
-    ImuFrame                  the union of the four
+    RegisterValues(words)                                      frame type 0x5F (read answer)
+    ImuFrame                  the union of the five
     encode(frame) -> bytes    one 11-byte frame; values are clamped to the int16 range
-    encode_sample(accel, rate, angles, temperature_c) -> bytes
+    encode_words(frame_type, words) -> bytes
+                              any 11-byte frame from its four raw words
+    encode_sample(accel, rate, angles, temperature_c, version) -> bytes
                               a 6-axis device's three frames of one sample (0x51, 0x52,
                               0x53), the same bytes as encode() of each
     FrameDecoder().feed(data) -> list[ImuFrame]
         counters: frames, dropped_bytes, bad_checksums, unknown_types
+
+Configuration commands (host -> device, 5 bytes ``FF AA reg lo hi``, value little-endian)::
+
+    encode_write(register, value)   any register write
+    encode_unlock()                 FF AA 69 88 B5  (KEY = 0xB588; writes are refused
+                                                     without it, and it lapses after 10 s)
+    encode_save()                   FF AA 00 00 00  (SAVE = 0: RAM settings to flash)
+    encode_set_content(content)     FF AA 02 lo hi  (RSW: which frames each cycle)
+    encode_set_rate(rate_hz)        FF AA 03 code 00 (RRATE)
+    encode_set_baud(baud)           FF AA 04 code 00 (BAUD; the device switches at once)
+    encode_read(register)           FF AA 27 reg 00 (answered by a 0x5F frame holding the
+                                                     four registers from ``register`` on)
+    Content                         the RSW bits (an IntFlag); FACTORY_CONTENT = 0x1E
+    RATE_CODES, BAUD_CODES          WIT's RRATE and BAUD codes; rate_hz_of(code),
+                                    baud_of(code) the other way (None if not a rate)
+    CommandDecoder().feed(data) -> list[Command]   the device side of the commands
 
 Byte layout of every frame (11 bytes, integers little-endian)::
 
@@ -28,9 +47,15 @@ Byte layout of every frame (11 bytes, integers little-endian)::
     TT    words 0..2                         word 3
     0x51  acceleration x, y, z  * 16 g / 32768       temperature * 100 (°C)
     0x52  angular rate x, y, z  * 2000 °/s / 32768   temperature * 100 (°C)
-    0x53  roll, pitch, yaw      * 180° / 32768       temperature * 100 (°C) on most firmware
-                                                     (some firmware puts its version there)
+    0x53  roll, pitch, yaw      * 180° / 32768       firmware version (register VERSION,
+                                                     0x2E; WIT's SDK stores it there)
     0x59  quaternion w, x, y, z * 1 / 32768 (all four words)
+    0x5F  registers R, R+1, R+2, R+3 as read (uint16 each) after ``FF AA 27 R 00``; the
+          frame does not carry R: the host knows what it asked for
+
+Register numbers, codes and bits are those of WIT-motion's SDK (``REG.h`` and
+``wit_c_sdk.c`` in WITMOTION/WitStandardProtocol_JY901): SAVE 0x00, RSW 0x02, RRATE 0x03,
+BAUD 0x04, READADDR 0x27, VERSION 0x2E, KEY 0x69.
 
 The axes and Euler angles are those of the sensor's own body frame as the device reports them;
 mapping them to the robot's frame is the driver's business. At the API, acceleration is in m/s²
@@ -44,22 +69,57 @@ it is still found), skips frames of other types with a valid checksum (counted i
 
 from __future__ import annotations
 
+import enum
 import math
 import struct
 from dataclasses import dataclass
 
 __all__ = [
+    "BAUD_CODES",
+    "COMMAND_LENGTH",
+    "FACTORY_BAUD",
+    "FACTORY_CONTENT",
+    "FACTORY_RATE_HZ",
     "FRAME_LENGTH",
+    "KEY_UNLOCK",
+    "RATE_CODES",
+    "RATE_NONE",
+    "RATE_ONCE",
+    "REGISTER_COUNT",
+    "REG_BAUD",
+    "REG_KEY",
+    "REG_READADDR",
+    "REG_RRATE",
+    "REG_RSW",
+    "REG_SAVE",
+    "REG_VERSION",
+    "SAVE_DEFAULTS",
+    "SAVE_PARAMS",
+    "SAVE_REBOOT",
     "STANDARD_GRAVITY_MPS2",
     "SYNC",
     "Acceleration",
     "Angles",
     "AngularRate",
+    "Command",
+    "CommandDecoder",
+    "Content",
     "FrameDecoder",
     "ImuFrame",
     "Quaternion",
+    "RegisterValues",
+    "baud_of",
     "encode",
+    "encode_read",
     "encode_sample",
+    "encode_save",
+    "encode_set_baud",
+    "encode_set_content",
+    "encode_set_rate",
+    "encode_unlock",
+    "encode_words",
+    "encode_write",
+    "rate_hz_of",
 ]
 
 SYNC = 0x55
@@ -70,6 +130,89 @@ TYPE_ACCELERATION = 0x51
 TYPE_ANGULAR_RATE = 0x52
 TYPE_ANGLES = 0x53
 TYPE_QUATERNION = 0x59
+TYPE_REGISTERS = 0x5F
+
+# Registers (WIT's REG.h) and their special values.
+REGISTER_COUNT = 0x90  # REGSIZE: registers 0x00..0x8F
+REG_SAVE = 0x00
+REG_RSW = 0x02
+REG_RRATE = 0x03
+REG_BAUD = 0x04
+REG_READADDR = 0x27
+REG_VERSION = 0x2E
+REG_KEY = 0x69
+KEY_UNLOCK = 0xB588
+SAVE_PARAMS = 0x0000  # RAM settings to flash
+SAVE_DEFAULTS = 0x0001  # factory settings back
+SAVE_REBOOT = 0x00FF  # restart from flash
+
+COMMAND_HEADER = b"\xff\xaa"
+COMMAND_LENGTH = 5
+
+# RRATE codes -> output rate (Hz); 0x0C sends one cycle, 0x0D none.
+RATE_CODES: dict[float, int] = {
+    0.2: 0x01,
+    0.5: 0x02,
+    1.0: 0x03,
+    2.0: 0x04,
+    5.0: 0x05,
+    10.0: 0x06,
+    20.0: 0x07,
+    50.0: 0x08,
+    100.0: 0x09,
+    125.0: 0x0A,
+    200.0: 0x0B,
+}
+RATE_ONCE = 0x0C
+RATE_NONE = 0x0D
+# BAUD codes (WIT's c_uiBaud table: index = code).
+BAUD_CODES: dict[int, int] = {
+    2400: 0,
+    4800: 1,
+    9600: 2,
+    19200: 3,
+    38400: 4,
+    57600: 5,
+    115200: 6,
+    230400: 7,
+    460800: 8,
+    921600: 9,
+}
+_RATE_OF_CODE = {code: rate for rate, code in RATE_CODES.items()}
+_BAUD_OF_CODE = {code: baud for baud, code in BAUD_CODES.items()}
+
+
+class Content(enum.IntFlag):
+    """The RSW register: one bit per frame type sent each output cycle (bit n: 0x50 + n)."""
+
+    TIME = 0x001
+    ACC = 0x002
+    GYRO = 0x004
+    ANGLE = 0x008
+    MAG = 0x010
+    PORT = 0x020
+    PRESS = 0x040
+    GPS = 0x080
+    VELOCITY = 0x100
+    QUATER = 0x200
+    GSA = 0x400
+
+
+# A unit leaves the factory at 9600 baud, 10 Hz, frames 0x51-0x54.
+FACTORY_BAUD = 9600
+FACTORY_RATE_HZ = 10.0
+FACTORY_CONTENT = Content.ACC | Content.GYRO | Content.ANGLE | Content.MAG
+
+
+def rate_hz_of(code: int) -> float | None:
+    """The output rate (Hz) of an RRATE code; None for 'once', 'none' and unknown codes."""
+    return _RATE_OF_CODE.get(code)
+
+
+def baud_of(code: int) -> int | None:
+    """The baud rate of a BAUD code; None for an unknown code."""
+    return _BAUD_OF_CODE.get(code)
+
 
 # SI value of one least significant bit of each word kind.
 _ACCEL_LSB_MPS2 = 16.0 * STANDARD_GRAVITY_MPS2 / 32768.0
@@ -109,14 +252,14 @@ class AngularRate:
 class Angles:
     """Roll, pitch, yaw as the device reports them, radians in [-π, π).
 
-    ``temperature_c`` is the fourth word / 100; firmware that reports its version there gives
-    that number / 100 instead.
+    ``version`` is the fourth word as an unsigned 16-bit number: the firmware's version
+    (register VERSION), which current WIT firmware sends in every 0x53 frame.
     """
 
     roll_rad: float
     pitch_rad: float
     yaw_rad: float
-    temperature_c: float
+    version: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,7 +272,15 @@ class Quaternion:
     z: float
 
 
-ImuFrame = Acceleration | AngularRate | Angles | Quaternion
+@dataclass(frozen=True, slots=True)
+class RegisterValues:
+    """The 0x5F answer to a register read: four consecutive registers, each a uint16 (the
+    first is the register the read asked for)."""
+
+    words: tuple[int, int, int, int]
+
+
+ImuFrame = Acceleration | AngularRate | Angles | Quaternion | RegisterValues
 
 
 def _quantise(value: float, lsb: float) -> int:
@@ -149,6 +300,19 @@ def _frame(frame_type: int, words: tuple[int, int, int, int]) -> bytes:
     return body + _CHECKSUM_BYTES[sum(body) & 0xFF]
 
 
+def _int16(word: int) -> int:
+    """A 16-bit word (signed or not) as the int16 with the same bits."""
+    word &= 0xFFFF
+    return word - 0x10000 if word >= 0x8000 else word
+
+
+def encode_words(frame_type: int, words: tuple[int, int, int, int]) -> bytes:
+    """Any 11-byte frame from its type (0..255) and four 16-bit words (each taken modulo
+    2**16, so signed and unsigned values both work)."""
+    w0, w1, w2, w3 = words
+    return _frame(frame_type & 0xFF, (_int16(w0), _int16(w1), _int16(w2), _int16(w3)))
+
+
 def _vector_frame(frame_type: int, x: float, y: float, z: float, lsb: float, word3: int) -> bytes:
     """A frame of three quantised components and a fourth word (the temperature's)."""
     return _frame(frame_type, (_quantise(x, lsb), _quantise(y, lsb), _quantise(z, lsb), word3))
@@ -160,6 +324,8 @@ def encode(frame: ImuFrame) -> bytes:
     Values outside a word's range are clamped to it and NaN is sent as 0, so this never raises
     for a float input.
     """
+    if isinstance(frame, RegisterValues):
+        return encode_words(TYPE_REGISTERS, frame.words)
     if isinstance(frame, Quaternion):
         return _frame(
             TYPE_QUATERNION,
@@ -170,17 +336,22 @@ def encode(frame: ImuFrame) -> bytes:
                 _quantise(frame.z, _QUAT_LSB),
             ),
         )
+    if isinstance(frame, Angles):
+        return _vector_frame(
+            TYPE_ANGLES,
+            frame.roll_rad,
+            frame.pitch_rad,
+            frame.yaw_rad,
+            _ANGLE_LSB_RAD,
+            _int16(frame.version),
+        )
     t = _quantise(frame.temperature_c, _TEMPERATURE_LSB_C)
     if isinstance(frame, Acceleration):
         return _vector_frame(
             TYPE_ACCELERATION, frame.ax_mps2, frame.ay_mps2, frame.az_mps2, _ACCEL_LSB_MPS2, t
         )
-    if isinstance(frame, AngularRate):
-        return _vector_frame(
-            TYPE_ANGULAR_RATE, frame.wx_radps, frame.wy_radps, frame.wz_radps, _RATE_LSB_RADPS, t
-        )
     return _vector_frame(
-        TYPE_ANGLES, frame.roll_rad, frame.pitch_rad, frame.yaw_rad, _ANGLE_LSB_RAD, t
+        TYPE_ANGULAR_RATE, frame.wx_radps, frame.wy_radps, frame.wz_radps, _RATE_LSB_RADPS, t
     )
 
 
@@ -189,9 +360,11 @@ def encode_sample(
     rate_radps: tuple[float, float, float],
     angles_rad: tuple[float, float, float],
     temperature_c: float,
+    version: int,
 ) -> bytes:
     """The three frames a 6-axis device sends per sample, in its order: acceleration (x, y,
-    z), angular rate (x, y, z), roll, pitch and yaw, each with ``temperature_c`` (33 bytes).
+    z) and angular rate (x, y, z), each with ``temperature_c``, then roll, pitch and yaw with
+    the firmware ``version`` (33 bytes).
 
     The same bytes as ``encode`` of an ``Acceleration``, an ``AngularRate`` and an
     ``Angles``, without building them: an emulated device sends 200 of these a second.
@@ -200,7 +373,7 @@ def encode_sample(
     return (
         _vector_frame(TYPE_ACCELERATION, *accel_mps2, _ACCEL_LSB_MPS2, t)
         + _vector_frame(TYPE_ANGULAR_RATE, *rate_radps, _RATE_LSB_RADPS, t)
-        + _vector_frame(TYPE_ANGLES, *angles_rad, _ANGLE_LSB_RAD, t)
+        + _vector_frame(TYPE_ANGLES, *angles_rad, _ANGLE_LSB_RAD, _int16(version))
     )
 
 
@@ -220,11 +393,11 @@ def _parse(frame_type: int, w0: int, w1: int, w2: int, w3: int) -> ImuFrame | No
             w3 * _TEMPERATURE_LSB_C,
         )
     if frame_type == TYPE_ANGLES:
-        return Angles(
-            w0 * _ANGLE_LSB_RAD, w1 * _ANGLE_LSB_RAD, w2 * _ANGLE_LSB_RAD, w3 * _TEMPERATURE_LSB_C
-        )
+        return Angles(w0 * _ANGLE_LSB_RAD, w1 * _ANGLE_LSB_RAD, w2 * _ANGLE_LSB_RAD, w3 & 0xFFFF)
     if frame_type == TYPE_QUATERNION:
         return Quaternion(w0 * _QUAT_LSB, w1 * _QUAT_LSB, w2 * _QUAT_LSB, w3 * _QUAT_LSB)
+    if frame_type == TYPE_REGISTERS:
+        return RegisterValues((w0 & 0xFFFF, w1 & 0xFFFF, w2 & 0xFFFF, w3 & 0xFFFF))
     return None
 
 
@@ -274,5 +447,99 @@ class FrameDecoder:
                 out.append(frame)
                 self.frames += 1
             pos += FRAME_LENGTH
+        del buffer[:pos]
+        return out
+
+
+# -- configuration commands (host -> device) -------------------------------------------------
+
+
+def encode_write(register: int, value: int) -> bytes:
+    """``FF AA reg lo hi``: write ``value`` (16 bits, taken modulo 2**16) to ``register``
+    (0..255). The device refuses it unless unlocked (:func:`encode_unlock`) within 10 s."""
+    if not 0 <= register <= 0xFF:
+        raise ValueError(f"register must be 0..255, got {register!r}")
+    value &= 0xFFFF
+    return bytes((0xFF, 0xAA, register, value & 0xFF, value >> 8))
+
+
+def encode_unlock() -> bytes:
+    """``FF AA 69 88 B5``: the unlock that must precede configuration writes."""
+    return encode_write(REG_KEY, KEY_UNLOCK)
+
+
+def encode_save() -> bytes:
+    """``FF AA 00 00 00``: keep the current settings across a power cycle (needs unlock)."""
+    return encode_write(REG_SAVE, SAVE_PARAMS)
+
+
+def encode_set_content(content: int) -> bytes:
+    """Write RSW: the frames sent each cycle (a :class:`Content` or its integer, 0..0xFFF)."""
+    if not 0 <= int(content) <= 0xFFF:
+        raise ValueError(f"content must be 0..0xFFF, got {content!r}")
+    return encode_write(REG_RSW, int(content))
+
+
+def encode_set_rate(rate_hz: float) -> bytes:
+    """Write RRATE for one of WIT's rates (0.2 .. 200 Hz, :data:`RATE_CODES`)."""
+    code = RATE_CODES.get(float(rate_hz))
+    if code is None:
+        raise ValueError(f"{rate_hz!r} Hz is not a WIT output rate (one of {sorted(RATE_CODES)})")
+    return encode_write(REG_RRATE, code)
+
+
+def encode_set_baud(baud: int) -> bytes:
+    """Write BAUD for one of WIT's rates (2400 .. 921600, :data:`BAUD_CODES`); the device
+    answers at the new rate from the next byte on."""
+    code = BAUD_CODES.get(baud)
+    if code is None:
+        raise ValueError(f"{baud!r} is not a WIT baud rate (one of {sorted(BAUD_CODES)})")
+    return encode_write(REG_BAUD, code)
+
+
+def encode_read(register: int) -> bytes:
+    """``FF AA 27 reg 00``: ask for registers ``register`` .. ``register + 3`` (a 0x5F
+    answer). Needs no unlock."""
+    return encode_write(REG_READADDR, register)
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """One ``FF AA reg lo hi`` command as the device receives it: ``value`` is 16-bit."""
+
+    register: int
+    value: int
+
+
+class CommandDecoder:
+    """The device side: ``FF AA reg lo hi`` commands from a byte stream, resynchronising on
+    the ``FF AA`` header; never raises. Counter: ``dropped_bytes`` (bytes outside commands).
+    """
+
+    def __init__(self) -> None:
+        self._buffer = bytearray()
+        self.commands = 0
+        self.dropped_bytes = 0
+
+    def feed(self, data: bytes) -> list[Command]:
+        buffer = self._buffer
+        buffer += data
+        out: list[Command] = []
+        pos = 0
+        while True:
+            start = buffer.find(COMMAND_HEADER, pos)
+            if start < 0:
+                # keep a trailing 0xFF: it may begin the next header
+                keep = 1 if len(buffer) > pos and buffer[-1] == 0xFF else 0
+                self.dropped_bytes += len(buffer) - keep - pos
+                pos = len(buffer) - keep
+                break
+            self.dropped_bytes += start - pos
+            pos = start
+            if len(buffer) - pos < COMMAND_LENGTH:
+                break
+            out.append(Command(buffer[pos + 2], buffer[pos + 3] | buffer[pos + 4] << 8))
+            self.commands += 1
+            pos += COMMAND_LENGTH
         del buffer[:pos]
         return out

@@ -70,6 +70,7 @@ class ImuEmuParams(BaseModel):
     gyro_bias_walk_radps_per_sqrt_s: float = Field(default=0.0002, ge=0.0, le=0.1)
     yaw_reference: Literal["power_on", "world"] = "power_on"
     temperature_c: float = Field(default=25.0, ge=-40.0, le=85.0)
+    firmware_version: int = Field(default=0x2E0C, ge=0, le=0xFFFF)
 
 
 def quaternion_from_rpy(roll_rad: float, pitch_rad: float, yaw_rad: float) -> wit.Quaternion:
@@ -184,7 +185,9 @@ class ImuEmulator:
         roll_out = _wrap(roll + n[9])
         pitch_out = pitch + n[10]
         yaw_out = _wrap(yaw - self._yaw_origin_rad + self._yaw_drift_rad + n[11])
-        data = wit.encode_sample(accel, gyro, (roll_out, pitch_out, yaw_out), p.temperature_c)
+        data = wit.encode_sample(
+            accel, gyro, (roll_out, pitch_out, yaw_out), p.temperature_c, p.firmware_version
+        )
         if p.send_quaternion:
             data += wit.encode(quaternion_from_rpy(roll_out, pitch_out, yaw_out))
         self.samples_sent += 1

@@ -15,6 +15,7 @@ from protocol.imu import (
     FrameDecoder,
     ImuFrame,
     Quaternion,
+    RegisterValues,
     encode,
 )
 
@@ -32,8 +33,9 @@ def _raw(lsb: float) -> st.SearchStrategy[float]:
 frames_st: st.SearchStrategy[ImuFrame] = st.one_of(
     st.builds(Acceleration, _raw(ACCEL_LSB), _raw(ACCEL_LSB), _raw(ACCEL_LSB), _raw(0.01)),
     st.builds(AngularRate, _raw(RATE_LSB), _raw(RATE_LSB), _raw(RATE_LSB), _raw(0.01)),
-    st.builds(Angles, _raw(ANGLE_LSB), _raw(ANGLE_LSB), _raw(ANGLE_LSB), _raw(0.01)),
+    st.builds(Angles, _raw(ANGLE_LSB), _raw(ANGLE_LSB), _raw(ANGLE_LSB), st.integers(0, 0xFFFF)),
     st.builds(Quaternion, *[_raw(1.0 / 32768.0)] * 4),
+    st.builds(RegisterValues, st.tuples(*[st.integers(0, 0xFFFF)] * 4)),
 )
 
 
@@ -43,7 +45,9 @@ def _values(frame: ImuFrame) -> tuple[float, ...]:
     if isinstance(frame, AngularRate):
         return (frame.wx_radps, frame.wy_radps, frame.wz_radps, frame.temperature_c)
     if isinstance(frame, Angles):
-        return (frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.temperature_c)
+        return (frame.roll_rad, frame.pitch_rad, frame.yaw_rad, frame.version)
+    if isinstance(frame, RegisterValues):
+        return tuple(float(w) for w in frame.words)
     return (frame.w, frame.x, frame.y, frame.z)
 
 
@@ -73,7 +77,7 @@ def test_scales_of_each_type() -> None:
     rate = _decode_all(encode(AngularRate(math.radians(1000.0), 0.0, 0.0, 0.0)))[0]
     assert isinstance(rate, AngularRate)
     assert math.isclose(rate.wx_radps, math.radians(1000.0), rel_tol=1e-4)
-    angles = _decode_all(encode(Angles(math.radians(90.0), math.radians(-45.0), 0.0, 0.0)))[0]
+    angles = _decode_all(encode(Angles(math.radians(90.0), math.radians(-45.0), 0.0, 0)))[0]
     assert isinstance(angles, Angles)
     assert math.isclose(angles.roll_rad, math.pi / 2)
     assert math.isclose(angles.pitch_rad, -math.pi / 4)
@@ -110,7 +114,7 @@ def test_round_trip_every_type(frame: ImuFrame) -> None:
 def test_quantisation_error_is_half_a_step(accel: float, rate: float, angle: float) -> None:
     a = _decode_all(encode(Acceleration(accel, 0.0, 0.0, 20.0)))[0]
     r = _decode_all(encode(AngularRate(rate, 0.0, 0.0, 20.0)))[0]
-    g = _decode_all(encode(Angles(angle, 0.0, 0.0, 20.0)))[0]
+    g = _decode_all(encode(Angles(angle, 0.0, 0.0, 7)))[0]
     assert isinstance(a, Acceleration) and isinstance(r, AngularRate) and isinstance(g, Angles)
     assert abs(a.ax_mps2 - accel) <= ACCEL_LSB / 2 + 1e-12
     assert abs(r.wx_radps - rate) <= RATE_LSB / 2 + 1e-12
@@ -121,7 +125,8 @@ def test_split_at_every_byte_boundary() -> None:
     frames: list[ImuFrame] = [
         Acceleration(0.1, -0.2, 9.8, 25.0),
         AngularRate(0.01, 0.02, -0.03, 25.0),
-        Angles(0.1, -0.1, 3.0, 25.0),
+        Angles(0.1, -0.1, 3.0, 0x9A01),
+        RegisterValues((0x1E, 0x06, 0x02, 0xFFFF)),
         Quaternion(1.0 - 1 / 32768, 0.0, 0.0, 0.0),
     ]
     stream = b"".join(encode(f) for f in frames)
@@ -187,7 +192,7 @@ def test_damaged_stream_recovers(frames: list[ImuFrame], data: st.DataObject, ki
 
 
 def test_counters() -> None:
-    good = encode(Angles(0.0, 0.0, 1.0, 20.0))
+    good = encode(Angles(0.0, 0.0, 1.0, 20))
     bad = bytearray(good)
     bad[10] ^= 0xFF
     magnetometer = bytes([0x55, 0x54, 1, 0, 2, 0, 3, 0, 0, 0])
@@ -211,9 +216,135 @@ _any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
 def test_a_samples_frames_are_those_of_encode(values: list[float]) -> None:
     # any float, out of range and nan included: the same bytes as the three frames encoded
     ax, ay, az, wx, wy, wz, roll, pitch, yaw, temp = values
+    version = 0x8123
     expected = (
         encode(Acceleration(ax, ay, az, temp))
         + encode(AngularRate(wx, wy, wz, temp))
-        + encode(Angles(roll, pitch, yaw, temp))
+        + encode(Angles(roll, pitch, yaw, version))
     )
-    assert imu.encode_sample((ax, ay, az), (wx, wy, wz), (roll, pitch, yaw), temp) == expected
+    sample = imu.encode_sample((ax, ay, az), (wx, wy, wz), (roll, pitch, yaw), temp, version)
+    assert sample == expected
+
+
+# -- the version word, the register-read answer and the configuration commands --------------
+
+
+def test_version_word_is_unsigned_and_kept() -> None:
+    # WIT's SDK stores the 0x53 frame's fourth word in register VERSION (0x2E), unsigned.
+    body = bytes([0x55, 0x53, 0, 0, 0, 0, 0, 0, 0x34, 0x92])
+    (angles,) = _decode_all(body + bytes([sum(body) & 0xFF]))
+    assert isinstance(angles, Angles) and angles.version == 0x9234
+    assert encode(angles) == body + bytes([sum(body) & 0xFF])
+
+
+def test_register_answer_bytes() -> None:
+    # RSW 0x001E, RRATE 0x0006, BAUD 0x0002, AXOFFSET 0xFFFE: the answer to FF AA 27 02 00
+    body = bytes([0x55, 0x5F, 0x1E, 0x00, 0x06, 0x00, 0x02, 0x00, 0xFE, 0xFF])
+    wire = body + bytes([sum(body) & 0xFF])
+    (answer,) = _decode_all(wire)
+    assert answer == RegisterValues((0x1E, 0x06, 0x02, 0xFFFE))
+    assert encode(answer) == wire
+    assert imu.encode_words(0x5F, (0x1E, 6, 2, -2)) == wire
+
+
+def test_command_bytes() -> None:
+    assert imu.encode_unlock() == bytes.fromhex("ffaa6988b5")
+    assert imu.encode_save() == bytes.fromhex("ffaa000000")
+    assert imu.encode_read(imu.REG_RSW) == bytes.fromhex("ffaa270200")
+    assert imu.encode_set_rate(200) == bytes.fromhex("ffaa030b00")
+    assert imu.encode_set_rate(10.0) == bytes.fromhex("ffaa030600")
+    assert imu.encode_set_baud(115200) == bytes.fromhex("ffaa040600")
+    assert imu.encode_set_baud(9600) == bytes.fromhex("ffaa040200")
+    assert imu.encode_set_baud(2400) == bytes.fromhex("ffaa040000")
+    content = imu.Content.ACC | imu.Content.GYRO | imu.Content.ANGLE
+    assert imu.encode_set_content(content) == bytes.fromhex("ffaa020e00")
+    assert imu.encode_set_content(imu.FACTORY_CONTENT) == bytes.fromhex("ffaa021e00")
+    assert imu.encode_set_content(imu.Content.QUATER) == bytes.fromhex("ffaa020002")
+
+
+def test_codes_both_ways() -> None:
+    for rate, code in imu.RATE_CODES.items():
+        assert imu.rate_hz_of(code) == rate
+    for baud, code in imu.BAUD_CODES.items():
+        assert imu.baud_of(code) == baud
+    assert imu.rate_hz_of(imu.RATE_NONE) is None and imu.rate_hz_of(imu.RATE_ONCE) is None
+    assert imu.baud_of(10) is None
+
+
+def test_bad_command_arguments_raise_value_error() -> None:
+    for call in (
+        lambda: imu.encode_set_rate(150.0),
+        lambda: imu.encode_set_baud(14400),
+        lambda: imu.encode_set_content(0x1000),
+        lambda: imu.encode_write(0x100, 0),
+    ):
+        try:
+            call()
+        except ValueError as exc:
+            assert str(exc)
+        else:
+            raise AssertionError("no ValueError")
+
+
+commands_st = st.builds(imu.Command, st.integers(0, 0xFF), st.integers(0, 0xFFFF))
+
+
+def _command_bytes(c: imu.Command) -> bytes:
+    return imu.encode_write(c.register, c.value)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(commands_st, max_size=12), st.data())
+def test_commands_round_trip_at_any_split(commands: list[imu.Command], data: st.DataObject) -> None:
+    stream = b"".join(_command_bytes(c) for c in commands)
+    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream)), max_size=10)))
+    decoder = imu.CommandDecoder()
+    out: list[imu.Command] = []
+    previous = 0
+    for cut in [*cuts, len(stream)]:
+        out += decoder.feed(stream[previous:cut])
+        previous = cut
+    assert out == commands
+    assert decoder.dropped_bytes == 0
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300), st.binary(max_size=8), commands_st)
+def test_command_decoder_resyncs_after_garbage(
+    garbage: bytes, more: bytes, command: imu.Command
+) -> None:
+    # Garbage (random, so it may hold FF AA and false commands) never raises; a real
+    # command after a gap of non-FF bytes at least 5 long is always found, and every byte
+    # is a command's or counted as dropped.
+    decoder = imu.CommandDecoder()
+    gap = b"\x00" * imu.COMMAND_LENGTH
+    out = decoder.feed(garbage + gap) + decoder.feed(more.replace(b"\xff", b"") + gap)
+    out += decoder.feed(_command_bytes(command))
+    assert out[-1] == command
+    total = len(garbage) + len(more.replace(b"\xff", b"")) + 2 * len(gap) + imu.COMMAND_LENGTH
+    assert decoder.dropped_bytes + imu.COMMAND_LENGTH * decoder.commands == total
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(*[st.integers(0, 0xFFFF)] * 4), min_size=1, max_size=8),
+    st.binary(max_size=60),
+    st.data(),
+)
+def test_register_answers_in_mutated_streams(
+    answers: list[tuple[int, int, int, int]], noise: bytes, data: st.DataObject
+) -> None:
+    # Register answers interleaved with sample frames and noise, split anywhere: no
+    # exception, and every answer after the noise comes back (a false frame may swallow a
+    # frame or two right after the noise: the clean tail is compared).
+    sample = imu.encode_sample((0.0, 0.0, G), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 25.0, 1)
+    clean = b"".join(sample + encode(RegisterValues(a)) for a in answers)
+    pad = sample * 3
+    stream = noise + pad + clean
+    cut = data.draw(st.integers(0, len(stream)))
+    decoder = FrameDecoder()
+    out = decoder.feed(stream[:cut]) + decoder.feed(stream[cut:])
+    got = [f.words for f in out if isinstance(f, RegisterValues)]
+    assert got[-len(answers) :] == answers
+    consumed = decoder.dropped_bytes + imu.FRAME_LENGTH * (decoder.frames + decoder.unknown_types)
+    assert consumed == len(stream)

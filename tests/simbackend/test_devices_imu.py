@@ -89,7 +89,7 @@ def test_frames_at_the_rate_in_order_and_matching_the_truth(
     assert np.all(np.abs(rates.mean(axis=0) - world.head.angular_velocity_body_radps - bias) < 1e-3)
     np.testing.assert_allclose(rates.std(axis=0), p.gyro_noise_std_radps, rtol=0.3)
     assert np.all(np.abs(accel.mean(axis=0) - world.head.specific_force_body_mps2) < 0.1)
-    assert all(f.temperature_c == pytest.approx(25.0) for f in frames_of(wit.Angles, frames))
+    assert all(f.version == p.firmware_version for f in frames_of(wit.Angles, frames))
 
 
 def test_yaw_starts_at_zero_and_drifts_with_the_gyro_bias(world: FakeImuWorld) -> None:

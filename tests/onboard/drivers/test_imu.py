@@ -25,7 +25,7 @@ def _cycle(k: int) -> bytes:
     return (
         wit.encode(wit.Acceleration(0.1, -0.2, 9.8, 25.0))
         + wit.encode(wit.AngularRate(0.01, 0.02, -0.3, 25.0))
-        + wit.encode(wit.Angles(roll, -0.05, 1.0, 25.0))
+        + wit.encode(wit.Angles(roll, -0.05, 1.0, 0x2E0C))
     )
 
 

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from onboard.drivers.health import DeviceState
-from onboard.drivers.imu import ImuParams, WitImuDriver
+from onboard.drivers.imu import ImuParams, ImuProbe, ImuProbeError, WitImuDriver
 from protocol import imu as wit
 from simbackend import simloop
 from tests.onboard.drivers.ptydev import PtyDevice
@@ -29,8 +29,22 @@ def _cycle(k: int) -> bytes:
     )
 
 
+CONFIGURED = wit.RegisterValues(
+    (
+        int(wit.Content.ACC | wit.Content.GYRO | wit.Content.ANGLE),
+        wit.RATE_CODES[200.0],
+        wit.BAUD_CODES[115200],
+        0,
+    )
+)
+
+
 class Emitter:
-    """Writes one WIT cycle every 5 ms of loop time while ``on``; ``extra`` is sent after each."""
+    """Writes one WIT cycle every 5 ms of loop time while ``on``; ``extra`` is sent after each.
+
+    A sensor already at the driver's settings (115200 baud, 200 Hz, 0x51-0x53) on an unpaced
+    pty: it answers a register read of RSW with ``CONFIGURED``; ``commands`` are all it got.
+    """
 
     def __init__(self, dev: PtyDevice) -> None:
         self.dev = dev
@@ -38,6 +52,16 @@ class Emitter:
         self.extra = b""
         self.garbage_only = False
         self.sent = 0
+        self.commands: list[wit.Command] = []
+        self._decoder = wit.CommandDecoder()
+
+    def _answer(self) -> bytes:
+        out = b""
+        for command in self._decoder.feed(self.dev.read()):
+            self.commands.append(command)
+            if command == wit.Command(wit.REG_READADDR, wit.REG_RSW):
+                out += wit.encode(CONFIGURED)
+        return out
 
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -48,6 +72,9 @@ class Emitter:
             await asyncio.sleep(t0 + k * PERIOD_S - loop.time())
             if not self.on:
                 continue
+            answer = self._answer()
+            if answer:
+                self.dev.write(answer)
             if self.garbage_only:
                 self.dev.write(bytes(range(0x60, 0x80)))
                 continue
@@ -203,3 +230,116 @@ def test_cancellation_stops_and_closes(tmp_path: Path) -> None:
         dev.close()
     assert driver.health().state is DeviceState.STOPPED
     assert driver.health().counters["samples"] > 0
+
+
+def test_a_sensor_already_configured_gets_no_writes(tmp_path: Path) -> None:
+    async def body(driver: WitImuDriver, emitter: Emitter, dev: PtyDevice) -> None:
+        await asyncio.sleep(0.5)
+        h = driver.health()
+        assert h.state is DeviceState.RUNNING
+        # one register read (RSW, RRATE, BAUD), answered: nothing written
+        assert emitter.commands == [wit.Command(wit.REG_READADDR, wit.REG_RSW)]
+        assert h.counters["config_writes"] == 0
+        assert h.counters["baudrate"] == 115200
+        assert h.counters["firmware_version"] == 0x2E0C
+        s = driver.settings
+        assert s is not None and s.rate_hz == 200.0
+        assert s.content_names == ("acc", "gyro", "angle")
+
+    _run(tmp_path, body)
+
+
+def _run_silent(tmp_path: Path, garbage: bool, **params: Any) -> WitImuDriver:
+    """The driver against a port that is silent or sends only garbage, for 3 s."""
+    dev = PtyDevice(tmp_path / "imu")
+    driver = WitImuDriver(ImuParams(port=dev.port, **params))
+
+    async def noise() -> None:
+        while True:
+            await asyncio.sleep(0.01)
+            dev.write(bytes(range(0x60, 0x80)))
+
+    async def main() -> None:
+        tasks = [asyncio.create_task(driver.run())]
+        if garbage:
+            tasks.append(asyncio.create_task(noise()))
+        await asyncio.sleep(3.0)
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        dev.read()
+
+    try:
+        simloop.run(main())
+    finally:
+        dev.close()
+    return driver
+
+
+def test_silence_at_every_baud_is_stalled_with_a_reason(tmp_path: Path) -> None:
+    bauds = (9600, 4800)
+    driver = _run_silent(tmp_path, garbage=False, probe_bauds=bauds)
+    # the state is STOPPED after cancellation; the reason stays
+    assert "no data at any baud rate (115200, 9600, 4800)" in (driver.health().last_error or "")
+    assert driver.health().restarts >= 1  # retried with backoff (1.5 s a search)
+    assert driver.health().counters["config_writes"] == 0
+
+
+def test_garbage_at_every_baud_is_a_device_error(tmp_path: Path) -> None:
+    states: list[DeviceState] = []
+    dev = PtyDevice(tmp_path / "imu")
+    driver = WitImuDriver(ImuParams(port=dev.port, probe_bauds=(9600,)))
+
+    async def main() -> None:
+        task = asyncio.create_task(driver.run())
+        for _ in range(30):
+            dev.write(bytes(range(0x60, 0x80)) * 4)
+            await asyncio.sleep(0.1)
+            states.append(driver.health().state)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+
+    try:
+        simloop.run(main())
+    finally:
+        dev.close()
+    assert DeviceState.DEVICE_ERROR in states and DeviceState.RUNNING not in states
+    assert "no valid WIT frame at any baud rate" in (driver.health().last_error or "")
+
+
+def test_probe_reports_the_sensor_without_writing(tmp_path: Path) -> None:
+    dev = PtyDevice(tmp_path / "imu")
+    emitter = Emitter(dev)
+
+    async def main() -> ImuProbe:
+        task = asyncio.create_task(emitter.run())
+        try:
+            return await WitImuDriver(ImuParams(port=dev.port)).probe(samples=4)
+        finally:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+
+    try:
+        result = simloop.run(main())
+    finally:
+        dev.close()
+    assert result.settings.baudrate == 115200 and result.settings.rate_hz == 200.0
+    assert result.settings.version == 0x2E0C
+    assert len(result.samples) == 4
+    assert all(c.register == wit.REG_READADDR for c in emitter.commands)
+
+
+def test_probe_of_a_missing_port_is_a_one_line_error(tmp_path: Path) -> None:
+    driver = WitImuDriver(ImuParams(port=str(tmp_path / "nothing")))
+    with pytest.raises(ImuProbeError) as info:
+        simloop.run(driver.probe())
+    assert "\n" not in str(info.value) and "nothing" in str(info.value)
+
+
+def test_config_rejects_rates_and_bauds_wit_does_not_have() -> None:
+    with pytest.raises(ValueError, match="not a WIT output rate"):
+        ImuParams(rate_hz=150.0)
+    with pytest.raises(ValueError, match="not a WIT baud rate"):
+        ImuParams(baudrate=14400)
+    with pytest.raises(ValueError, match="must hold 'angle'"):
+        ImuParams(content=("acc", "gyro"))

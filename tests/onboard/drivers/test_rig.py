@@ -45,6 +45,8 @@ def test_drivers_against_the_emulated_devices(rig: SimRig) -> None:
             for _ in range(3):
                 scan = await lidar.scans.get(timeout_s=1.0)
             truth = rig.world.cast_lidar(scan.angles_rad)
+            # the IMU driver first finds and configures the sensor (about a second)
+            await imu.samples.get(timeout_s=3.0)
             sample = imu.samples.latest
             rpy = np.asarray(rig.world.head_state().rpy_rad)
             assert fpga.latest is not None

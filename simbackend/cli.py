@@ -4,7 +4,9 @@
 
     snake-sim run [SCENE] [--seed N] [--realtime] [--port P] [--token-file F]
                   [--time-limit S] [--report REPORT.json] [--plot PREFIX]
-    snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR]
+    snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR] [--markdown]
+    snake-sim sweep SWEEP.toml [--jobs N | --ray [ADDRESS]] [--out DIR] [--markdown]
+                   [--no-plots]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
@@ -24,7 +26,11 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from protocol.cliargs import OneLineParser, bounded_int, finite_float
+
 DEFAULT_SCENE = "open"
+#: The longest --time-limit, simulated seconds (as a scene's time_limit_s).
+MAX_TIME_LIMIT_S = 86_400.0
 
 
 def _load(scene_arg: str) -> Any:
@@ -36,13 +42,13 @@ def _load(scene_arg: str) -> Any:
 def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
     import numpy as np
 
-    from simbackend.plots import plot_map, plot_tracking_error
+    from simbackend.plots import plot_coverage, plot_map, plot_tracking_error
 
     rec = result.recording
     base = Path(prefix)
     paths = []
     curves = [p.curve for p in rec.planned]
-    goals = [(g.x, g.y) for g in scene.goals]
+    goals = [(g.x, g.y) for g in scene.goals] or [(x, y) for _, x, y in rec.frontiers]
     true_xy = np.array(rec.true_xy) if rec.true_xy else np.zeros((0, 2))
     slam_xy = np.array(rec.slam_est) if rec.slam_est else None
     rep = result.report
@@ -51,6 +57,19 @@ def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
         f"{scene.name}: {rep['reached_goals']}/{rep['goals']} goals, "
         f"tracking mean {100 * (te['mean'] or 0):.2f} cm"
     )
+    exploration = rep.get("exploration")
+    if exploration:
+        title = (
+            f"{scene.name}: coverage {100 * (exploration['coverage'] or 0):.1f} %, "
+            f"map accuracy {100 * (exploration['map_accuracy'] or 0):.1f} %"
+        )
+        paths.append(
+            plot_coverage(
+                Path(f"{base}_coverage.png"),
+                rec.coverage,
+                title=f"{scene.name}: coverage of the reachable area over time",
+            )
+        )
     paths.append(
         plot_map(
             Path(f"{base}_map.png"),
@@ -60,6 +79,7 @@ def _write_plots(prefix: str, result: Any, scene: Any) -> list[Path]:
             slam_xy=slam_xy,
             goals=goals,
             title=title,
+            goal_label="goal" if scene.goals else "frontier chosen",
         )
     )
     tr = rec.tracking
@@ -110,6 +130,22 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
             f"  following       stand-off {follow['standoff_m']:.2f} m, {held}, "
             f"{follow['target_contacts']} target contacts"
         )
+    ex = rep.get("exploration")
+    if ex:
+        home = (
+            f", home {'yes' if ex['came_home'] else 'NO'} ({ex['home_distance_m']:.2f} m)"
+            if ex["return_home"] and ex["home_distance_m"] is not None
+            else ""
+        )
+        t90 = "never" if ex["time_to_90_s"] is None else f"{ex['time_to_90_s']:.0f} s"
+        lines.append(
+            f"  exploration     coverage {100 * (ex['coverage'] or 0):.1f} %, map accuracy "
+            f"{100 * (ex['map_accuracy'] or 0):.1f} %, 90 % at {t90}, done at "
+            f"{ex['time_s'] if ex['time_s'] is not None else 'n/a'} s, "
+            f"{ex['frontiers_chosen']} frontiers{home}"
+        )
+        if ex["done_reason"]:
+            lines.append(f"  explorer        {ex['done_reason']}")
     if rep.get("reason"):
         lines.append(f"  reason: {rep['reason']}")
     return lines
@@ -122,8 +158,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         scene = _load(args.scene)
     except (SceneError, OSError) as exc:
-        print(f"snake-sim: {exc}", file=sys.stderr)
+        _error(exc)
         return 2
+    if args.token_file is not None and os.path.lexists(args.token_file):
+        # a file that does not exist yet is made with a fresh token (simbackend.mission)
+        from onboard.config import token_file_problem
+
+        problem = token_file_problem(args.token_file)
+        if problem is not None:
+            print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
+            return 2
 
     def progress(msg: str) -> None:
         print(msg, flush=True)
@@ -149,6 +193,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         for p in _write_plots(args.plot, result, scene):
             print(f"  plot: {p}")
     return 0 if result.report["success"] else 1
+
+
+def _error(exc: BaseException) -> None:
+    """A scene's problems, one a line, each naming the file and the key."""
+    for line in str(exc).splitlines():
+        print(f"snake-sim: {line}", file=sys.stderr)
 
 
 def _suite_job(scene_arg: str, seed: int, out_dir: str) -> dict[str, Any]:
@@ -187,6 +237,42 @@ def suite_table(reports: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def suite_markdown(reports: Sequence[dict[str, Any]]) -> list[str]:
+    """The suite's figures as a Markdown table (the README's results table is this, pasted)."""
+
+    def cm3(d: dict[str, float | None], keys: Sequence[str]) -> str:
+        values = (d[k] for k in keys)
+        return " / ".join("–" if v is None else f"{100 * v:.2f}" for v in values)
+
+    lines = [
+        "| scene | success | goals | collisions | cross-track mean / p95 / max (cm) "
+        "| SLAM ATE rmse / max (cm) | head pitch p95 (°) | sim s | × real time |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in reports:
+        follow = r.get("follow")
+        explored = r.get("exploration")
+        if follow:
+            goals = "–"
+            track = "stand-off error " + cm3(follow["standoff_error_m"], ("mean", "p95", "max"))
+        elif explored:
+            goals = (
+                f"explored: coverage {100 * (explored['coverage'] or 0):.1f} %, "
+                f"map {100 * (explored['map_accuracy'] or 0):.1f} %"
+            )
+            track = cm3(r["tracking_error_m"], ("mean", "p95", "max"))
+        else:
+            goals = f"{r['reached_goals']}/{r['goals']}"
+            track = cm3(r["tracking_error_m"], ("mean", "p95", "max"))
+        lines.append(
+            f"| {r['scene']} | {'yes' if r['success'] else 'no'} | {goals} | {r['collisions']} "
+            f"| {track} | {cm3(r['slam_ate_m'], ('rmse', 'max'))} "
+            f"| {r['head_pitch_deg']['p95']:.2f} | {r['sim_time_s']:.0f} "
+            f"| {r['realtime_factor'] or 0:.2f} |"
+        )
+    return lines
+
+
 def _cmd_suite(args: argparse.Namespace) -> int:
     from simbackend.scenes import SceneError, list_scenes
 
@@ -195,7 +281,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         try:
             _load(s)
         except (SceneError, OSError) as exc:
-            print(f"snake-sim: {exc}", file=sys.stderr)
+            _error(exc)
             return 2
     jobs = max(1, args.jobs or (os.cpu_count() or 1))
     t0 = time.perf_counter()
@@ -211,11 +297,87 @@ def _cmd_suite(args: argparse.Namespace) -> int:
                 continue
             reports.append(rep)
             print(f"  {rep['scene']}: {'ok' if rep['success'] else 'FAILED'}", flush=True)
-    for line in suite_table(reports):
+    for line in suite_markdown(reports) if args.markdown else suite_table(reports):
         print(line)
     print(f"wall time {time.perf_counter() - t0:.0f} s; reports and plots in {args.out}")
     ok = len(reports) == len(scenes) and all(r["success"] for r in reports)
     return 0 if ok else 1
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from simbackend.randomscenes import to_toml
+    from simbackend.sweep.executors import Executor, LocalPool, RayExecutor
+    from simbackend.sweep.results import summary_markdown, write_results
+    from simbackend.sweep.runner import SweepProgress, load_records, run_sweep
+    from simbackend.sweep.spec import SweepError, expand, load_sweep
+
+    if args.jobs is not None and args.jobs < 1:
+        print(f"snake-sim: --jobs must be at least 1, got {args.jobs}", file=sys.stderr)
+        return 2
+    try:
+        sweep = load_sweep(args.sweep)
+    except SweepError as exc:
+        print(f"snake-sim: {exc}", file=sys.stderr)
+        return 2
+    specs = expand(sweep)
+    out = Path(args.out) if args.out else Path("out") / "sweeps" / sweep.name
+    out.mkdir(parents=True, exist_ok=True)
+    scenes_dir = out / "scenes"
+    for scene in sweep.scenes:
+        if scene.name in sweep.generated:
+            scenes_dir.mkdir(exist_ok=True)
+            (scenes_dir / f"{scene.name}.toml").write_text(
+                to_toml(scene.model_dump(mode="json", exclude_defaults=True)), encoding="utf-8"
+            )
+    ids = {s.run_id for s in specs}
+    done = sum(1 for run_id in load_records(out) if run_id in ids)
+    executor: Executor
+    try:
+        if args.ray is not None:
+            executor = RayExecutor(args.jobs, None if args.ray == "local" else args.ray)
+        else:
+            executor = LocalPool(args.jobs or os.cpu_count() or 1)
+    except (RuntimeError, ConnectionError, ValueError) as exc:
+        print(f"snake-sim: {exc}", file=sys.stderr)
+        return 2
+    print(
+        f"snake-sim sweep {sweep.name}: {len(specs)} runs ({len(sweep.scenes)} scenes x "
+        f"{len(sweep.seeds)} seeds x {max(1, len(sweep.combinations))} combinations), "
+        f"{done} already done, on {executor.name} with {executor.workers} worker(s); out {out}",
+        flush=True,
+    )
+    progress = SweepProgress(total=len(specs), done=done)
+    t0 = time.perf_counter()
+    try:
+        records = run_sweep(specs, executor, out, progress=progress)
+    finally:
+        progress.close()
+        executor.close()
+    wall = time.perf_counter() - t0
+    ran = len(specs) - done
+    mine = [records[s.run_id] for s in specs if s.run_id in records]
+    summary, written = write_results(mine, sweep.keys, out, plots=not args.no_plots)
+    if args.markdown:
+        for line in summary_markdown(summary, sweep.keys):
+            print(line)
+    else:
+        for row in summary:
+            combo = ", ".join(f"{k}={row[k]}" for k in sweep.keys) or "all runs"
+            te = row["te_max_cm_mean"]
+            print(
+                f"  {combo}: {row['runs']} runs, success {100 * row['success_rate']:.0f} %, "
+                f"cross-track max {'n/a' if te is None else f'{te:.2f}'} cm (mean)"
+            )
+    rate = f", {3600 * ran / wall:.0f} missions/hour" if ran and wall > 0 else ""
+    print(f"{ran} runs in {wall:.0f} s on {executor.workers} worker(s){rate}")
+    print("results: " + ", ".join(str(p) for p in written))
+    failed = [r for r in mine if r.status != "ok"]
+    for rec in failed:
+        print(
+            f"snake-sim: run {rec.run_id} ({rec.scene} seed {rec.seed}) failed: {rec.error}",
+            file=sys.stderr,
+        )
+    return 1 if failed or len(mine) < len(specs) else 0
 
 
 def _cmd_scenes(_: argparse.Namespace) -> int:
@@ -228,25 +390,59 @@ def _cmd_scenes(_: argparse.Namespace) -> int:
     return 0
 
 
+_seed = bounded_int(0, 2**32 - 1)  # numpy's seed range
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snake-sim", description="the mission in simulation")
+    parser = OneLineParser(prog="snake-sim", description="the mission in simulation")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one scene")
     run.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
-    run.add_argument("--seed", type=int, default=1)
+    run.add_argument("--seed", type=_seed, default=1)
     run.add_argument("--realtime", action="store_true", help="pace to the wall clock")
-    run.add_argument("--port", type=int, default=0, help="uplink port (0: any free one)")
-    run.add_argument("--token-file", type=Path, default=None)
-    run.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
+    run.add_argument("--port", type=bounded_int(0, 65535), default=0, help="uplink port (0: any)")
+    run.add_argument(
+        "--token-file",
+        type=Path,
+        default=None,
+        help="made if missing; else mode 0600, tokens >= 16 chars",
+    )
+    run.add_argument(
+        "--time-limit",
+        type=finite_float(0.0, MAX_TIME_LIMIT_S, low_open=True, unit="s"),
+        default=None,
+        help="simulated seconds",
+    )
     run.add_argument("--report", default=None, help="write the JSON report here")
     run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
     run.set_defaults(func=_cmd_run)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")
-    suite.add_argument("--jobs", type=int, default=None)
-    suite.add_argument("--seed", type=int, default=1)
+    suite.add_argument("--jobs", type=bounded_int(1, 64), default=None)
+    suite.add_argument("--seed", type=_seed, default=1)
     suite.add_argument("--out", default="out/suite")
+    suite.add_argument(
+        "--markdown", action="store_true", help="print the table as Markdown (for the README)"
+    )
     suite.set_defaults(func=_cmd_suite)
+    sweep = sub.add_parser("sweep", help="run scenes x seeds x parameters (docs/sweeps.md)")
+    sweep.add_argument("sweep", help="the sweep file (TOML)")
+    where = sweep.add_mutually_exclusive_group()
+    where.add_argument(
+        "--jobs", type=bounded_int(1, 64), default=None, help="local worker processes"
+    )
+    where.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Ray: a local instance, or the cluster at ADDRESS ('auto', 'ray://h:10001')",
+    )
+    sweep.add_argument("--out", default=None, help="results directory (out/sweeps/NAME)")
+    sweep.add_argument("--markdown", action="store_true", help="print the summary as Markdown")
+    sweep.add_argument("--no-plots", action="store_true", help="skip the plots")
+    sweep.set_defaults(func=_cmd_sweep)
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)
     return parser

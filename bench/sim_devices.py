@@ -42,6 +42,7 @@ from protocol import fpga as proto  # noqa: E402
 from protocol import imu as wit  # noqa: E402
 from protocol import rplidar  # noqa: E402
 from simbackend.body import JOINT_COUNT, is_yaw_joint  # noqa: E402
+from simbackend.devices.imu import ImuEmuParams  # noqa: E402
 from simbackend.rig import SimRig  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
 from simbackend.world import LidarCaster, SimWorld  # noqa: E402
@@ -85,7 +86,8 @@ def _rig(
     (and ``cpu_us``, the process CPU time of the run, µs: the machine's load moves wall time)."""
     counts = {"lidar_bytes": 0, "revolutions": 0, "imu_frames": 0, "joint_states": 0}
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-    with SimRig(scene, seed=1, lidar_caster=lidar_caster) as rig:
+    # the IMU reader opens it at 115200 without the driver: a unit already configured
+    with SimRig(scene, seed=1, lidar_caster=lidar_caster, imu=ImuEmuParams.configured()) as rig:
 
         async def lidar_reader() -> None:
             """Reads as onboard's RplidarDriver does (its port and its timed reads)."""

@@ -20,6 +20,11 @@ Ground truth (head pose on the floor, pitch, roll) is recorded at the first phys
 or after each ``k / truth_rate_hz`` of simulated time and returned by :meth:`ground_truth`.
 Noise comes from per-device generators spawned from ``seed`` (so changing one device's
 parameters leaves the others' noise alone); the physics itself is deterministic.
+
+The IMU starts at the factory's settings (9600 baud, 10 Hz, frames 0x51-0x54), as a new
+unit does: the onboard driver brings it to its configured rate and baud at connect. Pass
+``imu=ImuEmuParams.configured()`` for a unit already at 115200 baud and 200 Hz (host code
+that reads the port without the driver).
 """
 
 from __future__ import annotations

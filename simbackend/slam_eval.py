@@ -56,7 +56,8 @@ class SlamEvalParams(BaseModel):
     seed: int = Field(0, ge=0)
     slam: SlamParams = SlamParams()
     lidar: LidarEmuParams = LidarEmuParams()
-    imu: ImuEmuParams = ImuEmuParams()
+    # read at 115200 baud without the onboard driver: a unit already configured
+    imu: ImuEmuParams = ImuEmuParams.configured()
     gait: GaitParams = GaitParams()
     harness: HarnessParams = HarnessParams()
 

@@ -33,7 +33,8 @@ SCENE = Scene(
 
 @pytest.fixture
 def rig() -> Iterator[SimRig]:
-    with SimRig(SCENE, seed=11) as r:
+    # host readers here open the IMU at 115200 without the driver: a unit already configured
+    with SimRig(SCENE, seed=11, imu=ImuEmuParams.configured()) as r:
         yield r
 
 
@@ -211,7 +212,7 @@ def test_two_rigs_with_the_same_seed_are_identical() -> None:
             SCENE,
             seed=seed,
             lidar=LidarEmuParams(rotation_hz=15.0),
-            imu=ImuEmuParams(rate_hz=100.0),
+            imu=ImuEmuParams.configured(rate_hz=100.0),
         ) as rig:
 
             async def main() -> bytes:

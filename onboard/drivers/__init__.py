@@ -4,6 +4,8 @@
 
     RplidarDriver(LidarParams)   RPLIDAR A3 standard scan over pyserial-asyncio -> LaserScan
     WitImuDriver(ImuParams)      WIT-motion IMU frames over pyserial-asyncio   -> ImuSample
+                                 (finds the sensor's baud and configures it at connect;
+                                 .probe() -> ImuProbe, a look without writing)
     FpgaDriver(FpgaParams, backend=None)  the joint FPGA over pyusb            -> JointReading
 
 Each driver satisfies one small interface (``LidarDevice``, ``ImuDevice``, ``JointBus`` in
@@ -16,7 +18,7 @@ drivers run unchanged on the simulated-time loop.
 
 from onboard.drivers.fpga import FpgaDriver, FpgaParams
 from onboard.drivers.health import Backoff, DeviceHealth, DeviceState, RateMeter
-from onboard.drivers.imu import ImuParams, WitImuDriver
+from onboard.drivers.imu import ImuParams, ImuProbe, ImuProbeError, SensorSettings, WitImuDriver
 from onboard.drivers.interfaces import ImuDevice, JointBus, LidarDevice
 from onboard.drivers.lidar import LidarParams, RplidarDriver, revolution_to_scan
 from onboard.drivers.mailbox import Mailbox
@@ -29,12 +31,15 @@ __all__ = [
     "FpgaParams",
     "ImuDevice",
     "ImuParams",
+    "ImuProbe",
+    "ImuProbeError",
     "JointBus",
     "LidarDevice",
     "LidarParams",
     "Mailbox",
     "RateMeter",
     "RplidarDriver",
+    "SensorSettings",
     "WitImuDriver",
     "revolution_to_scan",
 ]

@@ -146,6 +146,12 @@ class ImuParams(BaseModel):
             raise ValueError("reopen_after_s must be >= stale_after_s")
         if self.backoff_max_s < self.backoff_initial_s:
             raise ValueError("backoff_max_s must be >= backoff_initial_s")
+        need = self.rate_hz * wit.FRAME_LENGTH * len(set(self.content))
+        if need > self.baudrate / 10.0:
+            raise ValueError(
+                f"{self.rate_hz:g} Hz of {len(set(self.content))} frames needs {need:g} B/s, "
+                f"more than {self.baudrate} baud carries ({self.baudrate // 10} B/s)"
+            )
         return self
 
     @property

@@ -343,3 +343,5 @@ def test_config_rejects_rates_and_bauds_wit_does_not_have() -> None:
         ImuParams(baudrate=14400)
     with pytest.raises(ValueError, match="must hold 'angle'"):
         ImuParams(content=("acc", "gyro"))
+    with pytest.raises(ValueError, match="needs 6600 B/s, more than 57600 baud carries"):
+        ImuParams(baudrate=57600)  # 200 Hz of 33-byte cycles

@@ -187,10 +187,17 @@ def _imu_lines(driver: WitImuDriver, samples: list[ImuSample], shown: int) -> tu
     per_sample = f"{frames / count:.1f} frames a sample" if count else "no sample"
     span_s = samples[-1].stamp_s - samples[0].stamp_s
     rate = f"{(len(samples) - 1) / span_s:.0f} samples/s" if span_s > 0.0 else "rate unknown"
+    s = driver.settings  # what the sensor reported at connect (after any configuration)
+    baud = s.baudrate if s is not None else driver.params.baudrate
     lines = [
-        f"{driver.params.baudrate} baud, {rate}, {per_sample} "
+        f"{baud} baud, {rate}, {per_sample} "
         f"({frames} frames, {h.counters.get('bad_checksums', 0)} bad checksums)"
     ]
+    if s is not None:
+        set_rate = f"{s.rate_hz:g} Hz" if s.rate_hz is not None else "rate unknown"
+        content = "+".join(s.content_names) or "content unknown"
+        version = f"0x{s.version:04X}" if s.version is not None else "unknown"
+        lines.append(f"set to {set_rate}, frames {content}, firmware version {version}")
     lines.extend(_imu_sample_line(s) for s in samples[-shown:])
     return tuple(lines)
 

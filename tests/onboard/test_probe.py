@@ -50,8 +50,11 @@ def test_probe_reports_every_emulated_device(rig: SimRig) -> None:
     assert 1590 <= beams <= 1610 and lidar.lines[2].endswith("10.0 Hz")
     baud, rate, content = imu.lines[0].split(", ")[:3]
     assert baud == "115200 baud" and 195 <= int(rate.split()[0]) <= 205  # 200 Hz, 240 Hz steps
-    assert content.startswith("3.0 frames a sample")
-    assert len(imu.lines) == 1 + 3 and all("roll" in line for line in imu.lines[1:])
+    # the rig's unit starts factory-fresh: the probe's frames include the driver's search at
+    # 10 Hz and 0x51-0x54 before the configuration, so they are a few more than 3 a sample
+    assert 3.0 <= float(content.split()[0]) < 4.0
+    assert imu.lines[1] == "set to 200 Hz, frames acc+gyro+angle, firmware version 0x2E0C"
+    assert len(imu.lines) == 2 + 3 and all("roll" in line for line in imu.lines[2:])
     assert fpga.lines[0] == "firmware 1.0, protocol version 2, 16 joints"
     assert fpga.lines[1].startswith("faults none set, status none set, battery 8.")
     # The probe leaves the robot as the service does: the FPGA holds its posture.

@@ -8,6 +8,7 @@
                                              unless --no-files)
     snake-onboard default-config             the complete configuration with its defaults (TOML)
     snake-onboard slam-replay LOG ...        the SLAM over a recorded log (see --help)
+    snake-onboard replay FILE.mcap ...       the SLAM over a flight recording (see --help)
     snake-onboard probe [--config FILE]      open each device and say what it is; exit 1
                                              with one line per device that does not answer
 
@@ -154,6 +155,12 @@ def _cmd_slam_replay(argv: Sequence[str]) -> int:
     return replay_main(list(argv))
 
 
+def _cmd_replay(argv: Sequence[str]) -> int:
+    from onboard.recorder.replay import main as recording_replay_main
+
+    return recording_replay_main(list(argv))
+
+
 def _cmd_probe(args: argparse.Namespace) -> int:
     from onboard.probe import format_report, probe_devices
     from onboard.service import new_event_loop
@@ -205,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     default = sub.add_parser("default-config", help="print the defaults as TOML")
     default.set_defaults(func=_cmd_default_config)
     sub.add_parser("slam-replay", help="run the SLAM over a recorded LiDAR log", add_help=False)
+    sub.add_parser("replay", help="run the SLAM over a flight recording (MCAP)", add_help=False)
     probe = sub.add_parser("probe", help="open each device and say what it is")
     probe.add_argument("--config", type=Path, default=None, help=f"default {DEFAULT_CONFIG_PATH}")
     probe.add_argument(
@@ -218,6 +226,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list and args_list[0] == "slam-replay":
         return _cmd_slam_replay(args_list[1:])
+    if args_list and args_list[0] == "replay":
+        return _cmd_replay(args_list[1:])
     parser = build_parser()
     args = parser.parse_args(args_list)
     result: int = args.func(args)

@@ -41,6 +41,7 @@ from onboard.navigator import NavigatorParams
 from onboard.navigator.explore import ExplorerParams
 from onboard.planning import PlannerParams
 from onboard.planning.frontiers import ExploreParams
+from onboard.recorder.params import RecorderParams
 from onboard.slam import SlamParams
 from onboard.uplink import UplinkParams
 from protocol.userfiles import (
@@ -154,6 +155,7 @@ class OnboardConfig(_Section):
     explore: ExplorerParams = ExplorerParams()
     frontiers: ExploreParams = ExploreParams()
     uplink: UplinkParams = UplinkParams()
+    recorder: RecorderParams = RecorderParams()
 
     @model_validator(mode="after")
     def _consistent(self) -> Self:

@@ -89,6 +89,7 @@ from onboard.drivers.health import (
     HealthTracker,
     run_sessions,
 )
+from onboard.drivers.interfaces import RawTap
 from onboard.scheduling import normal_scheduling
 from protocol import fpga as link
 
@@ -241,6 +242,7 @@ class _Exchange:
     reply: link.Frame | None = None
     others: list[link.Frame] = field(default_factory=list)
     halted: bool = False
+    received: list[bytes] = field(default_factory=list)  # the bytes read, for raw_tap
 
 
 def _is_enodev(exc: BaseException) -> bool:
@@ -278,6 +280,7 @@ class FpgaDriver:
         self._executor: ThreadPoolExecutor | None = None
         self._device: Any | None = None
         self._connected = False
+        self.raw_tap: RawTap | None = None  # the frames' bytes both ways (the flight recorder)
         self._sequence = 0
         self._urgent: collections.deque[_Command] = collections.deque()
         self._targets: _Command | None = None
@@ -516,6 +519,8 @@ class FpgaDriver:
         frame = build(self._sequence)
         data = link.encode(frame)
         expect_info = isinstance(frame, link.Ping)
+        if self.raw_tap is not None:
+            self.raw_tap("tx", data)
         sent_s = loop.time()
         try:
             result = await wait_for(
@@ -534,6 +539,9 @@ class FpgaDriver:
             result = _Exchange()
         self._counts["exchanges"] += 1
         now = loop.time()
+        if self.raw_tap is not None:
+            for chunk in result.received:
+                self.raw_tap("rx", chunk)
         for other in result.others:
             self._note_other(other, now)
         if result.halted:
@@ -661,7 +669,9 @@ class FpgaDriver:
                 result.halted = True
                 empty_reads += 1
                 continue
-            for frame in self._decoder.feed(bytes(chunk)):
+            received = bytes(chunk)
+            result.received.append(received)
+            for frame in self._decoder.feed(received):
                 if result.reply is None and self._answers(frame, sequence, expect_info):
                     result.reply = frame
                 else:

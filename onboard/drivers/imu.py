@@ -69,6 +69,7 @@ from onboard.drivers.health import (
     HealthTracker,
     run_sessions,
 )
+from onboard.drivers.interfaces import RawTap
 from onboard.drivers.mailbox import Mailbox
 from onboard.drivers.serialport import CallbackPort, PortGone, close_port, open_callback_port
 from onboard.errors import DeviceError
@@ -216,7 +217,7 @@ class _ConfigFailed(Exception):
     """The sensor did not take the settings written to it."""
 
 
-def _write(port: CallbackPort, data: bytes) -> None:
+def _write_port(port: CallbackPort, data: bytes) -> None:
     transport = port.transport
     if port.lost.done() or not isinstance(transport, asyncio.WriteTransport):
         raise PortGone("serial port closed")
@@ -254,6 +255,7 @@ class WitImuDriver:
         self._bytes_since_sample = 0
         self._restart_due = False
         self._wake: asyncio.Future[None]
+        self.raw_tap: RawTap | None = None  # every byte both ways (the flight recorder)
 
     @property
     def samples(self) -> Mailbox[ImuSample]:
@@ -407,7 +409,7 @@ class WitImuDriver:
         answer: asyncio.Future[wit.RegisterValues] = loop.create_future()
         self._answer = answer
         try:
-            _write(port, wit.encode_read(wit.REG_RSW))
+            self._write(port, wit.encode_read(wit.REG_RSW))
             await asyncio.wait(
                 (answer, port.lost), timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED
             )
@@ -425,8 +427,13 @@ class WitImuDriver:
             or s.rate_code != wit.RATE_CODES[p.rate_hz]
         )
 
+    def _write(self, port: CallbackPort, data: bytes) -> None:
+        if self.raw_tap is not None:
+            self.raw_tap("tx", data)
+        _write_port(port, data)
+
     async def _command(self, port: CallbackPort, data: bytes) -> None:
-        _write(port, data)
+        self._write(port, data)
         self._writes += 1
         await asyncio.sleep(self.params.command_gap_s)
 
@@ -489,6 +496,8 @@ class WitImuDriver:
     def _on_data(self, loop: asyncio.AbstractEventLoop, data: bytes) -> None:
         """Bytes from the port, as they arrive (the port's callback: no task is woken)."""
         now = loop.time()
+        if self.raw_tap is not None:
+            self.raw_tap("rx", data)
         frames = self._decoder.feed(data)
         if not self._streaming:
             for frame in frames:

@@ -251,10 +251,29 @@ def test_the_raw_device_bytes_decode_to_what_the_drivers_delivered(recording: Re
     revolutions = [e for e in events if isinstance(e, rplidar.Revolution)]
     scans = recording.topic("/scan")
     assert len(scans) <= len(revolutions) <= len(scans) + 2
-    # the IMU's bytes through the WIT decoder: an angle frame for each /imu sample
-    frames = wit.FrameDecoder().feed(rx("/raw/imu"))
+    # the IMU's bytes through the WIT decoder: an angle frame for each /imu sample, once the
+    # driver streams (before, it finds the factory-fresh unit's baud and configures it: the
+    # register answers it read, and the unit's 10 Hz frames, come before the first sample)
+    samples = recording.topic("/imu")
+    first_ns = samples[0].log_time_ns
+    streamed = b"".join(
+        base64.b64decode(m.data["data"])
+        for m in recording.topic("/raw/imu")
+        if m.data["direction"] == "rx" and m.log_time_ns >= first_ns
+    )
+    frames = wit.FrameDecoder().feed(streamed)
     angles = [f for f in frames if isinstance(f, wit.Angles)]
-    assert abs(len(angles) - len(recording.topic("/imu"))) <= 2
+    assert abs(len(angles) - len(samples)) <= 2
+    answers = [
+        f for f in wit.FrameDecoder().feed(rx("/raw/imu")) if isinstance(f, wit.RegisterValues)
+    ]
+    assert answers  # the driver's reads are answered, and recorded
+    writes = b"".join(
+        base64.b64decode(m.data["data"])
+        for m in recording.topic("/raw/imu")
+        if m.data["direction"] == "tx"
+    )
+    assert wit.encode_save() in writes  # its configuration commands are recorded too
     # the FPGA: the joint targets sent (tx) and the states answered (rx), frame for frame
     tx = [m for m in recording.topic("/raw/fpga") if m.data["direction"] == "tx"]
     replies = fpga.FrameDecoder().feed(rx("/raw/fpga"))

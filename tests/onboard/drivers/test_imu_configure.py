@@ -139,3 +139,16 @@ def test_a_sensor_that_does_not_take_the_settings_is_a_device_error(
     wrong_key = wit.encode_write(wit.REG_KEY, 0x1234)
     monkeypatch.setattr(wit, "encode_unlock", lambda: wrong_key)
     _run(ImuEmuParams.configured(), body, rate_hz=100.0)
+
+
+def test_probe_reports_a_factory_fresh_unit_as_it_is() -> None:
+    emu = ImuEmulator(FakeImuWorld(), rng=np.random.default_rng(12))
+    try:
+        probe = WitImuDriver(ImuParams(port=emu.port)).probe(samples=3)
+        result = simloop.run(probe, source=Stepper(emu))
+    finally:
+        emu.close()
+    s = result.settings
+    assert (s.baudrate, s.rate_hz, s.content_names) == (9600, 10.0, ("acc", "gyro", "angle", "mag"))
+    assert s.version == emu.params.firmware_version and len(result.samples) == 3
+    assert emu.register_writes == 0 and emu.refused_writes == 0

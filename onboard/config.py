@@ -36,6 +36,7 @@ from onboard.control.los import LosParams
 from onboard.control.steering import SteeringParams
 from onboard.control.target import TargetParams
 from onboard.drivers import FpgaParams, ImuParams, LidarParams
+from onboard.drivers.quality import DetectionParams
 from onboard.errors import ConfigError
 from onboard.navigator import NavigatorParams
 from onboard.navigator.explore import ExplorerParams
@@ -117,13 +118,22 @@ class ServiceConfig(_Section):
         "None: normal priority. A refused priority (no LimitRTPRIO) is logged, not fatal",
     )
     event_loop_selector: Literal["select", "poll", "epoll"] = Field(
-        "select",
-        description="the event loop's I/O selector: select() wakes the control loop to the "
-        "microsecond, poll() and epoll() round every timeout up to a whole millisecond (~0.75 ms "
-        "of lateness per tick); select() takes file descriptors below 1024 only",
+        "epoll",
+        description="the event loop's I/O selector: epoll (the default) takes any number of "
+        "descriptors and wakes the control loop to the microsecond (onboard.aio); select() "
+        "wakes to the microsecond but takes descriptors below 1024 only (a peer opening ~1,000 "
+        "connections kills it); poll() rounds every timeout up to a whole millisecond",
     )
     state_directory: Path = Path("/var/lib/snake-onboard")
     save_map_on_exit: bool = True
+    detection: DetectionParams = DetectionParams()
+    map_quota_mb: float = Field(
+        200.0,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="the most the maps folder under state_directory may hold (MB); a save_map "
+        "that would exceed it is refused",
+    )
 
 
 class StartConfig(_Section):

@@ -8,6 +8,7 @@ configured rate per client, so publishing is cheap and never waits.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from collections.abc import Awaitable
@@ -20,6 +21,7 @@ from onboard.errors import InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode
 from onboard.uplink import ClientInfo, joints_message, path_message, pose_message, scan_message
 from onboard.uplink.server import CommandResult
+from protocol import rplidar
 from protocol.uplink import (
     Cancel,
     Command,
@@ -27,6 +29,7 @@ from protocol.uplink import (
     Estop,
     Event,
     EventKind,
+    LidarScanStatus,
     ReleaseEstop,
     Resume,
     RobotMode,
@@ -58,6 +61,26 @@ def _updated(model: M, changes: dict[str, object]) -> M:
         raise InvalidParameter(f"{where}: {first['msg']}") from None
 
 
+_journal = logging.getLogger("onboard.events")
+_WARNING_EVENTS = frozenset(
+    {
+        EventKind.FAULT_RAISED,
+        EventKind.ESTOP,
+        EventKind.LINK_LOST,
+    }
+)
+_WARNING_NAMES = frozenset({"battery_low", "device_degraded"})
+
+
+def _journal_event(t_s: float, name: str, kind: EventKind, message: str, mode: Mode) -> None:
+    """Every event the uplink hears also goes to the journal (onboard.journal), with fields;
+    ``name`` is the service's own name for it (``battery_low`` travels as ``info``)."""
+    warn = kind in _WARNING_EVENTS or name in _WARNING_NAMES
+    level = logging.WARNING if warn else logging.INFO
+    fields = {"event": name, "mode": mode.value, "t_s": f"{t_s:.3f}"}
+    _journal.log(level, "%s", message, extra={"fields": fields})
+
+
 class RobotAdapter:
     """Implements the uplink's ``RobotPort`` over the service's navigator."""
 
@@ -86,6 +109,7 @@ class RobotAdapter:
                 nav.stop(t, f"stop from {client.name or client.remote}")
             case Estop():
                 nav.estop(t, f"e-stop from {client.name or client.remote}")
+                svc.estop_now()
             case ReleaseEstop():
                 nav.release_estop(t)
             case Resume():
@@ -155,6 +179,7 @@ class RobotAdapter:
             k = EventKind(kind)
         except ValueError:
             k = EventKind.INFO
+        _journal_event(t_s, kind, k, message, self._svc.navigator.mode)
         self._svc.uplink.publish(Event(stamp_s=max(0.0, t_s), kind=k, message=message[:1000]))
         if self._svc.recorder is not None:
             self._svc.recorder.on_event(t_s, kind, message)
@@ -229,5 +254,23 @@ class RobotAdapter:
                 else None
             ),
             goal=goal,
+            lidar=_lidar_scan_status(svc.lidar),
         )
         svc.uplink.publish(status)
+
+
+def _lidar_scan_status(lidar: object) -> LidarScanStatus | None:
+    """The LiDAR's mode, sample rate and beams per revolution, from its health counters (and
+    its mode's name where the driver has one)."""
+    health = getattr(lidar, "health", None)
+    if health is None:
+        return None
+    counters = health().counters
+    if counters.get("scan_mode_id", -1) < 0:
+        return None
+    mode = getattr(lidar, "scan_mode", None)
+    return LidarScanStatus(
+        mode=mode.name[:64] if isinstance(mode, rplidar.ScanMode) and mode.name else None,
+        sample_rate_hz=float(counters.get("sample_rate_hz", 0)),
+        beams_per_revolution=int(counters.get("beams_per_revolution", 0)),
+    )

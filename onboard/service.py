@@ -23,7 +23,7 @@ runs in simulated time against the simulation backend. Safety rules, each with i
   posture (FAULT): without them the robot is blind or its head is no longer levelled;
 - battery below ``battery_warn_v`` is reported; below ``battery_cutoff_v`` the robot stops
   (FAULT): a LiPo run flat is damaged and the joints lose torque mid-stride;
-- e-stop sends the FPGA's e-stop on the same control tick;
+- e-stop sends the FPGA's e-stop when the command arrives (``estop_now``), not at the next tick;
 - losing the operator's link for ``link_loss_timeout_s`` stops the robot (or lets it finish,
   by configuration): nobody would be watching it;
 - SIGTERM stops the gait, saves the map atomically and closes the devices;
@@ -48,10 +48,11 @@ from typing import Any
 
 import numpy as np
 
-from onboard.aio import wait_for
+from onboard.aio import PreciseEpollSelector, wait_for
 from onboard.config import OnboardConfig
 from onboard.datatypes import CELL_UNKNOWN, ImuSample, LaserScan, OccupancyView, Pose2D
 from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
+from onboard.drivers.quality import Corruption, ScanQuality
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.navigator.explore import Explorer
@@ -107,19 +108,18 @@ def _percentile_ms(values: deque[float], q: float) -> float:
 _SELECTORS: dict[str, Callable[[], selectors.BaseSelector]] = {
     "select": selectors.SelectSelector,
     "poll": selectors.PollSelector,
-    "epoll": selectors.EpollSelector
-    if hasattr(selectors, "EpollSelector")
-    else selectors.PollSelector,
+    "epoll": PreciseEpollSelector,
 }
 
 
-def new_event_loop(selector: str = "select") -> asyncio.AbstractEventLoop:
+def new_event_loop(selector: str = "epoll") -> asyncio.AbstractEventLoop:
     """The event loop the service runs on (``service.event_loop_selector``).
 
-    asyncio's default selector on Linux, epoll, and poll take their timeout in whole
-    milliseconds and round it up, so every 50 Hz tick wakes 0-1 ms late (0.76 ms median,
-    1.27 ms p99 for a bare loop here); select() takes microseconds (0.27 / 0.37 ms). select()
-    only takes file descriptors below 1024: the service opens a few dozen.
+    ``epoll`` (the default, asyncio's own choice on Linux) is ``onboard.aio``'s
+    ``PreciseEpollSelector``: any number of descriptors, timeouts to the microsecond. Plain
+    poll takes whole milliseconds and rounds up, so every 50 Hz tick wakes 0-1 ms late
+    (0.76 ms median, 1.27 ms p99 for a bare loop here); select() takes microseconds but only
+    descriptors below 1024, and a peer opening ~1,000 connections then kills the loop.
     """
     try:
         factory = _SELECTORS[selector]
@@ -212,6 +212,11 @@ class OnboardService:
         self._announced_status: str | None = None  # the STATUS= systemd last heard
         # the flight recorder (onboard.recorder): its own thread, started in run()
         self.recorder: ServiceRecorder | None = None
+        self._device_states: dict[str, DeviceState] = {}  # as last written to the journal
+        self._tg: asyncio.TaskGroup | None = None  # run()'s, for the e-stop's own task
+        detection = config.service.detection
+        self.scan_quality = ScanQuality(detection)
+        self.corruption = {d: Corruption(d, detection) for d in ("lidar", "imu", "fpga")}
 
     # ------------------------------------------------------------------ control
     def set_on_started(self, callback: Callable[[int], None]) -> None:
@@ -236,8 +241,10 @@ class OnboardService:
         self.scheduling, restore_scheduling = enter_realtime(self.config.service.realtime_priority)
         log.info("control loop thread: %s", self.scheduling.describe())
         self.recorder = open_service_recorder(self)
+        self._clean_maps()
         try:
             async with asyncio.TaskGroup() as tg:
+                self._tg = tg
                 tg.create_task(self.lidar.run(), name="lidar")
                 tg.create_task(self.imu.run(), name="imu")
                 tg.create_task(self.fpga.run(), name="fpga")
@@ -263,9 +270,26 @@ class OnboardService:
             sys.setswitchinterval(switch_interval)
 
     def install_signals(self) -> None:
+        """SIGTERM, SIGINT and SIGHUP stop the service cleanly (joints held, map saved).
+
+        Call before ``run`` (which opens the devices), so a signal at any moment of the start
+        finds its handler. SIGHUP stops rather than reloads: a new configuration may change
+        devices, rates and limits mid-mission, and a restart applies it from a known state
+        (deploy/README.md)."""
         loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(sig, self.request_shutdown)
+        for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+            loop.add_signal_handler(sig, self._on_signal, sig)
+
+    def _on_signal(self, sig: signal.Signals) -> None:
+        log.warning("%s: stopping (joints held, map saved)", sig.name)
+        self.request_shutdown()
+
+    def _clean_maps(self) -> None:
+        """Remove what an interrupted map save left (temporary files, unnamed images)."""
+        from onboard.mapstore import clean_map_directory
+
+        for path in clean_map_directory(self.config.service.state_directory / "maps"):
+            log.warning("removed %s, left by an interrupted map save", path)
 
     async def _shutdown_sequence(self) -> None:
         """SIGTERM: stop the gait, save the map atomically, leave the joints held."""
@@ -281,6 +305,22 @@ class OnboardService:
         if self._last_targets_rad:
             with contextlib.suppress(Exception):
                 await wait_for(self.fpga.send_targets(self._last_targets_rad, 0.1), 0.3)
+        else:
+            await self._hold_measured_posture()
+
+    async def _hold_measured_posture(self) -> None:
+        """A stop before the first control tick: hold the joints where the FPGA measures them
+        (waiting up to 0.5 s for it to report), so the unit never leaves a joint driven."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + 0.5
+        while self.fpga.latest is None and loop.time() < deadline:  # noqa: ASYNC110
+            await asyncio.sleep(0.01)  # the driver has no "first reading" event to await
+        reading = self.fpga.latest
+        if reading is None:
+            log.warning("stopped before the FPGA reported: no hold frame sent")
+            return
+        with contextlib.suppress(Exception):
+            await wait_for(self.fpga.send_targets(list(reading.angles_rad), 0.1), 0.3)
 
     def _uplink_started(self, port: int) -> None:
         self.bound_port = port
@@ -394,12 +434,20 @@ class OnboardService:
         loop = asyncio.get_running_loop()
         while True:
             scan = await self.lidar.scans.get()
+            usable = _usable_returns(scan)
+            if usable < self.config.service.detection.lidar_min_returns or self._lidar_suspect():
+                # blind or corrupted scans would move the pose (dead reckoning, false matches)
+                # and write the map wrongly: they are judged (blind or not) but not matched
+                self.scan_quality.observe(scan.stamp_s, usable, True)
+                continue
+            self._guard_map()
             imu, self._imu_for_slam = self._imu_for_slam, []
             imu_span = self._imu_span(len(imu))
             update = await loop.run_in_executor(self._slam_pool, self._slam_job, scan, imu)
             self.slam_updates += 1
             self.slam_history.append((update.stamp_s, update.pose))
             self.last_slam_update = update
+            self.scan_quality.observe(update.stamp_s, usable, update.match_ok)
             self.pose_covariance = [float(c) for c in np.asarray(update.covariance).ravel()]
             self.navigator.on_pose(update.pose, update.stamp_s, self._imu_yaw_at(update.stamp_s))
             self.navigator.on_scan(scan, loop.time())
@@ -428,6 +476,26 @@ class OnboardService:
             return (0, 0)
         end = self.recorder.imu_seq
         return (end - count, end)
+
+    def _lidar_suspect(self) -> bool:
+        """The LiDAR's data is known bad: its stream degraded by corruption (a bit flip that
+        passes the checks is a wrong point, and matched it moves the pose), or the robot holds
+        for a blind or corrupted LiDAR. The corrupted share falls below the degraded level
+        about as soon as below the fault's once the stream is clean: a resumed robot soon has
+        its scans again."""
+        if self.corruption["lidar"].degraded:
+            return True
+        bad = Fault.LIDAR_BLIND | Fault.LIDAR_CORRUPT
+        return bool(self.navigator.faults & bad) and self.navigator.mode in HOLD_MODES
+
+    def _guard_map(self) -> None:
+        """Scans that no longer match are still matched (the fault clears when they match
+        again) but not written into the map, unless the map is fixed anyway."""
+        if self.config.slam_map_file is not None:
+            return
+        fixed = bool(self.navigator.faults & Fault.LIDAR_MISMATCH)
+        if self.slam.localisation_only != fixed:
+            self.slam.set_localisation_only(enabled=fixed)
 
     def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
         for sample in imu:
@@ -489,6 +557,19 @@ class OnboardService:
     def wake_planner(self) -> None:
         self._plan_wakeup.set()
 
+    def estop_now(self) -> None:
+        """Send the FPGA's e-stop as soon as the command arrives, not at the next control
+        tick (up to a period later): the FPGA sender wakes now and sends it first. Call after
+        ``navigator.estop``; the next ticks keep repeating it."""
+        if self.navigator.mode is Mode.ESTOP:
+            self._want_estop = True
+            self._pending_targets = None
+            self._targets_ready.set()
+            # the sender may be in a USB exchange of targets: the driver puts an e-stop ahead
+            # of everything, so hand it over now rather than after that exchange
+            if self._tg is not None:
+                self._tg.create_task(self._to_fpga(self.fpga.estop()), name="estop")
+
     async def _supervisor(self) -> None:
         """Device staleness, battery and link loss -> navigator faults and stops (10 Hz)."""
         cfg = self.config.service
@@ -517,6 +598,8 @@ class OnboardService:
                 faults |= Fault.FPGA_LINK
             if reading is not None and reading.faults:
                 faults |= Fault.FPGA_FAULT
+            if not grace:
+                faults |= self._data_quality_faults(now)
             if reading is not None and math.isfinite(reading.battery_v):
                 if reading.battery_v < cfg.battery_cutoff_v:
                     faults |= Fault.BATTERY_CUTOFF
@@ -524,6 +607,7 @@ class OnboardService:
                     self._battery_warned = True
                     self.robot.event(now, "battery_low", f"battery at {reading.battery_v:.2f} V")
             self.navigator.set_faults(faults, now)
+            self._journal_device_states()
             self._check_link(now)
             for ev in self.navigator.drain_events():
                 self.robot.event(ev.stamp_s, ev.kind, ev.message)
@@ -539,6 +623,44 @@ class OnboardService:
             self.robot.publish_status(now)
             if self.recorder is not None:
                 self.recorder.on_status(now)
+
+    def _data_quality_faults(self, now: float) -> Fault:
+        """Faults of data that arrives but is no use (onboard.drivers.quality): a blind or
+        mismatched LiDAR, corrupted streams; a degraded stream is an event (once a spell)."""
+        faults = Fault.NONE
+        q = self.scan_quality
+        if q.blind(now):
+            faults |= Fault.LIDAR_BLIND
+        elif q.mismatched(now):
+            faults |= Fault.LIDAR_MISMATCH
+        flags = {"lidar": Fault.LIDAR_CORRUPT, "imu": Fault.IMU_CORRUPT, "fpga": Fault.FPGA_CORRUPT}
+        for h in (self.lidar.health(), self.imu.health(), self.fpga.health()):
+            monitor = self.corruption[h.device]
+            was_degraded = monitor.degraded
+            monitor.observe(now, h.counters)
+            if monitor.faulted:
+                faults |= flags[h.device]
+            if monitor.degraded and not was_degraded:
+                self.robot.event(
+                    now,
+                    "device_degraded",
+                    f"{h.device} stream degraded: {monitor.share:.1%} corrupted",
+                )
+        return faults
+
+    def _journal_device_states(self) -> None:
+        """Each device's state change (opening, ok, failed, reconnecting...) to the journal."""
+        for h in (self.lidar.health(), self.imu.health(), self.fpga.health()):
+            before = self._device_states.get(h.device)
+            if before is h.state:
+                continue
+            self._device_states[h.device] = h.state
+            level = logging.INFO if h.ok or before is None else logging.WARNING
+            fields = {"event": "device_state", "device": h.device, "state": h.state.value}
+            if before is not None:
+                fields["was"] = before.value
+            detail = f" ({h.last_error})" if h.last_error and not h.ok else ""
+            log.log(level, "%s %s%s", h.device, h.state.value, detail, extra={"fields": fields})
 
     def _control_healthy(self, now: float) -> bool:
         """True while the control loop keeps its deadline: p99 lateness below
@@ -574,13 +696,14 @@ class OnboardService:
 
         Returns the YAML's path: what ``load_map`` and ``slam_map_file`` take.
         """
-        from onboard.mapstore import save_map
+        from onboard.mapstore import check_quota, save_map
 
         loop = asyncio.get_running_loop()
         view = await loop.run_in_executor(self._slam_pool, self.slam.occupancy_view)
         directory = self.config.service.state_directory / "maps"
         directory.mkdir(parents=True, exist_ok=True)
         yaml_path = directory / f"{name or 'map'}.yaml"
+        check_quota(view, yaml_path, int(self.config.service.map_quota_mb * 1e6))
         await loop.run_in_executor(self._slam_pool, save_map, view, yaml_path)
         return yaml_path
 
@@ -604,6 +727,13 @@ class OnboardService:
         if self.scheduling.refused:
             parts.append(f"control loop at {self.scheduling.describe()}")
         return ", ".join(parts)
+
+
+def _usable_returns(scan: LaserScan) -> int:
+    """Beams with a finite range inside the device's range (what the SLAM can use)."""
+    r = scan.ranges_m
+    with np.errstate(invalid="ignore"):
+        return int(np.count_nonzero((r >= scan.range_min_m) & (r < scan.range_max_m)))
 
 
 def _frontier_job(req: ExploreRequest) -> tuple[FrontierChoice, float]:

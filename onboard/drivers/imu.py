@@ -21,8 +21,10 @@ Connecting (each session, so also after an unplug or a power cycle), as WIT's ow
 1. **Find the baud.** For the configured ``baudrate`` first, then ``probe_bauds`` (9600, the
    factory rate, 115200, then WIT's other rates), open the port, send a register read of
    RSW, RRATE and BAUD (``FF AA 27 02 00``) and wait ``probe_timeout_s`` for the 0x5F answer,
-   ``probe_attempts`` times. The baud is found when the answer comes, or, for firmware
-   without register reads, when ``probe_min_frames`` valid frames arrived meanwhile.
+   ``probe_attempts`` times (once more if frames came meanwhile). The baud is found when the
+   answer comes, or, for firmware without register reads, when ``probe_min_frames`` valid
+   frames arrived. After a stall or an unplug, the next ``QUICK_FINDS`` (3) sessions look
+   only at the baud the sensor was found at, so it is back within a read of its return.
 2. **Configure if needed.** If the content (RSW), output rate (RRATE) or baud differ from the
    configuration (and ``configure``), unlock (``FF AA 69 88 B5``), set the baud first (the
    sensor switches at once, so the port is reopened at the new baud and unlocked again),
@@ -81,6 +83,8 @@ ContentName = Literal[
 
 # The bauds tried after the configured one: the factory rate, the usual one, then the rest.
 DEFAULT_PROBE_BAUDS = (9600, 115200, 2400, 4800, 19200, 38400, 57600, 230400, 460800, 921600)
+# Sessions that look only at the baud the sensor was last found at, before a whole search.
+QUICK_FINDS = 3
 
 
 class ImuParams(BaseModel):
@@ -243,6 +247,7 @@ class WitImuDriver:
         self._writes = 0  # configuration commands written (unlock, set, save)
         self._version: int | None = None
         self.settings: SensorSettings | None = None
+        self._quick_finds = 0  # sessions since the last whole search (see _find)
         # While finding and configuring (not streaming): valid frames seen, and the future a
         # register read waits on.
         self._streaming = False
@@ -358,7 +363,15 @@ class WitImuDriver:
         """Open the port at each candidate baud until the sensor answers (see the module
         docstring); returns the open port and what the sensor reported."""
         p = self.params
-        bauds = [p.baudrate, *(b for b in p.probe_bauds if b != p.baudrate)]
+        # Where the sensor was found last (a stall or an unplug restarts the session): that
+        # baud alone, QUICK_FINDS times, before the whole search again.
+        known = self.settings.baudrate if self.settings is not None else None
+        if known is not None and self._quick_finds < QUICK_FINDS:
+            self._quick_finds += 1
+            bauds = [known]
+        else:
+            self._quick_finds = 0
+            bauds = [p.baudrate, *(b for b in p.probe_bauds if b != p.baudrate)]
         silent = True
         for baud in bauds:
             port = await self._open(baud)
@@ -370,6 +383,7 @@ class WitImuDriver:
                 await close_port(port, p.close_timeout_s)
                 raise
             if settings is not None:
+                self._quick_finds = 0
                 return port, settings
             await close_port(port, p.close_timeout_s)
         tried = ", ".join(str(b) for b in bauds)
@@ -393,14 +407,15 @@ class WitImuDriver:
         p = self.params
         self._frames_seen = 0
         self._version = None
-        for _ in range(p.probe_attempts):
+        for attempt in range(p.probe_attempts + 1):
+            if attempt == p.probe_attempts and self._frames_seen < p.probe_min_frames:
+                return None
+            # (one more read once frames arrive: a unit that just came back answers it)
             answer = await self._read_registers(loop, port, p.probe_timeout_s)
             if answer is not None:
                 rsw, rrate, _baud_code, _ = answer.words
                 return SensorSettings(baud, rrate, wit.Content(rsw & 0x7FF), self._version)
-        if self._frames_seen >= p.probe_min_frames:
-            return SensorSettings(baud, None, None, self._version)
-        return None
+        return SensorSettings(baud, None, None, self._version)
 
     async def _read_registers(
         self, loop: asyncio.AbstractEventLoop, port: CallbackPort, timeout_s: float

@@ -191,6 +191,21 @@ class RobotAdapter:
             return None
         return min(100.0, math.hypot(x1 - x0, y1 - y0) / (t1 - t0))
 
+    def _target_xy(self) -> tuple[float, float] | None:
+        """The tracked target's centre in the map frame (its detection is in the laser frame,
+        placed with the current pose), or None."""
+        nav = self._svc.navigator
+        det = nav.tracked_target
+        if det is None:
+            return None
+        pose = nav.pose
+        c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+        x = pose.x_m + c * det.x_m - s * det.y_m
+        y = pose.y_m + s * det.x_m + c * det.y_m
+        if not (math.isfinite(x) and math.isfinite(y)) or max(abs(x), abs(y)) > 1e5:
+            return None
+        return (x, y)
+
     def publish_status(self, t_s: float) -> None:
         svc = self._svc
         if not svc.uplink.wants(TelemetryKind.STATUS):
@@ -224,5 +239,10 @@ class RobotAdapter:
                 else None
             ),
             goal=goal,
+            target=self._target_xy(),
+            devices={
+                h.device: h.state.value
+                for h in (svc.lidar.health(), svc.imu.health(), svc.fpga.health())
+            },
         )
         svc.uplink.publish(status)

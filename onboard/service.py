@@ -58,6 +58,7 @@ from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
 from onboard.slam import HectorSlam, SlamUpdate
 from onboard.uplink import UplinkServer
+from onboard.uplink.params import UplinkParams
 
 log = logging.getLogger("onboard.service")
 
@@ -122,6 +123,15 @@ def new_event_loop(selector: str = "select") -> asyncio.AbstractEventLoop:
     return asyncio.SelectorEventLoop(factory())
 
 
+def _uplink_params(config: OnboardConfig) -> UplinkParams:
+    """The uplink's parameters; ``welcome.robot_name`` is the robot's ``robot_name`` unless
+    ``uplink.robot_name`` is set."""
+    params = config.uplink
+    if "robot_name" in params.model_fields_set or not config.robot_name:
+        return params
+    return params.model_copy(update={"robot_name": config.robot_name[:64]})
+
+
 class OnboardService:
     """The program on the robot. ``await service.run()`` until ``request_shutdown()``.
 
@@ -165,7 +175,15 @@ class OnboardService:
         self.imu = WitImuDriver(config.devices.imu)
         self.fpga = FpgaDriver(config.devices.fpga, backend=usb_backend)
         self.robot = RobotAdapter(self)
-        self.uplink = UplinkServer(config.uplink, self.robot)
+        self.uplink = UplinkServer(
+            _uplink_params(config),
+            self.robot,
+            link_loss_timeout_s=(
+                config.service.link_loss_timeout_s
+                if config.service.link_loss_action == "stop"
+                else None
+            ),
+        )
         self.stats = LoopStats.new()
         self.view: OccupancyView | None = None
         self.bound_port: int | None = None

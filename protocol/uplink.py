@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from typing import Annotated, Any, Literal, Self
@@ -415,7 +416,12 @@ class TelemetryRates(_Model):
 
 
 class Welcome(_Model):
-    """The robot's answer to a good hello; ``role`` is the role granted."""
+    """The robot's answer to a good hello; ``role`` is the role granted.
+
+    ``command_burst`` is the command token bucket's depth (with ``command_rate_limit_hz``),
+    ``hello_timeout_s`` how long the robot waits for a hello, ``link_loss_timeout_s`` how long
+    the operator may stay silent while the robot moves before it stops (null: it carries on).
+    """
 
     type: Literal["welcome"] = "welcome"
     protocol: Int = PROTOCOL_VERSION
@@ -426,6 +432,9 @@ class Welcome(_Model):
     max_message_bytes: Annotated[int, Strict(), Field(ge=256)]
     command_rate_limit_hz: Annotated[float, Strict(), Field(gt=0.0)]
     rates: TelemetryRates
+    command_burst: Annotated[int, Strict(), Field(ge=1)] | None = None
+    hello_timeout_s: Annotated[float, Strict(), Field(gt=0.0)] | None = None
+    link_loss_timeout_s: Annotated[float, Strict(), Field(gt=0.0)] | None = None
 
 
 class Ack(_Model):
@@ -453,7 +462,10 @@ class Status(_Model):
     ``loop_lateness_p99_ms`` is the 99th percentile of the control loop's tick lateness over the
     last window, ``loop_lag_ms`` the event loop's current lag; ``speed_mps`` the head's speed
     over ground, ``cross_track_m`` the signed distance from the path (positive = left of it),
-    ``goal`` the current goal [x_m, y_m]. Unknown values are null.
+    ``goal`` the current goal [x_m, y_m]; ``target`` the tracked target's centre [x_m, y_m]
+    while following one; ``devices`` each device's driver state (``starting``, ``running``,
+    ``stalled``, ``unplugged``, ``device_error``, ``stopped``) by device name. Unknown values
+    are null.
     """
 
     type: Literal["status"] = "status"
@@ -469,6 +481,8 @@ class Status(_Model):
     speed_mps: Annotated[float, Strict(), Field(ge=0.0, le=100.0)] | None = None
     cross_track_m: Annotated[float, Strict(), Field(ge=-1e5, le=1e5)] | None = None
     goal: Point | None = None
+    target: Point | None = None
+    devices: Annotated[dict[Name, Name], Field(max_length=16)] = {}
 
 
 class Pose(_Model):
@@ -642,6 +656,58 @@ def _read_id(obj: dict[str, Any]) -> int | str | None:
     return None
 
 
+TOO_LARGE_ID_FACTOR = 16
+"""A message above ``max_bytes`` but at most this many times it is still parsed, to name its
+``id`` in the ``too_large`` reply (1 MiB with the default limit, the server's frame limit)."""
+
+
+def _salvage_id(raw: str | bytes, size: int, max_bytes: int) -> int | str | None:
+    """The id of a message refused as too large, when it is JSON and small enough to read."""
+    if size > TOO_LARGE_ID_FACTOR * max_bytes:
+        return None
+    try:
+        obj = pydantic_core.from_json(raw, allow_inf_nan=True)
+    except ValueError:
+        return None
+    return _read_id(obj) if isinstance(obj, dict) else None
+
+
+def _not_json(raw: str | bytes, exc: ValueError) -> UplinkError:
+    """The ``malformed`` error of text that is not JSON. When it is JSON but for ``NaN`` or
+    ``Infinity`` (which JSON has not), the error names the message's id and the first field
+    holding one."""
+    try:
+        obj = pydantic_core.from_json(raw, allow_inf_nan=True)
+    except ValueError:
+        return UplinkError(ErrorCode.MALFORMED, f"not valid JSON: {exc}")
+    if not isinstance(obj, dict):
+        return UplinkError(ErrorCode.MALFORMED, f"not valid JSON: {exc}")
+    field = _non_finite_path(obj)
+    where = f" in {field!r}" if field else ""
+    return UplinkError(
+        ErrorCode.MALFORMED,
+        f"not valid JSON: NaN and Infinity are not JSON numbers{where}",
+        field=field,
+        message_id=_read_id(obj),
+    )
+
+
+def _non_finite_path(value: Any, path: tuple[str, ...] = ()) -> str | None:
+    """The dotted path of the first non-finite float in a parsed JSON value, or None."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return ".".join(path) or None
+    items: Iterable[tuple[str, Any]] = ()
+    if isinstance(value, dict):
+        items = ((str(k), v) for k, v in value.items())
+    elif isinstance(value, list):
+        items = ((str(i), v) for i, v in enumerate(value))
+    for key, item in items:
+        found = _non_finite_path(item, (*path, key))
+        if found is not None:
+            return found
+    return None
+
+
 _UNION_TAGS = frozenset({"int", "str", "float", "bool", "none", "list", "dict", "tuple"})
 
 
@@ -660,12 +726,14 @@ def _parse(raw: str | bytes, table: dict[str, type[_Model]], max_bytes: int, sid
     size = len(raw) if isinstance(raw, bytes) or len(raw) > max_bytes else len(raw.encode())
     if size > max_bytes:
         raise UplinkError(
-            ErrorCode.TOO_LARGE, f"message of {size} bytes exceeds the limit of {max_bytes}"
+            ErrorCode.TOO_LARGE,
+            f"message of {size} bytes exceeds the limit of {max_bytes}",
+            message_id=_salvage_id(raw, size, max_bytes),
         )
     try:
         obj = pydantic_core.from_json(raw, allow_inf_nan=False)
     except ValueError as exc:
-        raise UplinkError(ErrorCode.MALFORMED, f"not valid JSON: {exc}") from None
+        raise _not_json(raw, exc) from None
     if not isinstance(obj, dict):
         raise UplinkError(ErrorCode.MALFORMED, "a message must be a JSON object")
     message_id = _read_id(obj)

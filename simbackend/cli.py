@@ -4,11 +4,15 @@
 
     snake-sim run [SCENE] [--seed N] [--realtime] [--port P] [--token-file F]
                   [--time-limit S] [--report REPORT.json] [--plot PREFIX]
+    snake-sim serve [SCENE] [--seed N] [--host H] [--port P] [--token-file F]
+                    [--tls-cert PEM --tls-key PEM]
     snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
-``run`` without one runs the default scene. The report format is in docs/report.md.
+``run`` without one runs the default scene. ``serve`` runs a simulated robot paced to the wall
+clock with nobody driving it (no goals sent): the dashboard and ``snake-host`` drive it. The
+report format is in docs/report.md.
 Errors are one line on stderr and exit status 2 (bad input) or 1 (the mission failed).
 """
 
@@ -151,6 +155,38 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if result.report["success"] else 1
 
 
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from onboard.errors import ConfigError
+    from simbackend.scenes import SceneError
+    from simbackend.serve import ServeOptions, serve
+
+    try:
+        scene = _load(args.scene)
+    except (SceneError, OSError) as exc:
+        print(f"snake-sim: {exc}", file=sys.stderr)
+        return 2
+    if (args.tls_cert is None) != (args.tls_key is None):
+        print("snake-sim: --tls-cert and --tls-key go together", file=sys.stderr)
+        return 2
+    opts = ServeOptions(
+        seed=args.seed,
+        host=args.host,
+        port=args.port,
+        token_file=args.token_file,
+        tls_cert_file=args.tls_cert,
+        tls_key_file=args.tls_key,
+    )
+    try:
+        serve(scene, opts, say=lambda m: print(m, flush=True))
+    except ConfigError as exc:
+        print(f"snake-sim: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"snake-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _suite_job(scene_arg: str, seed: int, out_dir: str) -> dict[str, Any]:
     from simbackend.mission import MissionOptions, run_mission
 
@@ -241,6 +277,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--report", default=None, help="write the JSON report here")
     run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
     run.set_defaults(func=_cmd_run)
+    srv = sub.add_parser("serve", help="a simulated robot to drive (dashboard, snake-host)")
+    srv.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
+    srv.add_argument("--seed", type=int, default=1)
+    srv.add_argument("--host", default="127.0.0.1", help="listen address (0.0.0.0: every one)")
+    srv.add_argument("--port", type=int, default=8765, help="uplink port (0: any free one)")
+    srv.add_argument("--token-file", type=Path, default=None, help="made (mode 600) if missing")
+    srv.add_argument("--tls-cert", type=Path, default=None, help="PEM certificate: wss/https")
+    srv.add_argument("--tls-key", type=Path, default=None, help="PEM private key")
+    srv.set_defaults(func=_cmd_serve)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")
     suite.add_argument("--jobs", type=int, default=None)

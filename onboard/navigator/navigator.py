@@ -26,7 +26,13 @@ from onboard.control.gait import CreepingGait, GaitParams
 from onboard.control.head import HeadParams, HeadStabiliser
 from onboard.control.los import LosOutput, LosParams
 from onboard.control.steering import SteeringParams
-from onboard.control.target import FollowOutput, Speed, TargetFollower, TargetParams
+from onboard.control.target import (
+    FollowOutput,
+    Speed,
+    TargetDetection,
+    TargetFollower,
+    TargetParams,
+)
 from onboard.control.tracker import PathTracker
 from onboard.datatypes import (
     CELL_OCCUPIED,
@@ -42,6 +48,7 @@ from onboard.datatypes import (
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator.modes import GAIT_MODES, HOLD_MODES, Mode, Trigger, next_mode
 from onboard.planning import PlannerParams, PlanResult, PlanStatus, ReplanReason
+from onboard.planning.reach import reachable
 
 
 class Fault(Flag):
@@ -282,6 +289,13 @@ class Navigator:
         return self._s.faults
 
     @property
+    def tracked_target(self) -> TargetDetection | None:
+        """The follower's latest detection (laser frame) while following, else None."""
+        if self._mode is not Mode.FOLLOWING:
+            return None
+        return self._follower.last_detection
+
+    @property
     def replans(self) -> int:
         return self._s.replans
 
@@ -464,6 +478,7 @@ class Navigator:
         view = self._s.view
         if view is not None:
             self._check_goal_cell(view, x_m, y_m)
+            self._check_goal_reachable(view, here, x_m, y_m)
         self._s.goal = _Goal(x_m, y_m, yaw_rad)
         self._s.path = None
         self._s.backed_m = 0.0
@@ -471,9 +486,34 @@ class Navigator:
         self._event(t_s, "goal_accepted", f"goal ({x_m:.2f}, {y_m:.2f}) accepted")
         self._queue_plan(t_s, "new goal")
 
+    def _check_goal_reachable(
+        self, view: OccupancyView, here: Pose2D, x_m: float, y_m: float
+    ) -> None:
+        """Refuse a goal that no route joins to the robot in the map (onboard.planning.reach)."""
+        p = self.planner_params
+        joined = reachable(
+            view,
+            (here.x_m, here.y_m),
+            (x_m, y_m),
+            body_half_width_m=p.body_half_width_m,
+            unknown_is_free=p.unknown_is_free,
+        )
+        if joined is False:
+            raise GoalRejected(
+                f"goal ({x_m:.2f}, {y_m:.2f}) is unreachable: mapped obstacles close it off "
+                "from the robot"
+            )
+
     def _check_goal_cell(self, view: OccupancyView, x_m: float, y_m: float) -> None:
         if not view.contains(x_m, y_m):
-            return  # the map may grow; the planner decides about space beyond it
+            # the planner plans on the map it has: a goal beyond it can only fail
+            x0, y0 = view.origin_x_m, view.origin_y_m
+            rows, cols = view.shape
+            x1, y1 = x0 + cols * view.resolution_m, y0 + rows * view.resolution_m
+            raise GoalRejected(
+                f"goal ({x_m:.2f}, {y_m:.2f}) is outside the map "
+                f"(x {x0:.2f} to {x1:.2f} m, y {y0:.2f} to {y1:.2f} m)"
+            )
         clearance = self.planner_params.goal_clearance_m
         cx, cy = _blocked_centres(
             view, x_m - clearance, y_m - clearance, x_m + clearance, y_m + clearance
@@ -1033,7 +1073,11 @@ class Navigator:
                 u = s.steering_rad
             elif los.arrived:
                 self._fire(Trigger.ARRIVE, t_s)
-                self._event(t_s, "goal_reached", f"goal ({pose.x_m:.2f}, {pose.y_m:.2f}) reached")
+                g = s.goal
+                where = f"goal ({g.x_m:.2f}, {g.y_m:.2f})" if g is not None else "goal"
+                self._event(
+                    t_s, "goal_reached", f"{where} reached at ({pose.x_m:.2f}, {pose.y_m:.2f})"
+                )
                 s.goal = None
             elif self._stalled(t_s, los):
                 u = s.steering_rad

@@ -26,7 +26,8 @@ class UplinkParams(BaseModel):
     1009. ``command_rate_limit_hz`` and ``command_burst`` form a per-connection token bucket
     (an ``estop`` is never rate limited). ``queue_depth`` is the per-client telemetry queue;
     when it is full the oldest telemetry is dropped. ``ping_interval_s`` None turns websocket
-    keepalive off (needed in simulated time, DESIGN §4).
+    keepalive off (needed in simulated time, DESIGN §4). ``dashboard`` serves the operator's
+    dashboard (docs/dashboard.md) over plain HTTP on the same port.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -57,6 +58,7 @@ class UplinkParams(BaseModel):
     open_timeout_s: float = Field(default=10.0, gt=0.0)
     close_timeout_s: float = Field(default=5.0, gt=0.0)
     permessage_deflate: bool = False
+    dashboard: bool = True
 
     @model_validator(mode="after")
     def _tls_pair(self) -> Self:

@@ -32,6 +32,7 @@ from typing import Protocol
 from pydantic import JsonValue
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
 
 from onboard.aio import wait_for
 from onboard.datatypes import OccupancyView
@@ -43,6 +44,7 @@ from onboard.errors import (
     InvalidState,
     NotOperator,
 )
+from onboard.uplink.dashboard import load_web_files, make_process_request
 from onboard.uplink.flow import QueueItem, RateGate, TelemetryQueue, TokenBucket
 from onboard.uplink.maptiles import MapTiles
 from onboard.uplink.params import UplinkParams, load_tokens
@@ -153,8 +155,17 @@ class _Client:
 class UplinkServer:
     """The robot's websocket server. ``await serve()`` runs it until cancelled."""
 
-    def __init__(self, params: UplinkParams, robot: RobotPort) -> None:
+    def __init__(
+        self,
+        params: UplinkParams,
+        robot: RobotPort,
+        *,
+        link_loss_timeout_s: float | None = None,
+    ) -> None:
         self.params = params
+        self.link_loss_timeout_s = link_loss_timeout_s
+        """What ``welcome`` announces: how long a silent operator may leave the robot moving
+        (the service enforces it; None: the robot carries on)."""
         self._robot = robot
         self._tokens: tuple[bytes, ...] = ()
         self._clients: list[_Client] = []
@@ -263,6 +274,7 @@ class UplinkServer:
             open_timeout=p.open_timeout_s,
             close_timeout=p.close_timeout_s,
             compression="deflate" if p.permessage_deflate else None,
+            process_request=self._http_hook(),
         ) as server:
             port = int(next(iter(server.sockets)).getsockname()[1])
             log.info("uplink listening on %s:%d%s", p.host, port, " (TLS)" if ssl_context else "")
@@ -271,6 +283,13 @@ class UplinkServer:
             await self._map_ticker()
 
     # ------------------------------------------------------------------ internals
+
+    def _http_hook(self) -> Callable[[ServerConnection, Request], Response | None] | None:
+        """The dashboard's files over plain HTTP on this port (``onboard.uplink.dashboard``),
+        or None when ``dashboard`` is off: every request is then a WebSocket handshake."""
+        if not self.params.dashboard:
+            return None
+        return make_process_request(load_web_files())
 
     def _ssl_context(self) -> ssl.SSLContext | None:
         if self.params.tls_cert_file is None or self.params.tls_key_file is None:
@@ -419,6 +438,9 @@ class UplinkServer:
                 scan_hz=p.scan_rate_hz,
                 map_hz=p.map_rate_hz,
             ),
+            command_burst=p.command_burst,
+            hello_timeout_s=p.hello_timeout_s,
+            link_loss_timeout_s=self.link_loss_timeout_s,
         )
         self._clients.append(client)
         if hello.role is Role.OPERATOR:

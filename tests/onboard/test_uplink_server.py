@@ -69,6 +69,8 @@ async def test_handshake_welcome(token_file: Path) -> None:
             16,
         )
         assert welcome.rates.pose_hz == 20.0
+        assert (welcome.command_burst, welcome.hello_timeout_s) == (40, 5.0)
+        assert welcome.link_loss_timeout_s is None  # the fake robot carries on
         assert run.robot.operator_changes == [True]
         assert run.server.operator_last_seen_s is not None
         await ws.close()
@@ -196,7 +198,10 @@ async def test_bad_messages_get_errors_and_the_connection_stays(token_file: Path
             ("not json", "malformed", None),
             (json.dumps({"type": "warp", "id": 1}), "unknown_type", 1),
             (json.dumps({"type": "set_gait", "id": 2, "amplitude_deg": 99}), "invalid_field", 2),
-            (json.dumps({"type": "ping", "id": 3, "pad": "x" * 2000}), "too_large", None),
+            (json.dumps({"type": "ping", "id": 3, "pad": "x" * 2000}), "too_large", 3),
+            ('{"type": "set_goal", "id": 5, "x_m": NaN, "y_m": 0}', "malformed", 5),
+            ('{"type": "set_goal", "id": 6, "x_m": 1, "y_m": -Infinity', "malformed", None),
+            ("x" * 2000, "too_large", None),
             (json.dumps(HELLO_OP), "rejected", None),
         ]
         for raw, code, message_id in cases:

@@ -199,6 +199,28 @@ def test_nan_and_infinity_are_refused() -> None:
         assert _refusal(raw).code in (u.ErrorCode.MALFORMED, u.ErrorCode.INVALID_FIELD)
 
 
+def test_nan_refusal_names_the_id_and_the_field() -> None:
+    err = _refusal('{"type": "set_gait", "id": "g1", "amplitude_deg": 20, "spatial_freq_rad": NaN}')
+    assert (err.code, err.message_id, err.field) == (
+        u.ErrorCode.MALFORMED,
+        "g1",
+        "spatial_freq_rad",
+    )
+    nested = _refusal('{"type": "set_goal", "id": 7, "x_m": 1, "y_m": 2, "z": [0, -Infinity]}')
+    assert (nested.message_id, nested.field) == (7, "z.1")
+    broken = _refusal('{"type": "set_goal", "id": 7, "x_m": NaN')  # not JSON at all: no id
+    assert (broken.code, broken.message_id, broken.field) == (u.ErrorCode.MALFORMED, None, None)
+
+
+def test_too_large_names_the_id_when_it_can_be_read() -> None:
+    big = json.dumps({"type": "ping", "id": 12, "pad": "x" * 70_000})
+    assert _refusal(big).message_id == 12
+    assert _refusal(big.encode()).message_id == 12
+    assert _refusal("[" * 70_000).message_id is None
+    huge = json.dumps({"type": "ping", "id": 12, "pad": "x" * (u.TOO_LARGE_ID_FACTOR * 65_536)})
+    assert _refusal(huge).message_id is None  # beyond what is worth reading
+
+
 def test_refusal_carries_the_command_id() -> None:
     err = _refusal('{"type": "set_gait", "id": "abc", "amplitude_deg": 99}')
     assert err.message_id == "abc"

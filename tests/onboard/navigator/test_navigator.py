@@ -123,6 +123,23 @@ def test_a_goal_on_a_mapped_obstacle_is_refused_at_once() -> None:
     assert nav.mode is Mode.PLANNING
 
 
+def test_a_goal_off_the_map_or_closed_off_by_mapped_walls_is_refused_at_once() -> None:
+    nav = make_nav(NavigatorParams())
+    cells = np.full((100, 100), CELL_FREE, dtype=np.int8)
+    cells[40:61, 60] = CELL_OCCUPIED  # a closed box round (3.5, 2.5): x 3.0-4.05, y 2.0-3.05
+    cells[40:61, 80] = CELL_OCCUPIED
+    cells[40, 60:81] = CELL_OCCUPIED
+    cells[60, 60:81] = CELL_OCCUPIED
+    nav.on_map(OccupancyView(cells, 0.05, origin_x_m=0.0, origin_y_m=0.0), 0.0)
+    with pytest.raises(GoalRejected, match="outside the map"):
+        nav.set_goal(6.0, 1.0, None, 0.0)
+    with pytest.raises(GoalRejected, match="unreachable"):
+        nav.set_goal(3.5, 2.5, None, 0.0)
+    assert nav.mode is Mode.IDLE and not nav.drain_events()
+    nav.set_goal(4.5, 2.5, None, 0.0)  # beside the box: reachable round it
+    assert nav.mode is Mode.PLANNING
+
+
 def test_bad_goals_and_commands_in_the_wrong_mode_are_refused() -> None:
     nav = make_nav()
     with pytest.raises(InvalidParameter):
@@ -192,7 +209,8 @@ def test_arrival_stops_the_gait_and_reports() -> None:
     nav.on_pose(Pose2D(1.98, 0.0, 0.0), t)
     nav.tick(t + DT)
     assert nav.mode is Mode.ARRIVED
-    assert any(e.kind == "goal_reached" for e in nav.drain_events())
+    reached = [e for e in nav.drain_events() if e.kind == "goal_reached"]
+    assert [e.message for e in reached] == ["goal (2.00, 0.00) reached at (1.98, 0.00)"]
     assert nav.goal is None
 
 

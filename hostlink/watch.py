@@ -60,8 +60,14 @@ def format_status(status: Status, pose: Pose | None, link: str | None) -> list[s
         f"speed     {_num(status.speed_mps, '.3f', 'm/s')}",
         f"xtrack    {_num(xtrack_cm, '.1f', 'cm')}",
         f"goal      {goal}",
+        *(
+            [f"target    ({status.target[0]:.2f}, {status.target[1]:.2f}) m"]
+            if status.target is not None
+            else []
+        ),
         f"battery   {_num(status.battery_v, '.2f', 'V')}",
         f"faults    {', '.join(status.faults) if status.faults else 'none'}",
+        "devices   " + (", ".join(f"{d} {state}" for d, state in status.devices.items()) or "-"),
         f"loop      p99 late {status.loop_lateness_p99_ms:.1f} ms, lag {status.loop_lag_ms:.1f} ms",
         f"operator  {'present' if status.operator_present else 'none'}, up {status.uptime_s:.0f} s",
     ]

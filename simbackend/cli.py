@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 import time
@@ -176,6 +177,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         tls_cert_file=args.tls_cert,
         tls_key_file=args.tls_key,
     )
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
     try:
         serve(scene, opts, say=lambda m: print(m, flush=True))
     except ConfigError as exc:
@@ -285,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     srv.add_argument("--token-file", type=Path, default=None, help="made (mode 600) if missing")
     srv.add_argument("--tls-cert", type=Path, default=None, help="PEM certificate: wss/https")
     srv.add_argument("--tls-key", type=Path, default=None, help="PEM private key")
+    srv.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     srv.set_defaults(func=_cmd_serve)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")

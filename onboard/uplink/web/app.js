@@ -11,7 +11,7 @@ const TOKEN_KEY = "snake-dashboard-token";
 const MAX_EVENTS = 200;
 
 const wsUrl = `${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/`;
-const state = { role: null, status: null, login: null, toastTimer: 0 };
+const state = { role: null, status: null, login: null, toastTimer: 0, clockOffsetS: null };
 
 // ------------------------------------------------------------------ map
 const map = new MapView($("map"), {
@@ -42,7 +42,9 @@ function addEvent(kind, message, stamp) {
   li.className = kind;
   const t = document.createElement("span");
   t.className = "t";
-  t.textContent = stamp === undefined ? new Date().toLocaleTimeString() : `${stamp.toFixed(1)} s`;
+  // robot stamps shown on this computer's clock (welcome says where the robot's clock stands)
+  const ms = stamp === undefined || state.clockOffsetS === null ? Date.now() : (stamp + state.clockOffsetS) * 1000;
+  t.textContent = new Date(ms).toLocaleTimeString();
   const k = document.createElement("span");
   k.className = "k";
   k.textContent = kind.replaceAll("_", " ");
@@ -161,6 +163,18 @@ function setLink(s, detail) {
   el.textContent = s === "up" ? "connected" : s === "connecting" ? "connecting…" : "link down";
   el.title = detail || "";
   $("s-link").textContent = detail ? `${s}: ${detail}` : s;
+  const wasUp = state.linkUp;
+  state.linkUp = s === "up";
+  document.body.classList.toggle("stale", !state.linkUp && state.lastRx !== undefined);
+  const banner = $("banner");
+  if (state.linkUp || state.lastRx === undefined) {
+    banner.hidden = true;
+  } else {
+    const since = new Date(state.lastRx).toLocaleTimeString();
+    banner.textContent = `link down${detail ? ` (${detail})` : ""}: reconnecting. What is shown is from ${since}.`;
+    banner.hidden = false;
+  }
+  if (wasUp && !state.linkUp) addEvent("link_down", detail || "");
   if (s !== "up") setRole(null);
 }
 
@@ -170,13 +184,13 @@ function showStatus(s) {
   state.status = s;
   const mode = $("mode");
   mode.textContent = s.mode;
-  mode.className = `pill mode ${s.mode}`;
+  mode.className = `pill mode mode-${s.mode}`;
   const es = $("s-estop");
   es.textContent = s.estopped ? "ENGAGED" : "off";
   es.className = s.estopped ? "bad" : "";
   const button = $("estop");
   button.classList.toggle("engaged", s.estopped);
-  button.textContent = s.estopped ? "E-STOPPED" : "E-STOP";
+  button.textContent = s.estopped ? "E\u2011STOPPED" : "E\u2011STOP";
   $("s-battery").textContent = fmt(s.battery_v, 2, "V");
   const faults = $("s-faults");
   faults.textContent = s.faults.length ? s.faults.join(", ") : "none";
@@ -200,6 +214,7 @@ function showStatus(s) {
 const link = new RobotLink(wsUrl, {
   onState: setLink,
   onWelcome: (w) => {
+    state.clockOffsetS = Date.now() / 1000 - w.server_time_s;
     $("robot-name").textContent = w.robot_name;
     document.title = `${w.robot_name}: dashboard`;
     setRole(w.role);
@@ -215,8 +230,9 @@ const link = new RobotLink(wsUrl, {
       if (code === 4005 && state.login) state.login.role = "observer";
     }
   },
-  onTiles: (msg, tiles) => map.applyMap(msg, tiles),
+  onTiles: (msg, tiles) => { state.lastRx = Date.now(); map.applyMap(msg, tiles); },
   onMessage: (msg) => {
+    state.lastRx = Date.now();
     switch (msg.type) {
       case "status": showStatus(msg); break;
       case "pose":

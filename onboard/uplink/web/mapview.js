@@ -289,7 +289,7 @@ export class MapView {
     if (!s) return;
     const { x_m: px, y_m: py, yaw_rad: yaw } = s.pose;
     ctx.fillStyle = "#ff3b30";
-    const r = Math.max(1.5, Math.min(3, this.view.scale * 0.02));
+    const r = Math.max(2, Math.min(4, this.view.scale * 0.03));
     for (let i = 0; i < s.angles_rad.length; i++) {
       const range = s.ranges_m[i];
       if (range === null) continue;
@@ -351,7 +351,7 @@ export class MapView {
     const p = Math.pow(10, Math.floor(Math.log10(target)));
     const m = [1, 2, 5, 10].map((k) => k * p).find((v) => v >= target * 0.6) || p;
     const len = m * this.view.scale;
-    const x = this.w - len - 16, y = this.h - 14;
+    const x = 16, y = this.h - 34;
     ctx.fillStyle = "rgba(14, 16, 19, 0.7)";
     ctx.fillRect(x - 6, y - 18, len + 12, 24);
     ctx.strokeStyle = "#e8eaed";

@@ -31,6 +31,7 @@ Absolute times drift with the load of this shared machine: read ours beside the 
     .venv/bin/python bench/service.py --duration 20   # shorter while developing
     .venv/bin/python bench/service.py --sim thread    # the rig in a thread of this process
     .venv/bin/python bench/service.py --realtime-priority 0   # the loop at normal priority
+    .venv/bin/python bench/service.py --browsers 3    # three dashboards open (observers)
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ import numpy as np
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from hostlink.client import RobotClient  # noqa: E402
+from hostlink.client import CommandError, RobotClient  # noqa: E402
 from onboard.config import OnboardConfig, load_config  # noqa: E402
 from onboard.service import LoopStats, OnboardService, new_event_loop  # noqa: E402
 from protocol.uplink import Role  # noqa: E402
@@ -142,6 +143,47 @@ print(json.dumps({
 """
 
 
+BROWSER_CODE = r"""
+import json, os, sys, tempfile, time
+from playwright.sync_api import sync_playwright
+os.nice(10)  # the browsers belong to other computers: here they yield the CPU to the robot's
+url, n = sys.argv[1], int(sys.argv[2])
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+BYTES = "[window.snakeDashboard.link.bytesIn, window.snakeDashboard.link.messagesIn]"
+with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+    ctx = p.chromium.launch_persistent_context(
+        profile, executable_path="/usr/bin/chromium", args=ARGS, headless=True,
+        viewport={"width": 1280, "height": 800})
+    ctx.set_default_timeout(180000)
+    pages = []
+    for k in range(n):
+        page = ctx.new_page()
+        page.on("console", lambda m: print("tab:", m.text, file=sys.stderr))
+        page.on("pageerror", lambda e: print("tab error:", e, file=sys.stderr))
+        page.goto(url)
+        page.select_option("[data-testid=role]", "observer")
+        page.click("[data-testid=login]")
+        page.wait_for_selector("[data-testid=link][data-state=up]", timeout=60000)
+        pages.append(page)
+    start = [pg.evaluate(BYTES) for pg in pages]
+    t0 = time.monotonic()
+    print("ready", flush=True)
+    sys.stdin.readline()  # until the bench says stop
+    end = [pg.evaluate(BYTES) for pg in pages]
+    dt = time.monotonic() - t0
+    up = [pg.get_attribute("[data-testid=link]", "data-state") == "up" for pg in pages]
+    print(json.dumps({"seconds": dt, "up": up,
+                      "bytes_per_s": [(e[0] - s[0]) / dt for s, e in zip(start, end)],
+                      "messages_per_s": [(e[1] - s[1]) / dt for s, e in zip(start, end)]}))
+    ctx.close()
+"""
+"""Headless Chromium (Debian's /usr/bin/chromium, Playwright) with ``n`` dashboard tabs logged
+in as observers, in a process of its own (the browsers are on the operator's computers, not on
+the robot); reports each tab's received WebSocket payload (bytes and messages a second) over the
+window between its "ready" and the bench's "stop"."""
+
+
 class _Recorded(collections.deque[float]):
     """A bounded deque that also keeps every value appended to it (``everything``) and the
     monotonic time it was appended at (``times``)."""
@@ -162,12 +204,24 @@ def _pct(values: Any, q: float) -> float:
     return float(np.percentile(arr, q) * 1e3) if arr.size else math.nan
 
 
+async def _resume_after_startup(client: RobotClient, service: OnboardService) -> None:
+    """Starting the browsers on this machine (on the robot they are other computers) can starve
+    the devices' readers long enough for a staleness fault: resume once it has cleared."""
+    for _ in range(40):
+        if service.navigator.mode.value != "fault":
+            return
+        with contextlib.suppress(CommandError):
+            await client.resume()
+        await asyncio.sleep(0.5)
+
+
 async def _run_service(
     rig: SimRig | RigProcess,
     scene_name: str,
     duration_s: float,
     tmp: Path,
     overrides: dict[str, Any],
+    browsers: int = 0,
 ) -> dict[str, Any]:
     scene = rig.scene
     token = secrets.token_urlsafe(24)
@@ -200,14 +254,45 @@ async def _run_service(
         str(config.service.realtime_priority or 0),
         stdout=asyncio.subprocess.PIPE,
     )
+    window: dict[str, Any] = {}
     async with asyncio.TaskGroup() as tg:
         svc_task = tg.create_task(service.run())
         port = await asyncio.wait_for(port_ready, 10.0)
         async with RobotClient(f"ws://127.0.0.1:{port}/", token, Role.OPERATOR) as client:
-            await asyncio.sleep(2.0)
+            tabs = None
+            if browsers:
+                tabs = await asyncio.create_subprocess_exec(
+                    sys.executable,
+                    "-c",
+                    BROWSER_CODE,
+                    f"http://127.0.0.1:{port}/#token={token}",
+                    str(browsers),
+                    stdin=asyncio.subprocess.PIPE,
+                    stdout=asyncio.subprocess.PIPE,
+                )
+                assert tabs.stdout is not None and tabs.stdin is not None
+                ready = await asyncio.wait_for(tabs.stdout.readline(), 600.0)
+                if ready.strip() != b"ready":
+                    raise RuntimeError("the browsers did not log in to the dashboard")
+            await asyncio.sleep(2.0)  # the devices start and the first map is made
+            if browsers:
+                await _resume_after_startup(client, service)
             goal = scene.goals[0]
             await client.set_goal(goal.x, goal.y)
-            await asyncio.sleep(duration_s - 2.0)
+            await asyncio.sleep(2.0)
+            # the window measured: from 2 s after the goal (and every tab logged in) to the end
+            window["t0"] = time.monotonic()
+            window["cpu0"] = time.process_time()
+            await asyncio.sleep(max(1.0, duration_s - 4.0))
+            window["t1"] = time.monotonic()
+            window["cpu1"] = time.process_time()
+            window["sent"] = service.uplink.counters().telemetry_sent
+            if tabs is not None:
+                assert tabs.stdin is not None
+                tabs.stdin.write(b"stop\n")
+                await tabs.stdin.drain()
+                out, _ = await asyncio.wait_for(tabs.communicate(), 60.0)
+                window["browsers"] = json.loads(out.decode().strip().splitlines()[-1])
         service.request_shutdown()
         await svc_task
     peer_out, _ = await peer.communicate()
@@ -215,7 +300,19 @@ async def _run_service(
     t0 = lateness.times[0] if lateness.times else 0.0
     worst = sorted(zip(lateness.everything, lateness.times, strict=True), reverse=True)[:5]
     pose = service.navigator.pose
+    in_window = [
+        late
+        for late, t in zip(lateness.everything, lateness.times, strict=True)
+        if window["t0"] <= t <= window["t1"]
+    ]
+    seconds = window["t1"] - window["t0"]
     return {
+        "browsers": browsers,
+        "window_s": seconds,
+        "cpu_percent": 100.0 * (window["cpu1"] - window["cpu0"]) / seconds,
+        "window_lateness_p99_ms": _pct(in_window, 99),
+        "window_lateness_max_ms": _pct(in_window, 100),
+        "tabs": window.get("browsers"),
         "scene": scene_name,
         "duration_s": duration_s,
         "ticks": stats.ticks,
@@ -302,6 +399,13 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="service.event_loop_selector for the service and the peer (default: the config's)",
     )
+    parser.add_argument(
+        "--browsers",
+        type=int,
+        default=0,
+        help="dashboard tabs open (observers, headless Chromium in another process) during "
+        "the run: the service's CPU and each tab's bytes a second",
+    )
     args = parser.parse_args(argv)
     overrides: dict[str, Any] = {}
     if args.switch_interval_ms is not None:
@@ -346,8 +450,10 @@ def _one_run(args: argparse.Namespace, selector: str, overrides: dict[str, Any])
             with asyncio.Runner(loop_factory=lambda: new_event_loop(selector)) as runner:
                 return runner.run(
                     asyncio.wait_for(
-                        _run_service(rig, args.scene, args.duration, Path(tmp), overrides),
-                        args.duration + 60.0,
+                        _run_service(
+                            rig, args.scene, args.duration, Path(tmp), overrides, args.browsers
+                        ),
+                        args.duration + 60.0 + 200.0 * args.browsers,
                     )
                 )
 
@@ -413,6 +519,18 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
         f"simulation kept up: max {run['sim_max_behind_s'] * 1e3:.0f} ms behind the wall clock "
         f"({run['sim_time_s']:.1f} s simulated)"
     )
+    tabs = run["tabs"]
+    print(
+        f"measured window {run['window_s']:.1f} s with {run['browsers']} dashboard tab(s): "
+        f"this process {run['cpu_percent']:.1f}% of one core, control lateness p99 "
+        f"{run['window_lateness_p99_ms']:.2f} ms, max {run['window_lateness_max_ms']:.1f} ms"
+    )
+    if tabs:
+        rates = ", ".join(
+            f"{b / 1e3:.1f} kB/s ({m:.1f} msg/s)"
+            for b, m in zip(tabs["bytes_per_s"], tabs["messages_per_s"], strict=True)
+        )
+        print(f"  each tab received: {rates}; links up at the end: {tabs['up']}")
     inside = " (pybullet and the rig inside)" if args.sim == "thread" else ""
     print(f"peak RSS of this process{inside}: {run['peak_rss_mb']:.0f} MB")
 

@@ -94,6 +94,7 @@ document.addEventListener("keydown", (e) => {
 for (const b of document.querySelectorAll("[data-cmd]")) {
   b.addEventListener("click", () => send(b.dataset.cmd, {}, `${b.dataset.cmd.replaceAll("_", " ")} sent`));
 }
+$("continue").onclick = () => send("set_mode", { mode: "navigate" }, "on to the goal");
 $("set-mode").onclick = () => send("set_mode", { mode: $("mode-select").value }, `mode ${$("mode-select").value}`);
 $("save-map").onclick = async () => {
   const r = await send("save_map");

@@ -62,7 +62,8 @@ export class RobotLink {
     this.lastRx = 0;
     this.timers = [];
     this.wanted = false;
-    this.bytesIn = 0;
+    this.bytesIn = 0; // WebSocket payload received (bytes; text counted in UTF-16 units)
+    this.messagesIn = 0;
     this.mapMsg = null;
     this.mapTiles = [];
   }
@@ -125,6 +126,7 @@ export class RobotLink {
   _receive(ws, data) {
     if (ws !== this.ws) return;
     this.lastRx = performance.now();
+    this.messagesIn += 1;
     if (data instanceof ArrayBuffer) {
       this.bytesIn += data.byteLength;
       this._tile(data);

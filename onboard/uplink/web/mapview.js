@@ -247,8 +247,8 @@ export class MapView {
       ctx.drawImage(g.canvas, sx, sy, g.width * k, g.height * k);
     }
     this._drawScale(ctx);
-    this._drawTrail(ctx);
     this._drawPath(ctx);
+    this._drawTrail(ctx);
     this._drawScan(ctx);
     this._drawMarker(ctx, this.pendingGoal, "#d29922", true);
     this._drawMarker(ctx, this.goal, "#1f6feb", false);
@@ -271,7 +271,7 @@ export class MapView {
     ctx.stroke();
   }
 
-  _drawTrail(ctx) { this._line(ctx, this.trail, "rgba(46, 160, 67, 0.85)", 2); }
+  _drawTrail(ctx) { this._line(ctx, this.trail, "rgba(35, 134, 54, 0.95)", 2.5); }
 
   _drawPath(ctx) {
     const p = this.path;

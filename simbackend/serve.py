@@ -24,6 +24,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 from onboard.config import OnboardConfig, config_from_mapping
 from onboard.errors import ConfigError
@@ -83,7 +84,7 @@ async def _run(service: OnboardService, say: Callable[[str], None], token: str) 
     def started(port: int) -> None:
         ws_url, http_url = urls(service.config, port)
         say(f"uplink     {ws_url}")
-        say(f"dashboard  {http_url}#token={token}")
+        say(f"dashboard  {http_url}#token={quote(token, safe='')}")
         say(f"token file {service.config.uplink.token_file}")
         say("Ctrl-C ends it")
 

@@ -276,8 +276,15 @@ $("login-form").addEventListener("submit", (e) => {
 setRole(null);
 setLink("down", "not logged in");
 {
-  const hash = new URLSearchParams(location.hash.slice(1));
-  const fromHash = hash.get("token");
+  // #token=...&role=...: split by hand, as URLSearchParams would turn a base64 token's "+"
+  // into a space
+  const hash = new Map();
+  for (const part of location.hash.slice(1).split("&")) {
+    const eq = part.indexOf("=");
+    if (eq <= 0) continue;
+    try { hash.set(part.slice(0, eq), decodeURIComponent(part.slice(eq + 1))); } catch { /* bad escape: ignored */ }
+  }
+  const fromHash = hash.has("token") ? hash.get("token") : null;
   if (fromHash !== null) {
     // the fragment never reached the server; take it out of the address bar and history
     history.replaceState(null, "", location.pathname + location.search);

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import json
+import shutil
+import ssl
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -82,3 +85,49 @@ async def test_with_the_dashboard_off_every_request_is_a_handshake(token_file: P
     async with running_server(token_file, dashboard=False) as run:
         status, _, _ = await _get(run.port, "/")
         assert status == 426  # websockets: "Upgrade Required"
+
+
+@pytest.fixture
+def tls_pair(tmp_path: Path) -> tuple[Path, Path]:
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed")
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(
+        [
+            "openssl",
+            "req",
+            "-x509",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-days",
+            "1",
+            "-subj",
+            "/CN=127.0.0.1",
+            "-keyout",
+            str(key),
+            "-out",
+            str(cert),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    return cert, key
+
+
+async def test_over_tls_the_page_is_https_and_the_websocket_wss(
+    token_file: Path, tls_pair: tuple[Path, Path]
+) -> None:
+    cert, key = tls_pair
+    client_tls = ssl.create_default_context(cafile=str(cert))
+    client_tls.check_hostname = False
+    async with running_server(token_file, tls_cert_file=cert, tls_key_file=key) as run:
+        reader, writer = await asyncio.open_connection("127.0.0.1", run.port, ssl=client_tls)
+        writer.write(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+        raw = await asyncio.wait_for(reader.read(), 5.0)
+        writer.close()
+        assert raw.startswith(b"HTTP/1.1 200 OK") and b'data-testid="map"' in raw
+        url = f"wss://127.0.0.1:{run.port}/"
+        async with connect(url, ssl=client_tls, proxy=None) as ws:
+            await ws.send(json.dumps({"type": "hello", "protocol": 1, "token": TOKEN}))
+            assert isinstance(u.parse_server_message(await ws.recv()), u.Welcome)

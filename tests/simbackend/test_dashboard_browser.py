@@ -49,10 +49,14 @@ SCENE = "open"
 LOAD_TOLERANT = {
     "SNAKE_ONBOARD__SERVICE__IMU_STALE_S": "1.0",
     "SNAKE_ONBOARD__SERVICE__LIDAR_STALE_S": "2.0",
+    "SNAKE_ONBOARD__SERVICE__REALTIME_PRIORITY": "20",
 }
 """The robot's staleness limits (0.1 s IMU, 0.5 s LiDAR) fault a real-time simulation that a
-busy test machine starves for a moment; the tests are about the page, so the served robot
-gets more patience, through the SNAKE_ONBOARD__* overrides ``serve`` honours."""
+busy test machine starves for a moment, and the FPGA's 0.2 s watchdog latches when the control
+loop stalls that long; the tests are about the page, so the served robot gets more patience
+and, as deployed (deploy/config.example.toml), its control loop at SCHED_FIFO 20 where the
+test may (as root; elsewhere the service says it was refused and runs at normal priority),
+through the SNAKE_ONBOARD__* overrides ``serve`` honours."""
 START_TIMEOUT_S = 90.0
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed")
@@ -307,7 +311,9 @@ def test_operator_sees_the_walls_sets_a_goal_and_estops(served: Served, browser:
     page.close()
 
 
-def test_observer_click_is_refused_with_a_visible_message(served: Served, browser: Any) -> None:
+def test_observer_click_is_refused_with_a_visible_message_and_it_may_estop(
+    served: Served, browser: Any
+) -> None:
     page = browser.new_page()
     sent: list[str] = []
     page.on("websocket", lambda ws: ws.on("framesent", lambda payload: sent.append(str(payload))))
@@ -319,6 +325,10 @@ def test_observer_click_is_refused_with_a_visible_message(served: Served, browse
     assert "refused" in text and "operator" in text, text
     assert any('"set_goal"' in m for m in sent)  # the robot said no, not the page
     page.screenshot(path=str(_artifacts() / "observer-refused.png"))
+    # an observer may e-stop: the space bar
+    page.keyboard.press("Space")
+    _wait(page, "() => document.querySelector('[data-testid=mode]').textContent === 'estop'", 10)
+    assert any('"estop"' in m for m in sent)
     page.close()
 
 

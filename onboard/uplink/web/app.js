@@ -89,7 +89,13 @@ document.addEventListener("keydown", (e) => {
   const tag = document.activeElement ? document.activeElement.tagName : "";
   if (tag === "INPUT" || tag === "SELECT" || tag === "TEXTAREA" || $("login").open) return;
   e.preventDefault();
+  if (document.activeElement instanceof HTMLElement) document.activeElement.blur();
   estop();
+});
+document.addEventListener("keyup", (e) => {
+  // a focused button would take the space bar's keyup as a click: the space bar only e-stops
+  const tag = document.activeElement ? document.activeElement.tagName : "";
+  if (e.code === "Space" && tag !== "INPUT" && tag !== "SELECT" && tag !== "TEXTAREA") e.preventDefault();
 });
 for (const b of document.querySelectorAll("[data-cmd]")) {
   b.addEventListener("click", () => send(b.dataset.cmd, {}, `${b.dataset.cmd.replaceAll("_", " ")} sent`));

@@ -188,6 +188,9 @@ function setLink(s, detail) {
 const fmt = (v, digits, unit) => (v === null || v === undefined ? "–" : `${v.toFixed(digits)} ${unit}`);
 
 function showStatus(s) {
+  // the robot's service restarted (its uptime went back): the old trail is another session's
+  if (state.uptimeS !== undefined && s.uptime_s + 1 < state.uptimeS) map.clearTrail();
+  state.uptimeS = s.uptime_s;
   state.status = s;
   const mode = $("mode");
   mode.textContent = s.mode;
@@ -222,6 +225,7 @@ const link = new RobotLink(wsUrl, {
   onState: setLink,
   onWelcome: (w) => {
     state.clockOffsetS = Date.now() / 1000 - w.server_time_s;
+    map.newSession();
     $("robot-name").textContent = w.robot_name;
     document.title = `${w.robot_name}: dashboard`;
     setRole(w.role);

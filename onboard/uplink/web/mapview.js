@@ -90,6 +90,16 @@ export class MapView {
     this.dirty = true;
   }
 
+  /** A new session: the robot sends its current path again (if it has one). */
+  newSession() {
+    this.path = null;
+    this.scan = null;
+    this.pendingGoal = null;
+    this.dirty = true;
+  }
+
+  clearTrail() { this.trail = []; this.dirty = true; }
+
   setScan(scan) { this.scan = scan; this.dirty = true; }
   setPath(path) { this.path = path.curve.length || path.waypoints.length ? path : null; this.dirty = true; }
   setGoal(goal) { this.goal = goal; if (goal) this.pendingGoal = null; this.dirty = true; }

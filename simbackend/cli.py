@@ -8,7 +8,7 @@
                     [--tls-cert PEM --tls-key PEM]
     snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR] [--markdown]
     snake-sim sweep SWEEP.toml [--jobs N | --ray [ADDRESS]] [--out DIR] [--markdown]
-                   [--no-plots]
+                   [--no-plots] [--results-only]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
@@ -31,7 +31,11 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from protocol.cliargs import OneLineParser, bounded_int, finite_float
+
 DEFAULT_SCENE = "open"
+#: The longest --time-limit, simulated seconds (as a scene's time_limit_s).
+MAX_TIME_LIMIT_S = 86_400.0
 
 
 def _load(scene_arg: str) -> Any:
@@ -159,8 +163,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         scene = _load(args.scene)
     except (SceneError, OSError) as exc:
-        print(f"snake-sim: {exc}", file=sys.stderr)
+        _error(exc)
         return 2
+    if args.token_file is not None and os.path.lexists(args.token_file):
+        # a file that does not exist yet is made with a fresh token (simbackend.mission)
+        from onboard.config import token_file_problem
+
+        problem = token_file_problem(args.token_file)
+        if problem is not None:
+            print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
+            return 2
 
     def progress(msg: str) -> None:
         print(msg, flush=True)
@@ -172,6 +184,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         token_file=args.token_file,
         time_limit_s=args.time_limit,
         progress=progress,
+        record=args.record,
     )
     print(f"snake-sim: scene {scene.name}, seed {args.seed}, {len(scene.goals)} goal(s)")
     result = run_mission(scene, opts)
@@ -188,6 +201,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0 if result.report["success"] else 1
 
 
+def _error(exc: BaseException) -> None:
+    """A scene's problems, one a line, each naming the file and the key."""
+    for line in str(exc).splitlines():
+        print(f"snake-sim: {line}", file=sys.stderr)
+
+
 def _cmd_serve(args: argparse.Namespace) -> int:
     from onboard.errors import ConfigError
     from simbackend.scenes import SceneError
@@ -196,8 +215,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     try:
         scene = _load(args.scene)
     except (SceneError, OSError) as exc:
-        print(f"snake-sim: {exc}", file=sys.stderr)
+        _error(exc)
         return 2
+    if args.token_file is not None and os.path.lexists(args.token_file):
+        # a file that does not exist yet is made with a fresh token (simbackend.mission)
+        from onboard.config import token_file_problem
+
+        problem = token_file_problem(args.token_file)
+        if problem is not None:
+            print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
+            return 2
     if (args.tls_cert is None) != (args.tls_key is None):
         print("snake-sim: --tls-cert and --tls-key go together", file=sys.stderr)
         return 2
@@ -216,7 +243,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     try:
         serve(scene, opts, say=lambda m: print(m, flush=True))
     except ConfigError as exc:
-        print(f"snake-sim: {exc}", file=sys.stderr)
+        _error(exc)
         return 2
     except OSError as exc:
         print(f"snake-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
@@ -304,7 +331,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         try:
             _load(s)
         except (SceneError, OSError) as exc:
-            print(f"snake-sim: {exc}", file=sys.stderr)
+            _error(exc)
             return 2
     jobs = max(1, args.jobs or (os.cpu_count() or 1))
     t0 = time.perf_counter()
@@ -354,6 +381,18 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             )
     ids = {s.run_id for s in specs}
     done = sum(1 for run_id in load_records(out) if run_id in ids)
+    if args.results_only:
+        finished = load_records(out)
+        mine = [finished[s.run_id] for s in specs if s.run_id in finished]
+        summary, written = write_results(mine, sweep.keys, out, plots=not args.no_plots)
+        if args.markdown:
+            for line in summary_markdown(summary, sweep.keys):
+                print(line)
+        print(
+            f"{len(mine)} of {len(specs)} runs finished; results: "
+            + ", ".join(str(p) for p in written)
+        )
+        return 0
     executor: Executor
     try:
         if args.ray is not None:
@@ -413,18 +452,34 @@ def _cmd_scenes(_: argparse.Namespace) -> int:
     return 0
 
 
+_seed = bounded_int(0, 2**32 - 1)  # numpy's seed range
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="snake-sim", description="the mission in simulation")
+    parser = OneLineParser(prog="snake-sim", description="the mission in simulation")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one scene")
     run.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
-    run.add_argument("--seed", type=int, default=1)
+    run.add_argument("--seed", type=_seed, default=1)
     run.add_argument("--realtime", action="store_true", help="pace to the wall clock")
-    run.add_argument("--port", type=int, default=0, help="uplink port (0: any free one)")
-    run.add_argument("--token-file", type=Path, default=None)
-    run.add_argument("--time-limit", type=float, default=None, help="simulated seconds")
+    run.add_argument("--port", type=bounded_int(0, 65535), default=0, help="uplink port (0: any)")
+    run.add_argument(
+        "--token-file",
+        type=Path,
+        default=None,
+        help="made if missing; else mode 0600, tokens >= 16 chars",
+    )
+    run.add_argument(
+        "--time-limit",
+        type=finite_float(0.0, MAX_TIME_LIMIT_S, low_open=True, unit="s"),
+        default=None,
+        help="simulated seconds",
+    )
     run.add_argument("--report", default=None, help="write the JSON report here")
     run.add_argument("--plot", default=None, help="write PREFIX_map.png, PREFIX_tracking.png")
+    run.add_argument(
+        "--record", type=Path, default=None, help="write the flight recording (MCAP) here"
+    )
     run.set_defaults(func=_cmd_run)
     srv = sub.add_parser("serve", help="a simulated robot to drive (dashboard, snake-host)")
     srv.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
@@ -438,8 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
     srv.set_defaults(func=_cmd_serve)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")
-    suite.add_argument("--jobs", type=int, default=None)
-    suite.add_argument("--seed", type=int, default=1)
+    suite.add_argument("--jobs", type=bounded_int(1, 64), default=None)
+    suite.add_argument("--seed", type=_seed, default=1)
     suite.add_argument("--out", default="out/suite")
     suite.add_argument(
         "--markdown", action="store_true", help="print the table as Markdown (for the README)"
@@ -448,7 +503,9 @@ def build_parser() -> argparse.ArgumentParser:
     sweep = sub.add_parser("sweep", help="run scenes x seeds x parameters (docs/sweeps.md)")
     sweep.add_argument("sweep", help="the sweep file (TOML)")
     where = sweep.add_mutually_exclusive_group()
-    where.add_argument("--jobs", type=int, default=None, help="local worker processes")
+    where.add_argument(
+        "--jobs", type=bounded_int(1, 64), default=None, help="local worker processes"
+    )
     where.add_argument(
         "--ray",
         nargs="?",
@@ -460,6 +517,11 @@ def build_parser() -> argparse.ArgumentParser:
     sweep.add_argument("--out", default=None, help="results directory (out/sweeps/NAME)")
     sweep.add_argument("--markdown", action="store_true", help="print the summary as Markdown")
     sweep.add_argument("--no-plots", action="store_true", help="skip the plots")
+    sweep.add_argument(
+        "--results-only",
+        action="store_true",
+        help="write the results of the runs finished so far, run nothing",
+    )
     sweep.set_defaults(func=_cmd_sweep)
     scenes = sub.add_parser("scenes", help="list the shipped scenes")
     scenes.set_defaults(func=_cmd_scenes)

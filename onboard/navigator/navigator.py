@@ -300,6 +300,11 @@ class Navigator:
         return self._s.path
 
     @property
+    def target_detection(self) -> TargetDetection | None:
+        """The target follower's last fitted circle (laser frame; None: none yet)."""
+        return self._follower.last_detection
+
+    @property
     def goal(self) -> tuple[float, float] | None:
         g = self._s.goal
         return None if g is None else (g.x_m, g.y_m)

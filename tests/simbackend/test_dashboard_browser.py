@@ -307,6 +307,8 @@ def test_operator_sees_the_walls_sets_a_goal_and_estops(served: Served, browser:
     page.click("[data-testid=estop]")
     _wait(page, "() => document.querySelector('[data-testid=mode]').textContent === 'estop'", 10)
     assert page.inner_text("#s-estop") == "ENGAGED"
+    # the estop event and mode must not take the big button's look (class names collide)
+    assert page.locator(".estop").count() == 1
     held = page.evaluate("[window.snakeDashboard.map.pose.x_m, window.snakeDashboard.map.pose.y_m]")
     page.wait_for_timeout(2000)
     after = page.evaluate(

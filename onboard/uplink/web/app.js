@@ -39,7 +39,7 @@ function toast(text, kind = "") {
 
 function addEvent(kind, message, stamp) {
   const li = document.createElement("li");
-  li.className = kind;
+  li.className = `ev-${kind}`; // prefixed: an event kind is no class of the page's own
   const t = document.createElement("span");
   t.className = "t";
   // robot stamps shown on this computer's clock (welcome says where the robot's clock stands)

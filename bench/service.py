@@ -31,7 +31,15 @@ service, its worker threads and the recorder's thread; the simulation is another
 unless ``--sim thread``), and the recorder's bytes on disk per minute and the messages it
 dropped. ``--recorder on`` / ``off`` runs one kind only.
 
-Goals (DESIGN §12, issue 7): p99 lateness <= 2 ms, lag <= 5 ms, onboard memory < 300 MB.
+``--flood`` runs each scene twice, without and then with a hostile client: an authenticated
+observer that sends pings as fast as its socket takes them for the whole run (issue 26); a
+second observer counts its pose telemetry, and the two runs print side by side. Every run
+ends with e-stops (each released before the next): the wall-clock time from the command's
+arrival at the service to the FPGA driver's completed e-stop exchange.
+
+Goals (DESIGN §12, issues 7 and 26): p99 lateness <= 2 ms (with the flood too), lag <= 5 ms,
+onboard memory < 300 MB, e-stop arrival to FPGA a few ms.
+
 Absolute times drift with the load of this shared machine: read ours beside the peer's.
 
     .venv/bin/python bench/service.py                 # 60 s, scene "open"
@@ -40,6 +48,7 @@ Absolute times drift with the load of this shared machine: read ours beside the 
     .venv/bin/python bench/service.py --realtime-priority 0   # the loop at normal priority
     .venv/bin/python bench/service.py --browsers 3    # three dashboards open (observers)
     .venv/bin/python bench/service.py --duration 30 --runs 2  # recorder on/off, twice each
+    .venv/bin/python bench/service.py --flood --duration 20   # with and without a ping flood
 """
 
 from __future__ import annotations
@@ -192,6 +201,41 @@ the robot); reports each tab's received WebSocket payload (bytes and messages a 
 window between its "ready" and the bench's "stop"."""
 
 
+FLOOD_CODE = r"""
+import asyncio, json, sys, time
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
+
+async def main(url, token, duration_s):
+    sent = replies = 0
+    ws = await connect(url, ping_interval=None, compression=None, proxy=None)
+    await ws.send(json.dumps({"type": "hello", "protocol": 1, "token": token, "role": "observer"}))
+    await ws.recv()
+    t0 = time.monotonic()
+    async def read():
+        nonlocal replies
+        async for raw in ws:
+            if isinstance(raw, str) and ('"ack"' in raw or '"error"' in raw):
+                replies += 1
+    reader = asyncio.create_task(read())
+    try:
+        async with asyncio.timeout(duration_s):  # a send waits while the robot paces us
+            while True:
+                await ws.send(json.dumps({"type": "ping", "id": sent}))
+                sent += 1
+                if sent % 100 == 0:
+                    await asyncio.sleep(0)
+    except (TimeoutError, ConnectionClosed):
+        pass
+    elapsed = time.monotonic() - t0
+    reader.cancel()
+    ws.transport.abort()  # its backlog is queued before any close frame
+    print(json.dumps({"sent_per_s": sent / elapsed, "replies_per_s": replies / elapsed}))
+
+asyncio.run(main(sys.argv[1], sys.argv[2], float(sys.argv[3])))
+"""
+
+
 class _Recorded(collections.deque[float]):
     """A bounded deque that also keeps every value appended to it (``everything``) and the
     monotonic time it was appended at (``times``)."""
@@ -212,6 +256,34 @@ def _pct(values: Any, q: float) -> float:
     return float(np.percentile(arr, q) * 1e3) if arr.size else math.nan
 
 
+async def _start_tabs(port: int, token: str, browsers: int) -> asyncio.subprocess.Process:
+    """BROWSER_CODE with ``browsers`` tabs on the dashboard; returns once all are logged in."""
+    tabs = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-c",
+        BROWSER_CODE,
+        f"http://127.0.0.1:{port}/#token={token}",
+        str(browsers),
+        stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE,
+    )
+    assert tabs.stdout is not None
+    ready = await asyncio.wait_for(tabs.stdout.readline(), 600.0)
+    if ready.strip() != b"ready":
+        raise RuntimeError("the browsers did not log in to the dashboard")
+    return tabs
+
+
+async def _stop_tabs(tabs: asyncio.subprocess.Process) -> dict[str, Any]:
+    """Tell BROWSER_CODE to stop; its figures (bytes and messages a second per tab)."""
+    assert tabs.stdin is not None
+    tabs.stdin.write(b"stop\n")
+    await tabs.stdin.drain()
+    out, _ = await asyncio.wait_for(tabs.communicate(), 60.0)
+    result: dict[str, Any] = json.loads(out.decode().strip().splitlines()[-1])
+    return result
+
+
 async def _resume_after_startup(client: RobotClient, service: OnboardService) -> None:
     """Starting the browsers on this machine (on the robot they are other computers) can starve
     the devices' readers long enough for a staleness fault: resume once it has cleared."""
@@ -229,6 +301,7 @@ async def _run_service(
     duration_s: float,
     tmp: Path,
     overrides: dict[str, Any],
+    flood: bool = False,
     browsers: int = 0,
 ) -> dict[str, Any]:
     scene = rig.scene
@@ -254,6 +327,7 @@ async def _run_service(
 
     service.set_on_started(started)
     cpu0 = _cpu_s()
+    estop_arrivals, estop_started, estop_done = _instrument_estop(service)
     peer = await asyncio.create_subprocess_exec(
         sys.executable,
         "-c",
@@ -263,45 +337,45 @@ async def _run_service(
         str(config.service.realtime_priority or 0),
         stdout=asyncio.subprocess.PIPE,
     )
-    window: dict[str, Any] = {}
+    measured: dict[str, Any] = {}
     async with asyncio.TaskGroup() as tg:
         svc_task = tg.create_task(service.run())
         port = await asyncio.wait_for(port_ready, 10.0)
-        async with RobotClient(f"ws://127.0.0.1:{port}/", token, Role.OPERATOR) as client:
-            tabs = None
-            if browsers:
-                tabs = await asyncio.create_subprocess_exec(
-                    sys.executable,
-                    "-c",
-                    BROWSER_CODE,
-                    f"http://127.0.0.1:{port}/#token={token}",
-                    str(browsers),
-                    stdin=asyncio.subprocess.PIPE,
-                    stdout=asyncio.subprocess.PIPE,
-                )
-                assert tabs.stdout is not None and tabs.stdin is not None
-                ready = await asyncio.wait_for(tabs.stdout.readline(), 600.0)
-                if ready.strip() != b"ready":
-                    raise RuntimeError("the browsers did not log in to the dashboard")
+        url = f"ws://127.0.0.1:{port}/"
+        async with (
+            RobotClient(url, token, Role.OPERATOR) as client,
+            RobotClient(url, token, Role.OBSERVER, name="watcher") as watcher,
+        ):
+            poses: list[float] = []
+            counter = tg.create_task(_count_poses(watcher, poses))
+            flooder = await _start_flood(url, token, duration_s - 1.0) if flood else None
+            tabs = await _start_tabs(port, token, browsers) if browsers else None
             await asyncio.sleep(2.0)  # the devices start and the first map is made
             if browsers:
                 await _resume_after_startup(client, service)
             goal = scene.goals[0]
-            await client.set_goal(goal.x, goal.y)
+            goal_refused = None
+            try:
+                await client.set_goal(goal.x, goal.y)
+            except CommandError as exc:  # e.g. a device fault while the rig starts up
+                goal_refused = str(exc)
             await asyncio.sleep(2.0)
             # the window measured: from 2 s after the goal (and every tab logged in) to the end
-            window["t0"] = time.monotonic()
-            window["cpu0"] = time.process_time()
+            measured["t0"] = time.monotonic()
+            measured["cpu0"] = time.process_time()
             await asyncio.sleep(max(1.0, duration_s - 4.0))
-            window["t1"] = time.monotonic()
-            window["cpu1"] = time.process_time()
-            window["sent"] = service.uplink.counters().telemetry_sent
+            measured["t1"] = time.monotonic()
+            measured["cpu1"] = time.process_time()
             if tabs is not None:
-                assert tabs.stdin is not None
-                tabs.stdin.write(b"stop\n")
-                await tabs.stdin.drain()
-                out, _ = await asyncio.wait_for(tabs.communicate(), 60.0)
-                window["browsers"] = json.loads(out.decode().strip().splitlines()[-1])
+                measured["browsers"] = await _stop_tabs(tabs)
+            flood_stats = await _stop_flood(flooder)
+            counter.cancel()
+            for _ in range(5):
+                await client.estop()
+                await asyncio.sleep(0.2)
+                with contextlib.suppress(CommandError):
+                    await client.release_estop()
+                await asyncio.sleep(0.1)
         service.request_shutdown()
         await svc_task
     cpu_s = _cpu_s() - cpu0
@@ -314,16 +388,16 @@ async def _run_service(
     in_window = [
         late
         for late, t in zip(lateness.everything, lateness.times, strict=True)
-        if window["t0"] <= t <= window["t1"]
+        if measured["t0"] <= t <= measured["t1"]
     ]
-    seconds = window["t1"] - window["t0"]
+    seconds = measured["t1"] - measured["t0"]
     return {
         "browsers": browsers,
         "window_s": seconds,
-        "cpu_percent": 100.0 * (window["cpu1"] - window["cpu0"]) / seconds,
+        "cpu_percent": 100.0 * (measured["cpu1"] - measured["cpu0"]) / seconds,
         "window_lateness_p99_ms": _pct(in_window, 99),
         "window_lateness_max_ms": _pct(in_window, 100),
-        "tabs": window.get("browsers"),
+        "tabs": measured.get("browsers"),
         "scene": scene_name,
         "duration_s": duration_s,
         "ticks": stats.ticks,
@@ -344,6 +418,11 @@ async def _run_service(
             for k in ("exchanges", "lost_frames", "crc_errors", "usb_errors")
         },
         "moved_m": math.hypot(pose.x_m - scene.start.x, pose.y_m - scene.start.y),
+        "flood": flood_stats,
+        "goal_refused": goal_refused,
+        "watcher_pose_hz": _rate_hz(poses, 2.0),
+        "estop_to_driver_ms": _estop_latencies_ms(estop_arrivals, estop_started),
+        "estop_ms": _estop_latencies_ms(estop_arrivals, estop_done),
         "peer": json.loads(peer_out.decode() or "{}"),
         "cpu_pct": 100.0 * cpu_s / duration_s,
         "recorder": recording,
@@ -370,6 +449,80 @@ def _recording_figures(service: OnboardService, duration_s: float) -> dict[str, 
         "dropped": rec.dropped,
         "failed": rec.failed,
     }
+
+
+def _instrument_estop(
+    service: OnboardService,
+) -> tuple[list[float], list[float], list[float]]:
+    """Record the wall time of each e-stop's arrival (``estop_now``), of each e-stop handed to
+    the FPGA driver (which queues it ahead of everything and writes it to USB at once) and of
+    each e-stop exchange it completes, the FPGA's answer read back (the sender repeats the
+    e-stop every tick while e-stopped)."""
+    arrivals: list[float] = []
+    started: list[float] = []
+    done: list[float] = []
+    estop_now = service.estop_now
+    fpga_estop = service.fpga.estop
+
+    def recording_estop_now() -> None:
+        arrivals.append(time.monotonic())
+        estop_now()
+
+    async def recording_fpga_estop() -> Any:
+        started.append(time.monotonic())
+        reading = await fpga_estop()
+        done.append(time.monotonic())
+        return reading
+
+    service.estop_now = recording_estop_now  # type: ignore[method-assign]
+    service.fpga.estop = recording_fpga_estop  # type: ignore[method-assign]
+    return arrivals, started, done
+
+
+def _estop_latencies_ms(arrivals: list[float], done: list[float]) -> list[float]:
+    out = []
+    for t in arrivals:
+        after = [d for d in done if d >= t]
+        if after:
+            out.append((min(after) - t) * 1e3)
+    return out
+
+
+async def _count_poses(client: RobotClient, stamps: list[float]) -> None:
+    async for _ in client.telemetry(kinds=["pose"]):
+        stamps.append(time.monotonic())
+
+
+def _rate_hz(stamps: list[float], skip_s: float) -> float:
+    """Messages per second over ``stamps`` after the first ``skip_s`` seconds."""
+    if len(stamps) < 2:
+        return math.nan
+    kept = [t for t in stamps if t >= stamps[0] + skip_s]
+    if len(kept) < 2:
+        return math.nan
+    return (len(kept) - 1) / (kept[-1] - kept[0])
+
+
+async def _start_flood(url: str, token: str, duration_s: float) -> asyncio.subprocess.Process:
+    """The hostile client, in its own process (as it would be on another machine): its own
+    sending must not be charged to the service's event loop."""
+    return await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-c",
+        FLOOD_CODE,
+        url,
+        token,
+        str(duration_s),
+        stdout=asyncio.subprocess.PIPE,
+    )
+
+
+async def _stop_flood(proc: asyncio.subprocess.Process | None) -> dict[str, float] | None:
+    if proc is None:
+        return None
+    out, _ = await proc.communicate()
+    result: dict[str, float] = json.loads(out.decode() or "{}")
+    return result
 
 
 def _peak_rss_mb() -> float:
@@ -441,6 +594,12 @@ def main(argv: list[str] | None = None) -> int:
         help="the flight recorder at its defaults, without it, or both alternated (default)",
     )
     parser.add_argument(
+        "--flood",
+        action="store_true",
+        help="run each scene twice, without and with a client flooding the uplink with pings, "
+        "and print the two side by side",
+    )
+    parser.add_argument(
         "--browsers",
         type=int,
         default=0,
@@ -467,11 +626,17 @@ def main(argv: list[str] | None = None) -> int:
     for k in range(args.runs):
         # alternate which goes first, so a drift of the machine's load is shared out
         for recording in kinds if k % 2 == 0 else kinds[::-1]:
-            run = _one_run(args, selector, {**overrides, "recorder.enabled": recording})
+            run_overrides = {**overrides, "recorder.enabled": recording}
+            run = _one_run(args, selector, run_overrides)
             run["recording"] = recording
             runs.append(run)
             print(f"run {k + 1} of {args.runs}, recorder {'on' if recording else 'off'}")
             _print_run(run, args)
+            if args.flood:
+                flooded = _one_run(args, selector, run_overrides, flood=True)
+                run["with_flood"] = flooded
+                _print_run(flooded, args)
+                _print_flood(run, flooded)
     if len(runs) > 1:
         _print_spread(runs)
     if args.recorder == "both":
@@ -489,7 +654,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _one_run(args: argparse.Namespace, selector: str, overrides: dict[str, Any]) -> dict[str, Any]:
+def _one_run(
+    args: argparse.Namespace, selector: str, overrides: dict[str, Any], flood: bool = False
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="snake-bench-") as tmp:
 
         def measure(rig: SimRig | RigProcess) -> dict[str, Any]:
@@ -497,7 +664,13 @@ def _one_run(args: argparse.Namespace, selector: str, overrides: dict[str, Any])
                 return runner.run(
                     asyncio.wait_for(
                         _run_service(
-                            rig, args.scene, args.duration, Path(tmp), overrides, args.browsers
+                            rig,
+                            args.scene,
+                            args.duration,
+                            Path(tmp),
+                            overrides,
+                            flood,
+                            browsers=args.browsers,
                         ),
                         args.duration + 60.0 + 200.0 * args.browsers,
                     )
@@ -548,6 +721,8 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
         f"{peer.get('lag_p99_ms', math.nan):12.3f}{'<= 5':>8s}"
     )
     print(f"control lateness max {run['lateness_max_ms']:.1f} ms, overruns {run['overruns']}")
+    if run.get("goal_refused"):
+        print(f"the goal was refused: {run['goal_refused']}")
     print(
         "worst ticks (s into the run: ms late): "
         + ", ".join(f"{t:.1f}: {ms:.1f}" for t, ms in run["worst_ticks"])
@@ -609,6 +784,32 @@ def _print_recorder_cost(runs: list[dict[str, Any]]) -> None:
     per_min = [r["recorder"]["bytes_per_min"] / 1e6 for r in on if r["recorder"]]
     dropped = [r["recorder"]["dropped"] for r in on if r["recorder"]]
     print(f"  disk: {' '.join(f'{v:.1f}' for v in per_min)} MB per minute; dropped {dropped}")
+
+
+def _print_flood(calm: dict[str, Any], flooded: dict[str, Any]) -> None:
+    """The control loop, an observer's telemetry and e-stop latency without and with the flood."""
+    flood = flooded.get("flood") or {}
+    print(
+        f"ping flood from one authenticated client: {flood.get('sent_per_s', math.nan):.0f} "
+        f"messages/s sent, {flood.get('replies_per_s', math.nan):.0f} replies/s"
+    )
+    print(f"{'':30s}{'no flood':>10s}{'flood':>10s}{'goal':>8s}")
+    rows = (
+        ("control lateness p50 (ms)", "lateness_p50_ms", ""),
+        ("control lateness p99 (ms)", "lateness_p99_ms", "<= 2"),
+        ("control lateness max (ms)", "lateness_max_ms", ""),
+        ("event-loop lag p99 (ms)", "lag_p99_ms", "<= 5"),
+        ("observer pose rate (Hz)", "watcher_pose_hz", "20"),
+    )
+    for label, key, goal in rows:
+        print(f"{label:30s}{calm[key]:10.3f}{flooded[key]:10.3f}{goal:>8s}")
+    for label, run in (("no flood", calm), ("flood", flooded)):
+        for what, key in (("the FPGA driver", "estop_to_driver_ms"), ("its answer", "estop_ms")):
+            ms = run[key]
+            print(
+                f"e-stop arrival to {what} ({label}, {len(ms)} e-stops, ms): "
+                + ", ".join(f"{m:.2f}" for m in ms)
+            )
 
 
 def _print_spread(runs: list[dict[str, Any]]) -> None:

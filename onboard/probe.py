@@ -135,6 +135,14 @@ def _lidar_lines(driver: RplidarDriver, scan: LaserScan) -> tuple[str, ...]:
         status = rplidar.HealthStatus(dh.status).name if dh.status in (0, 1, 2) else dh.status
         lines.append(f"health {status} (code 0x{dh.error_code:04x})")
     lines.append(_lidar_scan_line(driver, scan))
+    probe = driver.probe
+    if probe is not None:
+        modes = ", ".join(
+            f"{m.mode_id} {m.name} {m.sample_rate_hz / 1000:.1f} kHz {m.max_distance_m:g} m"
+            + (" (typical)" if m.mode_id == probe.typical_mode else "")
+            for m in probe.modes
+        )
+        lines.append(f"scan modes: {modes}; motor by {probe.motor_control}")
     return tuple(lines)
 
 
@@ -143,7 +151,9 @@ def _lidar_scan_line(driver: RplidarDriver, scan: LaserScan) -> str:
     returns = int(np.count_nonzero(np.isfinite(scan.ranges_m)))
     rate = driver.health().rate_hz
     rate_text = f"{rate:.1f} Hz" if rate > 0.0 else "rate not measured yet"
-    return f"standard scan: {scan.beam_count} beams a revolution ({returns} returns), {rate_text}"
+    mode = driver.scan_mode
+    name = f"{mode.name} scan ({mode.sample_rate_hz / 1000:.1f} kHz)" if mode else "scan"
+    return f"{name}: {scan.beam_count} beams a revolution ({returns} returns), {rate_text}"
 
 
 async def probe_lidar(params: LidarParams, timeout_s: float) -> DeviceReport:

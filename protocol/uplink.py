@@ -468,6 +468,15 @@ class Error(_Model):
     field: Annotated[str, Strict(), Field(max_length=200)] | None = None
 
 
+class LidarScanStatus(_Model):
+    """The LiDAR's scan: its mode's ``name`` (null before the device named it), the mode's
+    ``sample_rate_hz`` and the beams of the last revolution."""
+
+    mode: Name | None = None
+    sample_rate_hz: Annotated[float, Strict(), Field(ge=0.0, le=1e6)] = 0.0
+    beams_per_revolution: Annotated[int, Strict(), Field(ge=0, le=1_000_000)] = 0
+
+
 class Status(_Model):
     """Robot health at ``stamp_s``: mode, battery, faults, loop health, link and progress.
 
@@ -495,6 +504,7 @@ class Status(_Model):
     goal: Point | None = None
     target: Point | None = None
     devices: Annotated[dict[Name, Name], Field(max_length=16)] = {}
+    lidar: LidarScanStatus | None = None
 
 
 class Pose(_Model):

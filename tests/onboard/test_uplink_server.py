@@ -69,7 +69,7 @@ async def test_handshake_welcome(token_file: Path) -> None:
             16,
         )
         assert welcome.rates.pose_hz == 20.0
-        assert (welcome.command_burst, welcome.hello_timeout_s) == (40, 5.0)
+        assert (welcome.command_burst, welcome.hello_timeout_s) == (40, 3.0)
         assert welcome.link_loss_timeout_s is None  # the fake robot carries on
         assert run.robot.operator_changes == [True]
         assert run.server.operator_last_seen_s is not None

@@ -46,6 +46,7 @@ Absolute times drift with the load of this shared machine: read ours beside the 
     .venv/bin/python bench/service.py --duration 20   # shorter while developing
     .venv/bin/python bench/service.py --sim thread    # the rig in a thread of this process
     .venv/bin/python bench/service.py --realtime-priority 0   # the loop at normal priority
+    .venv/bin/python bench/service.py --browsers 3    # three dashboards open (observers)
     .venv/bin/python bench/service.py --duration 30 --runs 2  # recorder on/off, twice each
     .venv/bin/python bench/service.py --flood --duration 20   # with and without a ping flood
 """
@@ -159,6 +160,47 @@ print(json.dumps({
 """
 
 
+BROWSER_CODE = r"""
+import json, os, sys, tempfile, time
+from playwright.sync_api import sync_playwright
+os.nice(10)  # the browsers belong to other computers: here they yield the CPU to the robot's
+url, n = sys.argv[1], int(sys.argv[2])
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+BYTES = "[window.snakeDashboard.link.bytesIn, window.snakeDashboard.link.messagesIn]"
+with sync_playwright() as p, tempfile.TemporaryDirectory() as profile:
+    ctx = p.chromium.launch_persistent_context(
+        profile, executable_path="/usr/bin/chromium", args=ARGS, headless=True,
+        viewport={"width": 1280, "height": 800})
+    ctx.set_default_timeout(180000)
+    pages = []
+    for k in range(n):
+        page = ctx.new_page()
+        page.on("console", lambda m: print("tab:", m.text, file=sys.stderr))
+        page.on("pageerror", lambda e: print("tab error:", e, file=sys.stderr))
+        page.goto(url)
+        page.select_option("[data-testid=role]", "observer")
+        page.click("[data-testid=login]")
+        page.wait_for_selector("[data-testid=link][data-state=up]", timeout=60000)
+        pages.append(page)
+    start = [pg.evaluate(BYTES) for pg in pages]
+    t0 = time.monotonic()
+    print("ready", flush=True)
+    sys.stdin.readline()  # until the bench says stop
+    end = [pg.evaluate(BYTES) for pg in pages]
+    dt = time.monotonic() - t0
+    up = [pg.get_attribute("[data-testid=link]", "data-state") == "up" for pg in pages]
+    print(json.dumps({"seconds": dt, "up": up,
+                      "bytes_per_s": [(e[0] - s[0]) / dt for s, e in zip(start, end)],
+                      "messages_per_s": [(e[1] - s[1]) / dt for s, e in zip(start, end)]}))
+    ctx.close()
+"""
+"""Headless Chromium (Debian's /usr/bin/chromium, Playwright) with ``n`` dashboard tabs logged
+in as observers, in a process of its own (the browsers are on the operator's computers, not on
+the robot); reports each tab's received WebSocket payload (bytes and messages a second) over the
+window between its "ready" and the bench's "stop"."""
+
+
 FLOOD_CODE = r"""
 import asyncio, json, sys, time
 from websockets.asyncio.client import connect
@@ -214,6 +256,45 @@ def _pct(values: Any, q: float) -> float:
     return float(np.percentile(arr, q) * 1e3) if arr.size else math.nan
 
 
+async def _start_tabs(port: int, token: str, browsers: int) -> asyncio.subprocess.Process:
+    """BROWSER_CODE with ``browsers`` tabs on the dashboard; returns once all are logged in."""
+    tabs = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-c",
+        BROWSER_CODE,
+        f"http://127.0.0.1:{port}/#token={token}",
+        str(browsers),
+        stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE,
+    )
+    assert tabs.stdout is not None
+    ready = await asyncio.wait_for(tabs.stdout.readline(), 600.0)
+    if ready.strip() != b"ready":
+        raise RuntimeError("the browsers did not log in to the dashboard")
+    return tabs
+
+
+async def _stop_tabs(tabs: asyncio.subprocess.Process) -> dict[str, Any]:
+    """Tell BROWSER_CODE to stop; its figures (bytes and messages a second per tab)."""
+    assert tabs.stdin is not None
+    tabs.stdin.write(b"stop\n")
+    await tabs.stdin.drain()
+    out, _ = await asyncio.wait_for(tabs.communicate(), 60.0)
+    result: dict[str, Any] = json.loads(out.decode().strip().splitlines()[-1])
+    return result
+
+
+async def _resume_after_startup(client: RobotClient, service: OnboardService) -> None:
+    """Starting the browsers on this machine (on the robot they are other computers) can starve
+    the devices' readers long enough for a staleness fault: resume once it has cleared."""
+    for _ in range(40):
+        if service.navigator.mode.value != "fault":
+            return
+        with contextlib.suppress(CommandError):
+            await client.resume()
+        await asyncio.sleep(0.5)
+
+
 async def _run_service(
     rig: SimRig | RigProcess,
     scene_name: str,
@@ -221,6 +302,7 @@ async def _run_service(
     tmp: Path,
     overrides: dict[str, Any],
     flood: bool = False,
+    browsers: int = 0,
 ) -> dict[str, Any]:
     scene = rig.scene
     token = secrets.token_urlsafe(24)
@@ -255,6 +337,7 @@ async def _run_service(
         str(config.service.realtime_priority or 0),
         stdout=asyncio.subprocess.PIPE,
     )
+    measured: dict[str, Any] = {}
     async with asyncio.TaskGroup() as tg:
         svc_task = tg.create_task(service.run())
         port = await asyncio.wait_for(port_ready, 10.0)
@@ -266,14 +349,25 @@ async def _run_service(
             poses: list[float] = []
             counter = tg.create_task(_count_poses(watcher, poses))
             flooder = await _start_flood(url, token, duration_s - 1.0) if flood else None
-            await asyncio.sleep(2.0)
+            tabs = await _start_tabs(port, token, browsers) if browsers else None
+            await asyncio.sleep(2.0)  # the devices start and the first map is made
+            if browsers:
+                await _resume_after_startup(client, service)
             goal = scene.goals[0]
             goal_refused = None
             try:
                 await client.set_goal(goal.x, goal.y)
             except CommandError as exc:  # e.g. a device fault while the rig starts up
                 goal_refused = str(exc)
-            await asyncio.sleep(duration_s - 2.0)
+            await asyncio.sleep(2.0)
+            # the window measured: from 2 s after the goal (and every tab logged in) to the end
+            measured["t0"] = time.monotonic()
+            measured["cpu0"] = time.process_time()
+            await asyncio.sleep(max(1.0, duration_s - 4.0))
+            measured["t1"] = time.monotonic()
+            measured["cpu1"] = time.process_time()
+            if tabs is not None:
+                measured["browsers"] = await _stop_tabs(tabs)
             flood_stats = await _stop_flood(flooder)
             counter.cancel()
             for _ in range(5):
@@ -291,7 +385,19 @@ async def _run_service(
     t0 = lateness.times[0] if lateness.times else 0.0
     worst = sorted(zip(lateness.everything, lateness.times, strict=True), reverse=True)[:5]
     pose = service.navigator.pose
+    in_window = [
+        late
+        for late, t in zip(lateness.everything, lateness.times, strict=True)
+        if measured["t0"] <= t <= measured["t1"]
+    ]
+    seconds = measured["t1"] - measured["t0"]
     return {
+        "browsers": browsers,
+        "window_s": seconds,
+        "cpu_percent": 100.0 * (measured["cpu1"] - measured["cpu0"]) / seconds,
+        "window_lateness_p99_ms": _pct(in_window, 99),
+        "window_lateness_max_ms": _pct(in_window, 100),
+        "tabs": measured.get("browsers"),
         "scene": scene_name,
         "duration_s": duration_s,
         "ticks": stats.ticks,
@@ -493,6 +599,13 @@ def main(argv: list[str] | None = None) -> int:
         help="run each scene twice, without and with a client flooding the uplink with pings, "
         "and print the two side by side",
     )
+    parser.add_argument(
+        "--browsers",
+        type=int,
+        default=0,
+        help="dashboard tabs open (observers, headless Chromium in another process) during "
+        "the run: the service's CPU and each tab's bytes a second",
+    )
     args = parser.parse_args(argv)
     overrides: dict[str, Any] = {}
     if args.switch_interval_ms is not None:
@@ -550,8 +663,16 @@ def _one_run(
             with asyncio.Runner(loop_factory=lambda: new_event_loop(selector)) as runner:
                 return runner.run(
                     asyncio.wait_for(
-                        _run_service(rig, args.scene, args.duration, Path(tmp), overrides, flood),
-                        args.duration + 60.0,
+                        _run_service(
+                            rig,
+                            args.scene,
+                            args.duration,
+                            Path(tmp),
+                            overrides,
+                            flood,
+                            browsers=args.browsers,
+                        ),
+                        args.duration + 60.0 + 200.0 * args.browsers,
                     )
                 )
 
@@ -619,6 +740,18 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
         f"simulation kept up: max {run['sim_max_behind_s'] * 1e3:.0f} ms behind the wall clock "
         f"({run['sim_time_s']:.1f} s simulated)"
     )
+    tabs = run["tabs"]
+    print(
+        f"measured window {run['window_s']:.1f} s with {run['browsers']} dashboard tab(s): "
+        f"this process {run['cpu_percent']:.1f}% of one core, control lateness p99 "
+        f"{run['window_lateness_p99_ms']:.2f} ms, max {run['window_lateness_max_ms']:.1f} ms"
+    )
+    if tabs:
+        rates = ", ".join(
+            f"{b / 1e3:.1f} kB/s ({m:.1f} msg/s)"
+            for b, m in zip(tabs["bytes_per_s"], tabs["messages_per_s"], strict=True)
+        )
+        print(f"  each tab received: {rates}; links up at the end: {tabs['up']}")
     inside = " (pybullet and the rig inside)" if args.sim == "thread" else ""
     print(f"peak RSS of this process{inside}: {run['peak_rss_mb']:.0f} MB")
     print(f"CPU of this process: {run['cpu_pct']:.1f} % of one core")

@@ -4,13 +4,17 @@
 
     snake-sim run [SCENE] [--seed N] [--realtime] [--port P] [--token-file F]
                   [--time-limit S] [--report REPORT.json] [--plot PREFIX]
+    snake-sim serve [SCENE] [--seed N] [--host H] [--port P] [--token-file F]
+                    [--tls-cert PEM --tls-key PEM]
     snake-sim suite [SCENE ...] [--jobs N] [--seed N] [--out DIR] [--markdown]
     snake-sim sweep SWEEP.toml [--jobs N | --ray [ADDRESS]] [--out DIR] [--markdown]
                    [--no-plots] [--results-only]
     snake-sim scenes
 
 ``SCENE`` is a shipped scene name (``snake-sim scenes`` lists them) or a path to a scene file;
-``run`` without one runs the default scene. The report format is in docs/report.md.
+``run`` without one runs the default scene. ``serve`` runs a simulated robot paced to the wall
+clock with nobody driving it (no goals sent): the dashboard and ``snake-host`` drive it. The
+report format is in docs/report.md.
 Errors are one line on stderr and exit status 2 (bad input) or 1 (the mission failed).
 """
 
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 import time
@@ -200,6 +205,50 @@ def _error(exc: BaseException) -> None:
     """A scene's problems, one a line, each naming the file and the key."""
     for line in str(exc).splitlines():
         print(f"snake-sim: {line}", file=sys.stderr)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from onboard.errors import ConfigError
+    from simbackend.scenes import SceneError
+    from simbackend.serve import ServeOptions, serve
+
+    try:
+        scene = _load(args.scene)
+    except (SceneError, OSError) as exc:
+        _error(exc)
+        return 2
+    if args.token_file is not None and os.path.lexists(args.token_file):
+        # a file that does not exist yet is made with a fresh token (simbackend.mission)
+        from onboard.config import token_file_problem
+
+        problem = token_file_problem(args.token_file)
+        if problem is not None:
+            print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
+            return 2
+    if (args.tls_cert is None) != (args.tls_key is None):
+        print("snake-sim: --tls-cert and --tls-key go together", file=sys.stderr)
+        return 2
+    opts = ServeOptions(
+        seed=args.seed,
+        host=args.host,
+        port=args.port,
+        token_file=args.token_file,
+        tls_cert_file=args.tls_cert,
+        tls_key_file=args.tls_key,
+    )
+    logging.basicConfig(
+        level=logging.DEBUG if args.verbose else logging.INFO,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    try:
+        serve(scene, opts, say=lambda m: print(m, flush=True))
+    except ConfigError as exc:
+        _error(exc)
+        return 2
+    except OSError as exc:
+        print(f"snake-sim: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 2
+    return 0
 
 
 def _suite_job(scene_arg: str, seed: int, out_dir: str) -> dict[str, Any]:
@@ -432,6 +481,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--record", type=Path, default=None, help="write the flight recording (MCAP) here"
     )
     run.set_defaults(func=_cmd_run)
+    srv = sub.add_parser("serve", help="a simulated robot to drive (dashboard, snake-host)")
+    srv.add_argument("scene", nargs="?", default=DEFAULT_SCENE, help="scene name or file")
+    srv.add_argument("--seed", type=int, default=1)
+    srv.add_argument("--host", default="127.0.0.1", help="listen address (0.0.0.0: every one)")
+    srv.add_argument("--port", type=int, default=8765, help="uplink port (0: any free one)")
+    srv.add_argument("--token-file", type=Path, default=None, help="made (mode 600) if missing")
+    srv.add_argument("--tls-cert", type=Path, default=None, help="PEM certificate: wss/https")
+    srv.add_argument("--tls-key", type=Path, default=None, help="PEM private key")
+    srv.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    srv.set_defaults(func=_cmd_serve)
     suite = sub.add_parser("suite", help="run every shipped scene (or the ones given)")
     suite.add_argument("scenes", nargs="*")
     suite.add_argument("--jobs", type=bounded_int(1, 64), default=None)

@@ -26,7 +26,8 @@ class UplinkParams(BaseModel):
     1009. ``command_rate_limit_hz`` and ``command_burst`` form a per-connection token bucket
     (an ``estop`` is never rate limited). ``queue_depth`` is the per-client telemetry queue;
     when it is full the oldest telemetry is dropped. ``ping_interval_s`` None turns websocket
-    keepalive off (needed in simulated time, DESIGN §4).
+    keepalive off (needed in simulated time, DESIGN §4). ``dashboard`` serves the operator's
+    dashboard (docs/dashboard.md) over plain HTTP on the same port.
 
     Limits against hostile or broken peers (``onboard.uplink.guard``): ``max_connections``
     TCP connections at once and ``max_unauthenticated`` of them before ``hello`` (the oldest
@@ -71,6 +72,7 @@ class UplinkParams(BaseModel):
     read_chunk_bytes: int = Field(default=4096, ge=512, le=1024 * 1024)
     receive_rate_hz: float = Field(default=200.0, gt=0.0)
     receive_burst: int = Field(default=100, ge=1)
+    dashboard: bool = True
 
     @model_validator(mode="after")
     def _tls_pair(self) -> Self:

@@ -156,15 +156,16 @@ def summary_lines(rep: dict[str, Any]) -> list[str]:
     return lines
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from simbackend.mission import MissionOptions, run_mission
+def _scene_and_token(args: argparse.Namespace) -> Any:
+    """The scene ``args.scene`` names and a sound ``--token-file``, or None once the problems
+    are printed (one line each)."""
     from simbackend.scenes import SceneError
 
     try:
         scene = _load(args.scene)
     except (SceneError, OSError) as exc:
         _error(exc)
-        return 2
+        return None
     if args.token_file is not None and os.path.lexists(args.token_file):
         # a file that does not exist yet is made with a fresh token (simbackend.mission)
         from onboard.config import token_file_problem
@@ -172,7 +173,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
         problem = token_file_problem(args.token_file)
         if problem is not None:
             print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
-            return 2
+            return None
+    return scene
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from simbackend.mission import MissionOptions, run_mission
+
+    scene = _scene_and_token(args)
+    if scene is None:
+        return 2
 
     def progress(msg: str) -> None:
         print(msg, flush=True)
@@ -209,22 +219,11 @@ def _error(exc: BaseException) -> None:
 
 def _cmd_serve(args: argparse.Namespace) -> int:
     from onboard.errors import ConfigError
-    from simbackend.scenes import SceneError
     from simbackend.serve import ServeOptions, serve
 
-    try:
-        scene = _load(args.scene)
-    except (SceneError, OSError) as exc:
-        _error(exc)
+    scene = _scene_and_token(args)
+    if scene is None:
         return 2
-    if args.token_file is not None and os.path.lexists(args.token_file):
-        # a file that does not exist yet is made with a fresh token (simbackend.mission)
-        from onboard.config import token_file_problem
-
-        problem = token_file_problem(args.token_file)
-        if problem is not None:
-            print(f"snake-sim: --token-file: {problem}", file=sys.stderr)
-            return 2
     if (args.tls_cert is None) != (args.tls_key is None):
         print("snake-sim: --tls-cert and --tls-key go together", file=sys.stderr)
         return 2

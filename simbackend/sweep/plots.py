@@ -98,7 +98,10 @@ def _heatmap(
         for j, row in enumerate(grid):
             for i, v in enumerate(row):
                 if not math.isnan(v):
-                    ax.text(i, j, f"{v:.2f}", ha="center", va="center", fontsize=8)
+                    # dark text on light cells, light on dark ones
+                    r, g, b, _ = im.cmap(im.norm(v))
+                    shade = "black" if 0.299 * r + 0.587 * g + 0.114 * b > 0.5 else "white"
+                    ax.text(i, j, f"{v:.2f}", ha="center", va="center", fontsize=8, color=shade)
         fig.colorbar(im, ax=ax)
     fig.tight_layout()
     path = out_dir / "heatmap.png"

@@ -11,8 +11,10 @@ one line each, naming the file and the key.
 
 :func:`expand` turns a sweep into :class:`RunSpec` values. A run carries its whole scene (the
 table after the overrides) so that a worker on another machine needs no scene file, and its id
-is a hash of what it runs (scene table, seed, configuration overrides, time limit): a run whose
-inputs changed since the last sweep into the same directory is a new run, never a stale result.
+is a hash of what it runs (the scene's values that differ from the defaults, seed,
+configuration overrides, time limit): a run whose inputs changed since the last sweep into the
+same directory is a new run, never a stale result, while a field added to the scene format with
+a default leaves the ids of finished runs alone.
 """
 
 from __future__ import annotations
@@ -366,10 +368,13 @@ def expand(sweep: Sweep) -> list[RunSpec]:
                 first = str(exc).splitlines()[0]
                 raise SweepError(f"{sweep.source} ({where}): {first}") from None
             table = scene.model_dump(mode="json")
+            # what the user set, not the model's defaults: a new scene field with a default
+            # leaves every finished run's id as it was
+            given = scene.model_dump(mode="json", exclude_defaults=True)
             for seed in sweep.seeds:
                 runs.append(
                     RunSpec(
-                        run_id=_run_id(table, seed, config_o, sweep.time_limit_s),
+                        run_id=_run_id(given, seed, config_o, sweep.time_limit_s),
                         scene=scene.name,
                         scene_table=table,
                         seed=seed,

@@ -16,8 +16,9 @@ DONE         finished; ``done_reason`` says why (the navigator says it in an eve
 =========== ================================================================================
 
 Invariants: the explorer never moves the robot itself (it only names goals, which the navigator
-plans like any other); a goal the planner fails on is put aside (``excluded``) and never chosen
-again; the explorer ends on an operator's stop, cancel, idle or e-stop (a released e-stop must
+plans like any other); a goal the planner fails on, and a goal reached, is put aside
+(``excluded``) and never chosen again (a frontier still there once its goal is reached is one the
+LiDAR cannot see into from there); the explorer ends on an operator's stop, cancel, idle or e-stop (a released e-stop must
 not move the robot), and carries on after a fault once the operator resumes.
 """
 
@@ -172,10 +173,15 @@ class Explorer:
         return ExploreAction(None, done=True, message=f"exploration done: {why}")
 
     def on_arrived(self, t_s: float) -> ExploreAction | None:
-        """The navigator reached the explorer's goal."""
+        """The navigator reached the explorer's goal. Its frontier is done with: what is left
+        of it (a frontier the LiDAR cannot see into from there) is put aside, or the robot
+        would choose it again and again where it stands."""
         if self.phase is ExplorePhase.RETURNING:
             return self._done(f"{self.done_reason}; back at the start", t_s)
         if self.phase is ExplorePhase.TRAVELLING:
+            if self.goal is not None:
+                self.excluded.append(self.goal)
+            self.goal = None
             self.phase = ExplorePhase.CHOOSING
             self._pending = True
         return None

@@ -35,6 +35,9 @@ def test_the_explorer_goes_frontier_after_frontier_and_then_home() -> None:
     e.taken(10.0)
     assert e.on_choice(_choice((3.1, 0.2)), 10.0, 12.0).goal is None  # its frontier is there
     assert e.on_arrived(40.0) is None and e.wants_decision(40.0)
+    # a frontier reached is done with: what is left of it is put aside, or the robot would be
+    # sent to where it stands again and again (explore_closed chose one 16,311 times)
+    assert e.excluded == [(3.0, 0.0)]
     e.taken(40.0)
     assert e.on_choice(_choice((0.0, 4.0)), 40.0, 20.0).goal == (0.0, 4.0)
     e.on_arrived(80.0)

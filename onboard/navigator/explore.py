@@ -17,9 +17,10 @@ DONE         finished; ``done_reason`` says why (the navigator says it in an eve
 
 Invariants: the explorer never moves the robot itself (it only names goals, which the navigator
 plans like any other); a goal the planner fails on, and a goal reached, is put aside
-(``excluded``) and never chosen again (a frontier still there once its goal is reached is one the
-LiDAR cannot see into from there); the explorer ends on an operator's stop, cancel, idle or e-stop (a released e-stop must
-not move the robot), and carries on after a fault once the operator resumes.
+(``excluded``) and never chosen again (a frontier still there once its goal is reached is one
+the LiDAR cannot see into from there); the explorer ends on an operator's stop, cancel, idle or
+e-stop (a released e-stop must not move the robot), and carries on after a fault once the
+operator resumes.
 """
 
 from __future__ import annotations

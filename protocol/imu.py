@@ -108,6 +108,7 @@ __all__ = [
     "ImuFrame",
     "Quaternion",
     "RegisterValues",
+    "baud_code",
     "baud_of",
     "encode",
     "encode_read",
@@ -119,6 +120,7 @@ __all__ = [
     "encode_unlock",
     "encode_words",
     "encode_write",
+    "rate_code",
     "rate_hz_of",
 ]
 
@@ -480,21 +482,31 @@ def encode_set_content(content: int) -> bytes:
     return encode_write(REG_RSW, int(content))
 
 
-def encode_set_rate(rate_hz: float) -> bytes:
-    """Write RRATE for one of WIT's rates (0.2 .. 200 Hz, :data:`RATE_CODES`)."""
+def rate_code(rate_hz: float) -> int:
+    """RRATE's code for one of WIT's output rates (0.2 .. 200 Hz); ValueError otherwise."""
     code = RATE_CODES.get(float(rate_hz))
     if code is None:
         raise ValueError(f"{rate_hz!r} Hz is not a WIT output rate (one of {sorted(RATE_CODES)})")
-    return encode_write(REG_RRATE, code)
+    return code
+
+
+def baud_code(baud: int) -> int:
+    """BAUD's code for one of WIT's baud rates (2400 .. 921600); ValueError otherwise."""
+    code = BAUD_CODES.get(baud)
+    if code is None:
+        raise ValueError(f"{baud!r} is not a WIT baud rate (one of {sorted(BAUD_CODES)})")
+    return code
+
+
+def encode_set_rate(rate_hz: float) -> bytes:
+    """Write RRATE for one of WIT's rates (0.2 .. 200 Hz, :data:`RATE_CODES`)."""
+    return encode_write(REG_RRATE, rate_code(rate_hz))
 
 
 def encode_set_baud(baud: int) -> bytes:
     """Write BAUD for one of WIT's rates (2400 .. 921600, :data:`BAUD_CODES`); the device
     answers at the new rate from the next byte on."""
-    code = BAUD_CODES.get(baud)
-    if code is None:
-        raise ValueError(f"{baud!r} is not a WIT baud rate (one of {sorted(BAUD_CODES)})")
-    return encode_write(REG_BAUD, code)
+    return encode_write(REG_BAUD, baud_code(baud))
 
 
 def encode_read(register: int) -> bytes:

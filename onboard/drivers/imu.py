@@ -119,8 +119,7 @@ class ImuParams(BaseModel):
     @field_validator("baudrate")
     @classmethod
     def _wit_baud(cls, v: int) -> int:
-        if v not in wit.BAUD_CODES:
-            raise ValueError(f"{v} is not a WIT baud rate (one of {sorted(wit.BAUD_CODES)})")
+        wit.baud_code(v)
         return v
 
     @field_validator("probe_bauds")
@@ -134,8 +133,7 @@ class ImuParams(BaseModel):
     @field_validator("rate_hz")
     @classmethod
     def _wit_rate(cls, v: float) -> float:
-        if float(v) not in wit.RATE_CODES:
-            raise ValueError(f"{v} Hz is not a WIT output rate (one of {sorted(wit.RATE_CODES)})")
+        wit.rate_code(v)
         return float(v)
 
     @field_validator("content")

@@ -126,15 +126,13 @@ class ImuEmuParams(BaseModel):
     @field_validator("baud")
     @classmethod
     def _wit_baud(cls, v: int) -> int:
-        if v not in wit.BAUD_CODES:
-            raise ValueError(f"{v} is not a WIT baud rate (one of {sorted(wit.BAUD_CODES)})")
+        wit.baud_code(v)
         return v
 
     @field_validator("rate_hz")
     @classmethod
     def _wit_rate(cls, v: float) -> float:
-        if float(v) not in wit.RATE_CODES:
-            raise ValueError(f"{v} Hz is not a WIT output rate (one of {sorted(wit.RATE_CODES)})")
+        wit.rate_code(v)
         return float(v)
 
     @classmethod

@@ -11,6 +11,7 @@ connection", Foxglove WebSocket) and load ``docs/foxglove-layout.json``.
 
 from __future__ import annotations
 
+import asyncio
 import threading
 from typing import Any
 
@@ -25,20 +26,21 @@ from protocol.foxglove import schema_text as _schema_text
 
 # what the uplink carries (hostlink.channels)
 BRIDGED = ("/scan", "/map", "/tf", "/pose", "/path", "/events", "/joints", "/status")
-# Sent when they change, which can be minutes apart: a client that subscribes later gets the
-# latest message at once (as a latched ROS topic would), or it would see no map until the
-# robot's next map update.
+# Sent when they change, which can be minutes apart: the latest message of each is sent again
+# when a client subscribes and once every RELATCH_S (as a latched ROS topic would serve it), or
+# a client that subscribed later would see no map until the robot's next map update.
 LATCHED = frozenset({"/map", "/path"})
+RELATCH_S = 1.0
 
 
 class _Latch(ServerListener):
-    """Keeps the latest message of each latched topic and sends it to each new subscriber
-    (the SDK calls on_subscribe from its own thread)."""
+    """The latest message of each latched topic, and whether a client has subscribed since it
+    was last sent (the SDK calls on_subscribe from its own thread; the bridge's loop sends)."""
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._latest: dict[str, tuple[bytes, int]] = {}
-        self.channels: dict[str, Any] = {}
+        self._wanted = False
 
     def keep(self, topic: str, data: bytes, log_time: int) -> None:
         if topic in LATCHED:
@@ -46,11 +48,17 @@ class _Latch(ServerListener):
                 self._latest[topic] = (data, log_time)
 
     def on_subscribe(self, client: Client, channel: ChannelView) -> None:
+        if channel.topic in LATCHED:
+            with self._lock:
+                self._wanted = True
+
+    def take(self, due: bool) -> list[tuple[str, bytes, int]]:
+        """The latched messages to send again now: when a client subscribed, or ``due``."""
         with self._lock:
-            latest = self._latest.get(channel.topic)
-        target = self.channels.get(channel.topic)
-        if latest is not None and target is not None:
-            target.log(latest[0], log_time=latest[1], sink_id=client.id)
+            if not (due or self._wanted):
+                return []
+            self._wanted = False
+            return [(topic, data, t) for topic, (data, t) in self._latest.items()]
 
 
 class FoxgloveBridge:
@@ -74,7 +82,6 @@ class FoxgloveBridge:
             self._channels[topic] = Channel(
                 topic, schema=schema, message_encoding=MESSAGE_ENCODING, context=self._context
             )
-        self._latch.channels = self._channels
         self._convert = TelemetryChannels(client.map_snapshot)
         self.count = 0
 
@@ -84,12 +91,19 @@ class FoxgloveBridge:
 
     async def run(self) -> None:
         """Serve until cancelled (or the client's telemetry ends)."""
+        loop = asyncio.get_running_loop()
+        relatched = loop.time()
         async for msg in self._client.telemetry():
             for topic, stamp, data in self._convert.convert(msg) + self._convert.map_update():
                 payload, log_time = encode(data), nanoseconds(stamp)
                 self._latch.keep(topic, payload, log_time)
                 self._channels[topic].log(payload, log_time=log_time)
                 self.count += 1
+            due = loop.time() - relatched >= RELATCH_S
+            if due:
+                relatched = loop.time()
+            for topic, payload, log_time in self._latch.take(due):
+                self._channels[topic].log(payload, log_time=log_time)
 
     def stop(self) -> None:
         self._server.stop()

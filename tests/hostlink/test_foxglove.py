@@ -76,30 +76,38 @@ async def _foxglove_client(port: int, want: set[str]) -> tuple[dict[str, Any], d
         assert ws.subprotocol in offered
         channels: dict[int, dict[str, Any]] = {}
         subs: dict[int, dict[str, Any]] = {}
-        async with asyncio.timeout(10.0):
-            while set(got) != want:
-                frame = await ws.recv()
-                if isinstance(frame, str):
-                    msg = json.loads(frame)
-                    if msg["op"] == "advertise":
-                        new = [c for c in msg["channels"] if c["id"] not in channels]
-                        for c in new:
-                            channels[c["id"]] = c
-                            subs[len(subs) + 1] = c
-                        await ws.send(json.dumps({
-                            "op": "subscribe",
-                            "subscriptions": [
-                                {"id": sid, "channelId": c["id"]}
-                                for sid, c in subs.items() if c in new
-                            ],
-                        }))  # fmt: skip
-                    continue
-                assert frame[0] == 0x01  # messageData
-                sid, log_ns = struct.unpack_from("<IQ", frame, 1)
-                channel = subs[sid]
-                payload = json.loads(frame[13:])
-                got.setdefault(channel["topic"], {"log_ns": log_ns, "data": payload})
+        try:
+            async with asyncio.timeout(10.0):
+                await _receive(ws, want, got, channels, subs)
+        except TimeoutError:
+            raise AssertionError(f"only {sorted(got)} of {sorted(want)} in 10 s") from None
     return {c["topic"]: c for c in channels.values()}, got
+
+
+async def _receive(
+    ws: Any, want: set[str], got: dict[str, Any], channels: dict[int, Any], subs: dict[int, Any]
+) -> None:
+    """Subscribe to every channel as it is advertised, until ``got`` has each topic of
+    ``want`` (the first message on it)."""
+    while not want <= set(got):
+        frame = await ws.recv()
+        if isinstance(frame, str):
+            msg = json.loads(frame)
+            if msg["op"] == "advertise":
+                new = [c for c in msg["channels"] if c["id"] not in channels]
+                for c in new:
+                    channels[c["id"]] = c
+                    subs[len(subs) + 1] = c
+                await ws.send(json.dumps({
+                    "op": "subscribe",
+                    "subscriptions": [
+                        {"id": sid, "channelId": c["id"]} for sid, c in subs.items() if c in new
+                    ],
+                }))  # fmt: skip
+            continue
+        assert frame[0] == 0x01  # messageData
+        sid, log_ns = struct.unpack_from("<IQ", frame, 1)
+        got.setdefault(subs[sid]["topic"], {"log_ns": log_ns, "data": json.loads(frame[13:])})
 
 
 async def test_the_bridge_serves_the_robots_channels_to_a_foxglove_client(

@@ -206,6 +206,9 @@ def build_config(
             "close_timeout_s": 10.0,
         },
     }
+    if scene.explore is not None:
+        # the scene's own limit for the explorer; the scene's time_limit_s still ends the run
+        data["explore"] = {"max_duration_s": scene.explore.max_duration_s}
     for key, value in opts.config_overrides.items():
         node = data
         parts = key.split(".")

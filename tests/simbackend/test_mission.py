@@ -20,6 +20,7 @@ from simbackend.mission import (
     MissionOptions,
     Recording,
     _record,
+    build_config,
     follow_duration_s,
     judge_standoff,
     run_mission,
@@ -182,3 +183,19 @@ def test_the_recorder_samples_between_control_ticks_and_stops_by_its_own_clock()
     simloop.run(main())
     assert rec.t_s == pytest.approx([0.01 + 0.02 * k for k in range(10)])
     assert max(rec.t_s) < 0.205
+
+
+def test_the_scenes_explore_limit_reaches_the_explorer(tmp_path: Path) -> None:
+    """``[explore] max_duration_s`` is the service's ``explore.max_duration_s``; a config
+    override still wins, as for every other key."""
+    goal = "[[goals]]\nx = 2.7\ny = 1.5\n"
+    scene_text = TINY.replace(goal, "[explore]\nmax_duration_s = 600.0\n")
+    path = tmp_path / "tiny_explore.toml"
+    path.write_text(scene_text, encoding="utf-8")
+    scene = load_scene(path)
+    rig = SimpleNamespace(lidar_port="/dev/null", imu_port="/dev/null", usb_ids=(1, 2))
+    token = tmp_path / "token"
+    config = build_config(scene, rig, MissionOptions(), tmp_path / "state", token)
+    assert config.explore.max_duration_s == 600.0
+    override = MissionOptions(config_overrides={"explore.max_duration_s": 60.0})
+    assert build_config(scene, rig, override, tmp_path / "s", token).explore.max_duration_s == 60.0

@@ -49,6 +49,12 @@ Absolute times drift with the load of this shared machine: read ours beside the 
     .venv/bin/python bench/service.py --browsers 3    # three dashboards open (observers)
     .venv/bin/python bench/service.py --duration 30 --runs 2  # recorder on/off, twice each
     .venv/bin/python bench/service.py --flood --duration 20   # with and without a ping flood
+    .venv/bin/python bench/service.py --scene bench/long/explore_building.toml \
+        --duration 1860 --recorder on                         # a 30-minute exploration
+
+A scene with ``[explore]`` is explored (``set_mode explore``) instead of driven to its first
+goal. Runs of two minutes or more also print each minute's control-lateness p99 and this
+process's resident memory at its end (``minutes`` in the JSON), so drift over a long run shows.
 """
 
 from __future__ import annotations
@@ -78,6 +84,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from hostlink.client import CommandError, RobotClient  # noqa: E402
 from onboard.config import OnboardConfig, load_config  # noqa: E402
+from onboard.datatypes import CELL_UNKNOWN  # noqa: E402
 from onboard.service import LoopStats, OnboardService, new_event_loop  # noqa: E402
 from protocol.uplink import Role  # noqa: E402
 from simbackend.mission import MissionOptions, build_config  # noqa: E402
@@ -348,15 +355,19 @@ async def _run_service(
         ):
             poses: list[float] = []
             counter = tg.create_task(_count_poses(watcher, poses))
+            memory: list[tuple[float, float]] = []
+            sampler = tg.create_task(_sample_rss(memory, min(30.0, duration_s / 10.0)))
             flooder = await _start_flood(url, token, duration_s - 1.0) if flood else None
             tabs = await _start_tabs(port, token, browsers) if browsers else None
             await asyncio.sleep(2.0)  # the devices start and the first map is made
             if browsers:
                 await _resume_after_startup(client, service)
-            goal = scene.goals[0]
             goal_refused = None
             try:
-                await client.set_goal(goal.x, goal.y)
+                if scene.explore is not None:
+                    await client.set_mode("explore", return_home=scene.explore.return_home)
+                else:
+                    await client.set_goal(scene.goals[0].x, scene.goals[0].y)
             except CommandError as exc:  # e.g. a device fault while the rig starts up
                 goal_refused = str(exc)
             await asyncio.sleep(2.0)
@@ -370,6 +381,7 @@ async def _run_service(
                 measured["browsers"] = await _stop_tabs(tabs)
             flood_stats = await _stop_flood(flooder)
             counter.cancel()
+            sampler.cancel()
             for _ in range(5):
                 await client.estop()
                 await asyncio.sleep(0.2)
@@ -391,7 +403,16 @@ async def _run_service(
         if measured["t0"] <= t <= measured["t1"]
     ]
     seconds = measured["t1"] - measured["t0"]
+    explorer = service.navigator.exploration
     return {
+        "minutes": _per_minute(lateness, memory, measured["t0"], measured["t1"]),
+        "explore": None
+        if explorer is None
+        else {
+            "frontiers_chosen": len(explorer.chosen),
+            "done": explorer.done_s is not None,
+            "known_m2": round(_known_m2(service), 1),
+        },
         "browsers": browsers,
         "window_s": seconds,
         "cpu_percent": 100.0 * (measured["cpu1"] - measured["cpu0"]) / seconds,
@@ -427,6 +448,53 @@ async def _run_service(
         "cpu_pct": 100.0 * cpu_s / duration_s,
         "recorder": recording,
     }
+
+
+def _rss_mb() -> float:
+    """This process's resident memory now (VmRSS), MB."""
+    with contextlib.suppress(OSError), open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+async def _sample_rss(samples: list[tuple[float, float]], every_s: float) -> None:
+    """(monotonic time, RSS MB) every ``every_s`` until cancelled."""
+    while True:
+        samples.append((time.monotonic(), _rss_mb()))
+        await asyncio.sleep(every_s)
+
+
+def _known_m2(service: OnboardService) -> float:
+    view = service.view
+    if view is None:
+        return 0.0
+    known = int(np.count_nonzero(view.cells != CELL_UNKNOWN))
+    return known * view.resolution_m**2
+
+
+def _per_minute(
+    lateness: _Recorded, memory: list[tuple[float, float]], t0: float, t1: float
+) -> list[dict[str, float]]:
+    """Each whole minute of the measured window: its control-lateness p99 and max (ms) and
+    this process's RSS (MB) at its end, so a long run shows drift that one p99 would hide."""
+    times = np.asarray(lateness.times)
+    values = np.asarray(lateness.everything)
+    rows = []
+    start = t0
+    while start + 60.0 <= t1 + 1e-6:
+        inside = values[(times >= start) & (times < start + 60.0)]
+        rss = [mb for t, mb in memory if t <= start + 60.0]
+        rows.append(
+            {
+                "p99_ms": _pct(inside, 99),
+                "max_ms": _pct(inside, 100),
+                "rss_mb": rss[-1] if rss else math.nan,
+            }
+        )
+        start += 60.0
+    return rows
 
 
 def _cpu_s() -> float:
@@ -755,6 +823,22 @@ def _print_run(run: dict[str, Any], args: argparse.Namespace) -> None:
     inside = " (pybullet and the rig inside)" if args.sim == "thread" else ""
     print(f"peak RSS of this process{inside}: {run['peak_rss_mb']:.0f} MB")
     print(f"CPU of this process: {run['cpu_pct']:.1f} % of one core")
+    minutes = run["minutes"]
+    if len(minutes) >= 2:
+        p99 = [m["p99_ms"] for m in minutes]
+        worst = int(np.argmax(p99))
+        print(
+            f"per minute ({len(minutes)}): control lateness p99 median {np.median(p99):.2f} ms, "
+            f"worst {p99[worst]:.2f} ms (minute {worst + 1}); RSS after minute 1 "
+            f"{minutes[0]['rss_mb']:.0f} MB, at the end {minutes[-1]['rss_mb']:.0f} MB, "
+            f"max {max(m['rss_mb'] for m in minutes):.0f} MB"
+        )
+    if run["explore"] is not None:
+        ex = run["explore"]
+        print(
+            f"exploration: {ex['frontiers_chosen']} frontiers chosen, "
+            f"{'done' if ex['done'] else 'still exploring'}, {ex['known_m2']:.1f} m² known"
+        )
     rec = run["recorder"]
     if rec is not None:
         print(

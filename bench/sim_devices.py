@@ -26,6 +26,7 @@ import concurrent.futures
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import get_args
 
@@ -80,14 +81,20 @@ def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "analytic") ->
 
 
 def _rig(
-    scene: str, seconds: float, lidar_caster: LidarCaster = "analytic"
+    scene: str,
+    seconds: float,
+    lidar_caster: LidarCaster = "analytic",
+    on_rig: Callable[[SimRig], None] | None = None,
 ) -> tuple[float, dict[str, int]]:
     """Simulated seconds per wall second of the rig with host readers; what they received
-    (and ``cpu_us``, the process CPU time of the run, µs: the machine's load moves wall time)."""
+    (and ``cpu_us``, the process CPU time of the run, µs: the machine's load moves wall time).
+    ``on_rig`` sees the rig before it runs (``bench/rig_hash.py`` taps its devices)."""
     counts = {"lidar_bytes": 0, "revolutions": 0, "imu_frames": 0, "joint_states": 0}
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
     # the IMU reader opens it at 115200 without the driver: a unit already configured
     with SimRig(scene, seed=1, lidar_caster=lidar_caster, imu=ImuEmuParams.configured()) as rig:
+        if on_rig is not None:
+            on_rig(rig)
 
         async def lidar_reader() -> None:
             """Reads as onboard's RplidarDriver does (its port and its timed reads)."""

@@ -16,6 +16,7 @@ import hashlib
 from collections.abc import Callable
 
 from bench import sim_devices
+from simbackend.lidarcast import CASTER_NAMES, CasterName
 from simbackend.rig import SimRig
 
 sizes: dict[int, int] = {}  # bytes hashed per digest
@@ -30,7 +31,7 @@ def _tap(digest: hashlib._Hash, write: Callable[..., int]) -> Callable[..., int]
     return tapped
 
 
-def rig_hash(scene: str, seconds: float, lidar_caster: str) -> dict[str, str]:
+def rig_hash(scene: str, seconds: float, lidar_caster: CasterName) -> dict[str, str]:
     """Digests (sha256, hex) of the LiDAR's, IMU's and FPGA's bytes and the ground truth."""
     digests = {name: hashlib.sha256() for name in ("lidar", "imu", "fpga", "truth")}
 
@@ -63,7 +64,7 @@ def rig_hash(scene: str, seconds: float, lidar_caster: str) -> dict[str, str]:
 
         rig.close = close  # type: ignore[method-assign]
 
-    sim_devices._rig(scene, seconds, lidar_caster, on_rig=on_rig)  # type: ignore[arg-type]
+    sim_devices._rig(scene, seconds, lidar_caster, on_rig=on_rig)
     out = {
         name: f"{d.hexdigest()[:16]} ({sizes.get(id(d), 0)} bytes)" for name, d in digests.items()
     }
@@ -75,7 +76,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scene", default="open")
     parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--lidar-caster", choices=("analytic", "bullet"), default="analytic")
+    parser.add_argument("--lidar-caster", choices=CASTER_NAMES, default="analytic")
     args = parser.parse_args()
     digests = rig_hash(args.scene, args.seconds, args.lidar_caster)
     print(f"scene {args.scene}, {args.seconds:g} s, caster {args.lidar_caster}")

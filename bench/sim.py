@@ -6,14 +6,14 @@ in a shipped scene and prints, side by side, in the same run:
 - the peer: bare ``pybullet.stepSimulation`` on the same world (the engine alone);
 - ``SimWorld.step`` (physics plus our per-step bookkeeping: target, velocity, contacts);
 - ``SimWorld.step`` plus LiDAR ray casting at 10 Hz x 1600 beams, cast in per-step slices
-  (about 67 beams per step, as the device emulator does), with Bullet's ``rayTestBatch`` (the
-  world's default caster) and with the analytic one (``simbackend.raycast``);
+  (about 67 beams per step, as the device emulator does), with Bullet's ``rayTestBatch`` and
+  with the analytic caster (``simbackend.lidarcast``);
 - the full rig: ``SimRig`` (world + emulated LiDAR, IMU, FPGA) on a ``SimEventLoop`` with
   host readers as the drivers have them (``bench/sim_devices.py``), with either caster;
 - a whole mission (``snake-sim run``: the real service, drivers, uplink client) for
   ``--mission-seconds`` simulated seconds (0 skips it), with the process CPU time beside the
   wall time, since the machine's load moves wall time a lot;
-- the cost per ``cast_lidar`` call for 67 and 1600 beams with the analytic caster
+- the cost per ``LidarCaster.cast`` call for 67 and 1600 beams with the analytic caster
   (``simbackend.raycast``) and with Bullet's, beside a bare ``rayTestBatch`` of the same rays.
 
 ``--fidelity 50,20`` instead prints, for each solver-iteration count, the body's figures that
@@ -45,8 +45,9 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from simbackend.body import JOINT_COUNT, BodyParams, is_yaw_joint  # noqa: E402
+from simbackend.lidarcast import CasterName, open_caster  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
-from simbackend.world import LidarCaster, SimWorld  # noqa: E402
+from simbackend.world import SimWorld  # noqa: E402
 
 LIDAR_RATE_HZ = 10.0
 LIDAR_BEAMS = 1600
@@ -71,11 +72,12 @@ def _gait(
 
 
 def _run(
-    scene_name: str, seconds: float, mode: str, caster: LidarCaster = "bullet"
+    scene_name: str, seconds: float, mode: str, caster: CasterName = "bullet"
 ) -> tuple[float, float]:
     """Simulated seconds per wall second and per CPU second for one mode: "engine", "world"
-    or "lidar" (with the world's ``caster``)."""
-    world = SimWorld(load_scene(scene_name), lidar_caster=caster)
+    or "lidar" (with the LiDAR caster named ``caster``)."""
+    world = SimWorld(load_scene(scene_name))
+    lidar = open_caster(caster, world)
     steps = round(seconds / world.dt_s)
     beams_per_s = LIDAR_RATE_HZ * LIDAR_BEAMS
     angles = np.linspace(0.0, 2.0 * math.pi, LIDAR_BEAMS, endpoint=False)
@@ -91,7 +93,7 @@ def _run(
                 lo = math.floor(k * beams_per_s * world.dt_s)
                 hi = math.floor((k + 1) * beams_per_s * world.dt_s)
                 idx = np.arange(lo, hi) % LIDAR_BEAMS
-                world.cast_lidar(angles[idx])
+                lidar.cast(angles[idx])
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu0
     finally:
         world.close()
@@ -99,12 +101,13 @@ def _run(
 
 
 def _cast_cost_ms(scene_name: str, beams: int, calls: int) -> tuple[float, float, float]:
-    """ms per cast for ``cast_lidar`` with the analytic caster, with Bullet's, and for a bare
+    """ms per cast for ``LidarCaster.cast`` with the analytic caster, with Bullet's, and for a bare
     ``rayTestBatch`` of the same rays (the best of five blocks of ``calls`` casts each: the
     machine's load only ever adds time)."""
     out: list[float] = []
     for caster in ("analytic", "bullet"):
-        world = SimWorld(load_scene(scene_name), lidar_caster=caster)
+        world = SimWorld(load_scene(scene_name))
+        lidar = open_caster(caster, world)
         try:
             for _ in range(240):
                 world.set_joint_targets(_gait(world.time_s))
@@ -114,7 +117,7 @@ def _cast_cost_ms(scene_name: str, beams: int, calls: int) -> tuple[float, float
             for _ in range(5):
                 start = time.perf_counter()
                 for _ in range(calls):
-                    world.cast_lidar(angles)
+                    lidar.cast(angles)
                 best = min(best, (time.perf_counter() - start) / calls * 1e3)
             out.append(best)
             if caster == "bullet":
@@ -140,9 +143,9 @@ def _cast_cost_ms(scene_name: str, beams: int, calls: int) -> tuple[float, float
     return out[0], out[1], out[2]
 
 
-def _rig(scene_name: str, seconds: float, caster: LidarCaster) -> tuple[float, float]:
+def _rig(scene_name: str, seconds: float, caster: CasterName) -> tuple[float, float]:
     """Simulated seconds per wall second and per CPU second of the full rig with host readers
-    (sim_devices), with the world's ``caster``."""
+    (sim_devices), with the LiDAR caster named ``caster``."""
     spec = importlib.util.spec_from_file_location("sim_devices", _HERE / "sim_devices.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)

@@ -28,7 +28,6 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import get_args
 
 import numpy as np
 import usb.core
@@ -44,9 +43,10 @@ from protocol import imu as wit  # noqa: E402
 from protocol import rplidar  # noqa: E402
 from simbackend.body import JOINT_COUNT, is_yaw_joint  # noqa: E402
 from simbackend.devices.imu import ImuEmuParams  # noqa: E402
+from simbackend.lidarcast import CASTER_NAMES, CasterName, open_caster  # noqa: E402
 from simbackend.rig import SimRig  # noqa: E402
 from simbackend.scenes import load_scene  # noqa: E402
-from simbackend.world import LidarCaster, SimWorld  # noqa: E402
+from simbackend.world import SimWorld  # noqa: E402
 
 BEAMS = 1600
 ROTATION_HZ = 10.0
@@ -61,9 +61,10 @@ def _gait(t_s: float) -> tuple[float, ...]:
     )
 
 
-def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "analytic") -> float:
+def _peer(scene: str, seconds: float, lidar_caster: CasterName = "analytic") -> float:
     """Simulated seconds per wall second of world.step + LiDAR slices, no devices."""
-    world = SimWorld(load_scene(scene), lidar_caster=lidar_caster)
+    world = SimWorld(load_scene(scene))
+    lidar = open_caster(lidar_caster, world)
     steps = round(seconds / world.dt_s)
     angles = -np.arange(BEAMS) * (2.0 * math.pi / BEAMS)
     rate = BEAMS * ROTATION_HZ
@@ -74,7 +75,7 @@ def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "analytic") ->
             world.step()
             lo = math.floor(k * rate * world.dt_s)
             hi = math.floor((k + 1) * rate * world.dt_s)
-            world.cast_lidar(angles[np.arange(lo, hi) % BEAMS])
+            lidar.cast(angles[np.arange(lo, hi) % BEAMS])
         return seconds / (time.perf_counter() - start)
     finally:
         world.close()
@@ -83,7 +84,7 @@ def _peer(scene: str, seconds: float, lidar_caster: LidarCaster = "analytic") ->
 def _rig(
     scene: str,
     seconds: float,
-    lidar_caster: LidarCaster = "analytic",
+    lidar_caster: CasterName = "analytic",
     on_rig: Callable[[SimRig], None] | None = None,
 ) -> tuple[float, dict[str, int]]:
     """Simulated seconds per wall second of the rig with host readers; what they received
@@ -161,7 +162,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scene", default="open")
     parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--lidar-caster", choices=get_args(LidarCaster), default="analytic")
+    parser.add_argument("--lidar-caster", choices=CASTER_NAMES, default="analytic")
     args = parser.parse_args()
     peer = _peer(args.scene, args.seconds, args.lidar_caster)
     ours, counts = _rig(args.scene, args.seconds, args.lidar_caster)

@@ -4,10 +4,11 @@ A scene (:mod:`simbackend.scenes`) holds nothing but these solids: the floor pla
 boxes standing on it (yawed about the vertical; the arena's walls are boxes too), upright
 cylinders and the round moving target (a cylinder). :class:`SceneCaster` finds the first
 intersection of a fan of rays from one origin with all of them at once, in numpy, vectorised
-over the rays and the solids: the exact geometry, no tolerance (Bullet's ``rayTestBatch``, the
-other caster of :class:`simbackend.world.SimWorld`, stops its GJK ray cast within 1 mm of a
-surface: a few mm of range where a beam meets a face at a shallow angle, up to ~1 cm on a
-cylinder's flank; docs/scenes.md).
+over the rays and the solids: the exact geometry, no tolerance (Bullet's ``rayTestBatch``,
+behind the other LiDAR caster, :mod:`simbackend.lidarcast.bullet`, stops its GJK ray cast
+within 1 mm of a surface: a few mm of range where a beam meets a face at a shallow angle, up
+to ~1 cm on a cylinder's flank; docs/scenes.md). :mod:`simbackend.lidarcast.analytic` casts
+the LiDAR's beams with it.
 
 Every solid is the intersection of slabs: a box the three slabs of its own frame, a cylinder
 the infinite upright cylinder and the slab 0 <= z <= height. A ray o + t·d (t >= 0, d a unit
@@ -26,47 +27,17 @@ Units: metres; the world frame of :mod:`simbackend.world` (z up, the floor at z 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from simbackend.scenes import BoxObstacle, Scene
 
-__all__ = ["LidarPose", "LidarShot", "SceneCaster"]
+__all__ = ["SceneCaster"]
 
 FloatArray = npt.NDArray[np.float64]
 
 _TINY = 1e-300  # stands in for a zero direction component: 1/d stays finite, signs stay right
-
-
-class LidarPose(NamedTuple):
-    """Where the LiDAR was at one instant (``SimWorld.capture_lidar_pose``), as plain floats:
-    ``origin_m`` its optical centre (x, y, z), ``rotation`` the nine entries of its rotation
-    row-major (LiDAR to world), ``target_xy_m`` the moving target's centre then (None without
-    one), all world frame. (A named tuple: the emulated LiDAR makes one per physics step.)"""
-
-    origin_m: tuple[float, ...]
-    rotation: tuple[float, ...]
-    target_xy_m: tuple[float, float] | None
-
-
-@dataclass(slots=True)
-class LidarShot:
-    """Beams leaving the LiDAR at one instant (``SimWorld.capture_lidar``).
-
-    ``angles_rad`` (N,) counter-clockwise in the LiDAR's x-y plane; ``origin_m`` (3,) and
-    ``rotation`` (3, 3, LiDAR to world) its pose then; ``target_xy_m`` the moving target's
-    centre then (None without one); ``ranges`` (N,) m, ``inf`` for no hit, once cast.
-    """
-
-    angles_rad: FloatArray
-    origin_m: FloatArray
-    rotation: FloatArray
-    max_range_m: float
-    target_xy_m: tuple[float, float] | None
-    ranges: FloatArray | None = None
 
 
 class SceneCaster:

@@ -48,8 +48,9 @@ from simbackend.devices.fpga import FpgaEmulator, FpgaEmuParams
 from simbackend.devices.imu import ImuEmulator, ImuEmuParams
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
 from simbackend.devices.usbbackend import SimUsbBackend
+from simbackend.lidarcast import CasterName, LidarCaster, open_caster
 from simbackend.scenes import Scene, load_scene
-from simbackend.world import LidarCaster, SimWorld
+from simbackend.world import SimWorld
 
 __all__ = ["GroundTruth", "RigFaults", "SimRig"]
 
@@ -87,8 +88,8 @@ class SimRig:
     (and the world's generator); ``body`` overrides the scene's body; ``realtime`` makes
     :meth:`run` / :meth:`new_loop` pace simulated time to the wall clock; ``link_dir`` is
     where the serial ports' symlinks go (a private temporary directory when None);
-    ``lidar_caster`` chooses the world's ray caster (``SimWorld``: the scene's exact geometry,
-    ``"analytic"``, the default, or Bullet's, ``"bullet"``).
+    ``lidar_caster`` names the LiDAR's ray caster (:mod:`simbackend.lidarcast`: the scene's
+    exact geometry, ``"analytic"``, the default, or Bullet's, ``"bullet"``), :attr:`caster`.
     """
 
     def __init__(
@@ -103,7 +104,7 @@ class SimRig:
         realtime: bool = False,
         truth_rate_hz: float = 50.0,
         link_dir: str | os.PathLike[str] | None = None,
-        lidar_caster: LidarCaster = "analytic",
+        lidar_caster: CasterName = "analytic",
     ) -> None:
         if not (math.isfinite(truth_rate_hz) and truth_rate_hz > 0.0):
             raise ValueError(f"truth_rate_hz must be positive, got {truth_rate_hz!r}")
@@ -118,11 +119,12 @@ class SimRig:
         lidar_rng, imu_rng, fpga_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(3)
         )
-        self.world = SimWorld(self.scene, body=body, seed=seed, lidar_caster=lidar_caster)
+        self.world = SimWorld(self.scene, body=body, seed=seed)
         try:
+            self.caster: LidarCaster = open_caster(lidar_caster, self.world)
             if lidar is None:  # the scene's unit (the A3 unless it names another)
                 lidar = LidarEmuParams(profile=self.scene.lidar_profile)
-            self.lidar = LidarEmulator(self.world, lidar, rng=lidar_rng, link_dir=self._dir)
+            self.lidar = LidarEmulator(self.caster, lidar, rng=lidar_rng, link_dir=self._dir)
             self.imu = ImuEmulator(self.world, imu, rng=imu_rng, link_dir=self._dir)
             self.fpga = FpgaEmulator(self.world, fpga, rng=fpga_rng)
         except BaseException:

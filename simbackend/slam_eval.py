@@ -40,6 +40,7 @@ from protocol import imu as wit
 from protocol import rplidar
 from simbackend.devices.imu import ImuEmulator, ImuEmuParams
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
+from simbackend.lidarcast import open_caster
 from simbackend.scenes import Scene, load_scene
 from simbackend.tracking import ClosedLoop, Course, HarnessParams, _arcs, head_pose
 from simbackend.world import SimWorld
@@ -282,7 +283,9 @@ def run_slam_eval(course: Course, params: SlamEvalParams | None = None) -> SlamE
     scene = p.scene if isinstance(p.scene, Scene) else load_scene(p.scene)
     world = _SteppedWorld(scene, seed=p.seed)
     with tempfile.TemporaryDirectory(prefix="snake-slam-eval-") as link_dir, world:
-        lidar = LidarEmulator(world, p.lidar, rng=lidar_rng, link_dir=link_dir)
+        lidar = LidarEmulator(
+            open_caster("analytic", world), p.lidar, rng=lidar_rng, link_dir=link_dir
+        )
         imu = ImuEmulator(world, p.imu, rng=imu_rng, link_dir=link_dir)
         start = world.head_pose_2d()
         slam = HectorSlam(p.slam, Pose2D(start.x_m, start.y_m, start.yaw_rad))

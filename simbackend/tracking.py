@@ -30,6 +30,7 @@ from onboard.control.steering import SteeringParams
 from onboard.control.target import FollowOutput, Speed, TargetFollower, TargetParams
 from onboard.control.tracker import PathTracker
 from onboard.datatypes import FloatArray, ImuSample, LaserScan, Path, Pose2D
+from simbackend.lidarcast import open_caster
 from simbackend.metrics import Summary, TrackingRecorder
 from simbackend.scenes import Scene, TargetSpec, load_scene
 from simbackend.world import SimWorld
@@ -470,6 +471,7 @@ def run_follow(
     tp = target if target is not None else TargetParams()
     with SimWorld(scene, seed=hp.seed) as world:
         loop = ClosedLoop(world, gait=gait, head=head, harness=hp)
+        caster = open_caster("analytic", world)
         follower = TargetFollower(tp, steering)
         follower.reset(world.time_s)
         beams = np.linspace(-math.pi, math.pi, hp.lidar_beams, endpoint=False)
@@ -483,7 +485,7 @@ def run_follow(
             scan = None
             if t >= next_scan[0] - 1e-9:
                 next_scan[0] = t + scan_period
-                ranges = world.cast_lidar(beams, hp.lidar_max_range_m)
+                ranges = caster.cast(beams, hp.lidar_max_range_m)
                 if hide_target_after_s is not None and t >= hide_target_after_s:
                     ranges = _blank_target(world, beams, ranges)
                 scan = LaserScan(stamp_s=t, angles_rad=beams.copy(), ranges_m=ranges)

@@ -21,24 +21,19 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Literal, NamedTuple, get_args
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 import pybullet as pb
 
 from onboard.datatypes import Pose2D
-from simbackend.body import ROBOT_COLLISION_GROUP, BodyParams, SnakeBody
-from simbackend.raycast import LidarPose, LidarShot, SceneCaster
+from simbackend.body import BodyParams, SnakeBody
 from simbackend.scenes import BoxObstacle, Scene, SceneError, layout_problems
 
 FloatArray = npt.NDArray[np.float64]
-LidarCaster = Literal["analytic", "bullet"]
 
 GRAVITY_MPS2 = 9.81
-_RAY_MASK = ~ROBOT_COLLISION_GROUP  # rays see every collision group but the robot's
-_RAY_BATCH_MAX = 16384  # pybullet's MAX_RAY_INTERSECTION_BATCH_SIZE
-_HINT_MARGIN_M = 0.3  # a hinted beam's first cast reaches this far past its hint
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,23 +77,23 @@ class HeadMotion(NamedTuple):
     fz_mps2: float
 
 
-def _beam_dirs(angles: FloatArray, rot: FloatArray) -> FloatArray:
-    """Unit beam directions (N, 3), world: rot @ (cos a, sin a, 0), the LiDAR's x and y axes."""
-    dirs = np.multiply.outer(np.cos(angles), rot[:, 0])
-    dirs += np.multiply.outer(np.sin(angles), rot[:, 1])
-    return dirs
+class LidarPose(NamedTuple):
+    """Where the LiDAR was at one instant (:meth:`SimWorld.capture_lidar_pose`), as plain
+    floats: ``origin_m`` its optical centre (x, y, z), ``rotation`` the nine entries of its
+    rotation row-major (LiDAR to world), ``target_xy_m`` the moving target's centre then
+    (None without one), all world frame. (A named tuple: the emulated LiDAR keeps one per
+    physics step; the casters of :mod:`simbackend.lidarcast` cast from it.)"""
+
+    origin_m: tuple[float, ...]
+    rotation: tuple[float, ...]
+    target_xy_m: tuple[float, float] | None
 
 
 class SimWorld:
     """A scene in pybullet with the snake in it; see the module docstring for frames.
 
-    ``lidar_caster`` chooses how :meth:`cast_lidar` finds ranges: ``"analytic"`` intersects
-    the rays with the scene's exact geometry (:class:`simbackend.raycast.SceneCaster`: the
-    floor, the boxes, the cylinders, the target where it is now), several times cheaper, the
-    default; ``"bullet"`` asks pybullet's
-    ``rayTestBatch`` on the collision shapes (GJK ray casts, hit points within 1 mm of the
-    surface). The two agree on which beams hit but for beams within ~2 mm of an edge, and on
-    ranges within Bullet's tolerance (tests/simbackend/test_raycast.py).
+    The world hands out the LiDAR's pose (:meth:`capture_lidar_pose`, :meth:`lidar_pose`);
+    what the LiDAR sees from it is a caster's (:mod:`simbackend.lidarcast`).
     """
 
     def __init__(
@@ -107,10 +102,7 @@ class SimWorld:
         *,
         body: BodyParams | None = None,
         seed: int = 0,
-        lidar_caster: LidarCaster = "analytic",
     ) -> None:
-        if lidar_caster not in get_args(LidarCaster):
-            raise ValueError(f"lidar_caster must be 'analytic' or 'bullet', got {lidar_caster!r}")
         params = body if body is not None else scene.body
         if body is not None:
             problems = layout_problems(scene.model_copy(update={"body": params}))
@@ -120,8 +112,6 @@ class SimWorld:
         self.body_params = params
         self.seed = seed
         self.rng = np.random.default_rng(seed)
-        self.lidar_caster: LidarCaster = lidar_caster
-        self._caster = SceneCaster(scene) if lidar_caster == "analytic" else None
         self.dt_s = params.time_step_s
         self._steps = 0
         self._closed = False
@@ -152,8 +142,6 @@ class SimWorld:
         self._lidar_offset = (params.lidar_forward_m, 0.0, params.lidar_height_m)
         # The head's pose after the last step, kept until the next one (see _PoseCache).
         self._pose_cache: _PoseCache | None = None
-        # The LiDAR's centre (3,) and rotation (3, 3) as arrays, made from it when asked.
-        self._origin_cache: tuple[int, FloatArray, FloatArray] | None = None
         self._motion_cache: tuple[int, HeadMotion] | None = None
         self._joint_cache: tuple[int, FloatArray, FloatArray] | None = None
         # Contacts need the full query only when a box around the body meets other bodies.
@@ -447,22 +435,14 @@ class SimWorld:
     def lidar_pose(self) -> tuple[FloatArray, FloatArray]:
         """The LiDAR optical centre (3,) world, metres, and its 3x3 LiDAR-to-world rotation."""
         self._check_open()
-        origin, rot = self._lidar_origin()
-        return origin.copy(), rot.copy()
+        centre = np.array(self._lidar_centre(), dtype=np.float64)
+        return centre, np.array(self._pose()[3], dtype=np.float64).reshape(3, 3)
 
-    def _lidar_origin(self) -> tuple[FloatArray, FloatArray]:
-        """The LiDAR optical centre and rotation after the last step, shared until the next
-        one (callers copy before handing them out)."""
-        cache = self._origin_cache
-        if cache is None or cache[0] != self._steps:
-            r = self._pose()[3]
-            cache = (
-                self._steps,
-                np.array(self._lidar_centre(), dtype=np.float64),
-                np.array(r, dtype=np.float64).reshape(3, 3),
-            )
-            self._origin_cache = cache
-        return cache[1], cache[2]
+    def capture_lidar_pose(self) -> LidarPose:
+        """The LiDAR's pose after the last step and where the target is, as floats, for a
+        caster of :mod:`simbackend.lidarcast` (cheap: the pose is queried once per step)."""
+        self._check_open()
+        return LidarPose(self._lidar_centre(), self._pose()[3], self._target_xy)
 
     def _lidar_centre(self) -> tuple[float, float, float]:
         """The LiDAR optical centre after the last step, world, m, as floats (three numbers:
@@ -481,209 +461,6 @@ class SimWorld:
         x, y, _ = self._lidar_centre()
         r = self._pose()[3]
         return Pose2D(x, y, math.atan2(r[3], r[0]))
-
-    def cast_lidar(
-        self,
-        angles_rad: npt.ArrayLike,
-        max_range_m: float = 25.0,
-        range_hint_m: npt.ArrayLike | None = None,
-    ) -> FloatArray:
-        """True ranges (m) from the current LiDAR pose for beams at ``angles_rad``.
-
-        Angles are counter-clockwise in the LiDAR's own x-y plane (a tilted head tilts the
-        beams, which may then hit the floor); ``inf`` where nothing lies within
-        ``max_range_m``. Rays never hit the robot's own body (collision-group mask).
-        ``range_hint_m`` (one per beam, m; ``inf`` or nan for no guess) is the caller's guess
-        of each range, e.g. the last revolution's at that angle: with Bullet's caster it
-        changes only the cost, never which beams hit (see :meth:`_cast`); the analytic one
-        ignores it. Raises ``ValueError`` for non-finite angles, a non-positive range or a
-        hint of the wrong length. The same as :meth:`capture_lidar` then :meth:`resolve_lidar`.
-        """
-        shot = self.capture_lidar(angles_rad, max_range_m, range_hint_m)
-        self.resolve_lidar([shot])
-        assert shot.ranges is not None
-        return shot.ranges
-
-    @property
-    def uses_range_hints(self) -> bool:
-        """Whether ``range_hint_m`` can save cost (Bullet's caster) or is ignored (analytic)."""
-        return self._caster is None
-
-    def capture_lidar(
-        self,
-        angles_rad: npt.ArrayLike,
-        max_range_m: float = 25.0,
-        range_hint_m: npt.ArrayLike | None = None,
-    ) -> LidarShot:
-        """The beams at ``angles_rad`` from the LiDAR pose of now, as :meth:`cast_lidar`
-        casts them (same arguments and errors), to be cast now or later.
-
-        With Bullet's caster they are cast at once (its world moves on: the target); with
-        the analytic one the pose and the target's position are kept and
-        :meth:`resolve_lidar` casts many shots in one go: the same ranges, bit for bit, at a
-        fraction of the cost of one call per physics step.
-        """
-        self._check_open()
-        angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
-        if not (math.isfinite(max_range_m) and max_range_m > 0.0):
-            raise ValueError("max_range_m must be a positive finite number")
-        # A finite sum means every angle is finite (inf and nan survive a sum), one reduction
-        # instead of two on the every-step path; an overflowing sum gets the full check.
-        if not math.isfinite(float(np.add.reduce(angles))) and not np.isfinite(angles).all():
-            raise ValueError("angles_rad must be finite")
-        hint = None
-        if range_hint_m is not None:
-            hint = np.asarray(range_hint_m, dtype=np.float64).reshape(-1)
-            if hint.shape != angles.shape:
-                raise ValueError(f"range_hint_m has {hint.size} values for {angles.size} beams")
-        origin, rot = self._lidar_origin()  # arrays of this step: replaced, never changed
-        shot = LidarShot(angles, origin, rot, max_range_m, self._target_xy)
-        if angles.size == 0:
-            shot.ranges = np.full(angles.shape, np.inf)
-        elif self._caster is None:
-            shot.ranges = self._cast(shot, hint)
-        return shot
-
-    def resolve_lidar(self, shots: Sequence[LidarShot]) -> None:
-        """Cast every shot of ``shots`` not cast yet (sets its ``ranges``), all in one go."""
-        todo = [shot for shot in shots if shot.ranges is None]
-        if not todo:
-            return
-        counts = [shot.angles_rad.size for shot in todo]
-        angles = np.concatenate([shot.angles_rad for shot in todo])
-        reach: float | FloatArray = todo[0].max_range_m
-        if any(shot.max_range_m != reach for shot in todo):
-            reach = np.repeat([shot.max_range_m for shot in todo], counts)
-        origins = np.stack([shot.origin_m for shot in todo])
-        rotations = np.stack([shot.rotation for shot in todo])
-        targets = [shot.target_xy_m for shot in todo]
-        ranges = self._cast_from(angles, origins, rotations, targets, counts, reach)
-        lo = 0
-        for shot, n in zip(todo, counts, strict=True):
-            shot.ranges = ranges[lo : lo + n]
-            lo += n
-
-    @property
-    def casts_later(self) -> bool:
-        """Whether beams can be cast after their instant (the analytic caster: keep the pose
-        with :meth:`capture_lidar_pose`, cast with :meth:`cast_lidar_poses`) or only from the
-        pose of now (Bullet's, whose world moves on: :meth:`capture_lidar`)."""
-        return self._caster is not None
-
-    def capture_lidar_pose(self) -> LidarPose:
-        """The LiDAR's pose after the last step and where the target is, for
-        :meth:`cast_lidar_poses` (cheap: the pose is queried once per step anyway)."""
-        self._check_open()
-        return LidarPose(self._lidar_centre(), self._pose()[3], self._target_xy)
-
-    def cast_lidar_poses(
-        self,
-        angles_rad: npt.ArrayLike,
-        poses: Sequence[LidarPose],
-        counts: Sequence[int],
-        max_range_m: float = 25.0,
-    ) -> FloatArray:
-        """True ranges (m, ``inf`` for no hit within ``max_range_m``) of beams that left at
-        several instants, in one go: the first ``counts[0]`` angles (counter-clockwise, as
-        :meth:`cast_lidar`) from ``poses[0]``, the next ``counts[1]`` from ``poses[1]``, and
-        so on. Each beam gets the range :meth:`cast_lidar` gave it at its instant, bit for
-        bit. Only with the analytic caster (``casts_later``): Bullet's raises RuntimeError.
-        ValueError for non-finite angles, a non-positive range, or counts that do not match
-        the poses and the angles.
-        """
-        self._check_open()
-        if self._caster is None:
-            raise RuntimeError("Bullet's caster casts from the pose of now only: capture_lidar")
-        angles = np.asarray(angles_rad, dtype=np.float64).reshape(-1)
-        if not (math.isfinite(max_range_m) and max_range_m > 0.0):
-            raise ValueError("max_range_m must be a positive finite number")
-        if not np.isfinite(angles).all():
-            raise ValueError("angles_rad must be finite")
-        if len(counts) != len(poses) or sum(counts) != angles.size or min(counts, default=0) < 0:
-            raise ValueError(
-                f"counts {list(counts)} do not split {angles.size} beams over {len(poses)} poses"
-            )
-        if angles.size == 0:
-            return np.full(0, np.inf)
-        origins = np.array([pose.origin_m for pose in poses], dtype=np.float64).reshape(-1, 3)
-        rotations = np.array([pose.rotation for pose in poses], dtype=np.float64).reshape(-1, 3, 3)
-        targets = [pose.target_xy_m for pose in poses]
-        return self._cast_from(angles, origins, rotations, targets, counts, max_range_m)
-
-    def _cast_from(
-        self,
-        angles: FloatArray,
-        origins: FloatArray,
-        rotations: FloatArray,
-        targets: Sequence[tuple[float, float] | None],
-        counts: Sequence[int],
-        reach: float | FloatArray,
-    ) -> FloatArray:
-        """The analytic caster's ranges of ``counts[i]`` beams from the LiDAR at
-        ``origins[i]`` (S, 3), turned by ``rotations[i]`` (S, 3, 3), the target at
-        ``targets[i]``."""
-        assert self._caster is not None  # only the analytic caster casts past poses
-        if len(counts) == 1:
-            return self._caster.cast(
-                origins[0], _beam_dirs(angles, rotations[0]), reach, targets[0]
-            )
-        # Each beam's pose, gathered in the (3, N) layout the caster works in (handed over as
-        # transposed views: no copy on its side).
-        pose_of = np.repeat(np.arange(len(counts)), counts)
-        x_axis = rotations[:, :, 0].T[:, pose_of]
-        y_axis = rotations[:, :, 1].T[:, pose_of]
-        origin = origins.T[:, pose_of]
-        target = None
-        if targets[0] is not None:
-            target = np.array(targets)[pose_of]
-        dirs = np.cos(angles) * x_axis + np.sin(angles) * y_axis
-        return self._caster.cast(origin.T, dirs.T, reach, target)
-
-    def _cast(self, shot: LidarShot, hint: FloatArray | None) -> FloatArray:
-        """Bullet's ranges for ``shot`` (cast now: its pose is the current one).
-
-        Bullet's closest-hit ray test does not stop at the first hit: every obstacle whose
-        bounding box the segment crosses, up to its end, costs a narrow-phase test (masked or
-        not; measured: a 25 m diagonal ray in the cluttered scene costs ~7x a ray that meets
-        nothing but a wall). With a hint, each beam is cast first up to its hint plus
-        :data:`_HINT_MARGIN_M`, and only the beams that meet nothing there are cast again
-        from that point to ``max_range_m``. The closest hit on [0, L] is the closest on
-        [0, l] if there is one, else the closest on [l, L], so the beams hit what one
-        full-length cast hits, at the same range up to Bullet's own tolerance (its GJK ray
-        cast: < 1 mm on boxes, up to 4 mm on cylinders, measured; tests/simbackend/test_world.py).
-        """
-        angles, origin, max_range_m = shot.angles_rad, shot.origin_m, shot.max_range_m
-        dirs = _beam_dirs(angles, shot.rotation)
-        if hint is None:
-            first = np.full(angles.shape, max_range_m)
-        else:
-            first = np.minimum(np.where(hint >= 0.0, hint, np.inf) + _HINT_MARGIN_M, max_range_m)
-        start = origin.tolist()
-        ranges: FloatArray = first * self._ray_fractions(
-            [start] * angles.size, dirs * first[:, None] + origin
-        )
-        again = np.flatnonzero(np.isinf(ranges) & (first < max_range_m))
-        if again.size:
-            near = first[again]
-            starts = dirs[again] * near[:, None] + origin
-            ends = dirs[again] * max_range_m + origin
-            ranges[again] = near + (max_range_m - near) * self._ray_fractions(starts.tolist(), ends)
-        return ranges
-
-    def _ray_fractions(self, starts: list[list[float]], ends: FloatArray) -> FloatArray:
-        """Hit fraction along each segment (``inf`` for no hit), robot excluded."""
-        inf = math.inf
-        out: list[float] = []
-        for lo in range(0, len(ends), _RAY_BATCH_MAX):
-            hits = pb.rayTestBatch(
-                starts[lo : lo + _RAY_BATCH_MAX],
-                ends[lo : lo + _RAY_BATCH_MAX].tolist(),
-                numThreads=1,
-                collisionFilterMask=_RAY_MASK,
-                physicsClientId=self._client,
-            )
-            out += [hit[2] if hit[0] >= 0 else inf for hit in hits]
-        return np.array(out, dtype=np.float64)
 
     def contact_count(self) -> int:
         """Cumulative robot-obstacle contact events (new link-obstacle pairs), walls included."""

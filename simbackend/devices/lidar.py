@@ -31,10 +31,11 @@ Measurement model (defaults: A3 datasheet, DESIGN §8):
   the range last seen there;
 * each physics step, the beams measured since the last one are cast from the LiDAR's pose
   *at that step* (at counter-clockwise angles ``-a``), so head motion distorts a revolution
-  as on the robot: a world that casts later keeps each step's pose
-  (``world.capture_lidar_pose``) and the beams of a whole chunk are worked out and cast in
-  one go before it is written (``world.cast_lidar_poses``: the analytic caster, the same
-  ranges); another casts each step's beams at once (``world.capture_lidar``: Bullet's); the
+  as on the robot (the ranges are a :class:`simbackend.lidarcast.LidarCaster`'s): a caster
+  that casts later has each step's pose kept (``caster.pose``) and the beams of a whole
+  chunk worked out and cast in one go before it is written (``caster.cast_poses``: the
+  analytic caster, the same ranges); another casts each step's beams at once
+  (``caster.cast``: Bullet's); the
   range noise of held beams is drawn in one go too, before the device's generator draws
   anything else (a revolution's speed, the dropouts, a byte fault), so every beam gets the
   number it would get drawn at its step;
@@ -72,9 +73,9 @@ import math
 import os
 import struct
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -84,42 +85,11 @@ from protocol import rplidar
 from protocol import rplidar_capsules as caps
 from simbackend.devices.faults import FaultInjector
 from simbackend.devices.serialpty import SerialPty
-from simbackend.raycast import LidarPose, LidarShot
+from simbackend.lidarcast import LidarCaster, LidarPose
 
-__all__ = ["PROFILES", "LidarEmuParams", "LidarEmulator", "LidarProfile", "LidarWorld"]
+__all__ = ["PROFILES", "LidarEmuParams", "LidarEmulator", "LidarProfile"]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class LidarWorld(Protocol):
-    """What the LiDAR needs from the world (``SimWorld`` provides it). A world that
-    ``casts_later`` keeps the pose of now (``capture_lidar_pose``) and casts the beams of many
-    instants in one go later (``cast_lidar_poses``); one that does not casts the beams of now
-    at once (``capture_lidar``, as ``SimWorld.cast_lidar``), where ``uses_range_hints`` says
-    whether hints save cost."""
-
-    @property
-    def uses_range_hints(self) -> bool: ...
-
-    @property
-    def casts_later(self) -> bool: ...
-
-    def capture_lidar(
-        self,
-        angles_rad: FloatArray,
-        max_range_m: float = 25.0,
-        range_hint_m: FloatArray | None = None,
-    ) -> LidarShot: ...
-
-    def capture_lidar_pose(self) -> LidarPose: ...
-
-    def cast_lidar_poses(
-        self,
-        angles_rad: FloatArray,
-        poses: Sequence[LidarPose],
-        counts: Sequence[int],
-        max_range_m: float = 25.0,
-    ) -> FloatArray: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,13 +223,15 @@ def _banner(info: rplidar.DeviceInfo) -> bytes:
 class LidarEmulator:
     """The emulated LiDAR; the rig calls :meth:`on_step` after every physics step.
 
-    ``rng`` draws the range noise, dropouts and byte faults; ``link_dir`` is where the port's
-    symlink lives (``name`` its file name); see :class:`simbackend.devices.serialpty.SerialPty`.
+    ``caster`` gives the true ranges (:mod:`simbackend.lidarcast`: the world's pose, the scene).
+
+        ``rng`` draws the range noise, dropouts and byte faults; ``link_dir`` is where the port's
+        symlink lives (``name`` its file name); see :class:`simbackend.devices.serialpty.SerialPty`.
     """
 
     def __init__(
         self,
-        world: LidarWorld,
+        caster: LidarCaster,
         params: LidarEmuParams | None = None,
         *,
         rng: np.random.Generator,
@@ -267,7 +239,7 @@ class LidarEmulator:
         name: str = "lidar",
     ) -> None:
         self.params = params if params is not None else LidarEmuParams()
-        self._world = world
+        self._caster = caster
         self._rng = rng
         self.profile = PROFILES[self.params.profile]
         self.info = _info(self.params)
@@ -336,7 +308,7 @@ class LidarEmulator:
     def _power_up(self, now_s: float) -> None:
         self._decoder = rplidar.RequestDecoder()
         # Steps of the scan whose beams are still to work out (see _measure): first beam,
-        # end beam, the LiDAR's pose then (None where the world casts at once).
+        # end beam, the LiDAR's pose then (None where the caster casts at once).
         self._held: list[tuple[int, int, LidarPose | None]] = []
         # Beams measured but not yet written, in order: runs of a revolution's beams (its cw
         # angles, the slice of them, first is a start node), and per step either its pose and
@@ -587,9 +559,9 @@ class LidarEmulator:
         """The beams measured in (last step, now_s]; held for the next chunk while scanning
         (the rotor turns regardless).
 
-        While scanning, a step only notes its beam span and, if the world ``casts_later``,
+        While scanning, a step only notes its beam span and, if the caster ``casts_later``,
         the LiDAR's pose: the beams are worked out (:meth:`_catch_up`) when the chunk is
-        sent, at a revolution's end or start, or at once if the world casts only the beams
+        sent, at a revolution's end or start, or at once if the caster casts only the beams
         of now. The held steps then lie within one revolution, so nothing the step decides
         (a start node measured, when the next one comes) needs them worked out, and the
         generator's draws (a revolution's speed, the noise, the dropouts) come in the same
@@ -607,8 +579,8 @@ class LidarEmulator:
             return
         if not self._runs and not self._held:
             self._pending_since_s = now_s
-        later = self._world.casts_later
-        self._held.append((start, end, self._world.capture_lidar_pose() if later else None))
+        later = self._caster.casts_later
+        self._held.append((start, end, self._caster.pose() if later else None))
         self._marks.append((end - start, now_s))
         first = self._rev_first_beam
         if not later or end >= first + self._rev_beams or start <= first < end:
@@ -699,14 +671,14 @@ class LidarEmulator:
             poses, counts = self._poses, self._counts
             max_m = self.params.range_max_m
             cast = self._cast_angles(angles)
-            true_m = self._world.cast_lidar_poses(-cast, poses, counts, max_m)
+            true_m = self._caster.cast_poses(-cast, poses, counts, max_m)
 
             def recast(cw: FloatArray, redo: npt.NDArray[np.bool_]) -> FloatArray:
                 ends = np.cumsum(counts)
                 sub = np.add.reduceat(redo.astype(np.intp), ends - np.asarray(counts))
                 keep = [i for i, n in enumerate(sub.tolist()) if n]
                 picked = [poses[i] for i in keep]
-                return self._world.cast_lidar_poses(-cw, picked, [int(sub[i]) for i in keep], max_m)
+                return self._caster.cast_poses(-cw, picked, [int(sub[i]) for i in keep], max_m)
 
             cast, true_m = self._refine(angles, cast, true_m, recast)
             self._remember(cast, true_m)
@@ -858,23 +830,22 @@ class LidarEmulator:
         return 2.0 * math.pi * self.params.rotation_hz / self._beam_rate_hz
 
     def _cast_now(self, angles_cw_rad: FloatArray) -> FloatArray:
-        """True ranges of beams cast from the pose of now (a world that does not cast
+        """True ranges of beams cast from the pose of now (a caster that does not cast
         later); their noise is drawn with the chunk's (see :meth:`_draw_noise`)."""
         p = self.params
         hint = bins = None
         cast_cw = self._cast_angles(angles_cw_rad)
-        if self._world.uses_range_hints:
-            # The last range seen at each angle (0.225° bins) tells the world how far to
+        if self._caster.uses_range_hints:
+            # The last range seen at each angle (0.225° bins) tells the caster how far to
             # cast first; it changes the cost only, never which beams hit.
             bins = _memory_bins(cast_cw)
             hint = self._range_memory_m[bins]
-        shot = self._world.capture_lidar(-cast_cw, p.range_max_m, range_hint_m=hint)
-        ranges = _ranges(shot)
+        ranges = self._caster.cast(-cast_cw, p.range_max_m, range_hint_m=hint)
         if bins is not None:
             self._range_memory_m[bins] = ranges
 
         def recast(cw: FloatArray, redo: npt.NDArray[np.bool_]) -> FloatArray:
-            return _ranges(self._world.capture_lidar(-cw, p.range_max_m))
+            return self._caster.cast(-cw, p.range_max_m)
 
         cast_cw, ranges = self._refine(angles_cw_rad, cast_cw, ranges, recast)
         self._remember(cast_cw, ranges)
@@ -922,10 +893,3 @@ _RECAST_RAD = 2e-4
 def _memory_bins(angles_cw_rad: FloatArray) -> npt.NDArray[np.intp]:
     n = _MEMORY_BINS
     return np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
-
-
-def _ranges(shot: LidarShot) -> FloatArray:
-    ranges = shot.ranges
-    if ranges is None:
-        raise RuntimeError("the world left a LiDAR shot uncast after resolve_lidar")
-    return ranges

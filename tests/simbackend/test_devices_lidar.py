@@ -14,7 +14,7 @@ import serial_asyncio_fast
 from protocol import rplidar
 from simbackend import simloop
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
-from tests.simbackend.test_devices_support import DT_S, FakeLidarWorld, FloatArray, Stepper
+from tests.simbackend.test_devices_support import DT_S, FakeLidarCaster, FloatArray, Stepper
 
 SCAN = rplidar.encode_request(rplidar.Command.SCAN)
 # The A3's standard scan: 250 µs a sample, 400 a revolution at 10 Hz, 5 bytes each.
@@ -73,7 +73,7 @@ def revolutions(events: list[rplidar.ResponseEvent]) -> list[rplidar.Revolution]
 @pytest.fixture
 def lidar() -> Iterator[LidarEmulator]:
     emu = LidarEmulator(
-        FakeLidarWorld(ramp),
+        FakeLidarCaster(ramp),
         LidarEmuParams(rotation_jitter_fraction=0.0),
         rng=np.random.default_rng(1),
     )
@@ -143,7 +143,7 @@ def test_chunked_writes_deliver_the_same_bytes_and_revolution_times(
 
     def run(hold_s: float) -> tuple[bytes, list[float], int]:
         emu = LidarEmulator(
-            FakeLidarWorld(ramp),
+            FakeLidarCaster(ramp),
             LidarEmuParams(max_write_hold_s=hold_s, dropout_probability=dropout, paced=paced),
             rng=np.random.default_rng(3),
         )
@@ -195,7 +195,7 @@ def test_held_noise_is_drawn_before_a_revolutions_speed_at_irregular_steps(dropo
     def run(hold_s: float, casts_later: bool = True) -> tuple[bytes, list[int]]:
         """What the host reads, and the bytes the device wrote at each step."""
         emu = LidarEmulator(
-            FakeLidarWorld(ramp, casts_later=casts_later),
+            FakeLidarCaster(ramp, casts_later=casts_later),
             LidarEmuParams(max_write_hold_s=hold_s, dropout_probability=dropout),
             rng=np.random.default_rng(3),
         )
@@ -230,7 +230,7 @@ def test_held_noise_is_drawn_before_a_revolutions_speed_at_irregular_steps(dropo
 
 def test_rotation_jitter_varies_the_beams_per_revolution() -> None:
     emu = LidarEmulator(
-        FakeLidarWorld(ramp),
+        FakeLidarCaster(ramp),
         LidarEmuParams(rotation_jitter_fraction=0.004, range_noise_std_m=0.0),
         rng=np.random.default_rng(9),
     )
@@ -266,7 +266,7 @@ def test_measurement_model_noise_blind_zone_and_range() -> None:
         return out
 
     emu = LidarEmulator(
-        FakeLidarWorld(scene),
+        FakeLidarCaster(scene),
         LidarEmuParams(range_noise_std_m=0.02),
         rng=np.random.default_rng(5),
     )
@@ -299,7 +299,7 @@ def test_beams_are_cast_at_their_own_step_so_motion_distorts_a_revolution(
     casts_later: bool,
 ) -> None:
     # Whether the world keeps each step's pose for later or casts at once.
-    world = FakeLidarWorld(lambda ccw, t: np.full(ccw.shape, 2.0 + t), casts_later=casts_later)
+    world = FakeLidarCaster(lambda ccw, t: np.full(ccw.shape, 2.0 + t), casts_later=casts_later)
     emu = LidarEmulator(world, LidarEmuParams(range_noise_std_m=0.0), rng=np.random.default_rng(0))
     stepper = Stepper(emu)
 
@@ -555,7 +555,7 @@ def test_unknown_commands_and_modes_are_ignored(lidar: LidarEmulator) -> None:
 
 def test_the_older_unit_answers_only_the_legacy_commands() -> None:
     emu = LidarEmulator(
-        FakeLidarWorld(ramp), LidarEmuParams(profile="A1"), rng=np.random.default_rng(1)
+        FakeLidarCaster(ramp), LidarEmuParams(profile="A1"), rng=np.random.default_rng(1)
     )
     try:
         answers = _answers(
@@ -580,7 +580,7 @@ def test_the_older_unit_answers_only_the_legacy_commands() -> None:
 
 def test_capsule_streams_are_deterministic() -> None:
     def run() -> bytes:
-        emu = LidarEmulator(FakeLidarWorld(ramp), rng=np.random.default_rng(7))
+        emu = LidarEmulator(FakeLidarCaster(ramp), rng=np.random.default_rng(7))
         try:
             host = serial.Serial(emu.port, 256000, timeout=0)
             host.write(rplidar.encode_express_scan(3))

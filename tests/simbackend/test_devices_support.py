@@ -1,8 +1,8 @@
 """Test doubles shared by the device tests (no tests here): a stepping clock source, fake worlds.
 
 The fakes implement only what each emulator reads (the ``*World`` protocols of
-``simbackend.devices``), so the device logic is tested without pybullet; the rig tests use
-the real world.
+``simbackend.devices``; for the LiDAR, ``simbackend.lidarcast.LidarCaster``), so the device
+logic is tested without pybullet; the rig tests use the real world.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from simbackend.raycast import LidarPose, LidarShot
+from simbackend.lidarcast import LidarPose
 
 FloatArray = npt.NDArray[np.float64]
 DT_S = 1.0 / 240.0
@@ -44,13 +44,17 @@ class Stepper:
                 device.on_step(now)
 
 
-class FakeLidarWorld:
-    """Ranges from a function of the counter-clockwise beam angle (in [0, 2π)) and time.
+class FakeLidarCaster:
+    """A :class:`simbackend.lidarcast.LidarCaster` whose ranges are a function of the
+    counter-clockwise beam angle (in [0, 2π)) and time.
 
     ``casts_later`` (default) keeps each step's time as its pose and casts when asked, as
-    SimWorld's analytic caster does; otherwise every capture is cast at once (Bullet's).
+    the analytic caster does; otherwise it casts from the pose of now only (Bullet's).
     ``calls`` holds the angles cast from each instant.
     """
+
+    name = "fake"
+    uses_range_hints = False
 
     def __init__(
         self, ranges: Callable[[FloatArray, float], FloatArray], *, casts_later: bool = True
@@ -60,44 +64,39 @@ class FakeLidarWorld:
         self.calls: list[FloatArray] = []
         self.casts_later = casts_later
 
-    uses_range_hints = False
-
     def _ranges_at(self, angles_rad: FloatArray, max_range_m: float, time_s: float) -> FloatArray:
         ccw = np.mod(np.asarray(angles_rad, np.float64), 2.0 * math.pi)
         self.calls.append(ccw)
         out = np.asarray(self.ranges(ccw, time_s), np.float64)
         return np.where(out <= max_range_m, out, np.inf)
 
-    def capture_lidar(
-        self,
-        angles_rad: FloatArray,
-        max_range_m: float = 25.0,
-        range_hint_m: FloatArray | None = None,
-    ) -> LidarShot:
-        """Cast at once: the ranges of now."""
-        ccw = np.mod(np.asarray(angles_rad, np.float64), 2.0 * math.pi)
-        shot = LidarShot(ccw, np.zeros(3), np.eye(3), max_range_m, None)
-        shot.ranges = self._ranges_at(angles_rad, max_range_m, self.time_s)
-        return shot
-
-    def capture_lidar_pose(self) -> LidarPose:
-        assert self.casts_later
+    def pose(self) -> LidarPose:
         # (the fake keeps its time as the pose's x: the emulator only stores and hands back)
         return LidarPose(
             (self.time_s, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), None
         )
 
-    def cast_lidar_poses(
+    def cast(
         self,
-        angles_rad: FloatArray,
+        angles_rad: npt.ArrayLike,
+        max_range_m: float = 25.0,
+        range_hint_m: npt.ArrayLike | None = None,
+    ) -> FloatArray:
+        """The ranges of now."""
+        return self._ranges_at(np.asarray(angles_rad, np.float64), max_range_m, self.time_s)
+
+    def cast_poses(
+        self,
+        angles_rad: npt.ArrayLike,
         poses: Sequence[LidarPose],
         counts: Sequence[int],
         max_range_m: float = 25.0,
     ) -> FloatArray:
-        assert self.casts_later and sum(counts) == len(angles_rad) == np.size(angles_rad)
+        angles = np.asarray(angles_rad, np.float64)
+        assert self.casts_later and sum(counts) == len(angles) == np.size(angles)
         out, lo = [], 0
         for pose, n in zip(poses, counts, strict=True):
-            out.append(self._ranges_at(angles_rad[lo : lo + n], max_range_m, pose.origin_m[0]))
+            out.append(self._ranges_at(angles[lo : lo + n], max_range_m, pose.origin_m[0]))
             lo += n
         return np.concatenate(out)
 

@@ -194,7 +194,7 @@ def _compare(scene: Scene, rng: np.random.Generator, poses: int = 2) -> dict[str
     caster = SceneCaster(scene)
     out: dict[str, list[float]] = {"ours_off_m": [], "bullet_off_m": [], "range_diff_m": []}
     beams = grazing = 0
-    with SimWorld(scene, lidar_caster="bullet") as world:
+    with SimWorld(scene) as world:
         for _ in range(poses):
             for _ in range(int(rng.integers(0, 120))):
                 world.step()  # the target moves (the robot does not matter: never hit)

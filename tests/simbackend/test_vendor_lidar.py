@@ -45,10 +45,10 @@ def median_error_m(angles_cw_deg: FloatArray, ranges_m: FloatArray) -> float:
 
 def _device(conn: multiprocessing.connection.Connection, stop: object, profile: str) -> None:
     from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
-    from tests.simbackend.test_devices_support import FakeLidarWorld
+    from tests.simbackend.test_devices_support import FakeLidarCaster
 
     emu = LidarEmulator(
-        FakeLidarWorld(room), LidarEmuParams(profile=profile), rng=np.random.default_rng(1)
+        FakeLidarCaster(room), LidarEmuParams(profile=profile), rng=np.random.default_rng(1)
     )
     conn.send(emu.port)
     t0 = time.monotonic()

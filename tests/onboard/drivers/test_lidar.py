@@ -27,7 +27,7 @@ from onboard.robotport import _lidar_scan_status
 from protocol import rplidar
 from simbackend import simloop
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams
-from tests.simbackend.test_devices_support import FakeLidarWorld, FloatArray, Stepper
+from tests.simbackend.test_devices_support import FakeLidarCaster, FloatArray, Stepper
 
 Body = Callable[[RplidarDriver, LidarEmulator], Coroutine[Any, Any, None]]
 C = rplidar.Command
@@ -46,7 +46,7 @@ def _run(
     **params: Any,
 ) -> tuple[RplidarDriver, LidarEmulator]:
     emu = LidarEmulator(
-        FakeLidarWorld(ramp),
+        FakeLidarCaster(ramp),
         emu_params or LidarEmuParams(range_noise_std_m=0.0),
         rng=np.random.default_rng(4),
         link_dir=tmp_path,
@@ -250,7 +250,7 @@ def test_health_error_is_a_device_error(tmp_path: Path) -> None:
 
 def test_probe_reports_the_device_and_its_modes(tmp_path: Path) -> None:
     emu = LidarEmulator(
-        FakeLidarWorld(ramp), rng=np.random.default_rng(0), link_dir=tmp_path, name="lidar"
+        FakeLidarCaster(ramp), rng=np.random.default_rng(0), link_dir=tmp_path, name="lidar"
     )
 
     async def main() -> list[str]:
@@ -337,7 +337,7 @@ def test_beam_times_match_when_the_device_measured_them(mode_id: int | None) -> 
     """A scene whose range is 2 m + the time it is seen: every revolution's beam times, from
     the decoder's trailing samples, the mode's sample period and the line, are those of the
     physics steps that cast them (within a step), in standard, express and ultra modes."""
-    world = FakeLidarWorld(lambda ccw, t: np.full(ccw.shape, 2.0 + t))
+    world = FakeLidarCaster(lambda ccw, t: np.full(ccw.shape, 2.0 + t))
     emu = LidarEmulator(world, LidarEmuParams(range_noise_std_m=0.0), rng=np.random.default_rng(4))
     host = serial.Serial(emu.port, 256000, timeout=0)
     decoder = rplidar.ResponseDecoder()

@@ -44,7 +44,7 @@ def test_drivers_against_the_emulated_devices(rig: SimRig) -> None:
             scan = await lidar.scans.get(timeout_s=5.0)
             for _ in range(3):
                 scan = await lidar.scans.get(timeout_s=1.0)
-            truth = rig.world.cast_lidar(scan.angles_rad)
+            truth = rig.caster.cast(scan.angles_rad)
             # the IMU driver first finds and configures the sensor (about a second)
             await imu.samples.get(timeout_s=3.0)
             sample = imu.samples.latest

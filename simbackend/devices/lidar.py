@@ -388,9 +388,24 @@ class LidarEmulator:
         self._now_s = now_s
         if not self.faults.plugged:
             return
+        pieces = self._serve(now_s)
+        if self._motor_pwm > 0:
+            self._measure(now_s)
+        self._hold_flush_window(now_s)
+        if self._chunk_due(now_s):
+            pieces += self._take_pending()
+        if pieces or self.faults.active:
+            data = b"".join(piece for _, piece in pieces)
+            self._pty.write(self.faults.process(data, now_s), self._line_start(pieces, now_s))
+        if self._pty.tx_pending:
+            self._pty.pump(now_s)
+        self._prev_step_s = now_s
+
+    def _serve(self, now_s: float) -> list[tuple[float, bytes]]:
+        """Answer the requests that arrived, after the nodes measured before them (they were
+        on the wire before the device answered); the banner once a reset is over."""
         data = self._pty.read(now_s)
         requests = self._decoder.feed(data) if data else []
-        # Nodes measured before a request were on the wire before the device answered it.
         pieces = self._take_pending() if requests else []
         out = bytearray()
         for request in requests:
@@ -400,31 +415,30 @@ class LidarEmulator:
             out += _banner(self.info)
         if out:
             pieces.append((now_s, bytes(out)))
-        if self._motor_pwm > 0:
-            self._measure(now_s)
+        return pieces
+
+    def _hold_flush_window(self, now_s: float) -> None:
+        """In a capsule stream, the host sees a revolution end once the capsule holding the
+        start and the one after it (needed to decode it) are out: write every step until
+        then. (The start was measured within the last step; a capsule boundary comes at most
+        one capsule after it, the next capsule's end one more after that.)"""
         fmt = self._capsule_fmt
         if fmt is not None and self._pending_has_start:
-            # The host sees a revolution end once the capsule holding the start and the one
-            # after it (needed to decode it) are out: write every step until then.
-            # (the start was measured within the last step; a capsule boundary comes at most
-            # one capsule after it, the next capsule's end one more after that)
             samples = 2 * caps.SAMPLES_PER_CAPSULE[fmt] + 2
             self._flush_until_s = now_s + samples / self._beam_rate_hz + self._step_s
-        if (self._runs or self._held) and (
+
+    def _chunk_due(self, now_s: float) -> bool:
+        """Whether the held beams go out now (the module docstring says when)."""
+        if not (self._runs or self._held):
+            return False
+        return (
             self._pending_has_start
             or now_s <= self._flush_until_s
             or now_s >= self._pending_since_s + self.params.max_write_hold_s - 1e-9
             or self.faults.active
             or self._start_next_step(now_s)
             or not self._pty.host_open()  # lost now, as unheld bytes would be
-        ):
-            pieces += self._take_pending()
-        if pieces or self.faults.active:
-            data = b"".join(piece for _, piece in pieces)
-            self._pty.write(self.faults.process(data, now_s), self._line_start(pieces, now_s))
-        if self._pty.tx_pending:
-            self._pty.pump(now_s)
-        self._prev_step_s = now_s
+        )
 
     def _line_start(self, pieces: list[tuple[float, bytes]], now_s: float) -> float:
         """When a chunk's bytes enter a paced line: as late as lets its last byte out by the
@@ -439,52 +453,62 @@ class LidarEmulator:
         return min(start, self._prev_step_s)
 
     def _handle(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
-        cmd = request.command
+        """One request: the commands that control the device (:data:`_CONTROL`) at any time,
+        the queries only while it does not stream; an unknown one counts as unsupported."""
         if now_s < self._busy_until_s:
             return  # still rebooting after RESET
         self.requests.append(request)
-        prof = self.profile
-        if cmd == rplidar.Command.SET_MOTOR_PWM:
-            if prof.motor_pwm and len(request.payload) == 2:
-                self._set_motor(int.from_bytes(request.payload, "little"), now_s)
-            return
-        if cmd == rplidar.Command.STOP:
-            self._scanning = False
-            return
-        if cmd == rplidar.Command.RESET:
-            self._scanning = False
-            self._busy_until_s = now_s + self.params.reset_time_s
-            self._banner_due = True
-            return
-        if cmd in (rplidar.Command.SCAN, rplidar.Command.FORCE_SCAN):
-            if self._health.status == rplidar.HealthStatus.ERROR:
-                return
-            self._start_scan(prof.modes[0], now_s, out)
-            return
-        if cmd == rplidar.Command.EXPRESS_SCAN:
-            mode = self._express_mode(request.payload)
-            if mode is None or self._health.status == rplidar.HealthStatus.ERROR:
-                self.unsupported_requests += mode is None
-                return
-            self._start_scan(mode, now_s, out)
-            return
-        if self._scanning:
-            return  # the device does not answer queries while it streams
+        control = _CONTROL.get(request.command)
+        if control is not None:
+            control(self, request, now_s, out)
+        elif not self._scanning:  # the device does not answer queries while it streams
+            answer = self._answer(request)
+            if answer is None:
+                self.unsupported_requests += 1
+            else:
+                out += answer
+
+    def _answer(self, request: rplidar.Request) -> bytes | None:
+        """The answer to a query (empty where the device stays silent), None for a command
+        this unit does not know."""
+        cmd, prof = request.command, self.profile
         if cmd == rplidar.Command.GET_INFO:
-            out += rplidar.encode_response(self.info)
-        elif cmd == rplidar.Command.GET_HEALTH:
-            out += rplidar.encode_response(self._health)
-        elif cmd == rplidar.Command.GET_SAMPLERATE:
-            out += rplidar.encode_response(rplidar.SampleRate(*prof.samplerate_us))
-        elif cmd == rplidar.Command.GET_LIDAR_CONF and prof.lidar_conf:
-            answer = self._lidar_conf(request.payload)
-            if answer is not None:
-                out += rplidar.encode_response(answer)
-        elif cmd == rplidar.Command.GET_ACC_BOARD_FLAG and prof.motor_pwm:
+            return rplidar.encode_response(self.info)
+        if cmd == rplidar.Command.GET_HEALTH:
+            return rplidar.encode_response(self._health)
+        if cmd == rplidar.Command.GET_SAMPLERATE:
+            return rplidar.encode_response(rplidar.SampleRate(*prof.samplerate_us))
+        if cmd == rplidar.Command.GET_LIDAR_CONF and prof.lidar_conf:
+            conf = self._lidar_conf(request.payload)
+            return b"" if conf is None else rplidar.encode_response(conf)
+        if cmd == rplidar.Command.GET_ACC_BOARD_FLAG and prof.motor_pwm:
             flags = rplidar.ACC_BOARD_MOTOR_CTRL
-            out += rplidar.encode_response(rplidar.AccBoardFlag(flags))
-        else:
+            return rplidar.encode_response(rplidar.AccBoardFlag(flags))
+        return None
+
+    def _on_motor_pwm(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        if self.profile.motor_pwm and len(request.payload) == 2:
+            self._set_motor(int.from_bytes(request.payload, "little"), now_s)
+
+    def _on_stop(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        self._scanning = False
+
+    def _on_reset(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        self._scanning = False
+        self._busy_until_s = now_s + self.params.reset_time_s
+        self._banner_due = True
+
+    def _on_scan(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        """SCAN and FORCE_SCAN: the standard scan (refused under a health ERROR)."""
+        if self._health.status != rplidar.HealthStatus.ERROR:
+            self._start_scan(self.profile.modes[0], now_s, out)
+
+    def _on_express_scan(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        mode = self._express_mode(request.payload)
+        if mode is None:
             self.unsupported_requests += 1
+        elif self._health.status != rplidar.HealthStatus.ERROR:
+            self._start_scan(mode, now_s, out)
 
     def _express_mode(self, payload: bytes) -> rplidar.ScanMode | None:
         """The mode an EXPRESS_SCAN payload asks for, None if the unit has no such mode.
@@ -883,6 +907,17 @@ class LidarEmulator:
         """Remove the port for good. Idempotent."""
         self._pty.close()
 
+
+_Control = Callable[[LidarEmulator, rplidar.Request, float, bytearray], None]
+#: The commands that control the device, answered even while it streams.
+_CONTROL: dict[int, _Control] = {
+    rplidar.Command.SET_MOTOR_PWM: LidarEmulator._on_motor_pwm,
+    rplidar.Command.STOP: LidarEmulator._on_stop,
+    rplidar.Command.RESET: LidarEmulator._on_reset,
+    rplidar.Command.SCAN: LidarEmulator._on_scan,
+    rplidar.Command.FORCE_SCAN: LidarEmulator._on_scan,
+    rplidar.Command.EXPRESS_SCAN: LidarEmulator._on_express_scan,
+}
 
 _MEMORY_BINS = 1600  # 0.225° angle bins of the range memories
 # An ultra sample is cast again when its compensation moved by more than this (rad; 0.01°,

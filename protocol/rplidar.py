@@ -873,67 +873,91 @@ class ResponseDecoder:
             self._unpacker = None
 
     def _capsule_stream(self, pos: int, out: list[ResponseEvent]) -> int:
+        """Capsules while in sync, a resynchronisation when not, until the bytes run out or
+        a descriptor ends the stream; the position after what was taken."""
+        while True:
+            step = self._synced_capsules if self._synced else self._resync_capsules
+            pos, done = step(pos, out)
+            if done:
+                return pos
+
+    def _synced_capsules(self, pos: int, out: list[ResponseEvent]) -> tuple[int, bool]:
+        """The whole capsules from ``pos`` up to the first bad one (which loses the sync);
+        the position after them, and whether to wait for more bytes."""
         unpacker = self._unpacker
         assert unpacker is not None
         buffer = self._buffer
         length = unpacker.length
-        fmt = unpacker.fmt
         end = len(buffer)
-        while True:
-            if self._synced:
-                count = (end - pos) // length
-                if pos == end:
-                    return pos
-                if count == 0:
-                    # Too short for a capsule: a descriptor (a short answer after the
-                    # stream ended) is taken; a capsule starting A5 5A whose next bytes
-                    # also read as a descriptor is the price (below 1 in 10^6 capsules).
-                    if end - pos >= DESCRIPTOR_LENGTH and buffer[pos : pos + 2] == SYNC_RESPONSE:
-                        after = self._try_descriptor(pos, out)
-                        if after is not None:
-                            return after
-                    if (buffer[pos] >> 4 == 0xA) and (end - pos < 2 or buffer[pos + 1] >> 4 == 5):
-                        return pos  # may be a capsule: wait for the rest
-                    self._synced = False  # no capsule starts here
-                    self.bad_capsules += 1
-                    unpacker.break_chain()
-                    continue
-                rows = np.frombuffer(buffer, np.uint8, count * length, pos).reshape(count, length)
-                ok = caps.capsules_ok(rows, fmt)
-                good = count if ok.all() else int(np.argmin(ok))
-                if good:
-                    self.capsules += good
-                    self._accept_capsules(unpacker.push(rows[:good]), out)
-                    pos += good * length
-                if good < count:
-                    self._synced = False
-                    self.bad_capsules += 1
-                    unpacker.break_chain()
-                continue
-            # Resynchronising: the next byte pair that can start a capsule (sync nibbles A, 5)
-            # or a descriptor (A5 5A, whose nibbles are the same).
-            if end - pos < 2:
-                return pos
-            window = np.frombuffer(buffer, np.uint8, end - pos, pos)
-            starts = np.flatnonzero(((window[:-1] >> 4) == 0xA) & ((window[1:] >> 4) == 0x5))
-            if starts.size == 0:
-                keep = 1 if (window[-1] >> 4) == 0xA else 0
-                self.dropped_bytes += end - pos - keep
-                return end - keep
-            self.dropped_bytes += int(starts[0])
-            pos += int(starts[0])
-            if buffer[pos] == 0xA5 and buffer[pos + 1] == 0x5A:
-                after = self._try_descriptor(pos, out)
-                if after is not None:
-                    return after
-            if end - pos < length:
-                return pos
-            row = np.frombuffer(buffer, np.uint8, length, pos).reshape(1, length)
-            if caps.capsules_ok(row, fmt)[0]:
-                self._synced = True
-                continue
-            self.dropped_bytes += 1
-            pos += 1
+        if pos == end:
+            return pos, True
+        count = (end - pos) // length
+        if count == 0:
+            return self._capsule_tail(pos, out)
+        rows = np.frombuffer(buffer, np.uint8, count * length, pos).reshape(count, length)
+        ok = caps.capsules_ok(rows, unpacker.fmt)
+        good = count if ok.all() else int(np.argmin(ok))
+        if good:
+            self.capsules += good
+            self._accept_capsules(unpacker.push(rows[:good]), out)
+            pos += good * length
+        if good < count:
+            self._lose_capsule_sync()
+        return pos, False
+
+    def _capsule_tail(self, pos: int, out: list[ResponseEvent]) -> tuple[int, bool]:
+        """Bytes too short for a capsule: a descriptor (a short answer after the stream
+        ended) is taken; a capsule starting A5 5A whose next bytes also read as a descriptor
+        is the price (below 1 in 10^6 capsules). What may start a capsule waits for the rest;
+        anything else loses the sync."""
+        buffer = self._buffer
+        end = len(buffer)
+        if end - pos >= DESCRIPTOR_LENGTH and buffer[pos : pos + 2] == SYNC_RESPONSE:
+            after = self._try_descriptor(pos, out)
+            if after is not None:
+                return after, True
+        if (buffer[pos] >> 4 == 0xA) and (end - pos < 2 or buffer[pos + 1] >> 4 == 5):
+            return pos, True
+        self._lose_capsule_sync()  # no capsule starts here
+        return pos, False
+
+    def _lose_capsule_sync(self) -> None:
+        assert self._unpacker is not None
+        self._synced = False
+        self.bad_capsules += 1
+        self._unpacker.break_chain()
+
+    def _resync_capsules(self, pos: int, out: list[ResponseEvent]) -> tuple[int, bool]:
+        """Resynchronising: the next byte pair that can start a capsule (sync nibbles A, 5)
+        or a descriptor (A5 5A, whose nibbles are the same); in sync again at a good
+        capsule. The position reached, and whether to wait for more bytes."""
+        unpacker = self._unpacker
+        assert unpacker is not None
+        buffer = self._buffer
+        end = len(buffer)
+        if end - pos < 2:
+            return pos, True
+        window = np.frombuffer(buffer, np.uint8, end - pos, pos)
+        starts = np.flatnonzero(((window[:-1] >> 4) == 0xA) & ((window[1:] >> 4) == 0x5))
+        if starts.size == 0:
+            keep = 1 if (window[-1] >> 4) == 0xA else 0
+            self.dropped_bytes += end - pos - keep
+            return end - keep, True
+        self.dropped_bytes += int(starts[0])
+        pos += int(starts[0])
+        if buffer[pos] == 0xA5 and buffer[pos + 1] == 0x5A:
+            after = self._try_descriptor(pos, out)
+            if after is not None:
+                return after, True
+        length = unpacker.length
+        if end - pos < length:
+            return pos, True
+        row = np.frombuffer(buffer, np.uint8, length, pos).reshape(1, length)
+        if caps.capsules_ok(row, unpacker.fmt)[0]:
+            self._synced = True
+            return pos, False
+        self.dropped_bytes += 1
+        return pos + 1, False
 
     def _accept_capsules(
         self, runs: list[tuple[caps.HqNodes, bool]], out: list[ResponseEvent]

@@ -18,7 +18,7 @@ in a shipped scene and prints, side by side, in the same run:
 
 ``--fidelity 50,20`` instead prints, for each solver-iteration count, the body's figures that
 the simulation is for (DESIGN §7): creeping speeds, yaw rate per degree of u, head roll in
-turns, stabilised head pitch, joint torques (the table in docs/scenes.md).
+turns, stabilised head pitch, joint torques (docs/results/2026-12-24-scenes.md).
 
 Usage: ``.venv/bin/python bench/sim.py [--scene open] [--seconds 10] [--mission-seconds 60]``
 or ``.venv/bin/python bench/sim.py --fidelity 50,20``.

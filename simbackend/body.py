@@ -51,7 +51,7 @@ class BodyParams(BaseModel):
     DESIGN's 50: measured against 50 (A = 30°, ω_t = 2 rad/s, ω_n = π/4), creeping speeds stay
     within 3 % over the DESIGN §7 table, the yaw rate per degree of u within 8 %, head roll in
     turns, stabilised head pitch and joint torques alike, for about 30 % less engine time per
-    step (bench/sim.py; the figures are in docs/scenes.md). ``lidar_height_m`` is the LiDAR
+    step (bench/sim.py; docs/results/2026-12-24-scenes.md). ``lidar_height_m`` is the LiDAR
     optical centre's height above the head's centre, ``lidar_forward_m`` its offset forward.
     """
 

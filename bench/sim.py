@@ -298,7 +298,7 @@ def main() -> None:
             f"{sim_s / wall_s:6.1f}x wall, {sim_s / cpu_s:6.1f}x per CPU second "
             f"({wall_s:.1f} s wall, {cpu_s:.1f} s CPU)"
         )
-    print("ray casting, ms per call (cast_lidar with each caster beside a bare rayTestBatch):")
+    print("ray casting, ms per call (LidarCaster.cast, each caster, beside a bare rayTestBatch):")
     for beams, calls in ((67, 200), (LIDAR_BEAMS, 20)):
         ours, bullet, bare = _cast_cost_ms(args.scene, beams, calls)
         print(

@@ -31,10 +31,11 @@ Measurement model (defaults: A3 datasheet, DESIGN §8):
   the range last seen there;
 * each physics step, the beams measured since the last one are cast from the LiDAR's pose
   *at that step* (at counter-clockwise angles ``-a``), so head motion distorts a revolution
-  as on the robot: a world that casts later keeps each step's pose
-  (``world.capture_lidar_pose``) and the beams of a whole chunk are worked out and cast in
-  one go before it is written (``world.cast_lidar_poses``: the analytic caster, the same
-  ranges); another casts each step's beams at once (``world.capture_lidar``: Bullet's); the
+  as on the robot (the ranges are a :class:`simbackend.lidarcast.LidarCaster`'s): a caster
+  that casts later has each step's pose kept (``caster.pose``) and the beams of a whole
+  chunk worked out and cast in one go before it is written (``caster.cast_poses``: the
+  analytic caster, the same ranges); another casts each step's beams at once
+  (``caster.cast``: Bullet's); the
   range noise of held beams is drawn in one go too, before the device's generator draws
   anything else (a revolution's speed, the dropouts, a byte fault), so every beam gets the
   number it would get drawn at its step;
@@ -72,9 +73,9 @@ import math
 import os
 import struct
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -84,42 +85,11 @@ from protocol import rplidar
 from protocol import rplidar_capsules as caps
 from simbackend.devices.faults import FaultInjector
 from simbackend.devices.serialpty import SerialPty
-from simbackend.raycast import LidarPose, LidarShot
+from simbackend.lidarcast import LidarCaster, LidarPose
 
-__all__ = ["PROFILES", "LidarEmuParams", "LidarEmulator", "LidarProfile", "LidarWorld"]
+__all__ = ["PROFILES", "LidarEmuParams", "LidarEmulator", "LidarProfile"]
 
 FloatArray = npt.NDArray[np.float64]
-
-
-class LidarWorld(Protocol):
-    """What the LiDAR needs from the world (``SimWorld`` provides it). A world that
-    ``casts_later`` keeps the pose of now (``capture_lidar_pose``) and casts the beams of many
-    instants in one go later (``cast_lidar_poses``); one that does not casts the beams of now
-    at once (``capture_lidar``, as ``SimWorld.cast_lidar``), where ``uses_range_hints`` says
-    whether hints save cost."""
-
-    @property
-    def uses_range_hints(self) -> bool: ...
-
-    @property
-    def casts_later(self) -> bool: ...
-
-    def capture_lidar(
-        self,
-        angles_rad: FloatArray,
-        max_range_m: float = 25.0,
-        range_hint_m: FloatArray | None = None,
-    ) -> LidarShot: ...
-
-    def capture_lidar_pose(self) -> LidarPose: ...
-
-    def cast_lidar_poses(
-        self,
-        angles_rad: FloatArray,
-        poses: Sequence[LidarPose],
-        counts: Sequence[int],
-        max_range_m: float = 25.0,
-    ) -> FloatArray: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -253,13 +223,15 @@ def _banner(info: rplidar.DeviceInfo) -> bytes:
 class LidarEmulator:
     """The emulated LiDAR; the rig calls :meth:`on_step` after every physics step.
 
-    ``rng`` draws the range noise, dropouts and byte faults; ``link_dir`` is where the port's
-    symlink lives (``name`` its file name); see :class:`simbackend.devices.serialpty.SerialPty`.
+    ``caster`` gives the true ranges (:mod:`simbackend.lidarcast`: the world's pose, the scene).
+
+        ``rng`` draws the range noise, dropouts and byte faults; ``link_dir`` is where the port's
+        symlink lives (``name`` its file name); see :class:`simbackend.devices.serialpty.SerialPty`.
     """
 
     def __init__(
         self,
-        world: LidarWorld,
+        caster: LidarCaster,
         params: LidarEmuParams | None = None,
         *,
         rng: np.random.Generator,
@@ -267,7 +239,7 @@ class LidarEmulator:
         name: str = "lidar",
     ) -> None:
         self.params = params if params is not None else LidarEmuParams()
-        self._world = world
+        self._caster = caster
         self._rng = rng
         self.profile = PROFILES[self.params.profile]
         self.info = _info(self.params)
@@ -336,7 +308,7 @@ class LidarEmulator:
     def _power_up(self, now_s: float) -> None:
         self._decoder = rplidar.RequestDecoder()
         # Steps of the scan whose beams are still to work out (see _measure): first beam,
-        # end beam, the LiDAR's pose then (None where the world casts at once).
+        # end beam, the LiDAR's pose then (None where the caster casts at once).
         self._held: list[tuple[int, int, LidarPose | None]] = []
         # Beams measured but not yet written, in order: runs of a revolution's beams (its cw
         # angles, the slice of them, first is a start node), and per step either its pose and
@@ -416,9 +388,24 @@ class LidarEmulator:
         self._now_s = now_s
         if not self.faults.plugged:
             return
+        pieces = self._serve(now_s)
+        if self._motor_pwm > 0:
+            self._measure(now_s)
+        self._hold_flush_window(now_s)
+        if self._chunk_due(now_s):
+            pieces += self._take_pending()
+        if pieces or self.faults.active:
+            data = b"".join(piece for _, piece in pieces)
+            self._pty.write(self.faults.process(data, now_s), self._line_start(pieces, now_s))
+        if self._pty.tx_pending:
+            self._pty.pump(now_s)
+        self._prev_step_s = now_s
+
+    def _serve(self, now_s: float) -> list[tuple[float, bytes]]:
+        """Answer the requests that arrived, after the nodes measured before them (they were
+        on the wire before the device answered); the banner once a reset is over."""
         data = self._pty.read(now_s)
         requests = self._decoder.feed(data) if data else []
-        # Nodes measured before a request were on the wire before the device answered it.
         pieces = self._take_pending() if requests else []
         out = bytearray()
         for request in requests:
@@ -428,31 +415,30 @@ class LidarEmulator:
             out += _banner(self.info)
         if out:
             pieces.append((now_s, bytes(out)))
-        if self._motor_pwm > 0:
-            self._measure(now_s)
+        return pieces
+
+    def _hold_flush_window(self, now_s: float) -> None:
+        """In a capsule stream, the host sees a revolution end once the capsule holding the
+        start and the one after it (needed to decode it) are out: write every step until
+        then. (The start was measured within the last step; a capsule boundary comes at most
+        one capsule after it, the next capsule's end one more after that.)"""
         fmt = self._capsule_fmt
         if fmt is not None and self._pending_has_start:
-            # The host sees a revolution end once the capsule holding the start and the one
-            # after it (needed to decode it) are out: write every step until then.
-            # (the start was measured within the last step; a capsule boundary comes at most
-            # one capsule after it, the next capsule's end one more after that)
             samples = 2 * caps.SAMPLES_PER_CAPSULE[fmt] + 2
             self._flush_until_s = now_s + samples / self._beam_rate_hz + self._step_s
-        if (self._runs or self._held) and (
+
+    def _chunk_due(self, now_s: float) -> bool:
+        """Whether the held beams go out now (the module docstring says when)."""
+        if not (self._runs or self._held):
+            return False
+        return (
             self._pending_has_start
             or now_s <= self._flush_until_s
             or now_s >= self._pending_since_s + self.params.max_write_hold_s - 1e-9
             or self.faults.active
             or self._start_next_step(now_s)
             or not self._pty.host_open()  # lost now, as unheld bytes would be
-        ):
-            pieces += self._take_pending()
-        if pieces or self.faults.active:
-            data = b"".join(piece for _, piece in pieces)
-            self._pty.write(self.faults.process(data, now_s), self._line_start(pieces, now_s))
-        if self._pty.tx_pending:
-            self._pty.pump(now_s)
-        self._prev_step_s = now_s
+        )
 
     def _line_start(self, pieces: list[tuple[float, bytes]], now_s: float) -> float:
         """When a chunk's bytes enter a paced line: as late as lets its last byte out by the
@@ -467,52 +453,62 @@ class LidarEmulator:
         return min(start, self._prev_step_s)
 
     def _handle(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
-        cmd = request.command
+        """One request: the commands that control the device (:data:`_CONTROL`) at any time,
+        the queries only while it does not stream; an unknown one counts as unsupported."""
         if now_s < self._busy_until_s:
             return  # still rebooting after RESET
         self.requests.append(request)
-        prof = self.profile
-        if cmd == rplidar.Command.SET_MOTOR_PWM:
-            if prof.motor_pwm and len(request.payload) == 2:
-                self._set_motor(int.from_bytes(request.payload, "little"), now_s)
-            return
-        if cmd == rplidar.Command.STOP:
-            self._scanning = False
-            return
-        if cmd == rplidar.Command.RESET:
-            self._scanning = False
-            self._busy_until_s = now_s + self.params.reset_time_s
-            self._banner_due = True
-            return
-        if cmd in (rplidar.Command.SCAN, rplidar.Command.FORCE_SCAN):
-            if self._health.status == rplidar.HealthStatus.ERROR:
-                return
-            self._start_scan(prof.modes[0], now_s, out)
-            return
-        if cmd == rplidar.Command.EXPRESS_SCAN:
-            mode = self._express_mode(request.payload)
-            if mode is None or self._health.status == rplidar.HealthStatus.ERROR:
-                self.unsupported_requests += mode is None
-                return
-            self._start_scan(mode, now_s, out)
-            return
-        if self._scanning:
-            return  # the device does not answer queries while it streams
+        control = _CONTROL.get(request.command)
+        if control is not None:
+            control(self, request, now_s, out)
+        elif not self._scanning:  # the device does not answer queries while it streams
+            answer = self._answer(request)
+            if answer is None:
+                self.unsupported_requests += 1
+            else:
+                out += answer
+
+    def _answer(self, request: rplidar.Request) -> bytes | None:
+        """The answer to a query (empty where the device stays silent), None for a command
+        this unit does not know."""
+        cmd, prof = request.command, self.profile
         if cmd == rplidar.Command.GET_INFO:
-            out += rplidar.encode_response(self.info)
-        elif cmd == rplidar.Command.GET_HEALTH:
-            out += rplidar.encode_response(self._health)
-        elif cmd == rplidar.Command.GET_SAMPLERATE:
-            out += rplidar.encode_response(rplidar.SampleRate(*prof.samplerate_us))
-        elif cmd == rplidar.Command.GET_LIDAR_CONF and prof.lidar_conf:
-            answer = self._lidar_conf(request.payload)
-            if answer is not None:
-                out += rplidar.encode_response(answer)
-        elif cmd == rplidar.Command.GET_ACC_BOARD_FLAG and prof.motor_pwm:
+            return rplidar.encode_response(self.info)
+        if cmd == rplidar.Command.GET_HEALTH:
+            return rplidar.encode_response(self._health)
+        if cmd == rplidar.Command.GET_SAMPLERATE:
+            return rplidar.encode_response(rplidar.SampleRate(*prof.samplerate_us))
+        if cmd == rplidar.Command.GET_LIDAR_CONF and prof.lidar_conf:
+            conf = self._lidar_conf(request.payload)
+            return b"" if conf is None else rplidar.encode_response(conf)
+        if cmd == rplidar.Command.GET_ACC_BOARD_FLAG and prof.motor_pwm:
             flags = rplidar.ACC_BOARD_MOTOR_CTRL
-            out += rplidar.encode_response(rplidar.AccBoardFlag(flags))
-        else:
+            return rplidar.encode_response(rplidar.AccBoardFlag(flags))
+        return None
+
+    def _on_motor_pwm(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        if self.profile.motor_pwm and len(request.payload) == 2:
+            self._set_motor(int.from_bytes(request.payload, "little"), now_s)
+
+    def _on_stop(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        self._scanning = False
+
+    def _on_reset(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        self._scanning = False
+        self._busy_until_s = now_s + self.params.reset_time_s
+        self._banner_due = True
+
+    def _on_scan(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        """SCAN and FORCE_SCAN: the standard scan (refused under a health ERROR)."""
+        if self._health.status != rplidar.HealthStatus.ERROR:
+            self._start_scan(self.profile.modes[0], now_s, out)
+
+    def _on_express_scan(self, request: rplidar.Request, now_s: float, out: bytearray) -> None:
+        mode = self._express_mode(request.payload)
+        if mode is None:
             self.unsupported_requests += 1
+        elif self._health.status != rplidar.HealthStatus.ERROR:
+            self._start_scan(mode, now_s, out)
 
     def _express_mode(self, payload: bytes) -> rplidar.ScanMode | None:
         """The mode an EXPRESS_SCAN payload asks for, None if the unit has no such mode.
@@ -587,9 +583,9 @@ class LidarEmulator:
         """The beams measured in (last step, now_s]; held for the next chunk while scanning
         (the rotor turns regardless).
 
-        While scanning, a step only notes its beam span and, if the world ``casts_later``,
+        While scanning, a step only notes its beam span and, if the caster ``casts_later``,
         the LiDAR's pose: the beams are worked out (:meth:`_catch_up`) when the chunk is
-        sent, at a revolution's end or start, or at once if the world casts only the beams
+        sent, at a revolution's end or start, or at once if the caster casts only the beams
         of now. The held steps then lie within one revolution, so nothing the step decides
         (a start node measured, when the next one comes) needs them worked out, and the
         generator's draws (a revolution's speed, the noise, the dropouts) come in the same
@@ -607,8 +603,8 @@ class LidarEmulator:
             return
         if not self._runs and not self._held:
             self._pending_since_s = now_s
-        later = self._world.casts_later
-        self._held.append((start, end, self._world.capture_lidar_pose() if later else None))
+        later = self._caster.casts_later
+        self._held.append((start, end, self._caster.pose() if later else None))
         self._marks.append((end - start, now_s))
         first = self._rev_first_beam
         if not later or end >= first + self._rev_beams or start <= first < end:
@@ -699,14 +695,14 @@ class LidarEmulator:
             poses, counts = self._poses, self._counts
             max_m = self.params.range_max_m
             cast = self._cast_angles(angles)
-            true_m = self._world.cast_lidar_poses(-cast, poses, counts, max_m)
+            true_m = self._caster.cast_poses(-cast, poses, counts, max_m)
 
             def recast(cw: FloatArray, redo: npt.NDArray[np.bool_]) -> FloatArray:
                 ends = np.cumsum(counts)
                 sub = np.add.reduceat(redo.astype(np.intp), ends - np.asarray(counts))
                 keep = [i for i, n in enumerate(sub.tolist()) if n]
                 picked = [poses[i] for i in keep]
-                return self._world.cast_lidar_poses(-cw, picked, [int(sub[i]) for i in keep], max_m)
+                return self._caster.cast_poses(-cw, picked, [int(sub[i]) for i in keep], max_m)
 
             cast, true_m = self._refine(angles, cast, true_m, recast)
             self._remember(cast, true_m)
@@ -858,23 +854,22 @@ class LidarEmulator:
         return 2.0 * math.pi * self.params.rotation_hz / self._beam_rate_hz
 
     def _cast_now(self, angles_cw_rad: FloatArray) -> FloatArray:
-        """True ranges of beams cast from the pose of now (a world that does not cast
+        """True ranges of beams cast from the pose of now (a caster that does not cast
         later); their noise is drawn with the chunk's (see :meth:`_draw_noise`)."""
         p = self.params
         hint = bins = None
         cast_cw = self._cast_angles(angles_cw_rad)
-        if self._world.uses_range_hints:
-            # The last range seen at each angle (0.225° bins) tells the world how far to
+        if self._caster.uses_range_hints:
+            # The last range seen at each angle (0.225° bins) tells the caster how far to
             # cast first; it changes the cost only, never which beams hit.
             bins = _memory_bins(cast_cw)
             hint = self._range_memory_m[bins]
-        shot = self._world.capture_lidar(-cast_cw, p.range_max_m, range_hint_m=hint)
-        ranges = _ranges(shot)
+        ranges = self._caster.cast(-cast_cw, p.range_max_m, range_hint_m=hint)
         if bins is not None:
             self._range_memory_m[bins] = ranges
 
         def recast(cw: FloatArray, redo: npt.NDArray[np.bool_]) -> FloatArray:
-            return _ranges(self._world.capture_lidar(-cw, p.range_max_m))
+            return self._caster.cast(-cw, p.range_max_m)
 
         cast_cw, ranges = self._refine(angles_cw_rad, cast_cw, ranges, recast)
         self._remember(cast_cw, ranges)
@@ -913,6 +908,17 @@ class LidarEmulator:
         self._pty.close()
 
 
+_Control = Callable[[LidarEmulator, rplidar.Request, float, bytearray], None]
+#: The commands that control the device, answered even while it streams.
+_CONTROL: dict[int, _Control] = {
+    rplidar.Command.SET_MOTOR_PWM: LidarEmulator._on_motor_pwm,
+    rplidar.Command.STOP: LidarEmulator._on_stop,
+    rplidar.Command.RESET: LidarEmulator._on_reset,
+    rplidar.Command.SCAN: LidarEmulator._on_scan,
+    rplidar.Command.FORCE_SCAN: LidarEmulator._on_scan,
+    rplidar.Command.EXPRESS_SCAN: LidarEmulator._on_express_scan,
+}
+
 _MEMORY_BINS = 1600  # 0.225° angle bins of the range memories
 # An ultra sample is cast again when its compensation moved by more than this (rad; 0.01°,
 # 1 mm at 5 m).
@@ -922,10 +928,3 @@ _RECAST_RAD = 2e-4
 def _memory_bins(angles_cw_rad: FloatArray) -> npt.NDArray[np.intp]:
     n = _MEMORY_BINS
     return np.rint(angles_cw_rad * (n / (2.0 * math.pi))).astype(np.intp) % n
-
-
-def _ranges(shot: LidarShot) -> FloatArray:
-    ranges = shot.ranges
-    if ranges is None:
-        raise RuntimeError("the world left a LiDAR shot uncast after resolve_lidar")
-    return ranges

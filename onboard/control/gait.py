@@ -15,7 +15,8 @@ Run-time behaviour beyond the paper:
   joint target jump; the amplitude and the spatial frequency ``w_n`` slew to new values at
   bounded rates;
 * ``start``/``stop`` (and ``pause``/``unpause``) ramp the amplitude up or down over
-  ``ramp_time_s``;
+  ``ramp_time_s``; ``hold`` freezes the wave while the joints are held (e-stop, fault) until
+  the next ``start``, which goes on from the held posture;
 * ``set_reverse(True)`` runs the wave the other way (the phase integrates ``-w_t dt``): the
   wave travels head-wards and the robot creeps tail first, as fast as forwards (measured in
   pybullet, ``tests/simbackend/test_body.py``); the targets stay continuous;
@@ -113,6 +114,7 @@ class CreepingGait:
         self._speed_scale = 1.0
         self._last: FloatArray = np.zeros(params.joint_count)
         self._guard = RollGuard(params.roll_guard)
+        self._held = False
 
     # ----------------------------------------------------------------- state
     @property
@@ -159,8 +161,10 @@ class CreepingGait:
 
     # -------------------------------------------------------------- commands
     def start(self, t_s: float) -> None:
-        """Ramp the amplitude up to ``amplitude_deg`` from ``t_s`` on."""
+        """Ramp the amplitude up to ``amplitude_deg`` from ``t_s`` on (a held wave goes on from
+        where it was held)."""
         self._advance(t_s)
+        self._held = False
         self._running = True
         self._paused = False
 
@@ -169,6 +173,25 @@ class CreepingGait:
         self._advance(t_s)
         self._running = False
         self._paused = False
+
+    def hold(self, t_s: float) -> None:
+        """Freeze the wave at ``t_s`` while the joints are held where they stand (e-stop, a
+        fault): until :meth:`start`, no time passes for it, so the targets stay the held
+        posture (a robot released from an e-stop stays as it stood), and once started the
+        phase, amplitude and ramps go on from there instead of jumping (a jump the step limit
+        turns into a fast reshaping of the whole body)."""
+        self._advance(t_s)
+        self._held = True
+
+    def rebase(self, angles_rad: FloatArray) -> None:
+        """The joints stand at ``angles_rad`` (e.g. what an FPGA reports after a reconnect):
+        the next targets are step-limited from them; the wave's phase and amplitude are kept,
+        so it goes on from about where it was held. Non-finite angles count as 0."""
+        n = self._params.joint_count
+        angles = np.asarray(angles_rad, dtype=np.float64)
+        if angles.shape != (n,):
+            raise ValueError(f"angles_rad must have shape ({n},)")
+        self._last = np.where(np.isfinite(angles), angles, 0.0)
 
     def pause(self, t_s: float) -> None:
         """Ramp down but stay running (e.g. holding a stand-off distance)."""
@@ -223,6 +246,7 @@ class CreepingGait:
         self._speed_scale = 1.0
         self._guard.reset()
         self._last_t_s = t_s if math.isfinite(t_s) else None
+        self._held = False
 
     # ---------------------------------------------------------------- output
     def targets(self, t_s: float, steering_rad: float, imu: ImuSample | None = None) -> FloatArray:
@@ -258,8 +282,10 @@ class CreepingGait:
         """Integrate the phase and slew A and w_n up to ``t_s`` (no-op if time went back)."""
         if not math.isfinite(t_s):
             return
-        if self._last_t_s is None:
-            self._last_t_s = t_s
+        if self._last_t_s is None or self._held:
+            # no time passes for a held wave until it is started again
+            if self._last_t_s is None or t_s > self._last_t_s:
+                self._last_t_s = t_s
             return
         dt = t_s - self._last_t_s
         if dt <= 0.0:

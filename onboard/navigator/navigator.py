@@ -379,6 +379,8 @@ class Navigator:
                 self._gait.start(t_s)
             elif new not in GAIT_MODES and old in GAIT_MODES:
                 self._gait.stop(t_s)
+            if new in HOLD_MODES and old not in HOLD_MODES:
+                self._gait.hold(t_s)  # the posture is held: the wave goes on from it later
         return new
 
     def _follow_gait(self, old: Mode, new: Mode, t_s: float) -> None:
@@ -596,9 +598,9 @@ class Navigator:
     def hold_posture(self, angles_rad: npt.NDArray[np.float64], t_s: float) -> None:
         """The joints were found at ``angles_rad`` (rad, neck first), e.g. by an FPGA that came
         back holding them after a reconnect: in ESTOP/FAULT hold exactly these from now on, and
-        let the gait continue from them (step-limited) once the operator resumes, so no joint
-        jumps to the posture held before the outage. Ignored outside ESTOP/FAULT and for angles
-        of the wrong shape or non-finite values.
+        let the frozen wave continue from them (step-limited) once the operator resumes, so no
+        joint jumps to the posture held before the outage and the body does not straighten.
+        Ignored outside ESTOP/FAULT and for angles of the wrong shape or non-finite values.
         """
         angles = np.asarray(angles_rad, dtype=np.float64)
         if self._mode not in HOLD_MODES or angles.shape != (self._gait.params.joint_count,):
@@ -606,7 +608,7 @@ class Navigator:
         if not np.all(np.isfinite(angles)):
             return
         self._s.last_targets = angles.copy()
-        self._gait.reset(t_s, angles)
+        self._gait.rebase(angles)
 
     def release_estop(self, t_s: float) -> None:
         self._fire(Trigger.RELEASE_ESTOP, t_s)

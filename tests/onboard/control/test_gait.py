@@ -256,3 +256,52 @@ def test_without_an_imu_sample_the_guard_keeps_its_state() -> None:
     assert gait.roll_guard.tripped and gait.amplitude_rad == 0.0
     gait.reset(3.0)
     assert not gait.roll_guard.tripped
+
+
+def _running(t_end: float) -> tuple[CreepingGait, np.ndarray]:
+    gait = CreepingGait(GaitParams())
+    gait.start(0.0)
+    out = np.zeros(GaitParams().joint_count)
+    for k in range(int(t_end / 0.02) + 1):
+        out = gait.targets(k * 0.02, 0.05)
+    return gait, out
+
+
+def test_a_held_wave_goes_on_from_the_held_posture() -> None:
+    """Held for 4 s (an e-stop, a fault), the wave resumes where it stood: the first targets
+    after the hold are the held ones and the next differ by one tick's motion, not a jump."""
+    gait, held = _running(5.0)
+    phase, amplitude = gait.phase_rad, gait.amplitude_rad
+    gait.stop(5.0)
+    gait.hold(5.0)
+    for t in (6.0, 7.5, 8.9):  # stopped and held: the posture stays, no wave runs down
+        assert np.allclose(gait.targets(t, 0.05), held, atol=1e-12)
+    gait.start(9.0)
+    after = gait.targets(9.0, 0.05)
+    assert np.allclose(after, held, atol=1e-12)
+    assert gait.phase_rad == pytest.approx(phase, abs=1e-12)
+    assert gait.amplitude_rad == pytest.approx(amplitude)
+    step = np.max(np.abs(gait.targets(9.02, 0.05) - after))
+    assert step < math.radians(1.5)  # one tick of the wave, well inside the 3 degree limit
+
+
+def test_without_the_hold_the_wave_jumps_by_the_time_held() -> None:
+    """The peer of the test above: the same 4 s gap with no hold moves the phase by w_t * 4 s
+    and the targets change by the whole step limit on the first tick."""
+    gait, held = _running(5.0)
+    gait.stop(5.0)
+    gait.start(9.0)
+    after = gait.targets(9.0, 0.05)
+    assert np.max(np.abs(after - held)) == pytest.approx(math.radians(3.0))
+
+
+def test_rebase_keeps_the_wave_and_steps_from_the_measured_angles() -> None:
+    gait, held = _running(5.0)
+    gait.hold(5.0)
+    measured = held + math.radians(1.0)
+    gait.rebase(measured)
+    first = gait.targets(7.0, 0.05)
+    assert np.max(np.abs(first - measured)) <= math.radians(3.0) + 1e-12
+    assert np.allclose(first, held, atol=math.radians(1.0) + 1e-12)
+    with pytest.raises(ValueError):
+        gait.rebase(np.zeros(3))

@@ -913,3 +913,43 @@ def test_a_lead_out_without_a_plan_from_its_end_takes_the_first_plan() -> None:
     assert nav.mode is Mode.TRACKING and nav.path is first.path
     events = [e.message for e in nav.drain_events()]
     assert any("no path from the end of the straight lead-out" in m for m in events), events
+
+
+def test_after_a_fault_the_body_goes_on_from_the_held_posture() -> None:
+    """A 3 s fault, resume and a new plan: no tick changes a joint more than the wave itself
+    does while tracking (the body is not straightened and re-formed at the step limit)."""
+    nav = make_nav()
+    t = to_tracking(nav)
+    t, before = run_ticks(nav, t, 300)
+    wave_step = np.max(np.abs(np.diff(np.array(before[-100:]), axis=0)))
+    nav.set_faults(Fault.LIDAR_STALE, t)
+    t, held = run_ticks(nav, t, 150)
+    nav.set_faults(Fault.NONE, t)
+    nav.resume(t)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, plan_ok(straight_path()), t)
+    assert nav.mode is Mode.TRACKING
+    t, after = run_ticks(nav, t, 150)
+    seq = np.array([held[-1], *after])
+    assert np.max(np.abs(np.diff(seq, axis=0))) <= 1.05 * wave_step
+
+
+def test_an_fpga_back_holding_its_angles_keeps_the_wave() -> None:
+    nav = make_nav()
+    t = to_tracking(nav)
+    t, _ = run_ticks(nav, t, 300)
+    nav.set_faults(Fault.FPGA_LINK, t)
+    t, held = run_ticks(nav, t, 50)
+    measured = held[-1] + math.radians(0.5)
+    nav.hold_posture(measured, t)
+    t, still = run_ticks(nav, t, 10)
+    assert all(np.array_equal(s, measured) for s in still)
+    nav.set_faults(Fault.NONE, t)
+    nav.resume(t)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, plan_ok(straight_path()), t)
+    t, after = run_ticks(nav, t, 5)
+    assert np.max(np.abs(after[0] - measured)) <= math.radians(3.0) + 1e-9
+    assert np.ptp(np.array(after)[:, 2::2], axis=0).max() > 0.0  # the wave still runs

@@ -51,7 +51,15 @@ import numpy as np
 from onboard.aio import PreciseEpollSelector, wait_for
 from onboard.config import OnboardConfig
 from onboard.datatypes import CELL_UNKNOWN, ImuSample, LaserScan, OccupancyView, Pose2D
-from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
+from onboard.drivers import (
+    DeviceState,
+    FpgaDriver,
+    ImuDevice,
+    JointBus,
+    LidarDevice,
+    RplidarDriver,
+    WitImuDriver,
+)
 from onboard.drivers.quality import Corruption, ScanQuality
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
@@ -60,12 +68,12 @@ from onboard.navigator.navigator import ExploreRequest
 from onboard.planning import Planner
 from onboard.planning.frontiers import FrontierChoice, find_frontiers
 from onboard.recorder import ServiceRecorder, open_service_recorder
-from onboard.robotport import RobotAdapter
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
 from onboard.slam import HectorSlam, SlamUpdate
 from onboard.uplink import UplinkServer
 from onboard.uplink.params import UplinkParams
+from onboard.uplink.port import RobotAdapter
 
 log = logging.getLogger("onboard.service")
 
@@ -179,9 +187,9 @@ class OnboardService:
             explore=config.frontiers,
             explorer=config.explore,
         )
-        self.lidar = RplidarDriver(config.devices.lidar)
-        self.imu = WitImuDriver(config.devices.imu)
-        self.fpga = FpgaDriver(config.devices.fpga, backend=usb_backend)
+        self.lidar: LidarDevice = RplidarDriver(config.devices.lidar)
+        self.imu: ImuDevice = WitImuDriver(config.devices.imu)
+        self.fpga: JointBus = FpgaDriver(config.devices.fpga, backend=usb_backend)
         self.robot = RobotAdapter(self)
         self.uplink = UplinkServer(
             _uplink_params(config),
@@ -258,7 +266,14 @@ class OnboardService:
         # a refusal does); restored on the way out, as the loop's thread is the caller's.
         self.scheduling, restore_scheduling = enter_realtime(self.config.service.realtime_priority)
         log.info("control loop thread: %s", self.scheduling.describe())
-        self.recorder = open_service_recorder(self)
+        cfg = self.config
+        self.recorder = open_service_recorder(
+            self,
+            cfg.recorder,
+            cfg.service.state_directory,
+            robot_name=cfg.robot_name,
+            config_json=cfg.model_dump_json(),
+        )
         self._clean_maps()
         try:
             async with asyncio.TaskGroup() as tg:

@@ -30,6 +30,8 @@ flight recorder's raw device channels); None: nobody listens."""
 class LidarDevice(Protocol):
     """A 2D LiDAR that delivers one ``LaserScan`` per revolution (laser frame, loop time)."""
 
+    raw_tap: RawTap | None
+
     @property
     def scans(self) -> Mailbox[LaserScan]: ...
 
@@ -41,6 +43,8 @@ class LidarDevice(Protocol):
 @runtime_checkable
 class ImuDevice(Protocol):
     """An IMU that delivers timestamped ``ImuSample`` s of the head (loop time)."""
+
+    raw_tap: RawTap | None
 
     @property
     def samples(self) -> Mailbox[ImuSample]: ...
@@ -59,8 +63,15 @@ class JointBus(Protocol):
     shows in ``health()`` instead. Angles in radians, joint 1 (the neck) first.
     """
 
+    raw_tap: RawTap | None
+
     @property
     def latest(self) -> JointReading | None: ...
+
+    @property
+    def connected(self) -> bool:
+        """True while a session with the device is open (its first reading may be pending)."""
+        ...
 
     async def run(self) -> None: ...
 

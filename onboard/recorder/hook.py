@@ -20,7 +20,7 @@ import asyncio
 import base64
 import math
 from pathlib import Path as FsPath
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -32,9 +32,37 @@ from protocol import foxglove as fg
 
 if TYPE_CHECKING:
     from onboard.control.target import TargetDetection
+    from onboard.drivers.interfaces import ImuDevice, JointBus, LidarDevice
+    from onboard.navigator import Navigator
     from onboard.navigator.navigator import TickOutput
-    from onboard.service import OnboardService
     from onboard.slam import SlamUpdate
+    from onboard.uplink import UplinkServer
+    from onboard.uplink.port import LoopTiming, RobotAdapter
+
+
+class RecordedService(Protocol):
+    """What :class:`ServiceRecorder` reads of the service (the service implements it)."""
+
+    @property
+    def navigator(self) -> Navigator: ...
+
+    @property
+    def lidar(self) -> LidarDevice: ...
+
+    @property
+    def imu(self) -> ImuDevice: ...
+
+    @property
+    def fpga(self) -> JointBus: ...
+
+    @property
+    def stats(self) -> LoopTiming: ...
+
+    @property
+    def uplink(self) -> UplinkServer: ...
+
+    @property
+    def robot(self) -> RobotAdapter: ...
 
 
 class RateGate:
@@ -64,7 +92,9 @@ def recording_directory(params: RecorderParams, state_directory: FsPath) -> FsPa
 class ServiceRecorder:
     """Hands the service's state to a :class:`Recorder` (which must be started)."""
 
-    def __init__(self, params: RecorderParams, recorder: Recorder, service: OnboardService) -> None:
+    def __init__(
+        self, params: RecorderParams, recorder: Recorder, service: RecordedService
+    ) -> None:
         self.params = params
         self.recorder = recorder
         self._svc = service

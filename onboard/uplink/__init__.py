@@ -13,7 +13,8 @@ Public API::
 
 Modules: ``params`` (parameters, token file), ``flow`` (rate limit, rate gates, bounded
 queues), ``maptiles`` (tiles and change versions), ``convert`` (telemetry builders),
-``server`` (the asyncio websocket shell).
+``server`` (the asyncio websocket shell), ``port`` (the service's adapter behind ``RobotPort``,
+seeing the service through ``ServicePort``).
 """
 
 from onboard.uplink.convert import joints_message, path_message, pose_message, scan_message

@@ -23,7 +23,7 @@ from onboard.drivers.lidar import (
     revolution_to_scan,
 )
 from onboard.errors import DeviceError
-from onboard.robotport import _lidar_scan_status
+from onboard.uplink.port import _lidar_scan_status
 from protocol import rplidar
 from simbackend import simloop
 from simbackend.devices.lidar import LidarEmulator, LidarEmuParams

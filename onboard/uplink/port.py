@@ -4,6 +4,11 @@
 calls (whose :mod:`onboard.errors` exceptions the uplink turns into wire codes); the service
 calls the ``publish_*`` methods from its loops, and the uplink throttles each stream to its
 configured rate per client, so publishing is cheap and never waits.
+
+The adapter sees the service only through :class:`ServicePort`, the few things it reads
+(the navigator, the devices' interfaces, the loop timing) and asks for (the time, a planner
+wake-up, an e-stop now, a map save); the service implements it, and imports this module,
+never the other way round.
 """
 
 from __future__ import annotations
@@ -12,16 +17,18 @@ import logging
 import math
 from collections import deque
 from collections.abc import Awaitable
-from typing import TYPE_CHECKING, TypeVar
+from pathlib import Path as FsPath
+from typing import Protocol, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
 from onboard.datatypes import LaserScan, OccupancyView, Path, Pose2D
+from onboard.drivers.interfaces import ImuDevice, JointBus, LidarDevice
 from onboard.errors import InvalidParameter, InvalidState
-from onboard.navigator import Fault, Mode
-from onboard.uplink import ClientInfo, joints_message, path_message, pose_message, scan_message
+from onboard.navigator import Fault, Mode, Navigator
+from onboard.uplink.convert import joints_message, path_message, pose_message, scan_message
 from onboard.uplink.maptiles import MapChange
-from onboard.uplink.server import CommandResult
+from onboard.uplink.server import ClientInfo, CommandResult, UplinkServer
 from protocol import rplidar
 from protocol.uplink import (
     Cancel,
@@ -44,10 +51,65 @@ from protocol.uplink import (
     TelemetryKind,
 )
 
-if TYPE_CHECKING:
-    from onboard.service import OnboardService
-
 M = TypeVar("M", bound=BaseModel)
+
+
+class LoopTiming(Protocol):
+    """The control loop's timing figures, ms, over the service's sliding window."""
+
+    def p99_lateness_ms(self) -> float: ...
+
+    def p99_lag_ms(self) -> float: ...
+
+
+class EventLog(Protocol):
+    """Where events are kept besides the uplink and the journal (the flight recorder)."""
+
+    def on_event(self, t_s: float, kind: str, message: str) -> None: ...
+
+
+class ServicePort(Protocol):
+    """What :class:`RobotAdapter` reads of the service and asks it to do.
+
+    Times are the event loop's (s); ``pose_covariance`` is the SLAM's 3x3 (x, y, yaw)
+    covariance, row-major; ``recorder`` is None when the flight recorder is off.
+    """
+
+    @property
+    def navigator(self) -> Navigator: ...
+
+    @property
+    def uplink(self) -> UplinkServer: ...
+
+    @property
+    def lidar(self) -> LidarDevice: ...
+
+    @property
+    def imu(self) -> ImuDevice: ...
+
+    @property
+    def fpga(self) -> JointBus: ...
+
+    @property
+    def stats(self) -> LoopTiming: ...
+
+    @property
+    def pose_covariance(self) -> list[float]: ...
+
+    @property
+    def recorder(self) -> EventLog | None: ...
+
+    def now(self) -> float: ...
+
+    def wake_planner(self) -> None:
+        """The navigator may want a plan (or a frontier decision): let the planner look."""
+
+    def estop_now(self) -> None:
+        """Send the FPGA's e-stop at once (after ``navigator.estop``)."""
+
+    async def save_map(self, name: str | None = None) -> FsPath:
+        """Save the map under the state directory; the YAML's path."""
+        ...
 
 
 def _updated(model: M, changes: dict[str, object]) -> M:
@@ -85,7 +147,7 @@ def _journal_event(t_s: float, name: str, kind: EventKind, message: str, mode: M
 class RobotAdapter:
     """Implements the uplink's ``RobotPort`` over the service's navigator."""
 
-    def __init__(self, service: OnboardService) -> None:
+    def __init__(self, service: ServicePort) -> None:
         self._svc = service
         self._last_path: Path | None = None
         self._poses: deque[tuple[float, float, float]] = deque(maxlen=64)
@@ -208,7 +270,7 @@ class RobotAdapter:
     def on_scan(self, scan: LaserScan, pose: Pose2D) -> None:
         svc = self._svc
         if svc.uplink.wants(TelemetryKind.SCAN):
-            svc.uplink.publish(scan_message(scan, pose, svc.config.uplink.scan_max_beams))
+            svc.uplink.publish(scan_message(scan, pose, svc.uplink.params.scan_max_beams))
 
     def on_map(self, view: OccupancyView, change: MapChange | None = None) -> None:
         self._svc.uplink.publish_map(view, change)

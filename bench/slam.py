@@ -31,10 +31,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from onboard.logformats import read_log  # noqa: E402
 from onboard.slam import HectorSlam, SlamParams  # noqa: E402
 from onboard.slam.matcher import occupancy_at  # noqa: E402
-from onboard.slam_replay import replay  # noqa: E402
+from onboard.tools.logformats import read_log  # noqa: E402
+from onboard.tools.slam_replay import replay  # noqa: E402
 from tests.onboard.slam.synthetic import loop_path, make_scan, office_world  # noqa: E402
 
 # ../shared beside the checkout (as CI lays it out).

@@ -148,7 +148,7 @@ def _leaves(group: BaseExceptionGroup[BaseException]) -> list[BaseException]:
 
 
 def _cmd_slam_replay(argv: Sequence[str]) -> int:
-    from onboard.slam_replay import main as replay_main
+    from onboard.tools.slam_replay import main as replay_main
 
     return replay_main(list(argv))
 

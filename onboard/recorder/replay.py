@@ -12,7 +12,7 @@ the robot becomes a regression test:
   cell for cell with the replayed map at the same map version, resolution and crop.
 
 Writes the map (ROS map_server YAML + PGM), the trajectory CSV and the plot as
-``slam-replay`` does (:mod:`onboard.slam_replay`'s writers). Exit status 0 when the replay
+``slam-replay`` does (:mod:`onboard.tools.slam_replay`'s writers). Exit status 0 when the replay
 agrees with the recording, 3 when it does not, 1 on an unreadable file, 2 on bad arguments.
 """
 
@@ -40,7 +40,7 @@ from onboard.recorder.reader import (
     scan_from_message,
 )
 from onboard.slam import HectorSlam, SlamUpdate
-from onboard.slam_replay import plot_map, trajectory_csv
+from onboard.tools.slam_replay import plot_map, trajectory_csv
 from protocol.mapfile import MapFileError
 
 

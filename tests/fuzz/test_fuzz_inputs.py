@@ -23,8 +23,8 @@ from hostlink.cli import _parser as host_parser
 from onboard.cli import build_parser as onboard_parser
 from onboard.config import OnboardConfig, config_from_mapping, load_config
 from onboard.errors import ConfigError
-from onboard.logformats import iter_carmen, iter_mines
-from onboard.slam_replay import build_parser as replay_parser
+from onboard.tools.logformats import iter_carmen, iter_mines
+from onboard.tools.slam_replay import build_parser as replay_parser
 from protocol.userfiles import InputFileError, parse_tokens, parse_toml
 from simbackend.cli import build_parser as sim_parser
 from simbackend.scenes import SceneError, load_scene, parse_scene

@@ -1,6 +1,6 @@
 """``snake-onboard slam-replay``: run the SLAM over a recorded log at full speed.
 
-Reads a CARMEN or MINES log (:mod:`onboard.logformats`), feeds every scan to
+Reads a CARMEN or MINES log (:mod:`onboard.tools.logformats`), feeds every scan to
 :class:`onboard.slam.HectorSlam` (seeded with the log's wheel odometry if ``--odometry``), then
 writes the map (ROS map_server YAML + PGM), the trajectory CSV (``scan_index,x_m,y_m,yaw_rad``:
 the laser's estimated pose per scan, world frame = the robot's start frame) and optionally a PNG
@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from onboard.datatypes import FloatArray, OccupancyView, Pose2D
-from onboard.logformats import FORMATS, LogFormatError, LogRecord, LogStats, read_log
 from onboard.mapstore import atomic_write_bytes, save_map
 from onboard.slam import HectorSlam, SlamParams, SlamUpdate
 from onboard.slam.consistency import endpoint_consistency
+from onboard.tools.logformats import FORMATS, LogFormatError, LogRecord, LogStats, read_log
 from protocol.cliargs import OneLineParser, bounded_int, finite_float
 from protocol.mapfile import MapFileError
 

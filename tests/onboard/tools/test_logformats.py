@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from onboard.logformats import LogFormatError, LogStats, iter_carmen, iter_mines, read_log
+from onboard.tools.logformats import LogFormatError, LogStats, iter_carmen, iter_mines, read_log
 
 # ../shared beside the checkout (as CI lays it out).
 DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"

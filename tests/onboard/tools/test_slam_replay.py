@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from onboard.mapstore import load_map
-from onboard.slam_replay import main
+from onboard.tools.slam_replay import main
 
 # ../shared beside the checkout (as CI lays it out).
 DATA = Path(__file__).resolve().parents[3].parent / "shared" / "data"

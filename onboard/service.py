@@ -44,13 +44,12 @@ from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
 
 import numpy as np
 
 from onboard.aio import PreciseEpollSelector, wait_for
 from onboard.config import OnboardConfig
-from onboard.datatypes import CELL_UNKNOWN, ImuSample, LaserScan, OccupancyView, Pose2D
+from onboard.datatypes import CELL_UNKNOWN, ImuSample, LaserScan, OccupancyView, Path, Pose2D
 from onboard.drivers import (
     DeviceState,
     FpgaDriver,
@@ -65,13 +64,14 @@ from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.navigator.explore import Explorer
 from onboard.navigator.navigator import ExploreRequest
-from onboard.planning import Planner
+from onboard.planning import Planner, ReplanReason
 from onboard.planning.frontiers import FrontierChoice, find_frontiers
 from onboard.recorder import ServiceRecorder, open_service_recorder
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
 from onboard.slam import HectorSlam, SlamUpdate
 from onboard.uplink import UplinkServer
+from onboard.uplink.maptiles import MapChange
 from onboard.uplink.params import UplinkParams
 from onboard.uplink.port import RobotAdapter
 
@@ -157,7 +157,7 @@ class OnboardService:
         self,
         config: OnboardConfig,
         *,
-        usb_backend: Any = None,
+        usb_backend: object | None = None,
         notifier: Notifier | None = None,
         on_started: Callable[[int], None] | None = None,
     ) -> None:
@@ -530,7 +530,7 @@ class OnboardService:
         if self.slam.localisation_only != fixed:
             self.slam.set_localisation_only(enabled=fixed)
 
-    def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
+    def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> SlamUpdate:
         for sample in imu:
             self.slam.add_imu(sample)
         return self.slam.process_scan(scan)
@@ -542,7 +542,12 @@ class OnboardService:
         factor = max(1, round(coarse / fine)) if coarse is not None else 1
         return self.slam.occupancy_view(fine * factor if factor > 1 else None)
 
-    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None, int | None, Any]:
+    def _map_job(
+        self, check: tuple[Path, tuple[float, float], int] | None
+    ) -> tuple[OccupancyView, ReplanReason | None, int | None, MapChange | None]:
+        """The worker's half of a map update: the working view, the tracked path's verdict on
+        it (``navigator.needs_path_check``: path, robot xy, progress index) and the uplink's
+        map change."""
         view = self._working_view()
         verdict = blocked = None
         if check is not None:

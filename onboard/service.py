@@ -70,6 +70,7 @@ from onboard.recorder import ServiceRecorder, open_service_recorder
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
 from onboard.slam import HectorSlam, SlamUpdate
+from onboard.supervisor import HealthObservation, health_verdict
 from onboard.uplink import UplinkServer
 from onboard.uplink.maptiles import MapChange
 from onboard.uplink.params import UplinkParams
@@ -619,33 +620,7 @@ class OnboardService:
         while True:
             await asyncio.sleep(0.1)
             now = loop.time()
-            grace = now - started < cfg.startup_grace_s
-            faults = Fault.NONE
-            # the grace covers devices still starting; one that has delivered is judged at once
-            lidar_last = self.lidar.health().last_data_s
-            imu_last = self.imu.health().last_data_s
-            reading = self.fpga.latest
-            if (not grace or math.isfinite(lidar_last)) and not (
-                now - _or_inf(lidar_last) <= cfg.lidar_stale_s
-            ):
-                faults |= Fault.LIDAR_STALE
-            if (not grace or math.isfinite(imu_last)) and not (
-                now - _or_inf(imu_last) <= cfg.imu_stale_s
-            ):
-                faults |= Fault.IMU_STALE
-            if (not grace or reading is not None) and not self.fpga.health().ok:
-                faults |= Fault.FPGA_LINK
-            if reading is not None and reading.faults:
-                faults |= Fault.FPGA_FAULT
-            if not grace:
-                faults |= self._data_quality_faults(now)
-            if reading is not None and math.isfinite(reading.battery_v):
-                if reading.battery_v < cfg.battery_cutoff_v:
-                    faults |= Fault.BATTERY_CUTOFF
-                elif reading.battery_v < cfg.battery_warn_v and not self._battery_warned:
-                    self._battery_warned = True
-                    self.robot.event(now, "battery_low", f"battery at {reading.battery_v:.2f} V")
-            self.navigator.set_faults(faults, now)
+            self._judge_health(now, now - started < cfg.startup_grace_s)
             self._journal_device_states()
             self._check_link(now)
             for ev in self.navigator.drain_events():
@@ -662,6 +637,27 @@ class OnboardService:
             self.robot.publish_status(now)
             if self.recorder is not None:
                 self.recorder.on_status(now)
+
+    def _judge_health(self, now: float, starting: bool) -> None:
+        """The devices' health verdict (``onboard.supervisor``) to the navigator's faults,
+        with the data-quality faults once the start-up grace is over; a low battery is an
+        event, once."""
+        seen = HealthObservation(
+            now_s=now,
+            starting=starting,
+            lidar_last_data_s=self.lidar.health().last_data_s,
+            imu_last_data_s=self.imu.health().last_data_s,
+            fpga_ok=self.fpga.health().ok,
+            fpga=self.fpga.latest,
+        )
+        verdict = health_verdict(seen, self.config.service)
+        faults = verdict.faults
+        if not starting:
+            faults |= self._data_quality_faults(now)
+        if verdict.battery_low and not self._battery_warned and seen.fpga is not None:
+            self._battery_warned = True
+            self.robot.event(now, "battery_low", f"battery at {seen.fpga.battery_v:.2f} V")
+        self.navigator.set_faults(faults, now)
 
     def _data_quality_faults(self, now: float) -> Fault:
         """Faults of data that arrives but is no use (onboard.drivers.quality): a blind or
@@ -782,10 +778,6 @@ def _frontier_job(req: ExploreRequest) -> tuple[FrontierChoice, float]:
     pose = req.pose
     choice = find_frontiers(view, (pose.x_m, pose.y_m), pose.yaw_rad, req.params, req.excluded)
     return choice, known_m2
-
-
-def _or_inf(t: float) -> float:
-    return t if math.isfinite(t) else -math.inf
 
 
 class _Shutdown(Exception):

@@ -5,7 +5,7 @@ Public API::
     FpgaParams(vendor_id=0x1209, product_id=0x0001, joint_count=16, kp_nm_per_rad=..., ...)
     FpgaDriver(params, *, backend=None, rng=None)
                                                backend: a pyusb IBackend (default:
-                                               default_usb_backend()); rng: a random.Random
+                                               fpgausb.default_usb_backend()); rng: a random.Random
                                                for the sequence start (default: the OS's)
         .run()                                 long-running task: find, configure, exchange,
                                                reconnect with backoff; cancel to stop
@@ -18,7 +18,9 @@ Public API::
         .health() -> DeviceHealth              counters: exchanges, lost_frames, crc_errors,
                                                link_rtt_us, link_jitter_us, ...
         .link_timing: LinkTiming               round-trip time and jitter of the link
-    default_usb_backend()                      libusb-package's libusb, else the system's
+
+The blocking pyusb calls (open, drain, one exchange, release) are ``onboard.drivers.fpgausb``'s
+``FpgaUsb``, with ``default_usb_backend()`` (libusb-package's libusb, else the system's).
 
 Threading: every USB call runs on ONE dedicated thread through
 ``loop.run_in_executor(self._executor, ...)`` (a single-thread ``ThreadPoolExecutor``), so a
@@ -67,21 +69,25 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
-import errno
 import math
 import random
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
-import usb.backend.libusb1
 import usb.core
-import usb.util
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from onboard.aio import wait_for
 from onboard.datatypes import JointReading
+from onboard.drivers.fpgausb import (
+    Exchange,
+    FpgaUsb,
+    Refused,
+    Unplugged,
+    is_enodev,
+)
 from onboard.drivers.health import (
     Backoff,
     DeviceHealth,
@@ -93,8 +99,6 @@ from onboard.drivers.interfaces import RawTap
 from onboard.scheduling import normal_scheduling
 from protocol import fpga as link
 
-_READ_SIZE_BYTES = 512  # one high-speed bulk packet: every frame for 16 joints fits
-_CONFIGURATION = 1  # docs/protocol-fpga.md §1
 _SMOOTHING = 1.0 / 16.0  # RFC 3550's jitter gain, also used for the round-trip time
 _MAX_ANGLE_RAD = math.radians(327.0)  # the wire's int16 of 0.01 degrees
 _MAX_GAIN = 1.0e6  # the wire's u32 of 0.001 units
@@ -146,43 +150,12 @@ class FpgaParams(BaseModel):
         return self
 
 
-class _Unplugged(Exception):
-    pass
-
-
 class _Stalled(Exception):
     pass
 
 
-class _Refused(Exception):
-    """The device answers but must not be driven (version or joint count mismatch)."""
-
-
 class _UsbFailure(Exception):
     """A USB error other than the device's absence (the message says which)."""
-
-
-class NoUsbBackend(RuntimeError):
-    """Neither libusb-package's libusb nor the system's libusb-1.0 could be loaded."""
-
-
-def default_usb_backend() -> Any:
-    """pyusb's libusb1 backend on the libusb that the libusb-package wheel ships, else on the
-    system's libusb-1.0 (for a platform without a wheel); raises NoUsbBackend if neither
-    loads."""
-    try:
-        import libusb_package
-    except ImportError:
-        backend = None
-    else:
-        backend = libusb_package.get_libusb1_backend()
-    if backend is None:
-        backend = usb.backend.libusb1.get_backend()
-    if backend is None:
-        raise NoUsbBackend(
-            "no libusb-1.0: neither libusb-package's nor the system's (install libusb-1.0-0)"
-        )
-    return backend
 
 
 @dataclass(slots=True)
@@ -235,31 +208,6 @@ def _reading(answer: _Answer) -> JointReading | None:
     return answer if isinstance(answer, JointReading) else None
 
 
-@dataclass(slots=True)
-class _Exchange:
-    """What one USB exchange (run on the USB thread) brought back."""
-
-    reply: link.Frame | None = None
-    others: list[link.Frame] = field(default_factory=list)
-    halted: bool = False
-    received: list[bytes] = field(default_factory=list)  # the bytes read, for raw_tap
-
-
-def _is_enodev(exc: BaseException) -> bool:
-    return isinstance(exc, usb.core.USBError) and getattr(exc, "errno", None) == errno.ENODEV
-
-
-def _active_configuration(dev: Any) -> int | None:
-    """The device's active configuration value, or None while it is unconfigured."""
-    try:
-        value: int = dev.get_active_configuration().bConfigurationValue
-    except usb.core.USBError as exc:  # "Configuration not set" (errno None)
-        if _is_enodev(exc):
-            raise
-        return None
-    return value
-
-
 class FpgaDriver:
     """Drives the joints through the FPGA; see the module docstring."""
 
@@ -271,10 +219,9 @@ class FpgaDriver:
         rng: random.Random | None = None,
     ) -> None:
         self.params = params if params is not None else FpgaParams()
-        self._backend = backend
+        self._usb_half = FpgaUsb(self.params, backend)
         self._rng = rng if rng is not None else random.SystemRandom()
         self.link_timing = LinkTiming()
-        self._decoder = link.FrameDecoder()
         self._health = HealthTracker("fpga")
         self._backoff = Backoff(self.params.backoff_initial_s, self.params.backoff_max_s)
         self._executor: ThreadPoolExecutor | None = None
@@ -303,7 +250,7 @@ class FpgaDriver:
         return self._connected
 
     def health(self) -> DeviceHealth:
-        d = self._decoder
+        d = self._usb_half.decoder
         counters = dict(self._counts)
         counters.update(
             crc_errors=d.crc_errors,
@@ -393,9 +340,9 @@ class FpgaDriver:
                 self._backoff,
                 lambda: self._session(loop),
                 {
-                    _Unplugged: DeviceState.UNPLUGGED,
+                    Unplugged: DeviceState.UNPLUGGED,
                     _Stalled: DeviceState.STALLED,
-                    _Refused: DeviceState.DEVICE_ERROR,
+                    Refused: DeviceState.DEVICE_ERROR,
                     _UsbFailure: DeviceState.DEVICE_ERROR,
                 },
             )
@@ -408,15 +355,17 @@ class FpgaDriver:
         try:
             await self._connected_session(loop)
         except usb.core.USBError as exc:
-            if _is_enodev(exc):  # gone while draining or releasing
-                raise _Unplugged(f"USB device gone: {exc}") from exc
+            if is_enodev(exc):  # gone while draining or releasing
+                raise Unplugged(f"USB device gone: {exc}") from exc
             raise _UsbFailure(f"USB error: {exc}") from exc
 
     async def _connected_session(self, loop: asyncio.AbstractEventLoop) -> None:
-        self._device = await self._usb(loop, self._open_sync)
+        usb_half = self._usb_half
+        self._device = await self._usb(loop, usb_half.open)
         try:
-            self._counts["drained_bytes"] += await self._usb(loop, self._drain_sync)
-            self._decoder.discard()
+            device = self._device
+            self._counts["drained_bytes"] += await self._usb(loop, lambda: usb_half.drain(device))
+            self._usb_half.decoder.discard()
             self._sequence = self._rng.randrange(0x10000)
             self.link_timing.restart()
             await self._handshake(loop)
@@ -433,7 +382,7 @@ class FpgaDriver:
             device, self._device = self._device, None
             with contextlib.suppress(Exception):
                 await wait_for(
-                    loop.run_in_executor(self._executor, self._release_sync, device),
+                    loop.run_in_executor(self._executor, usb_half.release, device),
                     self.params.exchange_timeout_s,
                 )
 
@@ -444,12 +393,12 @@ class FpgaDriver:
             raise _Stalled("no Info answer to Ping")
         self.info = info
         if info.protocol_version != link.PROTOCOL_VERSION:
-            raise _Refused(
+            raise Refused(
                 f"FPGA firmware {info.firmware_major}.{info.firmware_minor} speaks protocol "
                 f"version {info.protocol_version}, this driver version {link.PROTOCOL_VERSION}"
             )
         if info.joint_count != p.joint_count:
-            raise _Refused(
+            raise Refused(
                 f"FPGA reports {info.joint_count} joints, the robot has {p.joint_count}: "
                 "refusing to drive it"
             )
@@ -525,18 +474,18 @@ class FpgaDriver:
         try:
             result = await wait_for(
                 loop.run_in_executor(
-                    self._executor, self._exchange_sync, data, frame.sequence, expect_info
+                    self._executor, self._exchange_on_usb_thread, data, frame.sequence, expect_info
                 ),
                 self.params.exchange_timeout_s,
             )
         except TimeoutError:
-            result = _Exchange()
+            result = Exchange()
         except usb.core.USBError as exc:
-            if _is_enodev(exc):
-                raise _Unplugged(f"USB device gone: {exc}") from exc
+            if is_enodev(exc):
+                raise Unplugged(f"USB device gone: {exc}") from exc
             self._counts["usb_errors"] += 1
             self._health.last_error = f"USB error: {exc}"
-            result = _Exchange()
+            result = Exchange()
         self._counts["exchanges"] += 1
         now = loop.time()
         if self.raw_tap is not None:
@@ -583,110 +532,9 @@ class FpgaDriver:
         elif isinstance(frame, link.JointState | link.Info):
             self._counts["stale_replies"] += 1  # the answer to an exchange that timed out
 
-    # -- on the USB thread -----------------------------------------------------------------
-
-    def _open_sync(self) -> Any:
-        p = self.params
-        backend = self._backend
-        if backend is None:
-            try:
-                backend = self._backend = default_usb_backend()
-            except NoUsbBackend as exc:
-                raise _Refused(str(exc)) from exc
-        dev = usb.core.find(idVendor=p.vendor_id, idProduct=p.product_id, backend=backend)
-        if dev is None:
-            raise _Unplugged(f"no USB device {p.vendor_id:04x}:{p.product_id:04x}")
-        try:
-            with contextlib.suppress(NotImplementedError, usb.core.USBError):
-                if dev.is_kernel_driver_active(p.interface):
-                    dev.detach_kernel_driver(p.interface)
-            if _active_configuration(dev) != _CONFIGURATION:
-                dev.set_configuration(_CONFIGURATION)
-            usb.util.claim_interface(dev, p.interface)
-        except usb.core.USBError as exc:
-            with contextlib.suppress(Exception):
-                usb.util.dispose_resources(dev)
-            if _is_enodev(exc):
-                raise _Unplugged(f"USB device gone while configuring: {exc}") from exc
-            raise
-        return dev
-
-    def _drain_sync(self) -> int:
-        """Read the IN endpoint until a read times out; the number of bytes thrown away."""
-        dev = self._device
-        p = self.params
-        drained = 0
-        if dev is None:
-            return drained
-        for _ in range(p.max_drain_reads):
-            try:
-                chunk = dev.read(link.ENDPOINT_IN, _READ_SIZE_BYTES, timeout=p.drain_timeout_ms)
-            except usb.core.USBTimeoutError:
-                break
-            except usb.core.USBError as exc:
-                if exc.errno != errno.EPIPE:
-                    raise
-                self._clear_halt_sync(dev, link.ENDPOINT_IN)
-                continue
-            drained += len(chunk)
-        return drained
-
-    def _release_sync(self, dev: Any) -> None:
-        if dev is None:
-            return
-        with contextlib.suppress(Exception):
-            usb.util.release_interface(dev, self.params.interface)
-        with contextlib.suppress(Exception):
-            usb.util.dispose_resources(dev)
-
-    def _exchange_sync(self, data: bytes, sequence: int, expect_info: bool) -> _Exchange:
-        dev = self._device
-        p = self.params
-        result = _Exchange()
-        if dev is None:
-            return result
-        try:
-            dev.write(link.ENDPOINT_OUT, data, timeout=p.write_timeout_ms)
-        except usb.core.USBTimeoutError:
-            return result
-        except usb.core.USBError as exc:
-            if exc.errno != errno.EPIPE:
-                raise
-            self._clear_halt_sync(dev, link.ENDPOINT_OUT)
-            result.halted = True
-            return result
-        empty_reads = 0
-        while result.reply is None and empty_reads < p.max_reads_per_exchange:
-            try:
-                chunk = dev.read(link.ENDPOINT_IN, _READ_SIZE_BYTES, timeout=p.read_timeout_ms)
-            except usb.core.USBTimeoutError:
-                empty_reads += 1
-                continue
-            except usb.core.USBError as exc:
-                if exc.errno != errno.EPIPE:
-                    raise
-                self._clear_halt_sync(dev, link.ENDPOINT_IN)
-                result.halted = True
-                empty_reads += 1
-                continue
-            received = bytes(chunk)
-            result.received.append(received)
-            for frame in self._decoder.feed(received):
-                if result.reply is None and self._answers(frame, sequence, expect_info):
-                    result.reply = frame
-                else:
-                    result.others.append(frame)
-        return result
-
-    @staticmethod
-    def _answers(frame: link.Frame, sequence: int, expect_info: bool) -> bool:
-        kind = link.Info if expect_info else link.JointState
-        return isinstance(frame, kind) and frame.sequence == sequence
-
-    @staticmethod
-    def _clear_halt_sync(dev: Any, endpoint: int) -> None:
-        with contextlib.suppress(usb.core.USBError):
-            dev.clear_halt(endpoint)
+    def _exchange_on_usb_thread(self, data: bytes, sequence: int, expect_info: bool) -> Exchange:
+        """One exchange with the device of now (none: nothing sent), on the USB thread."""
+        return self._usb_half.exchange(self._device, data, sequence, expect_info)
 
     def _usb(self, loop: asyncio.AbstractEventLoop, func: Callable[[], Any]) -> Any:
         return wait_for(loop.run_in_executor(self._executor, func), self.params.exchange_timeout_s)

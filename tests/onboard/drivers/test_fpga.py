@@ -374,21 +374,6 @@ def test_link_round_trip_and_jitter_from_the_device_clock() -> None:
     _run(body)
 
 
-def test_the_system_libusb_is_the_fallback(monkeypatch: pytest.MonkeyPatch) -> None:
-    import libusb_package
-    import usb.backend.libusb1
-
-    from onboard.drivers import fpga as driver_module
-
-    system = object()
-    monkeypatch.setattr(libusb_package, "get_libusb1_backend", lambda: None)
-    monkeypatch.setattr(usb.backend.libusb1, "get_backend", lambda: system)
-    assert driver_module.default_usb_backend() is system
-    monkeypatch.setattr(usb.backend.libusb1, "get_backend", lambda: None)
-    with pytest.raises(driver_module.NoUsbBackend, match=r"libusb-1\.0-0"):
-        driver_module.default_usb_backend()
-
-
 def test_a_device_gone_during_the_drain_is_unplugged() -> None:
     class GoneOnRead(KinematicFpga):
         backend: SimUsbBackend | None = None

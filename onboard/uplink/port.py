@@ -22,7 +22,7 @@ from typing import Protocol, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from onboard.datatypes import LaserScan, OccupancyView, Path, Pose2D
+from onboard.datatypes import JointReading, LaserScan, OccupancyView, Path, Pose2D
 from onboard.drivers.interfaces import ImuDevice, JointBus, LidarDevice
 from onboard.errors import InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode, Navigator
@@ -304,33 +304,21 @@ class RobotAdapter:
         if not svc.uplink.wants(TelemetryKind.STATUS):
             return
         nav = svc.navigator
-        reading = svc.fpga.latest
-        battery = None
-        if reading is not None and math.isfinite(reading.battery_v):
-            battery = min(1000.0, max(0.0, reading.battery_v))
-        faults = [
-            f.name.lower() for f in Fault if f.name and f is not Fault.NONE and f in nav.faults
-        ]
-        los = nav.last_los
         goal = nav.goal
         status = Status(
             stamp_s=max(0.0, t_s),
             mode=RobotMode(nav.mode.value),
             estopped=nav.mode is Mode.ESTOP,
-            battery_v=battery,
-            faults=faults,
+            battery_v=_battery_v(svc.fpga.latest),
+            faults=[
+                f.name.lower() for f in Fault if f.name and f is not Fault.NONE and f in nav.faults
+            ],
             loop_lateness_p99_ms=svc.stats.p99_lateness_ms(),
             loop_lag_ms=svc.stats.p99_lag_ms(),
             operator_present=svc.uplink.counters().operator_present,
             uptime_s=max(0.0, t_s - (self._started_s if self._started_s is not None else t_s)),
             speed_mps=self.speed_mps(),
-            cross_track_m=(
-                los.cross_track_m
-                if los is not None
-                and nav.mode is Mode.TRACKING
-                and math.isfinite(los.cross_track_m)
-                else None
-            ),
+            cross_track_m=_cross_track_m(nav),
             goal=goal,
             target=self._target_xy(),
             devices={
@@ -340,6 +328,21 @@ class RobotAdapter:
             lidar=_lidar_scan_status(svc.lidar),
         )
         svc.uplink.publish(status)
+
+
+def _battery_v(reading: JointReading | None) -> float | None:
+    """The FPGA's bus voltage for the status, V, bounded to the wire's range (None: unknown)."""
+    if reading is not None and math.isfinite(reading.battery_v):
+        return min(1000.0, max(0.0, reading.battery_v))
+    return None
+
+
+def _cross_track_m(nav: Navigator) -> float | None:
+    """The tracker's cross-track error, m, while tracking a path (None otherwise)."""
+    los = nav.last_los
+    if los is not None and nav.mode is Mode.TRACKING and math.isfinite(los.cross_track_m):
+        return los.cross_track_m
+    return None
 
 
 def _lidar_scan_status(lidar: object) -> LidarScanStatus | None:

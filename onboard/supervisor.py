@@ -58,18 +58,31 @@ def health_verdict(seen: HealthObservation, limits: ServiceConfig) -> HealthVerd
         faults |= Fault.LIDAR_STALE
     if _stale(seen, seen.imu_last_data_s, limits.imu_stale_s):
         faults |= Fault.IMU_STALE
+    faults |= _fpga_faults(seen)
+    cutoff, low = _battery(seen.fpga, limits)
+    return HealthVerdict(faults | cutoff, battery_low=low)
+
+
+def _fpga_faults(seen: HealthObservation) -> Fault:
+    """FPGA_LINK for an unhealthy link (in the grace only once it has reported), FPGA_FAULT
+    for fault bits in its report."""
     reading = seen.fpga
+    faults = Fault.NONE
     if (not seen.starting or reading is not None) and not seen.fpga_ok:
         faults |= Fault.FPGA_LINK
     if reading is not None and reading.faults:
         faults |= Fault.FPGA_FAULT
-    battery_low = False
-    if reading is not None and math.isfinite(reading.battery_v):
-        if reading.battery_v < limits.battery_cutoff_v:
-            faults |= Fault.BATTERY_CUTOFF
-        elif reading.battery_v < limits.battery_warn_v:
-            battery_low = True
-    return HealthVerdict(faults, battery_low)
+    return faults
+
+
+def _battery(reading: JointReading | None, limits: ServiceConfig) -> tuple[Fault, bool]:
+    """BATTERY_CUTOFF below the cutoff; low (True) from the cutoff up to the warning level;
+    no verdict without a finite measurement."""
+    if reading is None or not math.isfinite(reading.battery_v):
+        return Fault.NONE, False
+    if reading.battery_v < limits.battery_cutoff_v:
+        return Fault.BATTERY_CUTOFF, False
+    return Fault.NONE, reading.battery_v < limits.battery_warn_v
 
 
 def _stale(seen: HealthObservation, last_data_s: float, stale_s: float) -> bool:

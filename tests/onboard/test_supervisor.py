@@ -90,6 +90,7 @@ def test_fault_bits_from_the_fpga_are_a_fault() -> None:
         (6.59, Fault.BATTERY_CUTOFF, False),
         (math.nan, Fault.NONE, False),  # no measurement: no verdict
         (math.inf, Fault.NONE, False),
+        (-math.inf, Fault.NONE, False),
     ],
 )
 def test_the_battery_is_low_below_the_warning_and_cut_off_below_the_cutoff(

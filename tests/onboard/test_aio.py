@@ -63,7 +63,7 @@ def test_the_fpga_driver_ends_when_cancelled_as_a_usb_job_finishes() -> None:
 
     async def main() -> bool:
         driver = FpgaDriver(backend=object())
-        driver._open_sync = slow_open  # type: ignore[method-assign]
+        driver._usb_half.open = slow_open  # type: ignore[method-assign]
         task = asyncio.create_task(driver.run())
         assert await asyncio.to_thread(inside.wait, 5.0)
         release.set()

@@ -44,28 +44,37 @@ from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path as FsPath
-from typing import Any
 
 import numpy as np
 
 from onboard.aio import PreciseEpollSelector, wait_for
 from onboard.config import OnboardConfig
-from onboard.datatypes import CELL_UNKNOWN, ImuSample, LaserScan, OccupancyView, Pose2D
-from onboard.drivers import DeviceState, FpgaDriver, RplidarDriver, WitImuDriver
+from onboard.datatypes import CELL_UNKNOWN, ImuSample, LaserScan, OccupancyView, Path, Pose2D
+from onboard.drivers import (
+    DeviceState,
+    FpgaDriver,
+    ImuDevice,
+    JointBus,
+    LidarDevice,
+    RplidarDriver,
+    WitImuDriver,
+)
 from onboard.drivers.quality import Corruption, ScanQuality
 from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.navigator.explore import Explorer
 from onboard.navigator.navigator import ExploreRequest
-from onboard.planning import Planner
+from onboard.planning import Planner, ReplanReason
 from onboard.planning.frontiers import FrontierChoice, find_frontiers
 from onboard.recorder import ServiceRecorder, open_service_recorder
-from onboard.robotport import RobotAdapter
 from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
 from onboard.slam import HectorSlam, SlamUpdate
+from onboard.supervisor import HealthObservation, health_verdict
 from onboard.uplink import UplinkServer
+from onboard.uplink.maptiles import MapChange
 from onboard.uplink.params import UplinkParams
+from onboard.uplink.port import RobotAdapter
 
 log = logging.getLogger("onboard.service")
 
@@ -149,7 +158,7 @@ class OnboardService:
         self,
         config: OnboardConfig,
         *,
-        usb_backend: Any = None,
+        usb_backend: object | None = None,
         notifier: Notifier | None = None,
         on_started: Callable[[int], None] | None = None,
     ) -> None:
@@ -179,9 +188,9 @@ class OnboardService:
             explore=config.frontiers,
             explorer=config.explore,
         )
-        self.lidar = RplidarDriver(config.devices.lidar)
-        self.imu = WitImuDriver(config.devices.imu)
-        self.fpga = FpgaDriver(config.devices.fpga, backend=usb_backend)
+        self.lidar: LidarDevice = RplidarDriver(config.devices.lidar)
+        self.imu: ImuDevice = WitImuDriver(config.devices.imu)
+        self.fpga: JointBus = FpgaDriver(config.devices.fpga, backend=usb_backend)
         self.robot = RobotAdapter(self)
         self.uplink = UplinkServer(
             _uplink_params(config),
@@ -258,7 +267,14 @@ class OnboardService:
         # a refusal does); restored on the way out, as the loop's thread is the caller's.
         self.scheduling, restore_scheduling = enter_realtime(self.config.service.realtime_priority)
         log.info("control loop thread: %s", self.scheduling.describe())
-        self.recorder = open_service_recorder(self)
+        cfg = self.config
+        self.recorder = open_service_recorder(
+            self,
+            cfg.recorder,
+            cfg.service.state_directory,
+            robot_name=cfg.robot_name,
+            config_json=cfg.model_dump_json(),
+        )
         self._clean_maps()
         try:
             async with asyncio.TaskGroup() as tg:
@@ -515,7 +531,7 @@ class OnboardService:
         if self.slam.localisation_only != fixed:
             self.slam.set_localisation_only(enabled=fixed)
 
-    def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> Any:
+    def _slam_job(self, scan: LaserScan, imu: list[ImuSample]) -> SlamUpdate:
         for sample in imu:
             self.slam.add_imu(sample)
         return self.slam.process_scan(scan)
@@ -527,7 +543,12 @@ class OnboardService:
         factor = max(1, round(coarse / fine)) if coarse is not None else 1
         return self.slam.occupancy_view(fine * factor if factor > 1 else None)
 
-    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None, int | None, Any]:
+    def _map_job(
+        self, check: tuple[Path, tuple[float, float], int] | None
+    ) -> tuple[OccupancyView, ReplanReason | None, int | None, MapChange | None]:
+        """The worker's half of a map update: the working view, the tracked path's verdict on
+        it (``navigator.needs_path_check``: path, robot xy, progress index) and the uplink's
+        map change."""
         view = self._working_view()
         verdict = blocked = None
         if check is not None:
@@ -599,33 +620,7 @@ class OnboardService:
         while True:
             await asyncio.sleep(0.1)
             now = loop.time()
-            grace = now - started < cfg.startup_grace_s
-            faults = Fault.NONE
-            # the grace covers devices still starting; one that has delivered is judged at once
-            lidar_last = self.lidar.health().last_data_s
-            imu_last = self.imu.health().last_data_s
-            reading = self.fpga.latest
-            if (not grace or math.isfinite(lidar_last)) and not (
-                now - _or_inf(lidar_last) <= cfg.lidar_stale_s
-            ):
-                faults |= Fault.LIDAR_STALE
-            if (not grace or math.isfinite(imu_last)) and not (
-                now - _or_inf(imu_last) <= cfg.imu_stale_s
-            ):
-                faults |= Fault.IMU_STALE
-            if (not grace or reading is not None) and not self.fpga.health().ok:
-                faults |= Fault.FPGA_LINK
-            if reading is not None and reading.faults:
-                faults |= Fault.FPGA_FAULT
-            if not grace:
-                faults |= self._data_quality_faults(now)
-            if reading is not None and math.isfinite(reading.battery_v):
-                if reading.battery_v < cfg.battery_cutoff_v:
-                    faults |= Fault.BATTERY_CUTOFF
-                elif reading.battery_v < cfg.battery_warn_v and not self._battery_warned:
-                    self._battery_warned = True
-                    self.robot.event(now, "battery_low", f"battery at {reading.battery_v:.2f} V")
-            self.navigator.set_faults(faults, now)
+            self._judge_health(now, now - started < cfg.startup_grace_s)
             self._journal_device_states()
             self._check_link(now)
             for ev in self.navigator.drain_events():
@@ -642,6 +637,27 @@ class OnboardService:
             self.robot.publish_status(now)
             if self.recorder is not None:
                 self.recorder.on_status(now)
+
+    def _judge_health(self, now: float, starting: bool) -> None:
+        """The devices' health verdict (``onboard.supervisor``) to the navigator's faults,
+        with the data-quality faults once the start-up grace is over; a low battery is an
+        event, once."""
+        seen = HealthObservation(
+            now_s=now,
+            starting=starting,
+            lidar_last_data_s=self.lidar.health().last_data_s,
+            imu_last_data_s=self.imu.health().last_data_s,
+            fpga_ok=self.fpga.health().ok,
+            fpga=self.fpga.latest,
+        )
+        verdict = health_verdict(seen, self.config.service)
+        faults = verdict.faults
+        if not starting:
+            faults |= self._data_quality_faults(now)
+        if verdict.battery_low and not self._battery_warned and seen.fpga is not None:
+            self._battery_warned = True
+            self.robot.event(now, "battery_low", f"battery at {seen.fpga.battery_v:.2f} V")
+        self.navigator.set_faults(faults, now)
 
     def _data_quality_faults(self, now: float) -> Fault:
         """Faults of data that arrives but is no use (onboard.drivers.quality): a blind or
@@ -762,10 +778,6 @@ def _frontier_job(req: ExploreRequest) -> tuple[FrontierChoice, float]:
     pose = req.pose
     choice = find_frontiers(view, (pose.x_m, pose.y_m), pose.yaw_rad, req.params, req.excluded)
     return choice, known_m2
-
-
-def _or_inf(t: float) -> float:
-    return t if math.isfinite(t) else -math.inf
 
 
 class _Shutdown(Exception):

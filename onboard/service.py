@@ -57,7 +57,7 @@ from onboard.mapstore import load_map
 from onboard.navigator import HOLD_MODES, Fault, Mode, Navigator
 from onboard.navigator.explore import Explorer
 from onboard.navigator.navigator import ExploreRequest
-from onboard.planning import Planner
+from onboard.planning import Planner, ReplanReason
 from onboard.planning.frontiers import FrontierChoice, find_frontiers
 from onboard.recorder import ServiceRecorder, open_service_recorder
 from onboard.robotport import RobotAdapter
@@ -527,7 +527,7 @@ class OnboardService:
         factor = max(1, round(coarse / fine)) if coarse is not None else 1
         return self.slam.occupancy_view(fine * factor if factor > 1 else None)
 
-    def _map_job(self, check: Any) -> tuple[OccupancyView, object | None, int | None, Any]:
+    def _map_job(self, check: Any) -> tuple[OccupancyView, ReplanReason | None, int | None, Any]:
         view = self._working_view()
         verdict = blocked = None
         if check is not None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import Enum, StrEnum
 
 from onboard.datatypes import Path
 
@@ -24,7 +24,7 @@ class PlanStatus(Enum):
     CANNOT_SMOOTH = "cannot_smooth"  # routes found, but no corner fits an arc >= the floor
 
 
-class ReplanReason(Enum):
+class ReplanReason(StrEnum):
     BLOCKED = "blocked"  # a map update put an obstacle on the remaining path
     DEVIATED = "deviated"  # the robot is farther than replan_deviation_m from the path
     NEW_GOAL = "new_goal"  # the goal is not where the path ends

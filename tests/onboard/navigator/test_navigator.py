@@ -307,7 +307,7 @@ def test_following_backs_away_from_a_target_that_comes_near_while_the_way_back_i
 def test_the_tail_is_found_a_body_length_back_along_the_heads_track() -> None:
     nav = make_nav()
     length = nav.params.body_length_m
-    assert nav._tail_pose() is None  # the head has not come a body length yet
+    assert nav.tail_pose is None  # the head has not come a body length yet
     # forward 1 m along x, then a quarter circle of radius 1 m to the left, swaying 3 cm
     # back and forth; then 0.3 m back along the arc (backing up retraces the track)
     track = [(x, 0.0) for x in np.arange(0.0, 1.0, 0.01)]
@@ -323,7 +323,7 @@ def test_the_tail_is_found_a_body_length_back_along_the_heads_track() -> None:
     ]
     for x, y in swayed:
         nav.on_pose(Pose2D(float(x), float(y), 0.0), 0.0)
-    tail = nav._tail_pose()
+    tail = nav.tail_pose
     assert tail is not None
     # the head is 0.3 rad short of the arc's end: the tail lies a body length back along it
     head_s = 1.0 + a_back  # arc length of the head along the track

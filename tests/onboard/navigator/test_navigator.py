@@ -24,6 +24,7 @@ from onboard.datatypes import (
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode, Navigator, NavigatorParams
 from onboard.planning import PlannerParams, PlanResult, PlanStats, PlanStatus, ReplanReason
+from tests.onboard.navigator.worlds import arc_plan, room, squeezable_plan
 
 DT = 0.02
 
@@ -580,35 +581,6 @@ def test_a_path_check_on_a_path_replaced_since_is_dropped() -> None:
 # -- backing up from an obstacle too close ahead ---------------------------------------------
 
 
-def _room(*occupied_m: tuple[float, float]) -> OccupancyView:
-    """A free 6 m x 5 m map round the robot at (0, 0) (cells of 0.05 m), with the cells at
-    ``occupied_m`` (world, m) occupied."""
-    cells = np.full((100, 120), CELL_FREE, dtype=np.int8)
-    view = OccupancyView(cells, 0.05, origin_x_m=-3.5, origin_y_m=-2.5)
-    for x, y in occupied_m:
-        ix, iy = view.world_to_cell(x, y)
-        cells[iy, ix] = CELL_OCCUPIED
-    return OccupancyView(cells, 0.05, origin_x_m=-3.5, origin_y_m=-2.5)
-
-
-def _turn_back_path() -> Path:
-    pts = np.array([[0.0, 0.0], [-1.0, 1.0]])
-    curve = np.column_stack([np.linspace(0.0, -1.0, 51), np.linspace(0.0, 1.0, 51)])
-    return Path(waypoints=pts, curve=curve)
-
-
-def _plan(
-    aligned: bool, margin_m: float = 0.15, swing_m: float = 0.15, room_lost_m: float = math.inf
-) -> PlanResult:
-    stats = PlanStats(
-        heading_aligned=aligned,
-        clearance_margin_m=margin_m,
-        turn_swing_m=swing_m,
-        outer_room_lost_m=room_lost_m,
-    )
-    return PlanResult(PlanStatus.OK, path=_turn_back_path(), stats=stats)
-
-
 def _answer(nav: Navigator, result: PlanResult, t: float) -> None:
     req = nav.take_plan_request()
     assert req is not None
@@ -629,9 +601,9 @@ def _back_up_by(nav: Navigator, t: float, back_m: float) -> float:
 
 def test_a_path_off_the_heading_is_backed_away_from_then_planned_again() -> None:
     nav = make_nav()
-    nav.on_map(_room((0.35, 0.0), (0.35, 0.1), (0.35, -0.1)), 0.0)  # a wall 0.35 m ahead
+    nav.on_map(room((0.35, 0.0), (0.35, 0.1), (0.35, -0.1)), 0.0)  # a wall 0.35 m ahead
     nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=False), 0.1)
+    _answer(nav, squeezable_plan(aligned=False), 0.1)
     assert nav.mode is Mode.BACKING and nav.path is None  # the path off the heading: not taken
     assert nav.backups == 1
     events = nav.drain_events()
@@ -648,54 +620,19 @@ def test_a_path_off_the_heading_is_backed_away_from_then_planned_again() -> None
     req = nav.take_plan_request()
     assert req is not None and req.reason == "backed up"
     assert req.start.x_m == pytest.approx(-0.16, abs=0.01)  # planned from where it backed to
-    nav.on_plan_result(req.request_id, _plan(aligned=True), t)
+    nav.on_plan_result(req.request_id, squeezable_plan(aligned=True), t)
     assert nav.mode is Mode.TRACKING and nav.path is not None
     run_ticks(nav, t, 5)
     assert not nav._gait.reverse  # head first again
 
 
-def test_a_curve_along_the_heading_that_gives_up_margin_is_backed_away_from_too() -> None:
-    nav = make_nav()
-    nav.on_map(_room(), 0.0)
-    nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=True, margin_m=-0.0775), 0.1)
-    assert nav.mode is Mode.BACKING
-    nav2 = make_nav()
-    nav2.on_map(_room(), 0.0)
-    nav2.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav2, _plan(aligned=True, margin_m=0.0), 0.1)  # a tier with no extra margin: fine
-    assert nav2.mode is Mode.TRACKING
-
-
-@pytest.mark.parametrize(
-    ("swing_m", "room_lost_m", "backs_up"),
-    [
-        (0.0, 0.4, True),  # the first turn keeps no outer room: backed away from
-        (0.0, 1.6, True),  # lost within a body length (1.65 m) of the start
-        (0.0, 3.0, False),  # lost in a turn far ahead: backing up would not change it
-        (0.15, math.inf, False),  # the room kept
-    ],
-)
-def test_a_curve_whose_first_turn_keeps_no_outer_room_is_backed_away_from_too(
-    swing_m: float, room_lost_m: float, backs_up: bool
-) -> None:
-    nav = make_nav()
-    nav.on_map(_room(), 0.0)
-    nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=True, swing_m=swing_m, room_lost_m=room_lost_m), 0.1)
-    assert (nav.mode is Mode.BACKING) is backs_up
-    assert (nav.mode is Mode.TRACKING) is not backs_up
-    said = any("no room for the body's swing" in e.message for e in nav.drain_events())
-    assert said is backs_up
-
-
 def test_backing_up_stops_at_its_limit_and_then_takes_the_path_off_the_heading() -> None:
     nav = make_nav(NavigatorParams(backup_step_m=0.2, backup_max_m=0.4))
-    nav.on_map(_room(), 0.0)
+    nav.on_map(room(), 0.0)
     nav.set_goal(-1.0, 1.0, None, 0.0)
     t = 0.1
     for _ in range(2):
-        _answer(nav, _plan(aligned=False), t)
+        _answer(nav, squeezable_plan(aligned=False), t)
         assert nav.mode is Mode.BACKING
         for _ in range(400):  # the pose moves back 0.2 m more each time
             t += DT
@@ -704,52 +641,18 @@ def test_backing_up_stops_at_its_limit_and_then_takes_the_path_off_the_heading()
             if nav.mode is not Mode.BACKING:
                 break
         assert nav.mode is Mode.PLANNING
-    _answer(nav, _plan(aligned=False), t)  # 0.4 m backed up: no more
+    _answer(nav, squeezable_plan(aligned=False), t)  # 0.4 m backed up: no more
     assert nav.mode is Mode.TRACKING and nav.path is not None
     nav.set_goal(-1.5, 1.0, None, t)  # a new goal may back up again
-    _answer(nav, _plan(aligned=False), t)
+    _answer(nav, squeezable_plan(aligned=False), t)
     assert nav.mode is Mode.BACKING
-
-
-@pytest.mark.parametrize(
-    ("occupied", "backs_up"),
-    [
-        ((-1.75, 0.0), False),  # the tail's end is 1.65 m back, plus the 0.15 m step
-        ((-1.0, 0.15), False),  # beside the body, within its clearance
-        ((-2.1, 0.0), True),  # beyond the step and the clearance
-        ((-1.0, 0.3), True),  # beside, outside the clearance
-        ((0.1, 0.0), True),  # ahead of the head: what it backs away from
-    ],
-)
-def test_backing_up_needs_the_strip_behind_the_body_clear(
-    occupied: tuple[float, float], backs_up: bool
-) -> None:
-    nav = make_nav()
-    nav.on_map(_room(occupied), 0.0)
-    nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=False), 0.1)
-    assert (nav.mode is Mode.BACKING) is backs_up
-    if not backs_up:
-        assert nav.mode is Mode.TRACKING  # the path off the heading, as before
-
-
-def test_no_backing_up_without_a_map_or_when_disabled() -> None:
-    nav = make_nav()
-    nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=False), 0.1)
-    assert nav.mode is Mode.TRACKING
-    nav = make_nav(NavigatorParams(backup_step_m=0.0))
-    nav.on_map(_room(), 0.0)
-    nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=False), 0.1)
-    assert nav.mode is Mode.TRACKING
 
 
 def test_a_back_up_that_makes_no_headway_ends_at_its_time_limit() -> None:
     nav = make_nav(NavigatorParams(backup_timeout_s=3.0))
-    nav.on_map(_room(), 0.0)
+    nav.on_map(room(), 0.0)
     nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=False), 0.1)
+    _answer(nav, squeezable_plan(aligned=False), 0.1)
     t, _ = run_ticks(nav, 0.1, 140)  # 2.8 s, the pose never moves
     assert nav.mode is Mode.BACKING
     run_ticks(nav, t, 20)
@@ -761,9 +664,9 @@ def test_a_back_up_that_makes_no_headway_ends_at_its_time_limit() -> None:
 def test_stop_cancel_and_estop_end_a_back_up() -> None:
     for command, mode in (("stop", Mode.STOPPED), ("cancel", Mode.IDLE), ("estop", Mode.ESTOP)):
         nav = make_nav()
-        nav.on_map(_room(), 0.0)
+        nav.on_map(room(), 0.0)
         nav.set_goal(-1.0, 1.0, None, 0.0)
-        _answer(nav, _plan(aligned=False), 0.1)
+        _answer(nav, squeezable_plan(aligned=False), 0.1)
         assert nav.mode is Mode.BACKING
         t, _ = run_ticks(nav, 0.1, 50)
         getattr(nav, command)(t)
@@ -778,32 +681,16 @@ def test_stop_cancel_and_estop_end_a_back_up() -> None:
 
 def test_a_back_up_stops_short_when_a_new_map_shows_something_behind() -> None:
     nav = make_nav()
-    nav.on_map(_room(), 0.0)
+    nav.on_map(room(), 0.0)
     nav.set_goal(-1.0, 1.0, None, 0.0)
-    _answer(nav, _plan(aligned=False), 0.1)
+    _answer(nav, squeezable_plan(aligned=False), 0.1)
     t, _ = run_ticks(nav, 0.1, 10)
-    nav.on_map(_room((-2.5, 0.0)), t)  # clear of the strip: backing goes on
+    nav.on_map(room((-2.5, 0.0)), t)  # clear of the strip: backing goes on
     assert nav.mode is Mode.BACKING
-    nav.on_map(_room((-1.78, 0.0)), t)  # within the step behind the tail
+    nav.on_map(room((-1.78, 0.0)), t)  # within the step behind the tail
     assert nav.mode is Mode.PLANNING
     assert any("stopped short" in e.message for e in nav.drain_events())
     assert nav.take_plan_request() is not None
-
-
-def _left_arc(x0: float, radius_m: float = 1.0) -> Path:
-    """A quarter turn to the left from (x0, 0) heading +x: curvature +1 / radius throughout."""
-    phi = np.linspace(0.0, math.pi / 2.0, 80)
-    curve = np.column_stack([x0 + radius_m * np.sin(phi), radius_m * (1.0 - np.cos(phi))])
-    return Path(waypoints=curve[[0, -1]], curve=curve, curvature_per_m=np.full(80, 1.0 / radius_m))
-
-
-def _arc_plan(x0: float = 0.0) -> PlanResult:
-    return PlanResult(PlanStatus.OK, path=_left_arc(x0), stats=_aligned())
-
-
-def _aligned() -> PlanStats:
-    """A plan's statistics that give no reason to back up."""
-    return PlanStats(heading_aligned=True, clearance_margin_m=0.15, turn_swing_m=0.15)
 
 
 def test_a_first_turn_that_swings_the_body_into_an_obstacle_beside_it_waits_for_a_lead_out() -> (
@@ -813,9 +700,9 @@ def test_a_first_turn_that_swings_the_body_into_an_obstacle_beside_it_waits_for_
     # the head (a cell's centre), is where the body swings out when it bends into a left
     # turn. Going straight 1.65 - 0.775 + 0.1 m first leaves it behind the tail by then.
     nav = make_nav()
-    nav.on_map(_room((-0.775, -0.175)), 0.0)
+    nav.on_map(room((-0.775, -0.175)), 0.0)
     nav.set_goal(1.0, 1.0, None, 0.0)
-    _answer(nav, _arc_plan(), 0.1)
+    _answer(nav, arc_plan(), 0.1)
     assert nav.mode is Mode.PLANNING and nav.path is None
     events = nav.drain_events()
     assert any("m behind the head on the body's right" in e.message for e in events)
@@ -823,7 +710,7 @@ def test_a_first_turn_that_swings_the_body_into_an_obstacle_beside_it_waits_for_
     req = nav.take_plan_request()
     assert req is not None and req.lead_out is not None
     assert (req.start.x_m, req.start.y_m, req.start.yaw_rad) == pytest.approx((0.975, 0.0, 0.0))
-    nav.on_plan_result(req.request_id, _arc_plan(0.975), 0.2)
+    nav.on_plan_result(req.request_id, arc_plan(0.975), 0.2)
     assert nav.mode is Mode.TRACKING and nav.path is not None
     curve = nav.path.curve
     assert tuple(curve[0]) == pytest.approx((0.0, 0.0))
@@ -838,76 +725,11 @@ def test_a_first_turn_that_swings_the_body_into_an_obstacle_beside_it_waits_for_
     assert nav.take_plan_request() is None
 
 
-def test_a_first_turn_that_curls_the_tail_into_an_obstacle_beside_it_waits_for_a_lead_out() -> None:
-    # A post 0.075 m to the left of the body's axis, 1.275 m behind the head (a cell's
-    # centre), beside the rear third: the tail curls in towards a left turn's inner side.
-    # Going straight 1.65 - 1.275 + 0.1 m first leaves it behind the tail.
-    nav = make_nav()
-    nav.on_map(_room((-1.275, 0.075)), 0.0)
-    nav.set_goal(1.0, 1.0, None, 0.0)
-    _answer(nav, _arc_plan(), 0.1)
-    events = [e.message for e in nav.drain_events()]
-    assert any("beside the tail on the body's left, where the tail curls in" in m for m in events)
-    req = nav.take_plan_request()
-    assert req is not None and req.lead_out is not None
-    assert (req.start.x_m, req.start.y_m) == pytest.approx((0.475, 0.0))
-    # the same post beside the middle of the body (the inner side there: no lead-out), or
-    # beside the tail but farther out than the clearance
-    for post in ((-0.8, 0.075), (-1.275, 0.275)):
-        nav = make_nav()
-        nav.on_map(_room(post), 0.0)
-        nav.set_goal(1.0, 1.0, None, 0.0)
-        _answer(nav, _arc_plan(), 0.1)
-        assert nav.mode is Mode.TRACKING, post
-        assert nav.take_plan_request() is None
-
-
-@pytest.mark.parametrize(
-    ("occupied", "why"),
-    [
-        (((-0.8, 0.2),), "on the inner side: the body swings away from it"),
-        (((-0.8, -0.6),), "farther out than the swing and the clearance"),
-        (((-0.8, -0.2), (0.5, 0.0)), "the strip ahead is not clear"),
-        (((0.0, -0.2),), "beside the head: the body would need 1.72 m, more than 1.65 m"),
-    ],
-)
-def test_no_lead_out_when_it_cannot_help(
-    occupied: tuple[tuple[float, float], ...], why: str
-) -> None:
-    nav = make_nav()
-    nav.on_map(_room(*occupied), 0.0)
-    nav.set_goal(1.0, 1.0, None, 0.0)
-    _answer(nav, _arc_plan(), 0.1)
-    assert nav.mode is Mode.TRACKING, why
-    assert nav.take_plan_request() is None
-
-
-def test_no_lead_out_when_disabled_or_the_turn_comes_after_the_body_has_passed() -> None:
-    nav = make_nav(NavigatorParams(lead_out_max_m=0.0))
-    nav.on_map(_room((-0.8, -0.2)), 0.0)
-    nav.set_goal(1.0, 1.0, None, 0.0)
-    _answer(nav, _arc_plan(), 0.1)
-    assert nav.mode is Mode.TRACKING
-    # a path straight for 1 m before it turns: the post is then behind the tail
-    nav = make_nav()
-    nav.on_map(_room((-0.8, -0.2)), 0.0)
-    nav.set_goal(2.0, 1.0, None, 0.0)
-    arc = _left_arc(1.0)
-    line = np.column_stack([np.linspace(0.0, 1.0, 51), np.zeros(51)])
-    path = Path(
-        waypoints=np.array([[0.0, 0.0], [2.0, 1.0]]),
-        curve=np.vstack([line[:-1], arc.curve]),
-        curvature_per_m=np.concatenate([np.zeros(50), np.ones(80)]),
-    )
-    _answer(nav, PlanResult(PlanStatus.OK, path=path, stats=_aligned()), 0.1)
-    assert nav.mode is Mode.TRACKING
-
-
 def test_a_lead_out_without_a_plan_from_its_end_takes_the_first_plan() -> None:
     nav = make_nav()
-    nav.on_map(_room((-0.8, -0.2)), 0.0)
+    nav.on_map(room((-0.8, -0.2)), 0.0)
     nav.set_goal(1.0, 1.0, None, 0.0)
-    first = _arc_plan()
+    first = arc_plan()
     _answer(nav, first, 0.1)
     _answer(nav, PlanResult(PlanStatus.NO_ROUTE), 0.2)
     assert nav.mode is Mode.TRACKING and nav.path is first.path

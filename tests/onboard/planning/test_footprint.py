@@ -51,13 +51,13 @@ def test_blocked_centres_are_the_occupied_cells_overlapping_the_box() -> None:
 
 
 def test_blocked_behind_gives_each_cell_in_the_poses_frame() -> None:
-    # facing +y: a cell 1 m behind and 0.1 m to the left lies at (0.1, -1.0)... on the -x side
+    # facing +y: 1.025 m behind is at y = -1.025, 0.125 m to the left at x = -0.125
     pose = Pose2D(0.0, 0.0, math.pi / 2)
     view = room((-0.125, -1.025))  # the cell centred at (-0.125, -1.025)
     cells = blocked_behind(view, pose, 1.65, STRIP, whole_strip=False)
     assert cells is not None
     assert cells.along == pytest.approx([1.025])
-    assert cells.side == pytest.approx([0.125])  # to the left of a robot facing +y is -x
+    assert cells.side == pytest.approx([0.125])
     assert cells.near.tolist() == [True]
 
 

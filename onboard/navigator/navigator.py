@@ -22,18 +22,17 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
-from onboard.control.gait import CreepingGait, GaitParams
-from onboard.control.head import HeadParams, HeadStabiliser
+from onboard.control.gait import GaitParams
+from onboard.control.head import HeadParams
 from onboard.control.los import LosOutput, LosParams
+from onboard.control.pipeline import ControlPipeline
 from onboard.control.steering import SteeringParams
 from onboard.control.target import (
     FollowOutput,
     Speed,
     TargetDetection,
-    TargetFollower,
     TargetParams,
 )
-from onboard.control.tracker import PathTracker
 from onboard.datatypes import (
     CELL_OCCUPIED,
     CELL_UNKNOWN,
@@ -229,7 +228,6 @@ class _State:
     replans: int = 0
     faults: Fault = Fault.NONE
     events: list[NavEvent] = field(default_factory=list)
-    last_targets: npt.NDArray[np.float64] | None = None
     steering_rad: float = 0.0
     last_los: LosOutput | None = None
     # (time, path still to go) when the robot last made stall_min_progress_m of progress
@@ -279,10 +277,14 @@ class Navigator:
         self.explorer_params = explorer if explorer is not None else ExplorerParams()
         self._explorer: Explorer | None = None
         self._explore_in_flight: int | None = None
-        self._gait = CreepingGait(gait)
-        self._tracker = PathTracker(los, steering)
-        self._head = HeadStabiliser(head)
-        self._follower = TargetFollower(target, steering)
+        self._control = ControlPipeline(
+            gait=gait, head=head, los=los, steering=steering, target=target
+        )
+        # the pipeline's stages, by the names the mode logic commands them with
+        self._gait = self._control.gait
+        self._tracker = self._control.tracker
+        self._head = self._control.head
+        self._follower = self._control.follower
         self._mode = Mode.IDLE
         self._s = _State(pose=start_pose)
         self._nav_gait: GaitParams | None = None
@@ -605,8 +607,7 @@ class Navigator:
             return
         if not np.all(np.isfinite(angles)):
             return
-        self._s.last_targets = angles.copy()
-        self._gait.reset(t_s, angles)
+        self._control.hold_posture(t_s, angles)
 
     def release_estop(self, t_s: float) -> None:
         self._fire(Trigger.RELEASE_ESTOP, t_s)
@@ -1238,30 +1239,13 @@ class Navigator:
             else:
                 u = out.steering_rad
                 back = out.speed is Speed.BACK and self._may_back_away(t_s, out)
-                if out.hold or (out.speed is Speed.BACK and not back):
-                    self._gait.pause(t_s)
-                else:
-                    if back != self._gait.reverse:
-                        self._gait.set_reverse(back, t_s)
-                    self._gait.set_speed_scale(out.speed_scale, t_s)
-                    self._gait.unpause(t_s)
+                self._control.follow_speed(t_s, out, back_away=back)
         s.steering_rad = u
 
-        if self._mode in HOLD_MODES and s.last_targets is not None:
-            targets = s.last_targets.copy()
-        else:
-            imu = s.latest_imu
-            guard = self._gait.roll_guard
-            trips = guard.trip_count
-            # the roll guard ramps the wave down while the head rolls too far (the LiDAR
-            # would lose the plane and the body is close to rolling over)
-            targets = self._gait.targets(t_s, u, imu)
-            if guard.trip_count != trips:
-                self._event(t_s, "info", "head rolled too far: gait paused until it settles")
-            if imu is not None:
-                targets[0] = self._head.neck_target(t_s, float(targets[0]), imu)
-        s.last_targets = targets
-        return TickOutput(targets, self._mode is Mode.ESTOP, u, los)
+        joints = self._control.step(t_s, u, s.latest_imu, hold=self._mode in HOLD_MODES)
+        if joints.roll_tripped:
+            self._event(t_s, "info", "head rolled too far: gait paused until it settles")
+        return TickOutput(joints.targets_rad, self._mode is Mode.ESTOP, u, los)
 
 
 def _blocked_centres(

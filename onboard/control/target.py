@@ -393,44 +393,63 @@ class TargetFollower:
         """One control tick; ``scan`` (optional) is observed first."""
         if scan is not None:
             self.observe(t_s, scan)
+        missing = self._missing(t_s)
+        if missing is not None:
+            return missing
         p = self.params
-        seen = self._last_seen_t_s
-        if seen is None or t_s - seen > p.lost_timeout_s:
-            if seen is not None or t_s - self._start_t_s > p.lost_timeout_s:
-                self._speed = Speed.STOP
-                self._integral = 0.0
-                self._pd.reset()
-                why = "target not seen" if seen is None else "target lost"
-                reason = f"{why} for more than {p.lost_timeout_s:.1f} s"
-                return FollowOutput(0.0, 0.0, math.nan, Speed.STOP, True, reason, None)
-            return FollowOutput(0.0, 0.0, math.nan, Speed.STOP, False, "searching", None)
         det = self._last
         assert det is not None  # seen implies a detection
         distance = det.distance_m
         err = distance - p.standoff_m
         last_t, self._last_step_t_s = self._last_step_t_s, t_s
         dt = 0.0 if last_t is None else min(max(t_s - last_t, 0.0), _MAX_STEP_S)
-        if self._speed is not Speed.BACK and err < -p.standoff_band_m:
-            # the target came nearer: back away from it, or pause (the body lies flat)
-            self._speed = Speed.BACK if p.back_away else Speed.STOP
-            self._integral = 0.0  # it was not going our way
-        elif err > p.standoff_band_m or (self._speed is Speed.BACK and err >= 0.0):
-            self._speed = Speed.CREEP
-        scale = 0.0
-        if self._speed is Speed.BACK:
-            scale = min(1.0, -_BACK_GAIN * p.speed_kp_per_m * err)
-        elif self._speed is Speed.CREEP:
-            raw = p.speed_kp_per_m * err + self._integral
-            # anti-windup: no integration while the output is held at full speed with the
-            # target still running away; at rest inside the stand-off the integral goes on
-            # falling (the target stopped), or its stale value would hold the robot there
-            if not (raw >= 1.0 and err > 0.0):
-                ki = p.speed_ki_per_m_s * (p.speed_unwind if err < 0.0 else 1.0)
-                self._integral = min(1.0, max(0.0, self._integral + ki * err * dt))
-            scale = min(1.0, max(0.0, p.speed_kp_per_m * err + self._integral))
+        self._switch_speed(err)
+        scale = self._speed_scale(err, dt)
         phi = det.bearing_rad
         # steering while creeping, at any wave speed: a bend of the yaw joints turns the head
         # at once even with the wave at rest; none while paused or backing (the body lies flat,
         # or retraces its track)
         u = self._pd.step(t_s, phi) if self._speed is Speed.CREEP else self._pd.u_rad
         return FollowOutput(phi, u, distance, self._speed, False, "following", det, scale)
+
+    def _missing(self, t_s: float) -> FollowOutput | None:
+        """The output while no detection is recent enough (searching, then lost), else None."""
+        p = self.params
+        seen = self._last_seen_t_s
+        if seen is not None and not t_s - seen > p.lost_timeout_s:
+            return None
+        if seen is None and not t_s - self._start_t_s > p.lost_timeout_s:
+            return FollowOutput(0.0, 0.0, math.nan, Speed.STOP, False, "searching", None)
+        self._speed = Speed.STOP
+        self._integral = 0.0
+        self._pd.reset()
+        why = "target not seen" if seen is None else "target lost"
+        reason = f"{why} for more than {p.lost_timeout_s:.1f} s"
+        return FollowOutput(0.0, 0.0, math.nan, Speed.STOP, True, reason, None)
+
+    def _switch_speed(self, err: float) -> None:
+        """The speed command's hysteresis on the distance error ``err`` (m, > 0 = too far)."""
+        p = self.params
+        if self._speed is not Speed.BACK and err < -p.standoff_band_m:
+            # the target came nearer: back away from it, or pause (the body lies flat)
+            self._speed = Speed.BACK if p.back_away else Speed.STOP
+            self._integral = 0.0  # it was not going our way
+        elif err > p.standoff_band_m or (self._speed is Speed.BACK and err >= 0.0):
+            self._speed = Speed.CREEP
+
+    def _speed_scale(self, err: float, dt: float) -> float:
+        """The fraction of the follow gait's wave speed for the current speed command: the PI
+        law while creeping (integrated over ``dt`` s), proportional while backing, else 0."""
+        p = self.params
+        if self._speed is Speed.BACK:
+            return min(1.0, -_BACK_GAIN * p.speed_kp_per_m * err)
+        if self._speed is not Speed.CREEP:
+            return 0.0
+        raw = p.speed_kp_per_m * err + self._integral
+        # anti-windup: no integration while the output is held at full speed with the
+        # target still running away; at rest inside the stand-off the integral goes on
+        # falling (the target stopped), or its stale value would hold the robot there
+        if not (raw >= 1.0 and err > 0.0):
+            ki = p.speed_ki_per_m_s * (p.speed_unwind if err < 0.0 else 1.0)
+            self._integral = min(1.0, max(0.0, self._integral + ki * err * dt))
+        return min(1.0, max(0.0, p.speed_kp_per_m * err + self._integral))

@@ -1,7 +1,7 @@
 """SLAM accuracy in pybullet: the creeping snake's own LiDAR and IMU, through their emulators.
 
 :class:`simbackend.tracking.ClosedLoop` drives the snake along a course on ground truth (the
-creeping gait, the head stabiliser, LOS + PD). After every physics step (240 Hz) the RPLIDAR and
+pipeline of :mod:`onboard.control.pipeline`). After every physics step (240 Hz) the RPLIDAR and
 WIT IMU emulators (:mod:`simbackend.devices`) measure, the beams of each step cast from the head's
 pose at that step, so the gait's head motion distorts a revolution as on the robot. Their bytes
 are read from the ptys with pyserial and decoded as the service decodes them: ``protocol.rplidar``
@@ -31,7 +31,6 @@ import serial
 from pydantic import BaseModel, ConfigDict, Field
 
 from onboard.control.gait import GaitParams
-from onboard.control.tracker import PathTracker
 from onboard.datatypes import FloatArray, ImuSample, Pose2D, wrap_angle
 from onboard.drivers.health import RateMeter
 from onboard.drivers.lidar import LidarParams, revolution_end_s, revolution_to_scan
@@ -292,7 +291,7 @@ def run_slam_eval(course: Course, params: SlamEvalParams | None = None) -> SlamE
             world.after_step.append(host)
             loop = ClosedLoop(world, gait=p.gait, harness=p.harness)
             path = course.in_world(head_pose(world))
-            tracker = PathTracker()
+            tracker = loop.control.tracker
             tracker.set_path(path)
             arrived = [False]
 

@@ -1,10 +1,11 @@
 """Closed-loop harness: our guidance and control laws driving a :class:`SimWorld` directly.
 
 No service and no devices: every control tick (``control_rate_hz``, 50 Hz by default) reads the
-ground-truth head pose (standing in for the SLAM), runs LOS + PD (:mod:`onboard.control.tracker`)
-or the target follower, turns u into joint targets with the creeping gait, replaces the neck
-target with the head stabiliser's (fed an IMU sample made from :meth:`SimWorld.head_state` plus
-seeded Gaussian noise) and steps the physics (240 Hz) up to the next tick.
+ground-truth head pose (standing in for the SLAM) and runs the robot's control pipeline
+(:mod:`onboard.control.pipeline`): LOS + PD or the target follower, the creeping gait with its
+roll guard, the head stabiliser's neck target, all fed one IMU sample made from
+:meth:`SimWorld.head_state` plus seeded Gaussian noise. The targets are applied at once (no FPGA
+interpolation) and the physics (240 Hz) steps up to the next tick.
 
 Courses are defined in the robot's start frame (head at the origin, facing +x) and placed in
 the world at the head's start pose. The cross-track error is the distance from the head's true
@@ -23,12 +24,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from onboard.control.gait import CreepingGait, GaitParams
-from onboard.control.head import HeadParams, HeadStabiliser
+from onboard.control.gait import GaitParams
+from onboard.control.head import HeadParams
 from onboard.control.los import LosOutput, LosParams
+from onboard.control.pipeline import ControlPipeline
 from onboard.control.steering import SteeringParams
-from onboard.control.target import FollowOutput, Speed, TargetFollower, TargetParams
-from onboard.control.tracker import PathTracker
+from onboard.control.target import FollowOutput, TargetParams
 from onboard.datatypes import FloatArray, ImuSample, LaserScan, Path, Pose2D
 from simbackend.metrics import Summary, TrackingRecorder
 from simbackend.scenes import Scene, TargetSpec, load_scene
@@ -41,12 +42,8 @@ class HarnessParams(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     control_rate_hz: float = Field(50.0, gt=0.0, le=240.0)
-    head_rate_hz: float = Field(50.0, gt=0.0, le=240.0, description="head stabiliser rate")
     imu_tilt_noise_deg: float = Field(0.1, ge=0.0, description="sigma on roll and pitch")
     imu_rate_noise_dps: float = Field(0.1, ge=0.0, description="sigma on the gyro, deg/s")
-    pass_neck_angle: bool = Field(
-        False, description="give the stabiliser the measured neck angle (q1 + pitch law)"
-    )
     lidar_rate_hz: float = Field(10.0, gt=0.0)
     lidar_beams: int = Field(720, ge=8)
     lidar_max_range_m: float = Field(6.0, gt=0.0)
@@ -229,7 +226,9 @@ StepFn = Callable[[float, Pose2D], tuple[float, bool]]
 
 
 class ClosedLoop:
-    """Gait, head stabiliser and a steering source around one :class:`SimWorld`."""
+    """The robot's control pipeline around one :class:`SimWorld`; a step function supplies
+    the steering value each tick (from ``control.tracker``, ``control.follower`` or a fixed
+    value)."""
 
     def __init__(
         self,
@@ -237,25 +236,26 @@ class ClosedLoop:
         *,
         gait: GaitParams | None = None,
         head: HeadParams | None = None,
+        los: LosParams | None = None,
+        steering: SteeringParams | None = None,
+        target: TargetParams | None = None,
         harness: HarnessParams | None = None,
     ) -> None:
         self.world = world
         self.params = harness if harness is not None else HarnessParams()
-        self.gait = CreepingGait(gait if gait is not None else GaitParams())
-        self.head = HeadStabiliser(head if head is not None else HeadParams())
+        self.control = ControlPipeline(
+            gait=gait, head=head, los=los, steering=steering, target=target
+        )
         self.sensors = _Sensors(world, self.params)
         self.pitch_deg: list[float] = []
         self.roll_deg: list[float] = []
-        self._next_head_s = 0.0
-        self._neck = 0.0
 
     def run(self, step: StepFn, duration_s: float) -> float:
         """Run ticks until ``step`` says done or ``duration_s`` passes; returns the end time."""
         w = self.world
         period = 1.0 / self.params.control_rate_hz
-        head_period = 1.0 / self.params.head_rate_hz
         t0 = w.time_s
-        self.gait.start(t0)
+        self.control.gait.start(t0)
         k = 0
         while True:
             t = t0 + k * period
@@ -264,24 +264,10 @@ class ClosedLoop:
             u, done = step(t, head_pose(w))
             if done:
                 return t
-            targets = self.gait.targets(t, u, self.sensors.imu(w.time_s))
+            joints = self.control.step(t, u, self.sensors.imu(w.time_s))
+            w.set_joint_targets(joints.targets_rad.tolist())
             t_next = t0 + (k + 1) * period
-            fresh = True
-            # the head stabiliser may run faster than the gait: sub-ticks inside the period
             while w.time_s < t_next - 1e-9:
-                if w.time_s >= self._next_head_s - 1e-9:
-                    self._next_head_s = w.time_s + head_period
-                    imu = self.sensors.imu(w.time_s)
-                    q1 = float(w.joint_angles()[0]) if self.params.pass_neck_angle else None
-                    self._neck = self.head.neck_target(
-                        w.time_s, float(targets[0]), imu, neck_angle_rad=q1
-                    )
-                    fresh = True
-                if fresh:
-                    out = targets.copy()
-                    out[0] = self._neck
-                    w.set_joint_targets(out.tolist())
-                    fresh = False
                 w.step()
                 rpy = w.head_state().rpy_rad
                 self.roll_deg.append(math.degrees(float(rpy[0])))
@@ -316,9 +302,9 @@ def run_course(
     """Track ``course`` in closed loop and measure the cross-track error of the head."""
     hp = harness if harness is not None else HarnessParams()
     with SimWorld(scene if scene is not None else _scene(), seed=hp.seed) as world:
-        loop = ClosedLoop(world, gait=gait, head=head, harness=hp)
+        loop = ClosedLoop(world, gait=gait, head=head, los=los, steering=steering, harness=hp)
         path = course.in_world(head_pose(world))
-        tracker = PathTracker(los, steering)
+        tracker = loop.control.tracker
         tracker.set_path(path)
         rec = TrackingRecorder(converge_m=hp.converge_m)
         xy: list[tuple[float, float]] = []
@@ -469,15 +455,15 @@ def run_follow(
     hp = harness if harness is not None else HarnessParams()
     tp = target if target is not None else TargetParams()
     with SimWorld(scene, seed=hp.seed) as world:
-        loop = ClosedLoop(world, gait=gait, head=head, harness=hp)
-        follower = TargetFollower(tp, steering)
+        loop = ClosedLoop(world, gait=gait, head=head, steering=steering, target=tp, harness=hp)
+        follower = loop.control.follower
         follower.reset(world.time_s)
         beams = np.linspace(-math.pi, math.pi, hp.lidar_beams, endpoint=False)
         scan_period = 1.0 / hp.lidar_rate_hz
         next_scan = [0.0]
         res = FollowResult([], [], 0, None, 0.0, [])
         lost_xy: list[tuple[float, float]] = []
-        paused = [False]
+        last_u = [0.0]
 
         def step(t: float, pose: Pose2D) -> tuple[float, bool]:
             scan = None
@@ -494,21 +480,16 @@ def run_follow(
                 res.distances_m.append(math.dist((pose.x_m, pose.y_m), tgt))
                 res.times_s.append(t)
             if out.lost:
+                # as the navigator does: the wave ramps down, the yaw joints keep the bend
                 if res.lost_reported_at_s is None:
                     res.lost_reported_at_s = t
-                    loop.gait.stop(t)
+                    loop.control.gait.stop(t)
                 lost_xy.append((pose.x_m, pose.y_m))
-                return 0.0, False
+                return last_u[0], False
             # this harness has no map to check the strip behind on: it holds instead of
             # backing away from a target that came too near
-            hold = out.speed is not Speed.CREEP
-            if hold and not paused[0]:
-                loop.gait.pause(t)
-            elif not hold and paused[0]:
-                loop.gait.unpause(t)
-            if not hold:
-                loop.gait.set_speed_scale(out.speed_scale, t)
-            paused[0] = hold
+            loop.control.follow_speed(t, out, back_away=False)
+            last_u[0] = out.steering_rad
             return out.steering_rad, False
 
         loop.run(step, duration_s)

@@ -1,5 +1,7 @@
 """Guidance and control: pure, synchronous laws with the time passed in.
 
+- :mod:`~onboard.control.pipeline`: the control pipeline, steering -> gait -> roll guard ->
+  head -> 16 joint targets, run by the navigator and the simulation harness
 - :mod:`~onboard.control.gait`: the creeping gait (paper eq. 5) -> 16 joint targets
 - :mod:`~onboard.control.los`: LOS guidance along a path (paper eq. 3-4)
 - :mod:`~onboard.control.steering`: the incremental PD steering law (paper eq. 7-8)

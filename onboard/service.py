@@ -533,8 +533,9 @@ class OnboardService:
         if check is not None:
             path, robot_xy, progress = check
             verdict, blocked = self.planner.check_path_at(view, path, robot_xy, progress)
-        # The uplink's map diff, here in the worker rather than in the control loop's thread.
-        return view, verdict, blocked, self.uplink.prepare_map(view)
+        # The uplink's map diff, here in the worker rather than in the control loop's thread,
+        # over the tiles the SLAM's changed blocks touch.
+        return view, verdict, blocked, self.uplink.prepare_map(view, self.slam.changed_blocks)
 
     async def _plan_loop(self) -> None:
         loop = asyncio.get_running_loop()

@@ -1,4 +1,4 @@
-"""The uplink between the robot and a host PC: websocket messages, version 1.
+"""The uplink between the robot and a host PC: websocket messages, version 2.
 
 The reference for implementers is ``docs/protocol-uplink.md``; the JSON Schema generated from
 these models is checked in as ``protocol/uplink_schema.json``
@@ -6,7 +6,7 @@ these models is checked in as ``protocol/uplink_schema.json``
 
 Public API::
 
-    PROTOCOL_VERSION = 1
+    PROTOCOL_VERSION = 2
     MAX_MESSAGE_BYTES                      64 KiB, default limit of one client message
     Role, CommandMode, RobotMode, EventKind, TelemetryKind, ErrorCode, CloseCode   enums
     Hello                                  the client's first message
@@ -19,8 +19,8 @@ Public API::
     parse_server_message(raw) -> ServerMessage     raises UplinkError
     encode_message(msg) -> str             compact JSON text
     MapTile, encode_map_tile(tile) -> bytes, decode_map_tile(data) -> MapTile
-    tile_grid_shape(width, height, tile_size) -> (tiles_x, tiles_y)
-    tile_bounds(index, width, height, tile_size) -> (ix0, iy0, tile_width, tile_height)
+    grid_offset_cells(msg) -> (ox, oy)     the grid's cell offset in the tile lattice
+    tile_span(ox, oy, width, height, tile_size) -> (tx0, ty0, tx1, ty1)   tiles over a grid
     json_schema() -> dict
 
 Errors::
@@ -107,14 +107,14 @@ __all__ = [
     "decode_map_tile",
     "encode_map_tile",
     "encode_message",
+    "grid_offset_cells",
     "json_schema",
     "parse_client_message",
     "parse_server_message",
-    "tile_bounds",
-    "tile_grid_shape",
+    "tile_span",
 ]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_MESSAGE_BYTES = 64 * 1024
 """Default limit of one client -> robot message, bytes of UTF-8."""
 MAX_SERVER_MESSAGE_BYTES = 16 * 1024 * 1024
@@ -245,6 +245,7 @@ Name = Annotated[str, Strict(), Field(min_length=1, max_length=64)]
 Coordinate = Annotated[float, Strict(), Field(ge=-1e5, le=1e5)]
 """A world coordinate, metres (|value| <= 100 km)."""
 Stamp = Annotated[float, Strict(), Field(ge=0.0)]
+TileIndex = Annotated[int, Strict(), Field(ge=-(2**31), le=2**31 - 1)]
 Point = tuple[Coordinate, Coordinate]
 """[x_m, y_m] in the world frame."""
 MessageId = (
@@ -565,11 +566,15 @@ class MapMessage(_Model):
     """Occupancy-grid metadata; the cells follow in binary frames, one per listed tile.
 
     The grid has ``width`` columns (world x) and ``height`` rows (world y); cell [0, 0] has its
-    lower-left corner at (origin_x_m, origin_y_m); cells are ``resolution_m`` square. It is cut
-    into tiles of ``tile_size_cells`` square, numbered row by row from the origin
-    (``tile_bounds``). ``full`` true: reset the grid to unknown and apply the tiles (tiles that
-    are entirely unknown may be left out); false: apply the tiles to the grid of the previous
-    version. ``version`` increases whenever the map changes.
+    lower-left corner at (origin_x_m, origin_y_m); cells are ``resolution_m`` square. Tiles of
+    ``tile_size_cells`` square sit on a lattice fixed in the world for the map's life: tile
+    (tx, ty) has its lower-left corner at ``(tile_origin_x_m + tx·T·r, tile_origin_y_m +
+    ty·T·r)``, and the grid's origin lies a whole number of cells from the tile origin
+    (``grid_offset_cells``). ``full`` true: reset the grid to unknown and apply the tiles
+    (tiles that are entirely unknown may be left out); false: the grid of the previous version
+    grown to this one's extent (it never shrinks in a diff), then the tiles applied. ``tiles``
+    lists [tx, ty] of each tile frame that follows, each overlapping the grid. ``version``
+    increases whenever the map changes.
     """
 
     type: Literal["map"] = "map"
@@ -581,16 +586,21 @@ class MapMessage(_Model):
     width: Annotated[int, Strict(), Field(ge=1, le=65535)]
     height: Annotated[int, Strict(), Field(ge=1, le=65535)]
     tile_size_cells: Annotated[int, Strict(), Field(ge=1, le=4096)]
+    tile_origin_x_m: Coordinate
+    tile_origin_y_m: Coordinate
     full: Flag
-    tiles: Annotated[list[Annotated[int, Strict(), Field(ge=0)]], Field(max_length=MAX_TILES)]
+    tiles: Annotated[list[tuple[TileIndex, TileIndex]], Field(max_length=MAX_TILES)]
 
     @model_validator(mode="after")
     def _tiles_in_grid(self) -> Self:
-        tiles_x, tiles_y = tile_grid_shape(self.width, self.height, self.tile_size_cells)
-        if any(t >= tiles_x * tiles_y for t in self.tiles):
-            raise ValueError(f"tile index out of range (the grid has {tiles_x * tiles_y} tiles)")
+        ox, oy = grid_offset_cells(self)
+        tx0, ty0, tx1, ty1 = tile_span(ox, oy, self.width, self.height, self.tile_size_cells)
+        if any(not (tx0 <= tx < tx1 and ty0 <= ty < ty1) for tx, ty in self.tiles):
+            raise ValueError(
+                f"tile outside the grid (its tiles are x {tx0}..{tx1 - 1}, y {ty0}..{ty1 - 1})"
+            )
         if len(set(self.tiles)) != len(self.tiles):
-            raise ValueError("tile indices must be unique")
+            raise ValueError("tiles must be unique")
         return self
 
 
@@ -815,65 +825,77 @@ def encode_message(msg: BaseModel) -> str:
 # --------------------------------------------------------------------------- map tiles
 
 MAP_FRAME_MAGIC = b"SNKM"
-MAP_FRAME_VERSION = 1
-MAP_FRAME_HEADER = struct.Struct("<4sBBHIIHHHH")
-"""magic, frame version, flags, reserved, map version, tile index, ix0, iy0, width, height."""
+MAP_FRAME_VERSION = 2
+MAP_FRAME_HEADER = struct.Struct("<4sBBHIiiHH")
+"""magic, frame version, flags, reserved, map version, tile x, tile y, width, height."""
+
+_OFFSET_TOLERANCE_CELLS = 1e-3
 
 
-def tile_grid_shape(width: int, height: int, tile_size: int) -> tuple[int, int]:
-    """(tiles along x, tiles along y) of a width x height grid cut into tile_size tiles."""
-    return -(-width // tile_size), -(-height // tile_size)
+def grid_offset_cells(msg: MapMessage) -> tuple[int, int]:
+    """(ox, oy): the grid's cell [0, 0] is cell (ox, oy) of the tile lattice (tile (tx, ty)
+    holds lattice cells tx·T .. tx·T + T - 1 along x). Raises ValueError when the grid's
+    origin is not a whole number of cells from the tile origin."""
+    out = []
+    for origin, tile_origin in (
+        (msg.origin_x_m, msg.tile_origin_x_m),
+        (msg.origin_y_m, msg.tile_origin_y_m),
+    ):
+        cells = (origin - tile_origin) / msg.resolution_m
+        whole = round(cells)
+        if abs(cells - whole) > _OFFSET_TOLERANCE_CELLS or abs(whole) > 2**40:
+            raise ValueError("the grid's origin is not a whole number of cells from the tiles'")
+        out.append(int(whole))
+    return out[0], out[1]
 
 
-def tile_bounds(index: int, width: int, height: int, tile_size: int) -> tuple[int, int, int, int]:
-    """(ix0, iy0, tile_width, tile_height) in cells of tile ``index`` (row by row from the
-    origin: index = ty * tiles_x + tx); edge tiles are cut to the grid."""
-    tiles_x, tiles_y = tile_grid_shape(width, height, tile_size)
-    if not 0 <= index < tiles_x * tiles_y:
-        raise ValueError(f"tile {index} outside the {tiles_x} x {tiles_y} tile grid")
-    ty, tx = divmod(index, tiles_x)
-    ix0, iy0 = tx * tile_size, ty * tile_size
-    return ix0, iy0, min(tile_size, width - ix0), min(tile_size, height - iy0)
+def tile_span(
+    ox: int, oy: int, width: int, height: int, tile_size: int
+) -> tuple[int, int, int, int]:
+    """(tx0, ty0, tx1, ty1): the tiles tx0 <= tx < tx1, ty0 <= ty < ty1 overlapping a grid of
+    width x height cells whose cell [0, 0] is lattice cell (ox, oy)."""
+    return (
+        ox // tile_size,
+        oy // tile_size,
+        -(-(ox + width) // tile_size),
+        -(-(oy + height) // tile_size),
+    )
 
 
 @dataclass(frozen=True, slots=True)
 class MapTile:
-    """One tile of map cells: ``cells`` int8 [row, column] = [iy - iy0, ix - ix0], values -1
-    (unknown) or 0..100 (occupancy percent: 0 free, 100 occupied), as in ROS OccupancyGrid."""
+    """One tile of map cells: ``cells`` int8 [row, column], T x T, its cell [0, 0] at lattice
+    cell (tx·T, ty·T); values -1 (unknown) or 0..100 (occupancy percent: 0 free, 100
+    occupied), as in ROS OccupancyGrid. ``version``: the map version at which the tile last
+    changed."""
 
     version: int
-    index: int
-    ix0: int
-    iy0: int
+    tx: int
+    ty: int
     cells: npt.NDArray[np.int8]
 
     @property
-    def width(self) -> int:
-        return int(self.cells.shape[1])
-
-    @property
-    def height(self) -> int:
+    def size(self) -> int:
         return int(self.cells.shape[0])
 
 
 def encode_map_tile(tile: MapTile) -> bytes:
     """The binary websocket frame of one tile: a 24-byte header, then the int8 cells row by row.
 
-    Header (little-endian): ``b"SNKM"``, u8 frame version (1), u8 flags (0), u16 reserved (0),
-    u32 map version, u32 tile index, u16 ix0, u16 iy0, u16 width, u16 height.
+    Header (little-endian): ``b"SNKM"``, u8 frame version (2), u8 flags (0), u16 reserved (0),
+    u32 map version, i32 tile x, i32 tile y, u16 width, u16 height (width = height = T).
     """
     cells = np.ascontiguousarray(tile.cells, dtype=np.int8)
-    if cells.ndim != 2 or cells.size == 0:
-        raise ValueError("tile cells must be a non-empty 2-D array")
+    if cells.ndim != 2 or cells.size == 0 or cells.shape[0] != cells.shape[1]:
+        raise ValueError("tile cells must be a non-empty square 2-D array")
     header = MAP_FRAME_HEADER.pack(
         MAP_FRAME_MAGIC,
         MAP_FRAME_VERSION,
         0,
         0,
         tile.version,
-        tile.index,
-        tile.ix0,
-        tile.iy0,
+        tile.tx,
+        tile.ty,
         cells.shape[1],
         cells.shape[0],
     )
@@ -884,7 +906,7 @@ def decode_map_tile(data: bytes) -> MapTile:
     """A tile from its binary frame; raises ``UplinkError`` (code malformed) on a bad frame."""
     if len(data) < MAP_FRAME_HEADER.size:
         raise UplinkError(ErrorCode.MALFORMED, f"map frame of {len(data)} bytes is too short")
-    magic, frame_version, _flags, _reserved, version, index, ix0, iy0, width, height = (
+    magic, frame_version, _flags, _reserved, version, tx, ty, width, height = (
         MAP_FRAME_HEADER.unpack_from(data)
     )
     if magic != MAP_FRAME_MAGIC:
@@ -894,15 +916,16 @@ def decode_map_tile(data: bytes) -> MapTile:
     if frame_version != MAP_FRAME_VERSION:
         raise UplinkError(ErrorCode.MALFORMED, f"map frame version {frame_version} unsupported")
     expected = MAP_FRAME_HEADER.size + width * height
-    if width == 0 or height == 0 or len(data) != expected:
+    if width == 0 or width != height or len(data) != expected:
         raise UplinkError(
             ErrorCode.MALFORMED,
-            f"map frame of {len(data)} bytes, expected {expected} for a {width} x {height} tile",
+            f"map frame of {len(data)} bytes, expected {expected} for a {width} x {height} tile "
+            "(tiles are square)",
         )
     cells = np.frombuffer(data, dtype=np.int8, offset=MAP_FRAME_HEADER.size).reshape(height, width)
     if np.any((cells < -1) | (cells > 100)):
         raise UplinkError(ErrorCode.MALFORMED, "map cell values must be -1 or 0..100")
-    return MapTile(version=version, index=index, ix0=ix0, iy0=iy0, cells=cells)
+    return MapTile(version=version, tx=tx, ty=ty, cells=cells)
 
 
 # --------------------------------------------------------------------------- schema

@@ -33,7 +33,7 @@ from onboard.datatypes import FloatArray, ImuSample, LaserScan, OccupancyView, P
 from onboard.slam.deskew import deskew_points
 from onboard.slam.imu import ImuTrack
 from onboard.slam.matcher import LevelResult, match_scan
-from onboard.slam.multimap import MapTile, MultiLevelMap
+from onboard.slam.multimap import ChangedBlocks, MapTile, MultiLevelMap
 from onboard.slam.params import SlamParams
 from onboard.slam.tilt import level_points
 
@@ -152,6 +152,10 @@ class HectorSlam:
     def changed_tiles(self, since_version: int, tile_cells: int = 64) -> list[MapTile]:
         """Tiles of the finest map changed after ``since_version`` (see :class:`MapTile`)."""
         return self._map.changed_tiles(since_version, tile_cells)
+
+    def changed_blocks(self, since_version: int) -> ChangedBlocks:
+        """The map's blocks changed after ``since_version`` (see :class:`ChangedBlocks`)."""
+        return self._map.changed_blocks(since_version)
 
     def occupancy_probability(self, level: int = 0) -> FloatArray:
         """A copy of one level's occupancy probabilities (``[iy, ix]``, 0.5 = unknown)."""

@@ -44,6 +44,22 @@ class MapTile:
     version: int
 
 
+@dataclass(frozen=True, slots=True)
+class ChangedBlocks:
+    """Which blocks of ``BLOCK_CELLS`` × ``BLOCK_CELLS`` finest cells changed between two map
+    versions: block (bx, by) covers world ``[origin_x_m + bx·block_m, + block_m) ×
+    [origin_y_m + by·block_m, + block_m)``. ``bx``, ``by`` index the changed blocks (each
+    once); ``since_version`` and ``version`` the map versions compared."""
+
+    bx: npt.NDArray[np.intp]
+    by: npt.NDArray[np.intp]
+    block_m: float
+    origin_x_m: float
+    origin_y_m: float
+    since_version: int
+    version: int
+
+
 def _downsample_classes(cells: npt.NDArray[np.int8], factor: int) -> npt.NDArray[np.int8]:
     """Coarser ROS cells: occupied if any sub-cell is, else free if any is, else unknown."""
     h, w = cells.shape
@@ -239,6 +255,21 @@ class MultiLevelMap:
             resolution_m=res,
             origin_x_m=g.origin_x_m,
             origin_y_m=g.origin_y_m,
+            version=self.version,
+        )
+
+    def changed_blocks(self, since_version: int) -> ChangedBlocks:
+        """The blocks that changed after ``since_version`` (a pass over the block versions,
+        a 256th of the cells)."""
+        by, bx = np.nonzero(self._block_version > since_version)
+        g = self.fine
+        return ChangedBlocks(
+            bx=bx,
+            by=by,
+            block_m=g.resolution_m * BLOCK_CELLS,
+            origin_x_m=g.origin_x_m,
+            origin_y_m=g.origin_y_m,
+            since_version=since_version,
             version=self.version,
         )
 

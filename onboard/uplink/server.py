@@ -48,6 +48,7 @@ from onboard.errors import (
     InvalidState,
     NotOperator,
 )
+from onboard.slam import ChangedBlocks
 from onboard.uplink.dashboard import load_web_files, make_process_request
 from onboard.uplink.flow import QueueItem, RateGate, TelemetryQueue, TokenBucket
 from onboard.uplink.guard import (
@@ -262,7 +263,8 @@ class UplinkServer:
     def publish_map(self, view: OccupancyView, change: MapChange | None = None) -> None:
         """Take the latest map; changed tiles go out at ``map_rate_hz``. Non-blocking.
 
-        ``change``, from :meth:`prepare_map` on the same view, saves comparing the map here.
+        ``change``, from :meth:`prepare_map` on the same view, saves finding the changed tiles
+        here.
         """
         try:
             if change is not None:
@@ -272,12 +274,18 @@ class UplinkServer:
         except ValueError as exc:
             log.warning("map not published: %s", exc)
 
-    def prepare_map(self, view: OccupancyView) -> MapChange | None:
-        """Compare a new map with the last one (for a worker thread, one call at a time; the
-        answer goes to :meth:`publish_map` in the loop's thread, every one in order). None for
-        a map the uplink cannot send (logged)."""
+    def prepare_map(
+        self,
+        view: OccupancyView,
+        changed_blocks: Callable[[int], ChangedBlocks] | None = None,
+    ) -> MapChange | None:
+        """The tiles a new map changed (for a worker thread, one call at a time; the answer
+        goes to :meth:`publish_map` in the loop's thread, every one in order).
+        ``changed_blocks(since_version)``: the SLAM's changed blocks, so that only the tiles
+        they touch are looked at (``MapTiles.diff``). None for a map the uplink cannot send
+        (logged)."""
         try:
-            return self._map.diff(view)
+            return self._map.diff(view, changed_blocks)
         except ValueError as exc:
             log.warning("map not published: %s", exc)
             return None

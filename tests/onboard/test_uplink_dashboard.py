@@ -76,7 +76,7 @@ async def test_get_serves_the_page_and_its_files_and_the_websocket_still_works(
         # an HTTP request is not a connection: the counters do not move
         assert run.server.counters().connections == 0
         async with connect(run.url, proxy=None) as ws:
-            await ws.send(json.dumps({"type": "hello", "protocol": 1, "token": TOKEN}))
+            await ws.send(json.dumps({"type": "hello", "protocol": 2, "token": TOKEN}))
             welcome = u.parse_server_message(await ws.recv())
             assert isinstance(welcome, u.Welcome)
 
@@ -129,5 +129,5 @@ async def test_over_tls_the_page_is_https_and_the_websocket_wss(
         assert raw.startswith(b"HTTP/1.1 200 OK") and b'data-testid="map"' in raw
         url = f"wss://127.0.0.1:{run.port}/"
         async with connect(url, ssl=client_tls, proxy=None) as ws:
-            await ws.send(json.dumps({"type": "hello", "protocol": 1, "token": TOKEN}))
+            await ws.send(json.dumps({"type": "hello", "protocol": 2, "token": TOKEN}))
             assert isinstance(u.parse_server_message(await ws.recv()), u.Welcome)

@@ -20,7 +20,7 @@ from protocol import uplink as u
 from tests.hostlink.robotfake import TOKEN, running_server, write_token
 
 IDLE_CONNECTIONS = 2000
-HELLO_OBS = {"type": "hello", "protocol": 1, "token": TOKEN, "role": "observer"}
+HELLO_OBS = {"type": "hello", "protocol": 2, "token": TOKEN, "role": "observer"}
 
 
 def _raise_fd_limit(needed: int) -> None:

@@ -54,8 +54,8 @@ async def _close_code(ws: ClientConnection) -> int | None:
     return ws.close_code
 
 
-HELLO_OP = {"type": "hello", "protocol": 1, "token": TOKEN, "role": "operator"}
-HELLO_OBS = {"type": "hello", "protocol": 1, "token": TOKEN, "role": "observer"}
+HELLO_OP = {"type": "hello", "protocol": 2, "token": TOKEN, "role": "operator"}
+HELLO_OBS = {"type": "hello", "protocol": 2, "token": TOKEN, "role": "observer"}
 
 
 async def test_handshake_welcome(token_file: Path) -> None:
@@ -89,8 +89,8 @@ C = u.CloseCode
     ("hello", "code", "close"),
     [
         ({**HELLO_OP, "token": "wrong"}, E.AUTH_FAILED, C.AUTH_FAILED),
-        ({"type": "hello", "protocol": 1, "role": "operator"}, E.INVALID_FIELD, C.HANDSHAKE_FAILED),
-        ({**HELLO_OP, "protocol": 2}, E.UNSUPPORTED_PROTOCOL, C.UNSUPPORTED_PROTOCOL),
+        ({"type": "hello", "protocol": 2, "role": "operator"}, E.INVALID_FIELD, C.HANDSHAKE_FAILED),
+        ({**HELLO_OP, "protocol": 1}, E.UNSUPPORTED_PROTOCOL, C.UNSUPPORTED_PROTOCOL),
         ({"type": "ping", "id": 1}, E.HANDSHAKE_REQUIRED, C.HANDSHAKE_FAILED),
         ("garbage", E.MALFORMED, C.HANDSHAKE_FAILED),
     ],
@@ -278,9 +278,9 @@ async def test_wants_tells_publishers_whether_a_message_would_go_out(token_file:
             assert run.server.wants(u.TelemetryKind.POSE)
 
 
-def _view(cells: np.ndarray, version: int = 0) -> OccupancyView:  # type: ignore[type-arg]
+def _view(cells: np.ndarray, version: int = 0, origin_y_m: float = -2.0) -> OccupancyView:  # type: ignore[type-arg]
     return OccupancyView(cells=cells.astype(np.int8), resolution_m=0.05, origin_x_m=-1.0,
-                         origin_y_m=-2.0, version=version)  # fmt: skip
+                         origin_y_m=origin_y_m, version=version)  # fmt: skip
 
 
 async def _wait_for(predicate: object, timeout_s: float = 5.0) -> None:
@@ -310,18 +310,23 @@ async def test_map_full_on_connect_then_changed_tiles(token_file: Path) -> None:
             await _wait_for(lambda: robot.map.complete and robot.map_snapshot().version == 2)  # type: ignore[union-attr]
             diff = robot.latest[u.TelemetryKind.MAP]
             assert (
-                isinstance(diff, u.MapMessage) and not diff.full and diff.tiles == [10]
-            )  # row 35 // 16 = 2, column 45 // 16 = 2, 4 tiles a row
+                isinstance(diff, u.MapMessage) and not diff.full and diff.tiles == [(2, 2)]
+            )  # row 35 // 16 = 2, column 45 // 16 = 2 on the lattice from the first origin
             np.testing.assert_array_equal(robot.map_snapshot().cells, cells)  # type: ignore[union-attr]
             assert await robot.get_map() == {"version": 2}
             await _wait_for(lambda: robot.latest[u.TelemetryKind.MAP].full)  # type: ignore[attr-defined]
-            # A grown map (new geometry) reaches the client as a full map.
-            grown = np.zeros((60, 50), dtype=np.int8)
-            run.server.publish_map(_view(grown))
+            # The map grows 20 rows down: the client grows its grid and gets the new tiles only.
+            grown = np.full((60, 50), -1, dtype=np.int8)
+            grown[20:] = cells
+            grown[2, 3] = 0
+            run.server.publish_map(_view(grown, origin_y_m=-3.0))
             await _wait_for(
                 lambda: robot.map_snapshot().cells.shape == (60, 50) and robot.map.complete
             )  # type: ignore[union-attr]
             np.testing.assert_array_equal(robot.map_snapshot().cells, grown)  # type: ignore[union-attr]
+            after = robot.latest[u.TelemetryKind.MAP]
+            assert isinstance(after, u.MapMessage) and not after.full
+            assert after.tiles == [(0, -2)]  # lattice row -18 // 16 = -2, column 3 // 16 = 0
 
 
 async def test_path_is_sent_to_late_joiners(token_file: Path) -> None:

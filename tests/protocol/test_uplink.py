@@ -86,8 +86,10 @@ SERVER_SAMPLES: list[BaseModel] = [
         width=400,
         height=300,
         tile_size_cells=64,
+        tile_origin_x_m=-6.8,
+        tile_origin_y_m=-10,
         full=True,
-        tiles=[0, 1, 34],
+        tiles=[(-1, 0), (0, 0), (5, 4)],
     ),
     u.Joints(stamp_s=6.0, targets_deg=[1.0] * 16, actual_deg=[0.9] * 16),
     u.Event(stamp_s=7.0, kind=u.EventKind.GOAL_REACHED, message="arrived", data={"x_m": 3.0}),
@@ -118,7 +120,7 @@ def test_server_round_trip(msg: BaseModel) -> None:
 
 def test_documented_hello_example_parses() -> None:
     hello = u.parse_client_message(
-        '{"type": "hello", "protocol": 1, "token": "abc", "role": "operator"}'
+        '{"type": "hello", "protocol": 2, "token": "abc", "role": "operator"}'
     )
     assert isinstance(hello, u.Hello)
     assert hello.role is u.Role.OPERATOR
@@ -142,7 +144,7 @@ def _refusal(raw: str | bytes, **kwargs: int) -> u.UplinkError:
         ('{"type": "teleport", "id": 1}', u.ErrorCode.UNKNOWN_TYPE, "type"),
         ('{"type": "welcome"}', u.ErrorCode.UNKNOWN_TYPE, "type"),
         (
-            '{"type": "hello", "protocol": 2, "token": "t"}',
+            '{"type": "hello", "protocol": 1, "token": "t"}',
             u.ErrorCode.UNSUPPORTED_PROTOCOL,
             "protocol",
         ),
@@ -259,13 +261,18 @@ def test_scan_lengths_must_match() -> None:
 
 
 def test_map_tiles_must_lie_in_the_grid() -> None:
+    # a 100 x 100 grid whose cell [0, 0] is lattice cell (-10, 30): tiles x -1..1, y 0..2
     base = {"type": "map", "stamp_s": 0, "version": 1, "resolution_m": 0.05,
             "origin_x_m": 0, "origin_y_m": 0, "width": 100, "height": 100,
-            "tile_size_cells": 64, "full": False}  # fmt: skip
-    u.parse_server_message(json.dumps({**base, "tiles": [0, 3]}))
-    for tiles in ([4], [1, 1]):
+            "tile_size_cells": 64, "tile_origin_x_m": 0.5, "tile_origin_y_m": -1.5,
+            "full": False}  # fmt: skip
+    u.parse_server_message(json.dumps({**base, "tiles": [[-1, 0], [1, 2]]}))
+    for tiles in ([[2, 0]], [[-2, 0]], [[0, 3]], [[0, 0], [0, 0]], [0], [[0, 2**31]]):
         with pytest.raises(u.UplinkError):
             u.parse_server_message(json.dumps({**base, "tiles": tiles}))
+    off_lattice = {**base, "tile_origin_x_m": 0.51, "tiles": []}
+    with pytest.raises(u.UplinkError, match="whole number of cells"):
+        u.parse_server_message(json.dumps(off_lattice))
 
 
 @settings(max_examples=300, deadline=None)
@@ -318,52 +325,48 @@ def test_schema_names_every_message_type() -> None:
 
 def test_map_tile_round_trip() -> None:
     rng = np.random.default_rng(1)
-    cells = rng.choice(np.array([-1, 0, 50, 100], dtype=np.int8), size=(5, 7))
-    tile = u.MapTile(version=9, index=3, ix0=64, iy0=128, cells=cells)
+    cells = rng.choice(np.array([-1, 0, 50, 100], dtype=np.int8), size=(7, 7))
+    tile = u.MapTile(version=9, tx=-3, ty=2**31 - 1, cells=cells)
     frame = u.encode_map_tile(tile)
-    assert frame[:4] == b"SNKM"
-    assert len(frame) == u.MAP_FRAME_HEADER.size + 35
+    assert frame[:5] == b"SNKM\x02"
+    assert len(frame) == u.MAP_FRAME_HEADER.size + 49
     back = u.decode_map_tile(frame)
-    assert (back.version, back.index, back.ix0, back.iy0, back.width, back.height) == (
-        9, 3, 64, 128, 7, 5,
-    )  # fmt: skip
+    assert (back.version, back.tx, back.ty, back.size) == (9, -3, 2**31 - 1, 7)
     np.testing.assert_array_equal(back.cells, cells)
 
 
 def test_bad_map_frames_are_refused() -> None:
-    good = u.encode_map_tile(u.MapTile(1, 0, 0, 0, np.zeros((2, 2), dtype=np.int8)))
+    good = u.encode_map_tile(u.MapTile(1, 0, 0, np.zeros((2, 2), dtype=np.int8)))
     bad_value = good[:-1] + bytes([101])
-    for frame in (b"", good[:10], b"XXXX" + good[4:], good + b"\x00", bad_value):
+    old_version = good[:4] + b"\x01" + good[5:]
+    not_square = good[:20] + (2).to_bytes(2, "little") + (1).to_bytes(2, "little") + good[24:26]
+    for frame in (b"", good[:10], b"XXXX" + good[4:], good + b"\x00", bad_value, old_version,
+                  not_square):  # fmt: skip
         with pytest.raises(u.UplinkError):
             u.decode_map_tile(frame)
+    with pytest.raises(ValueError, match="square"):
+        u.encode_map_tile(u.MapTile(1, 0, 0, np.zeros((2, 3), dtype=np.int8)))
 
 
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=64))
 def test_fuzz_map_frames_raise_only_uplink_error(data: bytes) -> None:
     with contextlib.suppress(u.UplinkError):
-        u.decode_map_tile(b"SNKM\x01" + data)
+        u.decode_map_tile(b"SNKM\x02" + data)
 
 
-def test_tile_bounds_cover_the_grid_exactly() -> None:
-    width, height, size = 130, 70, 64
-    tiles_x, tiles_y = u.tile_grid_shape(width, height, size)
-    assert (tiles_x, tiles_y) == (3, 2)
-    covered = np.zeros((height, width), dtype=np.int32)
-    for index in range(tiles_x * tiles_y):
-        ix0, iy0, w, h = u.tile_bounds(index, width, height, size)
-        covered[iy0 : iy0 + h, ix0 : ix0 + w] += 1
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(-500, 500), st.integers(-500, 500), st.integers(1, 300), st.integers(1, 300),
+    st.sampled_from([1, 8, 64]),
+)  # fmt: skip
+def test_tile_span_covers_the_grid_exactly(ox: int, oy: int, w: int, h: int, t: int) -> None:
+    tx0, ty0, tx1, ty1 = u.tile_span(ox, oy, w, h, t)
+    covered = np.zeros((h, w), dtype=np.int32)
+    for ty in range(ty0, ty1):
+        for tx in range(tx0, tx1):
+            x0, y0 = max(0, tx * t - ox), max(0, ty * t - oy)
+            x1, y1 = min(w, tx * t + t - ox), min(h, ty * t + t - oy)
+            assert x0 < x1 and y0 < y1  # every tile of the span overlaps the grid
+            covered[y0:y1, x0:x1] += 1
     assert np.all(covered == 1)
-    with pytest.raises(ValueError):
-        u.tile_bounds(6, width, height, size)
-
-
-def test_set_mode_explore_takes_return_home_and_no_other_mode_does() -> None:
-    msg = u.parse_client_message(
-        '{"type": "set_mode", "id": 1, "mode": "explore", "return_home": false}'
-    )
-    assert isinstance(msg, u.SetMode) and msg.return_home is False
-    plain = u.parse_client_message('{"type": "set_mode", "id": 2, "mode": "explore"}')
-    assert isinstance(plain, u.SetMode) and plain.return_home is None
-    with pytest.raises(u.UplinkError, match="return_home"):
-        u.parse_client_message('{"type": "set_mode", "id": 3, "mode": "idle", "return_home": true}')

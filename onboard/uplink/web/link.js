@@ -2,7 +2,7 @@
 // map tiles, a ping every 2 s (the operator must keep talking, and a silent link is a dead
 // one), and reconnection with back-off. It knows nothing of the page.
 
-export const PROTOCOL = 1;
+export const PROTOCOL = 2;
 const PING_EVERY_MS = 2000;
 const SILENT_MS = 6000; // no message for this long: the link is down (status comes at 2 Hz)
 const REPLY_TIMEOUT_MS = 10000;
@@ -30,16 +30,15 @@ export function parseTile(buffer) {
   if (buffer.byteLength < 24) return null;
   const v = new DataView(buffer);
   for (let i = 0; i < 4; i++) if (v.getUint8(i) !== MAGIC[i]) return null;
-  if (v.getUint8(4) !== 1) return null;
+  if (v.getUint8(4) !== 2) return null;
   const tile = {
     version: v.getUint32(8, true),
-    index: v.getUint32(12, true),
-    ix0: v.getUint16(16, true),
-    iy0: v.getUint16(18, true),
+    tx: v.getInt32(12, true),
+    ty: v.getInt32(16, true),
     w: v.getUint16(20, true),
     h: v.getUint16(22, true),
   };
-  if (buffer.byteLength !== 24 + tile.w * tile.h) return null;
+  if (tile.w !== tile.h || buffer.byteLength !== 24 + tile.w * tile.h) return null;
   tile.cells = new Int8Array(buffer, 24, tile.w * tile.h);
   return tile;
 }
@@ -173,8 +172,9 @@ export class RobotLink {
   _tile(buffer) {
     const m = this.mapMsg;
     const tile = parseTile(buffer);
-    if (!m || !tile || tile.version !== m.version) return; // not announced: dropped (§6)
-    if (m.tiles[this.mapTiles.length] !== tile.index) return;
+    if (!m || !tile || tile.version > m.version) return; // not announced: dropped (§6)
+    const key = m.tiles[this.mapTiles.length];
+    if (!key || key[0] !== tile.tx || key[1] !== tile.ty) return;
     this.mapTiles.push(tile);
     if (this.mapTiles.length === m.tiles.length) {
       this.cb.onTiles(m, this.mapTiles);

@@ -49,10 +49,16 @@ export class MapView {
 
   // ------------------------------------------------------------------ data in
   applyMap(msg, tiles) {
+    // Tiles sit on a lattice fixed in the world (protocol §6): (ox, oy) is the grid's cell
+    // [0][0] on it. A diff with a larger grid grows the one held; its cells stay in place.
+    const res = msg.resolution_m;
+    const ox = Math.round((msg.origin_x_m - msg.tile_origin_x_m) / res);
+    const oy = Math.round((msg.origin_y_m - msg.tile_origin_y_m) / res);
     let g = this.grid;
-    const same =
-      g && g.width === msg.width && g.height === msg.height && g.res === msg.resolution_m &&
-      g.ox === msg.origin_x_m && g.oy === msg.origin_y_m;
+    const lattice =
+      g && g.res === res && g.tileSize === msg.tile_size_cells &&
+      g.tox === msg.tile_origin_x_m && g.toy === msg.tile_origin_y_m;
+    const same = lattice && g.width === msg.width && g.height === msg.height && g.latX === ox && g.latY === oy;
     if (msg.full || !same) {
       const canvas = document.createElement("canvas");
       canvas.width = msg.width;
@@ -61,29 +67,48 @@ export class MapView {
       const image = c.createImageData(msg.width, msg.height);
       image.data.fill(205);
       for (let i = 3; i < image.data.length; i += 4) image.data[i] = 255;
-      g = { width: msg.width, height: msg.height, res: msg.resolution_m, ox: msg.origin_x_m, oy: msg.origin_y_m, image, canvas, c, version: msg.version, known: null };
+      if (!msg.full && lattice) {
+        // grown: copy the rows held to where they now lie (canvas row 0 is the top)
+        const dx = g.latX - ox, dy = g.latY - oy;
+        for (let r = 0; r < g.height; r++) {
+          const src = (g.height - 1 - r) * g.width * 4;
+          const py = msg.height - 1 - (r + dy);
+          if (py < 0 || py >= msg.height || dx < 0 || dx + g.width > msg.width) continue;
+          image.data.set(g.image.data.subarray(src, src + g.width * 4), (py * msg.width + dx) * 4);
+        }
+        c.putImageData(image, 0, 0);
+      }
+      g = {
+        width: msg.width, height: msg.height, res, ox: msg.origin_x_m, oy: msg.origin_y_m,
+        latX: ox, latY: oy, tileSize: msg.tile_size_cells, tox: msg.tile_origin_x_m,
+        toy: msg.tile_origin_y_m, image, canvas, c, version: msg.version, known: null,
+      };
       this.grid = g;
     }
     g.version = msg.version;
     const data = g.image.data;
     let x0 = Infinity, y0 = Infinity, x1 = -1, y1 = -1;
     for (const t of tiles) {
-      if (t.ix0 + t.w > g.width || t.iy0 + t.h > g.height) continue;
-      for (let r = 0; r < t.h; r++) {
-        const py = g.height - 1 - (t.iy0 + r); // canvas row 0 is the top: the highest y
-        let o = (py * g.width + t.ix0) * 4;
-        const row = r * t.w;
-        for (let col = 0; col < t.w; col++, o += 4) {
-          const v = LUT[t.cells[row + col] & 0xff];
+      // the tile's cell [0][0] in the grid; cut to the grid's edges
+      const ix0 = t.tx * t.w - g.latX, iy0 = t.ty * t.h - g.latY;
+      const c0 = Math.max(0, ix0), c1 = Math.min(g.width, ix0 + t.w);
+      const r0 = Math.max(0, iy0), r1 = Math.min(g.height, iy0 + t.h);
+      if (c0 >= c1 || r0 >= r1) continue;
+      for (let iy = r0; iy < r1; iy++) {
+        const py = g.height - 1 - iy; // canvas row 0 is the top: the highest y
+        let o = (py * g.width + c0) * 4;
+        const row = (iy - iy0) * t.w - ix0;
+        for (let ix = c0; ix < c1; ix++, o += 4) {
+          const v = LUT[t.cells[row + ix] & 0xff];
           data[o] = v;
           data[o + 1] = v;
           data[o + 2] = v;
         }
       }
-      x0 = Math.min(x0, t.ix0);
-      x1 = Math.max(x1, t.ix0 + t.w);
-      y0 = Math.min(y0, g.height - t.iy0 - t.h);
-      y1 = Math.max(y1, g.height - t.iy0);
+      x0 = Math.min(x0, c0);
+      x1 = Math.max(x1, c1);
+      y0 = Math.min(y0, g.height - r1);
+      y1 = Math.max(y1, g.height - r0);
     }
     if (x1 >= 0) g.c.putImageData(g.image, 0, 0, x0, y0, x1 - x0, y1 - y0);
     if (this.autoFit) this.fit();

@@ -73,6 +73,19 @@ class SlamUpdate:
     map_version: int = 0
 
 
+def _scan_stamp(stamp: float, times: FloatArray | None) -> float:
+    """The scan's time: its latest beam's. A last beam stamped early (an angle that wrapped past
+    360°) must not move the whole scan back in time."""
+    if times is not None and times.size and math.isfinite(stamp):
+        return max(stamp, float(times.max()))
+    return stamp
+
+
+def _selected(points: FloatArray, mask: _Mask | None) -> FloatArray:
+    """The points ``mask`` keeps (all of them for None)."""
+    return points if mask is None else points[mask]
+
+
 class HectorSlam:
     """Grid SLAM with one laser and an optional IMU; see the module docstring."""
 
@@ -179,74 +192,33 @@ class HectorSlam:
         laser frame (e.g. from wheel odometry); it replaces the gyro and velocity prediction.
         """
         p = self.params
-        stamp = float(scan.stamp_s)
         points, times, matchable, mapped = self._scan_points(scan)
-        if times is not None and times.size and math.isfinite(stamp):
-            # The scan's time is its latest beam's: a last beam stamped early (an angle that
-            # wrapped past 360°) must not move the whole scan back in time.
-            stamp = max(stamp, float(times.max()))
+        stamp = _scan_stamp(float(scan.stamp_s), times)
         if not math.isfinite(stamp) or (self._stamp is not None and stamp < self._stamp):
             return self._reject(stamp, "scan stamp not finite or earlier than the last one")
         dt = 0.0 if self._stamp is None else stamp - self._stamp
         predicted = self._predict(stamp, dt, motion_prior)
-
         if p.tilt_compensation and points.shape[0]:
-            beam_times = times if times is not None else np.full(points.shape[0], stamp)
-            attitude = self._imu.attitude_at(beam_times)
-            if attitude is not None:
-                points, keep = level_points(
-                    points,
-                    *attitude,
-                    lidar_height_m=p.lidar_height_m,
-                    floor_margin_m=p.floor_margin_m,
-                )
-                if times is not None:
-                    times = times[keep]
-                if matchable is not None:
-                    matchable = matchable[keep]
-                if mapped is not None:
-                    mapped = mapped[keep]
+            points, times, matchable, mapped = self._level(points, times, matchable, mapped, stamp)
         matched = points.shape[0] if matchable is None else int(np.count_nonzero(matchable))
         if matched < p.min_points:
             return self._dead_reckon(stamp, predicted, f"too few points ({matched})")
         if times is not None:
             points = self._deskew(points, times, stamp, predicted)
-        match_points = points if matchable is None else points[matchable]
-
         tilt = self._imu.max_tilt(float(times.min()) if times is not None else stamp, stamp)
         gated = tilt is not None and tilt > p.tilt_limit_rad
-
-        world = self._to_world(points, predicted)
-        margin = 1.0 + p.max_correction_m
-        self._map.ensure_contains(
-            float(min(world[:, 0].min(), predicted.x_m)) - margin,
-            float(min(world[:, 1].min(), predicted.y_m)) - margin,
-            float(max(world[:, 0].max(), predicted.x_m)) + margin,
-            float(max(world[:, 1].max(), predicted.y_m)) + margin,
-        )
+        self._grow_for(points, predicted)
 
         if self._map.is_empty:
-            pose, cov, inlier, reason = predicted, self._cov, math.nan, ""
+            pose, cov, inlier = predicted, self._cov, math.nan
         else:
-            outcome = self._match(match_points, predicted)
+            outcome = self._match(_selected(points, matchable), predicted)
             if isinstance(outcome, str):
                 return self._dead_reckon(stamp, predicted, outcome, matched, gated)
             pose, cov, inlier = outcome
-            reason = ""
 
         self._accept(stamp, pose, cov)
-        updated = False
-        if gated:
-            reason = f"head tilted {math.degrees(tilt or 0.0):.1f} deg: map not updated"
-        elif not self._localisation_only and self._due_for_update(pose):
-            world = self._to_world(points if mapped is None else points[mapped], pose)
-            inside = self._map.contains_mask(world)
-            if self._map.contains_mask(np.array([[pose.x_m, pose.y_m]]))[0] and inside.any():
-                self._map.integrate((pose.x_m, pose.y_m), world[inside])
-                self._last_update_pose = pose
-                updated = True
-            else:
-                reason = "scan outside the map's maximum size: map not updated"
+        updated, reason = self._update_map(_selected(points, mapped), pose, tilt if gated else None)
         return SlamUpdate(
             stamp_s=stamp,
             pose=pose,
@@ -259,6 +231,70 @@ class HectorSlam:
             inlier_share=inlier,
             map_version=self._map.version,
         )
+
+    def _update_map(
+        self, points: FloatArray, pose: Pose2D, gated_tilt: float | None
+    ) -> tuple[bool, str]:
+        """Write the scan into the map unless the head was tilted (``gated_tilt``, rad), the
+        map is fixed or the laser has not moved enough; (whether it was written, why not)."""
+        if gated_tilt is not None:
+            return False, f"head tilted {math.degrees(gated_tilt or 0.0):.1f} deg: map not updated"
+        if self._localisation_only or not self._due_for_update(pose):
+            return False, ""
+        if not self._integrate(points, pose):
+            return False, "scan outside the map's maximum size: map not updated"
+        return True, ""
+
+    def _level(
+        self,
+        points: FloatArray,
+        times: FloatArray | None,
+        matchable: _Mask | None,
+        mapped: _Mask | None,
+        stamp: float,
+    ) -> tuple[FloatArray, FloatArray | None, _Mask | None, _Mask | None]:
+        """The end points levelled with the IMU's roll and pitch at each beam's time (floor
+        hits dropped, with their times and flags), or as they are without an attitude."""
+        p = self.params
+        beam_times = times if times is not None else np.full(points.shape[0], stamp)
+        attitude = self._imu.attitude_at(beam_times)
+        if attitude is None:
+            return points, times, matchable, mapped
+        points, keep = level_points(
+            points,
+            *attitude,
+            lidar_height_m=p.lidar_height_m,
+            floor_margin_m=p.floor_margin_m,
+        )
+        return (
+            points,
+            None if times is None else times[keep],
+            None if matchable is None else matchable[keep],
+            None if mapped is None else mapped[keep],
+        )
+
+    def _grow_for(self, points: FloatArray, predicted: Pose2D) -> None:
+        """Grow the map (if allowed) to hold the scan at the predicted pose, with a margin for
+        the match's correction."""
+        world = self._to_world(points, predicted)
+        margin = 1.0 + self.params.max_correction_m
+        self._map.ensure_contains(
+            float(min(world[:, 0].min(), predicted.x_m)) - margin,
+            float(min(world[:, 1].min(), predicted.y_m)) - margin,
+            float(max(world[:, 0].max(), predicted.x_m)) + margin,
+            float(max(world[:, 1].max(), predicted.y_m)) + margin,
+        )
+
+    def _integrate(self, points: FloatArray, pose: Pose2D) -> bool:
+        """Write the laser-frame end points into the map from ``pose``; False when the laser
+        or every end point lies outside the map's maximum size."""
+        world = self._to_world(points, pose)
+        inside = self._map.contains_mask(world)
+        if not (self._map.contains_mask(np.array([[pose.x_m, pose.y_m]]))[0] and inside.any()):
+            return False
+        self._map.integrate((pose.x_m, pose.y_m), world[inside])
+        self._last_update_pose = pose
+        return True
 
     # ----- steps ---------------------------------------------------------------------------
 

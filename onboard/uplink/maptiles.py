@@ -133,28 +133,19 @@ class MapTiles:
         geometry = (cols, rows, view.resolution_m, view.origin_x_m, view.origin_y_m)
         lattice = self._made_lattice
         offset = lattice.offset_cells(view) if lattice is not None else None
-        new_lattice = offset is None
+        new_lattice = lattice is None or offset is None
+        blocks = None
         if lattice is None or offset is None:
             lattice = _Lattice(view.resolution_m, view.origin_x_m, view.origin_y_m)
             offset = (0, 0)
             self._made = {}
-        blocks = None
-        if not new_lattice and changed_blocks is not None and self._made_from is not None:
+        elif changed_blocks is not None and self._made_from is not None:
             blocks = changed_blocks(self._made_from)
-        if blocks is not None and blocks.version != view.version:
-            blocks = None  # the view is not the map those blocks describe: look at all tiles
-        keys = self._touched(offset, cols, rows, lattice, blocks)
+            if blocks.version != view.version:
+                blocks = None  # not the map the view shows: look at every tile
         version = self._made_version + 1
-        frames: dict[_Key, _Frame] = {}
-        for key in keys:
-            payload, known = self._cut(cells, offset, key)
-            old = self._made.get(key)
-            if old is None and not known:
-                continue  # unknown before (no frame) and unknown now
-            if old is not None and memoryview(old.data)[_HEADER:] == payload:
-                continue
-            tile = MapTile(version, key[0], key[1], _cells(payload, self._tile))
-            frames[key] = _Frame(version, encode_map_tile(tile), known)
+        keys = self._touched(offset, cols, rows, lattice, blocks)
+        frames = self._changed_frames(cells, offset, keys, version)
         self._made_from = view.version
         if not frames and not new_lattice and geometry == self._made_geometry:
             return MapChange(0, geometry, lattice, False, {})
@@ -163,6 +154,23 @@ class MapTiles:
         self._made_geometry = geometry
         self._made_lattice = lattice
         return MapChange(version, geometry, lattice, new_lattice, frames)
+
+    def _changed_frames(
+        self, cells: npt.NDArray[np.int8], offset: tuple[int, int], keys: list[_Key], version: int
+    ) -> dict[_Key, _Frame]:
+        """The frames, at ``version``, of the tiles ``keys`` whose cells differ from their last
+        frame (a tile never sent counts as unknown)."""
+        frames: dict[_Key, _Frame] = {}
+        for key in keys:
+            payload, known = self._cut(cells, offset, key)
+            old = self._made.get(key)
+            if old is None and not known:
+                continue
+            if old is not None and memoryview(old.data)[_HEADER:] == payload:
+                continue
+            tile = MapTile(version, key[0], key[1], _cells(payload, self._tile))
+            frames[key] = _Frame(version, encode_map_tile(tile), known)
+        return frames
 
     def _touched(
         self,

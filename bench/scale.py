@@ -9,8 +9,10 @@ every size runs the same matcher on the same kind of scans. Every size runs in a
 so that its resident memory is its own.
 
 Per size, the SLAM's figures over the whole run:
-- per scan (``process_scan``): median and worst wall time, and the worst scan on which the map
-  grew (the SLAM's stall at growth);
+- per scan (``process_scan``): median and worst wall time (and thread CPU time), the worst scan
+  on which the map grew (the SLAM's stall at growth), and the growth itself
+  (``MultiLevelMap.ensure_contains`` on those scans: what growing costs beyond the scan's
+  ordinary map update);
 - map memory: the process's resident memory added while the map was built (VmRSS after minus
   before; the scans are made before), per m² of the map that was seen (cells not unknown);
 - matcher: median wall time of one ``match_scan`` on the final map (it must not depend on the
@@ -20,15 +22,19 @@ Then, on the final map, five more scans each make a new map version, and for eac
 service's per-update work is timed piece by piece, as the service does it (the planner's view
 at 0.05 m): the view, the costmap (``Planner.costmap`` over the known area), the path check
 (``Planner.check_path_at`` on a path across the hall), a full ``Planner.plan``, the uplink's map
-diff (``MapTiles.update``) and the size of the full map a client is sent.
+diff (``MapTiles.diff`` over the tiles the SLAM's changed blocks touch, then ``apply``; code
+without changed blocks: ``MapTiles.update`` over the whole view) and the size of the full map a
+client is sent at connect.
 
 Last, the control loop's lateness while the 100 m map grows: an asyncio loop ticks at 50 Hz
 (period 20 ms, as the service's control loop) while the scans of the 100 m run go through the
 SLAM in a worker thread back to back (faster than the LiDAR's 10 Hz), every new map version is
 made into a view in the worker and handed to the uplink's ``MapTiles`` as the service does it
-(the diff in the worker, ``MapTiles.diff``, applied in the loop's thread; code without
-``diff`` runs ``MapTiles.update`` in the loop's thread), and one watching client's ``build``
-runs in the loop's thread, as the uplink's map ticker does. Peer in the same run: the ticker
+(the diff in the worker, ``MapTiles.diff`` with the SLAM's changed blocks where the code has
+them, applied in the loop's thread; code without ``diff`` runs ``MapTiles.update`` in the
+loop's thread), and one watching client's ``build`` runs in the loop's thread, as the uplink's
+map ticker does. The bytes that client is sent at each update are kept: the worst update on
+which the map grew is the "map growth sent to a client" row. Peer in the same run: the ticker
 with nothing beside it.
 
 ``--baseline DIR`` runs every figure also on the code in DIR (a git worktree of another
@@ -39,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import inspect
 import json
 import math
 import os
@@ -143,24 +150,52 @@ def _seen_m2(view: OccupancyView) -> float:
     return float(np.count_nonzero(np.asarray(view.cells) != CELL_UNKNOWN)) * view.resolution_m**2
 
 
+def _timed_growth(slam: HectorSlam, spent_ms: list[float]) -> None:
+    """Time every ``ensure_contains`` of the SLAM's map (the benchmark wraps the method)."""
+    grid_map = slam._map
+    grow = grid_map.ensure_contains
+
+    def timed(*args: float) -> bool:
+        t0 = time.perf_counter()
+        try:
+            return grow(*args)
+        finally:
+            spent_ms.append((time.perf_counter() - t0) * 1e3)
+
+    grid_map.ensure_contains = timed  # type: ignore[method-assign]
+
+
+def _diff_with_blocks(tiles: MapTiles) -> bool:
+    """Whether this code's MapTiles.diff takes the SLAM's changed blocks."""
+    diff = getattr(tiles, "diff", None)
+    return diff is not None and "changed_blocks" in inspect.signature(diff).parameters
+
+
 def run_size(size_m: float) -> dict[str, Any]:
     poses, scans = _scans(size_m)
     rss0, _ = rss_kb()
     slam = HectorSlam(SlamParams(), poses[0])
     per_scan: list[float] = []
+    per_scan_cpu: list[float] = []
     growth: list[float] = []
     growth_cpu: list[float] = []
+    growing: list[float] = []
+    grow_ms: list[float] = []
+    _timed_growth(slam, grow_ms)
     prev = poses[0]
     for pose, scan in zip(poses, scans, strict=True):
         extent = _map_extent(slam)
         prior = _prior(prev, pose)
+        grow_ms.clear()
         cpu0 = time.thread_time()
         ms, _ = _ms(lambda s=scan, p=prior: slam.process_scan(s, p))
         cpu_ms = (time.thread_time() - cpu0) * 1e3
         per_scan.append(ms)
+        per_scan_cpu.append(cpu_ms)
         if _map_extent(slam) != extent:
             growth.append(ms)
             growth_cpu.append(cpu_ms)
+            growing.append(sum(grow_ms))
         prev = pose
     rss1, hwm1 = rss_kb()
     fine_view = slam.occupancy_view()
@@ -201,7 +236,11 @@ def run_size(size_m: float) -> dict[str, Any]:
     plan = planner.plan(view, poses[0], goal_xy)
     path = plan.path
     tiles = MapTiles(TILE_CELLS)
-    tiles.update(view)
+    blocks = _diff_with_blocks(tiles)
+    if blocks:
+        tiles.apply(tiles.diff(view, slam.changed_blocks))
+    else:
+        tiles.update(view)
     rows: dict[str, list[float]] = {
         "view": [],
         "costmap": [],
@@ -228,7 +267,10 @@ def run_size(size_m: float) -> dict[str, Any]:
             rows["check"].append(ms)
         ms, _ = _ms(lambda v=view: planner.plan(v, poses[0], goal_xy))
         rows["plan"].append(ms)
-        ms, _ = _ms(lambda v=view: tiles.update(v))
+        if blocks:
+            ms, _ = _ms(lambda v=view: tiles.apply(tiles.diff(v, slam.changed_blocks)))
+        else:
+            ms, _ = _ms(lambda v=view: tiles.update(v))
         rows["diff"].append(ms)
     message, frames = tiles.build(None, 0.0)
     full_bytes = len(message.model_dump_json()) + sum(len(f) for f in frames)
@@ -237,7 +279,9 @@ def run_size(size_m: float) -> dict[str, Any]:
         "scans": len(scans),
         "scan_median_ms": float(np.median(per_scan)),
         "scan_max_ms": float(max(per_scan)),
+        "scan_max_cpu_ms": float(max(per_scan_cpu)),
         "growths": len(growth),
+        "grow_only_max_ms": float(max(growing)) if growing else 0.0,
         "growth_max_ms": float(max(growth)) if growth else 0.0,
         "growth_max_cpu_ms": float(max(growth_cpu)) if growth_cpu else 0.0,
         "rss_added_mib": (rss1 - rss0) / 1024.0,
@@ -270,29 +314,41 @@ async def _grow_and_watch(size_m: float, done: asyncio.Event) -> dict[str, float
     poses, scans = _scans(size_m)
     slam = HectorSlam(SlamParams(), poses[0])
     tiles = MapTiles(TILE_CELLS)
+    blocks = _diff_with_blocks(tiles)
     client_version: int | None = None
     pool = ThreadPoolExecutor(1)
     publish_ms: list[float] = []
+    grown_kb: list[float] = []
     prev = poses[0]
     for pose, scan in zip(poses, scans, strict=True):
+        extent = _map_extent(slam)
         update = await loop.run_in_executor(pool, slam.process_scan, scan, _prior(prev, pose))
         prev = pose
         if update.map_updated:
             view = await loop.run_in_executor(pool, slam.occupancy_view, VIEW_RESOLUTION_M)
-            # As the service: the diff in the worker where the uplink has one (ours), else in
-            # the loop's thread (the present code's MapTiles.update).
+            # As the service: the diff in the worker where the uplink has one (ours: with the
+            # SLAM's changed blocks), else in the loop's thread (MapTiles.update).
             diff = getattr(tiles, "diff", None)
-            change = None if diff is None else await loop.run_in_executor(pool, diff, view)
+            change = None
+            if diff is not None:
+                args = (view, slam.changed_blocks) if blocks else (view,)
+                change = await loop.run_in_executor(pool, diff, *args)
             t0 = time.perf_counter()
+            sent = 0
             if tiles.update(view) if change is None else tiles.apply(change):
-                _message, _frames = tiles.build(client_version, loop.time())
+                message, frames = tiles.build(client_version, loop.time())
                 client_version = tiles.version
+                sent = len(message.model_dump_json()) + sum(len(f) for f in frames)
             publish_ms.append((time.perf_counter() - t0) * 1e3)
+            if _map_extent(slam) != extent:
+                grown_kb.append(sent / 1000.0)
     done.set()
     pool.shutdown()
     return {
         "publish_median_ms": float(np.median(publish_ms)),
         "publish_max_ms": float(max(publish_ms)),
+        "growth_sent_max_kb": float(max(grown_kb)) if grown_kb else 0.0,
+        "growth_updates": float(len(grown_kb)),
     }
 
 
@@ -368,7 +424,10 @@ def main() -> None:
     row("scans (0.2 m apart)", lambda r: f"{r['scans']}")
     row(
         "process_scan median / worst",
-        lambda r: f"{r['scan_median_ms']:.1f} / {r['scan_max_ms']:.0f} ms",
+        lambda r: (
+            f"{r['scan_median_ms']:.1f} / {r['scan_max_ms']:.0f} ms"
+            + (f" (CPU {r['scan_max_cpu_ms']:.0f})" if "scan_max_cpu_ms" in r else "")
+        ),
     )
     row(
         "worst scan that grew the map",
@@ -379,16 +438,24 @@ def main() -> None:
             else "-"
         ),
     )
+    row(
+        "the growth itself (ensure_contains)",
+        lambda r: (
+            f"{r['grow_only_max_ms']:.2f} ms"
+            if r.get("growths") and "grow_only_max_ms" in r
+            else "-"
+        ),
+    )
     row("match_scan on the final map", lambda r: f"{r['match_median_ms']:.2f} ms")
     row("map view at 0.05 m", lambda r: f"{r['view_median_ms']:.1f} ms")
     row("costmap over the known area", lambda r: f"{r['costmap_median_ms']:.1f} ms")
     row("path check on a new map version", lambda r: f"{r['check_median_ms']:.1f} ms")
     row("full Planner.plan", lambda r: f"{r['plan_median_ms']:.0f} ms ({r['plan_status']})")
     row(
-        "uplink map diff (MapTiles.update)",
+        "uplink map diff (MapTiles)",
         lambda r: f"{r['diff_median_ms']:.2f} ms (max {r['diff_max_ms']:.2f})",
     )
-    row("full map sent to a client", lambda r: f"{r['full_map_kb']:.0f} kB")
+    row("full map sent to a client at connect", lambda r: f"{r['full_map_kb']:.0f} kB")
     row(
         "process memory added (RSS)",
         lambda r: f"{r['rss_added_mib']:.0f} MiB (peak +{r['hwm_added_mib']:.0f})",
@@ -406,10 +473,14 @@ def main() -> None:
         if root is None:
             continue
         busy = _child(["--lateness", str(big)], root)
+        beside = busy["p99_ms"] - idle["p99_ms"]
+        sent_kb = busy.get("growth_sent_max_kb", math.nan)
         print(
-            f"  {who}: p99 lateness {busy['p99_ms']:.2f} ms, worst {busy['max_ms']:.1f} ms over "
-            f"{busy['ticks']:.0f} ticks; map publish in the loop's thread median "
-            f"{busy['publish_median_ms']:.2f} ms, worst {busy['publish_max_ms']:.1f} ms"
+            f"  {who}: p99 lateness {busy['p99_ms']:.2f} ms ({beside:+.2f} ms beside the ticker "
+            f"alone), worst {busy['max_ms']:.1f} ms over {busy['ticks']:.0f} ticks; map publish "
+            f"in the loop's thread median {busy['publish_median_ms']:.2f} ms, worst "
+            f"{busy['publish_max_ms']:.1f} ms; sent to the client at a growth: at most "
+            f"{sent_kb:.0f} kB over {busy.get('growth_updates', math.nan):.0f} growths"
         )
     print(
         f"  peer, the ticker alone: p99 {idle['p99_ms']:.2f} ms, worst {idle['max_ms']:.1f} ms "

@@ -34,8 +34,8 @@ made into a view in the worker and handed to the uplink's ``MapTiles`` as the se
 them, applied in the loop's thread; code without ``diff`` runs ``MapTiles.update`` in the
 loop's thread), and one watching client's ``build`` runs in the loop's thread, as the uplink's
 map ticker does. The bytes that client is sent at each update are kept: the worst update on
-which the map grew is the "map growth sent to a client" row. Peer in the same run: the ticker
-with nothing beside it.
+which the map grew is what growth costs the link. Peer in the same run: the ticker with nothing
+beside it, in another process over the same time (so that both see the machine's load alike).
 
 ``--baseline DIR`` runs every figure also on the code in DIR (a git worktree of another
 commit), alternated with ours, so both columns see the machine's drift alike.
@@ -49,6 +49,7 @@ import inspect
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -360,8 +361,9 @@ async def lateness(size_m: float, with_map: bool) -> dict[str, float]:
     if with_map:
         extra = await _grow_and_watch(size_m, done)
     else:
-        await asyncio.sleep(20.0)
-        done.set()
+        # The peer ticks until the parent stops it (SIGTERM), beside the busy run.
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, done.set)
+        await done.wait()
     await ticker
     return {
         "ticks": float(len(late)),
@@ -466,13 +468,12 @@ def main() -> None:
     if args.skip_lateness:
         return
     big = max(args.sizes)
-    idle = _child(["--lateness", str(big), "--idle"])
     print()
     print(f"control loop (50 Hz asyncio ticker) while the {big:g} m map grows, a client watching:")
     for who, root in (("present", base), ("ours", ROOT)):
         if root is None:
             continue
-        busy = _child(["--lateness", str(big)], root)
+        busy, idle = _beside_the_peer(["--lateness", str(big)], root)
         beside = busy["p99_ms"] - idle["p99_ms"]
         sent_kb = busy.get("growth_sent_max_kb", math.nan)
         print(
@@ -482,10 +483,29 @@ def main() -> None:
             f"{busy['publish_max_ms']:.1f} ms; sent to the client at a growth: at most "
             f"{sent_kb:.0f} kB over {busy.get('growth_updates', math.nan):.0f} growths"
         )
-    print(
-        f"  peer, the ticker alone: p99 {idle['p99_ms']:.2f} ms, worst {idle['max_ms']:.1f} ms "
-        f"over {idle['ticks']:.0f} ticks"
+        print(
+            f"    peer, the ticker alone in another process at the same time: p99 "
+            f"{idle['p99_ms']:.2f} ms, worst {idle['max_ms']:.1f} ms over {idle['ticks']:.0f} ticks"
+        )
+
+
+def _beside_the_peer(args: list[str], root: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Run ``args`` on the code in ``root`` while the bare ticker (ours) runs in another
+    process over the same time, so that both see the machine's load alike."""
+    peer = subprocess.Popen(
+        [sys.executable, str(ROOT / "bench" / "scale.py"), "--lateness", "0", "--idle"],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
+    try:
+        busy = _child(args, root)
+    finally:
+        peer.send_signal(signal.SIGTERM)
+        out, _ = peer.communicate(timeout=60)
+    idle: dict[str, Any] = json.loads(out.strip().splitlines()[-1])
+    return busy, idle
 
 
 if __name__ == "__main__":

@@ -156,6 +156,21 @@ class LogOddsCodes:
             self._next[key] = np.concatenate([self._next[key], pad])
 
 
+class Scratch:
+    """A reusable int32 work array for de-duplicating a scan's cells (``_first_of_each``),
+    shared by a map's levels: they use it one after the other, and each use reads only the
+    positions it wrote, so one array sized for the finest level's reach serves them all."""
+
+    def __init__(self) -> None:
+        self._array = np.zeros(0, dtype=np.int32)
+
+    def get(self, size: int) -> npt.NDArray[np.int32]:
+        """An array of at least ``size`` elements (its contents are left from earlier uses)."""
+        if self._array.shape[0] < size:
+            self._array = np.empty(size, dtype=np.int32)
+        return self._array
+
+
 class LogOddsGrid:
     """A log-odds occupancy grid of one resolution; see the module docstring for the frame."""
 
@@ -173,6 +188,7 @@ class LogOddsGrid:
         tile_cells: int = 64,
         capacity_tiles: int | None = None,
         codes: LogOddsCodes | None = None,
+        scratch: Scratch | None = None,
     ) -> None:
         if width < 2 or height < 2:
             raise ValueError("a grid needs at least 2 x 2 cells")
@@ -197,7 +213,7 @@ class LogOddsGrid:
         self.pool: Codes = np.zeros((self.capacity_tiles + 1) * self.slot_cells, dtype=np.uint16)
         self.table = np.zeros(self.tiles_y * self.tiles_x, dtype=np.intp)
         self.tiles_allocated = 0
-        self._scratch = np.zeros(0, dtype=np.int32)  # for _unique
+        self._scratch = scratch or Scratch()  # for _first_of_each
 
     @property
     def log_odds_free(self) -> float:
@@ -400,9 +416,7 @@ class LogOddsGrid:
         """
         n = pos.shape[0]
         size = box[2] * box[3]
-        if self._scratch.shape[0] < size:
-            self._scratch = np.empty(size, dtype=np.int32)
-        mark = self._scratch
+        mark = self._scratch.get(size)
         ids = np.arange(n, dtype=np.int32)
         mark[pos] = ids
         if exclude is not None and exclude.size:

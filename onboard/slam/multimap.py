@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
-from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid
+from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid, Scratch
 from onboard.slam.params import SlamParams
 
 BLOCK_CELLS = 16
@@ -93,6 +93,7 @@ class MultiLevelMap:
         max_cells = max(width, height)
         if params.map_grows:
             max_cells = max(max_cells, math.floor(params.map_max_size_m / res + 1e-9))
+        scratch = Scratch()  # one work array for every level's de-duplication
         self.levels: list[LogOddsGrid] = []
         for k in range(params.levels):
             f = 1 << k
@@ -111,6 +112,7 @@ class MultiLevelMap:
                     tile_cells=tile,
                     capacity_tiles=per_side * per_side,
                     codes=codes,
+                    scratch=scratch,
                 )
             )
         self.version = 0

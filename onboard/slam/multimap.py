@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
-from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid
+from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid, Scratch
 from onboard.slam.params import SlamParams
 
 BLOCK_CELLS = 16
@@ -41,6 +41,22 @@ class MapTile:
     origin_y_m: float
     resolution_m: float
     cells: npt.NDArray[np.int8]
+    version: int
+
+
+@dataclass(frozen=True, slots=True)
+class ChangedBlocks:
+    """Which blocks of ``BLOCK_CELLS`` × ``BLOCK_CELLS`` finest cells changed between two map
+    versions: block (bx, by) covers world ``[origin_x_m + bx·block_m, + block_m) ×
+    [origin_y_m + by·block_m, + block_m)``. ``bx``, ``by`` index the changed blocks (each
+    once); ``since_version`` and ``version`` the map versions compared."""
+
+    bx: npt.NDArray[np.intp]
+    by: npt.NDArray[np.intp]
+    block_m: float
+    origin_x_m: float
+    origin_y_m: float
+    since_version: int
     version: int
 
 
@@ -77,6 +93,7 @@ class MultiLevelMap:
         max_cells = max(width, height)
         if params.map_grows:
             max_cells = max(max_cells, math.floor(params.map_max_size_m / res + 1e-9))
+        scratch = Scratch()  # one work array for every level's de-duplication
         self.levels: list[LogOddsGrid] = []
         for k in range(params.levels):
             f = 1 << k
@@ -95,6 +112,7 @@ class MultiLevelMap:
                     tile_cells=tile,
                     capacity_tiles=per_side * per_side,
                     codes=codes,
+                    scratch=scratch,
                 )
             )
         self.version = 0
@@ -239,6 +257,21 @@ class MultiLevelMap:
             resolution_m=res,
             origin_x_m=g.origin_x_m,
             origin_y_m=g.origin_y_m,
+            version=self.version,
+        )
+
+    def changed_blocks(self, since_version: int) -> ChangedBlocks:
+        """The blocks that changed after ``since_version`` (a pass over the block versions,
+        a 256th of the cells)."""
+        by, bx = np.nonzero(self._block_version > since_version)
+        g = self.fine
+        return ChangedBlocks(
+            bx=bx,
+            by=by,
+            block_m=g.resolution_m * BLOCK_CELLS,
+            origin_x_m=g.origin_x_m,
+            origin_y_m=g.origin_y_m,
+            since_version=since_version,
             version=self.version,
         )
 

@@ -131,54 +131,71 @@ class GridChecker:
             return _INF  # short segment inside the start cell's free disc (curve chords)
         t = 0.0
         while True:
-            px, py = x0 + dx * t, y0 + dy * t
-            ix, iy = math.floor(px), math.floor(py)
-            if dx > 0.0:
-                sx, tdx, tmx = 1, 1.0 / dx, t + (ix + 1 - px) / dx
-            elif dx < 0.0:
-                sx, tdx, tmx = -1, -1.0 / dx, t + (ix - px) / dx
+            hit, t = self._march(x0, y0, dx, dy, length, t)
+            if hit:
+                return t
+
+    def _march(
+        self, x0: float, y0: float, dx: float, dy: float, length: float, t: float
+    ) -> tuple[bool, float]:
+        """The DDA from parameter ``t`` on: (True, t of the first blocked touch or ``inf``
+        when the end is reached free), or (False, t beyond a certified free disc to resume
+        from)."""
+        w, h, q = self.width, self.height, self._q
+        px, py = x0 + dx * t, y0 + dy * t
+        ix, iy = math.floor(px), math.floor(py)
+        sx, tdx, tmx = _axis(px, ix, dx, t)
+        sy, tdy, tmy = _axis(py, iy, dy, t)
+        t_entry = t
+        while True:
+            if not (0 <= ix < w and 0 <= iy < h):
+                return True, t_entry
+            c = q[iy * w + ix]
+            if c == 0:
+                return True, t_entry
+            if c >= _JUMP_MIN:
+                # The disc of radius c - sqrt(2) around the entry point is free.
+                t = t_entry + (c - _SQRT2) / length
+                return (True, _INF) if t >= 1.0 else (False, t)
+            if tmx < tmy - _EPS:
+                if tmx > 1.0:
+                    return True, _INF
+                t_entry = tmx
+                ix += sx
+                tmx += tdx
+            elif tmy < tmx - _EPS:
+                if tmy > 1.0:
+                    return True, _INF
+                t_entry = tmy
+                iy += sy
+                tmy += tdy
             else:
-                sx, tdx, tmx = 0, _INF, _INF
-            if dy > 0.0:
-                sy, tdy, tmy = 1, 1.0 / dy, t + (iy + 1 - py) / dy
-            elif dy < 0.0:
-                sy, tdy, tmy = -1, -1.0 / dy, t + (iy - py) / dy
-            else:
-                sy, tdy, tmy = 0, _INF, _INF
-            t_entry = t
-            while True:
-                if not (0 <= ix < w and 0 <= iy < h):
-                    return t_entry
-                c = q[iy * w + ix]
-                if c == 0:
-                    return t_entry
-                if c >= _JUMP_MIN:
-                    # The disc of radius c - sqrt(2) around the entry point is free.
-                    t = t_entry + (c - _SQRT2) / length
-                    if t >= 1.0:
-                        return _INF
-                    break
-                if tmx < tmy - _EPS:
-                    if tmx > 1.0:
-                        return _INF
-                    t_entry = tmx
-                    ix += sx
-                    tmx += tdx
-                elif tmy < tmx - _EPS:
-                    if tmy > 1.0:
-                        return _INF
-                    t_entry = tmy
-                    iy += sy
-                    tmy += tdy
-                else:
-                    # Through a cell corner: the two side cells are touched as well.
-                    if tmx > 1.0:
-                        return _INF
-                    t_entry = tmx
-                    for cx, cy in ((ix + sx, iy), (ix, iy + sy)):
-                        if not (0 <= cx < w and 0 <= cy < h) or q[cy * w + cx] == 0:
-                            return t_entry
-                    ix += sx
-                    iy += sy
-                    tmx += tdx
-                    tmy += tdy
+                # Through a cell corner: the two side cells are touched as well.
+                if tmx > 1.0:
+                    return True, _INF
+                t_entry = tmx
+                if self._corner_blocked(ix, iy, sx, sy):
+                    return True, t_entry
+                ix += sx
+                iy += sy
+                tmx += tdx
+                tmy += tdy
+
+    def _corner_blocked(self, ix: int, iy: int, sx: int, sy: int) -> bool:
+        """Whether a side cell of the corner between cell (ix, iy) and its diagonal
+        neighbour (ix + sx, iy + sy) is blocked or outside."""
+        w, h, q = self.width, self.height, self._q
+        for cx, cy in ((ix + sx, iy), (ix, iy + sy)):
+            if not (0 <= cx < w and 0 <= cy < h) or q[cy * w + cx] == 0:
+                return True
+        return False
+
+
+def _axis(p: float, i: int, d: float, t: float) -> tuple[int, float, float]:
+    """One axis of the DDA from coordinate ``p`` in cell ``i`` at parameter ``t`` moving by
+    ``d`` per unit of t: the step (+1, -1, 0), t per cell and t at the next cell boundary."""
+    if d > 0.0:
+        return 1, 1.0 / d, t + (i + 1 - p) / d
+    if d < 0.0:
+        return -1, -1.0 / d, t + (i - p) / d
+    return 0, _INF, _INF

@@ -40,6 +40,7 @@ import heapq
 import itertools
 import math
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -218,113 +219,171 @@ def curvature_search(
     lattice does not reach), ``step`` the length of one step, ``spacing`` the final curve's
     sample spacing (cells).
     """
-    floor = min(radii)
-    kappas = [0.0] + [s / r for r in sorted(radii, reverse=True) for s in (1.0, -1.0)]
-    # the shots try the smoothing's ladder of radii (widest first, down by 0.75 to the floor)
-    shot_radii: list[float] = []
-    r = max(radii)
-    while r > 0.0:
-        shot_radii.append(r)
-        r = _smaller(r, floor)
-    widest = shot_radii[0]
-    h_rows, h_cols = heuristic.shape
+    search = _Search(checker, goal, heuristic, radii, step, spacing, bin_cells, swing)
+    search.seed(start, heading)
+    found = _Found(stop_at=max_expansions)
+    while search.heap and found.expansions < found.stop_at:
+        popped = search.pop()
+        if popped is None or search.tightest[popped[0]] <= found.radius + 1e-9:
+            continue  # a cheaper state of its bin came later, or it cannot make a wider curve
+        i, g = popped
+        if found.expansions % _SHOT_EVERY == 0 and search.shoot(i, found):
+            break  # as wide as any curve gets
+        found.expansions += 1
+        if found.expansions % 256 == 0 and time.perf_counter() > deadline:
+            break
+        search.expand(i, g, found.radius)
+    if found.end is None:
+        return None, found.expansions
+    return search.curve(start, *found.end), found.expansions
 
-    def h(x: float, y: float) -> float:
+
+@dataclass(slots=True)
+class _Found:
+    """What the search has found and spent: the expansions so far, the node and Dubins word
+    of the widest curve yet (``radius``: its tightest arc, 0 while none) and the expansion
+    count it stops at (cut to ``_WIDER_TRIES`` more once a first curve is found)."""
+
+    stop_at: int
+    expansions: int = 0
+    end: tuple[int, list[Piece]] | None = None
+    radius: float = 0.0
+
+
+class _Search:
+    """The tree of one ``curvature_search``: its nodes, their bins' best costs and the open
+    heap; the step functions ``pop``, ``shoot`` and ``expand`` grow it."""
+
+    def __init__(
+        self,
+        checker: GridChecker,
+        goal: Point,
+        heuristic: npt.NDArray[np.float64],
+        radii: tuple[float, ...],
+        step: float,
+        spacing: float,
+        bin_cells: float,
+        swing: float,
+    ) -> None:
+        self.checker, self.goal, self.heuristic = checker, goal, heuristic
+        self.step, self.spacing, self.bin_cells, self.swing = step, spacing, bin_cells, swing
+        self.floor = min(radii)
+        self.kappas = [0.0] + [s / r for r in sorted(radii, reverse=True) for s in (1.0, -1.0)]
+        # the shots try the smoothing's ladder of radii (widest first, down by 0.75 to the floor)
+        self.shot_radii: list[float] = []
+        r = max(radii)
+        while r > 0.0:
+            self.shot_radii.append(r)
+            r = _smaller(r, self.floor)
+        self.widest = self.shot_radii[0]
+        self.bin_th = 2.0 * math.pi / _HEADING_BINS
+        # node: (x, y, heading, curvature of the step that reached it, parent index); and the
+        # tightest radius on the way to each node
+        self.nodes: list[tuple[float, float, float, float, int]] = []
+        self.tightest: list[float] = []
+        self.best: dict[tuple[int, int, int], float] = {}
+        self.heap: list[tuple[float, float, int]] = []
+
+    def h(self, x: float, y: float) -> float:
+        """The heuristic at (x, y): the lattice's distance, at least the straight one."""
         ix, iy = math.floor(x), math.floor(y)
-        euclid = math.hypot(goal[0] - x, goal[1] - y)
-        if 0 <= ix < h_cols and 0 <= iy < h_rows:
-            v = float(heuristic[iy, ix])
+        euclid = math.hypot(self.goal[0] - x, self.goal[1] - y)
+        rows, cols = self.heuristic.shape
+        if 0 <= ix < cols and 0 <= iy < rows:
+            v = float(self.heuristic[iy, ix])
             if math.isfinite(v):
                 return max(v, euclid)
-        return 3.0 * euclid + 10.0 * step  # off the lattice's reach: last resort
+        return 3.0 * euclid + 10.0 * self.step  # off the lattice's reach: last resort
 
-    bin_th = 2.0 * math.pi / _HEADING_BINS
-
-    def key(x: float, y: float, th: float) -> tuple[int, int, int]:
+    def key(self, x: float, y: float, th: float) -> tuple[int, int, int]:
         return (
-            math.floor(x / bin_cells),
-            math.floor(y / bin_cells),
-            round(th / bin_th) % _HEADING_BINS,
+            math.floor(x / self.bin_cells),
+            math.floor(y / self.bin_cells),
+            round(th / self.bin_th) % _HEADING_BINS,
         )
 
-    # node: (x, y, heading, curvature of the step that reached it, parent index); and the
-    # tightest radius on the way to each node
-    nodes: list[tuple[float, float, float, float, int]] = [(start[0], start[1], heading, 0.0, -1)]
-    tightest: list[float] = [math.inf]
-    best: dict[tuple[int, int, int], float] = {key(*start, heading): 0.0}
-    heap: list[tuple[float, float, int]] = [(_GREED * h(*start), 0.0, 0)]
-    expansions = 0
-    end: tuple[int, list[Piece]] | None = None
-    end_radius = 0.0  # the tightest radius of the curve ``end`` makes
-    stop_at = max_expansions
-    while heap and expansions < stop_at:
-        _, g, i = heapq.heappop(heap)
-        x, y, th, k_in, _ = nodes[i]
-        if best.get(key(x, y, th), math.inf) < g - 1e-9:
-            continue  # a cheaper state of this bin came later
-        if tightest[i] <= end_radius + 1e-9:
-            continue  # cannot make a curve wider than the one found
-        if expansions % _SHOT_EVERY == 0:
-            shot = _shot(checker, x, y, th, goal, shot_radii, spacing, swing)
-            if shot is not None:
-                first = shot[0]
-                radius = min(tightest[i], first.radius if isinstance(first, Arc) else math.inf)
-                if radius > end_radius + 1e-9:
-                    if end is None:  # look a little further for a wider one
-                        stop_at = min(stop_at, expansions + _WIDER_TRIES)
-                    end, end_radius = (i, shot), radius
-                    if radius >= widest - 1e-9:
-                        break  # as wide as any curve gets
-        expansions += 1
-        if expansions % 256 == 0 and time.perf_counter() > deadline:
-            break
-        for kappa in kappas:
+    def seed(self, start: Point, heading: float) -> None:
+        self.nodes.append((start[0], start[1], heading, 0.0, -1))
+        self.tightest.append(math.inf)
+        self.best[self.key(*start, heading)] = 0.0
+        self.heap.append((_GREED * self.h(*start), 0.0, 0))
+
+    def pop(self) -> tuple[int, float] | None:
+        """The cheapest open node and its cost, or None when a cheaper state of its bin came
+        later."""
+        _, g, i = heapq.heappop(self.heap)
+        x, y, th, _, _ = self.nodes[i]
+        if self.best.get(self.key(x, y, th), math.inf) < g - 1e-9:
+            return None
+        return i, g
+
+    def shoot(self, i: int, found: _Found) -> bool:
+        """Try the Dubins word from node ``i`` to the goal; keep it in ``found`` when its
+        curve is wider than the one there. True when no curve can be wider."""
+        x, y, th, _, _ = self.nodes[i]
+        shot = _shot(self.checker, x, y, th, self.goal, self.shot_radii, self.spacing, self.swing)
+        if shot is None:
+            return False
+        first = shot[0]
+        radius = min(self.tightest[i], first.radius if isinstance(first, Arc) else math.inf)
+        if radius <= found.radius + 1e-9:
+            return False
+        if found.end is None:  # look a little further for a wider one
+            found.stop_at = min(found.stop_at, found.expansions + _WIDER_TRIES)
+        found.end, found.radius = (i, shot), radius
+        return radius >= self.widest - 1e-9
+
+    def expand(self, i: int, g: float, end_radius: float) -> None:
+        """Open the free steps from node ``i`` (reached at cost ``g``) whose arcs are wider
+        than ``end_radius`` and whose bins they reach at a lower cost than before."""
+        x, y, th, k_in, _ = self.nodes[i]
+        for kappa in self.kappas:
             r_step = math.inf if kappa == 0.0 else 1.0 / abs(kappa)
-            if min(tightest[i], r_step) <= end_radius + 1e-9:
+            if min(self.tightest[i], r_step) <= end_radius + 1e-9:
                 continue
-            nx, ny, nth = _step(x, y, th, kappa, step)
-            cost = step * (1.0 + _TIGHT_COST * abs(kappa) * floor)
+            nx, ny, nth = _step(x, y, th, kappa, self.step)
+            cost = self.step * (1.0 + _TIGHT_COST * abs(kappa) * self.floor)
             if kappa * k_in < 0.0:
-                cost += _SWITCH_COST * step
+                cost += _SWITCH_COST * self.step
             ng = g + cost
-            k = key(nx, ny, nth)
-            if best.get(k, math.inf) <= ng:
+            k = self.key(nx, ny, nth)
+            if self.best.get(k, math.inf) <= ng:
                 continue  # dominated: no collision check needed
-            if not _step_free(checker, x, y, th, kappa, step, swing):
+            if not _step_free(self.checker, x, y, th, kappa, self.step, self.swing):
                 continue
-            best[k] = ng
-            nodes.append((nx, ny, nth, kappa, i))
-            tightest.append(min(tightest[i], r_step))
-            heapq.heappush(heap, (ng + _GREED * h(nx, ny), ng, len(nodes) - 1))
-    if end is None:
-        return None, expansions
-    i, tail = end
-    chain: list[int] = []
-    while i > 0:
-        chain.append(i)
-        i = nodes[i][4]
-    pieces: list[Piece] = []
-    for j in reversed(chain):
-        px, py, pth, _, _ = nodes[nodes[j][4]]
-        kappa = nodes[j][3]
-        if kappa == 0.0:
-            pieces.append(Line((px, py), (nodes[j][0], nodes[j][1])))
-        else:
-            pieces.append(_arc_of(px, py, pth, kappa, step))
-    pieces = _merged(pieces + tail)
-    points, curvature = sample(pieces, spacing)
-    for a, b in itertools.pairwise(points):
-        if not checker.segment_free(a[0], a[1], b[0], b[1]):
-            return None, expansions
-    corners = [start] + [p.at(p.length) for p in pieces]
-    arcs = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
-    first = pieces[0]
-    curve = Curve(
-        points,
-        curvature,
-        corners,
-        min(arcs, default=math.inf),
-        True,
-        first.radius if isinstance(first, Arc) else math.inf,
-    )
-    return curve, expansions
+            self.best[k] = ng
+            self.nodes.append((nx, ny, nth, kappa, i))
+            self.tightest.append(min(self.tightest[i], r_step))
+            heapq.heappush(self.heap, (ng + _GREED * self.h(nx, ny), ng, len(self.nodes) - 1))
+
+    def curve(self, start: Point, i: int, tail: list[Piece]) -> Curve | None:
+        """The curve of the steps from the start to node ``i``, then the Dubins word
+        ``tail``, sampled and checked chord by chord; None if a chord is not free."""
+        chain: list[int] = []
+        while i > 0:
+            chain.append(i)
+            i = self.nodes[i][4]
+        pieces: list[Piece] = []
+        for j in reversed(chain):
+            px, py, pth, _, _ = self.nodes[self.nodes[j][4]]
+            kappa = self.nodes[j][3]
+            if kappa == 0.0:
+                pieces.append(Line((px, py), (self.nodes[j][0], self.nodes[j][1])))
+            else:
+                pieces.append(_arc_of(px, py, pth, kappa, self.step))
+        pieces = _merged(pieces + tail)
+        points, curvature = sample(pieces, self.spacing)
+        for a, b in itertools.pairwise(points):
+            if not self.checker.segment_free(a[0], a[1], b[0], b[1]):
+                return None
+        corners = [start] + [p.at(p.length) for p in pieces]
+        arcs = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
+        first = pieces[0]
+        return Curve(
+            points,
+            curvature,
+            corners,
+            min(arcs, default=math.inf),
+            True,
+            first.radius if isinstance(first, Arc) else math.inf,
+        )

@@ -29,6 +29,7 @@ import itertools
 import math
 import time
 from collections.abc import Sequence
+from enum import Enum
 
 import numpy as np
 
@@ -48,6 +49,96 @@ _SEARCH_STEP_M = 0.15
 # arcs' outer room may be and still win over a tiers' curve that keeps none.
 _DETOUR_FACTOR = 1.5
 _DETOUR_M = 1.0
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Tier:
+    """One row of the cascade (``Planner._tier_table``): the route class, the key that seeds
+    its searches, the route's extra clearance (m), the curve's (m; negative: that much of
+    ``margin_m`` given up) and the arcs' outer room (m)."""
+
+    algorithm: str
+    rng_key: tuple[int, ...]
+    route_margin_m: float
+    curve_margin_m: float
+    swing_m: float
+
+    @property
+    def clearance_margin_m(self) -> float:
+        """What ``PlanStats.clearance_margin_m`` reports for this tier."""
+        return self.route_margin_m if self.curve_margin_m >= 0.0 else self.curve_margin_m
+
+
+class _Rejection(Enum):
+    """Why a tier gives no candidate."""
+
+    NO_ROUTE = "no route at the tier's clearance"
+    CANNOT_SMOOTH = "a corner of the route fits no arc"
+    NO_ROOMY_LEAD_IN = "no lead-in along the heading keeps the arcs' outer room"
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Candidate:
+    """A tier's curve (cells) and the corners it was smoothed from; ``aligned``: it leaves
+    along the robot's heading (or the heading does not matter)."""
+
+    curve: Curve
+    corners: Sequence[tuple[float, float]]
+    margin_m: float
+    swing_m: float
+    aligned: bool
+
+
+@dataclasses.dataclass(slots=True)
+class _Spent:
+    """What one ``plan`` call has spent so far: since ``t0`` (``time.perf_counter``), search
+    iterations, tree nodes, attempts (tiers and searches tried), whether a budget ran out."""
+
+    t0: float
+    iterations: int = 0
+    nodes: int = 0
+    attempts: int = 0
+    timed_out: bool = False
+
+    def failure(self, status: PlanStatus, message: str) -> PlanResult:
+        """A failed answer with what was spent."""
+        stats = PlanStats(
+            planning_time_s=time.perf_counter() - self.t0,
+            iterations=self.iterations,
+            tree_nodes=self.nodes,
+            attempts=self.attempts,
+            timed_out=self.timed_out,
+        )
+        return PlanResult(status, None, stats, message)
+
+    def restamped(self, result: PlanResult) -> PlanResult:
+        """An earlier answer with the time, attempts and iterations spent until now."""
+        stats = dataclasses.replace(
+            result.stats,
+            planning_time_s=time.perf_counter() - self.t0,
+            attempts=self.attempts,
+            iterations=self.iterations,
+        )
+        return dataclasses.replace(result, stats=stats)
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Task:
+    """One checked planning problem: the costmap, its base checker (inflation and the start
+    and goal carves), the start pose and goal (world, m) and their cells."""
+
+    cm: Costmap
+    base: GridChecker
+    start: Pose2D
+    goal: tuple[float, float]
+    s_cell: tuple[float, float]
+    g_cell: tuple[float, float]
+    seed: int
+    deadline: float  # time.perf_counter() value
+
+    @property
+    def start_xy(self) -> tuple[float, float]:
+        return (self.start.x_m, self.start.y_m)
 
 
 class Planner:
@@ -95,215 +186,239 @@ class Planner:
         seed: int | None = None,
     ) -> PlanResult:
         """A path from ``start`` (world frame, m, rad) to ``goal`` (world, m), or why not."""
-        t0 = time.perf_counter()
+        spent = _Spent(time.perf_counter())
+        task = self._task(view, start, goal, self.params.seed if seed is None else seed, spent)
+        if isinstance(task, PlanResult):
+            return task
+        return self._cascade(task, spent)
+
+    def _task(
+        self,
+        view: OccupancyView,
+        start: Pose2D,
+        goal: tuple[float, float],
+        seed: int,
+        spent: _Spent,
+    ) -> _Task | PlanResult:
+        """The checked problem (costmap, checker, cells), or the failure of its inputs."""
         p = self.params
-        deadline = t0 + p.time_budget_s
-
-        def fail(status: PlanStatus, message: str, **stats: object) -> PlanResult:
-            s = PlanStats(planning_time_s=time.perf_counter() - t0, **stats)  # type: ignore[arg-type]
-            return PlanResult(status, None, s, message)
-
         gx, gy = float(goal[0]), float(goal[1])
         if not all(math.isfinite(v) for v in (start.x_m, start.y_m, start.yaw_rad, gx, gy)):
-            return fail(PlanStatus.INVALID_INPUT, "start and goal must be finite")
+            return spent.failure(PlanStatus.INVALID_INPUT, "start and goal must be finite")
         if not view.contains(start.x_m, start.y_m):
-            return fail(PlanStatus.START_OUTSIDE_MAP, f"start {_xy(start.x_m, start.y_m)}")
+            return spent.failure(PlanStatus.START_OUTSIDE_MAP, f"start {_xy(start.x_m, start.y_m)}")
         if not view.contains(gx, gy):
-            return fail(PlanStatus.GOAL_OUTSIDE_MAP, f"goal {_xy(gx, gy)} is outside the map")
+            return spent.failure(
+                PlanStatus.GOAL_OUTSIDE_MAP, f"goal {_xy(gx, gy)} is outside the map"
+            )
         cm = self.costmap(view, [(start.x_m, start.y_m), (gx, gy)])
         if cm.clearance_at(start.x_m, start.y_m) < p.body_half_width_m:
-            return fail(
+            return spent.failure(
                 PlanStatus.START_IN_OBSTACLE,
                 f"start {_xy(start.x_m, start.y_m)} is within {p.body_half_width_m} m of an "
                 "obstacle",
             )
         if cm.clearance_at(gx, gy) < p.goal_clearance_m:
-            return fail(
+            return spent.failure(
                 PlanStatus.GOAL_IN_OBSTACLE,
                 f"goal {_xy(gx, gy)} is within {p.goal_clearance_m} m of an obstacle",
             )
-        res = cm.resolution_m
-
-        def success(
-            curve: Curve, corners: Sequence[tuple[float, float]], margin_m: float, swing_m: float
-        ) -> PlanResult:
-            """The curve (cells) as the answer, with the statistics so far."""
-            to_w = np.array([cm.origin_x_m, cm.origin_y_m])
-            path = Path(
-                waypoints=np.asarray(curve.corners) * res + to_w,
-                curve=np.asarray(curve.points) * res + to_w,
-                curvature_per_m=np.asarray(curve.curvature) / res,
-            )
-            lost = math.inf
-            if swing_m < p.turn_swing_m:
-                lost = outer_room_lost(base, curve.points, curve.curvature, p.turn_swing_m / res)
-            stats = PlanStats(
-                planning_time_s=time.perf_counter() - t0,
-                iterations=iterations,
-                tree_nodes=nodes,
-                attempts=attempts,
-                timed_out=timed_out,
-                clearance_margin_m=margin_m,
-                turn_swing_m=swing_m,
-                outer_room_lost_m=lost * res,
-                min_radius_m=curve.min_radius * res,
-                heading_aligned=curve.heading_aligned,
-                lead_in_radius_m=curve.lead_in_radius * res,
-                route_length_m=polyline_length(list(corners)) * res,
-            )
-            return PlanResult(PlanStatus.OK, path, stats)
-
         base = cm.checker(p.inflation_m, self._carves(cm, (start.x_m, start.y_m), (gx, gy), 0.0))
-        s_cell, g_cell = cm.to_cell(start.x_m, start.y_m), cm.to_cell(gx, gy)
-        seed = p.seed if seed is None else seed
-        iterations = nodes = attempts = 0
-        timed_out = routed = False
+        return _Task(
+            cm=cm,
+            base=base,
+            start=start,
+            goal=(gx, gy),
+            s_cell=cm.to_cell(start.x_m, start.y_m),
+            g_cell=cm.to_cell(gx, gy),
+            seed=seed,
+            deadline=spent.t0 + p.time_budget_s,
+        )
+
+    def _cascade(self, task: _Task, spent: _Spent) -> PlanResult:
+        """The tiers of :meth:`_tier_table` in order, each tried by :meth:`_try_tier`; the
+        policy of the module docstring decides which candidate is the answer."""
+        p = self.params
         routes: dict[tuple[str, float], RouteOutcome] = {}
+        routed = False  # some tier found a route (whether or not it smoothed)
         unaligned: PlanResult | None = None  # the first curve that leaves off the heading
-        searching = p.heading_lead_in and p.curvature_search_expansions > 0
-
-        def searched(swings: list[float]) -> PlanResult | None:
-            """The curvature search's curve, keeping the first of ``swings`` (m of the arcs'
-            outer room) with which it finds one, as the answer; None if none."""
-            nonlocal iterations, attempts
-            for swing in swings:
-                found, spent = self._curvature_search(
-                    cm, base, s_cell, g_cell, start.yaw_rad, swing
-                )
-                iterations += spent
-                attempts += 1
-                if found is not None:
-                    return success(found, found.points, 0.0, swing)
-            return None
-
-        def restamped(result: PlanResult) -> PlanResult:
-            """An earlier answer with the time, attempts and iterations spent until now."""
-            stats = dataclasses.replace(
-                result.stats,
-                planning_time_s=time.perf_counter() - t0,
-                attempts=attempts,
-                iterations=iterations,
-            )
-            return dataclasses.replace(result, stats=stats)
-
-        # Where no lattice route smooths (a gap too narrow for any arc), RRT-Connect's routes
-        # are tried through the same tiers: another route class may take arcs.
-        searches = [p.algorithm] + (["rrt_connect"] if p.algorithm == "lattice" else [])
-        tiers = [(a, *t) for a in searches for t in self._tiers()]
-        for algorithm, k, margin, smooth_margin, swing_m in tiers:
-            attempts += 1
-            route = routes.get((algorithm, margin))
-            if route is None:
-                if algorithm != p.algorithm and not routed:
-                    break  # the lattice's last tier ran RRT-Connect already and found nothing
-                route = self._route(
-                    cm,
-                    base,
-                    s_cell,
-                    g_cell,
-                    (start.x_m, start.y_m),
-                    (gx, gy),
-                    margin,
-                    np.random.default_rng([seed, k] if algorithm == p.algorithm else [seed, k, 1]),
-                    deadline,
-                    algorithm,
-                )
-                routes[(algorithm, margin)] = route
-                iterations += route.iterations
-                nodes += route.nodes
-            if route.points is None:
-                if route.timed_out and margin == 0.0:
-                    timed_out = True
+        for tier in self._tier_table():
+            spent.attempts += 1
+            if tier.algorithm != p.algorithm and not routed:
+                break  # the lattice's last tier ran RRT-Connect already and found nothing
+            outcome = self._try_tier(task, tier, routes, spent)
+            routed = routed or outcome is not _Rejection.NO_ROUTE
+            if isinstance(outcome, _Rejection):
                 continue
-            routed = True
-            smooth_chk = base
-            if smooth_margin < 0.0:
-                carves = self._carves(cm, (start.x_m, start.y_m), (gx, gy), smooth_margin)
-                smooth_chk = cm.checker(p.inflation_m + smooth_margin, carves)
-            curve = smooth(
-                smooth_chk,
-                route.points,
-                start.yaw_rad if p.heading_lead_in else None,
-                radius=p.min_turning_radius_m / res,
-                floor=p.min_turning_radius_floor_m / res,
-                spacing=p.curve_spacing_m / res,
-                swing=swing_m / res,
-            )
-            if curve is None:
-                continue
-            if swing_m > 0.0 and p.heading_lead_in and not curve.heading_aligned:
-                # no lead-in keeps the arcs' outer room; the next tier, the same route without
-                # it, may have one (the robot cannot turn on the spot to a first edge)
-                continue
-            corners = route.points
-            tight = curve.lead_in_radius < p.min_turning_radius_m / res - 1e-9
-            if p.heading_lead_in and (tight or not curve.heading_aligned):
-                alt = self._straight_first(
-                    cm,
-                    base,
-                    smooth_chk,
-                    s_cell,
-                    g_cell,
-                    start,
-                    (gx, gy),
-                    margin,
-                    swing_m,
-                    curve,
-                    seed,
-                    k,
-                    deadline,
-                )
-                if alt is not None:
-                    curve, corners = alt
-            aligned = curve.heading_aligned or not p.heading_lead_in
-            if not aligned and unaligned is not None:
-                continue  # an earlier tier's curve off the heading is the last resort already
-            result = success(
-                curve, corners, margin if smooth_margin >= 0.0 else smooth_margin, swing_m
-            )
-            if not aligned:
+            if not outcome.aligned:
                 # The robot cannot turn on the spot to the curve's first edge (it would swing
                 # wide of it by up to a turning diameter): a later tier, with less clearance
-                # or another route, may leave along the heading. This one is kept in case
-                # none does.
-                unaligned = result
+                # or another route, may leave along the heading. The first such curve is kept
+                # in case none does.
+                if unaligned is None:
+                    unaligned = self._success(task, outcome, spent)
                 continue
-            if swing_m > 0.0 or p.turn_swing_m <= 0.0 or not searching:
+            result = self._success(task, outcome, spent)
+            if tier.swing_m > 0.0 or p.turn_swing_m <= 0.0 or not self._searching:
                 return result
-            # No tier's curve keeps the arcs' outer room, where the body runs in a turn: the
-            # curvature search may find one that does, going round another way.
-            assert result.path is not None
-            roomy = searched([p.turn_swing_m])
-            if roomy is not None and roomy.path is not None:
-                limit = _DETOUR_FACTOR * result.path.length_m() + _DETOUR_M
-                if roomy.path.length_m() <= limit:
-                    return roomy
-            return restamped(result)
-        if routed and searching:
-            found = searched([p.turn_swing_m, 0.0] if p.turn_swing_m > 0.0 else [0.0])
+            return self._roomier(task, result, spent)
+        if routed and self._searching:
+            swings = [p.turn_swing_m, 0.0] if p.turn_swing_m > 0.0 else [0.0]
+            found = self._searched(task, swings, spent)
             if found is not None:
                 return found
         if unaligned is not None:
-            return restamped(unaligned)
-        counts: dict[str, object] = {
-            "iterations": iterations,
-            "tree_nodes": nodes,
-            "attempts": attempts,
-            "timed_out": timed_out,
-        }
+            return spent.restamped(unaligned)
+        return self._no_path(task, routed, spent)
+
+    @property
+    def _searching(self) -> bool:
+        """Whether the curvature search may run (it needs the heading lead-in)."""
+        return self.params.heading_lead_in and self.params.curvature_search_expansions > 0
+
+    def _try_tier(
+        self,
+        task: _Task,
+        tier: _Tier,
+        routes: dict[tuple[str, float], RouteOutcome],
+        spent: _Spent,
+    ) -> _Candidate | _Rejection:
+        """One tier: its route (shared by the tiers of one route clearance, kept in
+        ``routes``), smoothed on its curve clearance with its arcs' outer room; the curve as a
+        candidate, or why the tier gives none."""
+        p = self.params
+        route = self._tier_route(task, tier, routes, spent)
+        if route.points is None:
+            if route.timed_out and tier.route_margin_m == 0.0:
+                spent.timed_out = True
+            return _Rejection.NO_ROUTE
+        res = task.cm.resolution_m
+        smooth_chk = task.base
+        if tier.curve_margin_m < 0.0:
+            carves = self._carves(task.cm, task.start_xy, task.goal, tier.curve_margin_m)
+            smooth_chk = task.cm.checker(p.inflation_m + tier.curve_margin_m, carves)
+        curve = smooth(
+            smooth_chk,
+            route.points,
+            task.start.yaw_rad if p.heading_lead_in else None,
+            radius=p.min_turning_radius_m / res,
+            floor=p.min_turning_radius_floor_m / res,
+            spacing=p.curve_spacing_m / res,
+            swing=tier.swing_m / res,
+        )
+        if curve is None:
+            return _Rejection.CANNOT_SMOOTH
+        if tier.swing_m > 0.0 and p.heading_lead_in and not curve.heading_aligned:
+            # no lead-in keeps the arcs' outer room; the next tier, the same route without
+            # it, may have one (the robot cannot turn on the spot to a first edge)
+            return _Rejection.NO_ROOMY_LEAD_IN
+        corners = route.points
+        tight = curve.lead_in_radius < p.min_turning_radius_m / res - 1e-9
+        if p.heading_lead_in and (tight or not curve.heading_aligned):
+            alt = self._straight_first(task, smooth_chk, tier, curve)
+            if alt is not None:
+                curve, corners = alt
+        aligned = curve.heading_aligned or not p.heading_lead_in
+        return _Candidate(curve, corners, tier.clearance_margin_m, tier.swing_m, aligned)
+
+    def _tier_route(
+        self,
+        task: _Task,
+        tier: _Tier,
+        routes: dict[tuple[str, float], RouteOutcome],
+        spent: _Spent,
+    ) -> RouteOutcome:
+        """The tier's route: from ``routes`` when an earlier tier searched it, else searched
+        (and its iterations and nodes counted)."""
+        route = routes.get((tier.algorithm, tier.route_margin_m))
+        if route is None:
+            route = self._route(
+                task.cm,
+                task.base,
+                task.s_cell,
+                task.g_cell,
+                task.start_xy,
+                task.goal,
+                tier.route_margin_m,
+                np.random.default_rng([task.seed, *tier.rng_key]),
+                task.deadline,
+                tier.algorithm,
+            )
+            routes[(tier.algorithm, tier.route_margin_m)] = route
+            spent.iterations += route.iterations
+            spent.nodes += route.nodes
+        return route
+
+    def _success(self, task: _Task, cand: _Candidate, spent: _Spent) -> PlanResult:
+        """The candidate's curve (cells) as the answer, with what was spent so far."""
+        p = self.params
+        cm, curve = task.cm, cand.curve
+        res = cm.resolution_m
+        to_w = np.array([cm.origin_x_m, cm.origin_y_m])
+        path = Path(
+            waypoints=np.asarray(curve.corners) * res + to_w,
+            curve=np.asarray(curve.points) * res + to_w,
+            curvature_per_m=np.asarray(curve.curvature) / res,
+        )
+        lost = math.inf
+        if cand.swing_m < p.turn_swing_m:
+            lost = outer_room_lost(task.base, curve.points, curve.curvature, p.turn_swing_m / res)
+        stats = PlanStats(
+            planning_time_s=time.perf_counter() - spent.t0,
+            iterations=spent.iterations,
+            tree_nodes=spent.nodes,
+            attempts=spent.attempts,
+            timed_out=spent.timed_out,
+            clearance_margin_m=cand.margin_m,
+            turn_swing_m=cand.swing_m,
+            outer_room_lost_m=lost * res,
+            min_radius_m=curve.min_radius * res,
+            heading_aligned=curve.heading_aligned,
+            lead_in_radius_m=curve.lead_in_radius * res,
+            route_length_m=polyline_length(list(cand.corners)) * res,
+        )
+        return PlanResult(PlanStatus.OK, path, stats)
+
+    def _roomier(self, task: _Task, result: PlanResult, spent: _Spent) -> PlanResult:
+        """No tier's curve keeps the arcs' outer room, where the body runs in a turn: the
+        curvature search's curve that does, going round another way, if not much longer
+        than ``result``; else ``result`` with what the search spent."""
+        assert result.path is not None
+        roomy = self._searched(task, [self.params.turn_swing_m], spent)
+        if roomy is not None and roomy.path is not None:
+            limit = _DETOUR_FACTOR * result.path.length_m() + _DETOUR_M
+            if roomy.path.length_m() <= limit:
+                return roomy
+        return spent.restamped(result)
+
+    def _searched(self, task: _Task, swings: list[float], spent: _Spent) -> PlanResult | None:
+        """The curvature search's curve, keeping the first of ``swings`` (m of the arcs' outer
+        room) with which it finds one, as the answer; None if none."""
+        for swing in swings:
+            found, expansions = self._curvature_search(
+                task.cm, task.base, task.s_cell, task.g_cell, task.start.yaw_rad, swing
+            )
+            spent.iterations += expansions
+            spent.attempts += 1
+            if found is not None:
+                return self._success(task, _Candidate(found, found.points, 0.0, swing, True), spent)
+        return None
+
+    def _no_path(self, task: _Task, routed: bool, spent: _Spent) -> PlanResult:
+        """The failure when no tier and no search gave a curve."""
+        p = self.params
         if routed:
-            return fail(
+            return spent.failure(
                 PlanStatus.CANNOT_SMOOTH,
                 "every route has a corner with no collision-free arc of radius "
                 f">= {p.min_turning_radius_floor_m} m",
-                **counts,
             )
         why = (
             f"time budget {p.time_budget_s} s ran out"
-            if timed_out
+            if spent.timed_out
             else (f"none within {p.max_iterations} iterations")
         )
-        return fail(PlanStatus.NO_ROUTE, f"no route to {_xy(gx, gy)}: {why}", **counts)
+        return spent.failure(PlanStatus.NO_ROUTE, f"no route to {_xy(*task.goal)}: {why}")
 
     # ----------------------------------------------------------- path checks
     def check_path(
@@ -368,19 +483,27 @@ class Planner:
         return None
 
     # --------------------------------------------------------------- helpers
-    def _tiers(self) -> list[tuple[int, float, float, float]]:
-        """(tier, route's extra clearance, curve's extra clearance, arcs' outer room) per
-        attempt, in order: each clearance tier with the outer room, then without it. The tier
+    def _tier_table(self) -> list[_Tier]:
+        """The tiers in the order they are tried: each clearance tier (the route's extra
+        clearance ``smoothing_margin_m``, half of it, none) with the arcs' outer room, then
+        without it; then the squeeze tier (the curve gives up half of ``margin_m``). With the
+        lattice, the same tiers again on RRT-Connect's routes: where no lattice route smooths
+        (a gap too narrow for any arc), another route class may take arcs. The clearance tier's
         number seeds its searches, the same with or without the room."""
-        m = self.params.smoothing_margin_m
-        w = self.params.turn_swing_m
+        p = self.params
+        m, w = p.smoothing_margin_m, p.turn_swing_m
         clearances = [(m, 0.0), (m / 2.0, 0.0), (0.0, 0.0)] if m > 0.0 else [(0.0, 0.0)]
-        tiers = []
+        rows: list[tuple[int, float, float, float]] = []
         for k, (route_m, curve_m) in enumerate(clearances):
-            tiers += [(k, route_m, curve_m, w)] + ([(k, route_m, curve_m, 0.0)] if w > 0.0 else [])
-        if self.params.margin_m > 0.0:
-            tiers.append((len(clearances), 0.0, -self.params.margin_m / 2.0, 0.0))
-        return tiers
+            rows += [(k, route_m, curve_m, w)] + ([(k, route_m, curve_m, 0.0)] if w > 0.0 else [])
+        if p.margin_m > 0.0:
+            rows.append((len(clearances), 0.0, -p.margin_m / 2.0, 0.0))
+        searches = [p.algorithm] + (["rrt_connect"] if p.algorithm == "lattice" else [])
+        return [
+            _Tier(a, (k,) if a == p.algorithm else (k, 1), route_m, curve_m, swing_m)
+            for a in searches
+            for k, route_m, curve_m, swing_m in rows
+        ]
 
     def _route(
         self,
@@ -425,20 +548,7 @@ class Planner:
         )
 
     def _straight_first(
-        self,
-        cm: Costmap,
-        base: GridChecker,
-        smooth_chk: GridChecker,
-        s_cell: tuple[float, float],
-        g_cell: tuple[float, float],
-        start: Pose2D,
-        goal: tuple[float, float],
-        margin: float,
-        swing_m: float,
-        curve: Curve,
-        seed: int,
-        tier: int,
-        deadline: float,
+        self, task: _Task, smooth_chk: GridChecker, tier: _Tier, curve: Curve
     ) -> tuple[Curve, list[tuple[float, float]]] | None:
         """A route that first runs straight along the heading, when its curve turns wider.
 
@@ -451,24 +561,25 @@ class Planner:
         cases when it is at most a half circle (pi R) longer.
         """
         p = self.params
-        res = cm.resolution_m
+        res = task.cm.resolution_m
+        s_cell = task.s_cell
         radius = p.min_turning_radius_m / res
         length = polyline_length(curve.points)
-        c, s = math.cos(start.yaw_rad), math.sin(start.yaw_rad)
+        c, s = math.cos(task.start.yaw_rad), math.sin(task.start.yaw_rad)
         for d in (radius, 2.0 * radius):
             ahead = (s_cell[0] + d * c, s_cell[1] + d * s)
             if not smooth_chk.segment_free(*s_cell, *ahead):
                 break
             route = self._route(
-                cm,
-                base,
+                task.cm,
+                task.base,
                 ahead,
-                g_cell,
-                (start.x_m, start.y_m),
-                goal,
-                margin,
-                np.random.default_rng([seed, tier, round(d)]),
-                min(deadline, time.perf_counter() + p.time_budget_s / 4.0),
+                task.g_cell,
+                task.start_xy,
+                task.goal,
+                tier.route_margin_m,
+                np.random.default_rng([task.seed, tier.rng_key[0], round(d)]),
+                min(task.deadline, time.perf_counter() + p.time_budget_s / 4.0),
             )
             if route.points is None:
                 continue
@@ -476,11 +587,11 @@ class Planner:
             alt = smooth(
                 smooth_chk,
                 corners,
-                start.yaw_rad,
+                task.start.yaw_rad,
                 radius=radius,
                 floor=p.min_turning_radius_floor_m / res,
                 spacing=p.curve_spacing_m / res,
-                swing=swing_m / res,
+                swing=tier.swing_m / res,
             )
             if alt is None or polyline_length(alt.points) > length + math.pi * radius:
                 continue

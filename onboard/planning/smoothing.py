@@ -261,33 +261,39 @@ def _intersect(p: Point, u: Point, q: Point, w: Point) -> Point | None:
 
 def _tidy(checker: GridChecker, pts: list[Point], radius: float) -> list[Point]:
     """Drop nearly straight corners; merge close same-direction corners where free."""
-    changed = True
-    while changed and len(pts) > 2:
-        changed = False
-        for i in range(1, len(pts) - 1):
-            th = _deflection(pts[i - 1], pts[i], pts[i + 1])
-            if abs(th) < _MIN_DEFLECTION_RAD and checker.segment_free(*pts[i - 1], *pts[i + 1]):
-                del pts[i]
-                changed = True
-                break
-        if changed:
-            continue
-        for i in range(1, len(pts) - 2):
-            a, v, w, b = pts[i - 1], pts[i], pts[i + 1], pts[i + 2]
-            t1, t2 = _deflection(a, v, w), _deflection(v, w, b)
-            need = radius * (math.tan(abs(t1) / 2.0) + math.tan(abs(t2) / 2.0))
-            if t1 * t2 <= 0.0 or abs(t1) + abs(t2) >= _MAX_DEFLECTION_RAD:
-                continue
-            if math.dist(v, w) >= need:
-                continue
-            x = _intersect(v, (v[0] - a[0], v[1] - a[1]), w, (w[0] - b[0], w[1] - b[1]))
-            if x is None:
-                continue
-            if checker.segment_free(*a, *x) and checker.segment_free(*x, *b):
-                pts[i : i + 2] = [x]
-                changed = True
-                break
+    while len(pts) > 2 and (_drop_straight(checker, pts) or _merge_close(checker, pts, radius)):
+        pass
     return pts
+
+
+def _drop_straight(checker: GridChecker, pts: list[Point]) -> bool:
+    """Drop the first nearly straight corner whose neighbours see each other; whether one was."""
+    for i in range(1, len(pts) - 1):
+        th = _deflection(pts[i - 1], pts[i], pts[i + 1])
+        if abs(th) < _MIN_DEFLECTION_RAD and checker.segment_free(*pts[i - 1], *pts[i + 1]):
+            del pts[i]
+            return True
+    return False
+
+
+def _merge_close(checker: GridChecker, pts: list[Point], radius: float) -> bool:
+    """Merge the first two same-direction corners too close for their arcs of ``radius`` into
+    the meeting point of their outer edges, where free; whether two were."""
+    for i in range(1, len(pts) - 2):
+        a, v, w, b = pts[i - 1], pts[i], pts[i + 1], pts[i + 2]
+        t1, t2 = _deflection(a, v, w), _deflection(v, w, b)
+        need = radius * (math.tan(abs(t1) / 2.0) + math.tan(abs(t2) / 2.0))
+        if t1 * t2 <= 0.0 or abs(t1) + abs(t2) >= _MAX_DEFLECTION_RAD:
+            continue
+        if math.dist(v, w) >= need:
+            continue
+        x = _intersect(v, (v[0] - a[0], v[1] - a[1]), w, (w[0] - b[0], w[1] - b[1]))
+        if x is None:
+            continue
+        if checker.segment_free(*a, *x) and checker.segment_free(*x, *b):
+            pts[i : i + 2] = [x]
+            return True
+    return False
 
 
 def _fillets(
@@ -353,6 +359,26 @@ def _try_fillets(
     th = [0.0] + [_deflection(pts[i - 1], pts[i], pts[i + 1]) for i in range(1, n - 1)] + [0.0]
     if any(abs(t) > _MAX_DEFLECTION_RAD for t in th):
         return None
+    r = _fitted_radii(pts, th, radius)
+    pieces: list[Piece] = []
+    cursor = pts[0]
+    for i in range(1, n - 1):
+        if th[i] == 0.0:
+            continue
+        arc = _free_arc(checker, pts, i, th[i], r, floor, spacing, swing, shrunk)
+        if arc is None:
+            return i
+        pieces.append(Line(cursor, arc.at(0.0)))
+        pieces.append(arc)
+        cursor = arc.at(arc.length)
+    pieces.append(Line(cursor, pts[-1]))
+    return pieces
+
+
+def _fitted_radii(pts: list[Point], th: list[float], radius: float) -> list[float]:
+    """Per corner, ``radius`` (0 where straight) shrunk until the tangent lengths of every
+    two neighbouring arcs fit on the edge between them (8 passes at most)."""
+    n = len(pts)
     r = [radius if abs(t) > 0.0 else 0.0 for t in th]
     seg = [math.dist(pts[j], pts[j + 1]) for j in range(n - 1)]
 
@@ -370,27 +396,30 @@ def _try_fillets(
                 ok = False
         if ok:
             break
-    pieces: list[Piece] = []
-    cursor = pts[0]
-    for i in range(1, n - 1):
-        if th[i] == 0.0:
-            continue
-        arc = None
-        while r[i] >= floor:
-            arc = _corner_arc(pts[i - 1], pts[i], pts[i + 1], th[i], r[i])
-            if _arc_free(checker, arc, spacing, swing):
-                break
-            arc = None
-            r[i] = _smaller(r[i], floor)
-            if shrunk is not None and (not shrunk or shrunk[-1] != i):
-                shrunk.append(i)
-        if arc is None:
-            return i
-        pieces.append(Line(cursor, arc.at(0.0)))
-        pieces.append(arc)
-        cursor = arc.at(arc.length)
-    pieces.append(Line(cursor, pts[-1]))
-    return pieces
+    return r
+
+
+def _free_arc(
+    checker: GridChecker,
+    pts: list[Point],
+    i: int,
+    theta: float,
+    r: list[float],
+    floor: float,
+    spacing: float,
+    swing: float,
+    shrunk: list[int] | None,
+) -> Arc | None:
+    """The arc at corner ``i`` of radius ``r[i]``, shrunk (``r[i]`` updated, ``i`` noted in
+    ``shrunk``) until it and its outer companion are free; None below ``floor``."""
+    while r[i] >= floor:
+        arc = _corner_arc(pts[i - 1], pts[i], pts[i + 1], theta, r[i])
+        if _arc_free(checker, arc, spacing, swing):
+            return arc
+        r[i] = _smaller(r[i], floor)
+        if shrunk is not None and (not shrunk or shrunk[-1] != i):
+            shrunk.append(i)
+    return None
 
 
 def _push_corner(

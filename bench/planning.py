@@ -28,8 +28,18 @@ update), seeds 0..N-1, once with the costmap window (default) and once on the wh
 (``window_pad_m=None``, the first-round behaviour); OMPL RRTConnect + ``simplifySolution`` on
 the planner's own inflated window grid is the peer (no costmap, no smoothing in its figure).
 
+Fourth part, building-scale grids (``--big boxes,rooms``): 2000 x 2000 cells at 0.05 m (100 m),
+where the node cap makes the lattice's coarse cells 1.6 m wide: 140 boxes of 1.5-8 m, or 5 x 5
+rooms of 20 m with doors of 0.7-1.2 m and boxes in them. ``plan_on_grid`` (the refined lattice)
+beside the coarse lattice alone (the cap's factor without refined levels, 19 cells: the lattice
+before the refinement) and the optimal length on the same grid (``Reference`` with tangent
+edges only: a shortest path bends round a convex corner on a line that touches the corner's
+cell only there, so the other edges can be left out), warm; the build times (checker and
+lattice) and the graphs' node counts are printed after each map's rows.
+
     .venv/bin/python -m bench.planning [--queries 60] [--seed 1] [--no-ompl] [--maps boxes,maze]
         [--headings boxes,maze,rooms] [--scenes open,cluttered,rooms,corridor] [--plans 10]
+        [--big boxes,rooms] [--big-queries 30]
 """
 
 from __future__ import annotations
@@ -51,6 +61,7 @@ from onboard.planning import Planner as OnboardPlanner
 from onboard.planning import PlannerParams, PlanResult, plan_on_grid
 from onboard.planning import grid as grid_module
 from onboard.planning.collision import GridChecker
+from onboard.planning.lattice import Lattice, lattice_factor
 from onboard.planning.route import find_route
 from simbackend.scenes import BoxObstacle, Scene, load_scene
 
@@ -196,9 +207,10 @@ def path_valid(g: Grid, pts_m: list[Point]) -> bool:
 class Reference:
     """Shortest any-angle paths by a visibility graph over the blocked cells' convex corners."""
 
-    def __init__(self, g: Grid) -> None:
+    def __init__(self, g: Grid, tangent_only: bool = False) -> None:
         self.g = g
-        pad = np.ones((N + 2, N + 2), dtype=bool)
+        h, w = g.shape
+        pad = np.ones((h + 2, w + 2), dtype=bool)
         pad[1:-1, 1:-1] = g
         # vertex (i, j) touches cells [j-1..j] x [i-1..i] -> pad indices [j..j+1] x [i..i+1]
         count = (
@@ -207,9 +219,20 @@ class Reference:
         vy, vx = np.nonzero(count == 1)
         self.verts = [(float(x), float(y)) for x, y in zip(vx, vy, strict=True)]
         n = len(self.verts)
+        # the diagonal direction from each corner into its one blocked cell
+        qx = np.where(pad[vy, vx] | pad[vy + 1, vx], -1, 1)
+        qy = np.where(pad[vy, vx] | pad[vy, vx + 1], -1, 1)
         rows, cols, vals = [], [], []
         for i in range(n):
-            for j in range(i + 1, n):
+            js = np.arange(i + 1, n)
+            if tangent_only:
+                # A shortest path bends round a corner on a line that touches the corner's
+                # cell only there: neither way along the edge may point into the cell.
+                dx, dy = vx[js] - vx[i], vy[js] - vy[i]
+                at_i = dx * qx[i] * dy * qy[i] <= 0
+                at_j = dx * qx[js] * dy * qy[js] <= 0
+                js = js[at_i & at_j]
+            for j in js:
                 if visible(g, self.verts[i], self.verts[j]):
                     d = math.dist(self.verts[i], self.verts[j])
                     rows += [i, j]
@@ -509,6 +532,152 @@ def heading_bench(maps: list[str], count: int, seed: int) -> None:
         print(radius_row(mname, radii, tightest))
 
 
+# ------------------------------------------------------------------ building-scale grids
+BIG = 2000  # cells a side: 100 m at 0.05 m, where the lattice's node cap makes it coarse
+
+
+def big_boxes_map(rng: np.random.Generator) -> Grid:
+    """100 m square, 140 boxes of 1.5-8 m (inflated): gaps of every width between them."""
+    g = np.zeros((BIG, BIG), dtype=bool)
+    for _ in range(140):
+        w, h = rng.integers(30, 160, 2)
+        x, y = rng.integers(0, BIG - w), rng.integers(0, BIG - h)
+        g[y : y + h, x : x + w] = True
+    return g
+
+
+def big_rooms_map(rng: np.random.Generator) -> Grid:
+    """100 m square of 5 x 5 rooms of 20 m, walls 0.5 m thick, doors 0.7-1.2 m wide (inflated),
+    one to three per wall, and a few boxes in every room."""
+    g = np.zeros((BIG, BIG), dtype=bool)
+    room, wall = 400, 10
+    for k in range(1, 5):
+        c = k * room
+        g[:, c - wall // 2 : c + wall // 2] = True
+        g[c - wall // 2 : c + wall // 2, :] = True
+    for k in range(1, 5):
+        c = k * room
+        for r in range(5):
+            for vertical in (True, False):
+                for _ in range(int(rng.integers(1, 4))):
+                    door = int(rng.integers(14, 25))
+                    s = r * room + int(rng.integers(wall + 6, room - wall - door - 6))
+                    if vertical:
+                        g[s : s + door, c - wall // 2 : c + wall // 2] = False
+                    else:
+                        g[c - wall // 2 : c + wall // 2, s : s + door] = False
+    for r in range(5):
+        for q in range(5):
+            for _ in range(3):
+                w, h = rng.integers(20, 80, 2)
+                x = q * room + int(rng.integers(wall + 20, room - wall - w - 20))
+                y = r * room + int(rng.integers(wall + 20, room - wall - h - 20))
+                g[y : y + h, x : x + w] = True
+    return g
+
+
+BIG_MAKERS = {"boxes": big_boxes_map, "rooms": big_rooms_map}
+
+
+def coarse_lattice(g: Grid, s: Point, t: Point, seed: int) -> list[Point] | None:
+    """``plan_on_grid``'s route search on the coarse lattice alone (no refined levels), warm."""
+    checker, lattice = _coarse_cache(g)
+    out = find_route(
+        checker,
+        (s[0] / RES, s[1] / RES),
+        (t[0] / RES, t[1] / RES),
+        algorithm="lattice",
+        step_cells=grid_module._STEP_M / RES,
+        max_iterations=grid_module._MAX_ITERATIONS,
+        goal_bias=0.05,
+        random_shortcuts_n=40,
+        pull_passes=6,
+        extra_fraction=grid_module._EXTRA,
+        candidates=grid_module._CANDIDATES,
+        rng=np.random.default_rng(seed),
+        deadline=time.perf_counter() + 1.0,
+        lattice=lattice,
+    )
+    return None if out.points is None else [(u * RES, v * RES) for u, v in out.points]
+
+
+_coarse: dict[int, tuple[GridChecker, Lattice]] = {}
+
+
+def _coarse_cache(g: Grid) -> tuple[GridChecker, Lattice]:
+    if id(g) not in _coarse:
+        # the node cap's factor as it is without refined levels (not a power of two)
+        f0 = lattice_factor(100, 100, RES, grid_module._LATTICE_CELL_M)
+        f = max(f0, math.ceil(math.sqrt(g.size / 12_000)))
+        _coarse.clear()
+        _coarse[id(g)] = (GridChecker(g), Lattice(g, f, finest=f))
+    return _coarse[id(g)]
+
+
+def big_bench(maps: list[str], count: int, seed: int) -> None:
+    """Path length on 2000 x 2000 grids: ``plan_on_grid`` (refined lattice) beside the coarse
+    lattice alone and the optimal length (the visibility graph's, ``Reference``), warm (the
+    checker and lattice of a grid built once, their build time printed apart). The CPU time of
+    the process (``time.process_time``) is printed beside the wall time: on a shared machine it
+    is what an idle core would take."""
+    print(
+        f"\n{'2000^2':6} {'planner':18} {'success':>8} {'med ms':>8} {'p90 ms':>8} "
+        f"{'med CPU ms':>10} {'med len/opt':>11} {'p95 len/opt':>11} {'max':>6} {'invalid':>7}"
+    )
+    for mname in maps:
+        rng = np.random.default_rng(seed)
+        g = BIG_MAKERS[mname](rng)
+        t0 = time.perf_counter()
+        ref = Reference(g, tangent_only=True)
+        ref_s = time.perf_counter() - t0
+        qs: list[Query] = []
+        free = np.argwhere(~g)
+        while len(qs) < count:
+            (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+            s, t = ((sx + 0.5) * RES, (sy + 0.5) * RES), ((gx + 0.5) * RES, (gy + 0.5) * RES)
+            if math.dist(s, t) >= 30.0 and math.isfinite(opt := ref.length_m(s, t)):
+                qs.append((s, t, opt))
+        builds = {}
+        t0 = time.perf_counter()
+        grid_module._cache.clear()
+        grid_module._prepared(g, RES)
+        builds["ours lattice"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        _coarse.clear()
+        _coarse_cache(g)
+        builds["coarse lattice"] = time.perf_counter() - t0
+        for pname, plan in (("ours lattice", ours_lattice), ("coarse lattice", coarse_lattice)):
+            times, cpu, ratios, ok, invalid = [], [], [], 0, 0
+            for k, (s, t, opt) in enumerate(qs):
+                t0, c0 = time.perf_counter(), time.process_time()
+                pts = plan(g, s, t, k)
+                times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
+                if pts is None:
+                    continue
+                if not path_valid(g, pts):
+                    invalid += 1
+                    continue
+                ok += 1
+                ratios.append(_length(pts) / opt)
+            q = np.quantile
+            print(
+                f"{mname:6} {pname:18} {ok / len(qs):8.0%} {statistics.median(times) * 1e3:8.1f} "
+                f"{q(times, 0.9) * 1e3:8.1f} {statistics.median(cpu) * 1e3:10.1f} "
+                f"{statistics.median(ratios):11.3f} "
+                f"{float(q(ratios, 0.95)):11.3f} {max(ratios):6.3f} {invalid:7d}",
+                flush=True,
+            )
+        nodes = _coarse_cache(g)[1].nodes, grid_module._prepared(g, RES)[1].nodes
+        print(
+            f"{mname:6} graph nodes: coarse {nodes[0]}, refined {nodes[1]}; build (checker "
+            f"included): refined {builds['ours lattice'] * 1e3:.0f} ms, coarse "
+            f"{builds['coarse lattice'] * 1e3:.0f} ms; reference {ref_s:.1f} s, "
+            f"{len(ref.verts)} corners",
+            flush=True,
+        )
+
+
 MAKERS = {"boxes": boxes_map, "maze": maze_map, "rooms": rooms_map}
 
 
@@ -521,6 +690,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", default="open,cluttered,rooms,corridor", help="'' to skip")
     ap.add_argument("--plans", type=int, default=10, help="seeds per scene goal")
     ap.add_argument("--headings", default="boxes,maze,rooms", help="'' to skip")
+    ap.add_argument("--big", default="boxes,rooms", help="2000 x 2000 maps; '' to skip")
+    ap.add_argument("--big-queries", type=int, default=30)
     args = ap.parse_args(argv)
     if not args.no_ompl:
         try:  # OMPL logs every solve at INFO level
@@ -574,6 +745,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{q(times, 0.9) * 1e3:8.1f} {med_r:11.3f} {p90_r:11.3f} {invalid:7d}",
                 flush=True,
             )
+    if args.big:
+        big_bench([m for m in args.big.split(",") if m], args.big_queries, args.seed)
     if args.headings:
         heading_bench([m for m in args.headings.split(",") if m], args.queries, args.seed)
     if args.scenes:

@@ -108,3 +108,76 @@ def test_galloping_shortcut_keeps_every_edge_free(seed):
         assert len(pts) <= len(coarse)
         assert all(checker.segment_free(*a, *b) for a, b in itertools.pairwise(pts))
         assert not polyline_hits(g, pts)
+
+
+def _wall_with_gap(gap: int) -> np.ndarray:
+    g = np.zeros((256, 256), dtype=bool)
+    g[:, 124:132] = True
+    g[150 : 150 + gap, 124:132] = False
+    return g
+
+
+def test_a_refined_lattice_finds_a_narrow_gap_the_coarse_one_misses():
+    # A 12-cell gap (0.6 m at 0.05 m): no fully free 16 x 16 coarse cell crosses it, but
+    # cells of 4 do once the mixed coarse cells beside the wall are split.
+    g = _wall_with_gap(12)
+    checker = GridChecker(g)
+    start, goal = (40.0, 100.0), (216.0, 100.0)
+    coarse = Lattice(g, 16, finest=16)
+    assert coarse.nodes == 16 * 16 and coarse.route(checker, start, goal) is None
+    refined = Lattice(g, 16)
+    assert refined.nodes > coarse.nodes
+    pts = refined.route(checker, start, goal)
+    assert pts is not None
+    assert not polyline_hits(g, pts)
+    assert any(124.0 <= x <= 132.0 and 150.0 <= y <= 162.0 for x, y in pts)  # in the gap
+    out = _route(checker, start, goal, refined)
+    assert out.points is not None and out.iterations == 0  # the lattice answered
+    optimal = math.dist(start, (124.0, 150.0)) + 8.0 + math.dist((132.0, 150.0), goal)
+    assert polyline_length(out.points) <= optimal * 1.01
+
+
+def test_a_gap_narrower_than_the_finest_level_is_left_to_rrt_connect():
+    g = _wall_with_gap(5)  # rows 150-154: no 4-aligned block of 4 rows fits in it
+    checker = GridChecker(g)
+    start, goal = (40.0, 100.0), (216.0, 100.0)
+    assert Lattice(g, 16).route(checker, start, goal) is None
+    out = _route(checker, start, goal, Lattice(g, 16))
+    assert out.points is not None and out.iterations > 0
+
+
+@pytest.mark.parametrize(("seed", "factor"), [(0, 8), (1, 16), (2, 32)])
+def test_every_refined_edge_is_free_by_the_independent_check(seed, factor):
+    rng = np.random.default_rng(seed)
+    g = np.zeros((150, 170), dtype=bool)  # not a multiple of the factor
+    for _ in range(40):
+        x, y = rng.integers(0, 165, 2)
+        g[y : y + rng.integers(1, 14), x : x + rng.integers(1, 14)] = True
+    lat = Lattice(g, factor)
+    assert lat.nodes > lat.height * lat.width  # refined
+    checker = GridChecker(g)
+    coo = lat._graph.tocoo()
+    assert abs(lat._graph - lat._graph.T).max() == 0.0  # both ways, same length
+    for a, b, length in zip(coo.row, coo.col, coo.data, strict=True):
+        p, q = lat.centre(int(a)), lat.centre(int(b))
+        assert not segment_hits(g, p, q)
+        assert checker.segment_free(*p, *q)
+        assert math.isclose(length, math.dist(p, q))
+
+
+def test_the_refined_leaves_stay_within_their_budget():
+    rng = np.random.default_rng(3)
+    g = rng.random((512, 512)) < 0.002  # scattered cells: many mixed coarse cells
+    full = Lattice(g, 32)
+    capped = Lattice(g, 32, max_refined=2000)
+    n0 = full.height * full.width
+    assert full.nodes - n0 > 2000
+    assert 0 < capped.nodes - n0 <= 2000  # the deepest level is left out
+
+
+def test_a_capped_factor_is_a_power_of_two_multiple_of_the_cell():
+    assert lattice_factor(300, 300, 0.05, 0.1) == 3  # up to the finest level: as it needs
+    assert lattice_factor(440, 440, 0.05, 0.1) == 8  # past it: 5 would do, 8 halves to 4
+    assert lattice_factor(2000, 2000, 0.05, 0.1) == 32  # 0.1 m cells x 16
+    assert lattice_factor(1024, 1024, 0.05, 0.1) == 16
+    assert lattice_factor(4000, 4000, 0.05, 0.2) == 64

@@ -108,7 +108,7 @@ class Lattice:
         self.free = free
         rows, cols, lengths = _stencil_edges(free, np.arange(hh * ww).reshape(hh, ww), f)
         n = hh * ww
-        # node centres (fine cells) and sizes, coarse nodes first
+        # node centres (fine cells), coarse nodes first
         iy, ix = np.divmod(np.arange(n), ww)
         self._cx = (ix + 0.5) * f
         self._cy = (iy + 0.5) * f

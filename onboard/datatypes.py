@@ -128,6 +128,27 @@ CELL_FREE = 0
 CELL_OCCUPIED = 100
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class MapChanges:
+    """Where a map changed, as of one view: the map version at which each block last changed.
+
+    ``block_version`` is indexed ``[by, bx]``; block ``(bx, by)`` covers the view's cells
+    ``[by * block_cells, (by + 1) * block_cells)`` × ``[bx * block_cells, (bx + 1) * block_cells)``
+    (the view's shape is a multiple of ``block_cells``). ``source`` names the map the versions
+    count on: versions of two different maps (a SLAM restarted, a map loaded elsewhere) are
+    not comparable.
+    """
+
+    block_version: npt.NDArray[np.int64]
+    block_cells: int
+    source: object
+
+    def blocks_since(self, version: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+        """(rows, columns) of the blocks changed after ``version``."""
+        by, bx = np.nonzero(self.block_version > version)
+        return by, bx
+
+
 @dataclass(frozen=True, slots=True)
 class OccupancyView:
     """A read-only snapshot of the map for the planner and the uplink.
@@ -136,6 +157,9 @@ class OccupancyView:
     ``CELL_OCCUPIED``; cell ``[0, 0]`` has its lower-left corner at world
     ``(origin_x_m, origin_y_m)``; rows go up in world y, columns in world x (so a PGM image is
     this array flipped upside down). ``version`` increases whenever the map changes.
+    ``changes`` (the SLAM's views carry it; None: not known) says which blocks of cells changed
+    after any earlier version, so that a consumer of successive views can update what it built
+    from the last one over the changed region only.
     """
 
     cells: npt.NDArray[np.int8]
@@ -143,6 +167,7 @@ class OccupancyView:
     origin_x_m: float = 0.0
     origin_y_m: float = 0.0
     version: int = 0
+    changes: MapChanges | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if self.cells.ndim != 2:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
+from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, MapChanges, OccupancyView
 from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid
 from onboard.slam.params import SlamParams
 
@@ -99,6 +99,7 @@ class MultiLevelMap:
             )
         self.version = 0
         self.updates = 0
+        self._source = object()  # names this map in its views' MapChanges
         self._block_version = np.zeros(
             (height // BLOCK_CELLS, width // BLOCK_CELLS), dtype=np.int64
         )
@@ -234,12 +235,17 @@ class MultiLevelMap:
         else:
             cells = _downsample_classes(g.classes(), factor)
         res = res * factor
+        changes = None
+        block = BLOCK_CELLS // factor
+        if block * factor == BLOCK_CELLS and not (cells.shape[0] % block or cells.shape[1] % block):
+            changes = MapChanges(self._block_version.copy(), block, self._source)
         return OccupancyView(
             cells=cells,
             resolution_m=res,
             origin_x_m=g.origin_x_m,
             origin_y_m=g.origin_y_m,
             version=self.version,
+            changes=changes,
         )
 
     def changed_tiles(self, since_version: int, tile_cells: int = 64) -> list[MapTile]:

@@ -21,6 +21,7 @@ that one lookup.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -53,6 +54,17 @@ def border_cells(height: int, width: int) -> npt.NDArray[np.float64]:
     return np.minimum(np.minimum(iy + 1.0, height - iy), np.minimum(ix + 1.0, width - ix))
 
 
+def _quantised(
+    blocked: npt.NDArray[np.bool_], clearance: npt.NDArray[np.float64]
+) -> npt.NDArray[np.uint8]:
+    """The checker's per-cell bytes: free cells hold their bound in whole cells, at least 1
+    (free, no jump) and at most 255; blocked cells 0; NaN counts as no bound."""
+    clear = np.clip(np.nan_to_num(clearance, nan=1.0, posinf=255.0), 1.0, 255.0)
+    q = clear.astype(np.uint8)
+    q[blocked] = 0
+    return q
+
+
 class GridChecker:
     """Collision queries on one blocked-cell grid (indexed ``[iy, ix]``), in cell units.
 
@@ -74,11 +86,7 @@ class GridChecker:
             clearance = clearance_cells(self.blocked)
         elif clearance.shape != self.blocked.shape:
             raise ValueError("clearance must have the shape of blocked")
-        # Free cells hold at least 1 (free, no jump), blocked cells 0; NaN counts as no bound.
-        clear = np.clip(np.nan_to_num(clearance, nan=1.0, posinf=255.0), 1.0, 255.0)
-        q = clear.astype(np.uint8)
-        q[self.blocked] = 0
-        self._q = q.tobytes()
+        self._q = _quantised(self.blocked, clearance).tobytes()
 
     def freed(self, cells: npt.NDArray[np.bool_]) -> GridChecker:
         """A copy with the ``cells`` mask made free (their bound 1; all other bounds stay valid,
@@ -89,6 +97,26 @@ class GridChecker:
         q = np.frombuffer(self._q, dtype=np.uint8).reshape(self.blocked.shape).copy()
         q[cells & self.blocked] = 1
         out._q = q.tobytes()
+        return out
+
+    def patched(
+        self,
+        pieces: Sequence[
+            tuple[tuple[int, int, int, int], npt.NDArray[np.bool_], npt.NDArray[np.float64]]
+        ],
+    ) -> GridChecker:
+        """A copy with the cells of each piece's box (iy0, iy1, ix0, ix1, half-open) replaced
+        by its ``blocked`` cells and ``clearance`` bound (of the box's shape; as for the
+        constructor), so it equals a checker built on the whole grid with those cells."""
+        out = object.__new__(GridChecker)
+        out.blocked = self.blocked.copy()
+        out.height, out.width = self.height, self.width
+        q = bytearray(self._q)
+        grid = np.frombuffer(q, dtype=np.uint8).reshape(self.blocked.shape)
+        for (y0, y1, x0, x1), blocked, clearance in pieces:
+            out.blocked[y0:y1, x0:x1] = blocked
+            grid[y0:y1, x0:x1] = _quantised(np.asarray(blocked, dtype=bool), clearance)
+        out._q = bytes(q)
         return out
 
     def point_free(self, x: float, y: float) -> bool:

@@ -21,6 +21,14 @@ radius is derived from it with a few array operations (its jump bound is the obs
 minus the inflation, see ``GridChecker``) and kept, so repeated plans and path checks on one
 map version run no transform at all.
 
+Map updates: a costmap built from one view is carried to the next version of the same map
+(:meth:`Costmap.updated`, which ``Planner.costmap`` calls) when its window stays the same: the
+view's ``changes`` name the blocks the SLAM touched since the costmap's version, the cells in
+them whose obstacle status differs are the edit, the distance field is updated over the cells
+those edits can reach (``onboard.planning.distance``), and each cached checker is rebuilt over
+the boxes whose distances changed when it is next asked for. The result equals a costmap built
+from the new view over the same window, cell for cell (tests/onboard/planning/test_costmap.py).
+
 Start and goal often sit inside the inflated band (the robot drove close to a wall): a disc
 around them is *carved* free, keeping only cells that are at least the endpoint's own
 clearance from an obstacle, so the path can leave the band instead of failing.
@@ -34,13 +42,19 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy import ndimage
 
-from onboard.datatypes import CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
+from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView
 from onboard.planning.collision import GridChecker, border_cells
+from onboard.planning.distance import DistanceField
 from onboard.planning.lattice import Lattice, lattice_factor
 
 _BOUND_EPS_CELLS = 1e-6  # keeps the derived jump bound strictly below the true distance
+# An update edits at most this many cells (more: the costmap is built afresh, which is then
+# about as fast), and checkers are patched over at most this share of the window.
+_MAX_EDITS = 2000
+_MAX_PATCH_SHARE = 0.25
+_CARVED_CHECKERS = 6  # carved checkers kept (the uncarved ones are all kept)
+_HISTORY = 32  # updates whose changed boxes a costmap remembers (for the path check)
 
 Window = tuple[int, int, int, int]  # (iy0, iy1, ix0, ix1) of the view, half-open
 
@@ -90,6 +104,75 @@ def window_for(
     return y0, y1, x0, x1
 
 
+def obstacles(cells: npt.NDArray[np.int8], *, unknown_is_free: bool) -> npt.NDArray[np.bool_]:
+    """Which cells are obstacles: occupied, unknown unless ``unknown_is_free``, and anything
+    that is neither free nor unknown nor occupied (bad values)."""
+    obstacle = cells == CELL_OCCUPIED
+    if not unknown_is_free:
+        obstacle |= cells == CELL_UNKNOWN
+    obstacle |= ~((cells == CELL_UNKNOWN) | (cells == CELL_FREE) | obstacle)
+    return np.asarray(obstacle)
+
+
+def changed_cells(
+    old: OccupancyView, new: OccupancyView
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], int, int] | None:
+    """The cells of ``new`` in the blocks its map changed after ``old``'s version: (rows,
+    columns) in ``new``'s cells, and the offset (rows, columns) of ``old``'s cell (0, 0) in
+    ``new`` (the map may have grown). None when ``new`` cannot say (no ``changes``, another
+    map, an older version, another resolution or a frame not a whole number of cells away)."""
+    ch, was = new.changes, old.changes
+    if ch is None or was is None or ch.source is not was.source or new.version < old.version:
+        return None
+    res = new.resolution_m
+    if abs(old.resolution_m - res) > 1e-9 * res:
+        return None
+    fy = (old.origin_y_m - new.origin_y_m) / res
+    fx = (old.origin_x_m - new.origin_x_m) / res
+    oy, ox = round(fy), round(fx)
+    if abs(fy - oy) > 1e-6 or abs(fx - ox) > 1e-6:
+        return None
+    by, bx = ch.blocks_since(old.version)
+    b = ch.block_cells
+    offs = np.arange(b)
+    rows = (by[:, None, None] * b + offs[None, :, None]) + np.zeros((1, 1, b), dtype=np.intp)
+    cols = (bx[:, None, None] * b + offs[None, None, :]) + np.zeros((1, b, 1), dtype=np.intp)
+    return rows.reshape(-1), cols.reshape(-1), oy, ox
+
+
+def known_box_after(
+    old: OccupancyView, old_box: Window | None, new: OccupancyView
+) -> Window | None:
+    """:func:`known_box` of ``new``, from ``old``'s (``old_box``) and the blocks changed since
+    (every cell of ``new`` that is not in them has ``old``'s value)."""
+    changed = changed_cells(old, new)
+    if changed is None:
+        return known_box(new)
+    rows, cols, oy, ox = changed
+    if rows.size == 0:
+        return None if old_box is None else _shifted(old_box, oy, ox)
+    now = np.asarray(new.cells)[rows, cols]
+    # A cell that was known and is unknown now may shrink the box: count afresh then.
+    ry, rx = rows - oy, cols - ox
+    h, w = old.shape
+    inside = (ry >= 0) & (ry < h) & (rx >= 0) & (rx < w)
+    was = np.full(rows.shape, CELL_UNKNOWN, dtype=np.int8)
+    was[inside] = np.asarray(old.cells)[ry[inside], rx[inside]]
+    if np.any((was != CELL_UNKNOWN) & (now == CELL_UNKNOWN)):
+        return known_box(new)
+    known = now != CELL_UNKNOWN
+    box = None if old_box is None else _shifted(old_box, oy, ox)
+    if known.any():
+        ky, kx = rows[known], cols[known]
+        grown = (int(ky.min()), int(ky.max()) + 1, int(kx.min()), int(kx.max()) + 1)
+        box = grown if box is None else union(box, grown)
+    return box
+
+
+def _shifted(box: Window, oy: int, ox: int) -> Window:
+    return box[0] + oy, box[1] + oy, box[2] + ox, box[3] + ox
+
+
 def covers(outer: Window, inner: Window) -> bool:
     return (
         outer[0] <= inner[0]
@@ -107,7 +190,8 @@ class Costmap:
     """Obstacle distances of one window of an occupancy view, and the checkers derived from it.
 
     Cell units of the checkers count from the window's lower-left corner, which lies at world
-    ``(origin_x_m, origin_y_m)``.
+    ``(origin_x_m, origin_y_m)``. A costmap is not changed once made; :meth:`updated` makes
+    the next one.
     """
 
     def __init__(
@@ -119,25 +203,116 @@ class Costmap:
         if not (0 <= y0 < y1 <= h and 0 <= x0 < x1 <= w):
             raise ValueError(f"window {self.window} is not inside a {h} x {w} view")
         cells = np.asarray(view.cells)[y0:y1, x0:x1]
-        obstacle = cells == CELL_OCCUPIED
-        if not unknown_is_free:
-            obstacle |= cells == CELL_UNKNOWN
-        # Anything that is neither free nor unknown (bad values) counts as an obstacle.
-        obstacle |= ~((cells == CELL_UNKNOWN) | (cells == 0) | (cells == CELL_OCCUPIED))
         self.view = view
+        self.unknown_is_free = unknown_is_free
         self.resolution_m = float(view.resolution_m)
         self.origin_x_m = float(view.origin_x_m) + x0 * self.resolution_m
         self.origin_y_m = float(view.origin_y_m) + y0 * self.resolution_m
         self.height, self.width = y1 - y0, x1 - x0
-        if np.any(obstacle):
-            dist = ndimage.distance_transform_edt(~obstacle)
-            self.obstacle_distance_cells = np.asarray(dist, dtype=np.float64)
-        else:
-            self.obstacle_distance_cells = np.full(obstacle.shape, np.inf)
-        self.obstacle_distance_m = self.obstacle_distance_cells * self.resolution_m
+        self._obstacle = obstacles(cells, unknown_is_free=unknown_is_free)
+        self._field = DistanceField.of(self._obstacle)
         self._border = border_cells(self.height, self.width)
-        self._checkers: dict[float, GridChecker] = {}
+        self._checkers: dict[tuple[float, tuple[Carve, ...]], GridChecker] = {}
+        self._stale: dict[tuple[float, tuple[Carve, ...]], tuple[GridChecker, list[Window]]] = {}
         self._lattices: dict[tuple[float, float], Lattice] = {}
+        self._lineage = object()
+        self._generation = 0
+        # (generation, boxes of the changed distances, cells edited (n, 2) [iy, ix]) per update
+        self._history: tuple[tuple[int, tuple[Window, ...], npt.NDArray[np.intp]], ...] = ()
+
+    @property
+    def obstacle_distance_cells(self) -> npt.NDArray[np.float64]:
+        """Distance (cells, centre to centre) from each cell to the nearest obstacle cell of
+        the window, ``[iy, ix]``; inf when it holds none. Never write into it."""
+        return self._field.full()
+
+    @property
+    def obstacle_distance_m(self) -> npt.NDArray[np.float64]:
+        """:attr:`obstacle_distance_cells` in metres."""
+        return self._field.full() * self.resolution_m
+
+    # ----------------------------------------------------------------- updates
+    def updated(self, view: OccupancyView, window: Window) -> Costmap | None:
+        """This costmap carried to ``view`` (a later version of the same map) over
+        ``window`` (``view``'s cells), which must be this costmap's window in the world; equal
+        to ``Costmap(view, window=window)``. None when it cannot be carried (another map or
+        frame, another window, too many edits): build that instead."""
+        changed = changed_cells(self.view, view)
+        y0, y1, x0, x1 = window
+        if changed is None or (y1 - y0, x1 - x0) != (self.height, self.width):
+            return None
+        res = self.resolution_m
+        if (
+            abs(view.origin_x_m + x0 * res - self.origin_x_m) > 1e-6 * res
+            or abs(view.origin_y_m + y0 * res - self.origin_y_m) > 1e-6 * res
+        ):
+            return None
+        rows, cols, _, _ = changed
+        inside = (rows >= y0) & (rows < y1) & (cols >= x0) & (cols < x1)
+        rows, cols = rows[inside], cols[inside]
+        now = obstacles(np.asarray(view.cells)[rows, cols], unknown_is_free=self.unknown_is_free)
+        ly, lx = rows - y0, cols - x0
+        edit = now != self._obstacle[ly, lx]
+        if np.count_nonzero(edit) > _MAX_EDITS:
+            return None
+        ly, lx, now = ly[edit], lx[edit], now[edit]
+        obstacle = self._obstacle
+        if ly.size:
+            obstacle = obstacle.copy()
+            obstacle[ly, lx] = now
+        added = np.stack([ly[now], lx[now]], axis=1)
+        removed = np.stack([ly[~now], lx[~now]], axis=1)
+        step = self._field.updated(obstacle, added, removed)
+        if step is None:
+            return None
+        field, boxes = step
+        out = object.__new__(Costmap)
+        out.window, out.view, out.unknown_is_free = window, view, self.unknown_is_free
+        out.resolution_m, out.origin_x_m, out.origin_y_m = res, self.origin_x_m, self.origin_y_m
+        out.height, out.width = self.height, self.width
+        out._obstacle, out._field, out._border = obstacle, field, self._border
+        out._lineage, out._generation = self._lineage, self._generation + 1
+        edits = np.stack([ly, lx], axis=1)
+        out._history = ((out._generation, tuple(boxes), edits), *self._history)[:_HISTORY]
+        out._lattices = {} if boxes else dict(self._lattices)
+        if not boxes:
+            out._checkers, out._stale = dict(self._checkers), dict(self._stale)
+            return out
+        out._checkers = {}
+        out._stale = {key: (chk, [*old, *boxes]) for key, (chk, old) in self._stale.items()}
+        out._stale.update({key: (chk, list(boxes)) for key, chk in self._checkers.items()})
+        return out
+
+    def changed_since(self, other: Costmap) -> list[Window] | None:
+        """Boxes (window cells) holding every cell whose obstacle distance differs between
+        ``other`` and this costmap, when this one was carried from it by :meth:`updated`
+        (None when not, or too long ago to tell)."""
+        steps = self._steps_since(other)
+        return None if steps is None else [b for _, boxes, _ in steps for b in boxes]
+
+    def edits_since(self, other: Costmap) -> npt.NDArray[np.intp] | None:
+        """The cells (n, 2) ``[iy, ix]`` of the window whose obstacle status differs between
+        ``other`` and this costmap (as :meth:`changed_since`; None when it cannot tell). A
+        cell's blocked status at inflation ``r`` can only have changed within ``r`` of them."""
+        steps = self._steps_since(other)
+        if steps is None:
+            return None
+        edits = [e for _, _, e in steps]
+        return np.concatenate(edits) if edits else np.zeros((0, 2), dtype=np.intp)
+
+    def _steps_since(
+        self, other: Costmap
+    ) -> list[tuple[int, tuple[Window, ...], npt.NDArray[np.intp]]] | None:
+        if other._lineage is not self._lineage or other._generation > self._generation:
+            return None
+        if other._generation == self._generation:
+            return []
+        out = []
+        for step in self._history:  # newest first, one entry per generation
+            out.append(step)
+            if step[0] == other._generation + 1:
+                return out
+        return None
 
     # ------------------------------------------------------------------ frames
     def to_cell(self, x_m: float, y_m: float) -> tuple[float, float]:
@@ -167,7 +342,7 @@ class Costmap:
         ix, iy = math.floor(u), math.floor(v)
         if not (0 <= ix < self.width and 0 <= iy < self.height):
             return 0.0
-        return float(self.obstacle_distance_m[iy, ix])
+        return self._field.at(iy, ix) * self.resolution_m
 
     # ---------------------------------------------------------------- checkers
     def blocked(self, inflation_m: float, carves: Sequence[Carve] = ()) -> npt.NDArray[np.bool_]:
@@ -181,28 +356,80 @@ class Costmap:
         return blocked
 
     def checker(self, inflation_m: float, carves: Sequence[Carve] = ()) -> GridChecker:
-        """The checker of ``blocked(inflation_m, carves)`` (the uncarved one is cached)."""
-        key = float(inflation_m)
-        base = self._checkers.get(key)
-        if base is None:
-            blocked = np.asarray(self.obstacle_distance_m < inflation_m)
-            # |x - b| >= d(x) - d(b) > d(x) - inflation for every blocked cell b (triangle
-            # inequality on the obstacle distance d), so this bounds the distance to the
-            # blocked set from below; the window's outside is bounded by ``border_cells``.
-            bound = np.floor(
-                self.obstacle_distance_cells - inflation_m / self.resolution_m - _BOUND_EPS_CELLS
-            )
-            base = GridChecker(blocked, np.minimum(bound, self._border))
-            self._checkers[key] = base
-        if not carves:
-            return base
-        freed = np.zeros((self.height, self.width), dtype=bool)
-        for c in carves:
-            window = self._carve_window(c)
-            if window is not None:
-                (y0, y1, x0, x1), free = window
-                freed[y0:y1, x0:x1] |= free
-        return base.freed(freed) if freed.any() else base
+        """The checker of ``blocked(inflation_m, carves)``. Kept: the uncarved one of every
+        inflation and the last few carved ones; after :meth:`updated` each is rebuilt over
+        the changed boxes only."""
+        key = (float(inflation_m), tuple(carves))
+        chk = self._checkers.get(key)
+        if chk is not None:
+            return chk
+        stale = self._stale.pop(key, None)
+        if stale is not None:
+            chk = self._patched(stale[0], stale[1], key[0], key[1])
+        if chk is None and carves:
+            freed = np.zeros((self.height, self.width), dtype=bool)
+            for c in carves:
+                window = self._carve_window(c)
+                if window is not None:
+                    (y0, y1, x0, x1), free = window
+                    freed[y0:y1, x0:x1] |= free
+            base = self.checker(inflation_m)
+            chk = base.freed(freed) if freed.any() else base
+        if chk is None:
+            dist = self._field.full()
+            blocked = np.asarray(dist * self.resolution_m < inflation_m)
+            chk = GridChecker(blocked, self._bound(dist, inflation_m, self._border))
+        if carves:
+            carved = [k for k in self._checkers if k[1]]
+            if len(carved) >= _CARVED_CHECKERS:
+                del self._checkers[carved[0]]
+        self._checkers[key] = chk
+        return chk
+
+    def _bound(
+        self, dist: npt.NDArray[np.float64], inflation_m: float, border: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
+        """The checker's jump bound from obstacle distances (cells): |x - b| >= d(x) - d(b) >
+        d(x) - inflation for every blocked cell b (triangle inequality on the obstacle distance
+        d), so this bounds the distance to the blocked set from below; the window's outside is
+        bounded by ``border``."""
+        bound = np.floor(dist - inflation_m / self.resolution_m - _BOUND_EPS_CELLS)
+        return np.asarray(np.minimum(bound, border))
+
+    def _patched(
+        self,
+        old: GridChecker,
+        boxes: Sequence[Window],
+        inflation_m: float,
+        carves: Sequence[Carve],
+    ) -> GridChecker | None:
+        """``old`` (a checker of an earlier version) rebuilt over ``boxes``; None when they
+        cover so much of the window that a fresh build is as cheap."""
+        merged = _merged(boxes)
+        if sum((b[1] - b[0]) * (b[3] - b[2]) for b in merged) > _MAX_PATCH_SHARE * (
+            self.height * self.width
+        ):
+            return None
+        discs = [w for w in (self._carve_window(c) for c in carves) if w is not None]
+        pieces = []
+        for box in merged:
+            y0, y1, x0, x1 = box
+            dist = self._field.read(box)
+            blocked = np.asarray(dist * self.resolution_m < inflation_m)
+            bound = self._bound(dist, inflation_m, self._border[y0:y1, x0:x1])
+            if discs:
+                freed = np.zeros(blocked.shape, dtype=bool)
+                for (cy0, cy1, cx0, cx1), free in discs:
+                    a0, a1, b0, b1 = max(y0, cy0), min(y1, cy1), max(x0, cx0), min(x1, cx1)
+                    if a0 < a1 and b0 < b1:
+                        freed[a0 - y0 : a1 - y0, b0 - x0 : b1 - x0] |= free[
+                            a0 - cy0 : a1 - cy0, b0 - cx0 : b1 - cx0
+                        ]
+                # As GridChecker.freed: freed blocked cells get the bound 1, the rest keep theirs.
+                bound = np.where(freed & blocked, 1.0, bound)
+                blocked &= ~freed
+            pieces.append((box, blocked, bound))
+        return old.patched(pieces)
 
     def lattice(self, inflation_m: float, cell_m: float) -> Lattice:
         """The coarse lattice (cells about ``cell_m`` wide) of the uncarved ``blocked(inflation_m)``
@@ -227,5 +454,25 @@ class Costmap:
             return None
         ys, xs = np.mgrid[y0:y1, x0:x1]
         near = (xs + 0.5 - u) ** 2 + (ys + 0.5 - v) ** 2 <= r * r
-        clear = self.obstacle_distance_m[y0:y1, x0:x1] >= c.min_clearance_m
+        clear = self._field.read((y0, y1, x0, x1)) * self.resolution_m >= c.min_clearance_m
         return (y0, y1, x0, x1), near & clear
+
+
+def _merged(boxes: Sequence[Window]) -> list[Window]:
+    """The boxes with every overlapping (or touching) pair replaced by their bounding box."""
+    out = list(boxes)
+    merged = True
+    while merged and len(out) > 1:
+        merged = False
+        out.sort()
+        kept: list[Window] = []
+        for b in out:
+            for i, k in enumerate(kept):
+                if b[0] <= k[1] and k[0] <= b[1] and b[2] <= k[3] and k[2] <= b[3]:
+                    kept[i] = union(k, b)
+                    merged = True
+                    break
+            else:
+                kept.append(b)
+        out = kept
+    return out

@@ -25,16 +25,24 @@ says so.
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 
 from onboard.datatypes import OccupancyView, Path, Pose2D
 from onboard.planning.collision import GridChecker
-from onboard.planning.costmap import Carve, Costmap, Window, covers, known_box, union, window_for
+from onboard.planning.costmap import (
+    Carve,
+    Costmap,
+    Window,
+    covers,
+    known_box,
+    known_box_after,
+    union,
+    window_for,
+)
 from onboard.planning.hybrid import curvature_search, heuristic_field
 from onboard.planning.params import PlannerParams
 from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
@@ -60,12 +68,18 @@ class Planner:
     def __init__(self, params: PlannerParams) -> None:
         self.params = params
         self._cache: tuple[OccupancyView, Window | None, Costmap] | None = None
+        # The last path check (map worker): path, costmap, first index, first blocked index.
+        self._checked: tuple[Path, Costmap, int, int | None] | None = None
+        self.checked_segments = 0
+        """Segments the last :meth:`first_blocked` tested (the rest kept their verdict)."""
 
     def costmap(self, view: OccupancyView, points_m: Sequence[tuple[float, float]] = ()) -> Costmap:
         """The costmap of ``view`` whose window holds ``points_m`` (world, m).
 
         Reused while the view object and its version stay the same and its window covers the
         points; otherwise rebuilt (on the same view, over the union of the old and new window).
+        A later version of the map whose window is the last costmap's gets that costmap
+        carried over the cells that changed (:meth:`Costmap.updated`; the same result).
         """
         cache = self._cache
         same = cache is not None and cache[0] is view and cache[2].view.version == view.version
@@ -74,14 +88,19 @@ class Planner:
         if pad is None:
             known: Window | None = None
             need: Window = (0, h, 0, w)
+        elif same and cache is not None:
+            known = cache[1]
+            need = window_for(view, known, points_m, pad)
         else:
-            known = cache[1] if same and cache is not None else known_box(view)
+            known = known_box(view) if cache is None else known_box_after(cache[0], cache[1], view)
             need = window_for(view, known, points_m, pad)
         if same and cache is not None:
             if covers(cache[2].window, need):
                 return cache[2]
             need = union(need, cache[2].window)
-        cm = Costmap(view, unknown_is_free=self.params.unknown_is_free, window=need)
+        cm = None if same or cache is None else cache[2].updated(view, need)
+        if cm is None:
+            cm = Costmap(view, unknown_is_free=self.params.unknown_is_free, window=need)
         self._cache = (view, known, cm)
         return cm
 
@@ -349,7 +368,11 @@ class Planner:
 
     def first_blocked(self, view: OccupancyView, path: Path, progress_index: int) -> int | None:
         """The index into ``path.curve`` where the first blocked segment from
-        ``progress_index`` on starts (the checks of :meth:`check_path`), None if none is."""
+        ``progress_index`` on starts (the checks of :meth:`check_path`), None if none is.
+
+        On a later map version of the path last checked (same window, progress not gone back)
+        only the segments near the cells whose obstacle distance changed are tested again;
+        the others keep their verdict (``checked_segments`` counts the tested ones)."""
         p = self.params
         curve = path.curve
         i0: int = min(max(0, int(progress_index)), int(curve.shape[0]) - 1)
@@ -358,13 +381,62 @@ class Planner:
         cm = self.costmap(view, [(float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))])
         start = (float(curve[0, 0]), float(curve[0, 1]))
         chk = cm.checker(p.inflation_m, [self._carve(cm, start, 0.0, p.body_half_width_m)])
-        cells = (rest - np.array([cm.origin_x_m, cm.origin_y_m])) / cm.resolution_m
-        pts = [(float(u), float(v)) for u, v in cells]
-        if len(pts) == 1 and not chk.point_free(*pts[0]):
-            return i0
-        for k, (a, b) in enumerate(itertools.pairwise(pts)):
-            if not chk.segment_free(a[0], a[1], b[0], b[1]):
-                return i0 + k
+        cells = (curve - np.array([cm.origin_x_m, cm.origin_y_m])) / cm.resolution_m
+        self.checked_segments = 0
+        if curve.shape[0] - i0 == 1:
+            self.checked_segments = 1
+            blocked = None if chk.point_free(*map(float, cells[i0])) else i0
+        else:
+            blocked = self._first_blocked_since(cm, chk, path, cells, i0)
+        self._checked = (path, cm, i0, blocked)
+        return blocked
+
+    def _first_blocked_since(
+        self, cm: Costmap, chk: GridChecker, path: Path, cells: np.ndarray, i0: int
+    ) -> int | None:
+        """:meth:`first_blocked` from ``i0`` on (two samples or more left), testing again only
+        what may have changed since the last check of ``path``."""
+        n = int(cells.shape[0]) - 1  # segments
+        last = self._checked
+        edits = None
+        if last is not None and last[0] is path and last[2] <= i0:
+            edits = cm.edits_since(last[1])
+        if edits is None or (last is not None and last[3] is not None and last[3] < i0):
+            return self._scan(chk, cells, range(i0, n))
+        assert last is not None
+        was = last[3]
+        end = n if was is None else was
+        a, b = cells[:-1], cells[1:]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        near = np.zeros(n, dtype=bool)
+        # Blocked (and carved) cells changed only within the inflation of an edited cell; a
+        # segment's verdict depends on nothing but the blocked cells it touches. Edits are
+        # gathered per block of 16 cells, each block's box grown by the inflation.
+        grow = math.ceil(self.params.inflation_m / cm.resolution_m) + 2
+        for by, bx in np.unique(edits // 16, axis=0).tolist():
+            y0, y1 = by * 16 - grow, by * 16 + 16 + grow
+            x0, x1 = bx * 16 - grow, bx * 16 + 16 + grow
+            # A segment touches a cell only within its bounding box (one cell of slack).
+            inside = (hi[:, 0] >= x0 - 1) & (lo[:, 0] <= x1 + 1)
+            inside &= (hi[:, 1] >= y0 - 1) & (lo[:, 1] <= y1 + 1)
+            near |= inside
+        again = [k for k in np.flatnonzero(near).tolist() if i0 <= k < end]
+        hit = self._scan(chk, cells, again)
+        if hit is not None:
+            return hit
+        if was is None:
+            return None
+        if not near[was] or self._scan(chk, cells, [was]) is not None:
+            return was
+        return self._scan(chk, cells, range(was + 1, n))
+
+    def _scan(self, chk: GridChecker, cells: np.ndarray, indices: Iterable[int]) -> int | None:
+        """The first of the segments ``indices`` (in order) that touches a blocked cell."""
+        for k in indices:
+            self.checked_segments += 1
+            a, b = cells[k], cells[k + 1]
+            if not chk.segment_free(float(a[0]), float(a[1]), float(b[0]), float(b[1])):
+                return k
         return None
 
     # --------------------------------------------------------------- helpers

@@ -5,7 +5,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView, Path, Pose2D
+from onboard.datatypes import (
+    CELL_FREE,
+    CELL_OCCUPIED,
+    CELL_UNKNOWN,
+    MapChanges,
+    OccupancyView,
+    Path,
+    Pose2D,
+)
 from onboard.planning import Planner, PlannerParams
 from onboard.planning.costmap import Carve, Costmap, covers, known_box, window_for
 from tests.onboard.planning.exact import polyline_hits, segment_hits
@@ -118,3 +126,117 @@ def test_whole_view_mode_and_pad_validation():
     assert planner.costmap(view).window == (0, 400, 0, 400)
     with pytest.raises(ValueError):
         PlannerParams(window_pad_m=0.1)
+
+
+# ------------------------------------------------------------------ map updates
+class _EditedMap:
+    """A map whose views say which blocks changed, as the SLAM's do."""
+
+    def __init__(self, cells, block=8):
+        self.cells = cells.copy()
+        self.block = block
+        self.version = 1
+        self.blocks = np.ones((cells.shape[0] // block, cells.shape[1] // block), np.int64)
+        self.source = object()
+
+    def edit(self, iy, ix, value):
+        self.version += 1
+        self.cells[iy, ix] = value
+        self.blocks[iy // self.block, ix // self.block] = self.version
+
+    def touch(self, iy, ix):
+        """A block written with the values it had (as a ray through free cells does)."""
+        self.version += 1
+        self.blocks[iy // self.block, ix // self.block] = self.version
+
+    def view(self):
+        changes = MapChanges(self.blocks.copy(), self.block, self.source)
+        return OccupancyView(
+            self.cells.copy(),
+            0.05,
+            origin_x_m=-0.3,
+            origin_y_m=0.7,
+            version=self.version,
+            changes=changes,
+        )
+
+
+def _assert_same_costmap(got, want, keys):
+    assert got.window == want.window
+    np.testing.assert_array_equal(got.obstacle_distance_cells, want.obstacle_distance_cells)
+    for inflation, carves in keys:
+        a, b = got.checker(inflation, carves), want.checker(inflation, carves)
+        np.testing.assert_array_equal(a.blocked, b.blocked)
+        assert a._q == b._q
+    for x, y in [(0.0, 1.0), (1.0, 2.0), (2.5, 3.1)]:
+        assert got.clearance_at(x, y) == want.clearance_at(x, y)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.booleans(), st.integers(1, 5))
+def test_an_updated_costmap_equals_a_full_build_cell_for_cell(seed, unknown_is_free, rounds):
+    rng = np.random.default_rng(seed)
+    n = 64
+    cells = np.where(rng.random((n, n)) < 0.03, CELL_OCCUPIED, CELL_FREE).astype(np.int8)
+    cells[:, 48:] = CELL_UNKNOWN
+    cells[rng.random((n, n)) < 0.02] = CELL_UNKNOWN
+    world = _EditedMap(cells)
+    window = (4, 60, 2, 62)
+    carve = Carve(0.8, 2.1, 0.45, 0.045)
+    keys = [(0.2, ()), (0.35, ()), (0.2, (carve,)), (0.125, (carve, Carve(1.5, 1.5, 0.3, 0.1)))]
+    cm = Costmap(world.view(), unknown_is_free=unknown_is_free, window=window)
+    for inflation, carves in keys[: rng.integers(0, len(keys) + 1)]:
+        cm.checker(inflation, carves)  # cached ones are carried over, the others built later
+    for _ in range(rounds):
+        for _ in range(rng.integers(1, 6)):
+            iy, ix = rng.integers(n), rng.integers(n)
+            value = rng.choice([CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN])
+            world.edit(iy, ix, value)
+        world.touch(rng.integers(n), rng.integers(n))
+        view = world.view()
+        nxt = cm.updated(view, window)
+        assert nxt is not None
+        _assert_same_costmap(
+            nxt, Costmap(view, unknown_is_free=unknown_is_free, window=window), keys
+        )
+        cm = nxt
+    np.testing.assert_array_equal(
+        cm.blocked(0.2),
+        Costmap(world.view(), unknown_is_free=unknown_is_free, window=window).blocked(0.2),
+    )
+
+
+def test_a_costmap_is_not_carried_to_another_map_or_window():
+    cells = np.full((32, 32), CELL_FREE, np.int8)
+    cells[10, 10] = CELL_OCCUPIED
+    a, b = _EditedMap(cells), _EditedMap(cells)
+    cm = Costmap(a.view(), unknown_is_free=True, window=(0, 32, 0, 32))
+    a.edit(3, 3, CELL_OCCUPIED)
+    b.edit(3, 3, CELL_OCCUPIED)
+    assert cm.updated(b.view(), (0, 32, 0, 32)) is None  # another map's versions
+    assert cm.updated(a.view(), (0, 30, 0, 32)) is None  # another window
+    assert cm.updated(a.view(), (0, 32, 0, 32)) is not None
+    assert (
+        cm.updated(OccupancyView(a.cells.copy(), 0.05, -0.3, 0.7, a.version), (0, 32, 0, 32))
+        is None
+    )
+
+
+def test_the_planner_carries_its_costmap_and_the_known_box_over_versions():
+    rng = np.random.default_rng(5)
+    cells = np.full((200, 200), CELL_UNKNOWN, np.int8)
+    cells[60:110, 60:110] = np.where(rng.random((50, 50)) < 0.03, CELL_OCCUPIED, CELL_FREE)
+    world = _EditedMap(cells)
+    planner = Planner(PlannerParams())
+    first = planner.costmap(world.view())
+    world.edit(80, 80, CELL_OCCUPIED)
+    view = world.view()
+    carried = planner.costmap(view)
+    assert carried is not first and carried.changed_since(first) is not None
+    fresh = Planner(PlannerParams()).costmap(view)
+    _assert_same_costmap(carried, fresh, [(0.2, ())])
+    world.edit(150, 150, CELL_FREE)  # the known area grows: a new window, built afresh
+    view = world.view()
+    grown = planner.costmap(view)
+    assert grown.window == Planner(PlannerParams()).costmap(view).window
+    assert grown.changed_since(carried) is None

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from onboard.datatypes import CELL_OCCUPIED, CELL_UNKNOWN, OccupancyView, Path, Pose2D
+from onboard.datatypes import CELL_OCCUPIED, CELL_UNKNOWN, MapChanges, OccupancyView, Path, Pose2D
 from onboard.planning import Planner, PlannerParams, PlanStatus, ReplanReason
 from tests.onboard.planning.exact import polyline_hits
 from tests.onboard.planning.maps import boxes, enclosed_goal, two_walls
@@ -326,3 +326,89 @@ def test_where_no_arc_has_the_room_it_is_given_up_not_the_turn():
     assert r.path is not None
     assert r.stats.turn_swing_m == 0.0
     assert not polyline_hits(_inflated(view, params.inflation_m), _cells(view, r.path.curve))
+
+
+class _Versions:
+    """Successive views of one map that say which blocks changed (as the SLAM's do)."""
+
+    def __init__(self, view: OccupancyView, block: int = 8) -> None:
+        h, w = view.shape
+        self.cells = np.zeros((-(-h // block) * block, -(-w // block) * block), np.int8)
+        self.cells[:] = CELL_UNKNOWN
+        self.cells[:h, :w] = view.cells
+        self.base, self.block, self.version = view, block, 1
+        self.blocks = np.ones((self.cells.shape[0] // block, self.cells.shape[1] // block), int)
+        self.source = object()
+
+    def edit(self, iy: int, ix: int, value: int, size: int = 1) -> OccupancyView:
+        self.version += 1
+        self.cells[iy : iy + size, ix : ix + size] = value
+        b = self.block
+        self.blocks[iy // b : (iy + size - 1) // b + 1, ix // b : (ix + size - 1) // b + 1] = (
+            self.version
+        )
+        return self.view()
+
+    def view(self) -> OccupancyView:
+        v = self.base
+        changes = MapChanges(self.blocks.copy(), self.block, self.source)
+        return OccupancyView(
+            self.cells.copy(), v.resolution_m, v.origin_x_m, v.origin_y_m, self.version, changes
+        )
+
+
+def _tracked_path(planner: Planner, view: OccupancyView) -> Path:
+    r = planner.plan(view, Pose2D(-1.0, 2.0, 0.0), (12.0, 10.0))
+    assert r.path is not None
+    return r.path
+
+
+def test_a_change_far_from_the_path_does_not_check_it_again_one_on_it_does():
+    maps = _Versions(two_walls())
+    planner = Planner(_params())
+    path = _tracked_path(planner, maps.view())
+    i = 10
+    assert planner.first_blocked(maps.view(), path, i) is None
+    assert planner.checked_segments == path.curve.shape[0] - 1 - i
+    # far from the path (5 m off its every sample): nothing is tested again
+    far = maps.view()
+    for iy, ix in np.ndindex(*far.shape):
+        x, y = far.cell_center(ix, iy)
+        if far.cells[iy, ix] != CELL_OCCUPIED and np.min(np.hypot(*(path.curve - (x, y)).T)) > 5.0:
+            break
+    else:
+        raise AssertionError("no cell far from the path")
+    assert planner.first_blocked(maps.edit(iy, ix, CELL_OCCUPIED), path, i) is None
+    assert planner.checked_segments == 0
+    # on the path: the few segments near it are tested, and the answer is a full check's
+    j = (i + path.curve.shape[0]) // 2
+    jx, jy = maps.view().world_to_cell(*path.curve[j])
+    new = maps.edit(jy - 1, jx - 1, CELL_OCCUPIED, size=3)
+    at = planner.first_blocked(new, path, i)
+    assert at is not None and i < at < j
+    assert 0 < planner.checked_segments < (path.curve.shape[0] - i) // 4
+    assert at == Planner(_params()).first_blocked(new, path, i)
+    # cleared again: free once more, as a full check says
+    clear = maps.edit(jy - 1, jx - 1, 0, size=3)
+    assert planner.first_blocked(clear, path, i) is None
+    assert Planner(_params()).first_blocked(clear, path, i) is None
+
+
+def test_the_incremental_path_check_agrees_with_a_full_one_over_random_edits():
+    rng = np.random.default_rng(7)
+    maps = _Versions(two_walls())
+    planner = Planner(_params())
+    path = _tracked_path(planner, maps.view())
+    n = path.curve.shape[0]
+    progress = 0
+    for _ in range(40):
+        k = int(rng.integers(progress, n))
+        ix, iy = maps.view().world_to_cell(*path.curve[k])
+        ix, iy = ix + int(rng.integers(-8, 9)), iy + int(rng.integers(-8, 9))
+        h, w = maps.cells.shape
+        ix, iy = min(max(ix, 0), w - 3), min(max(iy, 0), h - 3)
+        value = int(rng.choice([0, CELL_OCCUPIED, CELL_UNKNOWN]))
+        view = maps.edit(iy, ix, value, size=int(rng.integers(1, 3)))
+        progress = min(n - 1, progress + int(rng.integers(0, 15)))
+        want = Planner(_params()).first_blocked(view, path, progress)
+        assert planner.first_blocked(view, path, progress) == want

@@ -114,56 +114,68 @@ def obstacles(cells: npt.NDArray[np.int8], *, unknown_is_free: bool) -> npt.NDAr
     return np.asarray(obstacle)
 
 
-def changed_cells(
-    old: OccupancyView, new: OccupancyView
-) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp], int, int] | None:
-    """The cells of ``new`` in the blocks its map changed after ``old``'s version: (rows,
-    columns) in ``new``'s cells, and the offset (rows, columns) of ``old``'s cell (0, 0) in
-    ``new`` (the map may have grown). None when ``new`` cannot say (no ``changes``, another
-    map, an older version, another resolution or a frame not a whole number of cells away)."""
-    ch, was = new.changes, old.changes
-    if ch is None or was is None or ch.source is not was.source or new.version < old.version:
+@dataclass(frozen=True, slots=True)
+class CellChanges:
+    """The cells whose value differs between two views of one map (``old`` then ``new``):
+    ``rows``, ``cols`` in ``new``'s cells, their values ``was`` (unknown where ``old`` did not
+    reach) and ``now``; ``offset`` (rows, columns) of ``old``'s cell (0, 0) in ``new`` (the map
+    may have grown between them)."""
+
+    rows: npt.NDArray[np.intp]
+    cols: npt.NDArray[np.intp]
+    was: npt.NDArray[np.int8]
+    now: npt.NDArray[np.int8]
+    offset: tuple[int, int]
+
+
+def cell_changes(old: OccupancyView, new: OccupancyView) -> CellChanges | None:
+    """The cells that differ between ``old`` and ``new``, found in the blocks ``new``'s map
+    changed after ``old``'s version (every other cell is as it was). None when ``new`` cannot
+    say (no ``changes``, another map, an older version, another resolution or block, a frame
+    not a whole number of blocks away)."""
+    ch, seen = new.changes, old.changes
+    if ch is None or seen is None or ch.source is not seen.source or new.version < old.version:
         return None
+    b = ch.block_cells
     res = new.resolution_m
-    if abs(old.resolution_m - res) > 1e-9 * res:
+    if seen.block_cells != b or abs(old.resolution_m - res) > 1e-9 * res:
         return None
     fy = (old.origin_y_m - new.origin_y_m) / res
     fx = (old.origin_x_m - new.origin_x_m) / res
     oy, ox = round(fy), round(fx)
-    if abs(fy - oy) > 1e-6 or abs(fx - ox) > 1e-6:
+    (h, w), (oh, ow) = new.shape, old.shape
+    if abs(fy - oy) > 1e-6 or abs(fx - ox) > 1e-6 or oy % b or ox % b:
+        return None
+    if h % b or w % b or oh % b or ow % b:
         return None
     by, bx = ch.blocks_since(old.version)
-    b = ch.block_cells
-    offs = np.arange(b)
-    rows = (by[:, None, None] * b + offs[None, :, None]) + np.zeros((1, 1, b), dtype=np.intp)
-    cols = (bx[:, None, None] * b + offs[None, None, :]) + np.zeros((1, b, 1), dtype=np.intp)
-    return rows.reshape(-1), cols.reshape(-1), oy, ox
+    now = np.asarray(new.cells).reshape(h // b, b, w // b, b)[by, :, bx, :]  # (n, b, b)
+    was = np.full(now.shape, CELL_UNKNOWN, dtype=np.int8)
+    py, px = by - oy // b, bx - ox // b
+    inside = (py >= 0) & (py < oh // b) & (px >= 0) & (px < ow // b)
+    was[inside] = np.asarray(old.cells).reshape(oh // b, b, ow // b, b)[
+        py[inside], :, px[inside], :
+    ]
+    diff = now != was
+    k, i, j = np.nonzero(diff)
+    return CellChanges(by[k] * b + i, bx[k] * b + j, was[diff], now[diff], (oy, ox))
 
 
 def known_box_after(
-    old: OccupancyView, old_box: Window | None, new: OccupancyView
+    old_box: Window | None, changes: CellChanges | None, new: OccupancyView
 ) -> Window | None:
-    """:func:`known_box` of ``new``, from ``old``'s (``old_box``) and the blocks changed since
-    (every cell of ``new`` that is not in them has ``old``'s value)."""
-    changed = changed_cells(old, new)
-    if changed is None:
+    """:func:`known_box` of ``new``, from the known box of an earlier view of the map
+    (``old_box``, in that view's cells) and the cells changed since."""
+    if changes is None:
         return known_box(new)
-    rows, cols, oy, ox = changed
-    if rows.size == 0:
-        return None if old_box is None else _shifted(old_box, oy, ox)
-    now = np.asarray(new.cells)[rows, cols]
-    # A cell that was known and is unknown now may shrink the box: count afresh then.
-    ry, rx = rows - oy, cols - ox
-    h, w = old.shape
-    inside = (ry >= 0) & (ry < h) & (rx >= 0) & (rx < w)
-    was = np.full(rows.shape, CELL_UNKNOWN, dtype=np.int8)
-    was[inside] = np.asarray(old.cells)[ry[inside], rx[inside]]
-    if np.any((was != CELL_UNKNOWN) & (now == CELL_UNKNOWN)):
-        return known_box(new)
-    known = now != CELL_UNKNOWN
+    oy, ox = changes.offset
     box = None if old_box is None else _shifted(old_box, oy, ox)
+    # A cell that was known and is unknown now may shrink the box: count afresh then.
+    if np.any((changes.was != CELL_UNKNOWN) & (changes.now == CELL_UNKNOWN)):
+        return known_box(new)
+    known = changes.now != CELL_UNKNOWN
     if known.any():
-        ky, kx = rows[known], cols[known]
+        ky, kx = changes.rows[known], changes.cols[known]
         grown = (int(ky.min()), int(ky.max()) + 1, int(kx.min()), int(kx.max()) + 1)
         box = grown if box is None else union(box, grown)
     return box
@@ -210,6 +222,7 @@ class Costmap:
         self.origin_y_m = float(view.origin_y_m) + y0 * self.resolution_m
         self.height, self.width = y1 - y0, x1 - x0
         self._obstacle = obstacles(cells, unknown_is_free=unknown_is_free)
+        self._count = int(np.count_nonzero(self._obstacle))
         self._field = DistanceField.of(self._obstacle)
         self._border = border_cells(self.height, self.width)
         self._checkers: dict[tuple[float, tuple[Carve, ...]], GridChecker] = {}
@@ -232,14 +245,18 @@ class Costmap:
         return self._field.full() * self.resolution_m
 
     # ----------------------------------------------------------------- updates
-    def updated(self, view: OccupancyView, window: Window) -> Costmap | None:
+    def updated(
+        self, view: OccupancyView, window: Window, changes: CellChanges | None = None
+    ) -> Costmap | None:
         """This costmap carried to ``view`` (a later version of the same map) over
         ``window`` (``view``'s cells), which must be this costmap's window in the world; equal
-        to ``Costmap(view, window=window)``. None when it cannot be carried (another map or
-        frame, another window, too many edits): build that instead."""
-        changed = changed_cells(self.view, view)
+        to ``Costmap(view, window=window)``. ``changes`` are :func:`cell_changes` from this
+        costmap's view to ``view`` (found when not given). None when it cannot be carried
+        (another map or frame, another window, too many edits): build that instead."""
+        if changes is None:
+            changes = cell_changes(self.view, view)
         y0, y1, x0, x1 = window
-        if changed is None or (y1 - y0, x1 - x0) != (self.height, self.width):
+        if changes is None or (y1 - y0, x1 - x0) != (self.height, self.width):
             return None
         res = self.resolution_m
         if (
@@ -247,22 +264,23 @@ class Costmap:
             or abs(view.origin_y_m + y0 * res - self.origin_y_m) > 1e-6 * res
         ):
             return None
-        rows, cols, _, _ = changed
+        rows, cols = changes.rows, changes.cols
         inside = (rows >= y0) & (rows < y1) & (cols >= x0) & (cols < x1)
-        rows, cols = rows[inside], cols[inside]
-        now = obstacles(np.asarray(view.cells)[rows, cols], unknown_is_free=self.unknown_is_free)
-        ly, lx = rows - y0, cols - x0
-        edit = now != self._obstacle[ly, lx]
+        free = self.unknown_is_free
+        was = obstacles(changes.was[inside], unknown_is_free=free)
+        now = obstacles(changes.now[inside], unknown_is_free=free)
+        edit = was != now
         if np.count_nonzero(edit) > _MAX_EDITS:
             return None
-        ly, lx, now = ly[edit], lx[edit], now[edit]
+        ly, lx, now = rows[inside][edit] - y0, cols[inside][edit] - x0, now[edit]
         obstacle = self._obstacle
         if ly.size:
             obstacle = obstacle.copy()
             obstacle[ly, lx] = now
         added = np.stack([ly[now], lx[now]], axis=1)
         removed = np.stack([ly[~now], lx[~now]], axis=1)
-        step = self._field.updated(obstacle, added, removed)
+        count = self._count + added.shape[0] - removed.shape[0]
+        step = self._field.updated(obstacle, added, removed, nonempty=count > 0)
         if step is None:
             return None
         field, boxes = step
@@ -271,6 +289,7 @@ class Costmap:
         out.resolution_m, out.origin_x_m, out.origin_y_m = res, self.origin_x_m, self.origin_y_m
         out.height, out.width = self.height, self.width
         out._obstacle, out._field, out._border = obstacle, field, self._border
+        out._count = count
         out._lineage, out._generation = self._lineage, self._generation + 1
         edits = np.stack([ly, lx], axis=1)
         out._history = ((out._generation, tuple(boxes), edits), *self._history)[:_HISTORY]
@@ -278,9 +297,11 @@ class Costmap:
         if not boxes:
             out._checkers, out._stale = dict(self._checkers), dict(self._stale)
             return out
+        # Copies first: another thread may be asking this costmap for checkers meanwhile.
+        stale, checkers = dict(self._stale), dict(self._checkers)
         out._checkers = {}
-        out._stale = {key: (chk, [*old, *boxes]) for key, (chk, old) in self._stale.items()}
-        out._stale.update({key: (chk, list(boxes)) for key, chk in self._checkers.items()})
+        out._stale = {key: (chk, [*old, *boxes]) for key, (chk, old) in stale.items()}
+        out._stale.update({key: (chk, list(boxes)) for key, chk in checkers.items()})
         return out
 
     def changed_since(self, other: Costmap) -> list[Window] | None:
@@ -380,9 +401,9 @@ class Costmap:
             blocked = np.asarray(dist * self.resolution_m < inflation_m)
             chk = GridChecker(blocked, self._bound(dist, inflation_m, self._border))
         if carves:
-            carved = [k for k in self._checkers if k[1]]
+            carved = [k for k in list(self._checkers) if k[1]]
             if len(carved) >= _CARVED_CHECKERS:
-                del self._checkers[carved[0]]
+                self._checkers.pop(carved[0], None)
         self._checkers[key] = chk
         return chk
 

@@ -143,15 +143,17 @@ class DistanceField:
         obstacle: npt.NDArray[np.bool_],
         added: IntArray,
         removed: IntArray,
+        *,
+        nonempty: bool | None = None,
     ) -> tuple[DistanceField, list[Box]] | None:
         """The field of the new obstacle mask ``obstacle`` (the window's shape), which differs
         from this field's by the cells ``added`` (now obstacles) and ``removed`` (no longer),
         each an (n, 2) array of ``(iy, ix)``; and the boxes holding every cell whose distance
         changed. None when an update cannot be made (no obstacle before or after): build the
-        field with :meth:`of` then."""
+        field with :meth:`of` then. ``nonempty`` says whether ``obstacle`` holds one, if known."""
         if added.shape[0] == 0 and removed.shape[0] == 0:
             return self, []
-        if self.empty or not obstacle.any():
+        if self.empty or not (obstacle.any() if nonempty is None else nonempty):
             return None
         out = object.__new__(DistanceField)
         out._base = self._base

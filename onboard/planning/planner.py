@@ -37,6 +37,7 @@ from onboard.planning.costmap import (
     Carve,
     Costmap,
     Window,
+    cell_changes,
     covers,
     known_box,
     known_box_after,
@@ -85,20 +86,20 @@ class Planner:
         same = cache is not None and cache[0] is view and cache[2].view.version == view.version
         pad = self.params.window_pad_m
         h, w = view.shape
-        if pad is None:
-            known: Window | None = None
-            need: Window = (0, h, 0, w)
-        elif same and cache is not None:
-            known = cache[1]
-            need = window_for(view, known, points_m, pad)
-        else:
-            known = known_box(view) if cache is None else known_box_after(cache[0], cache[1], view)
+        changes = None if same or cache is None else cell_changes(cache[0], view)
+        known: Window | None = None
+        need: Window = (0, h, 0, w)
+        if pad is not None:
+            if cache is None:
+                known = known_box(view)
+            else:
+                known = cache[1] if same else known_box_after(cache[1], changes, view)
             need = window_for(view, known, points_m, pad)
         if same and cache is not None:
             if covers(cache[2].window, need):
                 return cache[2]
             need = union(need, cache[2].window)
-        cm = None if same or cache is None else cache[2].updated(view, need)
+        cm = None if changes is None or cache is None else cache[2].updated(view, need, changes)
         if cm is None:
             cm = Costmap(view, unknown_is_free=self.params.unknown_is_free, window=need)
         self._cache = (view, known, cm)

@@ -18,9 +18,14 @@ Per size, the SLAM's figures over the whole run:
 
 Then, on the final map, five more scans each make a new map version, and for each of them the
 service's per-update work is timed piece by piece, as the service does it (the planner's view
-at 0.05 m): the view, the costmap (``Planner.costmap`` over the known area), the path check
-(``Planner.check_path_at`` on a path across the hall), a full ``Planner.plan``, the uplink's map
-diff (``MapTiles.update``) and the size of the full map a client is sent.
+at 0.05 m): the view, the costmap (``Planner.costmap`` over the known area, carried from the
+last version's over the cells that changed), the path check (``Planner.check_path_at`` on a
+path across the hall, checked on every version as the service does, so only the segments near
+a change are tested again), a full ``Planner.plan``, the uplink's map diff
+(``MapTiles.update``) and the size of the full map a client is sent. Peer in the same run, on
+the same view: the costmap built afresh over the same window (``Costmap(view, window=...)``)
+and the path check of a fresh planner on it (every segment, its checker built); both answers
+are compared with ours (distances cell for cell, the verdict) and the run stops if they differ.
 
 Last, the control loop's lateness while the 100 m map grows: an asyncio loop ticks at 50 Hz
 (period 20 ms, as the service's control loop) while the scans of the 100 m run go through the
@@ -57,6 +62,7 @@ sys.path.insert(0, str(ROOT))
 
 from onboard.datatypes import CELL_UNKNOWN, LaserScan, OccupancyView, Pose2D  # noqa: E402
 from onboard.planning import Planner, PlannerParams  # noqa: E402
+from onboard.planning.costmap import Costmap  # noqa: E402
 from onboard.slam import HectorSlam, SlamParams  # noqa: E402
 from onboard.slam.matcher import match_scan  # noqa: E402
 from onboard.uplink.maptiles import MapTiles  # noqa: E402
@@ -200,12 +206,16 @@ def run_size(size_m: float) -> dict[str, Any]:
     view = slam.occupancy_view(VIEW_RESOLUTION_M)
     plan = planner.plan(view, poses[0], goal_xy)
     path = plan.path
+    if path is not None:
+        planner.check_path_at(view, path, start_xy, 0)  # the service checks every version
     tiles = MapTiles(TILE_CELLS)
     tiles.update(view)
     rows: dict[str, list[float]] = {
         "view": [],
         "costmap": [],
+        "costmap_full": [],
         "check": [],
+        "check_full": [],
         "plan": [],
         "diff": [],
     }
@@ -221,11 +231,28 @@ def run_size(size_m: float) -> dict[str, Any]:
         prev = turned
         ms, view = _ms(lambda: slam.occupancy_view(VIEW_RESOLUTION_M))
         rows["view"].append(ms)
-        ms, _ = _ms(lambda v=view: planner.costmap(v, [start_xy, goal_xy]))
+        ms, cm = _ms(lambda v=view: planner.costmap(v, [start_xy, goal_xy]))
         rows["costmap"].append(ms)
         if path is not None:
-            ms, _ = _ms(lambda v=view: planner.check_path_at(v, path, start_xy, 0))
+            ms, verdict = _ms(lambda v=view: planner.check_path_at(v, path, start_xy, 0))
             rows["check"].append(ms)
+        # The peer: the costmap built afresh over the same window, a fresh planner's check.
+        params = planner.params
+        ms, full = _ms(
+            lambda v=view, free=params.unknown_is_free, win=cm.window: Costmap(
+                v, unknown_is_free=free, window=win
+            )
+        )
+        rows["costmap_full"].append(ms)
+        if not np.array_equal(cm.obstacle_distance_cells, full.obstacle_distance_cells):
+            raise SystemExit(f"{size_m} m: the carried costmap differs from a full build")
+        if path is not None:
+            fresh = Planner(params)
+            fresh.costmap(view, [start_xy, goal_xy])
+            ms, want = _ms(lambda v=view, f=fresh: f.check_path_at(v, path, start_xy, 0))
+            rows["check_full"].append(ms)
+            if want != verdict:
+                raise SystemExit(f"{size_m} m: path check {verdict} where a full one says {want}")
         ms, _ = _ms(lambda v=view: planner.plan(v, poses[0], goal_xy))
         rows["plan"].append(ms)
         ms, _ = _ms(lambda v=view: tiles.update(v))
@@ -250,6 +277,11 @@ def run_size(size_m: float) -> dict[str, Any]:
         "plan_status": plan.status.value,
         **{f"{k}_median_ms": float(np.median(v)) if v else math.nan for k, v in rows.items()},
         **{f"{k}_max_ms": float(max(v)) if v else math.nan for k, v in rows.items()},
+        "update_max_ms": float(
+            max(a + b for a, b in zip(rows["costmap"], rows["check"], strict=False))
+        )
+        if rows["check"]
+        else math.nan,
         "full_map_kb": full_bytes / 1000.0,
     }
 
@@ -382,7 +414,22 @@ def main() -> None:
     row("match_scan on the final map", lambda r: f"{r['match_median_ms']:.2f} ms")
     row("map view at 0.05 m", lambda r: f"{r['view_median_ms']:.1f} ms")
     row("costmap over the known area", lambda r: f"{r['costmap_median_ms']:.1f} ms")
+    row(
+        "costmap, peer: built afresh",
+        lambda r: f"{r.get('costmap_full_median_ms', math.nan):.1f} ms",
+    )
     row("path check on a new map version", lambda r: f"{r['check_median_ms']:.1f} ms")
+    row(
+        "path check, peer: a fresh planner",
+        lambda r: f"{r.get('check_full_median_ms', math.nan):.1f} ms",
+    )
+    row(
+        "costmap + path check, median / worst",
+        lambda r: (
+            f"{r['costmap_median_ms'] + r['check_median_ms']:.1f} / "
+            f"{r.get('update_max_ms', math.nan):.1f} ms"
+        ),
+    )
     row("full Planner.plan", lambda r: f"{r['plan_median_ms']:.0f} ms ({r['plan_status']})")
     row(
         "uplink map diff (MapTiles.update)",

@@ -118,6 +118,15 @@ def _ms(f: Callable[[], Any]) -> tuple[float, Any]:
     return (time.perf_counter() - t0) * 1e3, out
 
 
+def _cpu_ms(f: Callable[[], Any], cpu: list[float]) -> tuple[float, Any]:
+    """As ``_ms``, and the thread's CPU time (ms) appended to ``cpu``: on a shared machine the
+    wall time also counts the waits for a core."""
+    c0 = time.thread_time()
+    ms, out = _ms(f)
+    cpu.append((time.thread_time() - c0) * 1e3)
+    return ms, out
+
+
 def _prior(a: Pose2D, b: Pose2D) -> Pose2D:
     return a.inverse().compose(b)
 
@@ -219,6 +228,9 @@ def run_size(size_m: float) -> dict[str, Any]:
         "plan": [],
         "diff": [],
     }
+    cpu: dict[str, list[float]] = {
+        k: [] for k in ("costmap", "costmap_full", "check", "check_full")
+    }
     # Five more scans, driving back along the last lane, each a new map version.
     back = poses[-1:-60:-12][1:6]
     prev = poses[-1]
@@ -231,17 +243,20 @@ def run_size(size_m: float) -> dict[str, Any]:
         prev = turned
         ms, view = _ms(lambda: slam.occupancy_view(VIEW_RESOLUTION_M))
         rows["view"].append(ms)
-        ms, cm = _ms(lambda v=view: planner.costmap(v, [start_xy, goal_xy]))
+        ms, cm = _cpu_ms(lambda v=view: planner.costmap(v, [start_xy, goal_xy]), cpu["costmap"])
         rows["costmap"].append(ms)
         if path is not None:
-            ms, verdict = _ms(lambda v=view: planner.check_path_at(v, path, start_xy, 0))
+            ms, verdict = _cpu_ms(
+                lambda v=view: planner.check_path_at(v, path, start_xy, 0), cpu["check"]
+            )
             rows["check"].append(ms)
         # The peer: the costmap built afresh over the same window, a fresh planner's check.
         params = planner.params
-        ms, full = _ms(
+        ms, full = _cpu_ms(
             lambda v=view, free=params.unknown_is_free, win=cm.window: Costmap(
                 v, unknown_is_free=free, window=win
-            )
+            ),
+            cpu["costmap_full"],
         )
         rows["costmap_full"].append(ms)
         if not np.array_equal(cm.obstacle_distance_cells, full.obstacle_distance_cells):
@@ -249,7 +264,9 @@ def run_size(size_m: float) -> dict[str, Any]:
         if path is not None:
             fresh = Planner(params)
             fresh.costmap(view, [start_xy, goal_xy])
-            ms, want = _ms(lambda v=view, f=fresh: f.check_path_at(v, path, start_xy, 0))
+            ms, want = _cpu_ms(
+                lambda v=view, f=fresh: f.check_path_at(v, path, start_xy, 0), cpu["check_full"]
+            )
             rows["check_full"].append(ms)
             if want != verdict:
                 raise SystemExit(f"{size_m} m: path check {verdict} where a full one says {want}")
@@ -277,6 +294,12 @@ def run_size(size_m: float) -> dict[str, Any]:
         "plan_status": plan.status.value,
         **{f"{k}_median_ms": float(np.median(v)) if v else math.nan for k, v in rows.items()},
         **{f"{k}_max_ms": float(max(v)) if v else math.nan for k, v in rows.items()},
+        **{f"{k}_cpu_median_ms": float(np.median(v)) if v else math.nan for k, v in cpu.items()},
+        "update_cpu_max_ms": float(
+            max(a + b for a, b in zip(cpu["costmap"], cpu["check"], strict=False))
+        )
+        if cpu["check"]
+        else math.nan,
         "update_max_ms": float(
             max(a + b for a, b in zip(rows["costmap"], rows["check"], strict=False))
         )
@@ -413,23 +436,27 @@ def main() -> None:
     )
     row("match_scan on the final map", lambda r: f"{r['match_median_ms']:.2f} ms")
     row("map view at 0.05 m", lambda r: f"{r['view_median_ms']:.1f} ms")
-    row("costmap over the known area", lambda r: f"{r['costmap_median_ms']:.1f} ms")
-    row(
-        "costmap, peer: built afresh",
-        lambda r: f"{r.get('costmap_full_median_ms', math.nan):.1f} ms",
-    )
-    row("path check on a new map version", lambda r: f"{r['check_median_ms']:.1f} ms")
-    row(
-        "path check, peer: a fresh planner",
-        lambda r: f"{r.get('check_full_median_ms', math.nan):.1f} ms",
-    )
-    row(
-        "costmap + path check, median / worst",
-        lambda r: (
-            f"{r['costmap_median_ms'] + r['check_median_ms']:.1f} / "
-            f"{r.get('update_max_ms', math.nan):.1f} ms"
-        ),
-    )
+
+    def ms_cpu(r: dict[str, Any], key: str) -> str:
+        return (
+            f"{r.get(key + '_median_ms', math.nan):.1f} ms "
+            f"(CPU {r.get(key + '_cpu_median_ms', math.nan):.1f})"
+        )
+
+    row("costmap over the known area", lambda r: ms_cpu(r, "costmap"))
+    row("costmap, peer: built afresh", lambda r: ms_cpu(r, "costmap_full"))
+    row("path check on a new map version", lambda r: ms_cpu(r, "check"))
+    row("path check, peer: a fresh planner", lambda r: ms_cpu(r, "check_full"))
+
+    def update(r: dict[str, Any]) -> str:
+        wall = r["costmap_median_ms"] + r["check_median_ms"]
+        cpu = r.get("costmap_cpu_median_ms", math.nan) + r.get("check_cpu_median_ms", math.nan)
+        return (
+            f"{wall:.1f} / {r.get('update_max_ms', math.nan):.1f} ms "
+            f"(CPU {cpu:.1f} / {r.get('update_cpu_max_ms', math.nan):.1f})"
+        )
+
+    row("costmap + path check, median / worst", update)
     row("full Planner.plan", lambda r: f"{r['plan_median_ms']:.0f} ms ({r['plan_status']})")
     row(
         "uplink map diff (MapTiles.update)",

@@ -16,7 +16,7 @@ Per size, the SLAM's figures over the whole run:
 - matcher: median wall time of one ``match_scan`` on the final map (it must not depend on the
   map's size).
 
-Then, on the final map, five more scans each make a new map version, and for each of them the
+Then, on the final map, four more scans each make a new map version, and for each of them the
 service's per-update work is timed piece by piece, as the service does it (the planner's view
 at 0.05 m): the view, the costmap (``Planner.costmap`` over the known area, carried from the
 last version's over the cells that changed), the path check (``Planner.check_path_at`` on a
@@ -231,7 +231,7 @@ def run_size(size_m: float) -> dict[str, Any]:
     cpu: dict[str, list[float]] = {
         k: [] for k in ("costmap", "costmap_full", "check", "check_full")
     }
-    # Five more scans, driving back along the last lane, each a new map version.
+    # Four more scans, driving back along the last lane, each a new map version.
     back = poses[-1:-60:-12][1:6]
     prev = poses[-1]
     rng = np.random.default_rng(2)

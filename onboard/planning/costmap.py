@@ -286,7 +286,10 @@ class Costmap:
         field, boxes = step
         out = object.__new__(Costmap)
         out.window, out.view, out.unknown_is_free = window, view, self.unknown_is_free
-        out.resolution_m, out.origin_x_m, out.origin_y_m = res, self.origin_x_m, self.origin_y_m
+        # The new view's frame, rounded as a fresh build rounds it (the map may have grown).
+        out.resolution_m = res
+        out.origin_x_m = float(view.origin_x_m) + x0 * res
+        out.origin_y_m = float(view.origin_y_m) + y0 * res
         out.height, out.width = self.height, self.width
         out._obstacle, out._field, out._border = obstacle, field, self._border
         out._count = count

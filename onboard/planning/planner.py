@@ -371,9 +371,10 @@ class Planner:
         """The index into ``path.curve`` where the first blocked segment from
         ``progress_index`` on starts (the checks of :meth:`check_path`), None if none is.
 
-        On a later map version of the path last checked (same window, progress not gone back)
-        only the segments near the cells whose obstacle distance changed are tested again;
-        the others keep their verdict (``checked_segments`` counts the tested ones)."""
+        On a later map version of the path last checked (the costmap carried from that check's,
+        progress not gone back) only the segments within the inflation of a cell whose obstacle
+        status changed are tested again; the others keep their verdict (``checked_segments``
+        counts the tested ones)."""
         p = self.params
         curve = path.curve
         i0: int = min(max(0, int(progress_index)), int(curve.shape[0]) - 1)

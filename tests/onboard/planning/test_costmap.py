@@ -15,7 +15,15 @@ from onboard.datatypes import (
     Pose2D,
 )
 from onboard.planning import Planner, PlannerParams
-from onboard.planning.costmap import Carve, Costmap, covers, known_box, window_for
+from onboard.planning.costmap import (
+    Carve,
+    Costmap,
+    cell_changes,
+    covers,
+    known_box,
+    known_box_after,
+    window_for,
+)
 from tests.onboard.planning.exact import polyline_hits, segment_hits
 
 
@@ -240,3 +248,33 @@ def test_the_planner_carries_its_costmap_and_the_known_box_over_versions():
     grown = planner.costmap(view)
     assert grown.window == Planner(PlannerParams()).costmap(view).window
     assert grown.changed_since(carried) is None
+
+
+def test_a_costmap_is_carried_across_a_map_that_grew():
+    rng = np.random.default_rng(11)
+    cells = np.where(rng.random((64, 64)) < 0.03, CELL_OCCUPIED, CELL_FREE).astype(np.int8)
+    world = _EditedMap(cells)
+    before = world.view()
+    cm = Costmap(before, unknown_is_free=True, window=(4, 60, 2, 62))
+    cm.checker(0.2)
+    # The map grows by two blocks (16 cells) to the left and below, then a wall cell appears.
+    grown = np.full((96, 96), CELL_UNKNOWN, np.int8)
+    grown[16:80, 16:80] = world.cells
+    blocks = np.zeros((12, 12), np.int64)
+    blocks[2:10, 2:10] = world.blocks
+    grown[40, 30] = CELL_OCCUPIED
+    blocks[40 // 8, 30 // 8] = world.version + 1
+    res = before.resolution_m
+    after = OccupancyView(
+        grown,
+        res,
+        before.origin_x_m - 16 * res,
+        before.origin_y_m - 16 * res,
+        world.version + 1,
+        MapChanges(blocks, 8, world.source),
+    )
+    window = (20, 76, 18, 78)
+    carried = cm.updated(after, window)
+    assert carried is not None
+    _assert_same_costmap(carried, Costmap(after, unknown_is_free=True, window=window), [(0.2, ())])
+    assert known_box_after((0, 64, 0, 64), cell_changes(before, after), after) == known_box(after)

@@ -86,7 +86,7 @@ from hostlink.client import CommandError, RobotClient  # noqa: E402
 from onboard.config import OnboardConfig, load_config  # noqa: E402
 from onboard.datatypes import CELL_UNKNOWN  # noqa: E402
 from onboard.service import LoopStats, OnboardService, new_event_loop  # noqa: E402
-from protocol.uplink import Role  # noqa: E402
+from protocol.uplink import PROTOCOL_VERSION, Role  # noqa: E402
 from simbackend.mission import MissionOptions, build_config  # noqa: E402
 from simbackend.remote import RealtimeStepper, RigProcess  # noqa: E402
 from simbackend.rig import SimRig  # noqa: E402
@@ -213,11 +213,14 @@ import asyncio, json, sys, time
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
-async def main(url, token, duration_s):
+async def main(url, token, duration_s, version):
     sent = replies = 0
     ws = await connect(url, ping_interval=None, compression=None, proxy=None)
-    await ws.send(json.dumps({"type": "hello", "protocol": 1, "token": token, "role": "observer"}))
-    await ws.recv()
+    hello = {"type": "hello", "protocol": version, "token": token, "role": "observer"}
+    await ws.send(json.dumps(hello))
+    welcome = json.loads(await ws.recv())
+    if welcome.get("type") != "welcome":
+        sys.exit(f"the flood client was refused: {welcome}")
     t0 = time.monotonic()
     async def read():
         nonlocal replies
@@ -239,7 +242,7 @@ async def main(url, token, duration_s):
     ws.transport.abort()  # its backlog is queued before any close frame
     print(json.dumps({"sent_per_s": sent / elapsed, "replies_per_s": replies / elapsed}))
 
-asyncio.run(main(sys.argv[1], sys.argv[2], float(sys.argv[3])))
+asyncio.run(main(sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])))
 """
 
 
@@ -581,6 +584,7 @@ async def _start_flood(url: str, token: str, duration_s: float) -> asyncio.subpr
         url,
         token,
         str(duration_s),
+        str(PROTOCOL_VERSION),
         stdout=asyncio.subprocess.PIPE,
     )
 
@@ -589,7 +593,9 @@ async def _stop_flood(proc: asyncio.subprocess.Process | None) -> dict[str, floa
     if proc is None:
         return None
     out, _ = await proc.communicate()
-    result: dict[str, float] = json.loads(out.decode() or "{}")
+    if proc.returncode != 0 or not out.strip():
+        raise RuntimeError(f"the flood client failed (exit {proc.returncode})")
+    result: dict[str, float] = json.loads(out.decode())
     return result
 
 

@@ -21,7 +21,7 @@ from websockets.asyncio.client import connect
 
 from hostlink.client import RobotClient
 from onboard.uplink import ClientInfo, UplinkParams, UplinkServer
-from protocol.uplink import Command, Event, EventKind, Role
+from protocol.uplink import PROTOCOL_VERSION, Command, Event, EventKind, Role
 
 TOKEN = "bench-token"
 
@@ -42,9 +42,8 @@ def _pct(values: list[float], q: float) -> float:
 async def _plain_latency(url: str, n: int) -> list[float]:
     loop = asyncio.get_running_loop()
     async with connect(url, ping_interval=None, compression=None, proxy=None, max_size=2**24) as ws:
-        await ws.send(
-            json.dumps({"type": "hello", "protocol": 1, "token": TOKEN, "role": "observer"})
-        )
+        hello = {"type": "hello", "protocol": PROTOCOL_VERSION, "token": TOKEN, "role": "observer"}
+        await ws.send(json.dumps(hello))
         await ws.recv()
         out = []
         for i in range(n):
@@ -71,7 +70,8 @@ async def _throughput(server: UplinkServer, url: str, seconds: float) -> tuple[f
 
     async def plain() -> None:
         async with connect(url, ping_interval=None, compression=None, proxy=None) as ws:
-            await ws.send(json.dumps({"type": "hello", "protocol": 1, "token": TOKEN}))
+            hello = {"type": "hello", "protocol": PROTOCOL_VERSION, "token": TOKEN}
+            await ws.send(json.dumps(hello))
             await ws.recv()
             while not stop.is_set():
                 raw = await ws.recv()

@@ -110,3 +110,22 @@ def run_gait(
             rpy.append(hs.rpy_rad)
             joints.append(world.joint_angles())
     return Trace(np.array(times), np.array(pos), np.array(rpy), np.array(joints))
+
+
+def small_scene(**kw: object) -> Scene:
+    """An 8 m x 6 m walled arena, start (2.5, 3.0), one goal at (6.0, 3.0); ``kw`` replaces
+    or adds scene fields."""
+    base: dict[str, object] = {
+        "name": "test",
+        "arena": Arena(size_m=(8.0, 6.0)),
+        "start": StartPose(x=2.5, y=3.0),
+        "goals": [Goal(x=6.0, y=3.0)],
+    }
+    base.update(kw)
+    return Scene.model_validate(base)
+
+
+def settle(world: SimWorld, seconds: float = 0.5) -> None:
+    """Step the physics for ``seconds`` with the targets as they are."""
+    for _ in range(round(seconds / world.dt_s)):
+        world.step()

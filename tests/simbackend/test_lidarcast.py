@@ -17,34 +17,15 @@ from simbackend.lidarcast.analytic import AnalyticCaster
 from simbackend.lidarcast.bullet import BulletCaster
 from simbackend.rig import SimRig
 from simbackend.scenes import (
-    Arena,
     CylinderObstacle,
-    Goal,
-    Scene,
     StartPose,
     TargetSpec,
     load_scene,
 )
 from simbackend.world import SimWorld
-from tests.simbackend.creeping import creep_step, flat_scene
+from tests.simbackend.creeping import creep_step, flat_scene, settle, small_scene
 
 FloatArray = npt.NDArray[np.float64]
-
-
-def _scene(**kw: object) -> Scene:
-    base: dict[str, object] = {
-        "name": "test",
-        "arena": Arena(size_m=(8.0, 6.0)),
-        "start": StartPose(x=2.5, y=3.0),
-        "goals": [Goal(x=6.0, y=3.0)],
-    }
-    base.update(kw)
-    return Scene.model_validate(base)
-
-
-def _settle(world: SimWorld, seconds: float = 0.5) -> None:
-    for _ in range(round(seconds / world.dt_s)):
-        world.step()
 
 
 def _arena_ranges(origin: FloatArray, dirs: FloatArray, sx: float, sy: float) -> FloatArray:
@@ -61,8 +42,8 @@ def _arena_ranges(origin: FloatArray, dirs: FloatArray, sx: float, sy: float) ->
 
 @pytest.fixture(params=CASTER_NAMES)
 def arena(request: pytest.FixtureRequest) -> Iterator[tuple[SimWorld, LidarCaster]]:
-    w = SimWorld(_scene(start=StartPose(x=2.5, y=3.0, yaw_deg=30.0)))
-    _settle(w)
+    w = SimWorld(small_scene(start=StartPose(x=2.5, y=3.0, yaw_deg=30.0)))
+    settle(w)
     yield w, open_caster(request.param, w)
     w.close()
 
@@ -259,8 +240,8 @@ def test_range_hints_change_cost_not_ranges() -> None:
 def test_rays_never_hit_the_robot(caster: CasterName) -> None:
     # With the LiDAR sunk into the head, backward beams cross the whole body.
     body = BodyParams(lidar_height_m=0.0)
-    with SimWorld(_scene(), body=body) as w:
-        _settle(w)
+    with SimWorld(small_scene(), body=body) as w:
+        settle(w)
         origin, _ = w.lidar_pose()
         back = open_caster(caster, w).cast(np.array([math.pi, math.pi - 0.01, math.pi + 0.01]))
         assert back[0] == pytest.approx(origin[0], abs=2e-3)  # the wall at x = 0
@@ -270,8 +251,8 @@ def test_rays_never_hit_the_robot(caster: CasterName) -> None:
 @pytest.mark.parametrize("caster", CASTER_NAMES)
 def test_lidar_sees_a_cylinder_and_its_radius(caster: CasterName) -> None:
     cyl = CylinderObstacle(shape="cylinder", center=(5.0, 3.0), radius=0.25, height=0.5)
-    with SimWorld(_scene(obstacles=[cyl])) as w:
-        _settle(w)
+    with SimWorld(small_scene(obstacles=[cyl])) as w:
+        settle(w)
         origin, _ = w.lidar_pose()
         r = open_caster(caster, w).cast(np.array([0.0]))[0]
         assert r == pytest.approx(math.hypot(5.0 - origin[0], 3.0 - origin[1]) - 0.25, abs=1e-3)
@@ -280,8 +261,8 @@ def test_lidar_sees_a_cylinder_and_its_radius(caster: CasterName) -> None:
 @pytest.mark.parametrize("caster", CASTER_NAMES)
 def test_lidar_sees_the_target_where_it_is(caster: CasterName) -> None:
     target = TargetSpec(radius=0.12, speed_mps=0.5, waypoints=[(5.0, 3.0), (5.0, 5.0)])
-    with SimWorld(_scene(target=target)) as w:
-        _settle(w, 2.0)
+    with SimWorld(small_scene(target=target)) as w:
+        settle(w, 2.0)
         tx, ty = w.target_position() or (math.nan, math.nan)
         origin, rot = w.lidar_pose()
         heading = math.atan2(rot[1, 0], rot[0, 0])

@@ -16,39 +16,21 @@ from simbackend.body import BodyParams
 from simbackend.scenes import (
     Arena,
     BoxObstacle,
-    Goal,
-    Scene,
     SceneError,
     StartPose,
     TargetSpec,
     load_scene,
 )
 from simbackend.world import SimWorld
-from tests.simbackend.creeping import creep_step, flat_scene, run_gait
+from tests.simbackend.creeping import creep_step, flat_scene, run_gait, settle, small_scene
 
 FloatArray = npt.NDArray[np.float64]
 
 
-def _scene(**kw: object) -> Scene:
-    base: dict[str, object] = {
-        "name": "test",
-        "arena": Arena(size_m=(8.0, 6.0)),
-        "start": StartPose(x=2.5, y=3.0),
-        "goals": [Goal(x=6.0, y=3.0)],
-    }
-    base.update(kw)
-    return Scene.model_validate(base)
-
-
-def _settle(world: SimWorld, seconds: float = 0.5) -> None:
-    for _ in range(round(seconds / world.dt_s)):
-        world.step()
-
-
 @pytest.fixture
 def arena_world() -> Iterator[SimWorld]:
-    w = SimWorld(_scene(start=StartPose(x=2.5, y=3.0, yaw_deg=30.0)))
-    _settle(w)
+    w = SimWorld(small_scene(start=StartPose(x=2.5, y=3.0, yaw_deg=30.0)))
+    settle(w)
     yield w
     w.close()
 
@@ -83,10 +65,10 @@ def test_specific_force_averages_to_gravity_while_creeping() -> None:
 
 def test_contact_count_counts_obstacle_touches() -> None:
     box = BoxObstacle(shape="box", center=(2.75, 3.0), size=(0.2, 1.0, 0.5))
-    with SimWorld(_scene(obstacles=[box])) as w:
+    with SimWorld(small_scene(obstacles=[box])) as w:
         run_gait(w, 8.0)
         assert w.contact_count() > 0
-    with SimWorld(_scene()) as w:
+    with SimWorld(small_scene()) as w:
         run_gait(w, 4.0)
         assert w.contact_count() == 0  # the floor is not an obstacle
 
@@ -99,7 +81,9 @@ def test_the_contact_shortcut_never_misses_a_contact() -> None:
     # box, by metres; the target then sweeps through its body.
     box = BoxObstacle(shape="box", center=(6.0, 1.0), size=(1.0, 0.2, 0.5))
     target = TargetSpec(radius=0.12, speed_mps=0.4, waypoints=[(11.0, 5.0), (1.0, 5.0)])
-    scene = _scene(arena=Arena(size_m=(12.0, 10.0)), start=StartPose(x=6.0, y=5.0), target=target)
+    scene = small_scene(
+        arena=Arena(size_m=(12.0, 10.0)), start=StartPose(x=6.0, y=5.0), target=target
+    )
     with SimWorld(scene.model_copy(update={"obstacles": [box]})) as w:
         assert w._near_bodies() == ()
         touching = 0
@@ -122,15 +106,15 @@ def test_the_contact_shortcut_never_misses_a_contact() -> None:
 
 def test_target_moves_and_is_seen() -> None:
     target = TargetSpec(radius=0.12, speed_mps=0.5, waypoints=[(5.0, 3.0), (5.0, 5.0)])
-    with SimWorld(_scene(target=target)) as w:
+    with SimWorld(small_scene(target=target)) as w:
         assert w.target_position() == pytest.approx((5.0, 3.0))
-        _settle(w, 2.0)
+        settle(w, 2.0)
         tx, ty = w.target_position() or (math.nan, math.nan)
         assert (tx, ty) == pytest.approx((5.0, 4.0), abs=1e-6)
         assert w.capture_lidar_pose().target_xy_m == (tx, ty)
-        _settle(w, 4.0)
+        settle(w, 4.0)
         assert w.target_position() == pytest.approx((5.0, 5.0))  # mode "stop"
-    with SimWorld(_scene()) as w:
+    with SimWorld(small_scene()) as w:
         assert w.target_position() is None
 
 
@@ -160,7 +144,7 @@ def test_seed_feeds_the_rng() -> None:
 def test_time_advances_by_the_step() -> None:
     with SimWorld(flat_scene()) as w:
         assert w.dt_s == pytest.approx(1.0 / 240.0)
-        _settle(w, 1.0)
+        settle(w, 1.0)
         assert w.step_count == 240
         assert w.time_s == pytest.approx(1.0)
 

@@ -12,15 +12,7 @@ M(S_i(ξ + Δξ)) ≈ M(S_i(ξ)) + ∇M · ∂S_i/∂ξ · Δξ gives the step
 
 Matching runs coarse to fine, each level starting from the previous level's result; as in
 hector_slam one step is taken before the loop, the rotation step is clamped, and there is no
-damping. Unlike hector the loop stops early once the step is negligible (it saves time only),
-and a step that raises the cost is taken back and ends the level. The cost counts an end point
-outside the grid as one on an unknown cell ((1 − 0.5)²), so leaving the map is no way down.
-Without that check a coarse level can throw a good prediction away: walls hit by many scans
-saturate two coarse cells across each face (max-pooled from the finer level), the occupancy is
-flat between them, most end points have no gradient there, and the Hessian is nearly singular
-in one direction, so the undamped step along it is arbitrary: 0.37 m from a prediction 1 cm
-off in ``snake-sim run open --seed 1``, into a region where the cost is flat again and the finer
-levels pulled it back only to 0.14 m (tests/onboard/slam/test_matcher.py).
+damping. Unlike hector the loop stops early once the step is negligible (it saves time only).
 """
 
 from __future__ import annotations
@@ -140,26 +132,18 @@ def match_level(
     converge_m: float,
     converge_rad: float,
 ) -> LevelResult:
-    """Gauss-Newton on one level: one step, then up to ``iterations`` more; a step that
-    raises the cost is taken back and ends the level."""
+    """Gauss-Newton on one level: one step, then up to ``iterations`` more."""
     pose = np.array(start, dtype=np.float64)
     hess = np.zeros((3, 3))
     rss = 0.0
     inside = 0
     px = np.ascontiguousarray(points[:, 0])
     py = np.ascontiguousarray(points[:, 1])
-    n = px.shape[0]
-    # (pose, H, residual sum, inside, cost) before the last step
-    before: tuple[FloatArray, FloatArray, float, int, float] | None = None
-    for i in range(iterations + 2):
+    for _ in range(iterations + 1):
         hess, grad, resid, inside = _linearise(grid, px, py, pose)
         rss = float(resid @ resid)
-        cost = rss + 0.25 * (n - inside)
-        if before is not None and cost > before[4]:
-            pose, hess, rss, inside, _ = before
+        if inside < 3:
             break
-        if inside < 3 or i > iterations:
-            break  # (the last linearisation only judges the last step)
         try:
             step = np.linalg.solve(hess, grad)
         except np.linalg.LinAlgError:
@@ -167,7 +151,6 @@ def match_level(
         if not (math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
             break  # (np.all(np.isfinite(step)) costs ten times as much on 3 numbers)
         step[2] = min(max(step[2], -max_rotation_step_rad), max_rotation_step_rad)
-        before = (pose.copy(), hess, rss, inside, cost)
         pose += step
         if math.hypot(step[0], step[1]) < converge_m and abs(step[2]) < converge_rad:
             break

@@ -280,9 +280,9 @@ class Navigator:
         events, self._s.events = self._s.events, []
         return events
 
-    def _event(self, t_s: float, kind: NavEventKind | str, message: str) -> None:
-        """Queue an event for ``drain_events``; a ``kind`` string must name a NavEventKind."""
-        self._s.events.append(NavEvent(t_s, NavEventKind(kind), message))
+    def _event(self, t_s: float, kind: NavEventKind, message: str) -> None:
+        """Queue an event for ``drain_events``."""
+        self._s.events.append(NavEvent(t_s, kind, message))
 
     def _fire(self, trigger: Trigger, t_s: float) -> Mode:
         new = next_mode(self._mode, trigger)
@@ -973,7 +973,7 @@ class Navigator:
 
         joints = self._control.step(t_s, u, s.latest_imu, hold=self._mode in HOLD_MODES)
         if joints.roll_tripped:
-            self._event(t_s, "info", "head rolled too far: gait paused until it settles")
+            self._event(t_s, NavEventKind.INFO, "head rolled too far: gait paused until it settles")
         return TickOutput(joints.targets_rad, self._mode is Mode.ESTOP, u, los)
 
 

@@ -309,6 +309,17 @@ def test_operator_sees_the_walls_sets_a_goal_and_estops(served: Served, browser:
     assert page.inner_text("#s-estop") == "ENGAGED"
     # the estop event and mode must not take the big button's look (class names collide)
     assert page.locator(".estop").count() == 1
+    # the last scans before the stop may still be on their way through the SLAM (later on a
+    # loaded machine): wait until the pose has been still for a second, then watch it hold
+    _wait(
+        page,
+        """() => { const p = window.snakeDashboard.map.pose, now = performance.now();
+            const s = window.__still;
+            if (!s || Math.hypot(p.x_m - s.x, p.y_m - s.y) > 0.005) {
+                window.__still = {x: p.x_m, y: p.y_m, t: now}; return false; }
+            return now - s.t > 1000; }""",
+        30,
+    )
     held = page.evaluate("[window.snakeDashboard.map.pose.x_m, window.snakeDashboard.map.pose.y_m]")
     page.wait_for_timeout(2000)
     after = page.evaluate(

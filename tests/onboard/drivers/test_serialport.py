@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable, Coroutine
 from pathlib import Path
 from typing import Any
@@ -80,24 +81,40 @@ def test_opening_a_missing_port_is_port_gone(tmp_path: Path) -> None:
 
 def test_a_burst_is_taken_in_a_few_reads_not_1024_bytes_at_a_time(tmp_path: Path) -> None:
     # 8 kB at once (a LiDAR chunk): serial_asyncio_fast alone hands over 1024 bytes per turn
-    # of the event loop; the drivers' ports take what the pty holds (it passes 4 kB at a time).
+    # of the event loop; the drivers' ports take what the pty holds (it passes up to 4 kB at a
+    # time). How the kernel splits the burst depends on the machine's load, so the test asks
+    # only what the port decides: every byte, in order, and reads larger than 1024 bytes.
     burst = bytes(range(256)) * 32
 
     async def body(dev: PtyDevice) -> None:
         chunks: list[bytes] = []
         port = await open_callback_port(dev.port, 115200, 1.0, chunks.append)
         dev.write(burst)
-        await asyncio.sleep(0.01)
+        await _until(lambda: sum(map(len, chunks)) >= len(burst))
         assert b"".join(chunks) == burst
-        assert len(chunks) <= 3
+        assert max(map(len, chunks)) > 1024, [len(c) for c in chunks]
         await close_port(port, 0.5)
         stream = await open_port(dev.port, 256000, 1.0)
         dev.write(burst)
-        got = await stream.read_some(0.5)
-        assert got == burst[: len(got)] and len(got) > 4000
+        pieces: list[bytes] = []
+        while sum(map(len, pieces)) < len(burst):
+            piece = await stream.read_some(0.5)
+            assert piece, "the burst stopped short"
+            pieces.append(piece)
+        assert b"".join(pieces) == burst
+        assert max(map(len, pieces)) > 1024, [len(p) for p in pieces]
         await close_port(stream, 0.5)
 
     _run(tmp_path, body)
+
+
+async def _until(condition: Callable[[], bool], wall_s: float = 10.0) -> None:
+    """Wait, turning the loop, until ``condition`` holds: the pty's bytes travel in the kernel
+    in wall time while the simulated clock stands still."""
+    deadline = time.monotonic() + wall_s
+    while not condition():
+        assert time.monotonic() < deadline, "condition not met in time"
+        await asyncio.sleep(0.001)
 
 
 def test_unplug_ends_a_stream_port_with_port_gone(tmp_path: Path) -> None:

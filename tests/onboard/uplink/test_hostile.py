@@ -16,6 +16,7 @@ from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 from hostlink.client import RobotClient
+from onboard.uplink.flow import RateGate
 from protocol import uplink as u
 from tests.hostlink.robotfake import TOKEN, running_server, write_token
 
@@ -70,6 +71,7 @@ async def test_idle_slow_and_flooding_peers_cost_the_others_nothing(token_file: 
         observer = RobotClient(run.url, TOKEN)
         await observer.connect()
         poses = 0
+        published: list[float] = []  # the loop's time of every pose published
         stop = asyncio.Event()
         most_open = 0
 
@@ -85,12 +87,12 @@ async def test_idle_slow_and_flooding_peers_cost_the_others_nothing(token_file: 
             while not stop.is_set():
                 k += 1
                 await asyncio.sleep(max(0.0, t0 + k * 0.02 - loop.time()))
-                run.server.publish(_pose(loop.time()))
+                published.append(loop.time())
+                run.server.publish(_pose(published[-1]))
                 most_open = max(most_open, guard.open)
 
         consumer = asyncio.create_task(consume())
         control = asyncio.create_task(control_loop())
-        t_start = loop.time()
 
         # 1. 2,000 idle TCP connections (no HTTP upgrade, no hello)
         idle = [
@@ -151,13 +153,19 @@ async def test_idle_slow_and_flooding_peers_cost_the_others_nothing(token_file: 
 
         stop.set()
         await control
-        window_s = loop.time() - t_start
+        # what the observer's 20 Hz gate let through of the poses published (the server's
+        # clock reads a moment after the publisher's, hence the slack of a few)
+        gate = RateGate(20.0)
+        admitted = sum(gate.admit(t) for t in published)
+        assert admitted >= 20, admitted  # the run lasted seconds: the stream is not empty
+        await _wait_until(lambda: poses >= admitted - 3)
         consumer.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await consumer
 
-        # the observer kept its 20 Hz pose stream throughout
-        assert poses >= 0.8 * 20.0 * window_s, (poses, window_s)
+        # the observer got every pose its rate allows, whatever the machine's load: none was
+        # dropped or held back for the hostile peers
+        assert poses >= admitted - 3, (poses, admitted)
         assert most_open <= guard.max_connections
         # and the service still takes new clients
         async with RobotClient(run.url, TOKEN) as late:

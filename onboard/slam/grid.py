@@ -32,13 +32,14 @@ float32 grid.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN
-from onboard.slam.raycast import IntArray, trace_rays
+from onboard.slam.raycast import IntArray, trace_ray_chunks
 
 FloatArray = npt.NDArray[np.float64]
 Codes = npt.NDArray[np.uint16]
@@ -65,11 +66,12 @@ def _probability(log_odds: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
 class LogOddsCodes:
     """The distinct log-odds values of a map, each with a 16-bit code; code 0 is 0.0 (unknown).
 
-    ``values`` (float32), ``prob`` (float32 occupancy probability) and ``classes`` (int8 ROS
-    values) are indexed by code. The next code after a free or occupied update is kept per code,
-    so that an update maps codes to codes in one array look-up. Should a map ever hold 65,536
-    distinct values, a new value takes the code of the nearest known one (a change of less than
-    the spacing of the known values).
+    ``values`` (float32), ``prob`` (float32 occupancy probability), ``classes`` (int8 ROS
+    values) and ``rank`` (the code's place when the codes are ordered by value; the values are
+    distinct) are indexed by code, ``by_rank`` is the code of each place. The next code after a
+    free or occupied update is kept per code, so that an update maps codes to codes in one array
+    look-up. Should a map ever hold 65,536 distinct values, a new value takes the code of the
+    nearest known one (a change of less than the spacing of the known values).
     """
 
     def __init__(self, log_odds_free: float, log_odds_occupied: float, limit: float) -> None:
@@ -82,6 +84,7 @@ class LogOddsCodes:
         self._index: dict[float, int] = {0.0: 0}
         self._sorted_values = self.values.copy()
         self._sorted_codes = np.zeros(1, dtype=np.uint16)
+        self.rank = np.zeros(1, dtype=np.uint16)
         self._next = {
             True: np.full(1, -1, dtype=np.int32),
             False: np.full(1, -1, dtype=np.int32),
@@ -89,6 +92,11 @@ class LogOddsCodes:
 
     def __len__(self) -> int:
         return int(self.values.shape[0])
+
+    @property
+    def by_rank(self) -> Codes:
+        """The codes ordered by their values (the inverse of :attr:`rank`)."""
+        return self._sorted_codes
 
     def intern(self, values: npt.NDArray[np.float32]) -> Codes:
         """The codes of float32 log-odds ``values`` (new values get new codes)."""
@@ -151,24 +159,56 @@ class LogOddsCodes:
         order = np.argsort(self.values, kind="stable")
         self._sorted_values = self.values[order]
         self._sorted_codes = order.astype(np.uint16)
+        self.rank = np.empty(order.shape[0], dtype=np.uint16)
+        self.rank[order] = np.arange(order.shape[0], dtype=np.uint16)
         pad = np.full(new.shape[0], -1, dtype=np.int32)
         for key in (True, False):
             self._next[key] = np.concatenate([self._next[key], pad])
 
 
 class Scratch:
-    """A reusable int32 work array for de-duplicating a scan's cells (``_first_of_each``),
-    shared by a map's levels: they use it one after the other, and each use reads only the
-    positions it wrote, so one array sized for the finest level's reach serves them all."""
+    """Reusable work arrays over a box around one scan's reach, shared by a map's levels (they
+    use them one after the other, and each clears what it set): a one-byte mark per cell of
+    the finest level (which cells this scan already updated, so that each cell is updated once
+    and an occupied cell never as free), and an int32 sample index per cell of the coarser
+    levels (which of a cell's repeated parents to keep), 2 bytes per fine cell of the box in
+    all, not per cell of the map."""
 
     def __init__(self) -> None:
-        self._array = np.zeros(0, dtype=np.int32)
+        self._marks = np.zeros(0, dtype=np.uint8)
+        self._ids = np.zeros(0, dtype=np.int32)
 
-    def get(self, size: int) -> npt.NDArray[np.int32]:
-        """An array of at least ``size`` elements (its contents are left from earlier uses)."""
-        if self._array.shape[0] < size:
-            self._array = np.empty(size, dtype=np.int32)
-        return self._array
+    @property
+    def nbytes(self) -> int:
+        return int(self._marks.nbytes + self._ids.nbytes)
+
+    def marks(self, size: int) -> npt.NDArray[np.uint8]:
+        """At least ``size`` zero bytes; set them back to zero after use."""
+        if self._marks.shape[0] < size:
+            self._marks = np.zeros(size, dtype=np.uint8)
+        return self._marks
+
+    def ids(self, size: int) -> npt.NDArray[np.int32]:
+        """At least ``size`` int32 of -1; set them back to -1 after use."""
+        if self._ids.shape[0] < size:
+            self._ids = np.full(size, -1, dtype=np.int32)
+        return self._ids
+
+
+Box = tuple[int, int, int, int]
+"""(row0, col0, rows, cols) of a rectangle of a grid's cells."""
+
+CHUNK_SAMPLES = 1 << 14
+"""Samples (cells along beams) updated per step of the ray update: the work arrays are the size
+of one step, not of the scan, so the allocator keeps no scan-sized buffers (a 25 m scan at
+0.025 m is up to 500,000 samples)."""
+
+
+def parent_box(box: Box) -> Box:
+    """The box of the cells one level coarser that hold the cells of ``box``."""
+    r0, c0, rows, cols = box
+    pr, pc = r0 >> 1, c0 >> 1
+    return pr, pc, ((r0 + rows - 1) >> 1) - pr + 1, ((c0 + cols - 1) >> 1) - pc + 1
 
 
 class LogOddsGrid:
@@ -213,7 +253,7 @@ class LogOddsGrid:
         self.pool: Codes = np.zeros((self.capacity_tiles + 1) * self.slot_cells, dtype=np.uint16)
         self.table = np.zeros(self.tiles_y * self.tiles_x, dtype=np.intp)
         self.tiles_allocated = 0
-        self._scratch = scratch or Scratch()  # for _first_of_each
+        self._scratch = scratch or Scratch()  # marks of the cells a scan updated
 
     @property
     def log_odds_free(self) -> float:
@@ -324,7 +364,8 @@ class LogOddsGrid:
         below = below[tile.take(below) >= tw]
         if left.size == 0 and below.size == 0:
             return
-        corner = np.intersect1d(left, below, assume_unique=True)
+        # On both edges of a tile with tiles left of and below it: in both lists.
+        corner = left[(rows.take(left) == 0) & (tile.take(left) >= tw)]
         for idx, step, offset in (
             (left, 1, rows.take(left) * s + t if left.size else None),
             (below, tw, t * s + cols.take(below) if below.size else None),
@@ -344,34 +385,66 @@ class LogOddsGrid:
     def update_scan(self, origin_xy_m: tuple[float, float], ends_xy_m: FloatArray) -> IntArray:
         """Integrate the beams from ``origin_xy_m`` to every end point (world metres).
 
-        Returns the flat indices of the cells changed, each once, for the coarser levels and
-        change tracking.
+        Returns the flat indices of the cells changed (a cell may be listed more than once),
+        for the coarser levels and change tracking.
+        """
+        return np.concatenate(self.update_scan_in_box(origin_xy_m, ends_xy_m)[0])
+
+    def update_scan_in_box(
+        self, origin_xy_m: tuple[float, float], ends_xy_m: FloatArray
+    ) -> tuple[list[IntArray], Box]:
+        """:meth:`update_scan` with the changed cells in pieces (of at most about
+        ``CHUNK_SAMPLES``: no scan-sized array), and a box that holds them all (for
+        :meth:`pool_pieces`).
+
+        The beams are traced and written in steps of about ``CHUNK_SAMPLES`` samples. A byte
+        mark per cell of the scan's reach says which cells this scan updated: the occupied
+        end cells are marked first, so no free sample updates them, and a free sample on a
+        cell an earlier step updated is dropped. Samples of one step that share a cell read
+        the same old code and write the same new one, so every cell is updated once.
         """
         start = self.world_to_cell(np.array([origin_xy_m], dtype=np.float64))[0]
         ends = self.world_to_cell(ends_xy_m)
-        free, occ = trace_rays((int(start[0]), int(start[1])), ends, self.width, self.height)
-        if free.size == 0 and occ.size == 0:
-            return np.concatenate([free, occ])
+        free_chunks, occ = trace_ray_chunks(
+            (int(start[0]), int(start[1])), ends, self.width, self.height, CHUNK_SAMPLES
+        )
         # The rays stay within the range of the scan's end points from the laser.
         reach = np.concatenate([ends, start[None, :]])
         lo = np.maximum(reach.min(axis=0), 0)
         hi = np.minimum(reach.max(axis=0), (self.width - 1, self.height - 1))
-        box = (int(lo[1]), int(lo[0]), int(hi[1] - lo[1]) + 1, int(hi[0] - lo[0]) + 1)
-        r0, c0, _, bw = box
-        rows_o, cols_o = _rows_cols(occ, self.width)
-        rows_f, cols_f = _rows_cols(free, self.width)
-        pos_o = (rows_o - r0) * bw + (cols_o - c0)
-        pos_f = (rows_f - r0) * bw + (cols_f - c0)
-        keep = self._first_of_each(pos_o, box, None)
-        occ, rows_o, cols_o = occ[keep], rows_o[keep], cols_o[keep]
-        keep = self._first_of_each(pos_f, box, pos_o)
-        free, rows_f, cols_f = free[keep], rows_f[keep], cols_f[keep]
-        changed = np.concatenate([free, occ])
-        self._write(free, occupied=False, rows_cols=(rows_f, cols_f))
-        self._write(occ, occupied=True, rows_cols=(rows_o, cols_o))
-        return changed
+        box = (
+            int(lo[1]),
+            int(lo[0]),
+            max(0, int(hi[1] - lo[1]) + 1),
+            max(0, int(hi[0] - lo[0]) + 1),
+        )
+        r0, c0, bh, bw = box
+        changed: list[IntArray] = [occ]
+        mark = self._scratch.marks(bh * bw)
+        try:
+            rows_o, cols_o = _rows_cols(occ, self.width)
+            pos_o = (rows_o - r0) * bw + (cols_o - c0)
+            mark[pos_o] = 1
+            for piece in free_chunks:
+                free = piece
+                rows, cols = _rows_cols(free, self.width)
+                pos = rows - r0
+                pos *= bw
+                pos += cols
+                pos -= c0
+                fresh = mark.take(pos) == 0
+                mark[pos] = 1
+                if not fresh.all():
+                    keep = np.flatnonzero(fresh)
+                    free, rows, cols = free.take(keep), rows.take(keep), cols.take(keep)
+                self._write(free, occupied=False, rows_cols=(rows, cols))
+                changed.append(free)
+            self._write(occ, occupied=True, rows_cols=(rows_o, cols_o))
+        finally:
+            mark[: bh * bw] = 0
+        return changed, box
 
-    def _box(self, flat: IntArray) -> tuple[int, int, int, int]:
+    def _box(self, flat: IntArray) -> Box:
         """(row0, col0, rows, cols) of the bounding box of cells ``flat``."""
         lo, hi = int(flat.min()), int(flat.max())
         r0, r1 = lo // self.width, hi // self.width
@@ -379,94 +452,93 @@ class LogOddsGrid:
             return r0, lo - r0 * self.width, 1, hi - lo + 1
         return r0, 0, r1 - r0 + 1, self.width
 
-    def _unique(
-        self, flat: IntArray, box: tuple[int, int, int, int], exclude: IntArray | None
+    def pool_from(
+        self, finer: LogOddsGrid, fine_flat: IntArray, fine_box: Box | None = None
     ) -> IntArray:
-        """``flat`` without repeats and without the cells of ``exclude`` (order kept); all of
-        them lie in ``box`` (row0, col0, rows, cols)."""
-        if flat.shape[0] == 0:
-            return flat
-        r0, c0, _, bw = box
-        base = r0 * self.width + c0
-
-        def local(cells: IntArray) -> IntArray:
-            if bw == self.width:
-                out: IntArray = cells - base
-                return out
-            r, c = _rows_cols(cells, self.width)
-            r -= r0
-            r *= bw
-            r += c
-            r -= c0
-            return r
-
-        ex = None if exclude is None or exclude.size == 0 else local(exclude)
-        kept: IntArray = flat[self._first_of_each(local(flat), box, ex)]
-        return kept
-
-    def _first_of_each(
-        self, pos: IntArray, box: tuple[int, int, int, int], exclude: IntArray | None
-    ) -> npt.NDArray[np.bool_]:
-        """Which of the positions ``pos`` (in ``box``, row-major) to keep so that each is kept
-        once and none of ``exclude`` is.
-
-        Each sample writes its index into a scratch array over the box; the sample that reads
-        its own index back is the one kept for its cell (last writer wins), in O(n) without
-        sorting. The scratch covers one scan's reach, not the map.
-        """
-        n = pos.shape[0]
-        size = box[2] * box[3]
-        mark = self._scratch.get(size)
-        ids = np.arange(n, dtype=np.int32)
-        mark[pos] = ids
-        if exclude is not None and exclude.size:
-            mark[exclude] = -1
-        keep: npt.NDArray[np.bool_] = mark.take(pos) == ids
-        return keep
-
-    def pool_from(self, finer: LogOddsGrid, fine_flat: IntArray) -> IntArray:
         """Recompute the cells above the changed cells ``fine_flat`` of the level below.
 
         A cell holds the largest log-odds of its 2 × 2 finer cells if one of them is occupied
         (so a thin wall survives), else the smallest (free if any was seen free), the rule by
         which a loaded map's coarser levels are built. ``finer`` must have twice this grid's
-        width and height, the same origin and the same codes. Returns this grid's changed
-        cells, each once.
+        width and height, the same origin and the same codes; ``fine_box`` (if known) holds
+        every cell of ``fine_flat``. Returns this grid's changed cells (a cell may be listed
+        more than once).
+
+        The cells are pooled in steps of ``CHUNK_SAMPLES`` changed cells, each parent once
+        (the scratch's sample index per parent). The children are compared by the rank of
+        their codes' values (:attr:`LogOddsCodes.rank`), which picks the same child as
+        comparing the float32 values: a map's codes have distinct values.
         """
+        if fine_flat.size == 0:
+            self._check_finer(finer)
+            return fine_flat
+        box = fine_box if fine_box is not None else finer._box(fine_flat)
+        return np.concatenate(self.pool_pieces(finer, [fine_flat], box))
+
+    def _check_finer(self, finer: LogOddsGrid) -> None:
         if finer.width != 2 * self.width or finer.height != 2 * self.height:
             raise ValueError("the finer grid must have twice the cells on each side")
-        if fine_flat.size == 0:
-            return fine_flat
+
+    def pool_pieces(
+        self, finer: LogOddsGrid, pieces: Sequence[IntArray], fine_box: Box
+    ) -> list[IntArray]:
+        """:meth:`pool_from` over the changed cells ``pieces`` (flat indices of ``finer``, all
+        in ``fine_box``); returns this grid's changed cells in pieces of at most
+        ``CHUNK_SAMPLES``."""
+        self._check_finer(finer)
         fw, w = finer.width, self.width
-        fy, fx = _rows_cols(fine_flat, fw)
-        fy >>= 1
-        fx >>= 1
-        fy *= w
-        fy += fx
-        parent = self._unique(fy, self._box(fy), exclude=None)
-        py, px = _rows_cols(parent, w)
-        py <<= 1
-        px <<= 1
-        # A finer tile has an even side, so the 2 x 2 children lie in one slot.
-        addr = finer._addresses(py, px)
-        values, pool, stride = finer.codes.values, finer.pool, finer.stride
-        ca = pool.take(addr)
-        cb = pool.take(addr + 1)
-        addr += stride
-        cc = pool.take(addr)
-        cd = pool.take(addr + 1)
-        a, b, c, d = values.take(ca), values.take(cb), values.take(cc), values.take(cd)
-        high = np.maximum(a, b)
-        np.maximum(high, c, out=high)
-        np.maximum(high, d, out=high)
-        low = np.minimum(a, b)
-        np.minimum(low, c, out=low)
-        np.minimum(low, d, out=low)
-        pooled = np.where(high > 0.0, high, low)
-        # The pooled value is one of the children's: take that child's code (one per value).
-        codes = np.where(pooled == a, ca, np.where(pooled == b, cb, np.where(pooled == c, cc, cd)))
-        self._write(parent, codes)
-        return parent
+        r0, c0, bh, bw = parent_box(fine_box)
+        rank, by_rank = finer.codes.rank, finer.codes.by_rank
+        unknown = rank[0]  # code 0 is log-odds 0.0
+        pool, stride = finer.pool, finer.stride
+        changed: list[IntArray] = []
+        seen = self._scratch.ids(bh * bw)
+        steps: list[tuple[int, IntArray]] = []  # (index of the first cell, cells), views
+        at = 0
+        for piece in pieces:
+            steps += [
+                (at + k, piece[k : k + CHUNK_SAMPLES])
+                for k in range(0, piece.shape[0], CHUNK_SAMPLES)
+            ]
+            at += piece.shape[0]
+        try:
+            for at, cells in steps:
+                py, px = _rows_cols(cells, fw)
+                py >>= 1
+                px >>= 1
+                pos = py - r0
+                pos *= bw
+                pos += px
+                pos -= c0
+                # Keep a parent no earlier step pooled, once: the last of its repeats here.
+                ids = np.arange(at, at + pos.shape[0], dtype=np.int32)
+                fresh = seen.take(pos) < 0
+                seen[pos] = ids
+                fresh &= seen.take(pos) == ids
+                keep = np.flatnonzero(fresh)
+                py, px = py.take(keep), px.take(keep)
+                parent = py * w
+                parent += px
+                # A finer tile has an even side, so the 2 x 2 children lie in one slot.
+                addr = finer._addresses(py << 1, px << 1)
+                # Codes ordered by value: the largest and smallest child by rank, no floats.
+                ra = rank.take(pool.take(addr))
+                rb = rank.take(pool.take(addr + 1))
+                addr += stride
+                rc = rank.take(pool.take(addr))
+                rd = rank.take(pool.take(addr + 1))
+                high = np.maximum(ra, rb)
+                np.maximum(high, rc, out=high)
+                np.maximum(high, rd, out=high)
+                low = np.minimum(ra, rb)
+                np.minimum(low, rc, out=low)
+                np.minimum(low, rd, out=low)
+                codes = by_rank.take(np.where(high > unknown, high, low))
+                self._write(parent, codes, rows_cols=(py, px))
+                changed.append(parent)
+        finally:
+            seen[: bh * bw] = -1
+        return changed
 
     # ----- whole-grid access ---------------------------------------------------------------
 

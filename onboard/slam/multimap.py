@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from onboard.datatypes import CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, MapChanges, OccupancyView
-from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid, Scratch
+from onboard.slam.grid import FloatArray, LogOddsCodes, LogOddsGrid, Scratch, parent_box
 from onboard.slam.params import SlamParams
 
 BLOCK_CELLS = 16
@@ -93,7 +93,7 @@ class MultiLevelMap:
         max_cells = max(width, height)
         if params.map_grows:
             max_cells = max(max_cells, math.floor(params.map_max_size_m / res + 1e-9))
-        scratch = Scratch()  # one work array for every level's de-duplication
+        scratch = Scratch()  # one mark array for every level's update
         self.levels: list[LogOddsGrid] = []
         for k in range(params.levels):
             f = 1 << k
@@ -183,22 +183,23 @@ class MultiLevelMap:
     def integrate(self, origin_xy_m: tuple[float, float], ends_xy_m: FloatArray) -> None:
         """Ray-update the finest level with one scan's end points (world metres), then pool the
         changed cells up through the coarser levels (:meth:`LogOddsGrid.pool_from`)."""
-        changed = self.fine.update_scan(origin_xy_m, ends_xy_m)
+        changed, box = self.fine.update_scan_in_box(origin_xy_m, ends_xy_m)
         # Blocks are marked from the coarsest level whose cells still fit in one block: every
         # changed fine cell has its changed parent there, and there are far fewer of them.
         block_level, block_changed = 0, changed
         for k, (finer, coarser) in enumerate(zip(self.levels, self.levels[1:], strict=False)):
-            changed = coarser.pool_from(finer, changed)
+            changed = coarser.pool_pieces(finer, changed, box)
+            box = parent_box(box)
             if (1 << (k + 1)) <= BLOCK_CELLS:
                 block_level, block_changed = k + 1, changed
         self.version += 1
         self.updates += 1
-        if block_changed.size:
-            grid = self.levels[block_level]
-            per_block = BLOCK_CELLS >> block_level  # cells of that level per block side
-            rows = block_changed // grid.width
-            cols = block_changed - rows * grid.width
-            bw = self._block_version.shape[1]
+        grid = self.levels[block_level]
+        per_block = BLOCK_CELLS >> block_level  # cells of that level per block side
+        bw = self._block_version.shape[1]
+        for cells in block_changed:
+            rows = cells // grid.width
+            cols = cells - rows * grid.width
             blocks = rows // per_block * bw + cols // per_block
             self._block_version.reshape(-1)[blocks] = self.version
 

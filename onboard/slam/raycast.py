@@ -19,6 +19,9 @@ of the cells is exactly that of tracing every beam from its start, with 3-4 time
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterator
+
 import numpy as np
 import numpy.typing as npt
 
@@ -67,6 +70,20 @@ def _shared_start_offsets(dx: IntArray, dy: IntArray, steps: IntArray) -> IntArr
     return k0
 
 
+def _groups(count: IntArray, max_samples: int) -> list[slice]:
+    """Consecutive beams in groups of about ``max_samples`` samples (``count`` per beam); a
+    group holds at most ``max_samples`` plus one beam's samples, and whole beams only."""
+    cum = np.cumsum(count)
+    total = int(cum[-1]) if cum.size else 0
+    if total <= max_samples:
+        return [slice(0, count.shape[0])]
+    bounds = np.searchsorted(cum, np.arange(max_samples, total, max_samples), side="left") + 1
+    edges = [0, *np.unique(bounds).tolist()]
+    if edges[-1] < count.shape[0]:
+        edges.append(count.shape[0])
+    return [slice(a, b) for a, b in itertools.pairwise(edges) if b > a]
+
+
 def _samples(
     start: tuple[int, int],
     width: int,
@@ -99,14 +116,11 @@ def _samples(
     return fy.astype(np.int64)
 
 
-def _clipped_samples(
+def _clip_steps(
     start: tuple[int, int], width: int, height: int, dx: IntArray, dy: IntArray, steps: IntArray
-) -> IntArray:
-    """Flat cells of beams that may leave the grid (or start outside it), outside cells dropped.
-
-    Each beam is first cut to the steps whose major coordinate lies in the grid (at most
-    max(width, height) steps, whatever the end point), then tested cell by cell.
-    """
+) -> tuple[IntArray, IntArray]:
+    """(k_from, k_to): the steps of each beam whose major coordinate lies in the grid (at most
+    max(width, height) steps, whatever the end point)."""
     sx, sy = start
     xmajor = np.abs(dx) >= np.abs(dy)
     s0 = np.where(xmajor, sx, sy)
@@ -117,6 +131,22 @@ def _clipped_samples(
     k_hi = np.where(ahead, size - 1 - s0, s0) + 1
     k_from = np.clip(k_lo, 0, steps)
     k_to = np.clip(k_hi, k_from, steps)
+    return k_from, k_to
+
+
+def _clipped_samples(
+    start: tuple[int, int],
+    width: int,
+    height: int,
+    dx: IntArray,
+    dy: IntArray,
+    steps: IntArray,
+    k_from: IntArray,
+    k_to: IntArray,
+) -> IntArray:
+    """Flat cells of steps k_from ≤ k < k_to of beams that may leave the grid (or start
+    outside it), tested cell by cell, outside cells dropped."""
+    sx, sy = start
     count = k_to - k_from
     total = int(count.sum())
     if total == 0:
@@ -131,18 +161,21 @@ def _clipped_samples(
     return flat
 
 
-def trace_rays(
-    start_cell: tuple[int, int], end_cells: IntArray, width: int, height: int
-) -> tuple[IntArray, IntArray]:
-    """Cells seen free and cells seen occupied by beams from one start cell.
+def trace_ray_chunks(
+    start_cell: tuple[int, int],
+    end_cells: IntArray,
+    width: int,
+    height: int,
+    max_samples: int,
+) -> tuple[Iterator[IntArray], IntArray]:
+    """:func:`trace_rays` in pieces: (the free cells as arrays of about ``max_samples``
+    samples each, whole beams only, made as they are iterated; the occupied end cells).
 
-    ``start_cell`` is (ix, iy); ``end_cells`` an (n, 2) integer array of (ix, iy) end cells; the
-    grid is ``width`` × ``height`` cells. Returns the flat indices (``iy * width + ix``) of the
-    free cells and of the occupied end cells (one per beam whose end lies in the grid). As a set,
-    the free cells are the start cell and every cell of every beam up to, not including, its end
-    cell; cells shared by several beams may be listed more than once, and a beam alone is listed
-    cell by cell from its start. Cells outside the grid are dropped.
+    The pieces together list what :func:`trace_rays` lists, so a scan's work arrays stay the
+    size of one piece, not of the scan.
     """
+    if max_samples < 1:
+        raise ValueError("max_samples must be positive")
     ends = np.asarray(end_cells, dtype=np.int64).reshape(-1, 2)
     sx, sy = int(start_cell[0]), int(start_cell[1])
     ex, ey = ends[:, 0], ends[:, 1]
@@ -155,14 +188,39 @@ def trace_rays(
     # From a start inside the grid a beam to an end inside stays inside (the cells run
     # monotonically from start to end), so those beams need no per-cell test.
     fast = inside_end if start_inside else np.zeros(ends.shape[0], dtype=bool)
-    parts: list[IntArray] = []
-    if fast.any():
-        fdx, fdy, fsteps = dx[fast], dy[fast], steps[fast]
-        k0 = _shared_start_offsets(fdx, fdy, fsteps)
-        parts.append(_samples((sx, sy), width, fdx, fdy, fsteps, k0, fsteps))
-    slow = ~fast
-    if slow.any():
-        parts.append(_clipped_samples((sx, sy), width, height, dx[slow], dy[slow], steps[slow]))
+
+    def pieces() -> Iterator[IntArray]:
+        if fast.any():
+            fdx, fdy, fsteps = dx[fast], dy[fast], steps[fast]
+            k0 = _shared_start_offsets(fdx, fdy, fsteps)
+            for g in _groups(np.maximum(fsteps - k0, 0), max_samples):
+                yield _samples((sx, sy), width, fdx[g], fdy[g], fsteps[g], k0[g], fsteps[g])
+        slow = ~fast
+        if slow.any():
+            sdx, sdy, ssteps = dx[slow], dy[slow], steps[slow]
+            k_from, k_to = _clip_steps((sx, sy), width, height, sdx, sdy, ssteps)
+            for g in _groups(k_to - k_from, max_samples):
+                yield _clipped_samples(
+                    (sx, sy), width, height, sdx[g], sdy[g], ssteps[g], k_from[g], k_to[g]
+                )
+
+    return pieces(), occupied
+
+
+def trace_rays(
+    start_cell: tuple[int, int], end_cells: IntArray, width: int, height: int
+) -> tuple[IntArray, IntArray]:
+    """Cells seen free and cells seen occupied by beams from one start cell.
+
+    ``start_cell`` is (ix, iy); ``end_cells`` an (n, 2) integer array of (ix, iy) end cells; the
+    grid is ``width`` × ``height`` cells. Returns the flat indices (``iy * width + ix``) of the
+    free cells and of the occupied end cells (one per beam whose end lies in the grid). As a set,
+    the free cells are the start cell and every cell of every beam up to, not including, its end
+    cell; cells shared by several beams may be listed more than once, and a beam alone is listed
+    cell by cell from its start. Cells outside the grid are dropped.
+    """
+    chunks, occupied = trace_ray_chunks(start_cell, end_cells, width, height, 1 << 62)
+    parts = list(chunks)
     if not parts:
         return np.empty(0, dtype=np.int64), occupied
     free = parts[0] if len(parts) == 1 else np.concatenate(parts)

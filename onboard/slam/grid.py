@@ -272,6 +272,11 @@ class LogOddsGrid:
         """Bytes of tile storage in use (allocated tiles, the table)."""
         return int((self.tiles_allocated + 1) * self.slot_cells * 2 + self.table.nbytes)
 
+    @property
+    def scratch_bytes(self) -> int:
+        """Bytes of the work arrays of the ray update (shared with the map's other levels)."""
+        return self._scratch.nbytes
+
     # ----- addressing ----------------------------------------------------------------------
 
     def world_to_cell(self, xy_m: FloatArray) -> IntArray:
@@ -350,9 +355,8 @@ class LogOddsGrid:
             self._allocate(tile[slots == 0])
             slots = table.take(tile)
         t, s = self.tile_cells, self.stride
-        addr = rows * s
+        addr = slots + rows * s  # the slots' dtype (intp), whatever the rows'
         addr += cols
-        addr += slots
         pool = self.pool
         if codes is None:
             codes = self.codes.after(pool.take(addr), occupied)
@@ -419,7 +423,8 @@ class LogOddsGrid:
             max(0, int(hi[0] - lo[0]) + 1),
         )
         r0, c0, bh, bw = box
-        changed: list[IntArray] = [occ]
+        small = self._small_cells()
+        changed: list[IntArray] = [occ.astype(small)]
         mark = self._scratch.marks(bh * bw)
         try:
             rows_o, cols_o = _rows_cols(occ, self.width)
@@ -438,11 +443,16 @@ class LogOddsGrid:
                     keep = np.flatnonzero(fresh)
                     free, rows, cols = free.take(keep), rows.take(keep), cols.take(keep)
                 self._write(free, occupied=False, rows_cols=(rows, cols))
-                changed.append(free)
+                changed.append(free.astype(small))
             self._write(occ, occupied=True, rows_cols=(rows_o, cols_o))
         finally:
             mark[: bh * bw] = 0
         return changed, box
+
+    def _small_cells(self) -> Any:
+        """The dtype the changed cells are kept in between levels: int32 while every flat index
+        fits (a 400 m map at 0.025 m has 2.6e8 cells), halving what a scan holds."""
+        return np.int32 if self.width * self.height < 1 << 31 else np.int64
 
     def _box(self, flat: IntArray) -> Box:
         """(row0, col0, rows, cols) of the bounding box of cells ``flat``."""
@@ -491,6 +501,7 @@ class LogOddsGrid:
         rank, by_rank = finer.codes.rank, finer.codes.by_rank
         unknown = rank[0]  # code 0 is log-odds 0.0
         pool, stride = finer.pool, finer.stride
+        small = self._small_cells()
         changed: list[IntArray] = []
         seen = self._scratch.ids(bh * bw)
         steps: list[tuple[int, IntArray]] = []  # (index of the first cell, cells), views
@@ -535,7 +546,7 @@ class LogOddsGrid:
                 np.minimum(low, rd, out=low)
                 codes = by_rank.take(np.where(high > unknown, high, low))
                 self._write(parent, codes, rows_cols=(py, px))
-                changed.append(parent)
+                changed.append(parent.astype(small))
         finally:
             seen[: bh * bw] = -1
         return changed

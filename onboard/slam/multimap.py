@@ -131,6 +131,11 @@ class MultiLevelMap:
         """Bytes the map's levels hold in tiles (see :attr:`LogOddsGrid.nbytes`)."""
         return sum(grid.nbytes for grid in self.levels) + int(self._block_version.nbytes)
 
+    @property
+    def scratch_bytes(self) -> int:
+        """Bytes of the levels' shared work arrays (a box around one scan's reach)."""
+        return self.fine.scratch_bytes
+
     def _round_up(self, cells: int) -> int:
         return max(self._align, math.ceil(cells / self._align) * self._align)
 

@@ -4,6 +4,7 @@ coarser levels pooled from finer ones."""
 from __future__ import annotations
 
 import math
+import tracemalloc
 
 import numpy as np
 import pytest
@@ -120,6 +121,17 @@ def _pooled(fine: np.ndarray) -> np.ndarray:
     return pooled
 
 
+@pytest.fixture(params=[None, 251], ids=["steps-default", "steps-of-251"])
+def chunk(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The ray update and pooling in their default steps, and in steps of 251 samples (every
+    scan then crosses many steps: repeats across steps, occupied cells in later steps)."""
+    from onboard.slam import grid as grid_module
+
+    if request.param is not None:
+        monkeypatch.setattr(grid_module, "CHUNK_SAMPLES", request.param)
+
+
+@pytest.mark.usefixtures("chunk")
 def test_coarser_levels_are_the_finer_ones_pooled_after_every_scan() -> None:
     params = SlamParams(map_size_m=(12.8, 12.8), levels=3)
     m = MultiLevelMap(params, 0.0, 0.0)
@@ -190,6 +202,7 @@ def test_coarse_views_are_the_finest_classes_downsampled() -> None:
     assert np.count_nonzero(m.view(4 * res).cells == CELL_OCCUPIED) > 0
 
 
+@pytest.mark.usefixtures("chunk")
 def test_tiled_cells_equal_a_dense_float32_grid_to_the_bit() -> None:
     """The codes stand for the very float32 values a dense grid computes, scan after scan."""
     from onboard.slam.grid import _probability
@@ -225,3 +238,70 @@ def test_a_full_code_book_takes_the_nearest_known_value(monkeypatch: pytest.Monk
     assert len(codes) == 3 and known.tolist() == [1, 2]
     assert codes.intern(np.array([1.9, -0.8, 0.1], dtype=np.float32)).tolist() == [2, 1, 0]
     assert len(codes) == 3
+
+
+def _long_scan() -> tuple[MultiLevelMap, np.ndarray]:
+    """A 48 m map at 0.025 m and a 1600-beam scan to walls about 20 m away all round: about
+    a million cells change, as a scan of a large hall does."""
+    m = MultiLevelMap(SlamParams(map_size_m=(48.0, 48.0), map_grows=False), 0.0, 0.0)
+    angles = np.linspace(-math.pi, math.pi, 1600, endpoint=False)
+    r = 20.0 + 0.5 * np.sin(7 * angles)
+    return m, np.stack([r * np.cos(angles), r * np.sin(angles)], axis=1)
+
+
+def test_a_long_scan_updates_the_map_in_a_small_working_set() -> None:
+    """The ray update works in steps: its arrays are a few MiB, not a dozen scan-sized ones
+    (79 MiB when the scan was traced and written at once), so the allocator has no
+    scan-sized buffers to keep."""
+    m, ends = _long_scan()
+    m.integrate((0.0, 0.0), ends)  # the scratch is sized on the first scan
+    tracemalloc.start()
+    try:
+        before, _ = tracemalloc.get_traced_memory()
+        tracemalloc.reset_peak()
+        m.integrate((0.0, 0.0), ends)
+        after, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak - before < 10 * 2**20
+    assert after - before < 64 * 2**10
+
+
+def test_the_scratch_holds_two_bytes_per_cell_of_the_scans_reach() -> None:
+    """A byte mark per finest cell and an int32 index per level-1 cell of the scan's box
+    (was an int32 index per finest cell)."""
+    m, ends = _long_scan()
+    m.integrate((0.0, 0.0), ends)
+    side = 2 * 20.5 / 0.025 + 1  # the box of the end points, cells
+    assert m.scratch_bytes <= 2.05 * side * side
+
+
+def test_memory_stays_flat_over_repeated_scans() -> None:
+    """Once the map stops growing (and its cells have taken every value these scans give
+    them), a scan allocates nothing that outlives it."""
+    params = SlamParams(map_size_m=(12.8, 12.8), map_grows=False)
+    m = MultiLevelMap(params, 0.0, 0.0)
+    rng = np.random.default_rng(5)
+    angles = np.linspace(-math.pi, math.pi, 720, endpoint=False)
+    far = 9.0  # beyond the grid all round: the scratch gets the whole grid's size at once
+    m.integrate((0.0, 0.0), np.stack([far * np.cos(angles), far * np.sin(angles)], 1))
+    scans = []
+    for _ in range(3):
+        origin = (float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)))
+        r = rng.uniform(1.0, 5.5, angles.shape[0])
+        ends = np.stack([origin[0] + r * np.cos(angles), origin[1] + r * np.sin(angles)], 1)
+        scans.append((origin, ends))
+    for _ in range(25):
+        for origin, ends in scans:
+            m.integrate(origin, ends)
+    codes = len(m.fine.codes)
+    tracemalloc.start()
+    try:
+        for _ in range(10):
+            for origin, ends in scans:
+                m.integrate(origin, ends)
+        kept, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(m.fine.codes) == codes  # no new log-odds value: the code book did not grow
+    assert kept < 4 * 2**10

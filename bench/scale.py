@@ -42,6 +42,10 @@ map ticker does. The bytes that client is sent at each update are kept: the wors
 which the map grew is what growth costs the link. Peer in the same run: the ticker with nothing
 beside it, in another process over the same time (so that both see the machine's load alike).
 
+``--passes N`` drives the lanes N times (ours only): after the first pass the map no longer
+grows, so the resident memory the later passes add (and their worst scan's CPU time) shows
+whether the SLAM's memory stays bounded over a long run.
+
 ``--baseline DIR`` runs every figure also on the code in DIR (a git worktree of another
 commit), alternated with ours, so both columns see the machine's drift alike.
 """
@@ -187,7 +191,7 @@ def _diff_with_blocks(tiles: MapTiles) -> bool:
     return diff is not None and "changed_blocks" in inspect.signature(diff).parameters
 
 
-def run_size(size_m: float) -> dict[str, Any]:
+def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
     poses, scans = _scans(size_m)
     rss0, _ = rss_kb()
     slam = HectorSlam(SlamParams(), poses[0])
@@ -214,6 +218,15 @@ def run_size(size_m: float) -> dict[str, Any]:
             growing.append(sum(grow_ms))
         prev = pose
     rss1, hwm1 = rss_kb()
+    # Further passes along the same lanes: the map no longer grows, so neither may memory.
+    again_cpu: list[float] = []
+    for _ in range(passes - 1):
+        for pose, scan in zip(poses, scans, strict=True):
+            cpu0 = time.thread_time()
+            slam.process_scan(scan, _prior(prev, pose))
+            again_cpu.append((time.thread_time() - cpu0) * 1e3)
+            prev = pose
+    rss2, _ = rss_kb()
     fine_view = slam.occupancy_view()
     seen = _seen_m2(fine_view)
     final_error = math.dist((poses[-1].x_m, poses[-1].y_m), (slam.pose.x_m, slam.pose.y_m))
@@ -331,6 +344,15 @@ def run_size(size_m: float) -> dict[str, Any]:
         "growth_max_cpu_ms": float(max(growth_cpu)) if growth_cpu else 0.0,
         "rss_added_mib": (rss1 - rss0) / 1024.0,
         "hwm_added_mib": (hwm1 - rss0) / 1024.0,
+        **(
+            {
+                "passes": passes,
+                "again_rss_added_mib": (rss2 - rss1) / 1024.0,
+                "again_scan_max_cpu_ms": float(max(again_cpu)),
+            }
+            if passes > 1
+            else {}
+        ),
         "seen_m2": seen,
         "kb_per_seen_m2": (rss1 - rss0) * 1.024 / seen if seen else math.nan,
         "map_kb_per_seen_m2": _map_bytes(slam) / 1000.0 / seen if seen else math.nan,
@@ -450,6 +472,13 @@ def main() -> None:
     ap.add_argument("--idle", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--skip-lateness", action="store_true")
     ap.add_argument(
+        "--passes",
+        type=int,
+        default=1,
+        help="drive the lanes this many times (ours only): from the second pass on the map "
+        "no longer grows, and the RSS it adds shows whether memory stays bounded",
+    )
+    ap.add_argument(
         "--baseline",
         type=Path,
         help="a checkout of the code to compare with (e.g. a git worktree of main), run "
@@ -457,7 +486,7 @@ def main() -> None:
     )
     args = ap.parse_args()
     if args.one is not None:
-        print(json.dumps(run_size(args.one)))
+        print(json.dumps(run_size(args.one, args.passes)))
         return
     if args.lateness is not None:
         sys.setswitchinterval(0.001)  # the service's gil_switch_interval_ms
@@ -468,7 +497,7 @@ def main() -> None:
     for size in args.sizes:  # alternated, so that both see the machine's drift alike
         if base is not None:
             runs.append(("present", _child(["--one", str(size)], base)))
-        runs.append(("ours", _child(["--one", str(size)])))
+        runs.append(("ours", _child(["--one", str(size), "--passes", str(args.passes)])))
     head = "| per map update, hall of | " + " | ".join(
         f"{r['size_m']:g} m{' (' + who + ')' if base is not None else ''}" for who, r in runs
     )
@@ -539,6 +568,15 @@ def main() -> None:
     row("seen area", lambda r: f"{r['seen_m2']:.0f} m²")
     row("RSS added per seen m²", lambda r: f"{r['kb_per_seen_m2']:.1f} kB")
     row("map storage per seen m²", lambda r: f"{r.get('map_kb_per_seen_m2', math.nan):.1f} kB")
+    if args.passes > 1:
+        row(
+            f"passes 2-{args.passes}: RSS added, worst scan CPU",
+            lambda r: (
+                f"{r['again_rss_added_mib']:+.1f} MiB, {r['again_scan_max_cpu_ms']:.0f} ms"
+                if "again_rss_added_mib" in r
+                else "-"
+            ),
+        )
     if args.skip_lateness:
         return
     big = max(args.sizes)

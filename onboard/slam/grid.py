@@ -198,6 +198,10 @@ class Scratch:
 Box = tuple[int, int, int, int]
 """(row0, col0, rows, cols) of a rectangle of a grid's cells."""
 
+CellIndex = npt.NDArray[np.signedinteger[Any]]
+Cells = tuple[CellIndex, CellIndex]
+"""(iy, ix) of cells: two integer arrays of one length (int16 where the grid allows)."""
+
 CHUNK_SAMPLES = 1 << 14
 """Samples (cells along beams) updated per step of the ray update: the work arrays are the size
 of one step, not of the scan, so the allocator keeps no scan-sized buffers (a 25 m scan at
@@ -331,7 +335,7 @@ class LogOddsGrid:
 
     def _write(
         self,
-        flat: IntArray,
+        flat: IntArray | None,
         codes: Codes | None = None,
         occupied: bool = False,
         rows_cols: tuple[IntArray, IntArray] | None = None,
@@ -340,9 +344,12 @@ class LogOddsGrid:
         (``codes`` None) apply one free or occupied update to them; allocate their tiles and
         keep the aprons of the tiles left of and below them in step. ``rows_cols``: the
         cells' (iy, ix) if known (they are overwritten)."""
-        if flat.shape[0] == 0:
+        if rows_cols is None:
+            assert flat is not None
+            rows_cols = _rows_cols(flat, self.width)
+        rows, cols = rows_cols
+        if rows.shape[0] == 0:
             return
-        rows, cols = _rows_cols(flat, self.width) if rows_cols is None else rows_cols
         sh, m, tw = self.tile_shift, self.tile_cells - 1, self.tiles_x
         tile = rows >> sh
         tile *= tw
@@ -392,11 +399,18 @@ class LogOddsGrid:
         Returns the flat indices of the cells changed (a cell may be listed more than once),
         for the coarser levels and change tracking.
         """
-        return np.concatenate(self.update_scan_in_box(origin_xy_m, ends_xy_m)[0])
+        return self._flat(self.update_scan_in_box(origin_xy_m, ends_xy_m)[0])
+
+    def _flat(self, pieces: Sequence[Cells]) -> IntArray:
+        """Flat indices ``iy * width + ix`` of the cells of ``pieces``, in one array."""
+        out: IntArray = np.concatenate(
+            [rows.astype(np.int64) * self.width + cols for rows, cols in pieces]
+        )
+        return out
 
     def update_scan_in_box(
         self, origin_xy_m: tuple[float, float], ends_xy_m: FloatArray
-    ) -> tuple[list[IntArray], Box]:
+    ) -> tuple[list[Cells], Box]:
         """:meth:`update_scan` with the changed cells in pieces (of at most about
         ``CHUNK_SAMPLES``: no scan-sized array), and a box that holds them all (for
         :meth:`pool_pieces`).
@@ -424,15 +438,14 @@ class LogOddsGrid:
         )
         r0, c0, bh, bw = box
         small = self._small_cells()
-        changed: list[IntArray] = [occ.astype(small)]
+        rows_o, cols_o = _rows_cols(occ, self.width)
+        changed: list[Cells] = [(rows_o.astype(small), cols_o.astype(small))]
         mark = self._scratch.marks(bh * bw)
         try:
-            rows_o, cols_o = _rows_cols(occ, self.width)
             pos_o = (rows_o - r0) * bw + (cols_o - c0)
             mark[pos_o] = 1
             for piece in free_chunks:
-                free = piece
-                rows, cols = _rows_cols(free, self.width)
+                rows, cols = piece
                 pos = rows - r0
                 pos *= bw
                 pos += cols
@@ -441,18 +454,19 @@ class LogOddsGrid:
                 mark[pos] = 1
                 if not fresh.all():
                     keep = np.flatnonzero(fresh)
-                    free, rows, cols = free.take(keep), rows.take(keep), cols.take(keep)
-                self._write(free, occupied=False, rows_cols=(rows, cols))
-                changed.append(free.astype(small))
-            self._write(occ, occupied=True, rows_cols=(rows_o, cols_o))
+                    rows, cols = rows.take(keep), cols.take(keep)
+                changed.append((rows.astype(small), cols.astype(small)))  # copies: _write
+                self._write(None, occupied=False, rows_cols=(rows, cols))
+            self._write(None, occupied=True, rows_cols=(rows_o, cols_o))
         finally:
             mark[: bh * bw] = 0
         return changed, box
 
     def _small_cells(self) -> Any:
-        """The dtype the changed cells are kept in between levels: int32 while every flat index
-        fits (a 400 m map at 0.025 m has 2.6e8 cells), halving what a scan holds."""
-        return np.int32 if self.width * self.height < 1 << 31 else np.int64
+        """The dtype the changed cells' rows and columns are kept in between levels: int16
+        while they fit (a 400 m map at 0.025 m has 16,000 cells a side), a quarter of two
+        int64. They are widened again (to intp) before any arithmetic."""
+        return np.int16 if max(self.width, self.height) < 1 << 15 else np.int32
 
     def _box(self, flat: IntArray) -> Box:
         """(row0, col0, rows, cols) of the bounding box of cells ``flat``."""
@@ -483,40 +497,38 @@ class LogOddsGrid:
             self._check_finer(finer)
             return fine_flat
         box = fine_box if fine_box is not None else finer._box(fine_flat)
-        return np.concatenate(self.pool_pieces(finer, [fine_flat], box))
+        return self._flat(self.pool_pieces(finer, [_rows_cols(fine_flat, finer.width)], box))
 
     def _check_finer(self, finer: LogOddsGrid) -> None:
         if finer.width != 2 * self.width or finer.height != 2 * self.height:
             raise ValueError("the finer grid must have twice the cells on each side")
 
     def pool_pieces(
-        self, finer: LogOddsGrid, pieces: Sequence[IntArray], fine_box: Box
-    ) -> list[IntArray]:
-        """:meth:`pool_from` over the changed cells ``pieces`` (flat indices of ``finer``, all
-        in ``fine_box``); returns this grid's changed cells in pieces of at most
+        self, finer: LogOddsGrid, pieces: Sequence[Cells], fine_box: Box
+    ) -> list[Cells]:
+        """:meth:`pool_from` over the changed cells ``pieces`` (cells of ``finer``, all in
+        ``fine_box``); returns this grid's changed cells in pieces of at most
         ``CHUNK_SAMPLES``."""
         self._check_finer(finer)
-        fw, w = finer.width, self.width
         r0, c0, bh, bw = parent_box(fine_box)
         rank, by_rank = finer.codes.rank, finer.codes.by_rank
         unknown = rank[0]  # code 0 is log-odds 0.0
         pool, stride = finer.pool, finer.stride
         small = self._small_cells()
-        changed: list[IntArray] = []
+        changed: list[Cells] = []
         seen = self._scratch.ids(bh * bw)
-        steps: list[tuple[int, IntArray]] = []  # (index of the first cell, cells), views
+        steps: list[tuple[int, CellIndex, CellIndex]] = []  # (first cell's index, cells): views
         at = 0
-        for piece in pieces:
+        for rows, cols in pieces:
             steps += [
-                (at + k, piece[k : k + CHUNK_SAMPLES])
-                for k in range(0, piece.shape[0], CHUNK_SAMPLES)
+                (at + k, rows[k : k + CHUNK_SAMPLES], cols[k : k + CHUNK_SAMPLES])
+                for k in range(0, rows.shape[0], CHUNK_SAMPLES)
             ]
-            at += piece.shape[0]
+            at += rows.shape[0]
         try:
-            for at, cells in steps:
-                py, px = _rows_cols(cells, fw)
-                py >>= 1
-                px >>= 1
+            for at, rows, cols in steps:
+                py = np.right_shift(rows, 1, dtype=np.intp)
+                px = np.right_shift(cols, 1, dtype=np.intp)
                 pos = py - r0
                 pos *= bw
                 pos += px
@@ -528,8 +540,7 @@ class LogOddsGrid:
                 fresh &= seen.take(pos) == ids
                 keep = np.flatnonzero(fresh)
                 py, px = py.take(keep), px.take(keep)
-                parent = py * w
-                parent += px
+                changed.append((py.astype(small), px.astype(small)))  # copies: _write
                 # A finer tile has an even side, so the 2 x 2 children lie in one slot.
                 addr = finer._addresses(py << 1, px << 1)
                 # Codes ordered by value: the largest and smallest child by rank, no floats.
@@ -545,8 +556,7 @@ class LogOddsGrid:
                 np.minimum(low, rc, out=low)
                 np.minimum(low, rd, out=low)
                 codes = by_rank.take(np.where(high > unknown, high, low))
-                self._write(parent, codes, rows_cols=(py, px))
-                changed.append(parent.astype(small))
+                self._write(None, codes, rows_cols=(py, px))
         finally:
             seen[: bh * bw] = -1
         return changed

@@ -199,13 +199,12 @@ class MultiLevelMap:
                 block_level, block_changed = k + 1, changed
         self.version += 1
         self.updates += 1
-        grid = self.levels[block_level]
         per_block = BLOCK_CELLS >> block_level  # cells of that level per block side
         bw = self._block_version.shape[1]
-        for cells in block_changed:
-            rows = cells // grid.width
-            cols = cells - rows * grid.width
-            blocks = rows // per_block * bw + cols // per_block
+        for rows, cols in block_changed:
+            blocks = np.floor_divide(rows, per_block, dtype=np.intp)
+            blocks *= bw
+            blocks += np.floor_divide(cols, per_block, dtype=np.intp)
             self._block_version.reshape(-1)[blocks] = self.version
 
     def load_classes(self, view: OccupancyView, strength: float) -> None:

@@ -86,19 +86,18 @@ def _groups(count: IntArray, max_samples: int) -> list[slice]:
 
 def _samples(
     start: tuple[int, int],
-    width: int,
     dx: IntArray,
     dy: IntArray,
     steps: IntArray,
     k_from: IntArray,
     k_to: IntArray,
-) -> IntArray:
-    """Flat cells ``iy * width + ix`` of steps k_from ≤ k < k_to of every beam, beam after beam
-    (for beams that stay inside the grid)."""
+) -> tuple[IntArray, IntArray]:
+    """Cells (iy, ix) of steps k_from ≤ k < k_to of every beam, beam after beam (for beams
+    that stay inside the grid)."""
     count = np.maximum(k_to - k_from, 0)
     total = int(count.sum())
     if total == 0:
-        return np.empty(0, dtype=np.int64)
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
     ray = np.repeat(np.arange(dx.shape[0], dtype=np.int64), count)
     shift = (k_from - (np.cumsum(count) - count)).astype(np.float64)
     k = np.arange(total, dtype=np.float64)
@@ -110,10 +109,11 @@ def _samples(
     fy = (dy / safe).take(ray)
     fy *= k
     np.rint(fy, out=fy)
-    fy *= float(width)
-    fy += fx
-    fy += float(start[1] * width + start[0])
-    return fy.astype(np.int64)
+    rows = fy.astype(np.int64)
+    rows += start[1]
+    cols = fx.astype(np.int64)
+    cols += start[0]
+    return rows, cols
 
 
 def _clip_steps(
@@ -143,22 +143,21 @@ def _clipped_samples(
     steps: IntArray,
     k_from: IntArray,
     k_to: IntArray,
-) -> IntArray:
-    """Flat cells of steps k_from ≤ k < k_to of beams that may leave the grid (or start
+) -> tuple[IntArray, IntArray]:
+    """Cells (iy, ix) of steps k_from ≤ k < k_to of beams that may leave the grid (or start
     outside it), tested cell by cell, outside cells dropped."""
     sx, sy = start
     count = k_to - k_from
     total = int(count.sum())
     if total == 0:
-        return np.empty(0, dtype=np.int64)
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
     ray = np.repeat(np.arange(dx.shape[0], dtype=np.int64), count)
     k = np.arange(total, dtype=np.int64) + (k_from - (np.cumsum(count) - count))[ray]
     safe = np.maximum(steps, 1).astype(np.float64)
     xs = np.rint((dx / safe)[ray] * k).astype(np.int64) + sx
     ys = np.rint((dy / safe)[ray] * k).astype(np.int64) + sy
     ok = (xs >= 0) & (xs < width) & (ys >= 0) & (ys < height)
-    flat: IntArray = (ys * width + xs)[ok]
-    return flat
+    return ys[ok], xs[ok]
 
 
 def trace_ray_chunks(
@@ -167,9 +166,10 @@ def trace_ray_chunks(
     width: int,
     height: int,
     max_samples: int,
-) -> tuple[Iterator[IntArray], IntArray]:
-    """:func:`trace_rays` in pieces: (the free cells as arrays of about ``max_samples``
-    samples each, whole beams only, made as they are iterated; the occupied end cells).
+) -> tuple[Iterator[tuple[IntArray, IntArray]], IntArray]:
+    """:func:`trace_rays` in pieces: (the free cells as (iy, ix) arrays of about
+    ``max_samples`` samples each, whole beams only, made as they are iterated; the occupied
+    end cells, flat).
 
     The pieces together list what :func:`trace_rays` lists, so a scan's work arrays stay the
     size of one piece, not of the scan.
@@ -189,12 +189,12 @@ def trace_ray_chunks(
     # monotonically from start to end), so those beams need no per-cell test.
     fast = inside_end if start_inside else np.zeros(ends.shape[0], dtype=bool)
 
-    def pieces() -> Iterator[IntArray]:
+    def pieces() -> Iterator[tuple[IntArray, IntArray]]:
         if fast.any():
             fdx, fdy, fsteps = dx[fast], dy[fast], steps[fast]
             k0 = _shared_start_offsets(fdx, fdy, fsteps)
             for g in _groups(np.maximum(fsteps - k0, 0), max_samples):
-                yield _samples((sx, sy), width, fdx[g], fdy[g], fsteps[g], k0[g], fsteps[g])
+                yield _samples((sx, sy), fdx[g], fdy[g], fsteps[g], k0[g], fsteps[g])
         slow = ~fast
         if slow.any():
             sdx, sdy, ssteps = dx[slow], dy[slow], steps[slow]
@@ -220,7 +220,7 @@ def trace_rays(
     cell by cell from its start. Cells outside the grid are dropped.
     """
     chunks, occupied = trace_ray_chunks(start_cell, end_cells, width, height, 1 << 62)
-    parts = list(chunks)
+    parts = [rows * width + cols for rows, cols in chunks]
     if not parts:
         return np.empty(0, dtype=np.int64), occupied
     free = parts[0] if len(parts) == 1 else np.concatenate(parts)

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import inspect
 import json
 import math
@@ -220,11 +221,15 @@ def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
     rss1, hwm1 = rss_kb()
     # Further passes along the same lanes: the map no longer grows, so neither may memory.
     again_cpu: list[float] = []
-    for _ in range(passes - 1):
+    again_updates = 0
+    for k in range(1, passes):
+        later = 0.1 * len(scans) * k  # the scans' stamps go on
         for pose, scan in zip(poses, scans, strict=True):
+            scan_k = dataclasses.replace(scan, stamp_s=scan.stamp_s + later)
             cpu0 = time.thread_time()
-            slam.process_scan(scan, _prior(prev, pose))
+            update = slam.process_scan(scan_k, _prior(prev, pose))
             again_cpu.append((time.thread_time() - cpu0) * 1e3)
+            again_updates += update.map_updated
             prev = pose
     rss2, _ = rss_kb()
     fine_view = slam.occupancy_view()
@@ -349,6 +354,7 @@ def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
                 "passes": passes,
                 "again_rss_added_mib": (rss2 - rss1) / 1024.0,
                 "again_scan_max_cpu_ms": float(max(again_cpu)),
+                "again_map_updates": again_updates,
             }
             if passes > 1
             else {}
@@ -572,7 +578,8 @@ def main() -> None:
         row(
             f"passes 2-{args.passes}: RSS added, worst scan CPU",
             lambda r: (
-                f"{r['again_rss_added_mib']:+.1f} MiB, {r['again_scan_max_cpu_ms']:.0f} ms"
+                f"{r['again_rss_added_mib']:+.1f} MiB over {r['again_map_updates']} map "
+                f"updates, {r['again_scan_max_cpu_ms']:.0f} ms"
                 if "again_rss_added_mib" in r
                 else "-"
             ),

@@ -340,10 +340,11 @@ class LogOddsGrid:
         occupied: bool = False,
         rows_cols: tuple[IntArray, IntArray] | None = None,
     ) -> None:
-        """Set cells (flat ``iy * width + ix``, inside the grid, each once) to ``codes``, or
-        (``codes`` None) apply one free or occupied update to them; allocate their tiles and
-        keep the aprons of the tiles left of and below them in step. ``rows_cols``: the
-        cells' (iy, ix) if known (they are overwritten)."""
+        """Set cells (flat ``iy * width + ix``, inside the grid) to ``codes``, or (``codes``
+        None) apply one free or occupied update to them; allocate their tiles and keep the
+        aprons of the tiles left of and below them in step. ``rows_cols``: the cells' (iy, ix)
+        if known (then ``flat`` may be None; they are overwritten). A cell listed twice must
+        get the same code twice, as an update gives it: both read the same old code."""
         if rows_cols is None:
             assert flat is not None
             rows_cols = _rows_cols(flat, self.width)

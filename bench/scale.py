@@ -219,6 +219,10 @@ def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
             growing.append(sum(grow_ms))
         prev = pose
     rss1, hwm1 = rss_kb()
+    fine_view = slam.occupancy_view()
+    seen = _seen_m2(fine_view)
+    final_error = math.dist((poses[-1].x_m, poses[-1].y_m), (slam.pose.x_m, slam.pose.y_m))
+    del fine_view
     # Further passes along the same lanes: the map no longer grows, so neither may memory.
     again_cpu: list[float] = []
     again_updates = 0
@@ -232,10 +236,6 @@ def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
             again_updates += update.map_updated
             prev = pose
     rss2, _ = rss_kb()
-    fine_view = slam.occupancy_view()
-    seen = _seen_m2(fine_view)
-    final_error = math.dist((poses[-1].x_m, poses[-1].y_m), (slam.pose.x_m, slam.pose.y_m))
-    del fine_view
 
     # Matcher on the final map, from the true pose's neighbourhood.
     p = slam.params

@@ -226,7 +226,9 @@ def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
     # Further passes along the same lanes: the map no longer grows, so neither may memory.
     again_cpu: list[float] = []
     again_updates = 0
+    again_rss: list[float] = []  # RSS added by each later pass, MiB
     for k in range(1, passes):
+        rss_before, _ = rss_kb()
         later = 0.1 * len(scans) * k  # the scans' stamps go on
         for pose, scan in zip(poses, scans, strict=True):
             scan_k = dataclasses.replace(scan, stamp_s=scan.stamp_s + later)
@@ -235,7 +237,7 @@ def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
             again_cpu.append((time.thread_time() - cpu0) * 1e3)
             again_updates += update.map_updated
             prev = pose
-    rss2, _ = rss_kb()
+        again_rss.append((rss_kb()[0] - rss_before) / 1024.0)
 
     # Matcher on the final map, from the true pose's neighbourhood.
     p = slam.params
@@ -352,7 +354,7 @@ def run_size(size_m: float, passes: int = 1) -> dict[str, Any]:
         **(
             {
                 "passes": passes,
-                "again_rss_added_mib": (rss2 - rss1) / 1024.0,
+                "again_rss_added_mib": again_rss,
                 "again_scan_max_cpu_ms": float(max(again_cpu)),
                 "again_map_updates": again_updates,
             }
@@ -576,10 +578,11 @@ def main() -> None:
     row("map storage per seen m²", lambda r: f"{r.get('map_kb_per_seen_m2', math.nan):.1f} kB")
     if args.passes > 1:
         row(
-            f"passes 2-{args.passes}: RSS added, worst scan CPU",
+            f"passes 2-{args.passes}: RSS added by each, worst scan CPU",
             lambda r: (
-                f"{r['again_rss_added_mib']:+.1f} MiB over {r['again_map_updates']} map "
-                f"updates, {r['again_scan_max_cpu_ms']:.0f} ms"
+                ", ".join(f"{mib:+.1f}" for mib in r["again_rss_added_mib"])
+                + f" MiB over {r['again_map_updates']} map updates, "
+                f"{r['again_scan_max_cpu_ms']:.0f} ms"
                 if "again_rss_added_mib" in r
                 else "-"
             ),

@@ -19,6 +19,9 @@ of the cells is exactly that of tracing every beam from its start, with 3-4 time
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterator
+
 import numpy as np
 import numpy.typing as npt
 
@@ -67,21 +70,34 @@ def _shared_start_offsets(dx: IntArray, dy: IntArray, steps: IntArray) -> IntArr
     return k0
 
 
+def _groups(count: IntArray, max_samples: int) -> list[slice]:
+    """Consecutive beams in groups of about ``max_samples`` samples (``count`` per beam); a
+    group holds at most ``max_samples`` plus one beam's samples, and whole beams only."""
+    cum = np.cumsum(count)
+    total = int(cum[-1]) if cum.size else 0
+    if total <= max_samples:
+        return [slice(0, count.shape[0])]
+    bounds = np.searchsorted(cum, np.arange(max_samples, total, max_samples), side="left") + 1
+    edges = [0, *np.unique(bounds).tolist()]
+    if edges[-1] < count.shape[0]:
+        edges.append(count.shape[0])
+    return [slice(a, b) for a, b in itertools.pairwise(edges) if b > a]
+
+
 def _samples(
     start: tuple[int, int],
-    width: int,
     dx: IntArray,
     dy: IntArray,
     steps: IntArray,
     k_from: IntArray,
     k_to: IntArray,
-) -> IntArray:
-    """Flat cells ``iy * width + ix`` of steps k_from ≤ k < k_to of every beam, beam after beam
-    (for beams that stay inside the grid)."""
+) -> tuple[IntArray, IntArray]:
+    """Cells (iy, ix) of steps k_from ≤ k < k_to of every beam, beam after beam (for beams
+    that stay inside the grid)."""
     count = np.maximum(k_to - k_from, 0)
     total = int(count.sum())
     if total == 0:
-        return np.empty(0, dtype=np.int64)
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
     ray = np.repeat(np.arange(dx.shape[0], dtype=np.int64), count)
     shift = (k_from - (np.cumsum(count) - count)).astype(np.float64)
     k = np.arange(total, dtype=np.float64)
@@ -93,20 +109,18 @@ def _samples(
     fy = (dy / safe).take(ray)
     fy *= k
     np.rint(fy, out=fy)
-    fy *= float(width)
-    fy += fx
-    fy += float(start[1] * width + start[0])
-    return fy.astype(np.int64)
+    rows = fy.astype(np.int64)
+    rows += start[1]
+    cols = fx.astype(np.int64)
+    cols += start[0]
+    return rows, cols
 
 
-def _clipped_samples(
+def _clip_steps(
     start: tuple[int, int], width: int, height: int, dx: IntArray, dy: IntArray, steps: IntArray
-) -> IntArray:
-    """Flat cells of beams that may leave the grid (or start outside it), outside cells dropped.
-
-    Each beam is first cut to the steps whose major coordinate lies in the grid (at most
-    max(width, height) steps, whatever the end point), then tested cell by cell.
-    """
+) -> tuple[IntArray, IntArray]:
+    """(k_from, k_to): the steps of each beam whose major coordinate lies in the grid (at most
+    max(width, height) steps, whatever the end point)."""
     sx, sy = start
     xmajor = np.abs(dx) >= np.abs(dy)
     s0 = np.where(xmajor, sx, sy)
@@ -117,18 +131,80 @@ def _clipped_samples(
     k_hi = np.where(ahead, size - 1 - s0, s0) + 1
     k_from = np.clip(k_lo, 0, steps)
     k_to = np.clip(k_hi, k_from, steps)
+    return k_from, k_to
+
+
+def _clipped_samples(
+    start: tuple[int, int],
+    width: int,
+    height: int,
+    dx: IntArray,
+    dy: IntArray,
+    steps: IntArray,
+    k_from: IntArray,
+    k_to: IntArray,
+) -> tuple[IntArray, IntArray]:
+    """Cells (iy, ix) of steps k_from ≤ k < k_to of beams that may leave the grid (or start
+    outside it), tested cell by cell, outside cells dropped."""
+    sx, sy = start
     count = k_to - k_from
     total = int(count.sum())
     if total == 0:
-        return np.empty(0, dtype=np.int64)
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
     ray = np.repeat(np.arange(dx.shape[0], dtype=np.int64), count)
     k = np.arange(total, dtype=np.int64) + (k_from - (np.cumsum(count) - count))[ray]
     safe = np.maximum(steps, 1).astype(np.float64)
     xs = np.rint((dx / safe)[ray] * k).astype(np.int64) + sx
     ys = np.rint((dy / safe)[ray] * k).astype(np.int64) + sy
     ok = (xs >= 0) & (xs < width) & (ys >= 0) & (ys < height)
-    flat: IntArray = (ys * width + xs)[ok]
-    return flat
+    return ys[ok], xs[ok]
+
+
+def trace_ray_chunks(
+    start_cell: tuple[int, int],
+    end_cells: IntArray,
+    width: int,
+    height: int,
+    max_samples: int,
+) -> tuple[Iterator[tuple[IntArray, IntArray]], IntArray]:
+    """:func:`trace_rays` in pieces: (the free cells as (iy, ix) arrays of about
+    ``max_samples`` samples each, whole beams only, made as they are iterated; the occupied
+    end cells, flat).
+
+    The pieces together list what :func:`trace_rays` lists, so a scan's work arrays stay the
+    size of one piece, not of the scan.
+    """
+    if max_samples < 1:
+        raise ValueError("max_samples must be positive")
+    ends = np.asarray(end_cells, dtype=np.int64).reshape(-1, 2)
+    sx, sy = int(start_cell[0]), int(start_cell[1])
+    ex, ey = ends[:, 0], ends[:, 1]
+    inside_end = (ex >= 0) & (ex < width) & (ey >= 0) & (ey < height)
+    occupied = (ey * width + ex)[inside_end]
+    dx = ex - sx
+    dy = ey - sy
+    steps = np.maximum(np.abs(dx), np.abs(dy))
+    start_inside = 0 <= sx < width and 0 <= sy < height
+    # From a start inside the grid a beam to an end inside stays inside (the cells run
+    # monotonically from start to end), so those beams need no per-cell test.
+    fast = inside_end if start_inside else np.zeros(ends.shape[0], dtype=bool)
+
+    def pieces() -> Iterator[tuple[IntArray, IntArray]]:
+        if fast.any():
+            fdx, fdy, fsteps = dx[fast], dy[fast], steps[fast]
+            k0 = _shared_start_offsets(fdx, fdy, fsteps)
+            for g in _groups(np.maximum(fsteps - k0, 0), max_samples):
+                yield _samples((sx, sy), fdx[g], fdy[g], fsteps[g], k0[g], fsteps[g])
+        slow = ~fast
+        if slow.any():
+            sdx, sdy, ssteps = dx[slow], dy[slow], steps[slow]
+            k_from, k_to = _clip_steps((sx, sy), width, height, sdx, sdy, ssteps)
+            for g in _groups(k_to - k_from, max_samples):
+                yield _clipped_samples(
+                    (sx, sy), width, height, sdx[g], sdy[g], ssteps[g], k_from[g], k_to[g]
+                )
+
+    return pieces(), occupied
 
 
 def trace_rays(
@@ -143,26 +219,8 @@ def trace_rays(
     cell; cells shared by several beams may be listed more than once, and a beam alone is listed
     cell by cell from its start. Cells outside the grid are dropped.
     """
-    ends = np.asarray(end_cells, dtype=np.int64).reshape(-1, 2)
-    sx, sy = int(start_cell[0]), int(start_cell[1])
-    ex, ey = ends[:, 0], ends[:, 1]
-    inside_end = (ex >= 0) & (ex < width) & (ey >= 0) & (ey < height)
-    occupied = (ey * width + ex)[inside_end]
-    dx = ex - sx
-    dy = ey - sy
-    steps = np.maximum(np.abs(dx), np.abs(dy))
-    start_inside = 0 <= sx < width and 0 <= sy < height
-    # From a start inside the grid a beam to an end inside stays inside (the cells run
-    # monotonically from start to end), so those beams need no per-cell test.
-    fast = inside_end if start_inside else np.zeros(ends.shape[0], dtype=bool)
-    parts: list[IntArray] = []
-    if fast.any():
-        fdx, fdy, fsteps = dx[fast], dy[fast], steps[fast]
-        k0 = _shared_start_offsets(fdx, fdy, fsteps)
-        parts.append(_samples((sx, sy), width, fdx, fdy, fsteps, k0, fsteps))
-    slow = ~fast
-    if slow.any():
-        parts.append(_clipped_samples((sx, sy), width, height, dx[slow], dy[slow], steps[slow]))
+    chunks, occupied = trace_ray_chunks(start_cell, end_cells, width, height, 1 << 62)
+    parts = [rows * width + cols for rows, cols in chunks]
     if not parts:
         return np.empty(0, dtype=np.int64), occupied
     free = parts[0] if len(parts) == 1 else np.concatenate(parts)

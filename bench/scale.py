@@ -241,6 +241,7 @@ def run_size(size_m: float) -> dict[str, Any]:
                 max_rotation_step_rad=p.max_rotation_step_rad,
                 converge_m=p.convergence_translation_m,
                 converge_rad=p.convergence_rotation_rad,
+                min_constraint_points=p.min_constraint_points,
             )
         )
         match_ms.append(ms)

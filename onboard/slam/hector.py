@@ -394,6 +394,7 @@ class HectorSlam:
             max_rotation_step_rad=p.max_rotation_step_rad,
             converge_m=p.convergence_translation_m,
             converge_rad=p.convergence_rotation_rad,
+            min_constraint_points=p.min_constraint_points,
         )
         if not np.all(np.isfinite(result.pose)):
             return "scan match diverged"

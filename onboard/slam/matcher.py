@@ -13,12 +13,26 @@ M(S_i(ξ + Δξ)) ≈ M(S_i(ξ)) + ∇M · ∂S_i/∂ξ · Δξ gives the step
 Matching runs coarse to fine, each level starting from the previous level's result; as in
 hector_slam one step is taken before the loop, the rotation step is clamped, and there is no
 damping. Unlike hector the loop stops early once the step is negligible (it saves time only).
+
+Unlike hector, too, a step is taken only in the directions the scan constrains (solution
+remapping: Zhang, Kaess & Singh, "On degeneracy of optimization-based state estimation
+problems", ICRA 2016). H's eigenvalues say how strongly each direction is constrained; with the
+rotation measured as arc length at the points' RMS range (so all three are metres) and times
+the cell size squared, an eigenvalue counts end points: a point on a wall edge, whose occupancy
+rises by one across a cell in that direction, adds one. A direction weaker than
+``min_constraint_points`` carries no information, only noise, and H⁻¹ divides by that
+noise; the step leaves it at the level's estimate. This happens on coarse levels whose walls
+are saturated several cells thick: the occupancy is flat there, a scan at the right pose has
+almost no gradient, and the plain step can go anywhere (0.37 m from a prediction 1 cm off,
+tests/onboard/slam/test_matcher.py), and along a straight corridor. Where every direction is
+constrained the step is the plain Gauss-Newton step, to the bit.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -122,6 +136,41 @@ def _corners(
     return m00, m10, m01, m11
 
 
+def _smallest_eigenvalue_bound(h: list[list[float]], arm_m: float) -> float:
+    """A lower bound on the smallest eigenvalue of the symmetric positive semi-definite H
+    scaled to ``diag(1, 1, 1/arm_m)·H·diag(1, 1, 1/arm_m)``: det / (sum of the principal 2x2
+    minors) = λ1λ2λ3 / (λ1λ2 + λ1λ3 + λ2λ3), which lies between λ1/3 and λ1 (0 if H is
+    singular). Nine floats in plain Python: a third of an ``eigvalsh`` call."""
+    a, b, e = h[0][0], h[0][1], h[1][1]
+    c, f, i = h[0][2] / arm_m, h[1][2] / arm_m, h[2][2] / (arm_m * arm_m)
+    m_ab = a * e - b * b
+    m_ac = a * i - c * c
+    m_bc = e * i - f * f
+    det = a * m_bc - b * (b * i - f * c) + c * (b * f - e * c)
+    minors = m_ab + m_ac + m_bc
+    return det / minors if minors > 0.0 else 0.0
+
+
+def _constrained_step(hess: FloatArray, grad: FloatArray, arm_m: float, floor: float) -> FloatArray:
+    """H⁻¹g in the directions whose eigenvalue (rotation as arc length at ``arm_m``) is at
+    least ``floor``; nothing along the others (Zhang et al. 2016's solution remapping).
+
+    With every direction constrained this is ``np.linalg.solve(hess, grad)`` itself, so the
+    pose is the same number to the bit as a plain Gauss-Newton step's. Raises LinAlgError as
+    ``solve`` does.
+    """
+    if _smallest_eigenvalue_bound(hess.tolist(), arm_m) >= floor:
+        return cast(FloatArray, np.linalg.solve(hess, grad))
+    scale = np.array([1.0, 1.0, 1.0 / arm_m])
+    lam, vec = np.linalg.eigh(hess * np.outer(scale, scale))
+    if lam[0] >= floor:  # the bound is up to 3x low
+        return cast(FloatArray, np.linalg.solve(hess, grad))
+    strong = vec[:, lam >= floor]
+    # the scaled step is V_s Λ_s⁻¹ V_sᵀ (D g); back to radians with D again
+    step: FloatArray = scale * (strong @ ((strong.T @ (scale * grad)) / lam[lam >= floor]))
+    return step
+
+
 def match_level(
     grid: LogOddsGrid,
     points: FloatArray,
@@ -131,21 +180,26 @@ def match_level(
     max_rotation_step_rad: float,
     converge_m: float,
     converge_rad: float,
+    min_constraint_points: float,
 ) -> LevelResult:
-    """Gauss-Newton on one level: one step, then up to ``iterations`` more."""
+    """Gauss-Newton on one level: one step, then up to ``iterations`` more, each only in the
+    directions constrained by at least ``min_constraint_points`` (module docstring)."""
     pose = np.array(start, dtype=np.float64)
     hess = np.zeros((3, 3))
     rss = 0.0
     inside = 0
     px = np.ascontiguousarray(points[:, 0])
     py = np.ascontiguousarray(points[:, 1])
+    arm_m = math.sqrt(float(px @ px + py @ py) / max(1, px.shape[0])) or 1.0
+    # an eigenvalue below this (H with the rotation in metres of arc) is a degenerate direction
+    floor = min_constraint_points / (grid.resolution_m * grid.resolution_m)
     for _ in range(iterations + 1):
         hess, grad, resid, inside = _linearise(grid, px, py, pose)
         rss = float(resid @ resid)
         if inside < 3:
             break
         try:
-            step = np.linalg.solve(hess, grad)
+            step = _constrained_step(hess, grad, arm_m, floor)
         except np.linalg.LinAlgError:
             break
         if not (math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
@@ -168,6 +222,7 @@ def match_scan(
     max_rotation_step_rad: float,
     converge_m: float,
     converge_rad: float,
+    min_constraint_points: float,
 ) -> LevelResult:
     """Match coarse to fine; ``points_by_level[k]`` are the laser-frame points used on level k."""
     pose = np.array(start, dtype=np.float64)
@@ -181,6 +236,7 @@ def match_scan(
             max_rotation_step_rad=max_rotation_step_rad,
             converge_m=converge_m,
             converge_rad=converge_rad,
+            min_constraint_points=min_constraint_points,
         )
         pose = result.pose
     if result is None:

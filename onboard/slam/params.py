@@ -53,6 +53,11 @@ class SlamParams(BaseModel):
     max_rotation_step_rad: float = Field(0.2, gt=0.0)
     convergence_translation_m: float = Field(1e-4, ge=0.0)
     convergence_rotation_rad: float = Field(1e-4, ge=0.0)
+    # A direction of the pose is stepped along only where the scan constrains it as much as
+    # this many end points on a wall edge would (H's eigenvalue, rotation as arc length at
+    # the points' RMS range, times the cell size squared; onboard.slam.matcher). Below it the
+    # direction is degenerate (a saturated, flat coarse wall) and the step along it is noise.
+    min_constraint_points: float = Field(0.01, ge=0.0)
 
     # Match acceptance: a match is rejected when it moves the pose further than these from the
     # prediction, or when too few end points that land on known cells land near walls.

@@ -95,7 +95,8 @@ def main() -> None:
         scene, seed = load_scene(args.scene), 1 if args.seed is None else args.seed
     report = mission.run_mission(scene, mission.MissionOptions(seed=seed)).report
     print(f"{args.scene} seed {seed}: success {report['success']}, SLAM ATE {report['slam_ate_m']}")
-    floor = SlamParams().min_constraint_points
+    # (a tree before the floor existed: the default it has since)
+    floor = getattr(SlamParams(), "min_constraint_points", 0.01)
     arr = np.array(LINS)
     print(f"linearisations: {arr.shape[0]}; smallest eigenvalue of H in end points, per level")
     for res in sorted(set(arr[:, 0]), reverse=True):

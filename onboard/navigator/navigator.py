@@ -153,6 +153,10 @@ class _State:
     # blocked (None: clear), and whether the robot carries on along it after a failed replan.
     blocked_at_m: float | None = None
     carrying_on: bool = False
+    # The path being tracked does not leave along the heading the robot had when it was
+    # planned: the robot swings wide of it while it turns, and plans again once it points
+    # along it (``_turned_round``).
+    turning_round: bool = False
     carry_on_reason: str = ""  # the planner's verdict that left the robot carrying on
     # Backing up (Mode.BACKING): how far the robot has backed up for this goal, and the pose
     # and time the current back-up started at.
@@ -683,16 +687,18 @@ class Navigator:
             rid, start, (g.x_m, g.y_m), reason, index, s.path if index is not None else None
         )
 
-    def _request_replan(self, t_s: float, reason: PlanReason, *, commit: bool = False) -> None:
+    def _request_replan(self, t_s: float, reason: PlanReason, *, commit: bool = False) -> bool:
+        """Queue a replan unless one is under way or the last was too recent; whether it was."""
         s = self._s
         if s.in_flight is not None or s.pending_request is not None:
-            return
+            return False
         if t_s - s.last_replan_s < self.params.replan_min_interval_s:
-            return
+            return False
         s.last_replan_s = t_s
         s.replans += 1
         self._event(t_s, NavEventKind.INFO, f"replanning: {reason}")
         self._queue_plan(t_s, reason, commit)
+        return True
 
     def take_plan_request(self) -> PlanRequest | None:
         """The planning job to run now, if any (at most one is in flight)."""
@@ -744,11 +750,12 @@ class Navigator:
     ) -> None:
         s = self._s
         match verdict:
-            case TakePath(path, message):
+            case TakePath(path, message, _, swings):
                 s.path = path
                 s.progress_ref = None  # progress is measured along the new path from here
                 s.blocked_at_m = None
                 s.carrying_on = False
+                s.turning_round = swings and self.planner_params.heading_lead_in
                 self._tracker.set_path(path)
                 self._event(t_s, NavEventKind.PATH_PLANNED, message)
                 self._fire(Trigger.PLAN_OK, t_s)
@@ -943,7 +950,31 @@ class Navigator:
                 self._apply_explore(self._explorer_now().on_arrived(t_s), t_s)
         elif self._stalled(t_s, los):
             return s.steering_rad, los
+        elif (
+            s.turning_round
+            and self._turned_round(pose)
+            and self._request_replan(t_s, PlanReason.TURNED_ROUND)
+        ):
+            s.turning_round = False
         return u, los
+
+    def _turned_round(self, pose: Pose2D) -> bool:
+        """Whether the robot, swinging round to a path it could not leave along, now points
+        along it (within ``TURNED_ROUND_RAD`` of the curve's direction at its progress).
+
+        The swing is no part of the plan: the head ends up to a turning diameter beside the
+        curve and the body trails the head's track, not the curve, so it would cut past what
+        the curve keeps its clearance from (a door's jamb beside a U-turn's way out). Planned
+        again from where the robot then is, the curve leaves along its heading with the
+        clearance kept from there on."""
+        path = self._s.path
+        assert path is not None
+        curve = path.curve
+        i = min(self._tracker.progress_index, curve.shape[0] - 2)
+        j = min(i + _TANGENT_SAMPLES, curve.shape[0] - 1)
+        dx, dy = curve[j] - curve[i]
+        along = math.atan2(float(dy), float(dx))
+        return abs(wrap_angle(along - pose.yaw_rad)) <= TURNED_ROUND_RAD
 
     def _tick_backing(self, t_s: float) -> None:
         """End the back-up once it has covered its step or run out of time."""
@@ -981,3 +1012,7 @@ class Navigator:
 # travel, coarser than the gait's fore-and-aft sway of the head (a few cm), which would
 # otherwise lay the track down several times over and put the tail half a body length too near.
 _TRAIL_STEP_M = 0.1
+# A robot swinging round to a path it could not leave along points along it once its heading
+# is this near the curve's direction, taken over this many samples ahead of its progress.
+TURNED_ROUND_RAD = math.radians(30.0)
+_TANGENT_SAMPLES = 5

@@ -48,6 +48,7 @@ class PlanReason(StrEnum):
     PATH_BLOCKED = "the path check says blocked"
     PATH_DEVIATED = "the path check says deviated"
     PATH_GOAL_MOVED = "the path check says new_goal"
+    TURNED_ROUND = "the robot has turned round to a path it could not leave along"
 
     @classmethod
     def after_check(cls, check: ReplanReason) -> PlanReason:
@@ -124,6 +125,9 @@ class TakePath:
     path: Path
     message: str  # the path_planned event's
     note: str = ""  # said first (the lead-out's fallback taken)
+    # The curve does not leave along the robot's heading (the planner's last resort): the
+    # robot swings wide of its first edge as it turns to it, off the planned curve.
+    swings: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -220,7 +224,9 @@ def _answer(
         kept = f"; the next {params.replan_commit_m:.2f} m of the last path kept"
     elif lead and req.lead_out is not None:
         path = stitched(req.lead_out, 0, req.lead_out.curve.shape[0] - 1, path)
-    return TakePath(path, result.describe() + lead + kept, note)
+    # planned from the robot's pose (not on from a point ahead or a lead-out's end)
+    swings = not result.stats.heading_aligned and req.commit_index is None and not lead
+    return TakePath(path, result.describe() + lead + kept, note, swings)
 
 
 def _no_path(

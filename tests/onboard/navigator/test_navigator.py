@@ -23,6 +23,7 @@ from onboard.datatypes import (
 )
 from onboard.errors import GoalRejected, InvalidParameter, InvalidState
 from onboard.navigator import Fault, Mode, Navigator, NavigatorParams
+from onboard.navigator.replan import PlanReason
 from onboard.planning import PlannerParams, PlanResult, PlanStats, PlanStatus, ReplanReason
 from tests.onboard.navigator.worlds import arc_plan, room, squeezable_plan
 
@@ -54,7 +55,8 @@ def straight_path() -> Path:
 
 
 def plan_ok(path: Path) -> PlanResult:
-    return PlanResult(PlanStatus.OK, path=path)
+    """A plan whose curve leaves along the robot's heading."""
+    return PlanResult(PlanStatus.OK, path=path, stats=PlanStats(heading_aligned=True))
 
 
 def run_ticks(nav: Navigator, t0: float, n: int) -> tuple[float, list[np.ndarray]]:
@@ -775,3 +777,43 @@ def test_an_fpga_back_holding_its_angles_keeps_the_wave() -> None:
     t, after = run_ticks(nav, t, 5)
     assert np.max(np.abs(after[0] - measured)) <= math.radians(3.0) + 1e-9
     assert np.ptp(np.array(after)[:, 2::2], axis=0).max() > 0.0  # the wave still runs
+
+
+def test_a_robot_swung_round_to_a_path_it_could_not_leave_along_plans_again() -> None:
+    # The planner's last resort: a curve that does not leave along the heading (the robot
+    # faces away from it). The robot swings round to it off the curve; once it points along
+    # it, the rest is planned again from where it is, once.
+    nav = make_nav()
+    nav.on_pose(Pose2D(0.0, 0.0, math.pi), 0.0)
+    path = Path(
+        waypoints=np.array([[0.0, 0.0], [4.0, 0.0]]),
+        curve=np.column_stack([np.linspace(0.0, 4.0, 201), np.zeros(201)]),
+    )
+    nav.set_goal(4.0, 0.0, None, 0.0)
+    req = nav.take_plan_request()
+    assert req is not None
+    nav.on_plan_result(req.request_id, PlanResult(PlanStatus.OK, path=path), 0.1)
+    assert nav.mode is Mode.TRACKING
+    t = 0.1
+    for yaw_deg in (180.0, 120.0, 60.0, 35.0):  # still turning
+        nav.on_pose(Pose2D(0.1, 0.2, math.radians(yaw_deg)), t)
+        t, _ = run_ticks(nav, t, 60)
+        assert nav.take_plan_request() is None, yaw_deg
+    nav.on_pose(Pose2D(0.1, 0.3, math.radians(25.0)), t)
+    t, _ = run_ticks(nav, t, 1)
+    req = nav.take_plan_request()
+    assert req is not None and req.reason is PlanReason.TURNED_ROUND
+    assert (req.start.x_m, req.start.y_m) == (0.1, 0.3) and req.commit_index is None
+    assert any("turned round" in e.message for e in nav.drain_events())
+    nav.on_plan_result(req.request_id, plan_ok(path), t)
+    for _ in range(5):  # the new curve leaves along the heading: no more such replans
+        t, _ = run_ticks(nav, t, 60)
+        assert nav.take_plan_request() is None
+
+
+def test_a_path_that_leaves_along_the_heading_is_not_planned_again_as_the_robot_turns() -> None:
+    nav, t, _ = _on_a_long_path()
+    for yaw_deg in (40.0, 10.0, 0.0):
+        nav.on_pose(Pose2D(0.6, 0.0, math.radians(yaw_deg)), t)
+        t, _ = run_ticks(nav, t, 60)
+        assert nav.take_plan_request() is None

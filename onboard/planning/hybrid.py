@@ -49,10 +49,12 @@ from scipy import ndimage
 from onboard.planning.collision import GridChecker
 from onboard.planning.smoothing import (
     Arc,
+    Behind,
     Curve,
     Line,
     Piece,
     _arc_free,
+    _room_behind_free,
     _smaller,
     _start_arc,
     sample,
@@ -114,25 +116,27 @@ def _step_free(
     pose = (x, y, th)
     if not _points_free(checker, pose, kappa, length, 0.0):
         return False
-    return swing <= 0.0 or kappa == 0.0 or _points_free(checker, pose, kappa, length, swing)
+    if swing <= 0.0 or kappa == 0.0:
+        return True
+    # the outer companion: away from the arc's centre (the right of a left turn)
+    return _points_free(checker, pose, kappa, length, -math.copysign(swing, kappa))
 
 
 def _points_free(
-    checker: GridChecker, pose: tuple[float, float, float], kappa: float, length: float, out: float
+    checker: GridChecker, pose: tuple[float, float, float], kappa: float, length: float, left: float
 ) -> bool:
-    """``_step_free`` for the points of the step from ``pose`` moved ``out`` away from its
-    arc's centre."""
+    """``_step_free`` for the points of the step from ``pose`` moved ``left`` to the left of
+    the direction of travel (negative: to the right)."""
     x, y, th = pose
-    scale = out * abs(kappa)  # the outer arc is (1 + scale) times as long
-    side = 1.0 if kappa > 0.0 else -1.0
-    n = max(1, math.ceil(length * (1.0 + scale) / _SAMPLE))
+    scale = abs(1.0 - kappa * left)  # the moved arc is this many times as long
+    n = max(1, math.ceil(length * scale / _SAMPLE))
     ds = length / n
-    gap = ds * (1.0 + scale)
-    px, py = x + side * out * math.sin(th), y - side * out * math.cos(th)
+    gap = ds * scale
+    px, py = x - left * math.sin(th), y + left * math.cos(th)
     for k in range(1, n + 1):
         qx, qy, qth = _step(x, y, th, kappa, ds * k)
-        if out > 0.0:
-            qx, qy = qx + side * out * math.sin(qth), qy - side * out * math.cos(qth)
+        if left != 0.0:
+            qx, qy = qx - left * math.sin(qth), qy + left * math.cos(qth)
         if checker.free_radius(qx, qy) < gap + 1e-9 and not checker.segment_free(px, py, qx, qy):
             return False
         px, py = qx, qy
@@ -209,17 +213,25 @@ def curvature_search(
     max_expansions: int,
     deadline: float,
     swing: float = 0.0,
+    behind: Behind | None = None,
+    away: tuple[GridChecker, float] | None = None,
 ) -> tuple[Curve | None, int]:
     """A curve from ``start`` along ``heading`` to ``goal`` (cells) made of lines and arcs of
     ``radii`` (cells; the smallest is the floor), or None within ``max_expansions``; and the
     expansions spent. With ``swing`` > 0 (cells) every arc keeps that much more room on its
-    outer side, as ``smoothing``'s arcs do.
+    outer side, as ``smoothing``'s arcs do, and with ``behind`` so does the stretch before
+    each arc (a step or a curve without it is passed over and the search goes on). With
+    ``away`` (a checker, a radius in cells) the curve's chords beyond the first sample that
+    far from the start must be free on that checker too (``checker`` may carve a disc round
+    the start to let the curve leave from beside an obstacle; a curve that comes back past
+    the start gets no carve there).
 
     ``heuristic`` is the distance to the goal per fine cell ``[iy, ix]`` (``inf`` where the
     lattice does not reach), ``step`` the length of one step, ``spacing`` the final curve's
     sample spacing (cells).
     """
-    search = _Search(checker, goal, heuristic, radii, step, spacing, bin_cells, swing)
+    room = (swing, behind if swing > 0.0 else None)
+    search = _Search(checker, goal, heuristic, radii, step, spacing, bin_cells, room, away)
     search.seed(start, heading)
     found = _Found(stop_at=max_expansions)
     while search.heap and found.expansions < found.stop_at:
@@ -235,19 +247,23 @@ def curvature_search(
         search.expand(i, g, found.radius)
     if found.end is None:
         return None, found.expansions
-    return search.curve(start, *found.end), found.expansions
+    if found.curve is not None:
+        return found.curve, found.expansions
+    return search.curve(*found.end), found.expansions
 
 
 @dataclass(slots=True)
 class _Found:
     """What the search has found and spent: the expansions so far, the node and Dubins word
-    of the widest curve yet (``radius``: its tightest arc, 0 while none) and the expansion
-    count it stops at (cut to ``_WIDER_TRIES`` more once a first curve is found)."""
+    of the widest curve yet (``radius``: its tightest arc, 0 while none; ``curve``: its curve
+    where it was built to check the room behind its arcs) and the expansion count it stops at
+    (cut to ``_WIDER_TRIES`` more once a first curve is found)."""
 
     stop_at: int
     expansions: int = 0
     end: tuple[int, list[Piece]] | None = None
     radius: float = 0.0
+    curve: Curve | None = None
 
 
 class _Search:
@@ -263,10 +279,13 @@ class _Search:
         step: float,
         spacing: float,
         bin_cells: float,
-        swing: float,
+        room: tuple[float, Behind | None],
+        away: tuple[GridChecker, float] | None = None,
     ) -> None:
         self.checker, self.goal, self.heuristic = checker, goal, heuristic
-        self.step, self.spacing, self.bin_cells, self.swing = step, spacing, bin_cells, swing
+        self.step, self.spacing, self.bin_cells = step, spacing, bin_cells
+        self.swing, self.behind = room
+        self.away = away
         self.floor = min(radii)
         self.kappas = [0.0] + [s / r for r in sorted(radii, reverse=True) for s in (1.0, -1.0)]
         # the shots try the smoothing's ladder of radii (widest first, down by 0.75 to the floor)
@@ -281,6 +300,9 @@ class _Search:
         # tightest radius on the way to each node
         self.nodes: list[tuple[float, float, float, float, int]] = []
         self.tightest: list[float] = []
+        # whether the way to each node has been farther than ``away``'s radius from the start
+        # (from there on its steps are checked on ``away``'s checker)
+        self.gone: list[bool] = []
         self.best: dict[tuple[int, int, int], float] = {}
         self.heap: list[tuple[float, float, int]] = []
 
@@ -305,6 +327,7 @@ class _Search:
     def seed(self, start: Point, heading: float) -> None:
         self.nodes.append((start[0], start[1], heading, 0.0, -1))
         self.tightest.append(math.inf)
+        self.gone.append(False)
         self.best[self.key(*start, heading)] = 0.0
         self.heap.append((_GREED * self.h(*start), 0.0, 0))
 
@@ -321,16 +344,31 @@ class _Search:
         """Try the Dubins word from node ``i`` to the goal; keep it in ``found`` when its
         curve is wider than the one there. True when no curve can be wider."""
         x, y, th, _, _ = self.nodes[i]
-        shot = _shot(self.checker, x, y, th, self.goal, self.shot_radii, self.spacing, self.swing)
+        chk = self.checker_at(i)
+        shot = _shot(chk, x, y, th, self.goal, self.shot_radii, self.spacing, self.swing)
         if shot is None:
             return False
         first = shot[0]
         radius = min(self.tightest[i], first.radius if isinstance(first, Arc) else math.inf)
         if radius <= found.radius + 1e-9:
             return False
+        if isinstance(first, Arc) and not self.room_behind(i, first.sweep):
+            return False
+        curve = None
+        if self.behind is not None or self.away is not None:
+            # built and checked now (the stretches before its arcs need the room too, and the
+            # chords away from the start the full clearance), so a curve without it is passed
+            # over and the search goes on
+            curve = self.curve(i, shot)
+            if curve is None:
+                return False
+            if self.behind is not None and not _room_behind_free(
+                curve.points, curve.curvature, self.swing, self.behind
+            ):
+                return False
         if found.end is None:  # look a little further for a wider one
             found.stop_at = min(found.stop_at, found.expansions + _WIDER_TRIES)
-        found.end, found.radius = (i, shot), radius
+        found.end, found.radius, found.curve = (i, shot), radius, curve
         return radius >= self.widest - 1e-9
 
     def expand(self, i: int, g: float, end_radius: float) -> None:
@@ -349,16 +387,55 @@ class _Search:
             k = self.key(nx, ny, nth)
             if self.best.get(k, math.inf) <= ng:
                 continue  # dominated: no collision check needed
-            if not _step_free(self.checker, x, y, th, kappa, self.step, self.swing):
+            if not _step_free(self.checker_at(i), x, y, th, kappa, self.step, self.swing):
+                continue
+            if kappa != 0.0 and not self.room_behind(i, kappa):
                 continue
             self.best[k] = ng
             self.nodes.append((nx, ny, nth, kappa, i))
             self.tightest.append(min(self.tightest[i], r_step))
+            self.gone.append(self.gone[i] or self.far(nx, ny))
             heapq.heappush(self.heap, (ng + _GREED * self.h(nx, ny), ng, len(self.nodes) - 1))
 
-    def curve(self, start: Point, i: int, tail: list[Piece]) -> Curve | None:
+    def far(self, x: float, y: float) -> bool:
+        """Whether (x, y) lies farther than ``away``'s radius from the start (never without
+        ``away``)."""
+        if self.away is None:
+            return False
+        start = self.nodes[0]
+        return math.hypot(x - start[0], y - start[1]) > self.away[1]
+
+    def checker_at(self, i: int) -> GridChecker:
+        """The checker of the steps from node ``i``: ``away``'s once the way there has left
+        the start's surroundings, else the search's own."""
+        return self.away[0] if self.away is not None and self.gone[i] else self.checker
+
+    def room_behind(self, i: int, turn: float) -> bool:
+        """Whether an arc turning the way of ``turn``'s sign may start at node ``i``: the
+        steps that end within ``behind`` before it, where the body still lies as the head
+        turns, keep ``swing`` of room on its outer side (steps on an arc turning the same way
+        are covered by their own companions; a search without ``behind`` checks none)."""
+        k_in = self.nodes[i][3]
+        if self.behind is None or turn * k_in > 0.0:
+            return True  # no room asked, or the arc goes on turning the same way
+        left = -math.copysign(self.swing, turn)  # the outer side of a left turn is the right
+        chk, length = self.behind.checker, self.behind.length
+        back, j = 0.0, i
+        while j > 0 and back < length:
+            parent = self.nodes[j][4]
+            kappa = self.nodes[j][3]
+            if kappa * turn <= 0.0 and not _points_free(
+                chk, self.nodes[parent][:3], kappa, self.step, left
+            ):
+                return False
+            back += self.step
+            j = parent
+        return True
+
+    def curve(self, i: int, tail: list[Piece]) -> Curve | None:
         """The curve of the steps from the start to node ``i``, then the Dubins word
         ``tail``, sampled and checked chord by chord; None if a chord is not free."""
+        start = self.nodes[0][0], self.nodes[0][1]
         chain: list[int] = []
         while i > 0:
             chain.append(i)
@@ -376,6 +453,13 @@ class _Search:
         for a, b in itertools.pairwise(points):
             if not self.checker.segment_free(a[0], a[1], b[0], b[1]):
                 return None
+        if self.away is not None:
+            chk, radius = self.away
+            far = [math.dist(p, start) > radius for p in points]
+            i0 = far.index(True) if True in far else len(points)
+            for a, b in itertools.pairwise(points[max(0, i0 - 1) :]):
+                if not chk.segment_free(a[0], a[1], b[0], b[1]):
+                    return None
         corners = [start] + [p.at(p.length) for p in pieces]
         arcs = [p.radius for p in pieces if isinstance(p, Arc) and p.length > 1e-9]
         first = pieces[0]

@@ -55,6 +55,13 @@ class PlannerParams(BaseModel):
         "turn (its mid-section up to 0.2 m outside the head's path); dropped where no curve "
         "has it",
     )
+    turn_swing_behind_m: float = Field(
+        0.8,
+        ge=0.0,
+        description="the stretch of curve before each arc that keeps the arc's outer room too: "
+        "the body still lies there as the head turns, and swings out as it bends (up to 0.2 m "
+        "at the floor radius, 0.09 m at 1.2 m; 0.09 m and less beyond 0.8 m back)",
+    )
     min_turning_radius_m: float = Field(1.0, gt=0.0, description="the radius the curve aims for")
     min_turning_radius_floor_m: float = Field(
         0.35, gt=0.0, description="the tightest radius accepted where 1 m does not fit"
@@ -76,7 +83,7 @@ class PlannerParams(BaseModel):
     pull_passes: int = Field(6, ge=0, description="string-pulling passes over the corners")
     curve_spacing_m: float = Field(0.02, gt=0.0, description="spacing of the curve's samples")
     curvature_search_expansions: int = Field(
-        3000,
+        5000,
         ge=0,
         description="where no route's curve leaves along the heading, search curves of lines "
         "and arcs (never below the floor radius) directly, up to this many expansions "

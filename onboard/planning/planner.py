@@ -50,7 +50,7 @@ from onboard.planning.params import PlannerParams
 from onboard.planning.result import PlanResult, PlanStats, PlanStatus, ReplanReason
 from onboard.planning.route import RouteOutcome, find_route
 from onboard.planning.simplify import polyline_length
-from onboard.planning.smoothing import Curve, outer_room_lost, smooth
+from onboard.planning.smoothing import Behind, Curve, outer_room_lost, smooth
 
 # Step of the curvature search (m): under a tenth of a turn at the floor radius, a few cells.
 _SEARCH_STEP_M = 0.15
@@ -325,6 +325,7 @@ class Planner:
             floor=p.min_turning_radius_floor_m / res,
             spacing=p.curve_spacing_m / res,
             swing=tier.swing_m / res,
+            behind=self._behind(task, tier.curve_margin_m),
         )
         if curve is None:
             return _Rejection.CANNOT_SMOOTH
@@ -382,7 +383,13 @@ class Planner:
         )
         lost = math.inf
         if cand.swing_m < p.turn_swing_m:
-            lost = outer_room_lost(task.base, curve.points, curve.curvature, p.turn_swing_m / res)
+            lost = outer_room_lost(
+                task.base,
+                curve.points,
+                curve.curvature,
+                p.turn_swing_m / res,
+                self._behind(task, 0.0),
+            )
         stats = PlanStats(
             planning_time_s=time.perf_counter() - spent.t0,
             iterations=spent.iterations,
@@ -415,9 +422,7 @@ class Planner:
         """The curvature search's curve, keeping the first of ``swings`` (m of the arcs' outer
         room) with which it finds one, as the answer; None if none."""
         for swing in swings:
-            found, expansions = self._curvature_search(
-                task.cm, task.base, task.s_cell, task.g_cell, task.start.yaw_rad, swing
-            )
+            found, expansions = self._curvature_search(task, swing)
             spent.iterations += expansions
             spent.attempts += 1
             if found is not None:
@@ -666,6 +671,7 @@ class Planner:
                 floor=p.min_turning_radius_floor_m / res,
                 spacing=p.curve_spacing_m / res,
                 swing=tier.swing_m / res,
+                behind=self._behind(task, tier.curve_margin_m),
             )
             if alt is None or polyline_length(alt.points) > length + math.pi * radius:
                 continue
@@ -674,32 +680,28 @@ class Planner:
                 return alt, corners
         return None
 
-    def _curvature_search(
-        self,
-        cm: Costmap,
-        base: GridChecker,
-        s_cell: tuple[float, float],
-        g_cell: tuple[float, float],
-        heading: float,
-        swing_m: float = 0.0,
-    ) -> tuple[Curve | None, int]:
+    def _curvature_search(self, task: _Task, swing_m: float = 0.0) -> tuple[Curve | None, int]:
         """The hybrid A* curve (``hybrid.curvature_search``) on the base clearance, led by the
         lattice's distances to the goal (None when it finds none), and its expansions; with
-        ``swing_m`` > 0 its arcs keep that much outer room."""
+        ``swing_m`` > 0 its arcs keep that much outer room. Once the curve has left the carve
+        round the start, it keeps the full clearance (a curve that loops back past the start
+        gets no carve there)."""
         p = self.params
+        cm = task.cm
         res = cm.resolution_m
         lattice = cm.lattice(p.inflation_m, p.lattice_cell_m)
-        coarse = lattice.distances_from(base, g_cell)
+        coarse = lattice.distances_from(task.base, task.g_cell)
         if coarse is None:
             return None, 0
         field = heuristic_field(coarse, lattice.factor, cm.height, cm.width)
         floor = p.min_turning_radius_floor_m / res
         radii = tuple(sorted({floor, max(floor, 2.0 * floor), p.min_turning_radius_m / res}))
+        start_carve = self._carves(cm, task.start_xy, task.goal, 0.0)[0]
         return curvature_search(
-            base,
-            s_cell,
-            heading,
-            g_cell,
+            task.base,
+            task.s_cell,
+            task.start.yaw_rad,
+            task.g_cell,
             field,
             radii=radii,
             step=max(1.0, _SEARCH_STEP_M / res),
@@ -708,7 +710,26 @@ class Planner:
             max_expansions=p.curvature_search_expansions,
             deadline=time.perf_counter() + p.time_budget_s,
             swing=swing_m / res,
+            behind=self._behind(task, 0.0),
+            away=(self._strict(task, 0.0), start_carve.radius_m / res),
         )
+
+    def _strict(self, task: _Task, curve_margin_m: float) -> GridChecker:
+        """The checker of the curve's clearance with the carve round the goal only: where the
+        body lies beside the start, or a curve comes back past it, the start's carve (which
+        lets a plan leave from beside an obstacle) does not hold."""
+        inflation = self.params.inflation_m + min(0.0, curve_margin_m)
+        goal_carve = self._carves(task.cm, task.start_xy, task.goal, curve_margin_m)[1]
+        return task.cm.checker(inflation, [goal_carve])
+
+    def _behind(self, task: _Task, curve_margin_m: float) -> Behind | None:
+        """The stretch before each arc that keeps its outer room too (``turn_swing_behind_m``),
+        checked on ``_strict``; None when no stretch is asked."""
+        p = self.params
+        if p.turn_swing_behind_m <= 0.0:
+            return None
+        length = p.turn_swing_behind_m / task.cm.resolution_m
+        return Behind(length, self._strict(task, curve_margin_m))
 
     def _carve(
         self, cm: Costmap, xy: tuple[float, float], margin: float, min_clearance_m: float

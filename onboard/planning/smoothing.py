@@ -496,24 +496,90 @@ def sample(pieces: list[Piece], spacing: float) -> tuple[list[Point], list[float
     return pts, curv
 
 
+@dataclass(frozen=True, slots=True)
+class Behind:
+    """The stretch before each arc that keeps the arc's outer room too: the body still lies
+    there as the head turns, and swings out as it bends into the turn. ``length`` cells back
+    from the arc's start, checked on ``checker``: the obstacles without the carve round the
+    start that lets a plan leave from beside one, since the body lies there."""
+
+    length: float
+    checker: GridChecker
+
+
+def _swung_chords(
+    points: list[Point],
+    curvature: list[float],
+    swing: float,
+    behind: float,
+    *,
+    on_arcs: bool = True,
+) -> Iterator[tuple[float, Point, Point, bool]]:
+    """The chords of the sampled curve that keep ``swing`` of room on a turn's outer side,
+    each moved that far out, with how far along the curve it begins (cells) and whether it
+    lies on the arc: with ``on_arcs`` every chord on an arc; and with ``behind`` > 0 the
+    chords that end within ``behind`` before an arc's start, moved to that arc's outer side,
+    unless they lie on an arc turning the same way (whose own companion covers them)."""
+    n = len(points)
+    s = [0.0] * n
+    turn = [0.0] * n  # chord i (points i-1 to i): the sign of the arc it lies on, 0 on a line
+    for i in range(1, n):
+        s[i] = s[i - 1] + math.dist(points[i - 1], points[i])
+        if curvature[i] != 0.0 and curvature[i] * curvature[i - 1] > 0.0:
+            turn[i] = math.copysign(1.0, curvature[i])
+    for i in range(1, n):
+        if on_arcs and turn[i] != 0.0:
+            yield s[i - 1], *_moved(points[i - 1], points[i], swing, turn[i]), True
+        if behind <= 0.0 or turn[i] == 0.0 or turn[i] == turn[i - 1]:
+            continue
+        # an arc starts at point i - 1: the stretch behind it, back to ``behind``
+        j = i - 1
+        while j >= 1 and s[i - 1] - s[j] < behind:
+            if turn[j] != turn[i]:
+                yield s[j - 1], *_moved(points[j - 1], points[j], swing, turn[i]), False
+            j -= 1
+
+
+def _moved(a: Point, b: Point, swing: float, turn: float) -> tuple[Point, Point]:
+    """The chord a-b moved ``swing`` to the outer side of a turn of sign ``turn`` (the outer
+    side of a left turn is the right of the direction of travel); as it is if degenerate."""
+    seg = math.dist(a, b)
+    if seg <= 1e-12:
+        return a, b
+    side = swing / seg if turn > 0.0 else -swing / seg
+    nx, ny = side * (b[1] - a[1]), -side * (b[0] - a[0])
+    return (a[0] + nx, a[1] + ny), (b[0] + nx, b[1] + ny)
+
+
 def outer_room_lost(
-    checker: GridChecker, points: list[Point], curvature: list[float], swing: float
+    checker: GridChecker,
+    points: list[Point],
+    curvature: list[float],
+    swing: float,
+    behind: Behind | None = None,
 ) -> float:
-    """How far along the sampled curve (cells) the first chord on an arc begins whose copy
-    ``swing`` out to the arc's outer side is not free; ``inf`` if none."""
-    s = 0.0
-    for i in range(1, len(points)):
-        (ax, ay), (bx, by) = points[i - 1], points[i]
-        seg = math.hypot(bx - ax, by - ay)
-        k = curvature[i]
-        if seg > 1e-12 and k != 0.0 and k * curvature[i - 1] > 0.0:
-            # the outer side of a left turn (k > 0) is the right of the direction of travel
-            side = swing / seg if k > 0.0 else -swing / seg
-            nx, ny = side * (by - ay), -side * (bx - ax)
-            if not checker.segment_free(ax + nx, ay + ny, bx + nx, by + ny):
-                return s
-        s += seg
-    return math.inf
+    """How far along the sampled curve (cells) the first chord begins whose copy moved
+    ``swing`` out to a turn's outer side is not free: on the arcs (on ``checker``), and with
+    ``behind`` on the stretch before each (``_swung_chords``); ``inf`` if none."""
+    lost = math.inf
+    length = 0.0 if behind is None else behind.length
+    for s, a, b, on_arc in _swung_chords(points, curvature, swing, length):
+        chk = checker if on_arc or behind is None else behind.checker
+        if s < lost and not chk.segment_free(a[0], a[1], b[0], b[1]):
+            lost = s
+    return lost
+
+
+def _room_behind_free(
+    points: list[Point], curvature: list[float], swing: float, behind: Behind
+) -> bool:
+    """Whether the stretches ``behind`` before the arcs keep ``swing`` of outer room (the
+    arcs' own companions are checked where the arcs are made)."""
+    chk = behind.checker
+    for _, a, b, _ in _swung_chords(points, curvature, swing, behind.length, on_arcs=False):
+        if not chk.segment_free(a[0], a[1], b[0], b[1]):
+            return False
+    return True
 
 
 def smooth(
@@ -525,9 +591,12 @@ def smooth(
     floor: float,
     spacing: float,
     swing: float = 0.0,
+    behind: Behind | None = None,
 ) -> Curve | None:
     """The curvature-bounded curve through ``corners`` (cells); ``heading`` None: no lead-in;
-    ``swing`` (cells) the extra room every arc keeps on its outer side."""
+    ``swing`` (cells) the extra room every arc keeps on its outer side, and with ``behind``
+    the stretch before each arc too."""
+    behind = behind if swing > 0.0 else None
     pts = [corners[0]]
     for p in corners[1:]:
         if math.dist(p, pts[-1]) > 1e-9:
@@ -535,7 +604,7 @@ def smooth(
     if len(pts) < 2:
         return None
     if heading is None:
-        return _curve(checker, pts, None, radius, floor, spacing, swing, aligned=True)
+        return _curve(checker, pts, None, radius, floor, spacing, swing, behind, aligned=True)
     # Lead-ins are compared by the curve's tightest arc (its pieces only); the winner is then
     # sampled and checked chord by chord, the next best taking over if that check fails.
     tried: list[tuple[float, int, Arc | None, tuple[list[Piece], list[Point], float]]] = []
@@ -553,11 +622,11 @@ def smooth(
         if order + 1 >= _LEAD_IN_TRIES:
             break
     for *_, arc, got in sorted(tried, key=lambda t: t[:2]):
-        curve = _sampled(checker, pts[0], arc, got, spacing, aligned=True)
+        curve = _sampled(checker, pts[0], arc, got, spacing, swing, behind, aligned=True)
         if curve is not None:
             return curve
     # No lead-in fits with a curve behind it: leave the start along the first edge.
-    return _curve(checker, pts, None, radius, floor, spacing, swing, aligned=False)
+    return _curve(checker, pts, None, radius, floor, spacing, swing, behind, aligned=False)
 
 
 def _pieces(
@@ -589,15 +658,17 @@ def _curve(
     floor: float,
     spacing: float,
     swing: float,
+    behind: Behind | None,
     *,
     aligned: bool,
 ) -> Curve | None:
-    """``_pieces`` sampled at ``spacing``; None when they fail or a sampled chord collides."""
+    """``_pieces`` sampled at ``spacing``; None when they fail or a sampled chord collides,
+    or a stretch before an arc lacks its outer room (with ``behind``)."""
     got = _pieces(checker, pts, arc, radius, floor, spacing, swing)
     if got is None:
         return None
     start = pts[0] if arc is None else arc.at(0.0)
-    return _sampled(checker, start, arc, got, spacing, aligned=aligned)
+    return _sampled(checker, start, arc, got, spacing, swing, behind, aligned=aligned)
 
 
 def _sampled(
@@ -606,16 +677,21 @@ def _sampled(
     arc: Arc | None,
     got: tuple[list[Piece], list[Point], float],
     spacing: float,
+    swing: float,
+    behind: Behind | None,
     *,
     aligned: bool,
 ) -> Curve | None:
-    """The pieces sampled at ``spacing``; None when a sampled chord collides (the arcs' outer
+    """The pieces sampled at ``spacing``; None when a sampled chord collides, or with
+    ``behind`` a stretch before an arc lacks ``swing`` of outer room (the arcs' own outer
     companions were checked where the arcs were made: ``lead_ins`` and ``_try_fillets``)."""
     pieces, kept, tightest = got
     points, curv = sample(pieces, spacing)
     for i in range(len(points) - 1):
         if not checker.segment_free(*points[i], *points[i + 1]):
             return None
+    if behind is not None and not _room_behind_free(points, curv, swing, behind):
+        return None
     return Curve(
         points,
         curv,

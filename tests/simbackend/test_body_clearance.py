@@ -30,3 +30,18 @@ def test_a_u_turn_by_a_wall_keeps_the_body_clear_of_the_door_beyond() -> None:
         o.distance_m(x, y) for o in scene.obstacles for x, y in result.recording.true_xy
     )
     assert clearance >= 0.2, clearance
+
+
+WALL_END = Path(__file__).with_name("scenes") / "uturn_wallend.toml"
+
+
+def test_a_turn_round_just_past_a_wall_end_keeps_the_body_off_it() -> None:
+    # The robot stops 0.2 m from a partition's end and turns round to a goal behind it. A
+    # curve that turns round at once swings the body, still lying beside the wall's end, out
+    # onto it (without the stretch before each arc keeping the outer room: 25 contacts, links
+    # 10-12, as bench/long/explore_building.toml did); this one goes on 0.8 m first.
+    scene = load_scene(WALL_END)
+    result = run_mission(scene, MissionOptions(seed=1))
+    rep = result.report
+    assert rep["success"], rep["reason"]
+    assert rep["collisions"] == 0

@@ -412,3 +412,61 @@ def test_the_incremental_path_check_agrees_with_a_full_one_over_random_edits():
         progress = min(n - 1, progress + int(rng.integers(0, 15)))
         want = Planner(_params()).first_blocked(view, path, progress)
         assert planner.first_blocked(view, path, progress) == want
+
+
+def _past_a_wall_end() -> OccupancyView:
+    """A 3.2 x 5.4 m room; a partition at y = 2.95-3.05 m from the west wall to its end at
+    x = 2.0 m, a store room north of it open to the east (tests/simbackend/scenes/
+    uturn_wallend.toml)."""
+    cells = np.zeros((108, 64), dtype=np.int8)
+    cells[[0, -1], :] = CELL_OCCUPIED
+    cells[:, [0, -1]] = CELL_OCCUPIED
+    cells[59:61, :40] = CELL_OCCUPIED
+    return OccupancyView(cells, 0.05)
+
+
+def _room_behind_arcs_m(view: OccupancyView, path: Path, swing_m: float, behind_m: float) -> float:
+    """Independently: the least distance to an occupied cell of the curve's samples within
+    ``behind_m`` before each arc's start, moved ``swing_m`` to that arc's outer side."""
+    dist = ndimage.distance_transform_edt(view.cells != CELL_OCCUPIED) * view.resolution_m
+    pts, k = path.curve, path.curvature_per_m
+    assert k is not None
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    least = math.inf
+    for i in range(1, len(pts)):
+        if k[i] == 0.0 or np.sign(k[i]) == np.sign(k[i - 1]):
+            continue  # not where an arc starts
+        for j in range(i - 1, 0, -1):
+            if s[i - 1] - s[j] > behind_m:
+                break
+            if np.sign(k[j]) == np.sign(k[i]):
+                continue
+            t = (pts[j] - pts[j - 1]) / max(1e-12, float(np.hypot(*(pts[j] - pts[j - 1]))))
+            right = np.array([t[1], -t[0]])
+            q = pts[j] + (swing_m if k[i] > 0.0 else -swing_m) * right
+            ix, iy = int(q[0] / view.resolution_m), int(q[1] / view.resolution_m)
+            least = min(least, float(dist[iy, ix]))
+    return least
+
+
+def test_a_turn_round_past_a_wall_end_keeps_room_for_the_body_still_beside_it():
+    # The robot stands 0.24 m east of a partition's end, heading north-north-west into the
+    # store room, its goal south-west behind the partition. Turning round at once swings the
+    # body still lying beside the wall's end out onto it (pybullet: 25 contacts, links 10-12,
+    # as bench/long/explore_building.toml did at 1263 s); the curve goes on for more than
+    # turn_swing_behind_m first, so the stretch before the turn keeps the outer room too.
+    params = _params()
+    view = _past_a_wall_end()
+    start, goal = Pose2D(2.235, 3.028, 1.917), (0.6, 1.6)
+    r = Planner(params).plan(view, start, goal)
+    assert r.ok and r.stats.heading_aligned, r.describe()
+    assert r.path is not None
+    assert r.stats.turn_swing_m == params.turn_swing_m
+    assert r.stats.outer_room_lost_m == math.inf
+    swing, behind = params.turn_swing_m, params.turn_swing_behind_m
+    assert _room_behind_arcs_m(view, r.path, swing, behind) >= params.inflation_m - 0.05
+    # without the stretch the curve turns round at once, the body's room beside the wall's
+    # end not kept
+    bare = Planner(params.model_copy(update={"turn_swing_behind_m": 0.0})).plan(view, start, goal)
+    assert bare.ok and bare.path is not None
+    assert _room_behind_arcs_m(view, bare.path, swing, behind) < params.inflation_m - 0.05

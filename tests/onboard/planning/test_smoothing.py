@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from onboard.planning.collision import GridChecker
-from onboard.planning.smoothing import smooth
+from onboard.planning.smoothing import Behind, outer_room_lost, smooth
 from tests.onboard.planning.exact import polyline_hits
 
 
@@ -98,3 +98,36 @@ def test_a_corner_arc_keeps_the_swing_or_shrinks():
         outward = -np.sign(curv[i]) * np.array([-t[1], t[0]])  # away from the centre
         q = pts[i] + 8.0 * outward
         assert not blocked[int(q[1]), int(q[0])]
+
+
+def _line_then_left_arc() -> tuple[list[tuple[float, float]], list[float]]:
+    """Samples every cell: 40 cells east along y = 50, then a left arc of radius 10 (a
+    quarter turn round (40, 60))."""
+    pts = [(float(x), 50.0) for x in range(41)]
+    curv = [0.0] * 41
+    for k in range(1, 16):
+        a = -math.pi / 2.0 + k * (math.pi / 2.0) / 15.0
+        pts.append((40.0 + 10.0 * math.cos(a), 60.0 + 10.0 * math.sin(a)))
+        curv.append(0.1)
+    return pts, curv
+
+
+@pytest.mark.parametrize(("side", "lost"), [(-1.0, True), (1.0, False)])
+def test_the_stretch_before_an_arc_keeps_its_outer_room(side: float, lost: bool):
+    # An obstacle 3-7 cells beside the line (as inflated obstacles are), 10 cells before the
+    # left arc starts: on the right (the arc's outer side, where the body still lying there
+    # swings out as the head turns) 6 cells of swing reach it once the stretch behind the arc
+    # is checked; on the left (the inner side) never.
+    pts, curv = _line_then_left_arc()
+    blocked = np.zeros((100, 100), dtype=bool)
+    rows = slice(43, 47) if side < 0.0 else slice(54, 58)
+    blocked[rows, 29:32] = True
+    chk = GridChecker(blocked)
+    assert outer_room_lost(chk, pts, curv, 6.0) == math.inf  # the arcs alone keep it
+    behind = outer_room_lost(chk, pts, curv, 6.0, Behind(16.0, chk))
+    if lost:
+        assert behind == pytest.approx(28.0, abs=1.0)
+    else:
+        assert behind == math.inf
+    # beyond the stretch the body has left the line before the head turns
+    assert outer_room_lost(chk, pts, curv, 6.0, Behind(8.0, chk)) == math.inf

@@ -5,8 +5,15 @@ exploration", CIRA 1997; as ROS's explore_lite does it): a frontier is a connect
 free cells next to unknown ones; driving to it reveals what lies beyond. For a slow, long robot
 that turns with a metre's radius the choice weighs three things:
 
-* **what it would reveal**: the unknown area within the LiDAR's useful range of the frontier
-  (m², an upper bound: walls are not traced);
+* **what it would reveal**: the unknown area a LiDAR at the frontier could see within its
+  useful range (m²), the visibility-aware information gain of next-best-view exploration
+  (H. González-Baños, J.-C. Latombe, "Navigation strategies for exploring indoor
+  environments", IJRR 21(10-11), 2002; A. Bircher et al., "Receding horizon 'next-best-view'
+  planner for 3D exploration", ICRA 2016): rays cast over the search grid from the frontier's
+  cell, each stopping at the first occupied cell (and between two diagonally touching ones),
+  count the unknown cells before it once each; the space beyond the map's edge is unknown too.
+  It stays an estimate: unknown cells do not stop a ray, so walls the map has not seen yet do
+  not either;
 * **what it costs to get there**: the geodesic length (m) over known free cells that keep the
   body's clearance, from the robot to the frontier's goal point, plus the turn the robot must
   make first (the direction of that route's first ``turn_lookahead_m`` against the heading),
@@ -23,6 +30,7 @@ Frames: world metres; the view's cells ``[iy, ix]``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -75,7 +83,7 @@ class Frontier:
     centroid: tuple[float, float]  # world m
     goal: tuple[float, float]  # the reachable clear point nearest the frontier, world m
     length_m: float  # cells × cell size
-    gain_m2: float  # unknown area within sensor_range_m of the centroid
+    gain_m2: float  # unknown area a LiDAR at the frontier could see within sensor_range_m
     route_m: float  # geodesic length from the robot to the goal
     turn_rad: float  # the first turn: route direction against the heading, absolute
     utility: float
@@ -201,11 +209,8 @@ def find_frontiers(
     dist, pred = csgraph.dijkstra(
         graph, directed=False, indices=int(index[start[1], start[0]]), return_predecessors=True
     )
-    # Gain: unknown cells within the sensor's range of each frontier centroid (a disc sum).
-    r_cells = max(1, int(params.sensor_range_m / res))
-    yy, xx = np.mgrid[-r_cells : r_cells + 1, -r_cells : r_cells + 1]
-    disc = (xx * xx + yy * yy <= r_cells * r_cells).astype(np.float64)
-    disc_cells = float(disc.sum())
+    # Gain: what a LiDAR at each frontier's cell could see (the module docstring).
+    sight = _Sight(occupied, unknown, _ray_template(max(1, int(params.sensor_range_m / res))))
     # The goal of a frontier: the reachable cell nearest to it, within the clearance and the
     # frontier's least length (farther, it lies beyond a gap the body does not fit through).
     near_cells = math.ceil((params.clearance_m + params.min_frontier_m) / res) + 2
@@ -230,11 +235,7 @@ def find_frontiers(
         goal = (ox + (gx + 0.5) * res, oy + (gy + 0.5) * res)
         if any(math.dist(goal, e) <= params.exclusion_radius_m for e in excluded):
             continue
-        y0, y1 = max(0, fy - r_cells), min(rows, fy + r_cells + 1)
-        x0, x1 = max(0, fx - r_cells), min(cols, fx + r_cells + 1)
-        window = disc[y0 - fy + r_cells : y1 - fy + r_cells, x0 - fx + r_cells : x1 - fx + r_cells]
-        # beyond the map is unknown too: the disc's area less the known cells in it
-        gain = (disc_cells - float((~unknown[y0:y1, x0:x1] * window).sum())) * res * res
+        gain = sight.unknown_seen(fx, fy) * res * res
         turn = _first_turn(
             pred, node, nodes, cols, res, start, robot_yaw_rad, params.turn_lookahead_m
         )
@@ -254,6 +255,85 @@ def find_frontiers(
         return FrontierChoice((), "unreachable")
     out.sort(key=lambda f: -f.utility)
     return FrontierChoice(tuple(out), "")
+
+
+@dataclass(frozen=True, slots=True)
+class _RayTemplate:
+    """Rays from a cell's centre to ``r_cells`` (cell units), as cell offsets ``(dy, dx)``.
+
+    Neighbouring rays are at most a cell apart at full range and a ray's samples half a cell
+    apart, so the rays sample nearly every cell within range (all 5025 at 40 cells, all but 2
+    of 20081 at 80) and a sample's cell differs from the one before by at most one row and
+    one column."""
+
+    cell: npt.NDArray[np.int64]  # (2, rays, samples): the offset of each sample's cell
+    side_a: npt.NDArray[np.int64]  # (2, rays, samples): on a diagonal step, the two cells
+    side_b: npt.NDArray[np.int64]  # the step passes between; else the sample's own cell
+    counted: BoolArray  # (rays, samples): the sample's cell lies within range
+    offsets: npt.NDArray[np.int64]  # (2, cells): each distinct cell a sample falls in
+    which: npt.NDArray[np.int64]  # (rays, samples): index of the sample's cell in offsets
+
+
+@functools.lru_cache(maxsize=4)
+def _ray_template(r_cells: int) -> _RayTemplate:
+    n_rays = math.ceil(2.0 * math.pi * r_cells)
+    n_samples = 2 * r_cells + 1
+    theta = np.arange(n_rays) * (2.0 * math.pi / n_rays)
+    t = np.linspace(0.0, float(r_cells), n_samples)
+    # from the centre (0.5, 0.5) of cell (0, 0)
+    dy = np.floor(0.5 + np.outer(np.sin(theta), t)).astype(np.int64)
+    dx = np.floor(0.5 + np.outer(np.cos(theta), t)).astype(np.int64)
+    prev_y = np.concatenate([dy[:, :1], dy[:, :-1]], axis=1)
+    prev_x = np.concatenate([dx[:, :1], dx[:, :-1]], axis=1)
+    diagonal = (dy != prev_y) & (dx != prev_x)
+    side_a = np.stack([np.where(diagonal, prev_y, dy), dx])
+    side_b = np.stack([dy, np.where(diagonal, prev_x, dx)])
+    counted = dy * dy + dx * dx <= r_cells * r_cells
+    flat = (dy + r_cells) * (2 * r_cells + 1) + (dx + r_cells)
+    distinct, which = np.unique(flat, return_inverse=True)
+    oy, ox = np.divmod(distinct, 2 * r_cells + 1)
+    return _RayTemplate(
+        cell=np.stack([dy, dx]),
+        side_a=side_a,
+        side_b=side_b,
+        counted=counted,
+        offsets=np.stack([oy - r_cells, ox - r_cells]),
+        which=which.reshape(dy.shape),
+    )
+
+
+class _Sight:
+    """What a LiDAR at a cell of the search grid could see of its unknown cells.
+
+    The grids are padded by the rays' range, occupied with False and unknown with True (the
+    space beyond the map is unknown), so that a ray's cells are one flat gather per cell."""
+
+    def __init__(self, occupied: BoolArray, unknown: BoolArray, rays: _RayTemplate) -> None:
+        pad = int(np.abs(rays.cell).max()) + 1
+        self._pad = pad
+        self._width = occupied.shape[1] + 2 * pad
+        self._occupied = np.pad(occupied, pad, constant_values=False).ravel()
+        self._unknown = np.pad(unknown, pad, constant_values=True).ravel()
+        self._cell = self._flat(rays.cell)
+        self._side_a = self._flat(rays.side_a)
+        self._side_b = self._flat(rays.side_b)
+        self._offsets = self._flat(rays.offsets)
+        self._counted = rays.counted
+        self._which = rays.which
+
+    def _flat(self, yx: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        flat: npt.NDArray[np.int64] = yx[0] * self._width + yx[1]
+        return flat
+
+    def unknown_seen(self, x: int, y: int) -> int:
+        """The unknown cells within range that the rays from cell (x, y) reach, each ray
+        stopped at its first occupied cell or between two diagonally touching ones."""
+        base = (y + self._pad) * self._width + (x + self._pad)
+        occ = self._occupied
+        stop = occ[base + self._cell] | (occ[base + self._side_a] & occ[base + self._side_b])
+        seen = np.zeros(self._offsets.size, dtype=np.bool_)
+        seen[self._which[~np.logical_or.accumulate(stop, axis=1) & self._counted]] = True
+        return int(np.count_nonzero(self._unknown[base + self._offsets[seen]]))
 
 
 def _nearest_true(mask: BoolArray, x: int, y: int, max_cells: int) -> tuple[int, int] | None:

@@ -109,6 +109,12 @@ class ServiceConfig(_Section):
         "(Python's default is 5 ms): how long a worker thread running Python code (SLAM, "
         "planning) can hold the control loop off",
     )
+    gc_freeze: bool = Field(
+        True,
+        description="move the objects alive when the service starts into the garbage "
+        "collector's permanent generation (gc.freeze), so a full collection walks only what the "
+        "run created: 0.4 ms instead of 90-109 ms of the control loop held off",
+    )
     realtime_priority: int | None = Field(
         None,
         ge=1,

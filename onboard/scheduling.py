@@ -17,10 +17,20 @@ process on the machine.
 A priority the kernel refuses (an unprivileged user without ``LimitRTPRIO``, a cgroup with no
 real-time budget, a system without SCHED_FIFO) is not an error: the service runs at normal
 priority and says why, in its log and in systemd's STATUS.
+
+The garbage collector is the other thing that holds the loop's thread off. Its full
+collections (generation 2) walk every object the process holds, with the interpreter lock
+held throughout. A started service holds about 80,000 objects (modules, functions, pydantic
+models), and one full collection took 90-109 ms on the development machine: a control tick was
+that late, once or twice an hour (``bench/service.py``; 42-167 ms near 730 s in each 21-31
+minute exploration). :func:`freeze_heap` moves what exists at start-up into the collector's
+permanent generation (``gc.freeze``, meant for this), so a full collection walks only what the
+run created since (2,400 objects in 90 s): 0.4 ms.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 from collections.abc import Callable
@@ -86,6 +96,20 @@ def normal_scheduling() -> None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except OSError as exc:
         log.warning("a worker thread kept its inherited scheduling: %s", exc)
+
+
+def freeze_heap(enabled: bool = True) -> Callable[[], None]:
+    """Collect, then move every object alive now into the garbage collector's permanent
+    generation (``gc.freeze``), so later full collections do not walk them; returns what puts
+    them back (``gc.unfreeze``), for when the service stops (its objects may be garbage then,
+    and a process that starts another service must not keep them for good). Does nothing
+    when not ``enabled``."""
+    if not enabled:
+        return _nothing
+    gc.collect()
+    gc.freeze()
+    log.info("garbage collector: %d start-up objects frozen", gc.get_freeze_count())
+    return gc.unfreeze
 
 
 def _refused(priority: int, why: str) -> Scheduling:

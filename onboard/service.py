@@ -67,7 +67,7 @@ from onboard.navigator.navigator import ExploreRequest
 from onboard.planning import Planner, ReplanReason
 from onboard.planning.frontiers import FrontierChoice, find_frontiers
 from onboard.recorder import ServiceRecorder, open_service_recorder
-from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
+from onboard.scheduling import Scheduling, enter_realtime, freeze_heap, normal_scheduling
 from onboard.sdnotify import Notifier, watchdog_interval_s
 from onboard.slam import HectorSlam, SlamUpdate
 from onboard.supervisor import HealthObservation, health_verdict
@@ -267,6 +267,9 @@ class OnboardService:
         # a refusal does); restored on the way out, as the loop's thread is the caller's.
         self.scheduling, restore_scheduling = enter_realtime(self.config.service.realtime_priority)
         log.info("control loop thread: %s", self.scheduling.describe())
+        # The start-up's objects out of the collector's way (onboard.scheduling: a full
+        # collection over them held the loop off for 90-109 ms); restored on the way out.
+        unfreeze = freeze_heap(self.config.service.gc_freeze)
         cfg = self.config
         self.recorder = open_service_recorder(
             self,
@@ -301,6 +304,7 @@ class OnboardService:
             if self.recorder is not None:
                 self.recorder.recorder.stop()
             restore_scheduling()
+            unfreeze()
             sys.setswitchinterval(switch_interval)
 
     def install_signals(self) -> None:

@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 
 import pytest
 
-from onboard.scheduling import Scheduling, enter_realtime, normal_scheduling
+from onboard.scheduling import Scheduling, enter_realtime, freeze_heap, normal_scheduling
 from tests.onboard.test_service_harness import Harness, run_service
 
 T = TypeVar("T")
@@ -233,3 +233,39 @@ def test_on_a_real_loop_the_loop_thread_is_fifo_and_the_workers_are_not(tmp_path
     assert seen["loop"] == (os.SCHED_FIFO, 9)
     assert seen["workers"] == {"slam": os.SCHED_OTHER, "fpga-usb": os.SCHED_OTHER}
     assert seen["after"] == (os.SCHED_OTHER, 0)
+
+
+def test_freeze_heap_takes_the_objects_alive_out_of_the_collectors_way_until_undone() -> None:
+    import gc
+
+    assert gc.get_freeze_count() == 0
+    alive = [object() for _ in range(100)]  # something that exists at "start-up"
+    unfreeze = freeze_heap()
+    try:
+        assert gc.get_freeze_count() >= len(alive)
+    finally:
+        unfreeze()
+    assert gc.get_freeze_count() == 0
+    # disabled, it leaves the collector as it is
+    freeze_heap(enabled=False)()
+    assert gc.get_freeze_count() == 0
+
+
+def test_the_running_service_keeps_its_start_up_objects_frozen_and_thaws_them_after(
+    tmp_path: Path,
+) -> None:
+    import gc
+
+    frozen: list[int] = []
+
+    async def scenario(h: Harness) -> None:
+        await h.until(lambda: bool(h.notified("READY=1")), 5.0, "READY=1")
+        frozen.append(gc.get_freeze_count())
+
+    run_service(tmp_path, scenario)
+    assert frozen and frozen[0] > 10_000  # the modules, functions and models of a service
+    assert gc.get_freeze_count() == 0
+    frozen.clear()
+    (tmp_path / "off").mkdir()
+    run_service(tmp_path / "off", scenario, overrides={"service.gc_freeze": False})
+    assert frozen == [0]

@@ -402,16 +402,21 @@ def test_a_new_path_restarts_the_stall_clock_and_zero_disables_it() -> None:
     assert never.mode is Mode.TRACKING
 
 
+def _four_metres_along_x() -> Path:
+    """A 4 m straight path along +x from the origin, sampled every 0.02 m."""
+    return Path(
+        waypoints=np.array([[0.0, 0.0], [4.0, 0.0]]),
+        curve=np.column_stack([np.linspace(0.0, 4.0, 201), np.zeros(201)]),
+    )
+
+
 def _on_a_long_path(
     params: NavigatorParams | None = None, x_m: float = 0.5, y_m: float = 0.0
 ) -> tuple[Navigator, float, Path]:
     """A navigator tracking a 4 m straight path along +x (samples every 0.02 m) from the
     origin, its robot at (``x_m``, ``y_m``) on it: the navigator, the time and the path."""
     nav = make_nav(params)
-    path = Path(
-        waypoints=np.array([[0.0, 0.0], [4.0, 0.0]]),
-        curve=np.column_stack([np.linspace(0.0, 4.0, 201), np.zeros(201)]),
-    )
+    path = _four_metres_along_x()
     nav.set_goal(4.0, 0.0, None, 0.0)
     req = nav.take_plan_request()
     assert req is not None
@@ -785,10 +790,7 @@ def test_a_robot_swung_round_to_a_path_it_could_not_leave_along_plans_again() ->
     # it, the rest is planned again from where it is, once.
     nav = make_nav()
     nav.on_pose(Pose2D(0.0, 0.0, math.pi), 0.0)
-    path = Path(
-        waypoints=np.array([[0.0, 0.0], [4.0, 0.0]]),
-        curve=np.column_stack([np.linspace(0.0, 4.0, 201), np.zeros(201)]),
-    )
+    path = _four_metres_along_x()
     nav.set_goal(4.0, 0.0, None, 0.0)
     req = nav.take_plan_request()
     assert req is not None
